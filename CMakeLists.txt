@@ -1,0 +1,81 @@
+cmake_minimum_required(VERSION 3.20)
+
+# The one version source: include/spotter/version.hpp.
+file(STRINGS "${CMAKE_CURRENT_SOURCE_DIR}/include/spotter/version.hpp" _spotter_version_line
+     REGEX "#define SPOTTER_VERSION_STRING \"[0-9.]+\"")
+string(REGEX MATCH "[0-9]+\\.[0-9]+\\.[0-9]+" _spotter_version "${_spotter_version_line}")
+project(spotter VERSION ${_spotter_version} LANGUAGES CXX)
+
+if(CMAKE_CURRENT_SOURCE_DIR STREQUAL CMAKE_SOURCE_DIR)
+  set(SPOTTER_IS_TOP_LEVEL ON)
+else()
+  set(SPOTTER_IS_TOP_LEVEL OFF)
+endif()
+
+option(SPOTTER_BUILD_TESTS "Build spotter's tests" ${SPOTTER_IS_TOP_LEVEL})
+option(SPOTTER_BUILD_EXAMPLES "Build spotter's examples" ${SPOTTER_IS_TOP_LEVEL})
+option(SPOTTER_BUILD_BENCH "Build spotter's benchmarks (needs Google Benchmark)" OFF)
+option(SPOTTER_INSTALL "Generate spotter's install rules" ${SPOTTER_IS_TOP_LEVEL})
+option(SPOTTER_WARNINGS_AS_ERRORS "Treat warnings in spotter's own targets as errors" OFF)
+set(SPOTTER_SANITIZE "" CACHE STRING "Sanitizers for spotter's tests, e.g. address,undefined or thread")
+
+if(SPOTTER_IS_TOP_LEVEL)
+  set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+  if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+    set(CMAKE_BUILD_TYPE RelWithDebInfo CACHE STRING "Build type" FORCE)
+  endif()
+endif()
+
+list(APPEND CMAKE_MODULE_PATH "${CMAKE_CURRENT_SOURCE_DIR}/cmake")
+include(GNUInstallDirs)
+find_package(Threads REQUIRED)
+find_package(Eigen3 3.4 REQUIRED NO_MODULE)
+find_package(fmt REQUIRED)
+include(SpotterAsio)
+
+# spotter::spotter — the core: value types, concepts, rules, the runtime. Asio, Eigen and fmt only.
+add_library(spotter INTERFACE)
+add_library(spotter::spotter ALIAS spotter)
+target_compile_features(spotter INTERFACE cxx_std_20)
+target_include_directories(spotter INTERFACE
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
+  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+target_link_libraries(spotter INTERFACE spotter::asio Eigen3::Eigen fmt::fmt)
+
+# Warning flags for spotter's own executables (never forced on consumers).
+add_library(spotter_warnings INTERFACE)
+target_compile_options(spotter_warnings INTERFACE -Wall -Wextra -Wpedantic
+  $<$<BOOL:${SPOTTER_WARNINGS_AS_ERRORS}>:-Werror>)
+
+if(SPOTTER_SANITIZE)
+  add_library(spotter_sanitizers INTERFACE)
+  target_compile_options(spotter_sanitizers INTERFACE -fsanitize=${SPOTTER_SANITIZE} -fno-omit-frame-pointer
+    -fno-sanitize-recover=all)
+  target_link_options(spotter_sanitizers INTERFACE -fsanitize=${SPOTTER_SANITIZE})
+endif()
+
+if(SPOTTER_BUILD_TESTS)
+  enable_testing()
+  add_subdirectory(tests)
+endif()
+if(SPOTTER_BUILD_EXAMPLES)
+  add_subdirectory(examples)
+endif()
+if(SPOTTER_BUILD_BENCH)
+  add_subdirectory(bench)
+endif()
+
+if(SPOTTER_INSTALL)
+  include(CMakePackageConfigHelpers)
+  install(TARGETS spotter spotter_asio EXPORT spotterTargets)
+  install(DIRECTORY include/spotter DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+  install(EXPORT spotterTargets NAMESPACE spotter:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/spotter)
+  configure_package_config_file(cmake/spotterConfig.cmake.in
+    ${CMAKE_CURRENT_BINARY_DIR}/spotterConfig.cmake
+    INSTALL_DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/spotter)
+  write_basic_package_version_file(${CMAKE_CURRENT_BINARY_DIR}/spotterConfigVersion.cmake
+    COMPATIBILITY SameMinorVersion ARCH_INDEPENDENT)
+  install(FILES ${CMAKE_CURRENT_BINARY_DIR}/spotterConfig.cmake
+                ${CMAKE_CURRENT_BINARY_DIR}/spotterConfigVersion.cmake
+          DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/spotter)
+endif()

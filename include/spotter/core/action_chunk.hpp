@@ -1,0 +1,20 @@
+#pragma once
+// One policy inference: H actions of dimension D, of which the first `execute_steps` are executed.
+#include <Eigen/Core>
+#include <algorithm>
+#include <cstdint>
+
+namespace spotter {
+
+struct ActionChunk {
+  Eigen::MatrixXd actions;  // H x D, one row per control step
+  int execute_steps = 0;    // n <= H: the part that is executed (the "chunk")
+
+  int horizon() const noexcept { return static_cast<int>(actions.rows()); }
+  /// The executed length after the episode budget is applied.
+  int steps_within(std::int64_t remaining_steps) const noexcept {
+    return static_cast<int>(std::min<std::int64_t>({execute_steps, horizon(), std::max<std::int64_t>(remaining_steps, 0)}));
+  }
+};
+
+}  // namespace spotter

@@ -1,0 +1,59 @@
+#pragma once
+// z_i: the record of one executed chunk — what the supervisor sees of it, and nothing privileged.
+#include <Eigen/Core>
+#include <Eigen/Geometry>
+#include <cstdint>
+#include <memory>
+#include <vector>
+
+#include "spotter/core/image.hpp"
+
+namespace spotter {
+
+/// Camera frames sampled at one step of a chunk.
+struct Frame {
+  std::int64_t step = 0;
+  std::vector<NamedImage> images;
+};
+
+/// A telemetry row: one arm over one chunk.
+struct ArmTelemetry {
+  Eigen::Vector3d commanded_translation_m = Eigen::Vector3d::Zero();  // sum of commanded deltas [m]
+  double commanded_rotation_rad = 0.0;                                // sum of commanded rotation angles [rad]
+  double gripper_command = 0.0;       // last command: -1 open ... +1 close
+  double achieved_travel_m = 0.0;     // path length the end effector actually moved [m]
+  double aperture_mm = 0.0;           // at the end of the chunk [mm]
+  double max_contact_force_n = 0.0;   // over the chunk [N]
+  Eigen::Isometry3d ee_pose_end = Eigen::Isometry3d::Identity();  // at the chunk boundary [m]
+};
+
+enum class GripperEventKind { opened, closed };
+
+/// A gripper transition observed during the chunk.
+struct GripperEvent {
+  std::int64_t step = 0;
+  GripperEventKind kind = GripperEventKind::closed;
+  double aperture_mm = 0.0;  // opening once the fingers settled [mm]; ~0 when closed on nothing
+  int arm = 0;
+};
+
+enum class ChunkSource { policy, repair_act };
+
+struct ChunkRecord {
+  int index = 0;                 // i, counted from 1 over the whole episode
+  std::int64_t first_step = 0;   // steps [first_step, end_step) of the episode
+  std::int64_t end_step = 0;
+  ChunkSource source = ChunkSource::policy;
+  std::vector<Frame> frames;     // sampled in time order
+  std::vector<ArmTelemetry> arms;
+  std::vector<GripperEvent> gripper_events;
+  /// Pose of each arm at the chunk's start and end boundary (the pose history retreat uses).
+  std::vector<Eigen::Isometry3d> start_pose;
+  std::vector<Eigen::Isometry3d> end_pose;
+
+  std::int64_t steps() const noexcept { return end_step - first_step; }
+};
+
+using ChunkPtr = std::shared_ptr<const ChunkRecord>;
+
+}  // namespace spotter

@@ -1,0 +1,96 @@
+#pragma once
+// Errors as values: adapters and the network report failures through result<T>, never by throwing
+// through the scheduler.
+#include <string>
+#include <string_view>
+#include <type_traits>
+#include <utility>
+#include <variant>
+
+namespace spotter {
+
+enum class errc {
+  invalid_input,     // a value from outside (reply, file, config) failed validation
+  invalid_reply,     // a model's reply could not be parsed into what was asked
+  unavailable,       // a service could not be reached or answered with a server error
+  timeout,           // a deadline passed
+  cancelled,         // the operation was cancelled
+  adapter_failure,   // an adapter reported a failure of its own
+  adapter_threw,     // an adapter threw; the runtime caught it at the boundary
+  budget_exhausted,  // a step, segment, primitive or intervention budget is spent
+  unsafe_motion,     // a motion was refused because it would leave the safe envelope
+  deadlock,          // the virtual clock found nothing runnable and nothing to wait for
+};
+
+constexpr std::string_view to_string(errc code) noexcept {
+  switch (code) {
+    case errc::invalid_input: return "invalid_input";
+    case errc::invalid_reply: return "invalid_reply";
+    case errc::unavailable: return "unavailable";
+    case errc::timeout: return "timeout";
+    case errc::cancelled: return "cancelled";
+    case errc::adapter_failure: return "adapter_failure";
+    case errc::adapter_threw: return "adapter_threw";
+    case errc::budget_exhausted: return "budget_exhausted";
+    case errc::unsafe_motion: return "unsafe_motion";
+    case errc::deadlock: return "deadlock";
+  }
+  return "unknown";
+}
+
+struct error {
+  errc code = errc::adapter_failure;
+  std::string message;  // says what is wrong, naming the field or service
+
+  std::string describe() const { return std::string(to_string(code)) + ": " + message; }
+  friend bool operator==(const error&, const error&) = default;
+};
+
+/// Wraps an error so that `result<T> r = fail(...)` reads naturally.
+struct unexpected {
+  error value;
+};
+inline unexpected fail(errc code, std::string message) { return {error{code, std::move(message)}}; }
+
+/// A value or an error (a small std::expected for C++20).
+template <class T = void>
+class [[nodiscard]] result {
+ public:
+  template <class U = T>
+    requires std::is_constructible_v<T, U&&> && (!std::is_same_v<std::remove_cvref_t<U>, result>) &&
+             (!std::is_same_v<std::remove_cvref_t<U>, unexpected>)
+  result(U&& value) : storage_(std::in_place_index<0>, std::forward<U>(value)) {}  // NOLINT(google-explicit-constructor)
+  result(unexpected e) : storage_(std::in_place_index<1>, std::move(e.value)) {}  // NOLINT(google-explicit-constructor)
+
+  bool has_value() const noexcept { return storage_.index() == 0; }
+  explicit operator bool() const noexcept { return has_value(); }
+
+  T& value() & { return std::get<0>(storage_); }
+  const T& value() const& { return std::get<0>(storage_); }
+  T&& value() && { return std::get<0>(std::move(storage_)); }
+  T& operator*() & { return value(); }
+  const T& operator*() const& { return value(); }
+  T* operator->() { return &value(); }
+  const T* operator->() const { return &value(); }
+
+  const error& error_value() const& { return std::get<1>(storage_); }
+
+ private:
+  std::variant<T, error> storage_;
+};
+
+template <>
+class [[nodiscard]] result<void> {
+ public:
+  result() = default;
+  result(unexpected e) : error_(std::move(e.value)), ok_(false) {}  // NOLINT(google-explicit-constructor)
+  bool has_value() const noexcept { return ok_; }
+  explicit operator bool() const noexcept { return ok_; }
+  const error& error_value() const& { return error_; }
+
+ private:
+  error error_{};
+  bool ok_ = true;
+};
+
+}  // namespace spotter

@@ -1,0 +1,37 @@
+#pragma once
+// Writes a trace as JSON Lines, one event per line, for tools and the report.
+#include <fmt/format.h>
+
+#include <ostream>
+#include <string>
+#include <string_view>
+
+#include "spotter/core/json_escape.hpp"
+#include "spotter/core/trace.hpp"
+
+namespace spotter {
+
+inline std::string to_json(const TraceEvent& e, std::string_view episode_id = {}) {
+  std::string line = "{";
+  if (!episode_id.empty()) {
+    line += "\"episode\":";
+    append_json_string(line, episode_id);
+    line += ',';
+  }
+  line += fmt::format(
+      "\"kind\":\"{}\",\"t0_s\":{:.6f},\"t1_s\":{:.6f},\"wall0_s\":{:.6f},\"wall1_s\":{:.6f},\"chunks\":[{},{}],"
+      "\"steps\":{},\"lead\":{},\"in_repair\":{},\"attempt\":{},\"tokens\":{{\"in\":{},\"out\":{},\"cached\":{}}},"
+      "\"detail\":",
+      to_string(e.kind), to_seconds(e.start), to_seconds(e.end), to_seconds(e.wall_start), to_seconds(e.wall_end),
+      e.chunk_first, e.chunk_last, e.steps, e.lead, e.in_repair, e.attempt, e.usage.input_tokens,
+      e.usage.output_tokens, e.usage.cached_tokens);
+  append_json_string(line, e.detail);
+  line += '}';
+  return line;
+}
+
+inline void write_jsonl(std::ostream& out, const Trace& trace, std::string_view episode_id = {}) {
+  for (const auto& event : trace.events()) out << to_json(event, episode_id) << '\n';
+}
+
+}  // namespace spotter

@@ -1,0 +1,96 @@
+#pragma once
+// Per-episode figures derived from the trace alone.
+#include <algorithm>
+#include <cstdint>
+
+#include "spotter/core/trace.hpp"
+
+namespace spotter {
+
+struct TraceSummary {
+  double wall_s = 0;                // episode time as run (asynchronous supervision)
+  double policy_busy_s = 0;         // inference + execution of policy chunks outside repairs
+  double lead_pause_s = 0;          // the policy waited at the lead limit
+  double repair_pause_s = 0;        // the policy was parked for repairs (segments, reviews, act screening)
+  double supervision_s = 0;         // screener + judge time outside repairs
+  double sync_equivalent_s = 0;     // as if every check had blocked execution
+  double hidden_supervision_s = 0;  // supervision time the overlap hid: sync - wall
+  int policy_chunks = 0;
+  int act_chunks = 0;
+  int screen_calls = 0;
+  int flags = 0;
+  int judge_calls = 0;              // decision and verification calls (first attempts)
+  int judge_attempts = 0;           // including retries
+  int review_calls = 0;
+  int repairs = 0;
+  int screener_failures = 0;
+  int judge_failures = 0;
+  int plans_rejected = 0;
+  Usage tokens;
+  std::int64_t stale_steps_total = 0;  // steps executed beyond the judged window when verdicts arrived
+  std::int64_t stale_steps_max = 0;
+  int max_lead = 0;                    // largest i - j when a chunk started
+};
+
+inline TraceSummary summarize(const Trace& trace) {
+  TraceSummary s;
+  duration lead{}, repair{}, supervision{}, busy{}, last{};
+  for (const TraceEvent& e : trace.events()) {
+    last = std::max({last, e.start, e.end});
+    s.tokens += e.usage;
+    switch (e.kind) {
+      case EventKind::inference:
+        if (!e.in_repair) {
+          busy += e.length();
+          s.max_lead = std::max(s.max_lead, e.lead);
+        }
+        break;
+      case EventKind::execution:
+        if (e.in_repair) {
+          ++s.act_chunks;
+        } else {
+          busy += e.length();
+          ++s.policy_chunks;
+        }
+        break;
+      case EventKind::lead_pause: lead += e.length(); break;
+      case EventKind::repair_pause:
+        repair += e.length();
+        ++s.repairs;
+        break;
+      case EventKind::screening:
+        ++s.screen_calls;
+        if (!e.in_repair) supervision += e.length();
+        break;
+      case EventKind::judge_call:
+        ++s.judge_attempts;
+        s.judge_calls += e.attempt == 1 ? 1 : 0;
+        if (!e.in_repair) supervision += e.length();
+        break;
+      case EventKind::review_call:
+        s.review_calls += e.attempt == 1 ? 1 : 0;
+        break;
+      case EventKind::flag: ++s.flags; break;
+      case EventKind::verdict:
+        s.stale_steps_total += e.steps;
+        s.stale_steps_max = std::max(s.stale_steps_max, e.steps);
+        break;
+      case EventKind::screener_failure: ++s.screener_failures; break;
+      case EventKind::judge_failure: ++s.judge_failures; break;
+      case EventKind::plan_rejected: ++s.plans_rejected; break;
+      case EventKind::episode_end: last = e.start; break;
+      default: break;
+    }
+    if (e.kind == EventKind::episode_end) break;
+  }
+  s.wall_s = to_seconds(last);
+  s.policy_busy_s = to_seconds(busy);
+  s.lead_pause_s = to_seconds(lead);
+  s.repair_pause_s = to_seconds(repair);
+  s.supervision_s = to_seconds(supervision);
+  s.sync_equivalent_s = to_seconds(last - lead + supervision);
+  s.hidden_supervision_s = s.sync_equivalent_s - s.wall_s;
+  return s;
+}
+
+}  // namespace spotter

@@ -1,0 +1,51 @@
+#pragma once
+// Budgets of a repair and the verification rule (METHOD.md, "The judge"). Pure functions.
+#include <fmt/format.h>
+
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "spotter/core/error.hpp"
+#include "spotter/primitives/plan.hpp"
+
+namespace spotter::rules {
+
+struct RepairBudgets {
+  int max_interventions = 8;  // per episode (3 in the short-context preset)
+  int max_segments = 3;       // per intervention
+  int max_primitives = 8;     // per intervention, over all its segments
+};
+
+inline bool may_intervene(int interventions_used, const RepairBudgets& budgets) noexcept {
+  return interventions_used < budgets.max_interventions;
+}
+
+/// Whether a segment may run, given what this intervention has used so far.
+inline result<void> check_segment(const Segment& segment, int segments_used, int primitives_used,
+                                  const RepairBudgets& budgets) {
+  if (segment.steps.empty()) return fail(errc::invalid_input, "the plan segment has no steps");
+  if (segments_used >= budgets.max_segments)
+    return fail(errc::budget_exhausted,
+                fmt::format("segment budget spent: {} of {} segments used", segments_used, budgets.max_segments));
+  const int left = budgets.max_primitives - primitives_used;
+  if (static_cast<int>(segment.steps.size()) > left)
+    return fail(errc::budget_exhausted, fmt::format("the segment has {} primitives but only {} of {} are left",
+                                                    segment.steps.size(), left, budgets.max_primitives));
+  return {};
+}
+
+/// After a failed expectation the next intervention must try a different KIND of repair, not a new offset.
+inline result<void> check_repair_kind(const std::vector<std::string>& proposed,
+                                      const std::vector<std::string>& failed_kind) {
+  if (!failed_kind.empty() && proposed == failed_kind) {
+    std::string kind;
+    for (const auto& op : proposed) kind += (kind.empty() ? "" : ", ") + op;
+    return fail(errc::invalid_input,
+                "the previous repair of this kind (" + kind +
+                    ") did not meet its expectation; try a different kind of repair, not a new offset");
+  }
+  return {};
+}
+
+}  // namespace spotter::rules

@@ -1,0 +1,83 @@
+#pragma once
+// The flag of one check: f_i = [r_i >= τ] ∨ E_i ∨ F_i (METHOD.md, "Screening and the judge trigger").
+// Pure functions of recorded data.
+#include <algorithm>
+#include <cctype>
+#include <optional>
+#include <span>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "spotter/core/chunk_record.hpp"
+#include "spotter/core/error.hpp"
+#include "spotter/core/supervision.hpp"
+
+namespace spotter::rules {
+
+struct TaskThreshold {
+  std::string task_id_contains;  // case-insensitive substring of the task id
+  double empty_grasp_mm = 0.0;
+};
+
+struct ScreeningRules {
+  int risk_threshold = 3;         // τ, on the 0..10 risk scale
+  double empty_grasp_mm = 12.0;   // a closure below this aperture is an empty grasp [mm]
+  // Mug tasks: a handle grasp reads 6-12 mm, so only a near-complete closure counts there.
+  std::vector<TaskThreshold> empty_grasp_overrides{{"mug", 4.0}};
+};
+
+inline bool contains_case_insensitive(std::string_view haystack, std::string_view needle) {
+  if (needle.empty()) return true;
+  auto lower = [](char c) { return static_cast<char>(std::tolower(static_cast<unsigned char>(c))); };
+  return std::search(haystack.begin(), haystack.end(), needle.begin(), needle.end(),
+                     [&](char a, char b) { return lower(a) == lower(b); }) != haystack.end();
+}
+
+/// The empty-grasp aperture threshold for a task [mm], keyed on the task id.
+inline double empty_grasp_threshold_mm(const ScreeningRules& rules, std::string_view task_id) {
+  for (const auto& override_ : rules.empty_grasp_overrides)
+    if (contains_case_insensitive(task_id, override_.task_id_contains)) return override_.empty_grasp_mm;
+  return rules.empty_grasp_mm;
+}
+
+/// E_i: a closure below the threshold (a fully closed 0 mm grasp included) in the NEWLY screened chunks.
+inline bool empty_gripper_evidence(std::span<const ChunkPtr> new_chunks, double threshold_mm) {
+  for (const auto& chunk : new_chunks)
+    for (const auto& event : chunk->gripper_events)
+      if (event.kind == GripperEventKind::closed && event.aperture_mm < threshold_mm) return true;
+  return false;
+}
+
+/// Whether a screener's score is usable: an integer risk in 0..10.
+inline bool valid_risk(int risk) noexcept { return risk >= 0 && risk <= 10; }
+
+struct Flag {
+  bool flagged = false;
+  bool risk_at_threshold = false;  // r_i >= τ
+  bool empty_grasp = false;        // E_i
+  bool screening_failed = false;   // F_i: the call failed or the score was invalid (fail closed)
+  std::string reason;
+};
+
+/// The flag of a check from its screening (or the screener's error) and the new chunks.
+inline Flag flag_check(const result<Screening>& screening, std::span<const ChunkPtr> new_chunks,
+                       const ScreeningRules& rules, std::string_view task_id) {
+  Flag flag;
+  flag.empty_grasp = empty_gripper_evidence(new_chunks, empty_grasp_threshold_mm(rules, task_id));
+  if (!screening) {
+    flag.screening_failed = true;
+    flag.reason = "screening failed (" + screening.error_value().describe() + ")";
+  } else if (!valid_risk(screening->risk)) {
+    flag.screening_failed = true;
+    flag.reason = "invalid risk score " + std::to_string(screening->risk) + " (expected 0..10)";
+  } else if (screening->risk >= rules.risk_threshold) {
+    flag.risk_at_threshold = true;
+    flag.reason = "risk " + std::to_string(screening->risk) + " >= " + std::to_string(rules.risk_threshold);
+  }
+  if (flag.empty_grasp) flag.reason += std::string(flag.reason.empty() ? "" : "; ") + "empty-gripper evidence";
+  flag.flagged = flag.risk_at_threshold || flag.empty_grasp || flag.screening_failed;
+  return flag;
+}
+
+}  // namespace spotter::rules

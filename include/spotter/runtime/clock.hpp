@@ -1,0 +1,135 @@
+#pragma once
+// Clocks. Both give now() and an awaitable sleep_for() on one io_context, and run() drives that context.
+//
+// RealClock: steady time and asio::steady_timer.
+// VirtualClock: time stands still while anything is runnable and jumps to the earliest wake-up when
+// nothing is. Work offloaded to a thread pool (offload.hpp) counts as runnable: the clock never jumps while
+// such a job is in flight. Schedules with seconds of modelled latency run in microseconds, and the same
+// program always produces the same interleaving. Real sockets are not modelled: use RealClock for them.
+//
+// Construct a clock after its io_context and destroy it before (pending sleeps die with the clock).
+#include <algorithm>
+#include <asio/associated_executor.hpp>
+#include <asio/async_result.hpp>
+#include <asio/io_context.hpp>
+#include <asio/post.hpp>
+#include <asio/steady_timer.hpp>
+#include <asio/use_awaitable.hpp>
+#include <chrono>
+#include <cstddef>
+#include <cstdint>
+#include <memory>
+#include <queue>
+#include <utility>
+#include <vector>
+
+#include "spotter/core/task.hpp"
+#include "spotter/core/time.hpp"
+
+namespace spotter {
+
+class RealClock {
+ public:
+  explicit RealClock(asio::io_context& context)
+      : context_(context), epoch_(std::chrono::steady_clock::now()) {}
+
+  duration now() const {
+    return std::chrono::duration_cast<duration>(std::chrono::steady_clock::now() - epoch_);
+  }
+  task<void> sleep_for(duration d) {
+    asio::steady_timer timer(context_, d);
+    co_await timer.async_wait(asio::use_awaitable);
+  }
+  void job_started() noexcept {}
+  void job_finished() noexcept {}
+  /// Runs the io_context until it has no more work.
+  void run() {
+    context_.restart();
+    context_.run();
+  }
+  asio::io_context& context() noexcept { return context_; }
+
+ private:
+  asio::io_context& context_;
+  std::chrono::steady_clock::time_point epoch_;
+};
+
+class VirtualClock {
+ public:
+  explicit VirtualClock(asio::io_context& context) : context_(context) {}
+  VirtualClock(const VirtualClock&) = delete;
+  VirtualClock& operator=(const VirtualClock&) = delete;
+
+  duration now() const noexcept { return now_; }
+
+  /// Completes once virtual time has advanced by `d` (at once, but after a yield, for d <= 0).
+  template <class CompletionToken>
+  auto async_sleep(duration d, CompletionToken&& token) {
+    return asio::async_initiate<CompletionToken, void()>(
+        [this, d](auto handler) {
+          using handler_type = decltype(handler);
+          waiters_.push(Waiter{now_ + std::max(d, duration::zero()), next_sequence_++,
+                               std::make_unique<Wakeup<handler_type>>(std::move(handler), context_)});
+        },
+        token);
+  }
+  task<void> sleep_for(duration d) { co_await async_sleep(d, asio::use_awaitable); }
+
+  /// A job was offloaded (call on the io_context thread) / its completion was delivered back.
+  void job_started() noexcept { ++jobs_in_flight_; }
+  void job_finished() noexcept { --jobs_in_flight_; }
+  std::size_t pending_sleeps() const noexcept { return waiters_.size(); }
+
+  /// Runs the context: everything runnable first, then the earliest wake-up, until nothing is left.
+  void run() {
+    for (;;) {
+      context_.restart();
+      context_.poll();
+      if (jobs_in_flight_ > 0) {
+        context_.restart();
+        if (context_.run_one() == 0 && jobs_in_flight_ > 0) return;  // a job lost its completion: give up
+        continue;
+      }
+      if (waiters_.empty()) return;
+      Waiter next = std::move(const_cast<Waiter&>(waiters_.top()));
+      waiters_.pop();
+      now_ = next.at;
+      next.wakeup->post();
+    }
+  }
+  asio::io_context& context() noexcept { return context_; }
+
+ private:
+  struct WakeupBase {
+    virtual ~WakeupBase() = default;
+    virtual void post() = 0;
+  };
+  template <class Handler>
+  struct Wakeup final : WakeupBase {
+    Wakeup(Handler h, asio::io_context& context) : handler(std::move(h)), context_ref(context) {}
+    void post() override {
+      auto executor = asio::get_associated_executor(handler, context_ref.get_executor());
+      asio::post(executor, std::move(handler));
+    }
+    Handler handler;
+    asio::io_context& context_ref;
+  };
+  struct Waiter {
+    duration at;
+    std::uint64_t sequence;  // FIFO among equal wake-up times: deterministic order
+    std::unique_ptr<WakeupBase> wakeup;
+  };
+  struct Later {
+    bool operator()(const Waiter& a, const Waiter& b) const noexcept {
+      return a.at != b.at ? a.at > b.at : a.sequence > b.sequence;
+    }
+  };
+
+  asio::io_context& context_;
+  duration now_{};
+  std::uint64_t next_sequence_ = 0;
+  std::size_t jobs_in_flight_ = 0;
+  std::priority_queue<Waiter, std::vector<Waiter>, Later> waiters_;
+};
+
+}  // namespace spotter

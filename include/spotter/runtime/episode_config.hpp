@@ -1,0 +1,106 @@
+#pragma once
+// Every knob of one supervised episode, with the paper's configurations as presets.
+#include <fmt/format.h>
+
+#include <cstdint>
+#include <string>
+
+#include "spotter/core/error.hpp"
+#include "spotter/core/time.hpp"
+#include "spotter/rules/judge_trigger.hpp"
+#include "spotter/rules/repair_rules.hpp"
+#include "spotter/rules/screening_rules.hpp"
+
+namespace spotter {
+
+/// Retries of a failed judge call: min(initial * 2^n, max), then the failure is recorded.
+struct RetryPolicy {
+  int max_attempts = 3;
+  duration initial_backoff = milliseconds(500);
+  duration max_backoff = seconds(8);
+
+  duration backoff(int failed_attempts) const noexcept {
+    duration d = initial_backoff;
+    for (int i = 1; i < failed_attempts && d < max_backoff; ++i) d *= 2;
+    return d < max_backoff ? d : max_backoff;
+  }
+};
+
+/// What a VLM judge keeps in its context (used by the VLM backends; the runtime passes it through).
+struct ContextLimits {
+  int telemetry_rows = 40;          // recent chunks as rows; older ones summarized
+  int judge_turns_kept = 20;        // recent turns kept in full after the briefing
+  std::int64_t restart_tokens = 110'000;  // restart with a text recap past this many tokens
+  bool one_shot_example = false;    // include one example episode (at most 12 images)
+};
+
+struct EpisodeConfig {
+  std::string task_id;
+  std::string instruction;
+  std::int64_t step_budget = 0;      // T: every executed step counts, repairs included
+  int chunk_steps = 16;              // executed steps per policy chunk (for prompts and views)
+  int lead_limit_chunks = 4;         // K: chunk i may start only if i - j <= K
+  int screening_period_chunks = 2;   // W: a check every W chunks (sooner at the lead limit)
+  bool supervise = true;             // false: the policy alone (no screener, no judge)
+  rules::TriggerMode trigger = rules::TriggerMode::two_consecutive_flags;
+  rules::ScreeningRules screening;
+  rules::RepairBudgets repair;
+  RetryPolicy judge_retry;
+  ContextLimits context;
+};
+
+/// The embodied model's chunking and the schedule the paper uses with it.
+struct PolicyPreset {
+  int horizon_steps;       // inferred per call
+  int chunk_steps;         // executed per call
+  int lead_limit_chunks;   // K
+  int screening_period;    // W
+  int telemetry_rows;      // full-context telemetry rows
+};
+inline constexpr PolicyPreset cosmos_policy{32, 16, 4, 2, 40};
+inline constexpr PolicyPreset pi05_policy{50, 25, 2, 1, 10};
+
+enum class ContextPreset { short_context, full_context, one_shot };
+
+inline EpisodeConfig make_config(const PolicyPreset& policy, ContextPreset context, std::string task_id,
+                                 std::string instruction, std::int64_t step_budget) {
+  EpisodeConfig config;
+  config.task_id = std::move(task_id);
+  config.instruction = std::move(instruction);
+  config.step_budget = step_budget;
+  config.chunk_steps = policy.chunk_steps;
+  config.lead_limit_chunks = policy.lead_limit_chunks;
+  config.screening_period_chunks = policy.screening_period;
+  if (context == ContextPreset::short_context) {
+    config.trigger = rules::TriggerMode::one_flag;
+    config.repair.max_interventions = 3;
+    config.context = {3, 3, 22'000, false};
+  } else {
+    config.trigger = rules::TriggerMode::two_consecutive_flags;
+    config.repair.max_interventions = 8;
+    config.context = {policy.telemetry_rows, 20, 110'000, context == ContextPreset::one_shot};
+  }
+  return config;
+}
+
+/// Checks a configuration before an episode runs; the message names the field.
+inline result<void> validate(const EpisodeConfig& c) {
+  auto bad = [](std::string what) { return fail(errc::invalid_input, "episode config: " + std::move(what)); };
+  if (c.step_budget <= 0) return bad(fmt::format("step_budget must be > 0 (got {})", c.step_budget));
+  if (c.chunk_steps <= 0) return bad(fmt::format("chunk_steps must be > 0 (got {})", c.chunk_steps));
+  if (c.lead_limit_chunks < 1 || c.lead_limit_chunks > 1024)
+    return bad(fmt::format("lead_limit_chunks must be in 1..1024 (got {})", c.lead_limit_chunks));
+  if (c.screening_period_chunks < 1)
+    return bad(fmt::format("screening_period_chunks must be >= 1 (got {})", c.screening_period_chunks));
+  if (c.screening.risk_threshold < 0 || c.screening.risk_threshold > 10)
+    return bad(fmt::format("screening.risk_threshold must be in 0..10 (got {})", c.screening.risk_threshold));
+  if (!(c.screening.empty_grasp_mm >= 0))
+    return bad("screening.empty_grasp_mm must be >= 0");
+  if (c.repair.max_interventions < 0 || c.repair.max_segments < 1 || c.repair.max_primitives < 1)
+    return bad("repair budgets: max_interventions >= 0, max_segments >= 1 and max_primitives >= 1");
+  if (c.judge_retry.max_attempts < 1)
+    return bad(fmt::format("judge_retry.max_attempts must be >= 1 (got {})", c.judge_retry.max_attempts));
+  return {};
+}
+
+}  // namespace spotter

@@ -1,0 +1,33 @@
+#pragma once
+// How an episode ended, and its figures.
+#include <cstdint>
+#include <string>
+#include <string_view>
+
+#include "spotter/core/trace_summary.hpp"
+
+namespace spotter {
+
+enum class EndReason {
+  terminated,      // the caller's termination predicate held (e.g. the simulator's success oracle)
+  budget_spent,    // the step budget T is used up
+  policy_failure,  // the policy failed (or returned an invalid chunk); detail says how
+  env_failure,     // the environment failed; detail says how
+  invalid_config,  // the episode config was rejected before anything ran
+};
+
+constexpr std::string_view to_string(EndReason r) noexcept {
+  constexpr std::string_view names[] = {"terminated", "budget_spent", "policy_failure", "env_failure",
+                                        "invalid_config"};
+  return names[static_cast<int>(r)];
+}
+
+struct EpisodeResult {
+  EndReason end_reason = EndReason::budget_spent;
+  std::string end_detail;
+  std::int64_t steps_used = 0;  // every executed step, repairs included
+  int interventions = 0;        // repairs started
+  TraceSummary summary;         // derived from the trace
+};
+
+}  // namespace spotter

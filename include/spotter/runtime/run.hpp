@@ -1,0 +1,43 @@
+#pragma once
+// Runs one coroutine to completion on a clock's io_context and hands back its value.
+#include <asio/co_spawn.hpp>
+#include <exception>
+#include <optional>
+#include <type_traits>
+#include <utility>
+
+#include "spotter/core/error.hpp"
+#include "spotter/core/task.hpp"
+
+namespace spotter {
+
+/// Drives `clock` until `work` completes. An exception escaping `work` is rethrown here. If the context
+/// runs dry before `work` completes (a virtual clock with nothing runnable and no wake-up), the result is
+/// errc::deadlock.
+template <class Clock, class T>
+result<T> run_to_completion(Clock& clock, task<T> work) {
+  std::exception_ptr failure;
+  if constexpr (std::is_void_v<T>) {
+    bool done = false;
+    asio::co_spawn(clock.context(), std::move(work), [&](std::exception_ptr e) {
+      failure = e;
+      done = true;
+    });
+    clock.run();
+    if (failure) std::rethrow_exception(failure);
+    if (!done) return fail(errc::deadlock, "the coroutine never completed: nothing runnable and no wake-up");
+    return {};
+  } else {
+    std::optional<T> value;
+    asio::co_spawn(clock.context(), std::move(work), [&](std::exception_ptr e, T v) {
+      failure = e;
+      if (!e) value.emplace(std::move(v));
+    });
+    clock.run();
+    if (failure) std::rethrow_exception(failure);
+    if (!value) return fail(errc::deadlock, "the coroutine never completed: nothing runnable and no wake-up");
+    return std::move(*value);
+  }
+}
+
+}  // namespace spotter

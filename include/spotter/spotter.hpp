@@ -1,0 +1,15 @@
+#pragma once
+// The core of spotter: value types, concepts, rules and the runtime (Asio, Eigen and fmt only).
+#include "spotter/concepts.hpp"
+#include "spotter/core/trace.hpp"
+#include "spotter/core/trace_jsonl.hpp"
+#include "spotter/core/trace_summary.hpp"
+#include "spotter/rules/judge_trigger.hpp"
+#include "spotter/rules/repair_rules.hpp"
+#include "spotter/rules/screening_rules.hpp"
+#include "spotter/runtime/clock.hpp"
+#include "spotter/runtime/episode_config.hpp"
+#include "spotter/runtime/offload.hpp"
+#include "spotter/runtime/run.hpp"
+#include "spotter/runtime/run_episode.hpp"
+#include "spotter/version.hpp"

@@ -1,0 +1,36 @@
+find_package(Catch2 2 REQUIRED)
+include(Catch)
+
+# Few test executables, each a handful of TUs; Catch2's main comes prebuilt (Catch2WithMain).
+function(spotter_test name)
+  add_executable(${name} ${ARGN})
+  target_link_libraries(${name} PRIVATE spotter::spotter Catch2::Catch2WithMain spotter_warnings)
+  target_include_directories(${name} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+  if(TARGET spotter_sanitizers)
+    target_link_libraries(${name} PRIVATE spotter_sanitizers)
+  endif()
+  catch_discover_tests(${name} TEST_PREFIX "${name}:")
+endfunction()
+
+# Pure code: value types, concepts, rules (no scheduling).
+spotter_test(spotter_core_tests
+  core/headers_test.cpp
+  core/concepts_test.cpp
+  rules/rules_test.cpp)
+
+# The scheduler: clocks, offload, run_episode.
+spotter_test(spotter_runtime_tests
+  runtime/clock_test.cpp
+  runtime/run_episode_test.cpp
+  runtime/schedule_property_test.cpp)
+
+# The package as a user gets it: find_package from an installed tree, and add_subdirectory.
+if(SPOTTER_INSTALL)
+  add_test(NAME consumer_find_package
+    COMMAND ${CMAKE_COMMAND} -DSPOTTER_SOURCE=${PROJECT_SOURCE_DIR} -DSPOTTER_BUILD=${PROJECT_BINARY_DIR}
+            -DWORK=${CMAKE_CURRENT_BINARY_DIR}/consumer -DMODE=find_package -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/run.cmake)
+  add_test(NAME consumer_add_subdirectory
+    COMMAND ${CMAKE_COMMAND} -DSPOTTER_SOURCE=${PROJECT_SOURCE_DIR} -DSPOTTER_BUILD=${PROJECT_BINARY_DIR}
+            -DWORK=${CMAKE_CURRENT_BINARY_DIR}/consumer -DMODE=add_subdirectory -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/run.cmake)
+  set_tests_properties(consumer_find_package consumer_add_subdirectory PROPERTIES LABELS consumer)
+endif()

@@ -1,0 +1,2 @@
+#include "spotter/runtime/clock.hpp"
+#include "support.hpp"

@@ -1,0 +1,50 @@
+#pragma once
+// A virtual-time rig of test doubles for runtime tests.
+#include <asio/io_context.hpp>
+#include <catch2/catch.hpp>
+#include <functional>
+
+#include "spotter/runtime/clock.hpp"
+#include "spotter/runtime/run.hpp"
+#include "spotter/runtime/run_episode.hpp"
+#include "spotter/testing/doubles.hpp"
+
+namespace spotter::test {
+
+struct Rig {
+  asio::io_context context;  // declared before the clock: the clock dies first
+  VirtualClock clock{context};
+  testing::ScriptedEnvironment<VirtualClock> env{clock};
+  testing::ScriptedPolicy<VirtualClock> policy{clock, 32, 16};
+  testing::ScriptedScreener<VirtualClock> screener{clock};
+  testing::ScriptedJudge<VirtualClock> judge{clock};
+  testing::ScriptedRepairExecutor<VirtualClock> repairer{clock};
+  Trace trace;
+  EpisodeConfig config = make_config(cosmos_policy, ContextPreset::full_context, "PickLime", "pick the lime", 400);
+  std::function<bool()> done = [] { return false; };
+
+  EpisodeResult run() {
+    auto parts = EpisodeParts{env, policy, screener, judge, repairer, clock};
+    auto outcome = run_to_completion(clock, run_episode(parts, [this] { return done(); }, config, trace));
+    REQUIRE(outcome.has_value());
+    return *outcome;
+  }
+
+  std::vector<const TraceEvent*> events(EventKind kind) const {
+    std::vector<const TraceEvent*> out;
+    for (const auto& e : trace.events())
+      if (e.kind == kind) out.push_back(&e);
+    return out;
+  }
+};
+
+inline Decision intervene_with(Segment plan, std::string expectation = "the gripper is open wider than 20 mm") {
+  Decision d;
+  d.verdict = Verdict::intervene;
+  d.diagnosis = "missed grasp";
+  d.expectation = std::move(expectation);
+  d.plan = std::move(plan);
+  return d;
+}
+
+}  // namespace spotter::test
