@@ -11,7 +11,7 @@ using std::chrono::seconds;
 
 constexpr double to_seconds(duration d) noexcept { return std::chrono::duration<double>(d).count(); }
 constexpr duration from_seconds(double s) noexcept {
-  return std::chrono::duration_cast<duration>(std::chrono::duration<double>(s));
+  return std::chrono::round<duration>(std::chrono::duration<double>(s));  // 0.6 s is 600'000'000 ns, not 1 ns less
 }
 /// Robot time of `steps` control steps at `rate_hz` (a chunk lasts its steps / control rate).
 constexpr duration steps_to_duration(std::int64_t steps, double rate_hz) noexcept {

@@ -454,9 +454,8 @@ class EpisodeRunner final : public RepairContext {
       }
       e.steps = report->control_steps;
       e.detail = std::string(to_string(report->stop));
-      if (should_end() || report->stop == StopReason::hand_back) break;
-      if (index + 1 >= config_.repair.max_segments) break;  // segment budget spent: hand back
-
+      if (should_end()) break;
+      // Act chunks are screened like any other chunk, before anything else is decided.
       std::optional<Screening> act_screening;
       if (!report->act_chunks.empty()) {
         Window acted{report->act_chunks};
@@ -466,6 +465,8 @@ class EpisodeRunner final : public RepairContext {
         }
         mark_checked(acted.chunks, "act chunks of the repair");
       }
+      if (report->stop == StopReason::hand_back) break;
+      if (index + 1 >= config_.repair.max_segments) break;  // segment budget spent: hand back
       auto checkpoint = co_await guarded(parts_.env.observe(), "environment observe()");
       if (!checkpoint) {
         end_with(EndReason::env_failure, "observe() failed: " + checkpoint.error_value().describe());
