@@ -52,6 +52,10 @@ if(SPOTTER_SANITIZE)
   target_compile_options(spotter_sanitizers INTERFACE -fsanitize=${SPOTTER_SANITIZE} -fno-omit-frame-pointer
     -fno-sanitize-recover=all)
   target_link_options(spotter_sanitizers INTERFACE -fsanitize=${SPOTTER_SANITIZE})
+  if(SPOTTER_SANITIZE MATCHES "thread")
+    # TSan does not model fences; Asio's handler queues synchronise with mutexes, its fences are redundant.
+    target_compile_definitions(spotter_sanitizers INTERFACE ASIO_DISABLE_FENCED_BLOCK)
+  endif()
 endif()
 
 if(SPOTTER_BUILD_TESTS)

@@ -1,2 +1,11 @@
+# Each example is one standalone file; the tests run them, so they keep working.
 add_executable(spotter_demo 01_runtime_demo.cpp)
-target_link_libraries(spotter_demo PRIVATE spotter::spotter spotter_warnings)
+add_executable(spotter_example_own_adapters 02_own_adapters.cpp)
+foreach(target spotter_demo spotter_example_own_adapters)
+  target_link_libraries(${target} PRIVATE spotter::spotter spotter_warnings)
+endforeach()
+if(SPOTTER_BUILD_TESTS)
+  add_test(NAME example_demo COMMAND spotter_demo --episodes 3 --trace ${CMAKE_CURRENT_BINARY_DIR}/demo_trace.jsonl)
+  set_tests_properties(example_demo PROPERTIES PASS_REGULAR_EXPRESSION "largest lead i - j +4 \\(limit 4\\)")
+  add_test(NAME example_own_adapters COMMAND spotter_example_own_adapters)
+endif()

@@ -34,3 +34,24 @@ if(SPOTTER_INSTALL)
             -DWORK=${CMAKE_CURRENT_BINARY_DIR}/consumer -DMODE=add_subdirectory -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/run.cmake)
   set_tests_properties(consumer_find_package consumer_add_subdirectory PROPERTIES LABELS consumer)
 endif()
+
+# Every public header compiles on its own (each TU includes exactly one header, first).
+file(GLOB_RECURSE spotter_public_headers RELATIVE ${PROJECT_SOURCE_DIR}/include CONFIGURE_DEPENDS
+     ${PROJECT_SOURCE_DIR}/include/spotter/*.hpp)
+set(spotter_header_tus "")
+foreach(header IN LISTS spotter_public_headers)
+  string(MAKE_C_IDENTIFIER "${header}" stem)
+  set(tu ${CMAKE_CURRENT_BINARY_DIR}/self_contained/${stem}.cpp)
+  file(CONFIGURE OUTPUT ${tu} CONTENT "#include \"${header}\"\n")
+  list(APPEND spotter_header_tus ${tu})
+endforeach()
+add_library(spotter_header_check OBJECT ${spotter_header_tus})
+target_link_libraries(spotter_header_check PRIVATE spotter::spotter spotter_warnings)
+
+# A wrong adapter gets a readable message, not a wall of template errors.
+get_target_property(_eigen_includes Eigen3::Eigen INTERFACE_INCLUDE_DIRECTORIES)
+add_test(NAME diagnostic_wrong_environment
+  COMMAND ${CMAKE_CXX_COMPILER} -std=c++20 -fsyntax-only -DASIO_STANDALONE -I${PROJECT_SOURCE_DIR}/include
+          -I${SPOTTER_ASIO_INCLUDE_DIR} -I${_eigen_includes} ${CMAKE_CURRENT_SOURCE_DIR}/compile_fail/wrong_environment.cpp)
+set_tests_properties(diagnostic_wrong_environment PROPERTIES
+  PASS_REGULAR_EXPRESSION "your environment does not model spotter::Environment: did you implement")

@@ -25,7 +25,8 @@ struct Rig {
 
   EpisodeResult run() {
     auto parts = EpisodeParts{env, policy, screener, judge, repairer, clock};
-    auto outcome = run_to_completion(clock, run_episode(parts, [this] { return done(); }, config, trace));
+    auto outcome = run_to_completion(clock, run_episode(
+                                                parts, [this] { return done(); }, config, trace));
     REQUIRE(outcome.has_value());
     return *outcome;
   }

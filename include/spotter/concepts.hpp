@@ -89,7 +89,7 @@ concept Policy = requires(P& p, const Observation& observation, std::string_view
 ///      task<result<Screening>> with a risk in 0..10. An error or any other score is a flag (fail closed).
 ///   2. S does not model Oracle: the supervisor must not be able to read the success signal.
 template <class S>
-concept Screener = !Oracle<S> && requires(S& s, const Window& window, const EpisodeView& episode) {
+concept Screener = !Oracle<S> && requires(S & s, const Window& window, const EpisodeView& episode) {
   { s.screen(window, episode) } -> std::same_as<task<result<Screening>>>;
 };
 
@@ -101,7 +101,7 @@ concept Screener = !Oracle<S> && requires(S& s, const Window& window, const Epis
 ///      segment, fixed (hand back) or give up.
 ///   3. J does not model Oracle.
 template <class J>
-concept Judge = !Oracle<J> && requires(J& j, const JudgeInput& decision_input, const ReviewInput& review_input) {
+concept Judge = !Oracle<J> && requires(J & j, const JudgeInput& decision_input, const ReviewInput& review_input) {
   { j.decide(decision_input) } -> std::same_as<task<result<Decision>>>;
   { j.review(review_input) } -> std::same_as<task<result<Review>>>;
 };
@@ -136,56 +136,68 @@ concept Clock = requires(C& c, duration d) {
 namespace diagnose {
 template <class E>
 constexpr bool environment() {
-  static_assert(requires(E& e) {
-    { e.observe() } -> std::same_as<task<result<Observation>>>;
-  }, "spotter: your environment does not model spotter::Environment: did you implement "
-     "`spotter::task<spotter::result<spotter::Observation>> observe()`?");
-  static_assert(requires(E& e, const ActionChunk& c) {
-    { e.execute(c) } -> std::same_as<task<result<ChunkRecord>>>;
-  }, "spotter: your environment does not model spotter::Environment: did you implement "
-     "`spotter::task<spotter::result<spotter::ChunkRecord>> execute(const spotter::ActionChunk&)`?");
+  static_assert(
+      requires(E & e) {
+        { e.observe() } -> std::same_as<task<result<Observation>>>;
+      },
+      "spotter: your environment does not model spotter::Environment: did you implement "
+      "`spotter::task<spotter::result<spotter::Observation>> observe()`?");
+  static_assert(
+      requires(E & e, const ActionChunk& c) {
+        { e.execute(c) } -> std::same_as<task<result<ChunkRecord>>>;
+      },
+      "spotter: your environment does not model spotter::Environment: did you implement "
+      "`spotter::task<spotter::result<spotter::ChunkRecord>> execute(const spotter::ActionChunk&)`?");
   return true;
 }
 template <class P>
 constexpr bool policy() {
-  static_assert(Policy<P>, "spotter: your policy does not model spotter::Policy: did you implement "
-                           "`spotter::task<spotter::result<spotter::ActionChunk>> infer(const spotter::Observation&, "
-                           "std::string_view instruction)`?");
+  static_assert(Policy<P>,
+                "spotter: your policy does not model spotter::Policy: did you implement "
+                "`spotter::task<spotter::result<spotter::ActionChunk>> infer(const spotter::Observation&, "
+                "std::string_view instruction)`?");
   return true;
 }
 template <class S>
 constexpr bool screener() {
   static_assert(!Oracle<S>, "spotter: a screener must not hold the success predicate (it models spotter::Oracle)");
-  static_assert(Screener<S>, "spotter: your screener does not model spotter::Screener: did you implement "
-                             "`spotter::task<spotter::result<spotter::Screening>> screen(const spotter::Window&, "
-                             "const spotter::EpisodeView&)`?");
+  static_assert(Screener<S>,
+                "spotter: your screener does not model spotter::Screener: did you implement "
+                "`spotter::task<spotter::result<spotter::Screening>> screen(const spotter::Window&, "
+                "const spotter::EpisodeView&)`?");
   return true;
 }
 template <class J>
 constexpr bool judge() {
   static_assert(!Oracle<J>, "spotter: a judge must not hold the success predicate (it models spotter::Oracle)");
-  static_assert(requires(J& j, const JudgeInput& in) {
-    { j.decide(in) } -> std::same_as<task<result<Decision>>>;
-  }, "spotter: your judge does not model spotter::Judge: did you implement "
-     "`spotter::task<spotter::result<spotter::Decision>> decide(const spotter::JudgeInput&)`?");
-  static_assert(requires(J& j, const ReviewInput& in) {
-    { j.review(in) } -> std::same_as<task<result<Review>>>;
-  }, "spotter: your judge does not model spotter::Judge: did you implement "
-     "`spotter::task<spotter::result<spotter::Review>> review(const spotter::ReviewInput&)`?");
+  static_assert(
+      requires(J & j, const JudgeInput& in) {
+        { j.decide(in) } -> std::same_as<task<result<Decision>>>;
+      },
+      "spotter: your judge does not model spotter::Judge: did you implement "
+      "`spotter::task<spotter::result<spotter::Decision>> decide(const spotter::JudgeInput&)`?");
+  static_assert(
+      requires(J & j, const ReviewInput& in) {
+        { j.review(in) } -> std::same_as<task<result<Review>>>;
+      },
+      "spotter: your judge does not model spotter::Judge: did you implement "
+      "`spotter::task<spotter::result<spotter::Review>> review(const spotter::ReviewInput&)`?");
   return true;
 }
 template <class R>
 constexpr bool repair_executor() {
-  static_assert(RepairExecutor<R>, "spotter: your repair executor does not model spotter::RepairExecutor: did you "
-                                   "implement `spotter::task<spotter::result<spotter::SegmentReport>> "
-                                   "execute(const spotter::Segment&, spotter::RepairContext&)`?");
+  static_assert(RepairExecutor<R>,
+                "spotter: your repair executor does not model spotter::RepairExecutor: did you "
+                "implement `spotter::task<spotter::result<spotter::SegmentReport>> "
+                "execute(const spotter::Segment&, spotter::RepairContext&)`?");
   return true;
 }
 template <class C>
 constexpr bool clock() {
-  static_assert(Clock<C>, "spotter: your clock does not model spotter::Clock: use spotter::RealClock or "
-                          "spotter::VirtualClock, or implement now(), sleep_for(), context(), run(), job_started() "
-                          "and job_finished()");
+  static_assert(Clock<C>,
+                "spotter: your clock does not model spotter::Clock: use spotter::RealClock or "
+                "spotter::VirtualClock, or implement now(), sleep_for(), context(), run(), job_started() "
+                "and job_finished()");
   return true;
 }
 }  // namespace diagnose

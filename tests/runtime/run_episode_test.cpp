@@ -232,7 +232,8 @@ TEST_CASE("an adapter that throws is caught at the boundary and becomes a record
   Rig rig;
   ThrowingScreener screener;
   auto parts = EpisodeParts{rig.env, rig.policy, screener, rig.judge, rig.repairer, rig.clock};
-  auto outcome = run_to_completion(rig.clock, run_episode(parts, [] { return false; }, rig.config, rig.trace));
+  auto outcome = run_to_completion(rig.clock, run_episode(
+                                                  parts, [] { return false; }, rig.config, rig.trace));
   REQUIRE(outcome);
   CHECK(outcome->summary.screener_failures == 12);
   bool named = false;
@@ -245,7 +246,8 @@ TEST_CASE("a policy chunk with an invalid length ends the episode", "[run_episod
   Rig rig;
   testing::ScriptedPolicy<VirtualClock> bad(rig.clock, 32, 40);
   auto parts = EpisodeParts{rig.env, bad, rig.screener, rig.judge, rig.repairer, rig.clock};
-  auto outcome = run_to_completion(rig.clock, run_episode(parts, [] { return false; }, rig.config, rig.trace));
+  auto outcome = run_to_completion(rig.clock, run_episode(
+                                                  parts, [] { return false; }, rig.config, rig.trace));
   REQUIRE(outcome);
   CHECK(outcome->end_reason == EndReason::policy_failure);
   CHECK(outcome->end_detail.find("execute_steps = 40 for a horizon of 32") != std::string::npos);
@@ -339,7 +341,8 @@ TEST_CASE("a success reached during a repair ends the episode and is not undone"
   CHECK(result.summary.wall_s == 3.15);
 }
 
-TEST_CASE("segments are reviewed, capped at 3, and act chunks are screened before the review", "[run_episode][repair]") {
+TEST_CASE("segments are reviewed, capped at 3, and act chunks are screened before the review",
+          "[run_episode][repair]") {
   Rig rig;
   rig.config.trigger = rules::TriggerMode::one_flag;
   rig.screener.risk = risky({2});
@@ -368,7 +371,7 @@ TEST_CASE("segments are reviewed, capped at 3, and act chunks are screened befor
     return r;
   };
   const auto result = rig.run();
-  CHECK(reviews == 2);           // after segments 1 and 2; the third ends the repair (budget)
+  CHECK(reviews == 2);  // after segments 1 and 2; the third ends the repair (budget)
   CHECK(rig.repairer.segments == 3);
   CHECK(result.interventions >= 1);
   CHECK(result.summary.act_chunks >= 3);

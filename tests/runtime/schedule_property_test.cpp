@@ -3,9 +3,9 @@
 #include <random>
 #include <set>
 
-#include "support.hpp"
-#include "spotter/core/trace_jsonl.hpp"
 #include <iostream>
+#include "spotter/core/trace_jsonl.hpp"
+#include "support.hpp"
 
 using namespace spotter;
 using spotter::test::Rig;
@@ -74,7 +74,7 @@ void check_schedule(const Schedule& s) {
   int last_checked = 0;      // window_checked ranges must be disjoint and increasing
   int accepted_repairs = 0;  // intervene verdicts acted upon, so far
   int pauses = 0;
-  duration cursor{};         // the executor's timeline
+  duration cursor{};  // the executor's timeline
   bool ended = false;
   for (const TraceEvent& e : rig.trace.events()) {
     switch (e.kind) {
@@ -97,9 +97,14 @@ void check_schedule(const Schedule& s) {
         ++pauses;
         REQUIRE(pauses <= accepted_repairs);  // only for a confirmed error
         break;
-      case EventKind::repair_abandoned: --accepted_repairs; break;
-      case EventKind::episode_end: ended = true; break;
-      default: break;
+      case EventKind::repair_abandoned:
+        --accepted_repairs;
+        break;
+      case EventKind::episode_end:
+        ended = true;
+        break;
+      default:
+        break;
     }
     const bool executor_span = e.kind == EventKind::inference || e.kind == EventKind::execution ||
                                e.kind == EventKind::lead_pause || e.kind == EventKind::repair_pause;

@@ -13,7 +13,8 @@ struct ActionChunk {
   int horizon() const noexcept { return static_cast<int>(actions.rows()); }
   /// The executed length after the episode budget is applied.
   int steps_within(std::int64_t remaining_steps) const noexcept {
-    return static_cast<int>(std::min<std::int64_t>({execute_steps, horizon(), std::max<std::int64_t>(remaining_steps, 0)}));
+    return static_cast<int>(
+        std::min<std::int64_t>({execute_steps, horizon(), std::max<std::int64_t>(remaining_steps, 0)}));
   }
 };
 

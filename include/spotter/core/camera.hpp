@@ -5,7 +5,7 @@
 namespace spotter {
 
 struct CameraModel {
-  Eigen::Matrix3d intrinsics = Eigen::Matrix3d::Identity();            // K [px]
+  Eigen::Matrix3d intrinsics = Eigen::Matrix3d::Identity();             // K [px]
   Eigen::Isometry3d world_from_camera = Eigen::Isometry3d::Identity();  // camera pose in the world [m]
   int width = 0;                                                        // [px]
   int height = 0;                                                       // [px]

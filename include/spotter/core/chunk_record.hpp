@@ -20,11 +20,11 @@ struct Frame {
 struct ArmTelemetry {
   Eigen::Vector3d commanded_translation_m = Eigen::Vector3d::Zero();  // sum of commanded deltas [m]
   double commanded_rotation_rad = 0.0;                                // sum of commanded rotation angles [rad]
-  double gripper_command = 0.0;       // last command: -1 open ... +1 close
-  double achieved_travel_m = 0.0;     // path length the end effector actually moved [m]
-  double aperture_mm = 0.0;           // at the end of the chunk [mm]
-  double max_contact_force_n = 0.0;   // over the chunk [N]
-  Eigen::Isometry3d ee_pose_end = Eigen::Isometry3d::Identity();  // at the chunk boundary [m]
+  double gripper_command = 0.0;                                       // last command: -1 open ... +1 close
+  double achieved_travel_m = 0.0;                                     // path length the end effector actually moved [m]
+  double aperture_mm = 0.0;                                           // at the end of the chunk [mm]
+  double max_contact_force_n = 0.0;                                   // over the chunk [N]
+  Eigen::Isometry3d ee_pose_end = Eigen::Isometry3d::Identity();      // at the chunk boundary [m]
 };
 
 enum class GripperEventKind { opened, closed };
@@ -40,11 +40,11 @@ struct GripperEvent {
 enum class ChunkSource { policy, repair_act };
 
 struct ChunkRecord {
-  int index = 0;                 // i, counted from 1 over the whole episode
-  std::int64_t first_step = 0;   // steps [first_step, end_step) of the episode
+  int index = 0;                // i, counted from 1 over the whole episode
+  std::int64_t first_step = 0;  // steps [first_step, end_step) of the episode
   std::int64_t end_step = 0;
   ChunkSource source = ChunkSource::policy;
-  std::vector<Frame> frames;     // sampled in time order
+  std::vector<Frame> frames;  // sampled in time order
   std::vector<ArmTelemetry> arms;
   std::vector<GripperEvent> gripper_events;
   /// Pose of each arm at the chunk's start and end boundary (the pose history retreat uses).

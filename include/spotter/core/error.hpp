@@ -24,16 +24,26 @@ enum class errc {
 
 constexpr std::string_view to_string(errc code) noexcept {
   switch (code) {
-    case errc::invalid_input: return "invalid_input";
-    case errc::invalid_reply: return "invalid_reply";
-    case errc::unavailable: return "unavailable";
-    case errc::timeout: return "timeout";
-    case errc::cancelled: return "cancelled";
-    case errc::adapter_failure: return "adapter_failure";
-    case errc::adapter_threw: return "adapter_threw";
-    case errc::budget_exhausted: return "budget_exhausted";
-    case errc::unsafe_motion: return "unsafe_motion";
-    case errc::deadlock: return "deadlock";
+    case errc::invalid_input:
+      return "invalid_input";
+    case errc::invalid_reply:
+      return "invalid_reply";
+    case errc::unavailable:
+      return "unavailable";
+    case errc::timeout:
+      return "timeout";
+    case errc::cancelled:
+      return "cancelled";
+    case errc::adapter_failure:
+      return "adapter_failure";
+    case errc::adapter_threw:
+      return "adapter_threw";
+    case errc::budget_exhausted:
+      return "budget_exhausted";
+    case errc::unsafe_motion:
+      return "unsafe_motion";
+    case errc::deadlock:
+      return "deadlock";
   }
   return "unknown";
 }
@@ -57,9 +67,10 @@ template <class T = void>
 class [[nodiscard]] result {
  public:
   template <class U = T>
-    requires std::is_constructible_v<T, U&&> && (!std::is_same_v<std::remove_cvref_t<U>, result>) &&
-             (!std::is_same_v<std::remove_cvref_t<U>, unexpected>)
-  result(U&& value) : storage_(std::in_place_index<0>, std::forward<U>(value)) {}  // NOLINT(google-explicit-constructor)
+  requires std::is_constructible_v<T, U&&> &&
+      (!std::is_same_v<std::remove_cvref_t<U>, result>)&&(!std::is_same_v<std::remove_cvref_t<U>, unexpected>)
+          result(U&& value)
+      : storage_(std::in_place_index<0>, std::forward<U>(value)) {}               // NOLINT(google-explicit-constructor)
   result(unexpected e) : storage_(std::in_place_index<1>, std::move(e.value)) {}  // NOLINT(google-explicit-constructor)
 
   bool has_value() const noexcept { return storage_.index() == 0; }

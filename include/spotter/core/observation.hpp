@@ -17,10 +17,10 @@ struct NamedDepth {
 };
 
 struct Observation {
-  std::int64_t step = 0;            // control steps executed so far in the episode
-  std::vector<NamedImage> images;   // one per camera
-  std::vector<NamedDepth> depths;   // only for cameras whose depth was requested
-  std::vector<ArmState> arms;       // index 0 is the only arm of a single-arm robot
+  std::int64_t step = 0;           // control steps executed so far in the episode
+  std::vector<NamedImage> images;  // one per camera
+  std::vector<NamedDepth> depths;  // only for cameras whose depth was requested
+  std::vector<ArmState> arms;      // index 0 is the only arm of a single-arm robot
 
   const Image* image(std::string_view camera) const {
     for (const auto& named : images)

@@ -30,12 +30,12 @@ struct Window {
 struct EpisodeView {
   std::string_view task_id;
   std::string_view instruction;
-  int chunk_steps = 0;                  // executed steps per policy chunk actually in use
-  std::int64_t steps_used = 0;          // every executed step so far, repairs included
-  std::int64_t step_budget = 0;         // T
+  int chunk_steps = 0;           // executed steps per policy chunk actually in use
+  std::int64_t steps_used = 0;   // every executed step so far, repairs included
+  std::int64_t step_budget = 0;  // T
   int interventions_used = 0;
   int interventions_budget = 0;
-  std::span<const ChunkPtr> history;    // every chunk record so far, in order
+  std::span<const ChunkPtr> history;  // every chunk record so far, in order
 };
 
 struct Screening {
@@ -53,21 +53,21 @@ enum class JudgeMode {
 
 struct JudgeInput {
   JudgeMode mode = JudgeMode::decision;
-  Window window;                              // the flagged windows combined, or the verification window
-  std::vector<Screening> screenings;          // of the checks that led to this call (may be empty)
-  std::string trigger;                        // why the judge is called
+  Window window;                      // the flagged windows combined, or the verification window
+  std::vector<Screening> screenings;  // of the checks that led to this call (may be empty)
+  std::string trigger;                // why the judge is called
   EpisodeView episode;
-  std::optional<std::string> expectation;     // verification: the previous repair's expectation
+  std::optional<std::string> expectation;              // verification: the previous repair's expectation
   std::optional<ExpectationOutcome> previous_outcome;  // the last verification's answer
   std::vector<std::string> failed_repair_kind;         // a repair of this kind failed: try another
 };
 
 struct Decision {
   Verdict verdict = Verdict::ok;
-  std::string diagnosis;                               // δ, short free text
-  std::string expectation;                             // e, required with intervene
-  Segment plan;                                        // p, the first segment, required with intervene
-  std::optional<ExpectationOutcome> expectation_check; // required in verification mode
+  std::string diagnosis;                                // δ, short free text
+  std::string expectation;                              // e, required with intervene
+  Segment plan;                                         // p, the first segment, required with intervene
+  std::optional<ExpectationOutcome> expectation_check;  // required in verification mode
   Usage usage;
 };
 
@@ -95,18 +95,18 @@ constexpr std::string_view to_string(StopReason r) noexcept {
 /// What one executed plan segment did, for the judge's review.
 struct SegmentReport {
   int primitives_executed = 0;
-  std::int64_t control_steps = 0;   // counted against the episode budget
+  std::int64_t control_steps = 0;  // counted against the episode budget
   StopReason stop = StopReason::plan_complete;
-  std::vector<std::string> log;     // one compact line per executed step
-  std::vector<ChunkPtr> act_chunks; // policy chunks run by act steps, screened before the review
+  std::vector<std::string> log;      // one compact line per executed step
+  std::vector<ChunkPtr> act_chunks;  // policy chunks run by act steps, screened before the review
 };
 
 enum class ReviewVerdict { continue_repair, fixed, giveup };
 
 struct ReviewInput {
-  int segment_index = 0;                 // 0-based
-  const SegmentReport* report = nullptr; // the segment just executed
-  Observation checkpoint;                // a fresh observation after the segment
+  int segment_index = 0;                  // 0-based
+  const SegmentReport* report = nullptr;  // the segment just executed
+  Observation checkpoint;                 // a fresh observation after the segment
   std::optional<Screening> act_screening;
   std::string_view diagnosis;
   int segments_left = 0;

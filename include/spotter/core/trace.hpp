@@ -16,47 +16,46 @@ namespace spotter {
 
 enum class EventKind {
   // spans (start < end possible)
-  inference,        // executor: policy.infer
-  execution,        // executor: env.execute of one chunk
-  lead_pause,       // executor: blocked at the lead limit i - j = K
-  repair_pause,     // executor: parked at a chunk boundary while a repair runs
-  screening,        // supervisor: one screener call
-  judge_call,       // supervisor: one decision or verification call (one attempt)
-  review_call,      // supervisor: one segment review call (one attempt)
-  repair_segment,   // supervisor: one plan segment executed by the repair executor
+  inference,       // executor: policy.infer
+  execution,       // executor: env.execute of one chunk
+  lead_pause,      // executor: blocked at the lead limit i - j = K
+  repair_pause,    // executor: parked at a chunk boundary while a repair runs
+  screening,       // supervisor: one screener call
+  judge_call,      // supervisor: one decision or verification call (one attempt)
+  review_call,     // supervisor: one segment review call (one attempt)
+  repair_segment,  // supervisor: one plan segment executed by the repair executor
   // instants
-  window_checked,   // chunks [chunk_first, chunk_last] are checked: j = chunk_last
-  flag,             // a check was flagged (detail says why)
-  judge_trigger,    // the judge is called (detail says why)
-  verdict,          // the judge's verdict (detail), with stale steps
-  expectation,      // a verification's outcome (detail: held / failed / cannot_tell)
-  screener_failure, // failed call or invalid score: counted as a flag
-  judge_failure,    // a judge call failed after its retries: treated as no intervention
-  plan_rejected,    // a plan was refused (detail says why); no motion
-  repair_suppressed,// an intervene verdict in a verification window (observe only)
-  repair_abandoned, // the episode ended before the repair could start
-  policy_failure,   // ends the episode
-  env_failure,      // ends the episode
-  episode_end,      // detail: the end reason
+  window_checked,     // chunks [chunk_first, chunk_last] are checked: j = chunk_last
+  flag,               // a check was flagged (detail says why)
+  judge_trigger,      // the judge is called (detail says why)
+  verdict,            // the judge's verdict (detail), with stale steps
+  expectation,        // a verification's outcome (detail: held / failed / cannot_tell)
+  screener_failure,   // failed call or invalid score: counted as a flag
+  judge_failure,      // a judge call failed after its retries: treated as no intervention
+  plan_rejected,      // a plan was refused (detail says why); no motion
+  repair_suppressed,  // an intervene verdict in a verification window (observe only)
+  repair_abandoned,   // the episode ended before the repair could start
+  policy_failure,     // ends the episode
+  env_failure,        // ends the episode
+  episode_end,        // detail: the end reason
 };
 
 constexpr std::string_view to_string(EventKind kind) noexcept {
   constexpr std::string_view names[] = {
-      "inference",       "execution",         "lead_pause",       "repair_pause",   "screening",
-      "judge_call",      "review_call",       "repair_segment",   "window_checked", "flag",
-      "judge_trigger",   "verdict",           "expectation",      "screener_failure", "judge_failure",
-      "plan_rejected",   "repair_suppressed", "repair_abandoned", "policy_failure", "env_failure",
-      "episode_end"};
+      "inference",      "execution",        "lead_pause",     "repair_pause",  "screening",         "judge_call",
+      "review_call",    "repair_segment",   "window_checked", "flag",          "judge_trigger",     "verdict",
+      "expectation",    "screener_failure", "judge_failure",  "plan_rejected", "repair_suppressed", "repair_abandoned",
+      "policy_failure", "env_failure",      "episode_end"};
   return names[static_cast<int>(kind)];
 }
 
 struct TraceEvent {
   EventKind kind = EventKind::episode_end;
-  duration start{};        // clock time (virtual or real) since the episode's clock epoch
+  duration start{};  // clock time (virtual or real) since the episode's clock epoch
   duration end{};
-  duration wall_start{};   // real steady time since the trace was created
+  duration wall_start{};  // real steady time since the trace was created
   duration wall_end{};
-  int chunk_first = 0;     // chunk range the event concerns (0 = none)
+  int chunk_first = 0;  // chunk range the event concerns (0 = none)
   int chunk_last = 0;
   std::int64_t steps = 0;  // execution: steps run; verdict: stale steps; repair_segment: control steps
   int lead = -1;           // inference: i - j when chunk i started
@@ -92,8 +91,7 @@ class Trace {
     return event;
   }
   /// Records an instant event and returns it for the caller to fill in.
-  TraceEvent& instant(EventKind kind, duration now, std::string detail = {}, int chunk_first = 0,
-                      int chunk_last = 0) {
+  TraceEvent& instant(EventKind kind, duration now, std::string detail = {}, int chunk_first = 0, int chunk_last = 0) {
     TraceEvent& event = events_[begin(kind, now, chunk_first, chunk_last)];
     event.detail = std::move(detail);
     return event;

@@ -23,8 +23,8 @@ inline std::string to_json(const TraceEvent& e, std::string_view episode_id = {}
       "\"steps\":{},\"lead\":{},\"in_repair\":{},\"attempt\":{},\"tokens\":{{\"in\":{},\"out\":{},\"cached\":{}}},"
       "\"detail\":",
       to_string(e.kind), to_seconds(e.start), to_seconds(e.end), to_seconds(e.wall_start), to_seconds(e.wall_end),
-      e.chunk_first, e.chunk_last, e.steps, e.lead, e.in_repair, e.attempt, e.usage.input_tokens,
-      e.usage.output_tokens, e.usage.cached_tokens);
+      e.chunk_first, e.chunk_last, e.steps, e.lead, e.in_repair, e.attempt, e.usage.input_tokens, e.usage.output_tokens,
+      e.usage.cached_tokens);
   append_json_string(line, e.detail);
   line += '}';
   return line;

@@ -19,8 +19,8 @@ struct TraceSummary {
   int act_chunks = 0;
   int screen_calls = 0;
   int flags = 0;
-  int judge_calls = 0;              // decision and verification calls (first attempts)
-  int judge_attempts = 0;           // including retries
+  int judge_calls = 0;     // decision and verification calls (first attempts)
+  int judge_attempts = 0;  // including retries
   int review_calls = 0;
   int repairs = 0;
   int screener_failures = 0;
@@ -29,7 +29,7 @@ struct TraceSummary {
   Usage tokens;
   std::int64_t stale_steps_total = 0;  // steps executed beyond the judged window when verdicts arrived
   std::int64_t stale_steps_max = 0;
-  int max_lead = 0;                    // largest i - j when a chunk started
+  int max_lead = 0;  // largest i - j when a chunk started
 };
 
 inline TraceSummary summarize(const Trace& trace) {
@@ -53,7 +53,9 @@ inline TraceSummary summarize(const Trace& trace) {
           ++s.policy_chunks;
         }
         break;
-      case EventKind::lead_pause: lead += e.length(); break;
+      case EventKind::lead_pause:
+        lead += e.length();
+        break;
       case EventKind::repair_pause:
         repair += e.length();
         ++s.repairs;
@@ -70,16 +72,27 @@ inline TraceSummary summarize(const Trace& trace) {
       case EventKind::review_call:
         s.review_calls += e.attempt == 1 ? 1 : 0;
         break;
-      case EventKind::flag: ++s.flags; break;
+      case EventKind::flag:
+        ++s.flags;
+        break;
       case EventKind::verdict:
         s.stale_steps_total += e.steps;
         s.stale_steps_max = std::max(s.stale_steps_max, e.steps);
         break;
-      case EventKind::screener_failure: ++s.screener_failures; break;
-      case EventKind::judge_failure: ++s.judge_failures; break;
-      case EventKind::plan_rejected: ++s.plans_rejected; break;
-      case EventKind::episode_end: last = e.start; break;
-      default: break;
+      case EventKind::screener_failure:
+        ++s.screener_failures;
+        break;
+      case EventKind::judge_failure:
+        ++s.judge_failures;
+        break;
+      case EventKind::plan_rejected:
+        ++s.plans_rejected;
+        break;
+      case EventKind::episode_end:
+        last = e.start;
+        break;
+      default:
+        break;
     }
     if (e.kind == EventKind::episode_end) break;
   }

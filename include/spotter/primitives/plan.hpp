@@ -13,9 +13,9 @@ namespace spotter {
 /// One pixel of a named camera, lifted to 3-D with a single depth sample; then raised by dz_m.
 struct PixelTarget {
   std::string camera;
-  int row = 0;         // [px], row 0 at the top
-  int col = 0;         // [px]
-  double dz_m = 0.0;   // vertical offset added to the back-projected point [m]
+  int row = 0;        // [px], row 0 at the top
+  int col = 0;        // [px]
+  double dz_m = 0.0;  // vertical offset added to the back-projected point [m]
 };
 
 struct MoveTo {
@@ -66,8 +66,8 @@ struct Segment {
 
 /// The primitive's name as it appears in the judge's JSON ("move_to", "lift", ...).
 inline std::string_view op_name(const Primitive& op) {
-  constexpr std::string_view names[] = {"move_to", "move_by", "lift", "rotate_wrist", "set_gripper",
-                                        "retreat", "move_both_arms", "act", "hand_back"};
+  constexpr std::string_view names[] = {"move_to", "move_by",        "lift", "rotate_wrist", "set_gripper",
+                                        "retreat", "move_both_arms", "act",  "hand_back"};
   return names[op.index()];
 }
 
@@ -80,7 +80,8 @@ inline std::vector<std::string> repair_kind(const std::vector<Segment>& segments
       std::string name(op_name(step.op));
       if (const auto* move = std::get_if<MoveTo>(&step.op))
         if (const auto* pixel = std::get_if<PixelTarget>(&move->target)) name += ":" + pixel->camera;
-      if (const auto* retreat = std::get_if<Retreat>(&step.op)) name += ":" + std::to_string(static_cast<int>(retreat->target));
+      if (const auto* retreat = std::get_if<Retreat>(&step.op))
+        name += ":" + std::to_string(static_cast<int>(retreat->target));
       if (const auto* gripper = std::get_if<SetGripper>(&step.op))
         name += gripper->command == GripperCommand::open ? ":open" : ":close";
       if (const auto* rotate = std::get_if<RotateWrist>(&step.op)) name += rotate->angle_rad >= 0 ? ":+" : ":-";

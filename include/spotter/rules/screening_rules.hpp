@@ -21,8 +21,8 @@ struct TaskThreshold {
 };
 
 struct ScreeningRules {
-  int risk_threshold = 3;         // τ, on the 0..10 risk scale
-  double empty_grasp_mm = 12.0;   // a closure below this aperture is an empty grasp [mm]
+  int risk_threshold = 3;        // τ, on the 0..10 risk scale
+  double empty_grasp_mm = 12.0;  // a closure below this aperture is an empty grasp [mm]
   // Mug tasks: a handle grasp reads 6-12 mm, so only a near-complete closure counts there.
   std::vector<TaskThreshold> empty_grasp_overrides{{"mug", 4.0}};
 };

@@ -30,12 +30,9 @@ namespace spotter {
 
 class RealClock {
  public:
-  explicit RealClock(asio::io_context& context)
-      : context_(context), epoch_(std::chrono::steady_clock::now()) {}
+  explicit RealClock(asio::io_context& context) : context_(context), epoch_(std::chrono::steady_clock::now()) {}
 
-  duration now() const {
-    return std::chrono::duration_cast<duration>(std::chrono::steady_clock::now() - epoch_);
-  }
+  duration now() const { return std::chrono::duration_cast<duration>(std::chrono::steady_clock::now() - epoch_); }
   task<void> sleep_for(duration d) {
     asio::steady_timer timer(context_, d);
     co_await timer.async_wait(asio::use_awaitable);

@@ -28,20 +28,20 @@ struct RetryPolicy {
 
 /// What a VLM judge keeps in its context (used by the VLM backends; the runtime passes it through).
 struct ContextLimits {
-  int telemetry_rows = 40;          // recent chunks as rows; older ones summarized
-  int judge_turns_kept = 20;        // recent turns kept in full after the briefing
+  int telemetry_rows = 40;                // recent chunks as rows; older ones summarized
+  int judge_turns_kept = 20;              // recent turns kept in full after the briefing
   std::int64_t restart_tokens = 110'000;  // restart with a text recap past this many tokens
-  bool one_shot_example = false;    // include one example episode (at most 12 images)
+  bool one_shot_example = false;          // include one example episode (at most 12 images)
 };
 
 struct EpisodeConfig {
   std::string task_id;
   std::string instruction;
-  std::int64_t step_budget = 0;      // T: every executed step counts, repairs included
-  int chunk_steps = 16;              // executed steps per policy chunk (for prompts and views)
-  int lead_limit_chunks = 4;         // K: chunk i may start only if i - j <= K
-  int screening_period_chunks = 2;   // W: a check every W chunks (sooner at the lead limit)
-  bool supervise = true;             // false: the policy alone (no screener, no judge)
+  std::int64_t step_budget = 0;     // T: every executed step counts, repairs included
+  int chunk_steps = 16;             // executed steps per policy chunk (for prompts and views)
+  int lead_limit_chunks = 4;        // K: chunk i may start only if i - j <= K
+  int screening_period_chunks = 2;  // W: a check every W chunks (sooner at the lead limit)
+  bool supervise = true;            // false: the policy alone (no screener, no judge)
   rules::TriggerMode trigger = rules::TriggerMode::two_consecutive_flags;
   rules::ScreeningRules screening;
   rules::RepairBudgets repair;
@@ -51,11 +51,11 @@ struct EpisodeConfig {
 
 /// The embodied model's chunking and the schedule the paper uses with it.
 struct PolicyPreset {
-  int horizon_steps;       // inferred per call
-  int chunk_steps;         // executed per call
-  int lead_limit_chunks;   // K
-  int screening_period;    // W
-  int telemetry_rows;      // full-context telemetry rows
+  int horizon_steps;      // inferred per call
+  int chunk_steps;        // executed per call
+  int lead_limit_chunks;  // K
+  int screening_period;   // W
+  int telemetry_rows;     // full-context telemetry rows
 };
 inline constexpr PolicyPreset cosmos_policy{32, 16, 4, 2, 40};
 inline constexpr PolicyPreset pi05_policy{50, 25, 2, 1, 10};
@@ -94,8 +94,7 @@ inline result<void> validate(const EpisodeConfig& c) {
     return bad(fmt::format("screening_period_chunks must be >= 1 (got {})", c.screening_period_chunks));
   if (c.screening.risk_threshold < 0 || c.screening.risk_threshold > 10)
     return bad(fmt::format("screening.risk_threshold must be in 0..10 (got {})", c.screening.risk_threshold));
-  if (!(c.screening.empty_grasp_mm >= 0))
-    return bad("screening.empty_grasp_mm must be >= 0");
+  if (!(c.screening.empty_grasp_mm >= 0)) return bad("screening.empty_grasp_mm must be >= 0");
   if (c.repair.max_interventions < 0 || c.repair.max_segments < 1 || c.repair.max_primitives < 1)
     return bad("repair budgets: max_interventions >= 0, max_segments >= 1 and max_primitives >= 1");
   if (c.judge_retry.max_attempts < 1)

@@ -35,30 +35,30 @@ task<std::invoke_result_t<F&>> offload(asio::thread_pool& pool, Clock& clock, F 
     InFlight& operator=(const InFlight&) = delete;
   } in_flight(clock);
   // Asio rethrows the exception_ptr of the completion in the awaiting coroutine.
-  std::optional<V> value = co_await asio::async_initiate<decltype(asio::use_awaitable),
-                                                        void(std::exception_ptr, std::optional<V>)>(
-      [&pool, &fn](auto handler) {
-        auto work = asio::make_work_guard(asio::get_associated_executor(handler));
-        asio::post(pool, [handler = std::move(handler), work = std::move(work), &fn]() mutable {
-          std::exception_ptr failure;
-          std::optional<V> value;
-          try {
-            if constexpr (std::is_void_v<R>) {
-              std::invoke(fn);
-              value.emplace();
-            } else {
-              value.emplace(std::invoke(fn));
-            }
-          } catch (...) {
-            failure = std::current_exception();
-          }
-          auto executor = work.get_executor();
-          asio::post(executor, [handler = std::move(handler), failure, value = std::move(value)]() mutable {
-            std::move(handler)(failure, std::move(value));
-          });
-        });
-      },
-      asio::use_awaitable);
+  std::optional<V> value =
+      co_await asio::async_initiate<decltype(asio::use_awaitable), void(std::exception_ptr, std::optional<V>)>(
+          [&pool, &fn](auto handler) {
+            auto work = asio::make_work_guard(asio::get_associated_executor(handler));
+            asio::post(pool, [handler = std::move(handler), work = std::move(work), &fn]() mutable {
+              std::exception_ptr failure;
+              std::optional<V> value;
+              try {
+                if constexpr (std::is_void_v<R>) {
+                  std::invoke(fn);
+                  value.emplace();
+                } else {
+                  value.emplace(std::invoke(fn));
+                }
+              } catch (...) {
+                failure = std::current_exception();
+              }
+              auto executor = work.get_executor();
+              asio::post(executor, [handler = std::move(handler), failure, value = std::move(value)]() mutable {
+                std::move(handler)(failure, std::move(value));
+              });
+            });
+          },
+          asio::use_awaitable);
   if constexpr (!std::is_void_v<R>) co_return std::move(*value);
 }
 

@@ -177,8 +177,8 @@ class EpisodeRunner final : public RepairContext {
     const auto execution = span_begin(EventKind::execution, index, index);
     auto record = co_await guarded(parts_.env.execute(to_run), "environment execute()");
     if (record && (record->steps() < 0 || record->steps() > to_run.execute_steps))
-      record = fail(errc::invalid_reply, fmt::format("execute() reported {} steps for a chunk of {}",
-                                                     record->steps(), to_run.execute_steps));
+      record = fail(errc::invalid_reply, fmt::format("execute() reported {} steps for a chunk of {}", record->steps(),
+                                                     to_run.execute_steps));
     if (!record) {
       span_end(execution);
       end_with(EndReason::env_failure, "execute() failed: " + record.error_value().describe());
@@ -318,7 +318,8 @@ class EpisodeRunner final : public RepairContext {
       }
       last_error = reply.error_value().describe();
       e.detail = "failed: " + last_error;
-      if (attempt < config_.judge_retry.max_attempts) co_await parts_.clock.sleep_for(config_.judge_retry.backoff(attempt));
+      if (attempt < config_.judge_retry.max_attempts)
+        co_await parts_.clock.sleep_for(config_.judge_retry.backoff(attempt));
     }
     instant(EventKind::judge_failure,
             fmt::format("{} failed {} times; treated as no intervention: {}", to_string(kind),
@@ -360,8 +361,10 @@ class EpisodeRunner final : public RepairContext {
       JudgeInput input;
       input.mode = trigger.verification ? JudgeMode::verification : JudgeMode::decision;
       input.window = (trigger.verification || streak_.empty()) ? window : streak_;
-      if (screened.screening && streak_screenings_.empty()) input.screenings.push_back(*screened.screening);
-      else input.screenings = streak_screenings_;
+      if (screened.screening && streak_screenings_.empty())
+        input.screenings.push_back(*screened.screening);
+      else
+        input.screenings = streak_screenings_;
       input.trigger = trigger.reason;
       input.episode = view();
       if (trigger.verification) input.expectation = expectation_;
@@ -370,8 +373,8 @@ class EpisodeRunner final : public RepairContext {
       streak_ = {};
       streak_screenings_.clear();
       decision = co_await with_retry<Decision>(EventKind::judge_call, input, input.window.first_index(),
-                                     input.window.last_index(),
-                                     [this](const JudgeInput& in) { return parts_.judge.decide(in); });
+                                               input.window.last_index(),
+                                               [this](const JudgeInput& in) { return parts_.judge.decide(in); });
       if (decision) {
         instant(EventKind::verdict, std::string(verdict_name(decision->verdict)) + ": " + decision->diagnosis,
                 input.window.first_index(), input.window.last_index())
@@ -382,8 +385,8 @@ class EpisodeRunner final : public RepairContext {
 
     bool repair = decision && decision->verdict == Verdict::intervene;
     if (repair && trigger.verification) {
-      instant(EventKind::repair_suppressed, "verification window: the judge may only observe",
-              window.first_index(), window.last_index());
+      instant(EventKind::repair_suppressed, "verification window: the judge may only observe", window.first_index(),
+              window.last_index());
       repair = false;
     }
     if (repair) {
@@ -483,7 +486,7 @@ class EpisodeRunner final : public RepairContext {
       input.primitives_left = config_.repair.max_primitives - primitives_used;
       input.episode = view();
       auto review = co_await with_retry<Review>(EventKind::review_call, input, 0, 0,
-                                        [this](const ReviewInput& in) { return parts_.judge.review(in); });
+                                                [this](const ReviewInput& in) { return parts_.judge.review(in); });
       if (!review || review->verdict != ReviewVerdict::continue_repair) break;
       segment = std::move(review->next);
     }
@@ -517,7 +520,7 @@ class EpisodeRunner final : public RepairContext {
   // Supervisor state.
   std::vector<ChunkPtr> history_;
   std::vector<rules::CheckRecord> checks_;
-  Window streak_;                       // chunks of the consecutive flagged checks not yet judged
+  Window streak_;  // chunks of the consecutive flagged checks not yet judged
   std::vector<Screening> streak_screenings_;
   bool verification_pending_ = false;
   std::string expectation_;

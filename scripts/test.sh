@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# Installs what is missing, builds everything, and runs every test; exits non-zero on any failure.
+#   scripts/test.sh                       the full suite (warnings are errors)
+#   scripts/test.sh --sanitize LIST       core and runtime tests under -fsanitize=LIST (e.g. address,undefined)
+set -euo pipefail
+root=$(cd "$(dirname "$0")/.." && pwd)
+"$root/scripts/install-deps.sh"
+jobs=$(nproc)
+if [[ "${1:-}" == "--sanitize" ]]; then
+  sanitizers=${2:?"--sanitize needs a list, e.g. address,undefined"}
+  build="$root/build-${sanitizers//,/-}"
+  cmake -S "$root" -B "$build" -DCMAKE_BUILD_TYPE=Debug -DSPOTTER_WARNINGS_AS_ERRORS=ON \
+    -DSPOTTER_SANITIZE="$sanitizers" -DSPOTTER_BUILD_EXAMPLES=OFF -DSPOTTER_INSTALL=OFF >/dev/null
+  cmake --build "$build" --target spotter_core_tests spotter_runtime_tests -j"$jobs"
+  export ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
+  export TSAN_OPTIONS=halt_on_error=1:second_deadlock_stack=1
+  "$build/tests/spotter_core_tests"
+  "$build/tests/spotter_runtime_tests"
+  exit 0
+fi
+build="$root/build"
+cmake -S "$root" -B "$build" -DCMAKE_BUILD_TYPE=RelWithDebInfo -DSPOTTER_WARNINGS_AS_ERRORS=ON \
+  -DSPOTTER_BUILD_TESTS=ON -DSPOTTER_BUILD_EXAMPLES=ON >/dev/null
+cmake --build "$build" -j"$jobs"
+ctest --test-dir "$build" --output-on-failure -j"$jobs"

@@ -1,0 +1,20 @@
+// Must NOT compile: the environment forgot execute(). The test checks the message says so.
+#include "spotter/runtime/clock.hpp"
+#include "spotter/runtime/run_episode.hpp"
+#include "spotter/testing/doubles.hpp"
+
+struct ForgotExecute {
+  spotter::task<spotter::result<spotter::Observation>> observe();
+};
+
+spotter::task<spotter::EpisodeResult> attempt(spotter::VirtualClock& clock, spotter::Trace& trace,
+                                              const spotter::EpisodeConfig& config) {
+  ForgotExecute env;
+  spotter::testing::ScriptedPolicy<spotter::VirtualClock> policy(clock, 32, 16);
+  spotter::testing::ScriptedScreener<spotter::VirtualClock> screener(clock);
+  spotter::testing::ScriptedJudge<spotter::VirtualClock> judge(clock);
+  spotter::testing::ScriptedRepairExecutor<spotter::VirtualClock> repairer(clock);
+  auto parts = spotter::EpisodeParts{env, policy, screener, judge, repairer, clock};
+  co_return co_await spotter::run_episode(
+      parts, [] { return false; }, config, trace);
+}
