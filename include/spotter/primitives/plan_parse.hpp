@@ -1,0 +1,435 @@
+#pragma once
+// From a judge's reply to a validated Decision or Review: tolerant extraction of the JSON object from real
+// model output, then strict validation against the primitive table (plan_schema.hpp). Every problem is
+// reported, each naming the step, the field and why, in words that can go back to the judge verbatim.
+#include <fmt/format.h>
+
+#include <cmath>
+#include <optional>
+#include <set>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "spotter/core/json.hpp"
+#include "spotter/core/supervision.hpp"
+#include "spotter/primitives/plan.hpp"
+#include "spotter/primitives/plan_rules.hpp"
+#include "spotter/primitives/plan_schema.hpp"
+
+namespace spotter {
+
+namespace detail {
+
+class PlanReader {
+ public:
+  explicit PlanReader(const PlanRules& rules) : rules_(rules), specs_(primitive_specs(rules)) {}
+
+  std::vector<std::string> errors;
+
+  Segment steps(const json::Value& plan) {
+    Segment segment;
+    if (!plan.is_array()) {
+      errors.push_back(fmt::format("\"plan\" must be an array of steps, got {}", json::type_name(plan)));
+      return segment;
+    }
+    const auto& items = plan.array();
+    if (items.empty()) errors.push_back("\"plan\" has no steps");
+    if (static_cast<int>(items.size()) > rules_.max_steps)
+      errors.push_back(fmt::format("\"plan\" has {} steps; at most {} are allowed", items.size(), rules_.max_steps));
+    int act_chunks = 0;
+    for (std::size_t i = 0; i < items.size() && i < 64; ++i) {
+      auto step = one_step(items[i], static_cast<int>(i) + 1);
+      if (!step) continue;
+      if (const auto* act = std::get_if<Act>(&step->op)) {
+        act_chunks += act->chunks;
+        if (i == 0 && rules_.forbid_leading_act) errors.push_back("step 1 (act): a plan may not start with act");
+      }
+      if (std::holds_alternative<HandBack>(step->op) && i + 1 != items.size())
+        errors.push_back(fmt::format("step {} (hand_back): hand_back must be the last step", i + 1));
+      segment.steps.push_back(std::move(*step));
+    }
+    if (act_chunks > rules_.max_act_chunks_per_plan)
+      errors.push_back(fmt::format("act steps run {} chunks in all; at most {} per plan", act_chunks,
+                                   rules_.max_act_chunks_per_plan));
+    return segment;
+  }
+
+ private:
+  std::optional<Step> one_step(const json::Value& item, int position) {
+    if (!item.is_object()) {
+      errors.push_back(fmt::format("step {}: expected an object, got {}", position, json::type_name(item)));
+      return std::nullopt;
+    }
+    const json::Value* op_value = item.find("op");
+    if (op_value == nullptr || !op_value->is_string()) {
+      errors.push_back(fmt::format("step {}: missing \"op\" (a string)", position));
+      return std::nullopt;
+    }
+    const OpSpec* spec = nullptr;
+    for (const auto& s : specs_)
+      if (s.name == op_value->string()) spec = &s;
+    if (spec == nullptr) {
+      std::string known;
+      for (const auto& s : specs_) known += (known.empty() ? "" : ", ") + std::string(s.name);
+      errors.push_back(fmt::format("step {}: unknown op \"{}\" (known: {})", position, printable(op_value->string()), known));
+      return std::nullopt;
+    }
+    const std::string where = fmt::format("step {} ({})", position, spec->name);
+    const std::size_t errors_before = errors.size();
+    for (const auto& [key, value] : item.object()) {
+      bool known = key == "op" || key == "arm" || key == "checkpoint";
+      for (const auto& f : spec->fields) known = known || f.name == key;
+      if (!known) errors.push_back(fmt::format("{}: unknown field \"{}\"", where, printable(key)));
+    }
+    Step step;
+    if (const auto* arm = item.find("arm")) step.arm = integer(*arm, where, "arm", 0, rules_.arms - 1).value_or(0);
+    if (const auto* checkpoint = item.find("checkpoint")) {
+      if (checkpoint->is_bool()) step.checkpoint = checkpoint->boolean();
+      else errors.push_back(fmt::format("{}: \"checkpoint\" must be true or false, got {}", where, json::type_name(*checkpoint)));
+    }
+    auto field = [&](std::string_view name) -> const json::Value* {
+      const json::Value* v = item.find(name);
+      for (const auto& f : spec->fields)
+        if (f.name == name && f.required && v == nullptr) errors.push_back(fmt::format("{}: missing \"{}\"", where, name));
+      return v;
+    };
+    auto spec_of = [&](std::string_view name) -> const FieldSpec& {
+      for (const auto& f : spec->fields)
+        if (f.name == name) return f;
+      return spec->fields.front();
+    };
+    const std::string_view op = spec->name;
+    if (op == "move_to") {
+      if (const auto* t = field("target")) step.op = MoveTo{target(*t, where, "target").value_or(Eigen::Vector3d::Zero())};
+    } else if (op == "move_by") {
+      if (const auto* v = field("offset_m")) step.op = MoveBy{vector3(*v, where, "offset_m", spec_of("offset_m").max, "m").value_or(Eigen::Vector3d::Zero())};
+    } else if (op == "lift") {
+      if (const auto* v = field("height_m")) step.op = Lift{number(*v, where, spec_of("height_m")).value_or(0.0)};
+    } else if (op == "rotate_wrist") {
+      if (const auto* v = field("angle_rad")) step.op = RotateWrist{number(*v, where, spec_of("angle_rad")).value_or(0.0)};
+    } else if (op == "set_gripper") {
+      if (const auto* v = field("command"))
+        step.op = SetGripper{choice(*v, where, spec_of("command")) == "close" ? GripperCommand::close : GripperCommand::open};
+    } else if (op == "retreat") {
+      Retreat retreat;
+      const std::string to = field("to") ? choice(*item.find("to"), where, spec_of("to")) : "";
+      retreat.target = to == "pregrasp_anchor" ? RetreatTarget::pregrasp_anchor
+                       : to == "chunk"         ? RetreatTarget::chunk_pose
+                                               : RetreatTarget::takeover_pose;
+      const json::Value* chunk = item.find("chunk");
+      if (to == "chunk" && chunk == nullptr) errors.push_back(where + ": \"to\": \"chunk\" needs \"chunk\"");
+      if (to != "chunk" && chunk != nullptr) errors.push_back(where + ": \"chunk\" is only for \"to\": \"chunk\"");
+      if (chunk != nullptr) retreat.chunk = integer(*chunk, where, "chunk", 1, 1'000'000).value_or(1);
+      step.op = retreat;
+    } else if (op == "move_both_arms") {
+      MoveBothArms both;
+      if (const auto* v = field("left")) both.left = arm_motion(*v, where, "left");
+      if (const auto* v = field("right")) both.right = arm_motion(*v, where, "right");
+      step.op = both;
+    } else if (op == "act") {
+      if (const auto* v = field("chunks"))
+        step.op = Act{integer(*v, where, "chunks", 1, rules_.max_act_chunks_per_step).value_or(1)};
+    } else {
+      step.op = HandBack{};
+    }
+    if (errors.size() != errors_before) return std::nullopt;
+    return step;
+  }
+
+  // Model output can hold anything; keep messages printable and short.
+  static std::string printable(std::string_view s) {
+    std::string out;
+    for (char c : s.substr(0, 40)) out += (static_cast<unsigned char>(c) < 0x20) ? '?' : c;
+    return s.size() > 40 ? out + "..." : out;
+  }
+
+  std::optional<double> finite(const json::Value& v, const std::string& where, std::string_view name) {
+    if (!v.is_number()) {
+      errors.push_back(fmt::format("{}: \"{}\" must be a number, got {}", where, name, json::type_name(v)));
+      return std::nullopt;
+    }
+    if (!std::isfinite(v.number())) {
+      errors.push_back(fmt::format("{}: \"{}\" must be finite", where, name));
+      return std::nullopt;
+    }
+    return v.number();
+  }
+  std::optional<double> number(const json::Value& v, const std::string& where, const FieldSpec& f) {
+    auto x = finite(v, where, f.name);
+    if (!x) return std::nullopt;
+    const bool low = f.min_exclusive ? *x <= f.min : *x < f.min;
+    if (low || *x > f.max) {
+      errors.push_back(fmt::format("{}: \"{}\" must be in {}{:g}, {:g}] {}; got {:g}", where, f.name,
+                                   f.min_exclusive ? "(" : "[", f.min, f.max, f.unit, *x));
+      return std::nullopt;
+    }
+    return x;
+  }
+  std::optional<int> integer(const json::Value& v, const std::string& where, std::string_view name, int min, int max) {
+    auto x = finite(v, where, name);
+    if (!x) return std::nullopt;
+    if (*x != std::floor(*x) || *x < min || *x > max) {
+      errors.push_back(fmt::format("{}: \"{}\" must be a whole number in [{}, {}]; got {:g}", where, name, min, max, *x));
+      return std::nullopt;
+    }
+    return static_cast<int>(*x);
+  }
+  std::string choice(const json::Value& v, const std::string& where, const FieldSpec& f) {
+    std::string options;
+    for (auto c : f.choices) options += (options.empty() ? "\"" : " | \"") + std::string(c) + "\"";
+    if (v.is_string())
+      for (auto c : f.choices)
+        if (c == v.string()) return v.string();
+    errors.push_back(fmt::format("{}: \"{}\" must be {}", where, f.name, options));
+    return {};
+  }
+  std::optional<Eigen::Vector3d> vector3(const json::Value& v, const std::string& where, std::string_view name,
+                                         double max_norm, std::string_view unit) {
+    if (!v.is_array() || v.array().size() != 3) {
+      errors.push_back(fmt::format("{}: \"{}\" must be an array of 3 numbers", where, name));
+      return std::nullopt;
+    }
+    Eigen::Vector3d out;
+    for (int i = 0; i < 3; ++i) {
+      auto x = finite(v.array()[static_cast<std::size_t>(i)], where, name);
+      if (!x) return std::nullopt;
+      out[i] = *x;
+    }
+    if (out.norm() > max_norm) {
+      errors.push_back(fmt::format("{}: \"{}\" is {:.3f} {} long; at most {:g} {}", where, name, out.norm(), unit, max_norm, unit));
+      return std::nullopt;
+    }
+    return out;
+  }
+  std::optional<std::variant<Eigen::Vector3d, PixelTarget>> target(const json::Value& v, const std::string& where,
+                                                                   std::string_view name) {
+    if (!v.is_object()) {
+      errors.push_back(fmt::format("{}: \"{}\" must be an object", where, name));
+      return std::nullopt;
+    }
+    const std::string inner = fmt::format("{} {}", where, name);
+    if (const auto* world = v.find("world_m")) {
+      for (const auto& [key, _] : v.object())
+        if (key != "world_m") errors.push_back(fmt::format("{}: unknown field \"{}\" beside \"world_m\"", inner, printable(key)));
+      auto p = vector3(*world, inner, "world_m", 1e3, "m");
+      if (!p) return std::nullopt;
+      if (rules_.workspace && !rules_.workspace->contains(*p)) {
+        errors.push_back(fmt::format("{}: world point ({:.3f}, {:.3f}, {:.3f}) m is outside the workspace", inner,
+                                     (*p)[0], (*p)[1], (*p)[2]));
+        return std::nullopt;
+      }
+      return *p;
+    }
+    const auto* camera = v.find("camera");
+    const auto* pixel = v.find("pixel");
+    if (camera == nullptr || pixel == nullptr) {
+      errors.push_back(fmt::format("{}: needs \"world_m\", or \"camera\" and \"pixel\"", inner));
+      return std::nullopt;
+    }
+    for (const auto& [key, _] : v.object())
+      if (key != "camera" && key != "pixel" && key != "dz_m")
+        errors.push_back(fmt::format("{}: unknown field \"{}\"", inner, printable(key)));
+    const CameraInfo* info = nullptr;
+    if (camera->is_string())
+      for (const auto& c : rules_.cameras)
+        if (c.name == camera->string()) info = &c;
+    if (info == nullptr) {
+      std::string known;
+      for (const auto& c : rules_.cameras) known += (known.empty() ? "" : ", ") + c.name;
+      errors.push_back(fmt::format("{}: unknown camera{} (known: {})", inner,
+                                   camera->is_string() ? " \"" + printable(camera->string()) + "\"" : "", known));
+      return std::nullopt;
+    }
+    if (!pixel->is_array() || pixel->array().size() != 2) {
+      errors.push_back(fmt::format("{}: \"pixel\" must be [row, col]", inner));
+      return std::nullopt;
+    }
+    auto row = integer(pixel->array()[0], inner, "pixel row", 0, info->height - 1);
+    auto col = integer(pixel->array()[1], inner, "pixel col", 0, info->width - 1);
+    double dz = 0;
+    if (const auto* d = v.find("dz_m")) {
+      FieldSpec dz_spec{"dz_m", FieldKind::number, false, -rules_.max_vertical_offset_m, rules_.max_vertical_offset_m,
+                        false, "m", {}, ""};
+      auto x = number(*d, inner, dz_spec);
+      if (!x) return std::nullopt;
+      dz = *x;
+    }
+    if (!row || !col) return std::nullopt;
+    return PixelTarget{info->name, *row, *col, dz};
+  }
+  ArmMotion arm_motion(const json::Value& v, const std::string& where, std::string_view name) {
+    if (v.is_object())
+      if (const auto* offset = v.find("offset_m")) {
+        if (v.object().size() != 1) errors.push_back(fmt::format("{} {}: \"offset_m\" stands alone", where, name));
+        auto o = vector3(*offset, fmt::format("{} {}", where, name), "offset_m", rules_.max_offset_m, "m");
+        return ArmMotion{MoveBy{o.value_or(Eigen::Vector3d::Zero())}};
+      }
+    auto t = target(v, where, name);
+    if (!t) return ArmMotion{MoveBy{}};
+    if (auto* p = std::get_if<Eigen::Vector3d>(&*t)) return ArmMotion{*p};
+    return ArmMotion{std::get<PixelTarget>(*t)};
+  }
+
+  const PlanRules& rules_;
+  std::vector<OpSpec> specs_;
+};
+
+inline std::string join_errors(const std::vector<std::string>& errors) {
+  std::string out;
+  for (const auto& e : errors) out += (out.empty() ? "" : "; ") + e;
+  return out;
+}
+
+inline result<json::Value> reply_object(std::string_view reply) {
+  auto text = json::extract_object(reply);
+  if (!text) return unexpected{text.error_value()};
+  auto value = json::parse(*text);
+  if (!value) return value;
+  if (!value->is_object()) return fail(errc::invalid_reply, "the reply's JSON is not an object");
+  return value;
+}
+
+inline void refuse_unknown_keys(const json::Value& object, std::initializer_list<std::string_view> known,
+                                std::vector<std::string>& errors) {
+  for (const auto& [key, _] : object.object()) {
+    bool ok = false;
+    for (auto k : known) ok = ok || k == key;
+    if (!ok) errors.push_back(fmt::format("unknown field \"{}\"", key.substr(0, 40)));
+  }
+}
+
+inline std::string optional_string(const json::Value& object, std::string_view key, std::vector<std::string>& errors) {
+  const auto* v = object.find(key);
+  if (v == nullptr) return {};
+  if (!v->is_string()) {
+    errors.push_back(fmt::format("\"{}\" must be a string, got {}", key, json::type_name(*v)));
+    return {};
+  }
+  return v->string();
+}
+
+}  // namespace detail
+
+/// Validates a JSON array of steps (e.g. a plan file) into a segment.
+inline result<Segment> parse_plan(const json::Value& plan, const PlanRules& rules) {
+  detail::PlanReader reader(rules);
+  Segment segment = reader.steps(plan);
+  if (!reader.errors.empty()) return fail(errc::invalid_reply, detail::join_errors(reader.errors));
+  return segment;
+}
+
+/// A decision reply: {"verdict": "ok"|"intervene"|"giveup", "diagnosis": "...", "expectation": "...",
+/// "plan": [...], "expectation_held": "held"|"failed"|"cannot_tell"} (the last required in verification mode).
+inline result<Decision> parse_decision(std::string_view reply, JudgeMode mode, const PlanRules& rules) {
+  auto object = detail::reply_object(reply);
+  if (!object) return unexpected{object.error_value()};
+  std::vector<std::string> errors;
+  detail::refuse_unknown_keys(*object, {"verdict", "diagnosis", "expectation", "plan", "expectation_held"}, errors);
+  Decision d;
+  const std::string verdict = detail::optional_string(*object, "verdict", errors);
+  if (verdict == "ok") d.verdict = Verdict::ok;
+  else if (verdict == "intervene") d.verdict = Verdict::intervene;
+  else if (verdict == "giveup") d.verdict = Verdict::giveup;
+  else errors.push_back(R"("verdict" must be "ok" | "intervene" | "giveup")");
+  d.diagnosis = detail::optional_string(*object, "diagnosis", errors);
+  d.expectation = detail::optional_string(*object, "expectation", errors);
+  const auto* plan = object->find("plan");
+  if (d.verdict == Verdict::intervene && verdict == "intervene") {
+    if (d.expectation.empty()) errors.push_back("\"intervene\" needs an \"expectation\" for the next window");
+    if (plan == nullptr) {
+      errors.push_back("\"intervene\" needs a \"plan\"");
+    } else {
+      detail::PlanReader reader(rules);
+      d.plan = reader.steps(*plan);
+      errors.insert(errors.end(), reader.errors.begin(), reader.errors.end());
+    }
+  } else if (plan != nullptr && !(plan->is_array() && plan->array().empty()) && !plan->is_null()) {
+    errors.push_back(fmt::format("a \"plan\" is only for \"intervene\", not \"{}\"", verdict));
+  }
+  const auto* held = object->find("expectation_held");
+  if (held != nullptr) {
+    const std::string h = held->is_string() ? held->string() : "";
+    if (h == "held") d.expectation_check = ExpectationOutcome::held;
+    else if (h == "failed") d.expectation_check = ExpectationOutcome::failed;
+    else if (h == "cannot_tell") d.expectation_check = ExpectationOutcome::cannot_tell;
+    else errors.push_back(R"("expectation_held" must be "held" | "failed" | "cannot_tell")");
+  } else if (mode == JudgeMode::verification) {
+    errors.push_back("a verification must say \"expectation_held\": \"held\" | \"failed\" | \"cannot_tell\"");
+  }
+  if (!errors.empty()) return fail(errc::invalid_reply, detail::join_errors(errors));
+  return d;
+}
+
+/// A segment review reply: {"decision": "continue"|"fixed"|"giveup", "note": "...", "plan": [...]}.
+inline result<Review> parse_review(std::string_view reply, const PlanRules& rules) {
+  auto object = detail::reply_object(reply);
+  if (!object) return unexpected{object.error_value()};
+  std::vector<std::string> errors;
+  detail::refuse_unknown_keys(*object, {"decision", "note", "plan"}, errors);
+  Review r;
+  const std::string decision = detail::optional_string(*object, "decision", errors);
+  if (decision == "continue") r.verdict = ReviewVerdict::continue_repair;
+  else if (decision == "fixed") r.verdict = ReviewVerdict::fixed;
+  else if (decision == "giveup") r.verdict = ReviewVerdict::giveup;
+  else errors.push_back(R"("decision" must be "continue" | "fixed" | "giveup")");
+  r.note = detail::optional_string(*object, "note", errors);
+  const auto* plan = object->find("plan");
+  if (decision == "continue") {
+    if (plan == nullptr) {
+      errors.push_back("\"continue\" needs a \"plan\" for the next segment");
+    } else {
+      detail::PlanReader reader(rules);
+      r.next = reader.steps(*plan);
+      errors.insert(errors.end(), reader.errors.begin(), reader.errors.end());
+    }
+  } else if (plan != nullptr && !(plan->is_array() && plan->array().empty()) && !plan->is_null()) {
+    errors.push_back(fmt::format("a \"plan\" is only for \"continue\", not \"{}\"", decision));
+  }
+  if (!errors.empty()) return fail(errc::invalid_reply, detail::join_errors(errors));
+  return r;
+}
+
+/// The normalized JSON of a segment (what the validator understood), one step per element.
+inline std::string to_json(const Segment& segment) {
+  auto vec = [](const Eigen::Vector3d& v) { return fmt::format("[{},{},{}]", v[0], v[1], v[2]); };
+  auto target = [&](const auto& t) -> std::string {
+    if (const auto* p = std::get_if<Eigen::Vector3d>(&t)) return fmt::format("{{\"world_m\":{}}}", vec(*p));
+    const auto& px = std::get<PixelTarget>(t);
+    return fmt::format("{{\"camera\":\"{}\",\"pixel\":[{},{}],\"dz_m\":{}}}", px.camera, px.row, px.col, px.dz_m);
+  };
+  auto arm_motion = [&](const ArmMotion& m) -> std::string {
+    if (const auto* o = std::get_if<MoveBy>(&m.motion)) return fmt::format("{{\"offset_m\":{}}}", vec(o->offset_m));
+    if (const auto* p = std::get_if<Eigen::Vector3d>(&m.motion)) return fmt::format("{{\"world_m\":{}}}", vec(*p));
+    return target(std::variant<Eigen::Vector3d, PixelTarget>(std::get<PixelTarget>(m.motion)));
+  };
+  constexpr std::string_view retreat_names[] = {"takeover_pose", "pregrasp_anchor", "chunk"};
+  std::string out = "[";
+  for (const auto& step : segment.steps) {
+    if (out.size() > 1) out += ",";
+    std::string fields = std::visit(
+        [&](const auto& op) -> std::string {
+          using T = std::decay_t<decltype(op)>;
+          if constexpr (std::is_same_v<T, MoveTo>) return ",\"target\":" + target(op.target);
+          else if constexpr (std::is_same_v<T, MoveBy>) return ",\"offset_m\":" + vec(op.offset_m);
+          else if constexpr (std::is_same_v<T, Lift>) return fmt::format(",\"height_m\":{}", op.height_m);
+          else if constexpr (std::is_same_v<T, RotateWrist>) return fmt::format(",\"angle_rad\":{}", op.angle_rad);
+          else if constexpr (std::is_same_v<T, SetGripper>)
+            return op.command == GripperCommand::close ? ",\"command\":\"close\"" : ",\"command\":\"open\"";
+          else if constexpr (std::is_same_v<T, Retreat>)
+            return fmt::format(",\"to\":\"{}\"", retreat_names[static_cast<int>(op.target)]) +
+                   (op.target == RetreatTarget::chunk_pose ? fmt::format(",\"chunk\":{}", op.chunk) : "");
+          else if constexpr (std::is_same_v<T, MoveBothArms>)
+            return ",\"left\":" + arm_motion(op.left) + ",\"right\":" + arm_motion(op.right);
+          else if constexpr (std::is_same_v<T, Act>) return fmt::format(",\"chunks\":{}", op.chunks);
+          else return "";
+        },
+        step.op);
+    out += fmt::format("{{\"op\":\"{}\"{}{}{}}}", op_name(step.op), fields,
+                       step.arm != 0 ? fmt::format(",\"arm\":{}", step.arm) : "",
+                       step.checkpoint ? ",\"checkpoint\":true" : "");
+  }
+  return out + "]";
+}
+
+}  // namespace spotter
