@@ -16,7 +16,9 @@ endfunction()
 spotter_test(spotter_core_tests
   core/headers_test.cpp
   core/concepts_test.cpp
-  rules/rules_test.cpp)
+  rules/rules_test.cpp
+  primitives/back_projection_test.cpp
+  primitives/plan_parse_test.cpp)
 
 # The scheduler: clocks, offload, run_episode.
 spotter_test(spotter_runtime_tests

@@ -35,6 +35,7 @@ struct GripperEvent {
   GripperEventKind kind = GripperEventKind::closed;
   double aperture_mm = 0.0;  // opening once the fingers settled [mm]; ~0 when closed on nothing
   int arm = 0;
+  Eigen::Vector3d ee_position_m = Eigen::Vector3d::Zero();  // where the end effector was [m]
 };
 
 enum class ChunkSource { policy, repair_act };

@@ -23,6 +23,8 @@ class RepairContext {
   virtual bool episode_should_end() = 0;
   /// Run the policy for one chunk (an act step); the chunk is screened before the next review.
   virtual task<result<ChunkPtr>> act_chunk() = 0;
+  /// Counts interventions in the episode (1 for the first): budgets per intervention reset when it changes.
+  virtual int intervention_index() const = 0;
   /// The arm poses when the takeover began.
   virtual std::span<const Eigen::Isometry3d> takeover_pose() const = 0;
   /// Every chunk record so far (boundary poses for retreat).

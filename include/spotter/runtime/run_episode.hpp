@@ -107,6 +107,7 @@ class EpisodeRunner final : public RepairContext {
   void count_steps(std::int64_t steps) override { steps_used_ += std::max<std::int64_t>(steps, 0); }
   bool episode_should_end() override { return should_end(); }
   std::span<const Eigen::Isometry3d> takeover_pose() const override { return takeover_pose_; }
+  int intervention_index() const override { return interventions_; }
   std::span<const ChunkPtr> history() const override { return history_; }
   task<result<ChunkPtr>> act_chunk() override {
     if (should_end()) co_return fail(errc::budget_exhausted, "the episode has ended; no act chunk was run");
