@@ -24,7 +24,8 @@ spotter_test(spotter_core_tests
 spotter_test(spotter_runtime_tests
   runtime/clock_test.cpp
   runtime/run_episode_test.cpp
-  runtime/schedule_property_test.cpp)
+  runtime/schedule_property_test.cpp
+  primitives/executor_test.cpp)
 
 # The package as a user gets it: find_package from an installed tree, and add_subdirectory.
 if(SPOTTER_INSTALL)

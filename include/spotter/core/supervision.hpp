@@ -92,11 +92,29 @@ constexpr std::string_view to_string(StopReason r) noexcept {
   return names[static_cast<int>(r)];
 }
 
+/// The execution log of one primitive, for the judge.
+struct ExecutedStep {
+  int step = 0;  // 1-based within the segment
+  std::string op;
+  int arm = 0;
+  Eigen::Vector3d target_m = Eigen::Vector3d::Zero();  // the target actually servoed to (after caps) [m]
+  Eigen::Vector3d before_m = Eigen::Vector3d::Zero();  // end effector before [m]
+  Eigen::Vector3d after_m = Eigen::Vector3d::Zero();   // end effector after [m]
+  double moved_m = 0.0;                                // path length [m]
+  double aperture_mm = 0.0;                            // after the step [mm]
+  double max_force_n = 0.0;                            // during the step [N]
+  std::int64_t control_steps = 0;
+  std::vector<std::string> flags;  // "clipped", "servo_missed", "overshoot", ...
+  std::string note;                // e.g. how a pixel was lifted to 3-D
+};
+
 /// What one executed plan segment did, for the judge's review.
 struct SegmentReport {
   int primitives_executed = 0;
   std::int64_t control_steps = 0;  // counted against the episode budget
   StopReason stop = StopReason::plan_complete;
+  std::string stop_detail;           // why, in words
+  std::vector<ExecutedStep> steps;   // structured log
   std::vector<std::string> log;      // one compact line per executed step
   std::vector<ChunkPtr> act_chunks;  // policy chunks run by act steps, screened before the review
 };

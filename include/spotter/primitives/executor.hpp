@@ -331,6 +331,10 @@ class PrimitiveExecutor {
   }
 
   task<result<void>> rotate(int arm, double angle_rad, RepairContext& context, Run& run) {
+    if (!std::isfinite(angle_rad)) {
+      run.refusal = "the rotation angle is not finite";
+      co_return result<void>{};
+    }
     if (std::abs(angle_rad) > limits_.max_rotation_rad) {
       angle_rad = std::copysign(limits_.max_rotation_rad, angle_rad);
       run.clipped = true;

@@ -1,0 +1,17 @@
+add_executable(spotter_plan_check plan_check.cpp)
+set_target_properties(spotter_plan_check PROPERTIES OUTPUT_NAME spotter-plan-check)
+target_link_libraries(spotter_plan_check PRIVATE spotter::spotter spotter_warnings)
+if(SPOTTER_INSTALL)
+  install(TARGETS spotter_plan_check)
+endif()
+if(SPOTTER_BUILD_TESTS)
+  set(data ${PROJECT_SOURCE_DIR}/tests/data)
+  add_test(NAME plan_check_accepts COMMAND spotter_plan_check ${data}/reply_intervene.txt)
+  set_tests_properties(plan_check_accepts PROPERTIES PASS_REGULAR_EXPRESSION
+    "OK intervene plan \\[\\{\"op\":\"retreat\",\"to\":\"pregrasp_anchor\"\\}")
+  add_test(NAME plan_check_rejects COMMAND spotter_plan_check --as plan ${data}/plan_invalid.json)
+  set_tests_properties(plan_check_rejects PROPERTIES WILL_FAIL ON)
+  add_test(NAME plan_check_rejects_message COMMAND spotter_plan_check --as plan ${data}/plan_invalid.json)
+  set_tests_properties(plan_check_rejects_message PROPERTIES PASS_REGULAR_EXPRESSION
+    "REJECTED: step 2 \\(lift\\): \"height_m\" must be in \\(0, 0.3\\] m; got 0.5")
+endif()
