@@ -46,6 +46,8 @@ target_link_libraries(spotter INTERFACE spotter::asio Eigen3::Eigen fmt::fmt)
 # Warning flags for spotter's own executables (never forced on consumers).
 add_library(spotter_warnings INTERFACE)
 target_compile_options(spotter_warnings INTERFACE -Wall -Wextra -Wpedantic
+  # GCC 12 reports false -Wrestrict overlaps inside std::string at -O3 (GCC bug 105329).
+  $<$<AND:$<CXX_COMPILER_ID:GNU>,$<VERSION_LESS:$<CXX_COMPILER_VERSION>,13>>:-Wno-restrict>
   $<$<BOOL:${SPOTTER_WARNINGS_AS_ERRORS}>:-Werror>)
 
 if(SPOTTER_SANITIZE)

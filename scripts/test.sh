@@ -20,6 +20,6 @@ if [[ "${1:-}" == "--sanitize" ]]; then
 fi
 build="$root/build"
 cmake -S "$root" -B "$build" -DCMAKE_BUILD_TYPE=RelWithDebInfo -DSPOTTER_WARNINGS_AS_ERRORS=ON \
-  -DSPOTTER_BUILD_TESTS=ON -DSPOTTER_BUILD_EXAMPLES=ON >/dev/null
+  -DSPOTTER_BUILD_TESTS=ON -DSPOTTER_BUILD_EXAMPLES=ON -DSPOTTER_BUILD_BENCH=ON >/dev/null
 cmake --build "$build" -j"$jobs"
 ctest --test-dir "$build" --output-on-failure -j"$jobs"

@@ -16,6 +16,7 @@ endfunction()
 spotter_test(spotter_core_tests
   core/headers_test.cpp
   core/concepts_test.cpp
+  core/montage_test.cpp
   rules/rules_test.cpp
   primitives/back_projection_test.cpp
   primitives/plan_parse_test.cpp)
@@ -25,6 +26,7 @@ spotter_test(spotter_runtime_tests
   runtime/clock_test.cpp
   runtime/run_episode_test.cpp
   runtime/schedule_property_test.cpp
+  runtime/latency_test.cpp
   primitives/executor_test.cpp)
 
 # The package as a user gets it: find_package from an installed tree, and add_subdirectory.
@@ -41,6 +43,7 @@ endif()
 # Every public header compiles on its own (each TU includes exactly one header, first).
 file(GLOB_RECURSE spotter_public_headers RELATIVE ${PROJECT_SOURCE_DIR}/include CONFIGURE_DEPENDS
      ${PROJECT_SOURCE_DIR}/include/spotter/*.hpp)
+list(FILTER spotter_public_headers EXCLUDE REGEX "^spotter/backends/")  # components with their own dependencies
 set(spotter_header_tus "")
 foreach(header IN LISTS spotter_public_headers)
   string(MAKE_C_IDENTIFIER "${header}" stem)

@@ -118,13 +118,15 @@ int main(int argc, char** argv) {
     auto review = spotter::parse_review(text, rules);
     if (!review) return report(review.error_value());
     constexpr const char* names[] = {"continue", "fixed", "giveup"};
-    std::printf("OK review %s plan %s\n", names[static_cast<int>(review->verdict)], spotter::to_json(review->next).c_str());
+    std::printf("OK review %s plan %s\n", names[static_cast<int>(review->verdict)],
+                spotter::to_json(review->next).c_str());
   } else if (as == "decision" || as == "verification") {
     const auto mode = as == "decision" ? spotter::JudgeMode::decision : spotter::JudgeMode::verification;
     auto decision = spotter::parse_decision(text, mode, rules);
     if (!decision) return report(decision.error_value());
     constexpr const char* verdicts[] = {"ok", "intervene", "giveup"};
-    std::printf("OK %s plan %s\n", verdicts[static_cast<int>(decision->verdict)], spotter::to_json(decision->plan).c_str());
+    std::printf("OK %s plan %s\n", verdicts[static_cast<int>(decision->verdict)],
+                spotter::to_json(decision->plan).c_str());
     if (!decision->expectation.empty()) std::printf("expectation: %s\n", decision->expectation.c_str());
   } else {
     return usage(argv[0]);

@@ -300,8 +300,8 @@ TEST_CASE("executor: move_both_arms moves two arms in the same control steps", "
   RecordingRepairContext repair(arms);
   PrimitiveExecutor<KinematicArm> executor(arms);
   Segment segment;
-  segment.steps.push_back(Step{MoveBothArms{ArmMotion{MoveBy{Eigen::Vector3d(0, 0, 0.04)}},
-                                            ArmMotion{MoveBy{Eigen::Vector3d(0, 0, 0.03)}}}});
+  segment.steps.push_back(Step{
+      MoveBothArms{ArmMotion{MoveBy{Eigen::Vector3d(0, 0, 0.04)}}, ArmMotion{MoveBy{Eigen::Vector3d(0, 0, 0.03)}}}});
   auto outcome = run_to_completion(clock, executor.execute(segment, repair));
   REQUIRE(outcome);
   REQUIRE(*outcome);
@@ -339,10 +339,10 @@ TEST_CASE("executor in an episode: a success reached during the repair ends it a
   REQUIRE(outcome);
   CHECK(outcome->end_reason == EndReason::terminated);
   CHECK(outcome->interventions == 1);
-  // The check of chunks 1-2 confirms; this arm's chunks take no time, so chunk 3 runs before the verdict is
-  // acted on. Then 3 servo steps to 0.33 m (within tolerance of the first lift) and 3 more, the last of which
-  // reaches 0.36 m: the task is done mid-plan.
-  CHECK(outcome->steps_used == 3 * 16 + 6);
+  // The check of chunks 1-2 confirms; this arm's chunks take no time, so the executor runs to the lead limit
+  // (K = 4 chunks) before the supervisor gets the thread. Then 3 servo steps to 0.33 m (within tolerance of
+  // the first lift) and 3 more, the last of which reaches 0.36 m: the task is done mid-plan.
+  CHECK(outcome->steps_used == 4 * 16 + 6);
   CHECK(arm.servo_steps() == 6);
   const TraceEvent* segment = nullptr;
   for (const auto& e : trace.events())

@@ -60,7 +60,8 @@ TEST_CASE("judge replies: the exact outcome for each", "[primitives][parse]") {
       {decision(R"([{"op":"lift","height_m":"0.1"}])"), R"(step 1 (lift): "height_m" must be a number, got string)"},
       {decision(R"([{"op":"lift","height_m":0}])"), R"(step 1 (lift): "height_m" must be in (0, 0.3] m; got 0)"},
       {decision(R"([{"op":"lift","height_m":1e400}])"), R"(step 1 (lift): "height_m" must be finite)"},
-      {decision(R"([{"op":"lift","height_m":NaN}])"), "invalid JSON at byte 156: unexpected character 'N', expected a value"},
+      {decision(R"([{"op":"lift","height_m":NaN}])"),
+       "invalid JSON at byte 156: unexpected character 'N', expected a value"},
       {decision(R"([{"op":"move_by","offset_m":[0.5,0.5,0]}])"),
        R"(step 1 (move_by): "offset_m" is 0.707 m long; at most 0.6 m)"},
       {decision(R"([{"op":"move_by","offset_m":[0.1,0.1]}])"),
@@ -84,14 +85,17 @@ TEST_CASE("judge replies: the exact outcome for each", "[primitives][parse]") {
       {decision(R"([{"op":"act","chunks":1}])"), "step 1 (act): a plan may not start with act"},
       {decision(R"([{"op":"lift","height_m":0.1},{"op":"act","chunks":3}])"),
        R"(step 2 (act): "chunks" must be a whole number in [1, 2]; got 3)"},
-      {decision(R"([{"op":"lift","height_m":0.1},{"op":"act","chunks":2},{"op":"act","chunks":2},{"op":"act","chunks":1}])"),
+      {decision(
+           R"([{"op":"lift","height_m":0.1},{"op":"act","chunks":2},{"op":"act","chunks":2},{"op":"act","chunks":1}])"),
        "act steps run 5 chunks in all; at most 4 per plan"},
       {decision(R"([{"op":"hand_back"},{"op":"lift","height_m":0.1}])"),
        "step 1 (hand_back): hand_back must be the last step"},
-      {decision(R"([{"op":"lift","height_m":0.1,"arm":1}])"), R"(step 1 (lift): "arm" must be a whole number in [0, 0]; got 1)"},
+      {decision(R"([{"op":"lift","height_m":0.1,"arm":1}])"),
+       R"(step 1 (lift): "arm" must be a whole number in [0, 0]; got 1)"},
       {decision(R"([{"op":"move_both_arms","left":{"offset_m":[0,0,0.1]},"right":{"offset_m":[0,0,0.1]}}])"),
        R"(step 1: unknown op "move_both_arms" (known: move_to, move_by, lift, rotate_wrist, set_gripper, retreat, act, hand_back))"},
-      {decision(R"([{"op":"lift","height_m":0.01},{"op":"lift","height_m":0.01},{"op":"lift","height_m":0.01},{"op":"lift","height_m":0.01},{"op":"lift","height_m":0.01},{"op":"lift","height_m":0.01},{"op":"lift","height_m":0.01},{"op":"lift","height_m":0.01},{"op":"lift","height_m":0.01}])"),
+      {decision(
+           R"([{"op":"lift","height_m":0.01},{"op":"lift","height_m":0.01},{"op":"lift","height_m":0.01},{"op":"lift","height_m":0.01},{"op":"lift","height_m":0.01},{"op":"lift","height_m":0.01},{"op":"lift","height_m":0.01},{"op":"lift","height_m":0.01},{"op":"lift","height_m":0.01}])"),
        R"("plan" has 9 steps; at most 8 are allowed)"},
       {decision(R"([{"op":"löft","height_m":0.1}])"),
        R"(step 1: unknown op "löft" (known: move_to, move_by, lift, rotate_wrist, set_gripper, retreat, act, hand_back))"},
@@ -144,10 +148,11 @@ TEST_CASE("the normalized plan round-trips through the validator", "[primitives]
   auto d = parse_decision(decision(good_plan), JudgeMode::decision, rules);
   REQUIRE(d);
   const std::string normalized = to_json(d->plan);
-  CHECK(normalized ==
-        R"([{"op":"retreat","to":"pregrasp_anchor"},{"op":"set_gripper","command":"open"},)"
-        R"({"op":"move_to","target":{"camera":"left","pixel":[120,88],"dz_m":0.05}},{"op":"move_by","offset_m":[0,0,-0.05]},)"
-        R"({"op":"set_gripper","command":"close","checkpoint":true},{"op":"lift","height_m":0.1},{"op":"hand_back"}])");
+  CHECK(
+      normalized ==
+      R"([{"op":"retreat","to":"pregrasp_anchor"},{"op":"set_gripper","command":"open"},)"
+      R"({"op":"move_to","target":{"camera":"left","pixel":[120,88],"dz_m":0.05}},{"op":"move_by","offset_m":[0,0,-0.05]},)"
+      R"({"op":"set_gripper","command":"close","checkpoint":true},{"op":"lift","height_m":0.1},{"op":"hand_back"}])");
   auto again = parse_plan(*json::parse(normalized), rules);
   REQUIRE(again);
   CHECK(to_json(*again) == normalized);
@@ -167,8 +172,9 @@ TEST_CASE("the interface text and the JSON Schema come from the same table as th
   CHECK(refused.error_value().message == R"(step 1 (lift): "height_m" must be in (0, 0.25] m; got 0.28)");
   rules.arms = 2;
   CHECK(primitive_interface_text(rules).find("move_both_arms") != std::string::npos);
-  CHECK(parse_decision(decision(R"([{"op":"move_both_arms","left":{"offset_m":[0,0,0.1]},"right":{"world_m":[0.4,0.1,0.3]}}])"),
-                       JudgeMode::decision, rules));
+  CHECK(parse_decision(
+      decision(R"([{"op":"move_both_arms","left":{"offset_m":[0,0,0.1]},"right":{"world_m":[0.4,0.1,0.3]}}])"),
+      JudgeMode::decision, rules));
 }
 
 namespace {
@@ -181,9 +187,12 @@ void check_caps(const Segment& plan, const PlanRules& rules) {
     const Step& s = plan.steps[i];
     REQUIRE(s.arm >= 0);
     REQUIRE(s.arm < rules.arms);
-    if (const auto* lift = std::get_if<Lift>(&s.op)) REQUIRE((lift->height_m > 0 && lift->height_m <= rules.max_lift_m));
-    if (const auto* by = std::get_if<MoveBy>(&s.op)) REQUIRE((by->offset_m.allFinite() && by->offset_m.norm() <= rules.max_offset_m));
-    if (const auto* turn = std::get_if<RotateWrist>(&s.op)) REQUIRE(std::abs(turn->angle_rad) <= rules.max_rotation_rad);
+    if (const auto* lift = std::get_if<Lift>(&s.op))
+      REQUIRE((lift->height_m > 0 && lift->height_m <= rules.max_lift_m));
+    if (const auto* by = std::get_if<MoveBy>(&s.op))
+      REQUIRE((by->offset_m.allFinite() && by->offset_m.norm() <= rules.max_offset_m));
+    if (const auto* turn = std::get_if<RotateWrist>(&s.op))
+      REQUIRE(std::abs(turn->angle_rad) <= rules.max_rotation_rad);
     if (const auto* act = std::get_if<Act>(&s.op)) {
       REQUIRE((act->chunks >= 1 && act->chunks <= rules.max_act_chunks_per_step));
       REQUIRE(i > 0);
@@ -195,7 +204,8 @@ void check_caps(const Segment& plan, const PlanRules& rules) {
       if (const auto* px = std::get_if<PixelTarget>(&move->target)) {
         bool inside = false;
         for (const auto& c : rules.cameras)
-          inside = inside || (c.name == px->camera && px->row >= 0 && px->row < c.height && px->col >= 0 && px->col < c.width);
+          inside = inside ||
+                   (c.name == px->camera && px->row >= 0 && px->row < c.height && px->col >= 0 && px->col < c.width);
         REQUIRE(inside);
         REQUIRE(std::abs(px->dz_m) <= rules.max_vertical_offset_m);
       }
@@ -205,24 +215,33 @@ void check_caps(const Segment& plan, const PlanRules& rules) {
 }
 
 std::string mutate(std::string s, std::mt19937& rng) {
-  static const char* const pieces[] = {"1e400", "-1e400", "NaN", "-0.0", "999999", "0.31", "-0.7", "\"", "{", "}",
-                                       "[", "]", ",", ":", "null", "true", "\"act\"", "\"hand_back\"", "\\u0000",
-                                       "\\ud800", "\xc3\x28", "\"left\"", "[1,2,3]", "2", "0"};
+  static const char* const pieces[] = {
+      "1e400",   "-1e400",  "NaN",      "-0.0",     "999999",  "0.31", "-0.7", "\"",      "{",
+      "}",       "[",       "]",        ",",        ":",       "null", "true", "\"act\"", "\"hand_back\"",
+      "\\u0000", "\\ud800", "\xc3\x28", "\"left\"", "[1,2,3]", "2",    "0"};
   std::uniform_int_distribution<int> kind(0, 5);
   const int edits = std::uniform_int_distribution<int>(1, 4)(rng);
   for (int e = 0; e < edits && !s.empty(); ++e) {
     std::uniform_int_distribution<std::size_t> at(0, s.size() - 1);
     const std::size_t i = at(rng);
     switch (kind(rng)) {
-      case 0: s[i] = static_cast<char>(std::uniform_int_distribution<int>(0, 255)(rng)); break;
-      case 1: s.erase(i, std::uniform_int_distribution<std::size_t>(1, 8)(rng)); break;
-      case 2: s.insert(i, pieces[std::uniform_int_distribution<std::size_t>(0, std::size(pieces) - 1)(rng)]); break;
+      case 0:
+        s[i] = static_cast<char>(std::uniform_int_distribution<int>(0, 255)(rng));
+        break;
+      case 1:
+        s.erase(i, std::uniform_int_distribution<std::size_t>(1, 8)(rng));
+        break;
+      case 2:
+        s.insert(i, pieces[std::uniform_int_distribution<std::size_t>(0, std::size(pieces) - 1)(rng)]);
+        break;
       case 3: {  // replace a number
         const std::size_t d = s.find_first_of("0123456789", i);
         if (d != std::string::npos) s.replace(d, 1, pieces[std::uniform_int_distribution<std::size_t>(0, 6)(rng)]);
         break;
       }
-      case 4: s = s.substr(0, i); break;  // truncated reply
+      case 4:
+        s = s.substr(0, i);
+        break;    // truncated reply
       default: {  // duplicate a region (more steps, repeated keys)
         const std::size_t n = std::uniform_int_distribution<std::size_t>(1, 60)(rng);
         s.insert(i, s.substr(i, n));
@@ -237,8 +256,11 @@ TEST_CASE("100,000 mutated replies: no crash, every accepted plan obeys every ca
   const PlanRules rules = rules_with_cameras();
   const std::vector<std::string> seeds = {
       decision(good_plan),
-      "```json\n" + decision(R"([{"op":"move_by","offset_m":[0.05,-0.02,0.0]},{"op":"act","chunks":2},{"op":"hand_back"}])") + "\n```",
-      decision(R"([{"op":"move_to","target":{"world_m":[0.45,0.1,0.2]}},{"op":"rotate_wrist","angle_rad":0.3},{"op":"lift","height_m":0.3}])"),
+      "```json\n" +
+          decision(R"([{"op":"move_by","offset_m":[0.05,-0.02,0.0]},{"op":"act","chunks":2},{"op":"hand_back"}])") +
+          "\n```",
+      decision(
+          R"([{"op":"move_to","target":{"world_m":[0.45,0.1,0.2]}},{"op":"rotate_wrist","angle_rad":0.3},{"op":"lift","height_m":0.3}])"),
       R"({"verdict":"ok","diagnosis":"fine"})",
   };
   std::mt19937 rng(2026);

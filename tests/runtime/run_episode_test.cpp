@@ -325,8 +325,8 @@ TEST_CASE("a success reached during a repair ends the episode and is not undone"
     for (int i = 0; i < 4; ++i) plan.steps.push_back(Step{Lift{0.01}});
     return intervene_with(plan);
   };
-  // The zero-latency verdict on C2 lands at the C2 boundary (1.6 s), so the repair starts there; the task is
-  // done 31 of its 40 steps later.
+  // The zero-latency verdict on C1-C2 comes while C3 runs (the executor does not wait at the C2 boundary), so
+  // the repair starts at the C3 boundary (2.4 s); the task is done 15 of its 40 steps later.
   rig.done = [&] { return rig.trace.count(EventKind::repair_segment) == 1 && rig.clock.now() >= milliseconds(3150); };
   const auto result = rig.run();
   CHECK(result.end_reason == EndReason::terminated);
@@ -335,9 +335,9 @@ TEST_CASE("a success reached during a repair ends the episode and is not undone"
   const auto segments = rig.events(EventKind::repair_segment);
   REQUIRE(segments.size() == 1);
   CHECK(segments[0]->detail == "episode_done");
-  CHECK(segments[0]->start == milliseconds(1600));
-  CHECK(segments[0]->steps == 31);
-  CHECK(result.steps_used == 2 * 16 + 31);
+  CHECK(segments[0]->start == milliseconds(2400));
+  CHECK(segments[0]->steps == 15);
+  CHECK(result.steps_used == 3 * 16 + 15);
   CHECK(result.summary.wall_s == 3.15);
 }
 
@@ -445,7 +445,7 @@ TEST_CASE("no-screener mode sends every window to the judge", "[run_episode]") {
 TEST_CASE("a verdict that arrives after the episode ended does not move the arm", "[run_episode][repair]") {
   Rig rig;
   rig.config.trigger = rules::TriggerMode::one_flag;
-  rig.config.step_budget = 64;
+  rig.config.step_budget = 96;  // ends at 4.8 s, while the judge deliberates on C3-C4 (3.2 s to 33.2 s)
   rig.screener.risk = risky({3});
   rig.judge.latency = [](int) { return seconds(30); };
   rig.judge.decide_fn = [](const JudgeInput&) { return intervene_with(testing::lift_and_hand_back()); };
@@ -453,7 +453,7 @@ TEST_CASE("a verdict that arrives after the episode ended does not move the arm"
   CHECK(result.interventions == 0);
   CHECK(rig.repairer.segments == 0);
   CHECK(rig.trace.count(EventKind::repair_abandoned) == 1);
-  CHECK(result.summary.wall_s == 3.2);
+  CHECK(result.summary.wall_s == 4.8);
 }
 
 TEST_CASE("tokens of every call are in the trace and its summary", "[run_episode]") {

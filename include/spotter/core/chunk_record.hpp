@@ -21,7 +21,7 @@ struct ArmTelemetry {
   Eigen::Vector3d commanded_translation_m = Eigen::Vector3d::Zero();  // sum of commanded deltas [m]
   double commanded_rotation_rad = 0.0;                                // sum of commanded rotation angles [rad]
   double gripper_command = 0.0;                                       // last command: -1 open ... +1 close
-  double aperture_start_mm = 0.0;  // at the start of the chunk [mm]
+  double aperture_start_mm = 0.0;                                     // at the start of the chunk [mm]
   double achieved_travel_m = 0.0;                                     // path length the end effector actually moved [m]
   double aperture_mm = 0.0;                                           // at the end of the chunk [mm]
   double max_contact_force_n = 0.0;                                   // over the chunk [N]

@@ -67,9 +67,7 @@ template <class T = void>
 class [[nodiscard]] result {
  public:
   // Asio's co_spawn needs a default-constructible result type.
-  result()
-    requires std::is_default_constructible_v<T>
-      : storage_(std::in_place_index<0>) {}
+  result() requires std::is_default_constructible_v<T> : storage_(std::in_place_index<0>) {}
   template <class U = T>
   requires std::is_constructible_v<T, U&&> &&
       (!std::is_same_v<std::remove_cvref_t<U>, result>)&&(!std::is_same_v<std::remove_cvref_t<U>, unexpected>)

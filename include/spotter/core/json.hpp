@@ -65,7 +65,8 @@ class Reader {
 
   result<Value> document() {
     if (text_.size() > limits_.max_bytes)
-      return fail(errc::invalid_reply, fmt::format("JSON too large: {} bytes (limit {})", text_.size(), limits_.max_bytes));
+      return fail(errc::invalid_reply,
+                  fmt::format("JSON too large: {} bytes (limit {})", text_.size(), limits_.max_bytes));
     skip_space();
     Value v;
     if (!value(v, 0)) return error_;
@@ -93,8 +94,10 @@ class Reader {
   bool value(Value& out, int depth) {
     if (depth > limits_.max_depth) return (bad(fmt::format("nesting deeper than {}", limits_.max_depth)), false);
     switch (peek()) {
-      case '{': return object(out, depth);
-      case '[': return array(out, depth);
+      case '{':
+        return object(out, depth);
+      case '[':
+        return array(out, depth);
       case '"': {
         std::string s;
         if (!string(s)) return false;
@@ -165,10 +168,14 @@ class Reader {
     for (int i = 0; i < 4; ++i) {
       const char c = peek();
       cp <<= 4;
-      if (c >= '0' && c <= '9') cp |= static_cast<std::uint32_t>(c - '0');
-      else if (c >= 'a' && c <= 'f') cp |= static_cast<std::uint32_t>(c - 'a' + 10);
-      else if (c >= 'A' && c <= 'F') cp |= static_cast<std::uint32_t>(c - 'A' + 10);
-      else return (bad("\\u needs four hex digits"), false);
+      if (c >= '0' && c <= '9')
+        cp |= static_cast<std::uint32_t>(c - '0');
+      else if (c >= 'a' && c <= 'f')
+        cp |= static_cast<std::uint32_t>(c - 'a' + 10);
+      else if (c >= 'A' && c <= 'F')
+        cp |= static_cast<std::uint32_t>(c - 'A' + 10);
+      else
+        return (bad("\\u needs four hex digits"), false);
       ++pos_;
     }
     return true;
@@ -192,14 +199,30 @@ class Reader {
       const char e = peek();
       ++pos_;
       switch (e) {
-        case '"': out.push_back('"'); break;
-        case '\\': out.push_back('\\'); break;
-        case '/': out.push_back('/'); break;
-        case 'b': out.push_back('\b'); break;
-        case 'f': out.push_back('\f'); break;
-        case 'n': out.push_back('\n'); break;
-        case 'r': out.push_back('\r'); break;
-        case 't': out.push_back('\t'); break;
+        case '"':
+          out.push_back('"');
+          break;
+        case '\\':
+          out.push_back('\\');
+          break;
+        case '/':
+          out.push_back('/');
+          break;
+        case 'b':
+          out.push_back('\b');
+          break;
+        case 'f':
+          out.push_back('\f');
+          break;
+        case 'n':
+          out.push_back('\n');
+          break;
+        case 'r':
+          out.push_back('\r');
+          break;
+        case 't':
+          out.push_back('\t');
+          break;
         case 'u': {
           std::uint32_t cp = 0;
           if (!hex4(cp)) return false;
@@ -214,7 +237,9 @@ class Reader {
           append_utf8(out, cp);
           break;
         }
-        default: --pos_; return (bad("invalid escape in a string"), false);
+        default:
+          --pos_;
+          return (bad("invalid escape in a string"), false);
       }
     }
   }
@@ -314,13 +339,18 @@ inline result<std::string_view> extract_object(std::string_view reply) {
   for (std::size_t i = open; i < body.size(); ++i) {
     const char c = body[i];
     if (in_string) {
-      if (c == '\\') ++i;
-      else if (c == '"') in_string = false;
+      if (c == '\\')
+        ++i;
+      else if (c == '"')
+        in_string = false;
       continue;
     }
-    if (c == '"') in_string = true;
-    else if (c == '{') ++depth;
-    else if (c == '}' && --depth == 0) return body.substr(open, i - open + 1);
+    if (c == '"')
+      in_string = true;
+    else if (c == '{')
+      ++depth;
+    else if (c == '}' && --depth == 0)
+      return body.substr(open, i - open + 1);
   }
   return fail(errc::invalid_reply, "the JSON object in the reply is not closed (truncated reply?)");
 }

@@ -56,12 +56,13 @@ inline result<Eigen::Vector3d> back_project_pixel(const CameraModel& camera, con
   const int stored_row = static_cast<int>(opencv_row(row, depth.height, origin));
   const double d = depth.at(stored_row, col);
   auto point = back_project(camera, row, col, d, origin);
-  if (!point) return fail(errc::invalid_input, fmt::format("pixel ({}, {}): {}", row, col, point.error_value().message));
+  if (!point)
+    return fail(errc::invalid_input, fmt::format("pixel ({}, {}): {}", row, col, point.error_value().message));
   return point;
 }
 
 struct Projection {
-  double row = 0;      // in the requested origin convention
+  double row = 0;  // in the requested origin convention
   double col = 0;
   double depth_m = 0;  // along the optical axis
 };

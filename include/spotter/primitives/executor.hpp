@@ -20,21 +20,21 @@
 namespace spotter {
 
 struct ExecutorLimits {
-  double max_translation_m = 0.05;       // per move step ...
-  double relaxed_translation_m = 0.60;   // ... unless the target is near a recorded waypoint or grasp event
+  double max_translation_m = 0.05;      // per move step ...
+  double relaxed_translation_m = 0.60;  // ... unless the target is near a recorded waypoint or grasp event
   double relax_radius_m = 0.08;
-  double max_rotation_rad = 0.35;        // per rotate step
-  double servo_tolerance_m = 0.012;      // a move reached its target when this close
-  double servo_step_m = 0.01;            // largest commanded translation per control step [m]
-  double rotation_step_rad = 0.05;       // largest commanded rotation per control step [rad]
-  int servo_slack_steps = 10;            // steps allowed beyond distance / servo_step before "did not reach"
-  int gripper_steps = 10;                // control steps to open or close
+  double max_rotation_rad = 0.35;    // per rotate step
+  double servo_tolerance_m = 0.012;  // a move reached its target when this close
+  double servo_step_m = 0.01;        // largest commanded translation per control step [m]
+  double rotation_step_rad = 0.05;   // largest commanded rotation per control step [rad]
+  int servo_slack_steps = 10;        // steps allowed beyond distance / servo_step before "did not reach"
+  int gripper_steps = 10;            // control steps to open or close
   int max_act_chunks_per_step = 2;
   int max_act_chunks_per_intervention = 4;
   double max_contact_force_n = 40.0;
-  double empty_grasp_mm = 12.0;          // closing below this is "closed on nothing" (4 mm on mug tasks)
-  double pregrasp_open_mm = 30.0;        // the pre-grasp anchor is a pose with the gripper open wider than this
-  std::int64_t pregrasp_lead_steps = 16; // ... at least this many steps before the empty closure
+  double empty_grasp_mm = 12.0;           // closing below this is "closed on nothing" (4 mm on mug tasks)
+  double pregrasp_open_mm = 30.0;         // the pre-grasp anchor is a pose with the gripper open wider than this
+  std::int64_t pregrasp_lead_steps = 16;  // ... at least this many steps before the empty closure
   Eigen::AlignedBox3d workspace{Eigen::Vector3d(-1, -1, 0), Eigen::Vector3d(1, 1, 2)};  // targets outside refused [m]
   ImageOrigin image_origin = ImageOrigin::top_left;  // of pixel targets (DepthImage rows are always top-down)
 };
@@ -60,8 +60,9 @@ inline std::optional<Eigen::Isometry3d> pregrasp_anchor(std::span<const ChunkPtr
 
 template <class E>
 class PrimitiveExecutor {
-  static_assert(CartesianControl<E>, "spotter: the primitive executor needs an environment with servo() "
-                                     "(spotter::CartesianControl)");
+  static_assert(CartesianControl<E>,
+                "spotter: the primitive executor needs an environment with servo() "
+                "(spotter::CartesianControl)");
 
  public:
   PrimitiveExecutor(E& env, ExecutorLimits limits = {}) : env_(env), limits_(limits) {}
@@ -157,12 +158,12 @@ class PrimitiveExecutor {
   }
 
   static std::string render(const ExecutedStep& e) {
-    std::string line = fmt::format("{} {} arm {}: ({:.3f}, {:.3f}, {:.3f}) -> ({:.3f}, {:.3f}, {:.3f}) m", e.step, e.op,
-                                   e.arm, e.before_m.x(), e.before_m.y(), e.before_m.z(), e.after_m.x(), e.after_m.y(),
-                                   e.after_m.z());
-    line += fmt::format(", target ({:.3f}, {:.3f}, {:.3f}), moved {:.3f} m, aperture {:.1f} mm, force {:.1f} N, {} steps",
-                        e.target_m.x(), e.target_m.y(), e.target_m.z(), e.moved_m, e.aperture_mm, e.max_force_n,
-                        e.control_steps);
+    std::string line =
+        fmt::format("{} {} arm {}: ({:.3f}, {:.3f}, {:.3f}) -> ({:.3f}, {:.3f}, {:.3f}) m", e.step, e.op, e.arm,
+                    e.before_m.x(), e.before_m.y(), e.before_m.z(), e.after_m.x(), e.after_m.y(), e.after_m.z());
+    line += fmt::format(
+        ", target ({:.3f}, {:.3f}, {:.3f}), moved {:.3f} m, aperture {:.1f} mm, force {:.1f} N, {} steps",
+        e.target_m.x(), e.target_m.y(), e.target_m.z(), e.moved_m, e.aperture_mm, e.max_force_n, e.control_steps);
     for (const auto& f : e.flags) line += " [" + f + "]";
     if (!e.note.empty()) line += "; " + e.note;
     return line;
@@ -204,7 +205,8 @@ class PrimitiveExecutor {
       auto depth = co_await env_.depth(pixel.camera);
       if (!depth) co_return unexpected{depth.error_value()};
       auto point = back_project_pixel(*model, *depth, pixel.row, pixel.col, limits_.image_origin);
-      if (!point) co_return fail(errc::invalid_input, fmt::format("{} camera {}", pixel.camera, point.error_value().message));
+      if (!point)
+        co_return fail(errc::invalid_input, fmt::format("{} camera {}", pixel.camera, point.error_value().message));
       note = fmt::format("pixel ({}, {}) of {} -> ({:.3f}, {:.3f}, {:.3f}) m, dz {:.3f} m", pixel.row, pixel.col,
                          pixel.camera, point->x(), point->y(), point->z(), pixel.dz_m);
       co_return Eigen::Vector3d(*point + Eigen::Vector3d(0, 0, pixel.dz_m));
@@ -223,7 +225,8 @@ class PrimitiveExecutor {
     auto states = co_await env_.servo(command);
     if (!states) co_return unexpected{states.error_value()};
     if (states->size() != arms_.size())
-      co_return fail(errc::invalid_reply, fmt::format("servo() returned {} arm states for {} arms", states->size(), arms_.size()));
+      co_return fail(errc::invalid_reply,
+                     fmt::format("servo() returned {} arm states for {} arms", states->size(), arms_.size()));
     context.count_steps(1);
     ++run.entry.control_steps;
     bool go_on = true;
@@ -285,8 +288,8 @@ class PrimitiveExecutor {
       return false;
     }
     if (!limits_.workspace.contains(target)) {
-      run.refusal = fmt::format("target ({:.3f}, {:.3f}, {:.3f}) m is outside the workspace", target.x(), target.y(),
-                                target.z());
+      run.refusal =
+          fmt::format("target ({:.3f}, {:.3f}, {:.3f}) m is outside the workspace", target.x(), target.y(), target.z());
       return false;
     }
     const Eigen::Vector3d from = position(arm);
@@ -300,7 +303,8 @@ class PrimitiveExecutor {
     return true;
   }
 
-  task<result<void>> move_arms(const std::vector<std::optional<Eigen::Vector3d>>& wanted, RepairContext& context, Run& run) {
+  task<result<void>> move_arms(const std::vector<std::optional<Eigen::Vector3d>>& wanted, RepairContext& context,
+                               Run& run) {
     std::vector<std::optional<Eigen::Vector3d>> targets = wanted;
     for (std::size_t a = 0; a < targets.size(); ++a)
       if (targets[a] && !cap_target(static_cast<int>(a), *targets[a], context, run)) co_return result<void>{};
@@ -319,7 +323,8 @@ class PrimitiveExecutor {
     for (int k = 0; k < limits_.gripper_steps; ++k) {
       ServoCommand hold;
       for (std::size_t a = 0; a < arms_.size(); ++a)
-        hold.arms.push_back(ArmCommand{static_cast<int>(a), Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero(), gripper_[a]});
+        hold.arms.push_back(
+            ArmCommand{static_cast<int>(a), Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero(), gripper_[a]});
       auto go_on = co_await control_step(std::move(hold), context, run, requested, moved);
       if (!go_on) co_return unexpected{go_on.error_value()};
       if (!*go_on) break;
@@ -347,7 +352,8 @@ class PrimitiveExecutor {
       const auto a = static_cast<std::size_t>(arm);
       ServoCommand command;
       for (std::size_t i = 0; i < arms_.size(); ++i)
-        command.arms.push_back(ArmCommand{static_cast<int>(i), Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero(), gripper_[i]});
+        command.arms.push_back(
+            ArmCommand{static_cast<int>(i), Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero(), gripper_[i]});
       command.arms[a].delta_rotation_rad = arms_[a].ee_pose.linear() * Eigen::Vector3d(0, 0, slice);  // approach axis
       auto go_on = co_await control_step(std::move(command), context, run, requested, moved);
       if (!go_on) co_return unexpected{go_on.error_value()};
@@ -370,9 +376,10 @@ class PrimitiveExecutor {
         if (chunk->index == r.chunk && a < chunk->start_pose.size()) target = chunk->start_pose[a].translation();
     }
     if (!target) {
-      run.refusal = r.target == RetreatTarget::takeover_pose     ? "no takeover pose is recorded"
-                    : r.target == RetreatTarget::pregrasp_anchor ? "no pre-grasp anchor is recorded (no empty grasp yet)"
-                                                                 : fmt::format("no pose is recorded for chunk {}", r.chunk);
+      run.refusal = r.target == RetreatTarget::takeover_pose ? "no takeover pose is recorded"
+                    : r.target == RetreatTarget::pregrasp_anchor
+                        ? "no pre-grasp anchor is recorded (no empty grasp yet)"
+                        : fmt::format("no pose is recorded for chunk {}", r.chunk);
       co_return result<void>{};
     }
     // The arm, not the scene: if the fingers held something when the takeover began, let go first.
@@ -390,10 +397,11 @@ class PrimitiveExecutor {
   }
 
   task<result<void>> act(const Act& a, RepairContext& context, Run& run, SegmentReport& report) {
-    const int allowed = std::min({a.chunks, limits_.max_act_chunks_per_step,
-                                  limits_.max_act_chunks_per_intervention - act_chunks_used_});
+    const int allowed = std::min(
+        {a.chunks, limits_.max_act_chunks_per_step, limits_.max_act_chunks_per_intervention - act_chunks_used_});
     if (allowed <= 0) {
-      run.refusal = fmt::format("the act budget of this intervention is spent ({} chunks)", limits_.max_act_chunks_per_intervention);
+      run.refusal = fmt::format("the act budget of this intervention is spent ({} chunks)",
+                                limits_.max_act_chunks_per_intervention);
       co_return result<void>{};
     }
     for (int i = 0; i < allowed; ++i) {
@@ -426,10 +434,12 @@ class PrimitiveExecutor {
       }
       co_return co_await move_one(arm, *target, context, run);
     }
-    if (const auto* by = std::get_if<MoveBy>(&step.op)) co_return co_await move_one(arm, position(arm) + by->offset_m, context, run);
+    if (const auto* by = std::get_if<MoveBy>(&step.op))
+      co_return co_await move_one(arm, position(arm) + by->offset_m, context, run);
     if (const auto* lift = std::get_if<Lift>(&step.op))
       co_return co_await move_one(arm, position(arm) + Eigen::Vector3d(0, 0, lift->height_m), context, run);
-    if (const auto* turn = std::get_if<RotateWrist>(&step.op)) co_return co_await rotate(arm, turn->angle_rad, context, run);
+    if (const auto* turn = std::get_if<RotateWrist>(&step.op))
+      co_return co_await rotate(arm, turn->angle_rad, context, run);
     if (const auto* grip = std::get_if<SetGripper>(&step.op))
       co_return co_await set_gripper(arm, grip->command == GripperCommand::close ? 1.0 : -1.0, context, run);
     if (const auto* back = std::get_if<Retreat>(&step.op)) co_return co_await retreat(arm, *back, context, run);
@@ -446,8 +456,10 @@ class PrimitiveExecutor {
           targets[a] = position(static_cast<int>(a)) + offset->offset_m;
         } else {
           std::variant<Eigen::Vector3d, PixelTarget> t;
-          if (const auto* p = std::get_if<Eigen::Vector3d>(&m)) t = *p;
-          else t = std::get<PixelTarget>(m);
+          if (const auto* p = std::get_if<Eigen::Vector3d>(&m))
+            t = *p;
+          else
+            t = std::get<PixelTarget>(m);
           auto resolved = co_await resolve(t, run.entry.note);
           if (!resolved) {
             run.refusal = resolved.error_value().message;

@@ -72,7 +72,8 @@ class PlanReader {
     if (spec == nullptr) {
       std::string known;
       for (const auto& s : specs_) known += (known.empty() ? "" : ", ") + std::string(s.name);
-      errors.push_back(fmt::format("step {}: unknown op \"{}\" (known: {})", position, printable(op_value->string()), known));
+      errors.push_back(
+          fmt::format("step {}: unknown op \"{}\" (known: {})", position, printable(op_value->string()), known));
       return std::nullopt;
     }
     const std::string where = fmt::format("step {} ({})", position, spec->name);
@@ -85,13 +86,17 @@ class PlanReader {
     Step step;
     if (const auto* arm = item.find("arm")) step.arm = integer(*arm, where, "arm", 0, rules_.arms - 1).value_or(0);
     if (const auto* checkpoint = item.find("checkpoint")) {
-      if (checkpoint->is_bool()) step.checkpoint = checkpoint->boolean();
-      else errors.push_back(fmt::format("{}: \"checkpoint\" must be true or false, got {}", where, json::type_name(*checkpoint)));
+      if (checkpoint->is_bool())
+        step.checkpoint = checkpoint->boolean();
+      else
+        errors.push_back(
+            fmt::format("{}: \"checkpoint\" must be true or false, got {}", where, json::type_name(*checkpoint)));
     }
     auto field = [&](std::string_view name) -> const json::Value* {
       const json::Value* v = item.find(name);
       for (const auto& f : spec->fields)
-        if (f.name == name && f.required && v == nullptr) errors.push_back(fmt::format("{}: missing \"{}\"", where, name));
+        if (f.name == name && f.required && v == nullptr)
+          errors.push_back(fmt::format("{}: missing \"{}\"", where, name));
       return v;
     };
     auto spec_of = [&](std::string_view name) -> const FieldSpec& {
@@ -101,16 +106,21 @@ class PlanReader {
     };
     const std::string_view op = spec->name;
     if (op == "move_to") {
-      if (const auto* t = field("target")) step.op = MoveTo{target(*t, where, "target").value_or(Eigen::Vector3d::Zero())};
+      if (const auto* t = field("target"))
+        step.op = MoveTo{target(*t, where, "target").value_or(Eigen::Vector3d::Zero())};
     } else if (op == "move_by") {
-      if (const auto* v = field("offset_m")) step.op = MoveBy{vector3(*v, where, "offset_m", spec_of("offset_m").max, "m").value_or(Eigen::Vector3d::Zero())};
+      if (const auto* v = field("offset_m"))
+        step.op =
+            MoveBy{vector3(*v, where, "offset_m", spec_of("offset_m").max, "m").value_or(Eigen::Vector3d::Zero())};
     } else if (op == "lift") {
       if (const auto* v = field("height_m")) step.op = Lift{number(*v, where, spec_of("height_m")).value_or(0.0)};
     } else if (op == "rotate_wrist") {
-      if (const auto* v = field("angle_rad")) step.op = RotateWrist{number(*v, where, spec_of("angle_rad")).value_or(0.0)};
+      if (const auto* v = field("angle_rad"))
+        step.op = RotateWrist{number(*v, where, spec_of("angle_rad")).value_or(0.0)};
     } else if (op == "set_gripper") {
       if (const auto* v = field("command"))
-        step.op = SetGripper{choice(*v, where, spec_of("command")) == "close" ? GripperCommand::close : GripperCommand::open};
+        step.op =
+            SetGripper{choice(*v, where, spec_of("command")) == "close" ? GripperCommand::close : GripperCommand::open};
     } else if (op == "retreat") {
       Retreat retreat;
       const std::string to = field("to") ? choice(*item.find("to"), where, spec_of("to")) : "";
@@ -170,7 +180,8 @@ class PlanReader {
     auto x = finite(v, where, name);
     if (!x) return std::nullopt;
     if (*x != std::floor(*x) || *x < min || *x > max) {
-      errors.push_back(fmt::format("{}: \"{}\" must be a whole number in [{}, {}]; got {:g}", where, name, min, max, *x));
+      errors.push_back(
+          fmt::format("{}: \"{}\" must be a whole number in [{}, {}]; got {:g}", where, name, min, max, *x));
       return std::nullopt;
     }
     return static_cast<int>(*x);
@@ -197,7 +208,8 @@ class PlanReader {
       out[i] = *x;
     }
     if (out.norm() > max_norm) {
-      errors.push_back(fmt::format("{}: \"{}\" is {:.3f} {} long; at most {:g} {}", where, name, out.norm(), unit, max_norm, unit));
+      errors.push_back(
+          fmt::format("{}: \"{}\" is {:.3f} {} long; at most {:g} {}", where, name, out.norm(), unit, max_norm, unit));
       return std::nullopt;
     }
     return out;
@@ -211,7 +223,8 @@ class PlanReader {
     const std::string inner = fmt::format("{} {}", where, name);
     if (const auto* world = v.find("world_m")) {
       for (const auto& [key, _] : v.object())
-        if (key != "world_m") errors.push_back(fmt::format("{}: unknown field \"{}\" beside \"world_m\"", inner, printable(key)));
+        if (key != "world_m")
+          errors.push_back(fmt::format("{}: unknown field \"{}\" beside \"world_m\"", inner, printable(key)));
       auto p = vector3(*world, inner, "world_m", 1e3, "m");
       if (!p) return std::nullopt;
       if (rules_.workspace && !rules_.workspace->contains(*p)) {
@@ -249,8 +262,9 @@ class PlanReader {
     auto col = integer(pixel->array()[1], inner, "pixel col", 0, info->width - 1);
     double dz = 0;
     if (const auto* d = v.find("dz_m")) {
-      FieldSpec dz_spec{"dz_m", FieldKind::number, false, -rules_.max_vertical_offset_m, rules_.max_vertical_offset_m,
-                        false, "m", {}, ""};
+      FieldSpec dz_spec{
+          "dz_m", FieldKind::number, false, -rules_.max_vertical_offset_m, rules_.max_vertical_offset_m, false, "m", {},
+          ""};
       auto x = number(*d, inner, dz_spec);
       if (!x) return std::nullopt;
       dz = *x;
@@ -328,10 +342,14 @@ inline result<Decision> parse_decision(std::string_view reply, JudgeMode mode, c
   detail::refuse_unknown_keys(*object, {"verdict", "diagnosis", "expectation", "plan", "expectation_held"}, errors);
   Decision d;
   const std::string verdict = detail::optional_string(*object, "verdict", errors);
-  if (verdict == "ok") d.verdict = Verdict::ok;
-  else if (verdict == "intervene") d.verdict = Verdict::intervene;
-  else if (verdict == "giveup") d.verdict = Verdict::giveup;
-  else errors.push_back(R"("verdict" must be "ok" | "intervene" | "giveup")");
+  if (verdict == "ok")
+    d.verdict = Verdict::ok;
+  else if (verdict == "intervene")
+    d.verdict = Verdict::intervene;
+  else if (verdict == "giveup")
+    d.verdict = Verdict::giveup;
+  else
+    errors.push_back(R"("verdict" must be "ok" | "intervene" | "giveup")");
   d.diagnosis = detail::optional_string(*object, "diagnosis", errors);
   d.expectation = detail::optional_string(*object, "expectation", errors);
   const auto* plan = object->find("plan");
@@ -350,10 +368,14 @@ inline result<Decision> parse_decision(std::string_view reply, JudgeMode mode, c
   const auto* held = object->find("expectation_held");
   if (held != nullptr) {
     const std::string h = held->is_string() ? held->string() : "";
-    if (h == "held") d.expectation_check = ExpectationOutcome::held;
-    else if (h == "failed") d.expectation_check = ExpectationOutcome::failed;
-    else if (h == "cannot_tell") d.expectation_check = ExpectationOutcome::cannot_tell;
-    else errors.push_back(R"("expectation_held" must be "held" | "failed" | "cannot_tell")");
+    if (h == "held")
+      d.expectation_check = ExpectationOutcome::held;
+    else if (h == "failed")
+      d.expectation_check = ExpectationOutcome::failed;
+    else if (h == "cannot_tell")
+      d.expectation_check = ExpectationOutcome::cannot_tell;
+    else
+      errors.push_back(R"("expectation_held" must be "held" | "failed" | "cannot_tell")");
   } else if (mode == JudgeMode::verification) {
     errors.push_back("a verification must say \"expectation_held\": \"held\" | \"failed\" | \"cannot_tell\"");
   }
@@ -369,10 +391,14 @@ inline result<Review> parse_review(std::string_view reply, const PlanRules& rule
   detail::refuse_unknown_keys(*object, {"decision", "note", "plan"}, errors);
   Review r;
   const std::string decision = detail::optional_string(*object, "decision", errors);
-  if (decision == "continue") r.verdict = ReviewVerdict::continue_repair;
-  else if (decision == "fixed") r.verdict = ReviewVerdict::fixed;
-  else if (decision == "giveup") r.verdict = ReviewVerdict::giveup;
-  else errors.push_back(R"("decision" must be "continue" | "fixed" | "giveup")");
+  if (decision == "continue")
+    r.verdict = ReviewVerdict::continue_repair;
+  else if (decision == "fixed")
+    r.verdict = ReviewVerdict::fixed;
+  else if (decision == "giveup")
+    r.verdict = ReviewVerdict::giveup;
+  else
+    errors.push_back(R"("decision" must be "continue" | "fixed" | "giveup")");
   r.note = detail::optional_string(*object, "note", errors);
   const auto* plan = object->find("plan");
   if (decision == "continue") {
@@ -410,10 +436,14 @@ inline std::string to_json(const Segment& segment) {
     std::string fields = std::visit(
         [&](const auto& op) -> std::string {
           using T = std::decay_t<decltype(op)>;
-          if constexpr (std::is_same_v<T, MoveTo>) return ",\"target\":" + target(op.target);
-          else if constexpr (std::is_same_v<T, MoveBy>) return ",\"offset_m\":" + vec(op.offset_m);
-          else if constexpr (std::is_same_v<T, Lift>) return fmt::format(",\"height_m\":{}", op.height_m);
-          else if constexpr (std::is_same_v<T, RotateWrist>) return fmt::format(",\"angle_rad\":{}", op.angle_rad);
+          if constexpr (std::is_same_v<T, MoveTo>)
+            return ",\"target\":" + target(op.target);
+          else if constexpr (std::is_same_v<T, MoveBy>)
+            return ",\"offset_m\":" + vec(op.offset_m);
+          else if constexpr (std::is_same_v<T, Lift>)
+            return fmt::format(",\"height_m\":{}", op.height_m);
+          else if constexpr (std::is_same_v<T, RotateWrist>)
+            return fmt::format(",\"angle_rad\":{}", op.angle_rad);
           else if constexpr (std::is_same_v<T, SetGripper>)
             return op.command == GripperCommand::close ? ",\"command\":\"close\"" : ",\"command\":\"open\"";
           else if constexpr (std::is_same_v<T, Retreat>)
@@ -421,8 +451,10 @@ inline std::string to_json(const Segment& segment) {
                    (op.target == RetreatTarget::chunk_pose ? fmt::format(",\"chunk\":{}", op.chunk) : "");
           else if constexpr (std::is_same_v<T, MoveBothArms>)
             return ",\"left\":" + arm_motion(op.left) + ",\"right\":" + arm_motion(op.right);
-          else if constexpr (std::is_same_v<T, Act>) return fmt::format(",\"chunks\":{}", op.chunks);
-          else return "";
+          else if constexpr (std::is_same_v<T, Act>)
+            return fmt::format(",\"chunks\":{}", op.chunks);
+          else
+            return "";
         },
         step.op);
     out += fmt::format("{{\"op\":\"{}\"{}{}{}}}", op_name(step.op), fields,

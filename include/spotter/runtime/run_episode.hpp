@@ -218,7 +218,10 @@ class EpisodeRunner final : public RepairContext {
       }
       auto chunk = co_await run_one_chunk(next_chunk_index_ - checked_through_);
       if (!chunk) break;
-      if (config_.supervise) co_await records_.async_send(asio::error_code{}, *chunk, asio::use_awaitable);
+      // The channel holds K + 2 records and at most K chunks are unchecked, so try_send always has room; it
+      // hands the record to a waiting supervisor without suspending the executor.
+      if (config_.supervise && !records_.try_send(asio::error_code{}, *chunk))
+        co_await records_.async_send(asio::error_code{}, *chunk, asio::use_awaitable);
     }
     instant(EventKind::episode_end, std::string(to_string(*end_reason_)) + ": " + end_detail_).steps = steps_used_;
     if (config_.supervise) {

@@ -44,8 +44,9 @@ inline DepthImage plane_depth(const CameraModel& camera, double plane_z) {
 
 class KinematicArm {
  public:
-  explicit KinematicArm(int arms = 1) : poses_(static_cast<std::size_t>(arms), Eigen::Isometry3d::Identity()),
-                                        gripper_(static_cast<std::size_t>(arms), -1.0) {
+  explicit KinematicArm(int arms = 1)
+      : poses_(static_cast<std::size_t>(arms), Eigen::Isometry3d::Identity()),
+        gripper_(static_cast<std::size_t>(arms), -1.0) {
     for (auto& p : poses_) p.translation() = Eigen::Vector3d(0.4, 0.0, 0.3);
   }
 
@@ -53,7 +54,9 @@ class KinematicArm {
   std::function<Eigen::Vector3d(int arm, const Eigen::Vector3d& from, const Eigen::Vector3d& delta)> dynamics =
       [](int, const Eigen::Vector3d& from, const Eigen::Vector3d& delta) { return Eigen::Vector3d(from + delta); };
   /// Contact force at the fingers at a position [N].
-  std::function<double(int arm, const Eigen::Vector3d& at)> contact_force = [](int, const Eigen::Vector3d&) { return 0.0; };
+  std::function<double(int arm, const Eigen::Vector3d& at)> contact_force = [](int, const Eigen::Vector3d&) {
+    return 0.0;
+  };
   double closed_aperture_mm = 0.0;  // what a closed gripper reads: 0 = nothing between the fingers
   double open_aperture_mm = 80.0;
   CameraModel camera = downward_camera(Eigen::Vector3d(0.5, 0.0, 1.0));
@@ -86,7 +89,8 @@ class KinematicArm {
       auto& pose = poses_.at(static_cast<std::size_t>(arm.arm));
       pose.translation() = dynamics(arm.arm, pose.translation(), arm.delta_position_m);
       if (arm.delta_rotation_rad.norm() > 0)
-        pose.linear() = Eigen::AngleAxisd(arm.delta_rotation_rad.norm(), arm.delta_rotation_rad.normalized()) * pose.linear();
+        pose.linear() =
+            Eigen::AngleAxisd(arm.delta_rotation_rad.norm(), arm.delta_rotation_rad.normalized()) * pose.linear();
       gripper_[static_cast<std::size_t>(arm.arm)] = arm.gripper;
     }
     co_return states();

@@ -1,0 +1,22 @@
+find_package(benchmark REQUIRED)
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(SPOTTER_STB REQUIRED IMPORTED_TARGET stb)
+
+# One executable per scenario; the baselines (bench/baselines.hpp) run in each.
+foreach(scenario handoff lead_gate repair_interrupt episode_overhead dispatch)
+  add_executable(spotter_bench_${scenario} ${scenario}_bench.cpp)
+  target_link_libraries(spotter_bench_${scenario} PRIVATE spotter::spotter benchmark::benchmark spotter_warnings)
+endforeach()
+target_link_libraries(spotter_bench_dispatch PRIVATE PkgConfig::SPOTTER_STB)
+
+add_executable(spotter_schedule_bench schedule_bench.cpp)
+target_link_libraries(spotter_schedule_bench PRIVATE spotter::spotter spotter_warnings)
+
+# Smoke runs (they assert that each benchmark runs, never how fast: timing is for scripts/bench.sh).
+if(SPOTTER_BUILD_TESTS)
+  foreach(scenario handoff lead_gate repair_interrupt)
+    add_test(NAME bench_smoke_${scenario} COMMAND spotter_bench_${scenario} --benchmark_filter=framework)
+  endforeach()
+  add_test(NAME bench_smoke_schedule COMMAND spotter_schedule_bench --episodes 2)
+  set_tests_properties(bench_smoke_schedule PROPERTIES PASS_REGULAR_EXPRESSION "sweep over the lead limit K")
+endif()

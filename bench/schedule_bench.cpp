@@ -1,0 +1,212 @@
+// The schedule benchmark, in virtual time: episode times for the policy alone, Spotter with bounded
+// asynchronous supervision, Spotter with supervision blocking execution (sync), and a VLM-led schedule that
+// consults the judge every round, on scripted successful and failed episodes; then sweeps over K and over
+// the judge's latency. Every number comes from run_episode itself, with latency wrappers on test doubles.
+//
+//   spotter_schedule_bench [--episodes N] [--json FILE]
+#include <fmt/format.h>
+
+#include <sys/utsname.h>
+#include <cstdio>
+#include <fstream>
+#include <random>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "spotter/backends/latency/latency.hpp"
+#include "spotter/runtime/clock.hpp"
+#include "spotter/runtime/run.hpp"
+#include "spotter/runtime/run_episode.hpp"
+#include "spotter/testing/doubles.hpp"
+
+namespace {
+using namespace spotter;
+using Clock = VirtualClock;
+
+struct Schedule {
+  std::string name;
+  bool supervise = true;
+  int lead_limit = 4;  // K
+  bool judge_every_window = false;
+};
+
+struct Figures {
+  double wall_s = 0, sync_equivalent_s = 0, judge_calls = 0, repairs = 0;
+};
+
+constexpr int successful_chunks = 20;  // a successful episode: the task is done after 20 chunks
+constexpr int official_limit_steps = 400;
+constexpr std::int64_t budget_steps = official_limit_steps * 18 / 10;  // 1.8x, as in the paper
+constexpr int miss_chunk = 6;  // a failed episode closes on nothing here and never recovers
+
+Figures run_one(const Schedule& s, const latency::Profile& profile, bool successful, std::uint32_t seed) {
+  asio::io_context context;
+  Clock clock(context);
+  testing::ScriptedEnvironment<Clock> env(clock);  // a chunk lasts its steps at 20 Hz
+  testing::ScriptedPolicy<Clock> fast_policy(clock, 32, 16);
+  testing::ScriptedScreener<Clock> fast_screener(clock);
+  testing::ScriptedJudge<Clock> fast_judge(clock);
+  testing::ScriptedRepairExecutor<Clock> repairer(clock);
+  latency::DelayedPolicy policy(fast_policy, clock, profile.inference, seed);
+  latency::DelayedScreener screener(fast_screener, clock, profile.screener, seed + 1);
+  latency::DelayedJudge judge(fast_judge, clock, profile.judge, profile.review, seed + 2);
+
+  auto rng = std::make_shared<std::mt19937>(seed);
+  env.gripper_events = [successful](int call) {
+    std::vector<GripperEvent> events;
+    if (!successful && call == miss_chunk)
+      events.push_back(GripperEvent{0, GripperEventKind::closed, 0.0, 0, Eigen::Vector3d::Zero()});
+    return events;
+  };
+  // The screener: occasional false alarms; after the miss it flags half the windows.
+  fast_screener.risk = [rng, successful](const Window& w) {
+    const double p = (!successful && w.last_index() >= miss_chunk) ? 0.5 : 0.08;
+    return std::bernoulli_distribution(p)(*rng) ? 6 : 1;
+  };
+  int decisions = 0;
+  fast_judge.decide_fn = [&](const JudgeInput& in) {
+    Decision d;
+    if (in.mode == JudgeMode::verification) {
+      d.expectation_check = ExpectationOutcome::failed;
+      return d;
+    }
+    if (successful || in.window.last_index() < miss_chunk) return d;  // nothing wrong: ok
+    d.verdict = Verdict::intervene;
+    d.expectation = "the gripper holds the object after the lift";
+    const int kind = decisions++ % 3;  // a different kind of repair each time
+    if (kind == 0)
+      d.plan.steps = {Step{Retreat{RetreatTarget::pregrasp_anchor}}, Step{SetGripper{GripperCommand::open}},
+                      Step{HandBack{}}};
+    if (kind == 1) d.plan.steps = {Step{RotateWrist{0.3}}, Step{Lift{0.05}}, Step{HandBack{}}};
+    if (kind == 2)
+      d.plan.steps = {Step{MoveBy{Eigen::Vector3d(0.03, 0, 0)}}, Step{SetGripper{GripperCommand::close}},
+                      Step{HandBack{}}};
+    return d;
+  };
+
+  Trace trace;
+  auto config = make_config(cosmos_policy, ContextPreset::full_context, "schedule", "pick the object", budget_steps);
+  config.supervise = s.supervise;
+  config.lead_limit_chunks = s.lead_limit;
+  if (s.judge_every_window) config.trigger = rules::TriggerMode::every_window;
+  auto done = [&] { return successful && env.execute_calls() >= successful_chunks; };
+  auto parts = EpisodeParts{env, policy, screener, judge, repairer, clock};
+  auto result = run_to_completion(clock, run_episode(parts, done, config, trace));
+  if (!result) {
+    std::fprintf(stderr, "%s: %s\n", s.name.c_str(), result.error_value().describe().c_str());
+    std::exit(1);
+  }
+  const auto& sum = result->summary;
+  return {sum.wall_s, sum.sync_equivalent_s, static_cast<double>(sum.judge_calls), static_cast<double>(sum.repairs)};
+}
+
+struct Row {
+  std::string name;
+  Figures successful, failed;
+};
+
+Row measure(const Schedule& s, const latency::Profile& profile, int episodes) {
+  Row row{s.name, {}, {}};
+  for (int kind = 0; kind < 2; ++kind) {
+    Figures& f = kind == 0 ? row.successful : row.failed;
+    for (int e = 0; e < episodes; ++e) {
+      const Figures one = run_one(s, profile, kind == 0, static_cast<std::uint32_t>(1000 * kind + e));
+      f.wall_s += one.wall_s / episodes;
+      f.sync_equivalent_s += one.sync_equivalent_s / episodes;
+      f.judge_calls += one.judge_calls / episodes;
+      f.repairs += one.repairs / episodes;
+    }
+  }
+  return row;
+}
+
+std::string json_row(const Row& r) {
+  auto fig = [](const Figures& f) {
+    return fmt::format(R"({{"wall_s":{:.3f},"sync_equivalent_s":{:.3f},"judge_calls":{:.3f},"repairs":{:.3f}}})",
+                       f.wall_s, f.sync_equivalent_s, f.judge_calls, f.repairs);
+  };
+  return fmt::format(R"({{"schedule":"{}","successful":{},"failed":{}}})", r.name, fig(r.successful), fig(r.failed));
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  int episodes = 20;
+  std::string json_path;
+  for (int i = 1; i < argc; ++i) {
+    const std::string_view arg = argv[i];
+    if (arg == "--episodes" && i + 1 < argc)
+      episodes = std::max(1, std::atoi(argv[++i]));
+    else if (arg == "--json" && i + 1 < argc)
+      json_path = argv[++i];
+    else
+      return std::fprintf(stderr, "usage: %s [--episodes N] [--json FILE]\n", argv[0]), 2;
+  }
+  utsname machine{};
+  uname(&machine);
+  const auto profile = latency::paper_qwen_profile();
+  std::printf("spotter schedule benchmark (virtual time) on %s %s %s\n", machine.sysname, machine.release,
+              machine.machine);
+  std::printf(
+      "profile %s: inference %.1f s, screener %.1f s, judge %.1f s, review %.1f s (+-20%%); Cosmos chunks "
+      "(16 of 32 steps, 20 Hz), W = 2; %d successful (done after %d chunks) and %d failed (empty grasp at "
+      "chunk %d, budget %lld steps) episodes per row\n\n",
+      profile.name.c_str(), to_seconds(profile.inference.mean), to_seconds(profile.screener.mean),
+      to_seconds(profile.judge.mean), to_seconds(profile.review.mean), episodes, successful_chunks, episodes,
+      miss_chunk, static_cast<long long>(budget_steps));
+
+  const std::vector<Schedule> schedules = {
+      {"policy alone", false, 4, false},
+      {"Spotter, async (K = 4)", true, 4, false},
+      {"Spotter, sync (blocks on every check)", true, 2, false},
+      {"VLM-led (judge every round, blocking)", true, 2, true},
+  };
+  std::vector<Row> rows;
+  for (const auto& s : schedules) rows.push_back(measure(s, profile, episodes));
+  const Row& alone = rows.front();
+  std::printf("%-40s %12s %9s %12s %9s %8s %8s\n", "schedule", "successful", "x alone", "failed", "x alone", "judge/s",
+              "judge/f");
+  for (const auto& r : rows)
+    std::printf("%-40s %10.1f s %8.2fx %10.1f s %8.2fx %8.2f %8.2f\n", r.name.c_str(), r.successful.wall_s,
+                r.successful.wall_s / alone.successful.wall_s, r.failed.wall_s, r.failed.wall_s / alone.failed.wall_s,
+                r.successful.judge_calls, r.failed.judge_calls);
+  std::printf(
+      "\nasync run, sync-equivalent computed from its trace: successful %.1f s, failed %.1f s (measured sync "
+      "run: %.1f s, %.1f s)\n",
+      rows[1].successful.sync_equivalent_s, rows[1].failed.sync_equivalent_s, rows[2].successful.wall_s,
+      rows[2].failed.wall_s);
+
+  std::printf("\nsweep over the lead limit K (async):\n%-12s %12s %12s\n", "K", "successful", "failed");
+  std::vector<Row> k_rows;
+  for (int k : {1, 2, 3, 4, 6, 8}) {
+    Row r = measure({fmt::format("K = {}", k), true, k, false}, profile, episodes);
+    std::printf("%-12s %10.1f s %10.1f s\n", r.name.c_str(), r.successful.wall_s, r.failed.wall_s);
+    k_rows.push_back(r);
+  }
+  std::printf("\nwhat if the judge took longer or shorter (K = 4):\n%-12s %12s %12s %14s %14s\n", "judge", "async/s",
+              "async/f", "sync/s", "sync/f");
+  std::vector<Row> judge_rows;
+  for (int seconds_per_call : {5, 10, 20, 40}) {
+    auto p = profile;
+    p.judge.mean = std::chrono::seconds(seconds_per_call);
+    Row a = measure({fmt::format("async judge {} s", seconds_per_call), true, 4, false}, p, episodes);
+    Row s = measure({fmt::format("sync judge {} s", seconds_per_call), true, 2, false}, p, episodes);
+    std::printf("%-12s %10.1f s %10.1f s %12.1f s %12.1f s\n", fmt::format("{} s", seconds_per_call).c_str(),
+                a.successful.wall_s, a.failed.wall_s, s.successful.wall_s, s.failed.wall_s);
+    judge_rows.push_back(a);
+    judge_rows.push_back(s);
+  }
+  if (!json_path.empty()) {
+    std::ofstream out(json_path);
+    out << "{\"profile\":\"" << profile.name << "\",\"episodes\":" << episodes << ",\"schedules\":[";
+    for (std::size_t i = 0; i < rows.size(); ++i) out << (i ? "," : "") << json_row(rows[i]);
+    out << "],\"k_sweep\":[";
+    for (std::size_t i = 0; i < k_rows.size(); ++i) out << (i ? "," : "") << json_row(k_rows[i]);
+    out << "],\"judge_sweep\":[";
+    for (std::size_t i = 0; i < judge_rows.size(); ++i) out << (i ? "," : "") << json_row(judge_rows[i]);
+    out << "]}\n";
+    std::printf("\nJSON: %s\n", json_path.c_str());
+  }
+  return 0;
+}
