@@ -14,6 +14,7 @@ endif()
 
 option(SPOTTER_BUILD_TESTS "Build spotter's tests" ${SPOTTER_IS_TOP_LEVEL})
 option(SPOTTER_BUILD_EXAMPLES "Build spotter's examples" ${SPOTTER_IS_TOP_LEVEL})
+option(SPOTTER_BUILD_MUJOCO "Build spotter::mujoco, the embedded MuJoCo world (needs MuJoCo and OSMesa)" ${SPOTTER_IS_TOP_LEVEL})
 option(SPOTTER_BUILD_TOOLS "Build spotter's command-line tools" ${SPOTTER_IS_TOP_LEVEL})
 option(SPOTTER_BUILD_BENCH "Build spotter's benchmarks (needs Google Benchmark)" OFF)
 option(SPOTTER_INSTALL "Generate spotter's install rules" ${SPOTTER_IS_TOP_LEVEL})
@@ -42,6 +43,20 @@ target_include_directories(spotter INTERFACE
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
   $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
 target_link_libraries(spotter INTERFACE spotter::asio Eigen3::Eigen fmt::fmt)
+
+# spotter::mujoco — the embedded tabletop world (compiled: MuJoCo and OSMesa stay out of users' headers).
+if(SPOTTER_BUILD_MUJOCO)
+  find_package(mujoco REQUIRED)
+  # Debian's MuJoCo 2.2.2 target names /usr/include/libqhull_r, which need not exist.
+  set_target_properties(mujoco::mujoco PROPERTIES INTERFACE_INCLUDE_DIRECTORIES /usr/include)
+  find_package(PkgConfig REQUIRED)
+  pkg_check_modules(SPOTTER_OSMESA REQUIRED IMPORTED_TARGET osmesa)
+  add_library(spotter_mujoco STATIC src/sim/tabletop_world.cpp)
+  add_library(spotter::mujoco ALIAS spotter_mujoco)
+  target_link_libraries(spotter_mujoco PUBLIC spotter::spotter PRIVATE mujoco::mujoco PkgConfig::SPOTTER_OSMESA)
+  target_compile_options(spotter_mujoco PRIVATE -Wall -Wextra -Wpedantic $<$<BOOL:${SPOTTER_WARNINGS_AS_ERRORS}>:-Werror>)
+  set_target_properties(spotter_mujoco PROPERTIES POSITION_INDEPENDENT_CODE ON)
+endif()
 
 # Warning flags for spotter's own executables (never forced on consumers).
 add_library(spotter_warnings INTERFACE)

@@ -29,6 +29,12 @@ spotter_test(spotter_runtime_tests
   runtime/latency_test.cpp
   primitives/executor_test.cpp)
 
+# The embedded MuJoCo world.
+if(TARGET spotter_mujoco)
+  spotter_test(spotter_sim_tests sim/tabletop_world_test.cpp)
+  target_link_libraries(spotter_sim_tests PRIVATE spotter::mujoco)
+endif()
+
 # The package as a user gets it: find_package from an installed tree, and add_subdirectory.
 if(SPOTTER_INSTALL)
   add_test(NAME consumer_find_package

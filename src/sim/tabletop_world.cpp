@@ -1,0 +1,434 @@
+// The MuJoCo tabletop world: scene generation from a task and a seed, control, rendering, the oracle.
+#include "spotter/backends/sim/tabletop_world.hpp"
+
+#include <GL/osmesa.h>
+#include <fmt/format.h>
+#include <mujoco/mujoco.h>
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <cstring>
+#include <random>
+
+namespace spotter::sim {
+
+const std::vector<TaskSpec>& builtin_tasks() {
+  static const std::vector<TaskSpec> tasks = {
+      {"PickLimeToPlate", "pick up the lime and place it on the plate", TaskKind::pick_place, "lime", false, 300},
+      {"PickCubeToPlate", "pick up the red cube and place it on the plate", TaskKind::pick_place, "cube", false, 300},
+      {"PickCanToPlate", "pick up the can and place it on the plate", TaskKind::pick_place, "can", false, 300},
+      {"PickLimeFromBowlToPlate", "take the lime out of the bowl and place it on the plate", TaskKind::pick_place,
+       "lime", true, 320},
+      {"OpenDrawer", "open the drawer", TaskKind::open_drawer, "", false, 260},
+      {"CloseDrawer", "close the drawer", TaskKind::close_drawer, "", false, 260},
+  };
+  return tasks;
+}
+
+result<TaskSpec> find_task(std::string_view id) {
+  for (const auto& t : builtin_tasks())
+    if (t.id == id) return t;
+  std::string known;
+  for (const auto& t : builtin_tasks()) known += (known.empty() ? "" : ", ") + t.id;
+  return fail(errc::invalid_input, fmt::format("unknown task \"{}\" (known: {})", id, known));
+}
+
+namespace {
+
+constexpr double hand_home[3] = {0.5, 0.0, 0.25};  // hand body origin at zero joint offsets [m]
+constexpr double finger_drop_m = 0.045;            // the end-effector point lies this far below the hand origin
+constexpr double finger_travel_m = 0.035;          // fully closed: the inner faces touch
+constexpr double finger_gap_m = 0.035;             // inner face to the centre line when open [m]
+constexpr int substeps = 25;                       // 2 ms physics steps per 50 ms control step
+constexpr double drawer_travel_m = 0.2;
+constexpr double plate_radius_m = 0.07;
+
+struct Layout {
+  Eigen::Vector3d lime, cube, can, plate;
+  double drawer_open = 0;
+  std::array<double, 3> table_rgb{0.62, 0.5, 0.38};
+};
+
+Layout make_layout(const TaskSpec& task, std::uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  std::uniform_real_distribution<double> u(0, 1);
+  Layout l;
+  l.plate = {0.45 + 0.13 * u(rng), 0.12 + 0.08 * u(rng), 0.0};
+  const Eigen::Vector3d main_spot(0.42 + 0.14 * u(rng), -0.2 + 0.12 * u(rng), 0.0);
+  // The two other objects go to spots away from the main one and the plate.
+  std::vector<Eigen::Vector3d> spots = {Eigen::Vector3d(0.66, -0.06, 0), Eigen::Vector3d(0.36, 0.02, 0),
+                                        Eigen::Vector3d(0.66, -0.22, 0)};
+  std::shuffle(spots.begin(), spots.end(), rng);
+  Eigen::Vector3d* objects[3] = {&l.lime, &l.cube, &l.can};
+  const char* names[3] = {"lime", "cube", "can"};
+  int next_spot = 0;
+  for (int i = 0; i < 3; ++i) {
+    if (task.kind == TaskKind::pick_place && task.object == names[i])
+      *objects[i] = main_spot;
+    else
+      *objects[i] = spots[static_cast<std::size_t>(next_spot++)] + Eigen::Vector3d(0.02 * u(rng), 0.02 * u(rng), 0);
+  }
+  if (task.kind != TaskKind::pick_place) l.lime = main_spot;
+  l.drawer_open = task.kind == TaskKind::close_drawer ? 0.13 + 0.05 * u(rng) : 0.0;
+  for (auto& c : l.table_rgb) c += 0.06 * (u(rng) - 0.5);  // small appearance changes
+  return l;
+}
+
+std::string look_at_axes(const Eigen::Vector3d& eye, const Eigen::Vector3d& target) {
+  const Eigen::Vector3d f = (target - eye).normalized();
+  const Eigen::Vector3d x = f.cross(Eigen::Vector3d::UnitZ()).normalized();
+  const Eigen::Vector3d y = x.cross(f);
+  return fmt::format("{:.6f} {:.6f} {:.6f} {:.6f} {:.6f} {:.6f}", x.x(), x.y(), x.z(), y.x(), y.y(), y.z());
+}
+
+std::string scene_xml(const TaskSpec& task, const Layout& l, int image_px) {
+  const double bowl_floor = task.from_bowl ? 0.006 : 0.0;
+  auto obj_z = [&](const char* name, double half_height) {
+    const bool in_bowl = task.from_bowl && task.object == name;
+    return (in_bowl ? bowl_floor : 0.0) + half_height + 0.001;
+  };
+  std::string bowl;
+  if (task.from_bowl) {
+    const Eigen::Vector3d& b = task.object == "lime" ? l.lime : task.object == "cube" ? l.cube : l.can;
+    bowl = fmt::format(R"(
+    <body name="bowl" pos="{0} {1} 0">
+      <geom type="box" pos="0 0 0.003" size="0.06 0.06 0.003" rgba="0.8 0.55 0.2 1"/>
+      <geom type="box" pos="0.063 0 0.012" size="0.003 0.066 0.012" rgba="0.8 0.55 0.2 1"/>
+      <geom type="box" pos="-0.063 0 0.012" size="0.003 0.066 0.012" rgba="0.8 0.55 0.2 1"/>
+      <geom type="box" pos="0 0.063 0.012" size="0.066 0.003 0.012" rgba="0.8 0.55 0.2 1"/>
+      <geom type="box" pos="0 -0.063 0.012" size="0.066 0.003 0.012" rgba="0.8 0.55 0.2 1"/>
+    </body>)",
+                       b.x(), b.y());
+  }
+  return fmt::format(R"(<mujoco model="spotter-tabletop">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="0.002" cone="elliptic" impratio="10"/>
+  <visual><global offwidth="{px}" offheight="{px}"/><quality shadowsize="0" offsamples="0"/><map znear="0.01" zfar="5"/></visual>
+  <default><geom friction="1.2 0.02 0.001" solref="0.01 1" solimp="0.95 0.99 0.001"/></default>
+  <worldbody>
+    <light pos="0.5 0 2.0" dir="0 0 -1" directional="true" diffuse="0.8 0.8 0.8"/>
+    <geom name="table" type="plane" size="1.2 1.2 0.05" rgba="{tr} {tg} {tb} 1"/>
+    <geom name="plate" type="cylinder" pos="{plx} {ply} 0.004" size="{plr} 0.004" rgba="0.96 0.96 0.96 1"/>
+    {bowl}
+    <body name="lime" pos="{lx} {ly} {lz}"><freejoint/>
+      <geom name="lime" type="sphere" size="0.025" mass="0.06" rgba="0.35 0.85 0.15 1" condim="6"/></body>
+    <body name="cube" pos="{cx} {cy} {cz}"><freejoint/>
+      <geom name="cube" type="box" size="0.02 0.02 0.02" mass="0.05" rgba="0.9 0.12 0.1 1" condim="6"/></body>
+    <body name="can" pos="{nx} {ny} {nz}"><freejoint/>
+      <geom name="can" type="cylinder" size="0.022 0.04" mass="0.07" rgba="0.15 0.3 0.9 1" condim="6"/></body>
+    <body name="cabinet" pos="0.86 0.34 0">
+      <geom type="box" pos="0 0 0.1" size="0.09 0.11 0.1" rgba="0.45 0.35 0.3 1" contype="0" conaffinity="0"/>
+      <body name="drawer" pos="-0.09 0 0.06">
+        <joint name="drawer" type="slide" axis="-1 0 0" range="0 {dt}" damping="8" frictionloss="1"/>
+        <geom type="box" pos="0.08 0 0" size="0.08 0.1 0.035" rgba="0.7 0.6 0.45 1" mass="0.6"/>
+        <geom type="box" pos="-0.012 0.035 0" size="0.012 0.006 0.006" rgba="0.2 0.2 0.2 1"/>
+        <geom type="box" pos="-0.012 -0.035 0" size="0.012 0.006 0.006" rgba="0.2 0.2 0.2 1"/>
+        <geom name="handle" type="capsule" pos="-0.024 0 0" zaxis="0 1 0" size="0.007 0.04" rgba="0.9 0.75 0.1 1" mass="0.05"/>
+      </body>
+    </body>
+    <body name="hand" pos="{hx} {hy} {hz}">
+      <joint name="x" type="slide" axis="1 0 0" damping="50" range="-0.35 0.45"/>
+      <joint name="y" type="slide" axis="0 1 0" damping="50" range="-0.45 0.5"/>
+      <joint name="z" type="slide" axis="0 0 1" damping="50" range="-0.25 0.3"/>
+      <joint name="yaw" type="hinge" axis="0 0 1" damping="5" range="-3 3"/>
+      <geom name="palm" type="box" size="0.015 0.05 0.01" mass="0.5" rgba="0.2 0.2 0.22 1"/>
+      <body name="left_finger" pos="0 0.04 -{drop}">
+        <joint name="left" type="slide" axis="0 -1 0" range="0 {travel}" damping="5"/>
+        <geom name="left_finger" type="box" size="0.012 0.005 0.03" mass="0.05" rgba="0.3 0.3 0.32 1" condim="6" friction="1.5 0.05 0.001"/>
+      </body>
+      <body name="right_finger" pos="0 -0.04 -{drop}">
+        <joint name="right" type="slide" axis="0 1 0" range="0 {travel}" damping="5"/>
+        <geom name="right_finger" type="box" size="0.012 0.005 0.03" mass="0.05" rgba="0.3 0.3 0.32 1" condim="6" friction="1.5 0.05 0.001"/>
+      </body>
+      <camera name="wrist" pos="0.03 0 -0.005" xyaxes="0 -1 0 1 0 0" fovy="75"/>
+    </body>
+    <camera name="left" pos="0.12 -0.55 0.7" xyaxes="{left_axes}" fovy="55"/>
+    <camera name="right" pos="0.12 0.55 0.7" xyaxes="{right_axes}" fovy="55"/>
+  </worldbody>
+  <actuator>
+    <position name="ax" joint="x" kp="3000"/>
+    <position name="ay" joint="y" kp="3000"/>
+    <position name="az" joint="z" kp="3000"/>
+    <position name="ayaw" joint="yaw" kp="40"/>
+    <position name="grip_left" joint="left" kp="300" forcerange="-15 15" ctrlrange="0 {travel}"/>
+    <position name="grip_right" joint="right" kp="300" forcerange="-15 15" ctrlrange="0 {travel}"/>
+  </actuator>
+</mujoco>
+)",
+                     fmt::arg("px", image_px), fmt::arg("tr", l.table_rgb[0]), fmt::arg("tg", l.table_rgb[1]),
+                     fmt::arg("tb", l.table_rgb[2]), fmt::arg("plx", l.plate.x()), fmt::arg("ply", l.plate.y()),
+                     fmt::arg("plr", plate_radius_m), fmt::arg("bowl", bowl), fmt::arg("lx", l.lime.x()),
+                     fmt::arg("ly", l.lime.y()), fmt::arg("lz", obj_z("lime", 0.025)), fmt::arg("cx", l.cube.x()),
+                     fmt::arg("cy", l.cube.y()), fmt::arg("cz", obj_z("cube", 0.02)), fmt::arg("nx", l.can.x()),
+                     fmt::arg("ny", l.can.y()), fmt::arg("nz", obj_z("can", 0.04)), fmt::arg("dt", drawer_travel_m),
+                     fmt::arg("hx", hand_home[0]), fmt::arg("hy", hand_home[1]), fmt::arg("hz", hand_home[2]),
+                     fmt::arg("drop", finger_drop_m), fmt::arg("travel", finger_travel_m),
+                     fmt::arg("left_axes", look_at_axes({0.12, -0.55, 0.7}, {0.55, 0.02, 0.0})),
+                     fmt::arg("right_axes", look_at_axes({0.12, 0.55, 0.7}, {0.55, -0.02, 0.0})));
+}
+
+}  // namespace
+
+struct TabletopWorld::Impl {
+  TaskSpec task;
+  WorldOptions options;
+  mjModel* model = nullptr;
+  mjData* data = nullptr;
+  std::int64_t steps = 0;
+  std::array<double, 4> target{0, 0, 0, 0};  // x, y, z offsets [m] and yaw [rad] the actuators hold
+  double gripper = -1.0;
+  // Rendering, created on first use.
+  OSMesaContext gl = nullptr;
+  std::vector<unsigned char> gl_buffer;
+  bool render_ready = false;
+  mjvScene scene{};
+  mjrContext context{};
+  mjvOption visual{};
+
+  int joint(const char* name) const { return model->jnt_qposadr[mj_name2id(model, mjOBJ_JOINT, name)]; }
+  int body(std::string_view name) const { return mj_name2id(model, mjOBJ_BODY, std::string(name).c_str()); }
+  int geom(const char* name) const { return mj_name2id(model, mjOBJ_GEOM, name); }
+
+  ~Impl() {
+    if (render_ready) {
+      mjr_freeContext(&context);
+      mjv_freeScene(&scene);
+    }
+    if (gl != nullptr) OSMesaDestroyContext(gl);
+    if (data != nullptr) mj_deleteData(data);
+    if (model != nullptr) mj_deleteModel(model);
+  }
+
+  result<void> prepare_rendering() {
+    const int px = options.image_px;
+    if (gl == nullptr) {
+      gl = OSMesaCreateContextExt(OSMESA_RGBA, 24, 8, 0, nullptr);
+      if (gl == nullptr) return fail(errc::adapter_failure, "OSMesa could not create a GL context");
+      gl_buffer.assign(static_cast<std::size_t>(px * px * 4), 0);
+    }
+    if (!OSMesaMakeCurrent(gl, gl_buffer.data(), GL_UNSIGNED_BYTE, px, px))
+      return fail(errc::adapter_failure, "OSMesa could not make its context current");
+    if (!render_ready) {
+      mjv_defaultScene(&scene);
+      mjv_makeScene(model, &scene, 2000);
+      mjr_defaultContext(&context);
+      mjr_makeContext(model, &context, mjFONTSCALE_100);
+      mjr_setBuffer(mjFB_OFFSCREEN, &context);
+      mjv_defaultOption(&visual);
+      render_ready = true;
+    }
+    return {};
+  }
+};
+
+TabletopWorld::TabletopWorld(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+TabletopWorld::~TabletopWorld() = default;
+
+result<std::unique_ptr<TabletopWorld>> TabletopWorld::create(const TaskSpec& task, std::uint64_t env_seed,
+                                                             const WorldOptions& options) {
+  if (options.image_px < 16 || options.image_px > 1024)
+    return fail(errc::invalid_input, fmt::format("image_px must be in 16..1024 (got {})", options.image_px));
+  auto impl = std::make_unique<Impl>();
+  impl->task = task;
+  impl->options = options;
+  const Layout layout = make_layout(task, env_seed);
+  const std::string xml = scene_xml(task, layout, options.image_px);
+  // MuJoCo 2.2 loads XML from a virtual file system.
+  mjVFS vfs;
+  mj_defaultVFS(&vfs);
+  if (mj_makeEmptyFileVFS(&vfs, "scene.xml", static_cast<int>(xml.size())) != 0)
+    return fail(errc::adapter_failure, "MuJoCo could not allocate the scene file");
+  std::memcpy(vfs.filedata[vfs.nfile - 1], xml.data(), xml.size());
+  char error[1000] = {0};
+  impl->model = mj_loadXML("scene.xml", &vfs, error, sizeof error);
+  mj_deleteVFS(&vfs);
+  if (impl->model == nullptr) return fail(errc::adapter_failure, std::string("MuJoCo rejected the scene: ") + error);
+  impl->data = mj_makeData(impl->model);
+  impl->data->qpos[impl->joint("drawer")] = layout.drawer_open;
+  mj_forward(impl->model, impl->data);
+  auto world = std::unique_ptr<TabletopWorld>(new TabletopWorld(std::move(impl)));
+  // Let the objects settle with the hand still.
+  for (int i = 0; i < 10; ++i)
+    world->step(Eigen::Matrix<double, 7, 1>::Zero() + Eigen::Matrix<double, 7, 1>::Unit(6) * -1.0);
+  world->impl_->steps = 0;
+  return world;
+}
+
+void TabletopWorld::step(const Eigen::Matrix<double, 7, 1>& raw) {
+  Impl& w = *impl_;
+  Eigen::Matrix<double, 7, 1> a = raw.cwiseMax(-1.0).cwiseMin(1.0);
+  if (!a.allFinite()) a.setZero();
+  static constexpr double low[3] = {-0.35, -0.45, -0.245}, high[3] = {0.45, 0.5, 0.3};
+  for (int i = 0; i < 3; ++i) w.target[i] = std::clamp(w.target[i] + translation_scale_m * a[i], low[i], high[i]);
+  w.target[3] = std::clamp(w.target[3] + rotation_scale_rad * a[5], -3.0, 3.0);
+  w.gripper = a[6] > 0 ? 1.0 : -1.0;
+  const double finger = w.gripper > 0 ? finger_travel_m : 0.0;
+  for (int k = 0; k < substeps; ++k) {
+    // The commanded point moves smoothly within the control step, as a Cartesian controller would.
+    for (int i = 0; i < 4; ++i) {
+      const double current = w.data->ctrl[i];
+      w.data->ctrl[i] = current + (w.target[static_cast<std::size_t>(i)] - current) / static_cast<double>(substeps - k);
+    }
+    w.data->ctrl[4] = finger;
+    w.data->ctrl[5] = finger;
+    mj_step(w.model, w.data);
+  }
+  mj_forward(w.model, w.data);  // positions, cameras and contacts consistent with the state
+  ++w.steps;
+}
+
+std::int64_t TabletopWorld::steps() const noexcept { return impl_->steps; }
+double TabletopWorld::gripper_command() const noexcept { return impl_->gripper; }
+const TaskSpec& TabletopWorld::task() const noexcept { return impl_->task; }
+
+ArmState TabletopWorld::arm() const {
+  const Impl& w = *impl_;
+  const int hand = w.body("hand");
+  ArmState s;
+  Eigen::Matrix3d r;
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) r(i, j) = w.data->xmat[9 * hand + 3 * i + j];
+  s.ee_pose.linear() = r;
+  s.ee_pose.translation() =
+      Eigen::Vector3d(w.data->xpos[3 * hand], w.data->xpos[3 * hand + 1], w.data->xpos[3 * hand + 2]) -
+      r * Eigen::Vector3d(0, 0, finger_drop_m);
+  const double left = w.data->qpos[w.joint("left")], right = w.data->qpos[w.joint("right")];
+  s.aperture_mm = std::max(0.0, 1000.0 * (2 * finger_gap_m - left - right));
+  s.joints = Eigen::VectorXd(6);
+  s.joints << w.data->qpos[w.joint("x")], w.data->qpos[w.joint("y")], w.data->qpos[w.joint("z")],
+      w.data->qpos[w.joint("yaw")], left, right;
+  const int fingers[2] = {w.geom("left_finger"), w.geom("right_finger")};
+  for (int i = 0; i < w.data->ncon; ++i) {
+    const mjContact& c = w.data->contact[i];
+    if (c.geom1 != fingers[0] && c.geom1 != fingers[1] && c.geom2 != fingers[0] && c.geom2 != fingers[1]) continue;
+    mjtNum force[6];
+    mj_contactForce(w.model, w.data, i, force);
+    s.contact_force_n = std::max(s.contact_force_n, std::abs(force[0]));
+  }
+  return s;
+}
+
+result<CameraModel> TabletopWorld::camera_model(std::string_view name) const {
+  const Impl& w = *impl_;
+  const int id = mj_name2id(w.model, mjOBJ_CAMERA, std::string(name).c_str());
+  if (id < 0) return fail(errc::invalid_input, fmt::format("unknown camera \"{}\" (known: left, right, wrist)", name));
+  CameraModel c;
+  c.width = c.height = w.options.image_px;
+  const double f = 0.5 * c.height / std::tan(w.model->cam_fovy[id] * M_PI / 360.0);
+  c.intrinsics << f, 0, c.width / 2.0, 0, f, c.height / 2.0, 0, 0, 1;
+  Eigen::Matrix3d r;
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) r(i, j) = w.data->cam_xmat[9 * id + 3 * i + j];
+  c.world_from_camera = Eigen::Isometry3d::Identity();
+  c.world_from_camera.linear() = r * Eigen::Vector3d(1, -1, -1).asDiagonal();  // MuJoCo (OpenGL) -> OpenCV axes
+  c.world_from_camera.translation() =
+      Eigen::Vector3d(w.data->cam_xpos[3 * id], w.data->cam_xpos[3 * id + 1], w.data->cam_xpos[3 * id + 2]);
+  c.far_m = 0.99 * w.model->vis.map.zfar * w.model->stat.extent;
+  return c;
+}
+
+result<RenderedView> TabletopWorld::render(std::string_view name) {
+  Impl& w = *impl_;
+  if (!w.options.render) return fail(errc::invalid_input, "this world was created without rendering");
+  const int id = mj_name2id(w.model, mjOBJ_CAMERA, std::string(name).c_str());
+  if (id < 0) return fail(errc::invalid_input, fmt::format("unknown camera \"{}\" (known: left, right, wrist)", name));
+  if (auto ok = w.prepare_rendering(); !ok) return unexpected{ok.error_value()};
+  mjvCamera camera;
+  mjv_defaultCamera(&camera);
+  camera.type = mjCAMERA_FIXED;
+  camera.fixedcamid = id;
+  const int px = w.options.image_px;
+  mjrRect viewport{0, 0, px, px};
+  mjv_updateScene(w.model, w.data, &w.visual, nullptr, &camera, mjCAT_ALL, &w.scene);
+  mjr_render(viewport, &w.scene, &w.context);
+  std::vector<unsigned char> rgb(static_cast<std::size_t>(px * px * 3));
+  std::vector<float> depth(static_cast<std::size_t>(px * px));
+  mjr_readPixels(rgb.data(), depth.data(), viewport, &w.context);
+  auto pixels = std::shared_ptr<std::uint8_t[]>(new std::uint8_t[rgb.size()]);
+  auto metres = std::shared_ptr<float[]>(new float[depth.size()]);
+  const double extent = w.model->stat.extent;
+  const double near = w.model->vis.map.znear * extent, far = w.model->vis.map.zfar * extent;
+  const auto row_bytes = static_cast<std::size_t>(px * 3);
+  for (int r = 0; r < px; ++r) {  // OpenGL rows come bottom-up
+    const auto from = static_cast<std::size_t>(px - 1 - r), to = static_cast<std::size_t>(r);
+    std::memcpy(pixels.get() + to * row_bytes, rgb.data() + from * row_bytes, row_bytes);
+    for (int c = 0; c < px; ++c) {
+      const double d = depth[from * static_cast<std::size_t>(px) + static_cast<std::size_t>(c)];
+      metres[to * static_cast<std::size_t>(px) + static_cast<std::size_t>(c)] =
+          static_cast<float>(near / (1.0 - d * (1.0 - near / far)));
+    }
+  }
+  return RenderedView{Image{px, px, pixels}, DepthImage{px, px, metres}};
+}
+
+Eigen::Vector3d TabletopWorld::object_position(std::string_view name) const {
+  const int b = impl_->body(name);
+  if (b < 0) return Eigen::Vector3d::Constant(std::nan(""));
+  return {impl_->data->xpos[3 * b], impl_->data->xpos[3 * b + 1], impl_->data->xpos[3 * b + 2]};
+}
+Eigen::Vector3d TabletopWorld::plate_position() const {
+  const int g = impl_->geom("plate");
+  return {impl_->data->geom_xpos[3 * g], impl_->data->geom_xpos[3 * g + 1], 0.008};
+}
+Eigen::Vector3d TabletopWorld::handle_position() const {
+  const int g = impl_->geom("handle");
+  return {impl_->data->geom_xpos[3 * g], impl_->data->geom_xpos[3 * g + 1], impl_->data->geom_xpos[3 * g + 2]};
+}
+double TabletopWorld::drawer_opening_m() const { return impl_->data->qpos[impl_->joint("drawer")]; }
+
+bool TabletopWorld::object_held(std::string_view name) const {
+  const Impl& w = *impl_;
+  const int object = w.geom(std::string(name).c_str());
+  bool left = false, right = false;
+  for (int i = 0; i < w.data->ncon; ++i) {
+    const mjContact& c = w.data->contact[i];
+    const int other = c.geom1 == object ? c.geom2 : c.geom2 == object ? c.geom1 : -1;
+    left = left || other == w.geom("left_finger");
+    right = right || other == w.geom("right_finger");
+  }
+  return left && right;
+}
+
+bool TabletopWorld::task_succeeded() const {
+  const TaskSpec& t = impl_->task;
+  if (t.kind == TaskKind::open_drawer) return drawer_opening_m() > 0.12;
+  if (t.kind == TaskKind::close_drawer) return drawer_opening_m() < 0.02;
+  const Eigen::Vector3d p = object_position(t.object);
+  const Eigen::Vector3d plate = plate_position();
+  const double horizontal = (p.head<2>() - plate.head<2>()).norm();
+  const int b = impl_->body(t.object);
+  const Eigen::Vector3d v(impl_->data->cvel[6 * b + 3], impl_->data->cvel[6 * b + 4], impl_->data->cvel[6 * b + 5]);
+  return horizontal < plate_radius_m && p.z() > plate.z() && p.z() < plate.z() + 0.05 && !object_held(t.object) &&
+         impl_->gripper < 0 && v.norm() < 0.05;
+}
+
+std::vector<double> TabletopWorld::snapshot() const {
+  const Impl& w = *impl_;
+  std::vector<double> s;
+  s.insert(s.end(), w.data->qpos, w.data->qpos + w.model->nq);
+  s.insert(s.end(), w.data->qvel, w.data->qvel + w.model->nv);
+  s.insert(s.end(), w.data->ctrl, w.data->ctrl + w.model->nu);
+  s.insert(s.end(), w.target.begin(), w.target.end());
+  s.push_back(w.gripper);
+  s.push_back(static_cast<double>(w.steps));
+  s.push_back(w.data->time);
+  return s;
+}
+
+void TabletopWorld::restore(const std::vector<double>& s) {
+  Impl& w = *impl_;
+  const std::size_t nq = static_cast<std::size_t>(w.model->nq), nv = static_cast<std::size_t>(w.model->nv),
+                    nu = static_cast<std::size_t>(w.model->nu);
+  if (s.size() != nq + nv + nu + 7) return;
+  std::copy_n(s.begin(), nq, w.data->qpos);
+  std::copy_n(s.begin() + static_cast<std::ptrdiff_t>(nq), nv, w.data->qvel);
+  std::copy_n(s.begin() + static_cast<std::ptrdiff_t>(nq + nv), nu, w.data->ctrl);
+  std::copy_n(s.begin() + static_cast<std::ptrdiff_t>(nq + nv + nu), 4, w.target.begin());
+  w.gripper = s[nq + nv + nu + 4];
+  w.steps = static_cast<std::int64_t>(s[nq + nv + nu + 5]);
+  w.data->time = s[nq + nv + nu + 6];
+  mj_forward(w.model, w.data);
+}
+
+}  // namespace spotter::sim

@@ -1,0 +1,165 @@
+#include "spotter/backends/sim/tabletop_world.hpp"
+
+#include <catch2/catch.hpp>
+
+#include "spotter/primitives/back_projection.hpp"
+
+using namespace spotter;
+using namespace spotter::sim;
+
+namespace {
+using Action = Eigen::Matrix<double, 7, 1>;
+
+std::unique_ptr<TabletopWorld> make(std::string_view task, std::uint64_t seed = 256, bool render = false) {
+  auto spec = find_task(task);
+  REQUIRE(spec);
+  WorldOptions options;
+  options.render = render;
+  auto world = TabletopWorld::create(*spec, seed, options);
+  REQUIRE(world);
+  return std::move(*world);
+}
+
+// Servo the end effector to a point with the gripper held, like a scripted controller would.
+void move_to(TabletopWorld& w, const Eigen::Vector3d& target, double gripper, int max_steps = 80) {
+  for (int i = 0; i < max_steps; ++i) {
+    const Eigen::Vector3d error = target - w.arm().ee_pose.translation();
+    if (error.norm() < 0.004) break;
+    Action a = Action::Zero();
+    a.head<3>() = (error / TabletopWorld::translation_scale_m).cwiseMax(-0.4).cwiseMin(0.4);
+    a[6] = gripper;
+    w.step(a);
+  }
+}
+void hold(TabletopWorld& w, double gripper, int steps) {
+  Action a = Action::Zero();
+  a[6] = gripper;
+  for (int i = 0; i < steps; ++i) w.step(a);
+}
+double grasp_height(std::string_view object) { return object == "can" ? 0.045 : 0.035; }
+
+// Approach from above, descend, close, lift by 15 cm. Returns how far the object rose [m].
+double scripted_grasp(TabletopWorld& w, std::string_view object,
+                      const Eigen::Vector2d& offset = Eigen::Vector2d::Zero()) {
+  const Eigen::Vector3d start = w.object_position(object);
+  Eigen::Vector3d above(start.x() + offset.x(), start.y() + offset.y(), 0.15);
+  move_to(w, above, -1);
+  move_to(w, Eigen::Vector3d(above.x(), above.y(), grasp_height(object)), -1);
+  hold(w, 1, 12);
+  move_to(w, Eigen::Vector3d(above.x(), above.y(), grasp_height(object) + 0.15), 1);
+  hold(w, 1, 20);  // and keep holding it
+  return w.object_position(object).z() - start.z();
+}
+}  // namespace
+
+TEST_CASE("a scripted grasp lifts each object at least 10 cm and holds it", "[sim]") {
+  for (const char* task : {"PickLimeToPlate", "PickCubeToPlate", "PickCanToPlate", "PickLimeFromBowlToPlate"}) {
+    INFO(task);
+    auto world = make(task);
+    const std::string object = world->task().object;
+    const double rise = scripted_grasp(*world, object);
+    CHECK(rise >= 0.10);
+    CHECK(world->object_held(object));
+    CHECK(world->arm().aperture_mm > 30);  // the fingers rest on the object, not on each other
+  }
+}
+
+TEST_CASE("a grasp offset by 6 cm misses and the gripper closes on nothing", "[sim]") {
+  auto world = make("PickLimeToPlate");
+  const double rise = scripted_grasp(*world, "lime", Eigen::Vector2d(0.06, 0.0));
+  CHECK(rise < 0.01);
+  CHECK_FALSE(world->object_held("lime"));
+  CHECK(world->arm().aperture_mm < 12);
+}
+
+TEST_CASE("the oracle: placed and released on the plate is success; held above it, or beside it, is not", "[sim]") {
+  auto world = make("PickCubeToPlate");
+  TabletopOracle oracle(*world);
+  CHECK_FALSE(oracle.task_succeeded());
+  REQUIRE(scripted_grasp(*world, "cube") > 0.1);
+  const Eigen::Vector3d plate = world->plate_position();
+  move_to(*world, Eigen::Vector3d(plate.x(), plate.y(), 0.2), 1);
+  CHECK_FALSE(oracle.task_succeeded());  // held above the plate
+  move_to(*world, Eigen::Vector3d(plate.x(), plate.y(), 0.06), 1);
+  hold(*world, -1, 15);
+  move_to(*world, Eigen::Vector3d(plate.x(), plate.y(), 0.2), -1);
+  hold(*world, -1, 10);
+  CHECK(oracle.task_succeeded());
+
+  auto beside = make("PickCubeToPlate");
+  REQUIRE(scripted_grasp(*beside, "cube") > 0.1);
+  const Eigen::Vector3d p = beside->plate_position();
+  move_to(*beside, Eigen::Vector3d(p.x() - 0.15, p.y(), 0.06), 1);
+  hold(*beside, -1, 25);
+  CHECK_FALSE(TabletopOracle(*beside).task_succeeded());
+}
+
+TEST_CASE("the drawer opens and closes past its thresholds when pulled by the handle", "[sim]") {
+  auto world = make("OpenDrawer");
+  CHECK(world->drawer_opening_m() < 0.01);
+  const Eigen::Vector3d handle = world->handle_position();
+  move_to(*world, Eigen::Vector3d(handle.x(), handle.y(), 0.2), -1);
+  move_to(*world, Eigen::Vector3d(handle.x(), handle.y(), handle.z() + 0.005), -1);
+  hold(*world, 1, 12);
+  move_to(*world, Eigen::Vector3d(handle.x() - 0.18, handle.y(), handle.z() + 0.005), 1, 120);
+  CHECK(world->drawer_opening_m() > 0.12);
+  CHECK(TabletopOracle(*world).task_succeeded());
+
+  auto closing = make("CloseDrawer");
+  CHECK_FALSE(TabletopOracle(*closing).task_succeeded());
+  const Eigen::Vector3d h = closing->handle_position();
+  move_to(*closing, Eigen::Vector3d(h.x() - 0.04, h.y(), 0.2), -1);
+  move_to(*closing, Eigen::Vector3d(h.x() - 0.04, h.y(), h.z()), -1);
+  move_to(*closing, Eigen::Vector3d(h.x() + 0.2, h.y(), h.z()), -1, 120);  // push it shut
+  CHECK(TabletopOracle(*closing).task_succeeded());
+}
+
+TEST_CASE("one TASK:SEED:EPISODE is one scene, and the same actions give the same trajectory", "[sim]") {
+  auto a = make("PickCanToPlate", environment_seed(500, 3));
+  auto b = make("PickCanToPlate", environment_seed(500, 3));
+  auto c = make("PickCanToPlate", environment_seed(500, 4));
+  CHECK(a->object_position("can") == b->object_position("can"));
+  CHECK(a->object_position("can") != c->object_position("can"));
+  scripted_grasp(*a, "can");
+  scripted_grasp(*b, "can");
+  CHECK(a->object_position("can") == b->object_position("can"));
+  CHECK(a->snapshot() == b->snapshot());
+  const auto saved = a->snapshot();
+  hold(*a, -1, 30);
+  a->restore(saved);
+  const auto again = a->snapshot();
+  REQUIRE(again.size() == saved.size());
+  for (std::size_t i = 0; i < saved.size(); ++i) {
+    INFO("state element " << i);
+    CHECK(std::abs(again[i] - saved[i]) < 1e-12);  // quaternions are renormalised by MuJoCo (1 ulp)
+  }
+}
+
+TEST_CASE("back-projecting the rendered pixel of a known point with the rendered depth lands within 1 cm",
+          "[sim][render]") {
+  auto world = make("PickCubeToPlate", 256, true);
+  // Known points no object hides in this scene: the centre of the cube's top face, the plate's centre, and a
+  // bare table point below the wrist camera.
+  const Eigen::Vector3d cube = world->object_position("cube");
+  const std::vector<Eigen::Vector3d> points = {cube + Eigen::Vector3d(0, 0, 0.02), world->plate_position(),
+                                               Eigen::Vector3d(0.60, 0.0, 0.0)};
+  for (const char* camera : TabletopWorld::cameras) {
+    auto view = world->render(camera);
+    REQUIRE(view);
+    auto model = world->camera_model(camera);
+    REQUIRE(model);
+    int checked = 0;
+    for (const auto& point : points) {
+      const auto pixel = project(*model, point);
+      if (!pixel || pixel->row < 0 || pixel->col < 0 || pixel->row > model->height - 1 || pixel->col > model->width - 1)
+        continue;  // not in this camera's view
+      auto back = back_project_pixel(*model, view->depth, static_cast<int>(std::lround(pixel->row)),
+                                     static_cast<int>(std::lround(pixel->col)));
+      REQUIRE(back);
+      INFO(camera << " point " << point.transpose() << " back " << back->transpose());
+      CHECK((*back - point).norm() < 0.01);
+      ++checked;
+    }
+    CHECK(checked >= 1);
+  }
+}
