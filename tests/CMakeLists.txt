@@ -27,6 +27,7 @@ spotter_test(spotter_runtime_tests
   runtime/run_episode_test.cpp
   runtime/schedule_property_test.cpp
   runtime/latency_test.cpp
+  runtime/heuristic_supervisor_test.cpp
   primitives/executor_test.cpp)
 
 # The embedded MuJoCo world.

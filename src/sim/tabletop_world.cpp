@@ -9,6 +9,7 @@
 #include <array>
 #include <cmath>
 #include <cstring>
+#include <mutex>
 #include <random>
 
 namespace spotter::sim {
@@ -43,6 +44,13 @@ constexpr double finger_gap_m = 0.035;             // inner face to the centre l
 constexpr int substeps = 25;                       // 2 ms physics steps per 50 ms control step
 constexpr double drawer_travel_m = 0.2;
 constexpr double plate_radius_m = 0.07;
+
+// OSMesa (llvmpipe) crashes when two threads create, bind or free contexts at once: all GL work is serialised
+// (physics is not).
+std::mutex& gl_lock() {
+  static std::mutex lock;
+  return lock;
+}
 
 struct Layout {
   Eigen::Vector3d lime, cube, can, plate;
@@ -191,11 +199,15 @@ struct TabletopWorld::Impl {
   int geom(const char* name) const { return mj_name2id(model, mjOBJ_GEOM, name); }
 
   ~Impl() {
-    if (render_ready) {
-      mjr_freeContext(&context);
-      mjv_freeScene(&scene);
+    if (gl != nullptr) {
+      std::lock_guard lock(gl_lock());
+      // The GL objects are freed with the context current on this thread, whichever thread rendered.
+      if (render_ready && OSMesaMakeCurrent(gl, gl_buffer.data(), GL_UNSIGNED_BYTE, options.image_px, options.image_px))
+        mjr_freeContext(&context);
+      OSMesaMakeCurrent(nullptr, nullptr, 0, 0, 0);
+      OSMesaDestroyContext(gl);
     }
-    if (gl != nullptr) OSMesaDestroyContext(gl);
+    if (render_ready) mjv_freeScene(&scene);
     if (data != nullptr) mj_deleteData(data);
     if (model != nullptr) mj_deleteModel(model);
   }
@@ -241,7 +253,11 @@ result<std::unique_ptr<TabletopWorld>> TabletopWorld::create(const TaskSpec& tas
     return fail(errc::adapter_failure, "MuJoCo could not allocate the scene file");
   std::memcpy(vfs.filedata[vfs.nfile - 1], xml.data(), xml.size());
   char error[1000] = {0};
-  impl->model = mj_loadXML("scene.xml", &vfs, error, sizeof error);
+  {
+    static std::mutex parser;  // MuJoCo 2.2's XML loader keeps global state
+    std::lock_guard lock(parser);
+    impl->model = mj_loadXML("scene.xml", &vfs, error, sizeof error);
+  }
   mj_deleteVFS(&vfs);
   if (impl->model == nullptr) return fail(errc::adapter_failure, std::string("MuJoCo rejected the scene: ") + error);
   impl->data = mj_makeData(impl->model);
@@ -333,6 +349,7 @@ result<RenderedView> TabletopWorld::render(std::string_view name) {
   if (!w.options.render) return fail(errc::invalid_input, "this world was created without rendering");
   const int id = mj_name2id(w.model, mjOBJ_CAMERA, std::string(name).c_str());
   if (id < 0) return fail(errc::invalid_input, fmt::format("unknown camera \"{}\" (known: left, right, wrist)", name));
+  std::lock_guard lock(gl_lock());
   if (auto ok = w.prepare_rendering(); !ok) return unexpected{ok.error_value()};
   mjvCamera camera;
   mjv_defaultCamera(&camera);
@@ -345,6 +362,8 @@ result<RenderedView> TabletopWorld::render(std::string_view name) {
   std::vector<unsigned char> rgb(static_cast<std::size_t>(px * px * 3));
   std::vector<float> depth(static_cast<std::size_t>(px * px));
   mjr_readPixels(rgb.data(), depth.data(), viewport, &w.context);
+  // Unbind, so that no thread keeps this context current after the world (or this thread) is gone.
+  OSMesaMakeCurrent(nullptr, nullptr, 0, 0, 0);
   auto pixels = std::shared_ptr<std::uint8_t[]>(new std::uint8_t[rgb.size()]);
   auto metres = std::shared_ptr<float[]>(new float[depth.size()]);
   const double extent = w.model->stat.extent;

@@ -348,6 +348,6 @@ TEST_CASE("executor in an episode: a success reached during the repair ends it a
   for (const auto& e : trace.events())
     if (e.kind == EventKind::repair_segment) segment = &e;
   REQUIRE(segment != nullptr);
-  CHECK(segment->detail == "episode_done");
+  CHECK(segment->detail == "episode_done: at step 2");
   CHECK(segment->steps == 6);
 }

@@ -112,7 +112,7 @@ class PrimitiveExecutor {
       report.steps.push_back(std::move(run.entry));
       if (stop) {
         report.stop = *stop;
-        report.stop_detail = fmt::format("step {}: {}", number, to_string(*stop));
+        report.stop_detail = fmt::format("at step {}", number);
         co_return report;
       }
       if (step.checkpoint) {

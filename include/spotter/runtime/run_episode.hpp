@@ -461,6 +461,7 @@ class EpisodeRunner final : public RepairContext {
       }
       e.steps = report->control_steps;
       e.detail = std::string(to_string(report->stop));
+      if (!report->stop_detail.empty()) e.detail += ": " + report->stop_detail;
       if (should_end()) break;
       // Act chunks are screened like any other chunk, before anything else is decided.
       std::optional<Screening> act_screening;

@@ -1,0 +1,128 @@
+#pragma once
+// The tabletop world as a spotter Environment (with CartesianControl, DepthSensing). Physics and rendering run
+// on a single-thread pool (the GL context stays on one thread) and are awaited, so supervision overlaps
+// execution; a chunk then lasts its steps / 20 Hz on the episode's clock.
+#include <asio/thread_pool.hpp>
+#include <algorithm>
+#include <cmath>
+#include <string>
+#include <vector>
+
+#include "spotter/backends/sim/tabletop_world.hpp"
+#include "spotter/concepts.hpp"
+#include "spotter/runtime/offload.hpp"
+
+namespace spotter::sim {
+
+struct EnvOptions {
+  bool record_frames = true;  // render 3 cameras at the middle and at the end of every chunk
+  bool pace_robot_time = true;  // sleep steps / 20 Hz on the clock after each chunk (and each servo step)
+};
+
+template <class C>
+class TabletopEnv {
+ public:
+  TabletopEnv(TabletopWorld& world, C& clock, asio::thread_pool& pool, EnvOptions options = {})
+      : world_(world), clock_(clock), pool_(pool), options_(options) {}
+
+  task<result<Observation>> observe() {
+    Observation o;
+    o.step = world_.steps();
+    o.arms.push_back(world_.arm());
+    co_return o;
+  }
+
+  task<result<ChunkRecord>> execute(const ActionChunk& chunk) {
+    if (chunk.actions.cols() < 7) co_return fail(errc::invalid_input, "tabletop actions are 7-D");
+    auto record = co_await offload(pool_, clock_, [&] { return run_chunk(chunk); });
+    if (options_.pace_robot_time)
+      co_await clock_.sleep_for(steps_to_duration(record.steps(), TabletopWorld::control_rate_hz));
+    co_return record;
+  }
+
+  task<result<std::vector<ArmState>>> servo(const ServoCommand& command) {
+    Eigen::Matrix<double, 7, 1> action = Eigen::Matrix<double, 7, 1>::Zero();
+    for (const auto& arm : command.arms) {
+      if (arm.arm != 0) continue;
+      action.head<3>() = arm.delta_position_m / TabletopWorld::translation_scale_m;
+      action[5] = arm.delta_rotation_rad.z() / TabletopWorld::rotation_scale_rad;
+      action[6] = arm.gripper;
+    }
+    auto state = co_await offload(pool_, clock_, [&] {
+      world_.step(action);
+      return world_.arm();
+    });
+    if (options_.pace_robot_time) co_await clock_.sleep_for(steps_to_duration(1, TabletopWorld::control_rate_hz));
+    co_return std::vector<ArmState>{state};
+  }
+
+  task<result<DepthImage>> depth(std::string_view camera) {
+    const std::string name(camera);
+    auto view = co_await offload(pool_, clock_, [&] { return world_.render(name); });
+    if (!view) co_return unexpected{view.error_value()};
+    co_return view->depth;
+  }
+  result<CameraModel> camera_model(std::string_view camera) { return world_.camera_model(camera); }
+
+ private:
+  void sample_frame(ChunkRecord& record) {
+    Frame frame;
+    frame.step = world_.steps();
+    for (const char* camera : TabletopWorld::cameras)
+      if (auto view = world_.render(camera)) frame.images.push_back(NamedImage{camera, view->rgb});
+    record.frames.push_back(std::move(frame));
+  }
+
+  // Runs on the pool thread.
+  ChunkRecord run_chunk(const ActionChunk& chunk) {
+    ChunkRecord record;
+    ArmTelemetry t;
+    const ArmState start = world_.arm();
+    record.start_pose.push_back(start.ee_pose);
+    t.aperture_start_mm = start.aperture_mm;
+    record.first_step = world_.steps();
+    Eigen::Vector3d previous = start.ee_pose.translation();
+    double command = world_.gripper_command();
+    for (int i = 0; i < chunk.execute_steps; ++i) {
+      Eigen::Matrix<double, 7, 1> a = chunk.actions.row(i).head<7>().transpose();
+      world_.step(a);
+      const ArmState now = world_.arm();
+      t.commanded_translation_m += a.head<3>().cwiseMax(-1).cwiseMin(1) * TabletopWorld::translation_scale_m;
+      t.commanded_rotation_rad += std::abs(std::clamp(a[5], -1.0, 1.0)) * TabletopWorld::rotation_scale_rad;
+      t.achieved_travel_m += (now.ee_pose.translation() - previous).norm();
+      t.max_contact_force_n = std::max(t.max_contact_force_n, now.contact_force_n);
+      previous = now.ee_pose.translation();
+      if (world_.gripper_command() != command) {
+        command = world_.gripper_command();
+        pending_ = GripperEvent{world_.steps(), command > 0 ? GripperEventKind::closed : GripperEventKind::opened, 0.0, 0,
+                                now.ee_pose.translation()};
+        settle_at_ = world_.steps() + 8;
+      }
+      // A transition is reported once the fingers settled (in the next chunk if need be).
+      if (settle_at_ >= 0 && world_.steps() >= settle_at_) {
+        pending_.aperture_mm = now.aperture_mm;
+        record.gripper_events.push_back(pending_);
+        settle_at_ = -1;
+      }
+      if (options_.record_frames && i + 1 == chunk.execute_steps / 2) sample_frame(record);
+    }
+    const ArmState end = world_.arm();
+    t.gripper_command = world_.gripper_command();
+    t.aperture_mm = end.aperture_mm;
+    t.ee_pose_end = end.ee_pose;
+    record.arms.push_back(t);
+    record.end_pose.push_back(end.ee_pose);
+    record.end_step = world_.steps();
+    if (options_.record_frames) sample_frame(record);
+    return record;
+  }
+
+  TabletopWorld& world_;
+  C& clock_;
+  asio::thread_pool& pool_;
+  EnvOptions options_;
+  GripperEvent pending_;
+  std::int64_t settle_at_ = -1;
+};
+
+}  // namespace spotter::sim

@@ -1,0 +1,87 @@
+// The no-network supervisor of the embedded world, on synthetic records (sensor data only).
+#include "spotter/backends/heuristic/tabletop_supervisor.hpp"
+
+#include "support.hpp"
+
+using namespace spotter;
+
+namespace {
+ChunkPtr chunk_with(std::vector<GripperEvent> events, double aperture_mm, double gripper, double travel_m) {
+  auto c = std::make_shared<ChunkRecord>();
+  c->index = 1;
+  c->gripper_events = std::move(events);
+  ArmTelemetry t;
+  t.aperture_mm = aperture_mm;
+  t.aperture_start_mm = aperture_mm;
+  t.gripper_command = gripper;
+  t.achieved_travel_m = travel_m;
+  c->arms = {t};
+  return c;
+}
+// A 32 px left-camera frame, a green blob at rows 10..13, cols 20..23.
+Frame frame_with_lime() {
+  auto pixels = std::shared_ptr<std::uint8_t[]>(new std::uint8_t[32 * 32 * 3]());
+  for (int y = 10; y < 14; ++y)
+    for (int x = 20; x < 24; ++x) {
+      pixels[static_cast<std::size_t>((y * 32 + x) * 3 + 1)] = 220;
+      pixels[static_cast<std::size_t>((y * 32 + x) * 3 + 0)] = 90;
+    }
+  Frame f;
+  f.images.push_back(NamedImage{"left", Image{32, 32, pixels}});
+  return f;
+}
+template <class T>
+T run(task<T> t) {
+  asio::io_context context;
+  VirtualClock clock(context);
+  auto out = run_to_completion(clock, std::move(t));
+  REQUIRE(out);
+  return std::move(*out);
+}
+}  // namespace
+
+TEST_CASE("the telemetry screener scores an empty closure, a stall and routine motion", "[heuristic]") {
+  heuristic::TelemetryScreener screener;
+  EpisodeView view;
+  const Window empty{{chunk_with({GripperEvent{12, GripperEventKind::closed, 0.5, 0, Eigen::Vector3d::Zero()}}, 0.5, 1, 0.02)}};
+  auto s = run(screener.screen(empty, view));
+  REQUIRE(s);
+  CHECK(s->risk == 8);
+  CHECK(s->reason == "the gripper closed on nothing (0 mm) at step 12");
+  const Window holding{{chunk_with({GripperEvent{12, GripperEventKind::closed, 44.0, 0, Eigen::Vector3d::Zero()}}, 44, 1, 0.1)}};
+  CHECK(run(screener.screen(holding, view))->risk == 1);
+  auto stalled = chunk_with({}, 70, -1, 0.001);
+  std::const_pointer_cast<ChunkRecord>(stalled)->arms[0].commanded_translation_m = Eigen::Vector3d(0.1, 0, 0);
+  CHECK(run(screener.screen(Window{{stalled}}, view))->risk == 4);
+}
+
+TEST_CASE("the vision judge repairs a missed grasp toward the object's pixel, and only then", "[heuristic]") {
+  heuristic::VisionJudge judge;
+  JudgeInput in;
+  in.episode.instruction = "pick up the lime and place it on the plate";
+  auto missed = std::const_pointer_cast<ChunkRecord>(
+      chunk_with({GripperEvent{12, GripperEventKind::closed, 0.0, 0, Eigen::Vector3d::Zero()}}, 0.0, 1, 0.02));
+  missed->frames.push_back(frame_with_lime());
+  in.window.chunks = {missed};
+  auto d = run(judge.decide(in));
+  REQUIRE(d);
+  CHECK(d->verdict == Verdict::intervene);
+  CHECK(!d->expectation.empty());
+  const auto* approach = std::get_if<MoveTo>(&d->plan.steps.at(2).op);
+  REQUIRE(approach != nullptr);
+  const auto& pixel = std::get<PixelTarget>(approach->target);
+  CHECK(pixel.camera == "left");
+  CHECK(pixel.row == 10);  // between the blob's centroid (11) and its top (10)
+  CHECK(pixel.col == 21);
+  CHECK(std::holds_alternative<HandBack>(d->plan.steps.back().op));
+  // After a failed expectation: the other camera (a different kind of repair); here it cannot see the lime.
+  in.failed_repair_kind = {"lift"};
+  CHECK(run(judge.decide(in))->verdict == Verdict::giveup);
+  // No empty grasp: nothing to do. A drawer task: not something it repairs.
+  in.failed_repair_kind.clear();
+  in.window.chunks = {chunk_with({}, 44.0, 1, 0.1)};
+  CHECK(run(judge.decide(in))->verdict == Verdict::ok);
+  in.episode.instruction = "open the drawer";
+  in.window.chunks = {missed};
+  CHECK(run(judge.decide(in))->verdict == Verdict::ok);
+}
