@@ -323,6 +323,25 @@ inline std::string optional_string(const json::Value& object, std::string_view k
   return v->string();
 }
 
+/// The "plan" member: required (and validated) when `wanted`, otherwise absent, null or empty.
+inline Segment plan_member(const json::Value& object, bool wanted, std::string_view wanted_for, std::string_view actual,
+                           std::string_view missing, const PlanRules& rules, std::vector<std::string>& errors) {
+  const json::Value* plan = object.find("plan");
+  if (!wanted) {
+    if (plan != nullptr && !plan->is_null() && !(plan->is_array() && plan->array().empty()))
+      errors.push_back(fmt::format("a \"plan\" is only for \"{}\", not \"{}\"", wanted_for, actual));
+    return {};
+  }
+  if (plan == nullptr) {
+    errors.emplace_back(missing);
+    return {};
+  }
+  PlanReader reader(rules);
+  Segment segment = reader.steps(*plan);
+  errors.insert(errors.end(), reader.errors.begin(), reader.errors.end());
+  return segment;
+}
+
 }  // namespace detail
 
 /// Validates a JSON array of steps (e.g. a plan file) into a segment.
@@ -352,19 +371,10 @@ inline result<Decision> parse_decision(std::string_view reply, JudgeMode mode, c
     errors.push_back(R"("verdict" must be "ok" | "intervene" | "giveup")");
   d.diagnosis = detail::optional_string(*object, "diagnosis", errors);
   d.expectation = detail::optional_string(*object, "expectation", errors);
-  const auto* plan = object->find("plan");
-  if (d.verdict == Verdict::intervene && verdict == "intervene") {
-    if (d.expectation.empty()) errors.push_back("\"intervene\" needs an \"expectation\" for the next window");
-    if (plan == nullptr) {
-      errors.push_back("\"intervene\" needs a \"plan\"");
-    } else {
-      detail::PlanReader reader(rules);
-      d.plan = reader.steps(*plan);
-      errors.insert(errors.end(), reader.errors.begin(), reader.errors.end());
-    }
-  } else if (plan != nullptr && !(plan->is_array() && plan->array().empty()) && !plan->is_null()) {
-    errors.push_back(fmt::format("a \"plan\" is only for \"intervene\", not \"{}\"", verdict));
-  }
+  if (verdict == "intervene" && d.expectation.empty())
+    errors.push_back("\"intervene\" needs an \"expectation\" for the next window");
+  d.plan = detail::plan_member(*object, verdict == "intervene", "intervene", verdict,
+                               "\"intervene\" needs a \"plan\"", rules, errors);
   const auto* held = object->find("expectation_held");
   if (held != nullptr) {
     const std::string h = held->is_string() ? held->string() : "";
@@ -400,18 +410,8 @@ inline result<Review> parse_review(std::string_view reply, const PlanRules& rule
   else
     errors.push_back(R"("decision" must be "continue" | "fixed" | "giveup")");
   r.note = detail::optional_string(*object, "note", errors);
-  const auto* plan = object->find("plan");
-  if (decision == "continue") {
-    if (plan == nullptr) {
-      errors.push_back("\"continue\" needs a \"plan\" for the next segment");
-    } else {
-      detail::PlanReader reader(rules);
-      r.next = reader.steps(*plan);
-      errors.insert(errors.end(), reader.errors.begin(), reader.errors.end());
-    }
-  } else if (plan != nullptr && !(plan->is_array() && plan->array().empty()) && !plan->is_null()) {
-    errors.push_back(fmt::format("a \"plan\" is only for \"continue\", not \"{}\"", decision));
-  }
+  r.next = detail::plan_member(*object, decision == "continue", "continue", decision,
+                               "\"continue\" needs a \"plan\" for the next segment", rules, errors);
   if (!errors.empty()) return fail(errc::invalid_reply, detail::join_errors(errors));
   return r;
 }
