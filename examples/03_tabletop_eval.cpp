@@ -162,11 +162,12 @@ int main(int argc, char** argv) {
         row.arms[a] = run_arm(row.id, static_cast<Arm>(a), pool, trace, saver);
         std::lock_guard lock(io);
         const auto& r = row.arms[a].result;
-        results << fmt::format(
-            R"({{"episode":"{}","arm":"{}","success":{},"end":"{}","steps":{},"wall_s":{:.3f},"sync_s":{:.3f},"judge_calls":{},"repairs":{},"tokens":{}}})",
-            name, arm_names[a], row.arms[a].success, to_string(r.end_reason), r.steps_used, r.summary.wall_s,
-            r.summary.sync_equivalent_s, r.summary.judge_calls, r.summary.repairs, r.summary.tokens.total())
-                << '\n';
+        results
+            << fmt::format(
+                   R"({{"episode":"{}","arm":"{}","success":{},"end":"{}","steps":{},"wall_s":{:.3f},"sync_s":{:.3f},"judge_calls":{},"repairs":{},"tokens":{}}})",
+                   name, arm_names[a], row.arms[a].success, to_string(r.end_reason), r.steps_used, r.summary.wall_s,
+                   r.summary.sync_equivalent_s, r.summary.judge_calls, r.summary.repairs, r.summary.tokens.total())
+            << '\n';
         if (a == 2) write_jsonl(traces, trace, name);
       }
       const std::size_t done = ++finished;
@@ -197,8 +198,10 @@ int main(int argc, char** argv) {
     std::printf("%-28s", arm_names[a]);
     for (int k = 0; k < 3; ++k) {
       const double v = rate(a, k);
-      if (a == 2) std::printf(" %6.1f (%+5.1f)", v, v - rate(1, k));
-      else std::printf(" %14.1f", v);
+      if (a == 2)
+        std::printf(" %6.1f (%+5.1f)", v, v - rate(1, k));
+      else
+        std::printf(" %14.1f", v);
     }
     std::printf("\n");
   }
@@ -228,7 +231,8 @@ int main(int argc, char** argv) {
   std::printf("episodes rescued by a repair: %d; lost after a repair: %d\n", rescued, lost);
 
   // Time per episode (robot time; virtual clock).
-  std::printf("\nTime per episode (s)          all    successful   failed   | sync-equivalent: all  successful  failed\n");
+  std::printf(
+      "\nTime per episode (s)          all    successful   failed   | sync-equivalent: all  successful  failed\n");
   for (int a = 0; a < 3; ++a) {
     double t[3] = {0, 0, 0}, s[3] = {0, 0, 0};
     int n[3] = {0, 0, 0};

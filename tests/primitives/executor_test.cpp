@@ -351,3 +351,16 @@ TEST_CASE("executor in an episode: a success reached during the repair ends it a
   CHECK(segment->detail == "episode_done: at step 2");
   CHECK(segment->steps == 6);
 }
+
+TEST_CASE("executor: positions reached during the intervention count as visited waypoints", "[executor]") {
+  Bench b;
+  const auto first = b.run({Step{MoveBy{Eigen::Vector3d(0.2, 0, 0)}}});  // clipped: 5 cm of 20
+  CHECK(first.stop == StopReason::target_clipped);
+  // 7 cm on: beyond the 5 cm cap, but within 8 cm of where the arm has just been.
+  const auto second = b.run({Step{MoveTo{Eigen::Vector3d(0.52, 0.0, 0.3)}}});
+  CHECK(second.stop == StopReason::plan_complete);
+  CHECK(second.steps[0].flags.empty());
+  b.repair.intervention = 2;  // a new intervention forgets them
+  const auto third = b.run({Step{MoveTo{Eigen::Vector3d(0.44, 0.0, 0.3)}}});
+  CHECK(third.stop == StopReason::target_clipped);
+}

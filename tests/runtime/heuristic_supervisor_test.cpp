@@ -43,12 +43,14 @@ T run(task<T> t) {
 TEST_CASE("the telemetry screener scores an empty closure, a stall and routine motion", "[heuristic]") {
   heuristic::TelemetryScreener screener;
   EpisodeView view;
-  const Window empty{{chunk_with({GripperEvent{12, GripperEventKind::closed, 0.5, 0, Eigen::Vector3d::Zero()}}, 0.5, 1, 0.02)}};
+  const Window empty{
+      {chunk_with({GripperEvent{12, GripperEventKind::closed, 0.5, 0, Eigen::Vector3d::Zero()}}, 0.5, 1, 0.02)}};
   auto s = run(screener.screen(empty, view));
   REQUIRE(s);
   CHECK(s->risk == 8);
   CHECK(s->reason == "the gripper closed on nothing (0 mm) at step 12");
-  const Window holding{{chunk_with({GripperEvent{12, GripperEventKind::closed, 44.0, 0, Eigen::Vector3d::Zero()}}, 44, 1, 0.1)}};
+  const Window holding{
+      {chunk_with({GripperEvent{12, GripperEventKind::closed, 44.0, 0, Eigen::Vector3d::Zero()}}, 44, 1, 0.1)}};
   CHECK(run(screener.screen(holding, view))->risk == 1);
   auto stalled = chunk_with({}, 70, -1, 0.001);
   std::const_pointer_cast<ChunkRecord>(stalled)->arms[0].commanded_translation_m = Eigen::Vector3d(0.1, 0, 0);
@@ -71,7 +73,7 @@ TEST_CASE("the vision judge repairs a missed grasp toward the object's pixel, an
   REQUIRE(approach != nullptr);
   const auto& pixel = std::get<PixelTarget>(approach->target);
   CHECK(pixel.camera == "left");
-  CHECK(pixel.row == 10);  // between the blob's centroid (11) and its top (10)
+  CHECK(pixel.row == 11);  // just below the top edge (10 + 2), never past the centroid (11)
   CHECK(pixel.col == 21);
   CHECK(std::holds_alternative<HandBack>(d->plan.steps.back().op));
   // After a failed expectation: the other camera (a different kind of repair); here it cannot see the lime.

@@ -463,3 +463,35 @@ TEST_CASE("tokens of every call are in the trace and its summary", "[run_episode
   CHECK(result.summary.tokens.input_tokens == 12 * 1000);
   CHECK(result.summary.tokens.output_tokens == 12 * 100);
 }
+
+TEST_CASE("the primitive budget counts the primitives that ran, not the steps after a stop", "[run_episode][repair]") {
+  Rig rig;
+  rig.config.trigger = rules::TriggerMode::one_flag;
+  rig.screener.risk = risky({2});
+  rig.judge.decide_fn = [](const JudgeInput& in) {
+    Decision d;
+    if (in.mode == JudgeMode::verification) {
+      d.expectation_check = ExpectationOutcome::held;
+      return d;
+    }
+    Segment plan;
+    for (int i = 0; i < 7; ++i) plan.steps.push_back(Step{Lift{0.01}});
+    plan.steps[1].checkpoint = true;  // the segment stops after 2 of its 7 steps
+    return intervene_with(plan);
+  };
+  std::vector<int> left;
+  rig.judge.review_fn = [&](const ReviewInput& in) {
+    left.push_back(in.primitives_left);
+    Review r;
+    if (in.segment_index == 0) {
+      r.verdict = ReviewVerdict::continue_repair;
+      r.next.steps.assign(6, Step{Lift{0.01}});  // 2 + 6 = 8: within the budget
+    }
+    return r;
+  };
+  const auto result = rig.run();
+  CHECK(left == std::vector<int>{6, 0});
+  CHECK(rig.repairer.segments == 2);
+  CHECK(rig.trace.count(EventKind::plan_rejected) == 0);
+  CHECK(result.interventions == 1);
+}

@@ -73,6 +73,7 @@ class PrimitiveExecutor {
     if (context.intervention_index() != intervention_) {
       intervention_ = context.intervention_index();
       act_chunks_used_ = 0;
+      visited_.clear();
     }
     SegmentReport report;
     auto observation = co_await env_.observe();
@@ -184,6 +185,8 @@ class PrimitiveExecutor {
     auto near = [&](const Eigen::Vector3d& p) { return (p - target).norm() <= limits_.relax_radius_m; };
     for (const auto& pose : context.takeover_pose())
       if (near(pose.translation())) return limits_.relaxed_translation_m;
+    for (const auto& point : visited_)
+      if (near(point)) return limits_.relaxed_translation_m;
     for (const auto& chunk : context.history()) {
       for (const auto& pose : chunk->start_pose)
         if (near(pose.translation())) return limits_.relaxed_translation_m;
@@ -270,15 +273,24 @@ class PrimitiveExecutor {
         }
         command.arms.push_back(arm);
       }
-      if (reached) co_return result<void>{};
+      if (reached) break;
       auto go_on = co_await control_step(std::move(command), context, run, requested, moved);
       if (!go_on) co_return unexpected{go_on.error_value()};
-      if (!*go_on) co_return result<void>{};
+      if (!*go_on) {
+        remember_visited();
+        co_return result<void>{};
+      }
     }
     for (std::size_t a = 0; a < arms_.size(); ++a)
       if (targets[a] && (*targets[a] - arms_[a].ee_pose.translation()).norm() > limits_.servo_tolerance_m)
         run.servo_missed = true;
+    remember_visited();
     co_return result<void>{};
+  }
+
+  /// Where the arms went during this intervention: visited waypoints, like the recorded ones.
+  void remember_visited() {
+    for (const auto& arm : arms_) visited_.push_back(arm.ee_pose.translation());
   }
 
   /// Caps and checks one arm's target; false (with run.refusal set) when it must not be servoed to.
@@ -480,6 +492,7 @@ class PrimitiveExecutor {
   std::vector<double> gripper_;  // the command each arm's gripper is holding: -1 open ... +1 close
   int intervention_ = -1;
   int act_chunks_used_ = 0;
+  std::vector<Eigen::Vector3d> visited_;  // positions reached in this intervention [m]
 };
 
 }  // namespace spotter

@@ -373,8 +373,8 @@ inline result<Decision> parse_decision(std::string_view reply, JudgeMode mode, c
   d.expectation = detail::optional_string(*object, "expectation", errors);
   if (verdict == "intervene" && d.expectation.empty())
     errors.push_back("\"intervene\" needs an \"expectation\" for the next window");
-  d.plan = detail::plan_member(*object, verdict == "intervene", "intervene", verdict,
-                               "\"intervene\" needs a \"plan\"", rules, errors);
+  d.plan = detail::plan_member(*object, verdict == "intervene", "intervene", verdict, "\"intervene\" needs a \"plan\"",
+                               rules, errors);
   const auto* held = object->find("expectation_held");
   if (held != nullptr) {
     const std::string h = held->is_string() ? held->string() : "";

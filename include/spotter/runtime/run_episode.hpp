@@ -450,10 +450,12 @@ class EpisodeRunner final : public RepairContext {
         instant(EventKind::plan_rejected, ok.error_value().message);
         break;
       }
-      primitives_used += static_cast<int>(segment.steps.size());
       const auto id = span_begin(EventKind::repair_segment);
       auto report = co_await guarded(parts_.repairer.execute(segment, *this), "repair executor execute()");
       TraceEvent& e = span_end(id);
+      // The budget counts the primitives that ran; steps after a stop never moved the arm.
+      primitives_used += report ? std::min(report->primitives_executed, static_cast<int>(segment.steps.size()))
+                                : static_cast<int>(segment.steps.size());
       executed.push_back(std::move(segment));
       if (!report) {
         e.detail = "failed: " + report.error_value().describe();

@@ -76,7 +76,9 @@ class VisionJudge {
     Decision d;
     if (in.mode == JudgeMode::verification) {
       d.expectation_check = verify(in.window);
-      d.diagnosis = fmt::format("verification: {}", *d.expectation_check == ExpectationOutcome::held ? "the object is held" : "the hand is empty");
+      d.diagnosis =
+          fmt::format("verification: {}",
+                      *d.expectation_check == ExpectationOutcome::held ? "the object is held" : "the hand is empty");
       co_return d;
     }
     const auto colour = colour_for(in.episode.instruction);
@@ -94,13 +96,16 @@ class VisionJudge {
     const auto pixel = find(in.window, camera, *colour);
     if (!pixel) {
       d.verdict = Verdict::giveup;
-      d.diagnosis = fmt::format("the gripper closed on nothing, but I cannot see the {} in the {} camera", colour->name, camera);
+      d.diagnosis =
+          fmt::format("the gripper closed on nothing, but I cannot see the {} in the {} camera", colour->name, camera);
       co_return d;
     }
     d.verdict = Verdict::intervene;
-    d.diagnosis = fmt::format("missed grasp: the fingers closed on nothing; the {} is at pixel ({}, {}) of the {} camera",
-                              colour->name, pixel->first, pixel->second, camera);
-    d.expectation = fmt::format("the gripper holds the {} (aperture above {:.0f} mm) after the lift", colour->name, held_mm);
+    d.diagnosis =
+        fmt::format("missed grasp: the fingers closed on nothing; the {} is at pixel ({}, {}) of the {} camera",
+                    colour->name, pixel->first, pixel->second, camera);
+    d.expectation =
+        fmt::format("the gripper holds the {} (aperture above {:.0f} mm) after the lift", colour->name, held_mm);
     // Clear the table, open, just above the object's pixel (near the failed grasp, so the long move is allowed),
     // down to grasp height (from the object's known size: the pixel lifts to its top surface), close, lift,
     // hand back.
@@ -111,21 +116,36 @@ class VisionJudge {
                     Step{SetGripper{GripperCommand::close}},
                     Step{Lift{0.12}},
                     Step{HandBack{}}};
+    current_ = d.plan;
     co_return d;
   }
 
   task<result<Review>> review(const ReviewInput& in) {
     Review r;
     r.verdict = ReviewVerdict::fixed;
-    if (in.report != nullptr && in.report->stop != StopReason::plan_complete && in.report->stop != StopReason::hand_back)
-      r.verdict = ReviewVerdict::giveup;
-    r.note = in.report != nullptr ? std::string(to_string(in.report->stop)) : "";
+    if (in.report == nullptr) co_return r;
+    r.note = std::string(to_string(in.report->stop));
+    const auto stop = in.report->stop;
+    if (stop == StopReason::target_clipped && !in.report->steps.empty()) {
+      // Still on the way: go on from the clipped step (it ran as far as the cap allowed).
+      const auto from = static_cast<std::size_t>(in.report->steps.back().step - 1);
+      if (from < current_.steps.size() && static_cast<int>(current_.steps.size() - from) <= in.primitives_left) {
+        r.verdict = ReviewVerdict::continue_repair;
+        r.next.steps.assign(current_.steps.begin() + static_cast<std::ptrdiff_t>(from), current_.steps.end());
+        current_ = r.next;
+        co_return r;
+      }
+    }
+    if (stop != StopReason::plan_complete && stop != StopReason::hand_back) r.verdict = ReviewVerdict::giveup;
     co_return r;
   }
 
  private:
+  Segment current_;  // the segment of the repair under way
+
   static std::optional<ColourTarget> colour_for(std::string_view instruction) {
-    if (instruction.find("lime") != std::string_view::npos) return ColourTarget{"lime", 40, 150, 150, 255, 0, 90, 0.032};
+    if (instruction.find("lime") != std::string_view::npos)
+      return ColourTarget{"lime", 40, 150, 150, 255, 0, 90, 0.032};
     if (instruction.find("cube") != std::string_view::npos) return ColourTarget{"cube", 150, 255, 0, 70, 0, 70, 0.025};
     if (instruction.find("can") != std::string_view::npos) return ColourTarget{"can", 0, 90, 30, 120, 140, 255, 0.055};
     return std::nullopt;
@@ -156,8 +176,11 @@ class VisionJudge {
           int top = im.height, bottom = -1;
           for (int y = 0; y < im.height; ++y)
             for (int x = 0; x < im.width; ++x) {
-              const std::uint8_t* p = im.rgb.get() + (static_cast<std::size_t>(y) * static_cast<std::size_t>(im.width) + static_cast<std::size_t>(x)) * 3;
-              if (p[0] >= c.r_min && p[0] <= c.r_max && p[1] >= c.g_min && p[1] <= c.g_max && p[2] >= c.b_min && p[2] <= c.b_max) {
+              const std::uint8_t* p =
+                  im.rgb.get() +
+                  (static_cast<std::size_t>(y) * static_cast<std::size_t>(im.width) + static_cast<std::size_t>(x)) * 3;
+              if (p[0] >= c.r_min && p[0] <= c.r_max && p[1] >= c.g_min && p[1] <= c.g_max && p[2] >= c.b_min &&
+                  p[2] <= c.b_max) {
                 rows += y;
                 cols += x;
                 ++count;
@@ -166,8 +189,9 @@ class VisionJudge {
               }
             }
           if (count < 4) return std::nullopt;
-          // Aim between the centroid and the top of the blob: that ray meets the object near its top.
-          const int row = static_cast<int>((rows / count + top) / 2);
+          // Aim just below the top edge of the blob: that ray meets the object near its top, which lies above
+          // its centre (the centroid's ray would meet the side facing the camera).
+          const int row = std::min(top + 2, static_cast<int>(rows / count));
           (void)bottom;
           return std::pair<int, int>{row, static_cast<int>(cols / count)};
         }

@@ -31,9 +31,12 @@ class ScriptedTabletopPolicy {
       : world_(world), rng_(seed), horizon_(horizon_steps), execute_(execute_steps), rates_(rates) {
     std::uniform_real_distribution<double> u(0, 1);
     const double draw = u(rng_);
-    if (draw < rates_.missed_grasp) failure_ = Failure::missed_grasp;
-    else if (draw < rates_.missed_grasp + rates_.premature_release) failure_ = Failure::premature_release;
-    else if (draw < rates_.missed_grasp + rates_.premature_release + rates_.wrong_object) failure_ = Failure::wrong_object;
+    if (draw < rates_.missed_grasp)
+      failure_ = Failure::missed_grasp;
+    else if (draw < rates_.missed_grasp + rates_.premature_release)
+      failure_ = Failure::premature_release;
+    else if (draw < rates_.missed_grasp + rates_.premature_release + rates_.wrong_object)
+      failure_ = Failure::wrong_object;
     const double angle = std::uniform_real_distribution<double>(0, 2 * M_PI)(rng_);
     const double distance = std::uniform_real_distribution<double>(0.035, 0.12)(rng_);
     miss_offset_ = Eigen::Vector3d(distance * std::cos(angle), distance * std::sin(angle), 0);
@@ -55,7 +58,8 @@ class ScriptedTabletopPolicy {
       while (next + 1 < plan.waypoints.size() && (plan.waypoints[next] - ee).norm() < 0.008) ++next;
       const bool at_last = next + 1 == plan.waypoints.size() && (plan.waypoints[next] - ee).norm() < 0.008;
       Eigen::Vector3d step = Eigen::Vector3d::Zero();
-      if (!plan.waypoints.empty()) step = ((plan.waypoints[next] - ee) / TabletopWorld::translation_scale_m).cwiseMax(-0.45).cwiseMin(0.45);
+      if (!plan.waypoints.empty())
+        step = ((plan.waypoints[next] - ee) / TabletopWorld::translation_scale_m).cwiseMax(-0.45).cwiseMin(0.45);
       for (int k = 0; k < 3; ++k) chunk.actions(i, k) = step[k] + noise(rng_);
       ee += step * TabletopWorld::translation_scale_m * 0.9;  // what it expects to move
       chunk.actions(i, 6) = (at_last || plan.waypoints.empty()) ? plan.gripper_at_end : plan.gripper_on_the_way;
@@ -145,8 +149,8 @@ class ScriptedTabletopPolicy {
   FailureRates rates_;
   Failure failure_ = Failure::none;
   Eigen::Vector3d miss_offset_ = Eigen::Vector3d::Zero();
-  bool attempted_ = false;   // it has been at the object with the gripper open
-  bool replayed_ = false;    // the empty-handed carry after a miss is done
+  bool attempted_ = false;  // it has been at the object with the gripper open
+  bool replayed_ = false;   // the empty-handed carry after a miss is done
   bool retrying_ = false;
   int carried_chunks_ = 0;
   bool pushing_ = false;

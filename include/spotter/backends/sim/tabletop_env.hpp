@@ -2,8 +2,8 @@
 // The tabletop world as a spotter Environment (with CartesianControl, DepthSensing). Physics and rendering run
 // on a single-thread pool (the GL context stays on one thread) and are awaited, so supervision overlaps
 // execution; a chunk then lasts its steps / 20 Hz on the episode's clock.
-#include <asio/thread_pool.hpp>
 #include <algorithm>
+#include <asio/thread_pool.hpp>
 #include <cmath>
 #include <string>
 #include <vector>
@@ -15,7 +15,7 @@
 namespace spotter::sim {
 
 struct EnvOptions {
-  bool record_frames = true;  // render 3 cameras at the middle and at the end of every chunk
+  bool record_frames = true;    // render 3 cameras at the middle and at the end of every chunk
   bool pace_robot_time = true;  // sleep steps / 20 Hz on the clock after each chunk (and each servo step)
 };
 
@@ -94,8 +94,8 @@ class TabletopEnv {
       previous = now.ee_pose.translation();
       if (world_.gripper_command() != command) {
         command = world_.gripper_command();
-        pending_ = GripperEvent{world_.steps(), command > 0 ? GripperEventKind::closed : GripperEventKind::opened, 0.0, 0,
-                                now.ee_pose.translation()};
+        pending_ = GripperEvent{world_.steps(), command > 0 ? GripperEventKind::closed : GripperEventKind::opened, 0.0,
+                                0, now.ee_pose.translation()};
         settle_at_ = world_.steps() + 8;
       }
       // A transition is reported once the fingers settled (in the next chunk if need be).
