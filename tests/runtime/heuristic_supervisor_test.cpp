@@ -69,6 +69,7 @@ TEST_CASE("the vision judge repairs a missed grasp toward the object's pixel, an
   REQUIRE(d);
   CHECK(d->verdict == Verdict::intervene);
   CHECK(!d->expectation.empty());
+  CHECK(std::holds_alternative<Lift>(d->plan.steps.at(0).op));  // no recorded hover pose in this history
   const auto* approach = std::get_if<MoveTo>(&d->plan.steps.at(2).op);
   REQUIRE(approach != nullptr);
   const auto& pixel = std::get<PixelTarget>(approach->target);

@@ -106,16 +106,21 @@ class VisionJudge {
                     colour->name, pixel->first, pixel->second, camera);
     d.expectation =
         fmt::format("the gripper holds the {} (aperture above {:.0f} mm) after the lift", colour->name, held_mm);
-    // Clear the table, open, just above the object's pixel (near the failed grasp, so the long move is allowed),
-    // down to grasp height (from the object's known size: the pixel lifts to its top surface), close, lift,
-    // hand back.
-    d.plan.steps = {Step{Lift{0.03}},
-                    Step{SetGripper{GripperCommand::open}},
-                    Step{MoveTo{PixelTarget{camera, pixel->first, pixel->second, approach_m}}},
-                    Step{MoveBy{Eigen::Vector3d(0, 0, -colour->descent_m)}},
-                    Step{SetGripper{GripperCommand::close}},
-                    Step{Lift{0.12}},
-                    Step{HandBack{}}};
+    // Back up to the recorded hover pose nearest the failed grasp (a recorded pose may be reached from anywhere),
+    // open, just above the object's pixel (near the failed grasp, so the move is allowed), down to grasp height
+    // (from the object's known size: the pixel lifts to its top surface), close, lift, hand back.
+    d.plan.steps.clear();
+    if (const auto hover = hover_chunk(in))
+      d.plan.steps.push_back(Step{Retreat{RetreatTarget::chunk_pose, *hover}});
+    else
+      d.plan.steps.push_back(Step{Lift{0.045}});  // within the 5 cm cap
+    // (No braced lists in this coroutine: g++ 12 miscompiles them.)
+    d.plan.steps.push_back(Step{SetGripper{GripperCommand::open}});
+    d.plan.steps.push_back(Step{MoveTo{PixelTarget{camera, pixel->first, pixel->second, approach_m}}});
+    d.plan.steps.push_back(Step{MoveBy{Eigen::Vector3d(0, 0, -colour->descent_m)}});
+    d.plan.steps.push_back(Step{SetGripper{GripperCommand::close}});
+    d.plan.steps.push_back(Step{Lift{0.12}});
+    d.plan.steps.push_back(Step{HandBack{}});
     current_ = d.plan;
     co_return d;
   }
@@ -142,6 +147,26 @@ class VisionJudge {
 
  private:
   Segment current_;  // the segment of the repair under way
+
+  /// The chunk whose recorded start pose hovers (above 10 cm) closest above the latest empty closure.
+  std::optional<int> hover_chunk(const JudgeInput& in) const {
+    std::optional<Eigen::Vector3d> closure;
+    for (const auto& chunk : in.episode.history)
+      for (const auto& e : chunk->gripper_events)
+        if (e.kind == GripperEventKind::closed && e.aperture_mm < empty_mm) closure = e.ee_position_m;
+    if (!closure) return std::nullopt;
+    std::optional<int> best;
+    double best_distance = 1e9;
+    for (const auto& chunk : in.episode.history) {
+      if (chunk->start_pose.empty() || chunk->start_pose.front().translation().z() < 0.10) continue;
+      const double d = (chunk->start_pose.front().translation() - *closure).head<2>().norm();
+      if (d < best_distance) {
+        best_distance = d;
+        best = chunk->index;
+      }
+    }
+    return best;
+  }
 
   static std::optional<ColourTarget> colour_for(std::string_view instruction) {
     if (instruction.find("lime") != std::string_view::npos)
