@@ -198,7 +198,7 @@ class VisionJudge {
           if (named.camera != camera || named.image.empty()) continue;
           const Image& im = named.image;
           long long rows = 0, cols = 0, count = 0;
-          int top = im.height, bottom = -1;
+          int top = im.height;
           for (int y = 0; y < im.height; ++y)
             for (int x = 0; x < im.width; ++x) {
               const std::uint8_t* p =
@@ -210,14 +210,12 @@ class VisionJudge {
                 cols += x;
                 ++count;
                 top = std::min(top, y);
-                bottom = std::max(bottom, y);
               }
             }
           if (count < 4) return std::nullopt;
           // Aim just below the top edge of the blob: that ray meets the object near its top, which lies above
           // its centre (the centroid's ray would meet the side facing the camera).
           const int row = std::min(top + 2, static_cast<int>(rows / count));
-          (void)bottom;
           return std::pair<int, int>{row, static_cast<int>(cols / count)};
         }
     return std::nullopt;
