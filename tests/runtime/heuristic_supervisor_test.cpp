@@ -76,7 +76,7 @@ TEST_CASE("the vision judge repairs a missed grasp toward the object's pixel, an
   CHECK(pixel.camera == "left");
   CHECK(pixel.row == 11);  // just below the top edge (10 + 2), never past the centroid (11)
   CHECK(pixel.col == 21);
-  CHECK(std::holds_alternative<HandBack>(d->plan.steps.back().op));
+  CHECK(std::holds_alternative<Lift>(d->plan.steps.back().op));  // the review hands back
   // After a failed expectation: the other camera (a different kind of repair); here it cannot see the lime.
   in.failed_repair_kind = {"lift"};
   CHECK(run(judge.decide(in))->verdict == Verdict::giveup);

@@ -62,7 +62,8 @@ class TelemetryScreener {
 struct ColourTarget {
   std::string name;  // as the instruction says it
   std::uint8_t r_min, r_max, g_min, g_max, b_min, b_max;
-  double descent_m;  // from `approach_m` above its top surface down to grasp height (its size, not its pose)
+  double top_m;    // height of its top above the table [m] (its size, not its pose)
+  double grasp_m;  // end-effector height for a grasp [m]
 };
 
 /// The judge of the embedded world: sensor evidence only.
@@ -70,7 +71,7 @@ class VisionJudge {
  public:
   double empty_mm = 12.0;
   double held_mm = 20.0;     // the expectation: the gripper holds something wider than this after the lift
-  double approach_m = 0.02;  // how far above the object's top surface the approach stops
+  double approach_m = 0.08;  // how far above the object's top surface the approach stops
 
   task<result<Decision>> decide(const JudgeInput& in) {
     Decision d;
@@ -114,13 +115,15 @@ class VisionJudge {
       d.plan.steps.push_back(Step{Retreat{RetreatTarget::chunk_pose, *hover}});
     else
       d.plan.steps.push_back(Step{Lift{0.045}});  // within the 5 cm cap
-    // (No braced lists in this coroutine: g++ 12 miscompiles them.)
+    // (No braced lists in this coroutine: g++ 12 miscompiles them.) The descent is split in two so that each
+    // move stays within the translation cap; the review hands back once the plan is complete.
+    const double descent = approach_m + colour->top_m - colour->grasp_m;
     d.plan.steps.push_back(Step{SetGripper{GripperCommand::open}});
     d.plan.steps.push_back(Step{MoveTo{PixelTarget{camera, pixel->first, pixel->second, approach_m}}});
-    d.plan.steps.push_back(Step{MoveBy{Eigen::Vector3d(0, 0, -colour->descent_m)}});
+    d.plan.steps.push_back(Step{MoveBy{Eigen::Vector3d(0, 0, -descent / 2)}});
+    d.plan.steps.push_back(Step{MoveBy{Eigen::Vector3d(0, 0, -descent / 2)}});
     d.plan.steps.push_back(Step{SetGripper{GripperCommand::close}});
     d.plan.steps.push_back(Step{Lift{0.12}});
-    d.plan.steps.push_back(Step{HandBack{}});
     current_ = d.plan;
     co_return d;
   }
@@ -170,9 +173,11 @@ class VisionJudge {
 
   static std::optional<ColourTarget> colour_for(std::string_view instruction) {
     if (instruction.find("lime") != std::string_view::npos)
-      return ColourTarget{"lime", 40, 150, 150, 255, 0, 90, 0.032};
-    if (instruction.find("cube") != std::string_view::npos) return ColourTarget{"cube", 150, 255, 0, 70, 0, 70, 0.025};
-    if (instruction.find("can") != std::string_view::npos) return ColourTarget{"can", 0, 90, 30, 120, 140, 255, 0.055};
+      return ColourTarget{"lime", 40, 150, 150, 255, 0, 90, 0.05, 0.035};
+    if (instruction.find("cube") != std::string_view::npos)
+      return ColourTarget{"cube", 150, 255, 0, 70, 0, 70, 0.04, 0.035};
+    if (instruction.find("can") != std::string_view::npos)
+      return ColourTarget{"can", 0, 90, 30, 120, 140, 255, 0.08, 0.045};
     return std::nullopt;
   }
   bool empty_grasp(const Window& w) const {
