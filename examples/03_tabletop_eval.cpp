@@ -2,8 +2,15 @@
 // no-network supervisor. Every episode runs on the same scene for three arms — the policy alone at 1.0x and at
 // 1.8x the step limit, and Spotter at 1.8x — and the paper's tables are printed.
 //
-//   spotter_tabletop_eval [--episodes-per-task N] [--seed S] [--lanes L] [--out DIR]
+//   spotter_tabletop_eval [--episodes-per-task N] [--seed S] [--lanes L] [--out DIR] [--only TASK[:SEED:EPISODE]]
+//                         [--latency paper-qwen] [--show-repairs]
+//
+// --latency paper-qwen adds the assumed service times of the paper's Qwen deployment (policy server, screener,
+// judge) on the virtual clock, so that the time table means what the paper's does.
+//
+// --show-repairs prints every repair segment's execution log and the judge's review to stderr.
 #include <spotter/backends/heuristic/tabletop_supervisor.hpp>
+#include <spotter/backends/latency/latency.hpp>
 #include <spotter/backends/policy/scripted_tabletop_policy.hpp>
 #include <spotter/backends/sim/tabletop_env.hpp>
 #include <spotter/backends/vlm/image_encoding.hpp>
@@ -44,6 +51,7 @@ struct Outcome {
 struct MontageSaver {
   std::filesystem::path dir;
   std::string prefix;
+  std::string episode;  // TASK:SEED:EPISODE
   int saved = 0;
   void save(const Window& w) {
     if (prefix.empty() || saved >= 3) return;
@@ -63,10 +71,22 @@ struct RecordingJudge {  // passes through, saving what the judge saw
     saver.save(in.window);
     co_return co_await inner.decide(in);
   }
-  task<result<Review>> review(const ReviewInput& in) { co_return co_await inner.review(in); }
+  task<result<Review>> review(const ReviewInput& in) {
+    auto r = co_await inner.review(in);
+    if (show_repairs && in.report != nullptr) {
+      std::string text = fmt::format("[{}] segment {}: {}\n", saver.episode, in.segment_index + 1,
+                                     to_string(in.report->stop));
+      for (const auto& line : in.report->log) text += "    " + line + "\n";
+      if (r) text += fmt::format("  -> {}\n", r->note);
+      std::fputs(text.c_str(), stderr);
+    }
+    co_return r;
+  }
+  bool show_repairs = false;
 };
 
-Outcome run_arm(const EpisodeId& id, Arm arm, asio::thread_pool& pool, Trace& trace, MontageSaver& saver) {
+Outcome run_arm(const EpisodeId& id, Arm arm, asio::thread_pool& pool, Trace& trace, MontageSaver& saver,
+                const latency::Profile& profile, bool show_repairs) {
   const std::uint64_t env_seed = sim::environment_seed(id.seed, id.episode);
   sim::WorldOptions world_options;
   world_options.render = arm == Arm::spotter_18x;
@@ -80,10 +100,14 @@ Outcome run_arm(const EpisodeId& id, Arm arm, asio::thread_pool& pool, Trace& tr
   sim::EnvOptions env_options;
   env_options.record_frames = arm == Arm::spotter_18x;
   sim::TabletopEnv<Clock> env(**world, clock, pool, env_options);
-  sim::ScriptedTabletopPolicy policy(**world, env_seed + 7);
-  heuristic::TelemetryScreener screener;
+  sim::ScriptedTabletopPolicy scripted(**world, env_seed + 7);
+  heuristic::TelemetryScreener telemetry;
   heuristic::VisionJudge vision;
-  RecordingJudge<heuristic::VisionJudge> judge{vision, saver};
+  RecordingJudge<heuristic::VisionJudge> recording{vision, saver, show_repairs};
+  // Service times of a deployment on the virtual clock (all zero without --latency).
+  latency::DelayedPolicy policy(scripted, clock, profile.inference, env_seed + 1);
+  latency::DelayedScreener screener(telemetry, clock, profile.screener, env_seed + 2);
+  latency::DelayedJudge judge(recording, clock, profile.judge, profile.review, env_seed + 3);
   ExecutorLimits limits;
   limits.workspace = Eigen::AlignedBox3d(Eigen::Vector3d(0.15, -0.45, 0.005), Eigen::Vector3d(0.95, 0.5, 0.5));
   limits.empty_grasp_mm = rules::empty_grasp_threshold_mm(rules::ScreeningRules{}, id.task->id);
@@ -116,6 +140,9 @@ int main(int argc, char** argv) {
   int per_task = 16;
   std::uint64_t seed = 500;
   int lanes = 2;
+  bool show_repairs = false;
+  latency::Profile profile{"none", {}, {}, {}, {}};
+  std::string only;  // a task id, or TASK:SEED:EPISODE
   std::filesystem::path out = "tabletop_eval";
   for (int i = 1; i < argc; ++i) {
     const std::string_view arg = argv[i];
@@ -134,19 +161,33 @@ int main(int argc, char** argv) {
     } else if (arg == "--lanes") {
       lanes = static_cast<int>(number(1, 64));
       if (lanes < 1) return std::fprintf(stderr, "--lanes: 1..64\n"), 2;
+    } else if (arg == "--only" && i + 1 < argc) {
+      only = argv[++i];
+    } else if (arg == "--latency" && i + 1 < argc) {
+      if (std::string_view(argv[++i]) != "paper-qwen")
+        return std::fprintf(stderr, "--latency: the known profile is paper-qwen\n"), 2;
+      profile = latency::paper_qwen_profile();
+    } else if (arg == "--show-repairs") {
+      show_repairs = true;
     } else if (arg == "--out" && i + 1 < argc) {
       out = argv[++i];
     } else {
-      std::fprintf(stderr, "usage: %s [--episodes-per-task N] [--seed S] [--lanes L] [--out DIR]\n", argv[0]);
+      std::fprintf(stderr, "usage: %s [--episodes-per-task N] [--seed S] [--lanes L] [--out DIR] [--only TASK[:SEED:EPISODE]]\n"
+                   "       [--latency paper-qwen] [--show-repairs]\n", argv[0]);
       return 2;
     }
   }
   std::filesystem::create_directories(out);
   std::vector<Row> rows;
   for (const auto& task : sim::builtin_tasks())
-    for (int e = 0; e < per_task; ++e) rows.push_back(Row{{&task, seed, static_cast<std::uint64_t>(e)}, {}});
-  std::printf("spotter %s tabletop evaluation: %zu episodes (%d per task, seed %llu), %d lanes\n", version_string,
-              rows.size(), per_task, static_cast<unsigned long long>(seed), lanes);
+    for (int e = 0; e < per_task; ++e) {
+      if (!only.empty() && only != task.id && only != fmt::format("{}:{}:{}", task.id, seed, e)) continue;
+      rows.push_back(Row{{&task, seed, static_cast<std::uint64_t>(e)}, {}});
+    }
+  if (rows.empty()) return std::fprintf(stderr, "--only %s matches no episode\n", only.c_str()), 2;
+  std::printf("spotter %s tabletop evaluation: %zu episodes (%d per task, seed %llu), %d lanes, latency profile %s\n",
+              version_string, rows.size(), per_task, static_cast<unsigned long long>(seed), lanes,
+              profile.name.c_str());
 
   std::ofstream results(out / "results.jsonl"), traces(out / "traces.jsonl");
   std::mutex io;
@@ -158,8 +199,8 @@ int main(int argc, char** argv) {
       const std::string name = fmt::format("{}:{}:{}", row.id.task->id, row.id.seed, row.id.episode);
       for (int a = 0; a < 3; ++a) {
         Trace trace;
-        MontageSaver saver{out, a == 2 && row.id.episode == 0 ? row.id.task->id : std::string()};
-        row.arms[a] = run_arm(row.id, static_cast<Arm>(a), pool, trace, saver);
+        MontageSaver saver{out, a == 2 && row.id.episode == 0 ? row.id.task->id : std::string(), name};
+        row.arms[a] = run_arm(row.id, static_cast<Arm>(a), pool, trace, saver, profile, show_repairs);
         std::lock_guard lock(io);
         const auto& r = row.arms[a].result;
         results

@@ -97,7 +97,8 @@ struct ExecutedStep {
   int step = 0;  // 1-based within the segment
   std::string op;
   int arm = 0;
-  Eigen::Vector3d target_m = Eigen::Vector3d::Zero();  // the target actually servoed to (after caps) [m]
+  Eigen::Vector3d requested_m = Eigen::Vector3d::Zero();  // the target asked for (pixels lifted to 3-D) [m]
+  Eigen::Vector3d target_m = Eigen::Vector3d::Zero();     // the target actually servoed to (after caps) [m]
   Eigen::Vector3d before_m = Eigen::Vector3d::Zero();  // end effector before [m]
   Eigen::Vector3d after_m = Eigen::Vector3d::Zero();   // end effector after [m]
   double moved_m = 0.0;                                // path length [m]

@@ -304,6 +304,7 @@ class PrimitiveExecutor {
           fmt::format("target ({:.3f}, {:.3f}, {:.3f}) m is outside the workspace", target.x(), target.y(), target.z());
       return false;
     }
+    run.entry.requested_m = target;
     const Eigen::Vector3d from = position(arm);
     const double distance = (target - from).norm();
     const double cap = translation_cap(target, context);
@@ -341,7 +342,7 @@ class PrimitiveExecutor {
       if (!go_on) co_return unexpected{go_on.error_value()};
       if (!*go_on) break;
     }
-    run.entry.target_m = position(arm);
+    run.entry.target_m = run.entry.requested_m = position(arm);
     if (command > 0 && arms_[static_cast<std::size_t>(arm)].aperture_mm < limits_.empty_grasp_mm)
       run.closed_on_nothing = true;
     co_return result<void>{};
@@ -356,7 +357,7 @@ class PrimitiveExecutor {
       angle_rad = std::copysign(limits_.max_rotation_rad, angle_rad);
       run.clipped = true;
     }
-    run.entry.target_m = position(arm);
+    run.entry.target_m = run.entry.requested_m = position(arm);
     const int steps = static_cast<int>(std::ceil(std::abs(angle_rad) / limits_.rotation_step_rad));
     std::vector<double> requested(arms_.size(), 0.0), moved(arms_.size(), 0.0);
     for (int k = 0; k < steps; ++k) {

@@ -52,9 +52,13 @@ task<std::invoke_result_t<F&>> offload(asio::thread_pool& pool, Clock& clock, F 
               } catch (...) {
                 failure = std::current_exception();
               }
+              // The guard travels with the completion and is released on the awaiting executor: released
+              // here, it could touch an io_context that the resumed coroutine has already let go of.
               auto executor = work.get_executor();
-              asio::post(executor, [handler = std::move(handler), failure, value = std::move(value)]() mutable {
+              asio::post(executor, [handler = std::move(handler), work = std::move(work), failure,
+                                    value = std::move(value)]() mutable {
                 std::move(handler)(failure, std::move(value));
+                work.reset();
               });
             });
           },

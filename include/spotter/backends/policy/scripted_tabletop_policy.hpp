@@ -21,7 +21,7 @@ struct FailureRates {
   double missed_grasp = 0.30;
   double premature_release = 0.06;
   double wrong_object = 0.04;
-  double retry_by_chance = 0.10;  // after a failed grasp, chance that it tries again properly
+  double retry_by_chance = 0.25;  // after a failed grasp, chance that it tries again properly
 };
 
 class ScriptedTabletopPolicy {
@@ -92,7 +92,10 @@ class ScriptedTabletopPolicy {
     const Eigen::Vector3d over_plate(plate.x(), plate.y(), 0.15), place(plate.x(), plate.y(), 0.075);
     if (closed && world_.object_held(object)) {  // carry, lower, release
       attempted_ = true;
-      if (failure_ == Failure::premature_release && ++carried_chunks_ >= 2) return {{ee}, -1.0, -1.0};
+      if (failure_ == Failure::premature_release && !released_ && ++carried_chunks_ >= 2) {
+        released_ = true;  // it lets go once, in transport
+        return {{ee}, -1.0, -1.0};
+      }
       return {{Eigen::Vector3d(ee.x(), ee.y(), std::max(ee.z(), 0.15)), over_plate, place}, 1.0, -1.0};
     }
     if (closed && world_.arm().aperture_mm > 15) return {{ee}, 1.0, 1.0};  // the fingers are still settling
@@ -106,8 +109,11 @@ class ScriptedTabletopPolicy {
     const Eigen::Vector3d at = world_.object_position(object);
     if ((at.head<2>() - plate.head<2>()).norm() < 0.06) return {{Eigen::Vector3d(ee.x(), ee.y(), 0.2)}, -1.0, -1.0};
     if (attempted_ && !retrying_) {
-      // It recovers only by chance.
-      retrying_ = std::uniform_real_distribution<double>(0, 1)(rng_) < rates_.retry_by_chance;
+      // It recovers only by chance: one draw per failed attempt, not one per chunk.
+      if (!retry_drawn_) {
+        retry_drawn_ = true;
+        retrying_ = std::uniform_real_distribution<double>(0, 1)(rng_) < rates_.retry_by_chance;
+      }
       if (!retrying_) return {{Eigen::Vector3d(ee.x(), ee.y(), std::max(ee.z(), 0.15))}, -1.0, -1.0};
     }
     const Eigen::Vector3d offset =
@@ -152,7 +158,9 @@ class ScriptedTabletopPolicy {
   bool attempted_ = false;  // it has been at the object with the gripper open
   bool replayed_ = false;   // the empty-handed carry after a miss is done
   bool retrying_ = false;
+  bool retry_drawn_ = false;
   int carried_chunks_ = 0;
+  bool released_ = false;
   bool pushing_ = false;
 };
 

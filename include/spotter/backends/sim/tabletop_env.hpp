@@ -25,11 +25,18 @@ class TabletopEnv {
   TabletopEnv(TabletopWorld& world, C& clock, asio::thread_pool& pool, EnvOptions options = {})
       : world_(world), clock_(clock), pool_(pool), options_(options) {}
 
+  /// The state now, with the three cameras' images when frames are recorded (the judge's fresh look after a
+  /// repair segment).
   task<result<Observation>> observe() {
-    Observation o;
-    o.step = world_.steps();
-    o.arms.push_back(world_.arm());
-    co_return o;
+    co_return co_await offload(pool_, clock_, [&] {
+      Observation o;
+      o.step = world_.steps();
+      o.arms.push_back(world_.arm());
+      if (options_.record_frames)
+        for (const char* camera : TabletopWorld::cameras)
+          if (auto view = world_.render(camera)) o.images.push_back(NamedImage{camera, view->rgb});
+      return o;
+    });
   }
 
   task<result<ChunkRecord>> execute(const ActionChunk& chunk) {
