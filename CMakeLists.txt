@@ -58,6 +58,18 @@ if(SPOTTER_BUILD_MUJOCO)
   set_target_properties(spotter_mujoco PROPERTIES POSITION_INDEPENDENT_CODE ON)
 endif()
 
+# spotter::vlm — HTTP on the io_context (libcurl multi driven by Asio) and the VLM clients (compiled: libcurl
+# stays out of users' headers).
+option(SPOTTER_BUILD_VLM "Build spotter::vlm, the HTTP transport and VLM clients (needs libcurl)" ${SPOTTER_IS_TOP_LEVEL})
+if(SPOTTER_BUILD_VLM)
+  find_package(CURL REQUIRED)
+  add_library(spotter_vlm STATIC src/vlm/http.cpp)
+  add_library(spotter::vlm ALIAS spotter_vlm)
+  target_link_libraries(spotter_vlm PUBLIC spotter::spotter PRIVATE CURL::libcurl)
+  target_compile_options(spotter_vlm PRIVATE -Wall -Wextra -Wpedantic $<$<BOOL:${SPOTTER_WARNINGS_AS_ERRORS}>:-Werror>)
+  set_target_properties(spotter_vlm PROPERTIES POSITION_INDEPENDENT_CODE ON)
+endif()
+
 # Warning flags for spotter's own executables (never forced on consumers).
 add_library(spotter_warnings INTERFACE)
 target_compile_options(spotter_warnings INTERFACE -Wall -Wextra -Wpedantic

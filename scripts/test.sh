@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Installs what is missing, builds everything, and runs every test; exits non-zero on any failure.
 #   scripts/test.sh                       the full suite (warnings are errors)
-#   scripts/test.sh --sanitize LIST       core and runtime tests under -fsanitize=LIST (e.g. address,undefined)
+#   scripts/test.sh --sanitize LIST       core, runtime and transport tests under -fsanitize=LIST (e.g. address,undefined)
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 "$root/scripts/install-deps.sh"
@@ -11,11 +11,12 @@ if [[ "${1:-}" == "--sanitize" ]]; then
   build="$root/build-${sanitizers//,/-}"
   cmake -S "$root" -B "$build" -DCMAKE_BUILD_TYPE=Debug -DSPOTTER_WARNINGS_AS_ERRORS=ON \
     -DSPOTTER_SANITIZE="$sanitizers" -DSPOTTER_BUILD_EXAMPLES=OFF -DSPOTTER_INSTALL=OFF >/dev/null
-  cmake --build "$build" --target spotter_core_tests spotter_runtime_tests -j"$jobs"
+  cmake --build "$build" --target spotter_core_tests spotter_runtime_tests spotter_vlm_tests -j"$jobs"
   export ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
   export TSAN_OPTIONS=halt_on_error=1:second_deadlock_stack=1
   "$build/tests/spotter_core_tests"
   "$build/tests/spotter_runtime_tests"
+  "$build/tests/spotter_vlm_tests"
   exit 0
 fi
 build="$root/build"

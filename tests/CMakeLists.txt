@@ -36,6 +36,15 @@ if(TARGET spotter_mujoco)
   target_link_libraries(spotter_sim_tests PRIVATE spotter::mujoco)
 endif()
 
+# The HTTP transport and VLM clients, against loopback servers.
+if(TARGET spotter_vlm)
+  spotter_test(spotter_vlm_tests vlm/http_test.cpp)
+  target_link_libraries(spotter_vlm_tests PRIVATE spotter::vlm)
+  if(TARGET spotter_sanitizers)
+    target_link_libraries(spotter_vlm PRIVATE spotter_sanitizers)
+  endif()
+endif()
+
 # The package as a user gets it: find_package from an installed tree, and add_subdirectory.
 if(SPOTTER_INSTALL)
   add_test(NAME consumer_find_package

@@ -76,7 +76,49 @@ TEST_CASE("the vision judge repairs a missed grasp toward the object's pixel, an
   CHECK(pixel.camera == "left");
   CHECK(pixel.row == 11);  // just below the top edge (10 + 2), never past the centroid (11)
   CHECK(pixel.col == 21);
-  CHECK(std::holds_alternative<Lift>(d->plan.steps.back().op));  // the review hands back
+  CHECK(d->plan.steps.size() == 3);  // lift, open, approach ...
+  CHECK(d->plan.steps.back().checkpoint);  // ... then a look before the grasp
+  // The review after the approach: no wrist image here, so straight down, close, lift.
+  SegmentReport reached;
+  reached.stop = StopReason::checkpoint;
+  ExecutedStep moved;
+  moved.step = 3;
+  moved.op = "move_to";
+  reached.steps.push_back(moved);
+  ReviewInput look;
+  look.report = &reached;
+  look.segments_left = 2;
+  look.primitives_left = 5;
+  auto grasp = run(judge.review(look));
+  REQUIRE(grasp);
+  CHECK(grasp->verdict == ReviewVerdict::continue_repair);
+  REQUIRE(grasp->next.steps.size() == 3);
+  CHECK(std::holds_alternative<MoveBy>(grasp->next.steps[0].op));
+  CHECK(std::holds_alternative<Lift>(grasp->next.steps[2].op));
+  // The grasp segment ran to completion: fixed, hand back.
+  SegmentReport grasped;
+  grasped.stop = StopReason::plan_complete;
+  look.report = &grasped;
+  CHECK(run(judge.review(look))->verdict == ReviewVerdict::fixed);
+  // A clipped approach 20 cm short: hops under the 5 cm cap, then the approach point itself.
+  auto again = run(judge.decide(in));
+  REQUIRE(again);
+  SegmentReport clipped;
+  clipped.stop = StopReason::target_clipped;
+  moved.requested_m = Eigen::Vector3d(0.5, 0.0, 0.1);
+  moved.after_m = Eigen::Vector3d(0.3, 0.0, 0.1);
+  clipped.steps.push_back(moved);
+  look.report = &clipped;
+  auto hops = run(judge.review(look));
+  REQUIRE(hops);
+  REQUIRE(hops->verdict == ReviewVerdict::continue_repair);
+  REQUIRE(hops->next.steps.size() == 4);  // ceil((0.20 - 0.075) / 0.045) = 3 hops, then the move
+  for (int h = 0; h < 3; ++h) {
+    const auto* hop = std::get_if<MoveBy>(&hops->next.steps[static_cast<std::size_t>(h)].op);
+    REQUIRE(hop != nullptr);
+    CHECK(hop->offset_m.norm() < 0.05);
+  }
+  CHECK(hops->next.steps.back().checkpoint);
   // After a failed expectation: the other camera (a different kind of repair); here it cannot see the lime.
   in.failed_repair_kind = {"lift"};
   CHECK(run(judge.decide(in))->verdict == Verdict::giveup);

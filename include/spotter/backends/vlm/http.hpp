@@ -1,0 +1,70 @@
+#pragma once
+// An HTTP client on the io_context: libcurl's multi interface driven by Asio (no thread per request). Each
+// request is an awaitable with its own deadline; connections are kept alive and reused; TLS verification is on
+// unless turned off; proxies come from the usual environment variables (never for loopback); response bodies
+// are bounded. Compiled in spotter::vlm, so libcurl stays out of users' headers.
+#include <asio/any_io_executor.hpp>
+#include <chrono>
+#include <cstddef>
+#include <memory>
+#include <optional>
+#include <string>
+#include <string_view>
+#include <utility>
+#include <vector>
+
+#include "spotter/core/task.hpp"
+#include "spotter/core/time.hpp"
+
+namespace spotter::vlm {
+
+struct HttpRequest {
+  std::string method = "POST";
+  std::string url;
+  std::vector<std::pair<std::string, std::string>> headers;  // e.g. {"content-type", "application/json"}
+  std::string body;
+  duration timeout = std::chrono::seconds(120);  // the whole transfer, connection included
+};
+
+struct HttpResponse {
+  long status = 0;
+  std::vector<std::pair<std::string, std::string>> headers;  // names in lower case
+  std::string body;
+  std::optional<std::string_view> header(std::string_view lower_case_name) const {
+    for (const auto& [name, value] : headers)
+      if (name == lower_case_name) return std::string_view(value);
+    return std::nullopt;
+  }
+};
+
+struct HttpOptions {
+  std::size_t max_response_bytes = 16u << 20;  // a larger body fails the request
+  bool verify_tls = true;
+  duration connect_timeout = std::chrono::seconds(10);
+};
+
+/// One client per io_context thread; not thread-safe (like the io_context's coroutines that use it).
+class HttpClient {
+ public:
+  explicit HttpClient(asio::any_io_executor executor, HttpOptions options = {});
+  ~HttpClient();
+  HttpClient(const HttpClient&) = delete;
+  HttpClient& operator=(const HttpClient&) = delete;
+
+  /// Sends one request. Transport failures (refused, reset, deadline, oversized body) are errors; any HTTP
+  /// status is a response. Errors say what went wrong with which URL; they never contain header values.
+  task<result<HttpResponse>> send(HttpRequest request);
+
+  /// Fails every request in flight with errc::cancelled (they complete on the executor).
+  void cancel_all();
+
+  std::size_t in_flight() const noexcept;
+  /// Connections opened so far (keep-alive reuse shows as fewer connections than requests).
+  std::size_t connections_opened() const noexcept;
+
+ private:
+  struct Impl;
+  std::shared_ptr<Impl> impl_;
+};
+
+}  // namespace spotter::vlm

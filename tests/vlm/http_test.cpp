@@ -1,0 +1,203 @@
+// The HTTP transport against a real server on 127.0.0.1: replies, keep-alive, concurrency on one thread,
+// deadlines, bounded bodies, resets, refused connections, cancellation.
+#include "spotter/backends/vlm/http.hpp"
+
+#include <asio/co_spawn.hpp>
+#include <asio/detached.hpp>
+#include <asio/io_context.hpp>
+#include <catch2/catch.hpp>
+
+#include "vlm/loopback_server.hpp"
+
+using namespace spotter;
+using namespace spotter::vlm;
+using spotter::testing::LoopbackServer;
+using spotter::testing::ServerReply;
+using spotter::testing::ServerRequest;
+
+namespace {
+// Runs one coroutine to completion on a fresh io_context (the only thread that touches the client).
+template <class F>
+void run(F body) {
+  asio::io_context context;
+  HttpClient client(context.get_executor());
+  bool finished = false;
+  auto main = [&]() -> task<void> {
+    co_await body(client);
+    finished = true;
+  };
+  asio::co_spawn(context, main, asio::detached);
+  context.run();
+  REQUIRE(finished);
+}
+
+HttpRequest post(const std::string& url, std::string body, duration timeout = std::chrono::seconds(10)) {
+  HttpRequest r;
+  r.url = url;
+  r.body = std::move(body);
+  r.headers.emplace_back("content-type", "application/json");
+  r.timeout = timeout;
+  return r;
+}
+
+ServerReply echo(const ServerRequest& request) {
+  ServerReply reply;
+  reply.body = request.method + " " + request.target + " " + request.body;
+  reply.headers.emplace_back("x-seen-type", request.header("content-type"));
+  return reply;
+}
+}  // namespace
+
+TEST_CASE("a POST gets the server's status, headers and body", "[vlm][http]") {
+  LoopbackServer server(echo);
+  run([&](HttpClient& client) -> task<void> {
+    auto response = co_await client.send(post(server.url("/v1/chat/completions"), R"({"a":1})"));
+    REQUIRE(response);
+    CHECK(response->status == 200);
+    CHECK(response->body == R"(POST /v1/chat/completions {"a":1})");
+    CHECK(response->header("x-seen-type") == std::optional<std::string_view>("application/json"));
+  });
+  CHECK(server.received().at(0).header("expect").empty());  // no 100-continue round trip
+}
+
+TEST_CASE("sequential requests reuse one kept-alive connection", "[vlm][http]") {
+  LoopbackServer server(echo);
+  std::size_t opened = 0;
+  run([&](HttpClient& client) -> task<void> {
+    for (int i = 0; i < 10; ++i) {
+      auto response = co_await client.send(post(server.url("/x"), std::to_string(i)));
+      REQUIRE(response);
+      CHECK(response->body == "POST /x " + std::to_string(i));
+    }
+    opened = client.connections_opened();
+  });
+  CHECK(server.requests() == 10);
+  CHECK(server.connections() == 1);
+  CHECK(opened == 1);
+}
+
+TEST_CASE("64 concurrent requests over one io_context thread all complete with their own replies", "[vlm][http]") {
+  LoopbackServer server(echo);
+  asio::io_context context;
+  HttpClient client(context.get_executor());
+  int correct = 0;
+  for (int i = 0; i < 64; ++i) {
+    auto one = [&client, &server, &correct, i]() -> task<void> {
+      auto response = co_await client.send(post(server.url("/n"), std::to_string(i)));
+      if (response && response->status == 200 && response->body == "POST /n " + std::to_string(i)) ++correct;
+    };
+    asio::co_spawn(context, one, asio::detached);
+  }
+  context.run();
+  CHECK(correct == 64);
+  CHECK(client.in_flight() == 0);
+  CHECK(server.requests() == 64);
+}
+
+TEST_CASE("a reply slower than the deadline fails with timeout, naming the URL", "[vlm][http]") {
+  LoopbackServer server([](const ServerRequest&) {
+    ServerReply r;
+    r.delay = std::chrono::milliseconds(1500);
+    r.body = "late";
+    return r;
+  });
+  run([&](HttpClient& client) -> task<void> {
+    auto response = co_await client.send(post(server.url("/slow?key=secret"), "{}", std::chrono::milliseconds(150)));
+    REQUIRE_FALSE(response);
+    CHECK(response.error_value().code == errc::timeout);
+    CHECK_THAT(response.error_value().message, Catch::Contains("/slow"));
+    CHECK_THAT(response.error_value().message, !Catch::Contains("secret"));  // no query string in errors
+  });
+}
+
+TEST_CASE("a body larger than the bound fails the request instead of growing memory", "[vlm][http]") {
+  LoopbackServer server([](const ServerRequest&) {
+    ServerReply r;
+    r.body.assign(3u << 20, 'x');
+    return r;
+  });
+  asio::io_context context;
+  HttpOptions options;
+  options.max_response_bytes = 1u << 20;
+  HttpClient client(context.get_executor(), options);
+  std::optional<result<HttpResponse>> outcome;
+  auto one = [&]() -> task<void> { outcome = co_await client.send(post(server.url("/huge"), "{}")); };
+  asio::co_spawn(context, one, asio::detached);
+  context.run();
+  REQUIRE(outcome);
+  REQUIRE_FALSE(*outcome);
+  CHECK_THAT(outcome->error_value().message, Catch::Contains("larger than 1048576 bytes"));
+}
+
+TEST_CASE("a truncated body, a reset connection and a refused connection are transport errors", "[vlm][http]") {
+  LoopbackServer server([](const ServerRequest& request) {
+    ServerReply r;
+    r.body = std::string(4000, 'y');
+    if (request.target == "/cut") r.cut_after_bytes = 100;
+    if (request.target == "/reset") r.reset = true;
+    return r;
+  });
+  run([&](HttpClient& client) -> task<void> {
+    auto cut = co_await client.send(post(server.url("/cut"), "{}"));
+    REQUIRE_FALSE(cut);
+    CHECK(cut.error_value().code == errc::unavailable);
+    auto reset = co_await client.send(post(server.url("/reset"), "{}"));
+    REQUIRE_FALSE(reset);
+    CHECK(reset.error_value().code == errc::unavailable);
+    // The client goes on working after both.
+    auto fine = co_await client.send(post(server.url("/fine"), "{}"));
+    REQUIRE(fine);
+    CHECK(fine->body.size() == 4000);
+  });
+  int closed_port = 0;
+  {
+    LoopbackServer gone(echo);
+    closed_port = std::stoi(gone.url().substr(gone.url().rfind(':') + 1));
+  }
+  run([&](HttpClient& client) -> task<void> {
+    auto refused = co_await client.send(post("http://127.0.0.1:" + std::to_string(closed_port) + "/", "{}"));
+    REQUIRE_FALSE(refused);
+    CHECK(refused.error_value().code == errc::unavailable);
+  });
+}
+
+TEST_CASE("a slow body still arrives whole within the deadline", "[vlm][http]") {
+  LoopbackServer server([](const ServerRequest&) {
+    ServerReply r;
+    r.body = std::string(1000, 'z');
+    r.body_gap = std::chrono::milliseconds(20);
+    return r;
+  });
+  run([&](HttpClient& client) -> task<void> {
+    auto response = co_await client.send(post(server.url("/trickle"), "{}"));
+    REQUIRE(response);
+    CHECK(response->body == std::string(1000, 'z'));
+  });
+}
+
+TEST_CASE("cancel_all fails the requests in flight with cancelled", "[vlm][http]") {
+  LoopbackServer server([](const ServerRequest&) {
+    ServerReply r;
+    r.delay = std::chrono::milliseconds(300);
+    return r;
+  });
+  asio::io_context context;
+  HttpClient client(context.get_executor());
+  int cancelled = 0;
+  for (int i = 0; i < 3; ++i) {
+    auto one = [&]() -> task<void> {
+      auto response = co_await client.send(post(server.url("/wait"), "{}"));
+      if (!response && response.error_value().code == errc::cancelled) ++cancelled;
+    };
+    asio::co_spawn(context, one, asio::detached);
+  }
+  // Cancel once the three requests are on their way.
+  auto canceller = [&]() -> task<void> {
+    while (server.requests() < 3) co_await asio::post(context, asio::use_awaitable);
+    client.cancel_all();
+  };
+  asio::co_spawn(context, canceller, asio::detached);
+  context.run();
+  CHECK(cancelled == 3);
+  CHECK(client.in_flight() == 0);
+}
