@@ -300,6 +300,8 @@ class EpisodeRunner final : public RepairContext {
       e.usage = screening->usage;
       e.detail = fmt::format("risk {}: {}", screening->risk, screening->reason);
       out.screening = *screening;
+    } else {
+      e.detail = "failed: " + screening.error_value().describe();
     }
     if (out.flag.screening_failed)
       instant(EventKind::screener_failure, out.flag.reason, window.first_index(), window.last_index());

@@ -1,0 +1,122 @@
+#pragma once
+// The VLM screener: one chat call per window with the window's montage (one row per camera, columns in time
+// order) and its telemetry as text; temperature 0, at most 120 output tokens, thinking off. The reply is
+// "RISK: <0-10>" and "WHY: <sentence>"; anything else, and any failed call, is an error, which the runtime
+// counts as a flag (the screener fails closed).
+#include <asio/thread_pool.hpp>
+#include <cctype>
+#include <string>
+#include <string_view>
+
+#include "spotter/backends/vlm/chat.hpp"
+#include "spotter/backends/vlm/image_encoding.hpp"
+#include "spotter/core/montage.hpp"
+#include "spotter/core/supervision.hpp"
+#include "spotter/runtime/offload.hpp"
+
+namespace spotter::vlm {
+
+inline constexpr std::string_view screener_instructions =
+    "You watch a robot arm run a learned policy. Judge only the most recent window of executed chunks: does it "
+    "show an error that needs help (a grasp that closed on nothing, an object dropped, the wrong object, no "
+    "progress)? Reply with exactly two lines:\nRISK: <integer 0-10, 0 = clearly fine, 10 = certainly an error>\n"
+    "WHY: <one sentence>";
+
+/// The telemetry of a window as text rows (one per chunk, oldest first), with its gripper events.
+inline std::string telemetry_text(const Window& window, const EpisodeView& episode) {
+  std::string out =
+      fmt::format("task: {}\nchunk length in use: {} steps; steps used {} of {}\n", episode.instruction,
+                  episode.chunk_steps, episode.steps_used, episode.step_budget);
+  out += "chunk | steps | commanded dx dy dz [m] | travel [m] | gripper cmd | aperture start->end [mm] | force [N]\n";
+  for (const auto& chunk : window.chunks) {
+    for (const auto& a : chunk->arms)
+      out += fmt::format("{} | {}-{} | {:+.3f} {:+.3f} {:+.3f} | {:.3f} | {:+.0f} | {:.0f}->{:.0f} | {:.1f}\n",
+                         chunk->index, chunk->first_step, chunk->end_step, a.commanded_translation_m.x(),
+                         a.commanded_translation_m.y(), a.commanded_translation_m.z(), a.achieved_travel_m,
+                         a.gripper_command, a.aperture_start_mm, a.aperture_mm, a.max_contact_force_n);
+    for (const auto& e : chunk->gripper_events)
+      out += fmt::format("  event: gripper {} at step {}, aperture {:.0f} mm\n",
+                         e.kind == GripperEventKind::closed ? "closed" : "opened", e.step, e.aperture_mm);
+  }
+  return out;
+}
+
+/// Reads "RISK: n" and "WHY: ..." from a reply; the error quotes what came back.
+inline result<Screening> parse_screening(std::string_view reply) {
+  const auto excerpt = [&] { return std::string(reply.substr(0, 200)); };
+  const auto risk_at = reply.find("RISK:");
+  if (risk_at == std::string_view::npos)
+    return fail(errc::invalid_reply, fmt::format("no \"RISK:\" line in the screener's reply: \"{}\"", excerpt()));
+  std::size_t i = risk_at + 5;
+  while (i < reply.size() && reply[i] == ' ') ++i;
+  int risk = 0, digits = 0;
+  for (; i < reply.size() && std::isdigit(static_cast<unsigned char>(reply[i])) && digits < 3; ++i, ++digits)
+    risk = risk * 10 + (reply[i] - '0');
+  const bool trailing_junk = i < reply.size() && reply[i] != '\n' && reply[i] != '\r' && reply[i] != ' ';
+  if (digits == 0 || trailing_junk || risk > 10)
+    return fail(errc::invalid_reply, fmt::format("RISK must be an integer 0-10 in the screener's reply: \"{}\"",
+                                                 excerpt()));
+  Screening s;
+  s.risk = risk;
+  if (const auto why = reply.find("WHY:"); why != std::string_view::npos) {
+    std::string_view text = reply.substr(why + 4);
+    text = text.substr(0, text.find('\n'));
+    while (!text.empty() && (text.front() == ' ')) text.remove_prefix(1);
+    while (!text.empty() && (text.back() == ' ' || text.back() == '\r')) text.remove_suffix(1);
+    s.reason = std::string(text);
+  }
+  if (s.reason.empty()) s.reason = "(the screener gave no reason)";
+  return s;
+}
+
+struct ScreenerOptions {
+  MontageLayout layout;  // cameras as rows, at most 10 columns
+  ImageFormat format = ImageFormat::jpeg;
+  int jpeg_quality = 85;
+  int max_tokens = 120;
+};
+
+/// Models the Screener concept. The montage is built and encoded on `pool`, off the io_context thread.
+template <class Clock>
+class VlmScreener {
+ public:
+  VlmScreener(ChatClient<Clock>& chat, Clock& clock, asio::thread_pool& pool, ScreenerOptions options = {})
+      : chat_(chat), clock_(clock), pool_(pool), options_(std::move(options)) {}
+
+  task<result<Screening>> screen(const Window& window, const EpisodeView& episode) {
+    const std::span<const ChunkPtr> chunks(window.chunks);
+    auto image = co_await offload(pool_, clock_, [&]() -> result<std::string> {
+      const Montage montage = build_montage(chunks, options_.layout);
+      if (montage.image.empty()) return std::string();
+      return data_url(montage.image, options_.format, options_.jpeg_quality);
+    });
+    if (!image) co_return unexpected{image.error_value()};
+    ChatRequest request;
+    request.temperature = 0.0;
+    request.max_tokens = options_.max_tokens;
+    // (Messages are built member by member: g++ 12 miscompiles braced lists in coroutine bodies.)
+    ChatMessage system;
+    system.role = "system";
+    system.parts.push_back(ContentPart::of_text(std::string(screener_instructions)));
+    ChatMessage user;
+    user.role = "user";
+    user.parts.push_back(ContentPart::of_text(telemetry_text(window, episode)));
+    if (!image->empty()) user.parts.push_back(ContentPart::of_image(std::move(*image)));
+    request.messages.push_back(std::move(system));
+    request.messages.push_back(std::move(user));
+    auto reply = co_await chat_.complete(request);
+    if (!reply) co_return unexpected{reply.error_value()};
+    auto screening = parse_screening(reply->content);
+    if (!screening) co_return screening;
+    screening->usage = reply->usage;
+    co_return screening;
+  }
+
+ private:
+  ChatClient<Clock>& chat_;
+  Clock& clock_;
+  asio::thread_pool& pool_;
+  ScreenerOptions options_;
+};
+
+}  // namespace spotter::vlm
