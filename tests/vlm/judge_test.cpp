@@ -1,0 +1,168 @@
+// The VLM judge against a scripted chat server on 127.0.0.1: decisions, verification, reviews, an invalid reply
+// sent back once with the validator's message, context compaction and the visible restart with a recap.
+#include "spotter/backends/vlm/vlm_judge.hpp"
+
+#include <asio/co_spawn.hpp>
+#include <asio/detached.hpp>
+#include <asio/io_context.hpp>
+#include <atomic>
+#include <catch2/catch.hpp>
+#include <deque>
+#include <mutex>
+
+#include "spotter/runtime/clock.hpp"
+#include "spotter/runtime/run.hpp"
+#include "vlm/loopback_server.hpp"
+
+using namespace spotter;
+using namespace spotter::vlm;
+using spotter::testing::LoopbackServer;
+using spotter::testing::ServerReply;
+using spotter::testing::ServerRequest;
+
+namespace {
+// A chat server that answers with the scripted contents in order (and a prompt-token count).
+struct ScriptedChatServer {
+  explicit ScriptedChatServer(std::vector<std::string> replies, std::int64_t prompt_tokens = 1000)
+      : contents(replies.begin(), replies.end()),
+        server([this, prompt_tokens](const ServerRequest&) {
+          std::lock_guard lock(mutex);
+          ServerReply r;
+          const std::string content = contents.empty() ? std::string("{}") : contents.front();
+          if (!contents.empty()) contents.pop_front();
+          r.body = R"({"choices":[{"message":{"content":)" + json_string(content) +
+                   fmt::format(R"(}}}}],"usage":{{"prompt_tokens":{},"completion_tokens":50}}}})", prompt_tokens);
+          return r;
+        }) {}
+  std::mutex mutex;
+  std::deque<std::string> contents;
+  LoopbackServer server;
+};
+
+struct Rig {
+  explicit Rig(const std::string& url, JudgeOptions options = {})
+      : clock(context), http(context.get_executor()),
+        chat(http, clock, ChatEndpoint{url, "judge-model", "", ThinkingOff::chat_template_kwargs}),
+        pool(1), judge(chat, clock, pool, with_camera(std::move(options))) {}
+  static JudgeOptions with_camera(JudgeOptions o) {
+    o.rules.cameras.push_back(CameraInfo{"left", 128, 128});
+    return o;
+  }
+  template <class T>
+  T run(task<result<T>> work) {
+    auto value = run_to_completion(clock, std::move(work));
+    REQUIRE(value);
+    REQUIRE(*value);
+    return std::move(**value);
+  }
+  asio::io_context context;
+  RealClock clock;
+  HttpClient http;
+  ChatClient<RealClock> chat;
+  asio::thread_pool pool;
+  VlmJudge<RealClock> judge;
+};
+
+JudgeInput decision_input() {
+  JudgeInput in;
+  in.trigger = "two consecutive flagged checks";
+  in.episode.instruction = "pick up the lime";
+  in.episode.chunk_steps = 16;
+  auto chunk = std::make_shared<ChunkRecord>();
+  chunk->index = 3;
+  chunk->arms.push_back(ArmTelemetry{});
+  Frame frame;
+  auto pixels = std::make_shared<std::uint8_t[]>(16 * 16 * 3);
+  frame.images.push_back(NamedImage{"left", Image{16, 16, pixels}});
+  chunk->frames.push_back(frame);
+  in.window.chunks.push_back(chunk);
+  return in;
+}
+
+const std::string intervene =
+    R"({"verdict":"intervene","diagnosis":"missed grasp","expectation":"aperture above 20 mm after the lift","plan":[{"op":"set_gripper","command":"open"},{"op":"lift","height_m":0.05}]})";
+}  // namespace
+
+TEST_CASE("a decision: briefing, montage and telemetry go out; the plan comes back validated", "[vlm][judge]") {
+  ScriptedChatServer chat({intervene});
+  Rig rig(chat.server.url());
+  const Decision d = rig.run(rig.judge.decide(decision_input()));
+  CHECK(d.verdict == Verdict::intervene);
+  CHECK(d.plan.steps.size() == 2);
+  CHECK(d.usage.input_tokens == 1000);
+  const std::string sent = chat.server.received().at(0).body;
+  CHECK_THAT(sent, Catch::Contains("move_to"));                  // the primitive interface is in the briefing
+  CHECK_THAT(sent, Catch::Contains("\"response_format\""));      // structured output
+  CHECK_THAT(sent, Catch::Contains("\"temperature\":0.2,\"max_tokens\":3000"));
+  CHECK_THAT(sent, Catch::Contains("data:image/jpeg;base64,"));  // the montage
+  CHECK_THAT(sent, Catch::Contains("chunk length in use: 16 steps"));
+}
+
+TEST_CASE("an invalid reply goes back once with the validator's message; twice invalid is an error", "[vlm][judge]") {
+  ScriptedChatServer chat({R"({"verdict":"intervene","diagnosis":"x"})", intervene});
+  Rig rig(chat.server.url());
+  const Decision d = rig.run(rig.judge.decide(decision_input()));
+  CHECK(d.verdict == Verdict::intervene);
+  REQUIRE(chat.server.requests() == 2);
+  CHECK_THAT(chat.server.received().at(1).body, Catch::Contains("Your reply was invalid:"));
+  CHECK_THAT(chat.server.received().at(1).body, Catch::Contains("needs an \\\"expectation\\\""));
+
+  ScriptedChatServer bad({"I think it is fine.", R"({"verdict":"maybe"})"});
+  Rig rig2(bad.server.url());
+  auto outcome = run_to_completion(rig2.clock, rig2.judge.decide(decision_input()));
+  REQUIRE(outcome);
+  REQUIRE_FALSE(*outcome);
+  CHECK(outcome->error_value().code == errc::invalid_reply);
+  CHECK_THAT(outcome->error_value().message, Catch::Contains("invalid twice"));
+}
+
+TEST_CASE("verification and review replies", "[vlm][judge]") {
+  ScriptedChatServer chat({R"({"verdict":"ok","diagnosis":"the lime is held","expectation_held":"held"})",
+                           R"({"decision":"continue","note":"lower","plan":[{"op":"move_by","offset_m":[0,0,-0.03]}]})"});
+  Rig rig(chat.server.url());
+  JudgeInput in = decision_input();
+  in.mode = JudgeMode::verification;
+  in.expectation = "aperture above 20 mm";
+  const Decision v = rig.run(rig.judge.decide(in));
+  REQUIRE(v.expectation_check);
+  CHECK(*v.expectation_check == ExpectationOutcome::held);
+  CHECK_THAT(chat.server.received().at(0).body, Catch::Contains("Previous expectation: aperture above 20 mm"));
+  SegmentReport report;
+  report.stop = StopReason::plan_complete;
+  report.log.push_back("1 lift arm 0: moved 0.050 m");
+  ReviewInput review;
+  review.report = &report;
+  review.segments_left = 2;
+  review.primitives_left = 6;
+  review.checkpoint.images.push_back(NamedImage{"left", in.window.chunks[0]->frames[0].images[0].image});
+  const Review r = rig.run(rig.judge.review(review));
+  CHECK(r.verdict == ReviewVerdict::continue_repair);
+  CHECK(r.next.steps.size() == 1);
+  CHECK_THAT(chat.server.received().at(1).body, Catch::Contains("1 lift arm 0: moved 0.050 m"));
+}
+
+TEST_CASE("older turns lose their images; past the token threshold the judge restarts with a visible recap",
+          "[vlm][judge]") {
+  const std::string ok = R"({"verdict":"ok","diagnosis":"fine"})";
+  JudgeOptions options;
+  options.keep_turns = 1;
+  options.restart_tokens = 150'000;
+  ScriptedChatServer chat({ok, ok, ok, ok}, 120'000);
+  Rig rig(chat.server.url(), options);
+  for (int i = 0; i < 3; ++i) CHECK(rig.run(rig.judge.decide(decision_input())).verdict == Verdict::ok);
+  CHECK(rig.judge.restarts() == 0);
+  const std::string third = chat.server.received().at(2).body;
+  CHECK_THAT(third, Catch::Contains("[image omitted: an older turn]"));
+
+  JudgeOptions tight;
+  tight.restart_tokens = 100'000;
+  ScriptedChatServer big({ok, ok}, 120'000);
+  Rig rig2(big.server.url(), tight);
+  CHECK(rig2.run(rig2.judge.decide(decision_input())).verdict == Verdict::ok);
+  CHECK(rig2.judge.restarts() == 0);
+  CHECK(rig2.run(rig2.judge.decide(decision_input())).verdict == Verdict::ok);  // starts with the restart
+  CHECK(rig2.judge.restarts() == 1);
+  const std::string after = big.server.received().at(1).body;
+  CHECK_THAT(after, Catch::Contains("The conversation was restarted"));
+  CHECK_THAT(after, Catch::Contains("- decision: ok (fine)"));
+}
