@@ -5,12 +5,15 @@
 // the response read by another; the client retries on the episode's clock.
 #include <fmt/format.h>
 
+#include <cstdio>
+#include <cstdlib>
 #include <optional>
 #include <random>
 #include <string>
 #include <string_view>
 #include <vector>
 
+#include "spotter/backends/vlm/replicas.hpp"
 #include "spotter/backends/vlm/retry.hpp"
 #include "spotter/core/json.hpp"
 #include "spotter/core/json_escape.hpp"
@@ -162,24 +165,40 @@ inline result<ChatReply> parse_chat_response(long status, std::string_view body)
   return reply;
 }
 
-/// A chat-completions endpoint on an HttpClient, with retries on the episode's clock.
+/// A chat-completions endpoint on an HttpClient, with retries on the episode's clock. With a replica pool, each
+/// call goes to its session's home replica and fails over to the next one on a transport error or a 5xx.
 template <class Clock>
 class ChatClient {
  public:
-  ChatClient(HttpClient& http, Clock& clock, ChatEndpoint endpoint, RetryOptions retry = {}, std::uint64_t seed = 1)
-      : http_(http), clock_(clock), endpoint_(std::move(endpoint)), retry_(retry), rng_(seed) {}
+  ChatClient(HttpClient& http, Clock& clock, ChatEndpoint endpoint, RetryOptions retry = {}, std::uint64_t seed = 1,
+             ReplicaPool* replicas = nullptr)
+      : http_(http), clock_(clock), endpoint_(std::move(endpoint)), retry_(retry), rng_(seed), replicas_(replicas) {}
 
-  task<result<ChatReply>> complete(const ChatRequest& request) {
+  task<result<ChatReply>> complete(const ChatRequest& request, std::string_view session = {}) {
     HttpRequest http;
-    http.url = endpoint_.base_url + "/v1/chat/completions";
     http.headers.emplace_back("content-type", "application/json");
     if (!endpoint_.api_key.empty()) http.headers.emplace_back("authorization", "Bearer " + endpoint_.api_key);
     http.body = chat_request_body(endpoint_, request);
     http.timeout = endpoint_.timeout;
     last_attempts_ = {};
-    auto response = co_await send_with_retries(http_, http, clock_, retry_, rng_, &last_attempts_);
-    if (!response) co_return unexpected{response.error_value()};
-    co_return parse_chat_response(response->status, response->body);
+    if (replicas_ == nullptr) {
+      http.url = endpoint_.base_url + "/v1/chat/completions";
+      auto response = co_await send_with_retries(http_, http, clock_, retry_, rng_, &last_attempts_);
+      if (!response) co_return unexpected{response.error_value()};
+      co_return parse_chat_response(response->status, response->body);
+    }
+    const std::vector<std::size_t> order = replicas_->route(session, clock_.now());
+    std::string failures;
+    for (std::size_t k = 0; k < order.size(); ++k) {
+      http.url = replicas_->base_url(order[k]) + "/v1/chat/completions";
+      auto response = co_await send_with_retries(http_, http, clock_, retry_, rng_, &last_attempts_);
+      const bool server_down = !response || response->status >= 500;
+      replicas_->report(order[k], !server_down, clock_.now(), k > 0);
+      if (!server_down) co_return parse_chat_response(response->status, response->body);
+      failures += fmt::format("{}{}: {}", failures.empty() ? "" : "; ", replicas_->base_url(order[k]),
+                              response ? fmt::format("HTTP {}", response->status) : response.error_value().message);
+    }
+    co_return fail(errc::unavailable, "every replica failed: " + failures);
   }
   const ChatEndpoint& endpoint() const noexcept { return endpoint_; }
   /// How many attempts the last call took, and the delays between them.
@@ -191,7 +210,26 @@ class ChatClient {
   ChatEndpoint endpoint_;
   RetryOptions retry_;
   std::mt19937_64 rng_;
+  ReplicaPool* replicas_;
   Attempts last_attempts_;
 };
+
+/// An API key from a file (first line) or an environment variable; the key itself never appears in errors.
+inline result<std::string> load_api_key(std::string_view env_var, std::string_view file_path) {
+  if (!file_path.empty()) {
+    std::FILE* f = std::fopen(std::string(file_path).c_str(), "rb");
+    if (f == nullptr) return fail(errc::invalid_input, fmt::format("cannot read the API key file {}", file_path));
+    char buffer[4096];
+    const std::size_t n = std::fread(buffer, 1, sizeof buffer, f);
+    std::fclose(f);
+    std::string key(buffer, n);
+    key = key.substr(0, key.find_first_of("\r\n"));
+    if (key.empty()) return fail(errc::invalid_input, fmt::format("the API key file {} is empty", file_path));
+    return key;
+  }
+  if (!env_var.empty())
+    if (const char* v = std::getenv(std::string(env_var).c_str()); v != nullptr && *v != '\0') return std::string(v);
+  return std::string();  // no key: local servers need none
+}
 
 }  // namespace spotter::vlm

@@ -30,6 +30,7 @@ struct JudgeOptions {
   std::int64_t restart_tokens = 110'000;   // restart with a recap past this many prompt tokens (22k short)
   bool structured_output = true;           // send response_format json_schema
   std::string lessons;                     // general lessons retrieved for this task (the lessons issue fills it)
+  std::string session;                     // routes the conversation to one replica (e.g. TASK:SEED:EPISODE)
 };
 
 /// The JSON Schema of a decision reply, built from the step schema.
@@ -150,7 +151,7 @@ class VlmJudge {
         request.schema_name = "reply";
         request.schema_json = schema;
       }
-      auto reply = co_await chat_.complete(request);
+      auto reply = co_await chat_.complete(request, options_.session);
       if (!reply) co_return unexpected{reply.error_value()};
       usage += reply->usage;
       last_prompt_tokens_ = reply->usage.input_tokens;

@@ -1,0 +1,101 @@
+#pragma once
+// A pool of replicas of one model server (the paper runs one vLLM replica per GPU). Routing is session-affine:
+// every call of one session (an episode's judge conversation) goes to the same home replica, so its prefix
+// cache hits; a replica that fails is marked down for a cool-down and the session fails over to the next one,
+// and comes home when the cool-down is over.
+#include <fmt/format.h>
+
+#include <cstdint>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "spotter/core/error.hpp"
+#include "spotter/core/time.hpp"
+
+namespace spotter::vlm {
+
+struct ReplicaStats {
+  std::string base_url;
+  std::int64_t requests = 0;
+  std::int64_t failures = 0;
+  std::int64_t failovers_to = 0;  // calls it took over from a failed replica
+  bool healthy = true;
+};
+
+class ReplicaPool {
+ public:
+  /// From a comma-separated list of base URLs (the same format everywhere: config files, environment).
+  static result<ReplicaPool> parse(std::string_view list, duration cooldown = std::chrono::seconds(30)) {
+    std::vector<std::string> urls;
+    while (!list.empty()) {
+      const auto comma = list.find(',');
+      std::string_view item = list.substr(0, comma);
+      while (!item.empty() && item.front() == ' ') item.remove_prefix(1);
+      while (!item.empty() && (item.back() == ' ' || item.back() == '/')) item.remove_suffix(1);
+      if (item.rfind("http://", 0) != 0 && item.rfind("https://", 0) != 0)
+        return fail(errc::invalid_input,
+                    fmt::format("replica \"{}\" is not an http:// or https:// base URL", std::string(item)));
+      urls.emplace_back(item);
+      list = comma == std::string_view::npos ? std::string_view() : list.substr(comma + 1);
+    }
+    if (urls.empty()) return fail(errc::invalid_input, "the replica list is empty");
+    return ReplicaPool(std::move(urls), cooldown);
+  }
+
+  ReplicaPool(std::vector<std::string> base_urls, duration cooldown) : cooldown_(cooldown) {
+    for (auto& url : base_urls) replicas_.push_back(Replica{ReplicaStats{std::move(url)}, duration::min()});
+  }
+
+  /// The replicas to try for a session, in order: its home replica, then the others in ring order; replicas
+  /// that are down (failed within the cool-down) go last.
+  std::vector<std::size_t> route(std::string_view session, duration now) {
+    const std::size_t n = replicas_.size();
+    const std::size_t home = session.empty() ? next_++ % n : static_cast<std::size_t>(fnv1a(session) % n);
+    std::vector<std::size_t> up, down;
+    for (std::size_t k = 0; k < n; ++k) {
+      const std::size_t i = (home + k) % n;
+      Replica& r = replicas_[i];
+      r.stats.healthy = now >= r.down_until;
+      (r.stats.healthy ? up : down).push_back(i);
+    }
+    up.insert(up.end(), down.begin(), down.end());
+    return up;
+  }
+  const std::string& base_url(std::size_t i) const { return replicas_.at(i).stats.base_url; }
+  void report(std::size_t i, bool ok, duration now, bool took_over) {
+    Replica& r = replicas_.at(i);
+    ++r.stats.requests;
+    if (took_over) ++r.stats.failovers_to;
+    if (!ok) {
+      ++r.stats.failures;
+      r.down_until = now + cooldown_;
+      r.stats.healthy = false;
+    } else {
+      r.down_until = duration::min();
+      r.stats.healthy = true;
+    }
+  }
+  std::vector<ReplicaStats> stats() const {
+    std::vector<ReplicaStats> out;
+    for (const auto& r : replicas_) out.push_back(r.stats);
+    return out;
+  }
+  std::size_t size() const noexcept { return replicas_.size(); }
+
+ private:
+  struct Replica {
+    ReplicaStats stats;
+    duration down_until;
+  };
+  static std::uint64_t fnv1a(std::string_view s) {  // stable across builds, unlike std::hash
+    std::uint64_t h = 1469598103934665603ull;
+    for (unsigned char c : s) h = (h ^ c) * 1099511628211ull;
+    return h;
+  }
+  std::vector<Replica> replicas_;
+  duration cooldown_;
+  std::size_t next_ = 0;
+};
+
+}  // namespace spotter::vlm
