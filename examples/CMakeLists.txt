@@ -20,3 +20,15 @@ if(TARGET spotter_mujoco)
     set_tests_properties(example_tabletop_eval PROPERTIES PASS_REGULAR_EXPRESSION "95% bootstrap interval")
   endif()
 endif()
+
+if(TARGET spotter_mujoco AND TARGET spotter_vlm)
+  add_executable(spotter_vlm_supervision 04_vlm_supervision.cpp)
+  target_link_libraries(spotter_vlm_supervision PRIVATE spotter::mujoco spotter::vlm spotter_warnings)
+  if(SPOTTER_BUILD_TESTS)
+    # Without a server configured it must say what is missing (a real server is the user's).
+    add_test(NAME example_vlm_supervision_usage COMMAND ${CMAKE_COMMAND} -E env --unset=SPOTTER_VLM_BASE_URLS
+             $<TARGET_FILE:spotter_vlm_supervision>)
+    set_tests_properties(example_vlm_supervision_usage PROPERTIES WILL_FAIL FALSE
+      PASS_REGULAR_EXPRESSION "SPOTTER_VLM_BASE_URLS and SPOTTER_VLM_MODEL are required")
+  endif()
+endif()

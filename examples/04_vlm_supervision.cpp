@@ -1,0 +1,118 @@
+// The embedded world supervised by real VLMs: the scripted policy on the MuJoCo tabletop, the VLM screener and
+// the VLM judge over a vLLM / llama.cpp / Ollama chat-completions server (one or more replicas), in real time.
+//
+//   SPOTTER_VLM_BASE_URLS=http://127.0.0.1:8000[,http://127.0.0.1:8001,...]   (required)
+//   SPOTTER_VLM_MODEL=Qwen/Qwen3-VL-8B-Instruct                                (required)
+//   SPOTTER_VLM_SCREENER_MODEL=...       (default: the same model)
+//   SPOTTER_VLM_THINKING=vllm|ollama|none (how thinking is switched off; default vllm)
+//   SPOTTER_VLM_API_KEY=... or SPOTTER_VLM_KEY_FILE=/path (optional; never printed)
+//   spotter_vlm_supervision [--task ID] [--episode N] [--seed S] [--no-pace] [--trace FILE]
+#include <spotter/backends/policy/scripted_tabletop_policy.hpp>
+#include <spotter/backends/sim/tabletop_env.hpp>
+#include <spotter/backends/vlm/vlm_judge.hpp>
+#include <spotter/backends/vlm/vlm_screener.hpp>
+#include <spotter/primitives/executor.hpp>
+#include <spotter/spotter.hpp>
+
+#include <cstdio>
+#include <cstdlib>
+#include <fstream>
+#include <string>
+#include <string_view>
+
+using namespace spotter;
+
+namespace {
+int usage(const char* program, const std::string& why) {
+  std::fprintf(stderr,
+               "%s\nusage: SPOTTER_VLM_BASE_URLS=http://host:port[,...] SPOTTER_VLM_MODEL=name %s [--task ID] "
+               "[--episode N] [--seed S] [--no-pace] [--trace FILE]\n",
+               why.c_str(), program);
+  return 2;
+}
+std::string env(const char* name, std::string fallback = {}) {
+  const char* v = std::getenv(name);
+  return v != nullptr && *v != '\0' ? std::string(v) : fallback;
+}
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::string task_id = "PickCubeToPlate", trace_path = "vlm_trace.jsonl";
+  std::uint64_t seed = 500, episode = 0;
+  bool pace = true;
+  for (int i = 1; i < argc; ++i) {
+    const std::string_view arg = argv[i];
+    if (arg == "--task" && i + 1 < argc) task_id = argv[++i];
+    else if (arg == "--episode" && i + 1 < argc) episode = std::strtoull(argv[++i], nullptr, 10);
+    else if (arg == "--seed" && i + 1 < argc) seed = std::strtoull(argv[++i], nullptr, 10);
+    else if (arg == "--trace" && i + 1 < argc) trace_path = argv[++i];
+    else if (arg == "--no-pace") pace = false;
+    else return usage(argv[0], fmt::format("unknown argument {}", arg));
+  }
+  const std::string urls = env("SPOTTER_VLM_BASE_URLS"), model = env("SPOTTER_VLM_MODEL");
+  if (urls.empty() || model.empty()) return usage(argv[0], "SPOTTER_VLM_BASE_URLS and SPOTTER_VLM_MODEL are required");
+  auto replicas = vlm::ReplicaPool::parse(urls);
+  if (!replicas) return usage(argv[0], "SPOTTER_VLM_BASE_URLS: " + replicas.error_value().message);
+  auto key = vlm::load_api_key("SPOTTER_VLM_API_KEY", env("SPOTTER_VLM_KEY_FILE"));
+  if (!key) return usage(argv[0], key.error_value().message);
+  const std::string thinking = env("SPOTTER_VLM_THINKING", "vllm");
+  if (thinking != "vllm" && thinking != "ollama" && thinking != "none")
+    return usage(argv[0], "SPOTTER_VLM_THINKING must be vllm, ollama or none");
+  auto task = sim::find_task(task_id);
+  if (!task) return usage(argv[0], task.error_value().message);
+
+  const std::uint64_t env_seed = sim::environment_seed(seed, episode);
+  auto world = sim::TabletopWorld::create(*task, env_seed);
+  if (!world) return std::fprintf(stderr, "%s\n", world.error_value().describe().c_str()), 1;
+  asio::io_context context;
+  RealClock clock(context);
+  asio::thread_pool pool(1);  // physics and rendering (one GL thread)
+  asio::thread_pool encoder(1);  // montages and JPEG, off the io_context thread
+  sim::EnvOptions env_options;
+  env_options.pace_robot_time = pace;
+  sim::TabletopEnv<RealClock> environment(**world, clock, pool, env_options);
+  sim::ScriptedTabletopPolicy policy(**world, env_seed + 7);
+
+  vlm::HttpClient http(context.get_executor());
+  vlm::ChatEndpoint judge_endpoint{"", model, *key,
+                                   thinking == "vllm"     ? vlm::ThinkingOff::chat_template_kwargs
+                                   : thinking == "ollama" ? vlm::ThinkingOff::reasoning_effort_none
+                                                          : vlm::ThinkingOff::not_sent};
+  vlm::ChatEndpoint screener_endpoint = judge_endpoint;
+  screener_endpoint.model = env("SPOTTER_VLM_SCREENER_MODEL", model);
+  screener_endpoint.timeout = std::chrono::seconds(30);
+  vlm::ChatClient<RealClock> judge_chat(http, clock, judge_endpoint, {}, 1, &*replicas);
+  vlm::ChatClient<RealClock> screener_chat(http, clock, screener_endpoint, {}, 2, &*replicas);
+  vlm::VlmScreener<RealClock> screener(screener_chat, clock, encoder);
+  vlm::JudgeOptions judge_options;
+  judge_options.session = fmt::format("{}:{}:{}", task->id, seed, episode);
+  for (const char* camera : sim::TabletopWorld::cameras)
+    judge_options.rules.cameras.push_back(CameraInfo{camera, 128, 128});
+  vlm::VlmJudge<RealClock> judge(judge_chat, clock, encoder, judge_options);
+
+  ExecutorLimits limits;
+  limits.workspace = Eigen::AlignedBox3d(Eigen::Vector3d(0.15, -0.45, 0.005), Eigen::Vector3d(0.95, 0.5, 0.5));
+  limits.empty_grasp_mm = rules::empty_grasp_threshold_mm(rules::ScreeningRules{}, task->id);
+  PrimitiveExecutor<sim::TabletopEnv<RealClock>> executor(environment, limits);
+  sim::TabletopOracle oracle(**world);
+  auto config = make_config(cosmos_policy, ContextPreset::full_context, task->id, task->instruction,
+                            static_cast<std::int64_t>(task->official_steps * 1.8));
+  Trace trace;
+  auto parts = EpisodeParts{environment, policy, screener, judge, executor, clock};
+  auto done = [&] { return oracle.task_succeeded(); };
+  std::printf("%s:%llu:%llu with %s on %zu replica(s)\n", task->id.c_str(), static_cast<unsigned long long>(seed),
+              static_cast<unsigned long long>(episode), model.c_str(), replicas->size());
+  auto result = run_to_completion(clock, run_episode(parts, done, config, trace));
+  if (!result) return std::fprintf(stderr, "the episode did not run: %s\n", result.error_value().describe().c_str()), 1;
+  std::printf("success: %s (%s), %.1f s, %d judge calls, %d repairs, %lld tokens\n",
+              oracle.task_succeeded() ? "yes" : "no", std::string(to_string(result->end_reason)).c_str(),
+              result->summary.wall_s, result->summary.judge_calls, result->summary.repairs,
+              static_cast<long long>(result->summary.tokens.total()));
+  for (const auto& r : replicas->stats())
+    std::printf("  replica %s: %lld requests, %lld failures\n", r.base_url.c_str(),
+                static_cast<long long>(r.requests), static_cast<long long>(r.failures));
+  std::ofstream out(trace_path);
+  write_jsonl(out, trace, judge_options.session);
+  std::printf("trace: %s\n", trace_path.c_str());
+  return 0;
+}
