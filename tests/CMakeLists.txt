@@ -38,7 +38,7 @@ endif()
 
 # The HTTP transport and VLM clients, against loopback servers.
 if(TARGET spotter_vlm)
-  spotter_test(spotter_vlm_tests vlm/http_test.cpp vlm/retry_test.cpp vlm/chat_test.cpp vlm/judge_test.cpp vlm/replica_test.cpp)
+  spotter_test(spotter_vlm_tests vlm/http_test.cpp vlm/retry_test.cpp vlm/chat_test.cpp vlm/judge_test.cpp vlm/replica_test.cpp vlm/responses_test.cpp)
   target_link_libraries(spotter_vlm_tests PRIVATE spotter::vlm)
   if(TARGET spotter_sanitizers)
     target_link_libraries(spotter_vlm PRIVATE spotter_sanitizers)
