@@ -88,7 +88,8 @@ int main(int argc, char** argv) {
   judge_options.session = fmt::format("{}:{}:{}", task->id, seed, episode);
   for (const char* camera : sim::TabletopWorld::cameras)
     judge_options.rules.cameras.push_back(CameraInfo{camera, 128, 128});
-  vlm::VlmJudge<RealClock> judge(judge_chat, clock, encoder, judge_options);
+  vlm::ChatConversation<RealClock> conversation(judge_chat, vlm::judge_briefing(judge_options), judge_options);
+  vlm::VlmJudge<RealClock, vlm::ChatConversation<RealClock>> judge(conversation, clock, encoder, judge_options);
 
   ExecutorLimits limits;
   limits.workspace = Eigen::AlignedBox3d(Eigen::Vector3d(0.15, -0.45, 0.005), Eigen::Vector3d(0.95, 0.5, 0.5));

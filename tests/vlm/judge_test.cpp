@@ -40,10 +40,10 @@ struct ScriptedChatServer {
 };
 
 struct Rig {
-  explicit Rig(const std::string& url, JudgeOptions options = {})
-      : clock(context), http(context.get_executor()),
+  explicit Rig(const std::string& url, JudgeOptions o = {})
+      : options(with_camera(std::move(o))), clock(context), http(context.get_executor()),
         chat(http, clock, ChatEndpoint{url, "judge-model", "", ThinkingOff::chat_template_kwargs}),
-        pool(1), judge(chat, clock, pool, with_camera(std::move(options))) {}
+        conversation(chat, judge_briefing(options), options), pool(1), judge(conversation, clock, pool, options) {}
   static JudgeOptions with_camera(JudgeOptions o) {
     o.rules.cameras.push_back(CameraInfo{"left", 128, 128});
     return o;
@@ -55,12 +55,14 @@ struct Rig {
     REQUIRE(*value);
     return std::move(**value);
   }
+  JudgeOptions options;
   asio::io_context context;
   RealClock clock;
   HttpClient http;
   ChatClient<RealClock> chat;
+  ChatConversation<RealClock> conversation;
   asio::thread_pool pool;
-  VlmJudge<RealClock> judge;
+  VlmJudge<RealClock, ChatConversation<RealClock>> judge;
 };
 
 JudgeInput decision_input() {
@@ -164,5 +166,38 @@ TEST_CASE("older turns lose their images; past the token threshold the judge res
   CHECK(rig2.judge.restarts() == 1);
   const std::string after = big.server.received().at(1).body;
   CHECK_THAT(after, Catch::Contains("The conversation was restarted"));
+  CHECK(after.find("DECISION") != std::string::npos);
   CHECK_THAT(after, Catch::Contains("- decision: ok (fine)"));
+}
+
+TEST_CASE("the same judge over the Responses API continues the conversation server-side", "[vlm][judge]") {
+  auto served = std::make_shared<std::atomic<int>>(0);
+  LoopbackServer server([served](const ServerRequest&) {
+    ServerReply r;
+    const int n = ++*served;
+    const std::string text = n == 1 ? R"({"verdict":"intervene"})" : intervene;  // invalid first, then valid
+    r.body = fmt::format(
+        R"({{"id":"resp_{}","status":"completed","output":[{{"type":"message","content":[{{"type":"output_text","text":{}}}]}}],"usage":{{"input_tokens":700,"input_tokens_details":{{"cached_tokens":600}},"output_tokens":60,"output_tokens_details":{{"reasoning_tokens":20}}}}}})",
+        n, json_string(text));
+    return r;
+  });
+  JudgeOptions options;
+  options.rules.cameras.push_back(CameraInfo{"left", 128, 128});
+  asio::io_context context;
+  RealClock clock(context);
+  HttpClient http(context.get_executor());
+  ResponsesConversation<RealClock> conversation(http, clock, ResponsesEndpoint{server.url(), "gpt-5", "", "medium"},
+                                                judge_briefing(options));
+  asio::thread_pool pool(1);
+  VlmJudge<RealClock, ResponsesConversation<RealClock>> judge(conversation, clock, pool, options);
+  auto d = run_to_completion(clock, judge.decide(decision_input()));
+  REQUIRE(d);
+  REQUIRE(*d);
+  CHECK((*d)->verdict == Verdict::intervene);
+  CHECK((*d)->usage == Usage{1400, 120, 1200, 40});  // both attempts counted
+  const auto sent = server.received();
+  REQUIRE(sent.size() == 2);
+  CHECK_THAT(sent[0].body, Catch::Contains(R"("type":"input_image")"));
+  CHECK_THAT(sent[1].body, Catch::Contains(R"("previous_response_id":"resp_1")"));
+  CHECK_THAT(sent[1].body, Catch::Contains("Your reply was invalid:"));
 }

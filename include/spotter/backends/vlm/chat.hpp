@@ -57,6 +57,17 @@ struct ChatRequest {
   std::string schema_json;  // a JSON Schema, as JSON text
 };
 
+/// One judge turn's answer, whichever API carried it.
+struct TurnReply {
+  std::string text;
+  Usage usage;
+};
+
+/// What a judge conversation says after a restart, in front of the next turn: visibly, never silently.
+inline std::string restart_note(const std::string& recap) {
+  return "The conversation was restarted to stay within the context budget. What happened so far:\n" + recap;
+}
+
 struct ChatReply {
   std::string content;
   std::string reasoning;  // when the server returned reasoning text

@@ -139,9 +139,27 @@ template <class Clock>
 class ResponsesConversation {
  public:
   ResponsesConversation(HttpClient& http, Clock& clock, ResponsesEndpoint endpoint, std::string instructions,
-                        RetryOptions retry = {}, std::uint64_t seed = 1)
+                        RetryOptions retry = {}, std::uint64_t seed = 1, std::int64_t restart_tokens = 110'000,
+                        int max_output_tokens = 3000)
       : http_(http), clock_(clock), endpoint_(std::move(endpoint)), instructions_(std::move(instructions)),
-        retry_(retry), rng_(seed) {}
+        retry_(retry), rng_(seed), restart_tokens_(restart_tokens), max_output_tokens_(max_output_tokens) {}
+
+  /// One judge turn (the VlmJudge's conversation interface): past `restart_tokens` input tokens the
+  /// conversation starts over with the recap in front of the turn.
+  task<result<TurnReply>> turn(std::vector<ContentPart> parts, std::string schema, const std::string& recap) {
+    if (last_input_tokens_ > restart_tokens_ && !last_id_.empty()) {
+      last_id_.clear();
+      ++restarts_;
+      parts.insert(parts.begin(), ContentPart::of_text(restart_note(recap)));
+    }
+    auto reply = co_await send(std::move(parts), recap, "reply", std::move(schema), max_output_tokens_);
+    if (!reply) co_return unexpected{reply.error_value()};
+    last_input_tokens_ = reply->usage.input_tokens;
+    TurnReply out;
+    out.text = std::move(reply->text);
+    out.usage = reply->usage;
+    co_return out;
+  }
 
   /// Sends one user turn. `recap` is what the turn should carry if the conversation has to restart.
   task<result<ResponsesReply>> send(std::vector<ContentPart> input, const std::string& recap, std::string schema_name,
@@ -190,6 +208,9 @@ class ResponsesConversation {
   std::string instructions_;
   RetryOptions retry_;
   std::mt19937_64 rng_;
+  std::int64_t restart_tokens_;
+  int max_output_tokens_;
+  std::int64_t last_input_tokens_ = 0;
   std::string last_id_;
   int restarts_ = 0;
 };

@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "spotter/backends/vlm/chat.hpp"
+#include "spotter/backends/vlm/responses.hpp"
 #include "spotter/backends/vlm/image_encoding.hpp"
 #include "spotter/backends/vlm/vlm_screener.hpp"
 #include "spotter/core/montage.hpp"
@@ -65,19 +66,88 @@ inline std::string judge_briefing(const JudgeOptions& o) {
       o.rules.max_steps, primitive_interface_text(o.rules));
 }
 
+/// A judge conversation over chat completions: the briefing as the system message, the first turn and the last
+/// `keep_turns` turns in full, older turns compacted to their text, and a restart from the briefing past
+/// `restart_tokens` prompt tokens (the recap then opens the next turn).
 template <class Clock>
-class VlmJudge {
+class ChatConversation {
  public:
-  VlmJudge(ChatClient<Clock>& chat, Clock& clock, asio::thread_pool& pool, JudgeOptions options)
-      : chat_(chat), clock_(clock), pool_(pool), options_(std::move(options)) {
-    restart("");
+  ChatConversation(ChatClient<Clock>& chat, std::string briefing, const JudgeOptions& options)
+      : chat_(chat), briefing_(std::move(briefing)), options_(options) {
+    restart();
   }
 
+  task<result<TurnReply>> turn(std::vector<ContentPart> parts, std::string schema, const std::string& recap) {
+    if (last_prompt_tokens_ > options_.restart_tokens) {
+      restart();
+      ++restarts_;
+      parts.insert(parts.begin(), ContentPart::of_text(restart_note(recap)));
+    }
+    ChatMessage user;
+    user.role = "user";
+    user.parts = std::move(parts);
+    messages_.push_back(std::move(user));
+    compact();
+    ChatRequest request;
+    request.messages = messages_;
+    request.temperature = options_.temperature;
+    request.max_tokens = options_.max_tokens;
+    if (options_.structured_output) {
+      request.schema_name = "reply";
+      request.schema_json = std::move(schema);
+    }
+    auto reply = co_await chat_.complete(request, options_.session);
+    if (!reply) co_return unexpected{reply.error_value()};
+    last_prompt_tokens_ = reply->usage.input_tokens;
+    ChatMessage assistant;
+    assistant.role = "assistant";
+    assistant.parts.push_back(ContentPart::of_text(reply->content));
+    messages_.push_back(std::move(assistant));
+    TurnReply out;
+    out.text = std::move(reply->content);
+    out.usage = reply->usage;
+    co_return out;
+  }
+  int restarts() const noexcept { return restarts_; }
+  const std::vector<ChatMessage>& messages() const noexcept { return messages_; }
+
+ private:
+  // Older turns (beyond the first after the briefing and the last keep_turns) lose their images.
+  void compact() {
+    const std::size_t keep = static_cast<std::size_t>(options_.keep_turns) * 2;  // user + assistant per turn
+    for (std::size_t i = 2; i + keep < messages_.size(); ++i)
+      for (auto& part : messages_[i].parts)
+        if (part.is_image) part = ContentPart::of_text("[image omitted: an older turn]");
+  }
+  void restart() {
+    messages_.clear();
+    ChatMessage system;
+    system.role = "system";
+    system.parts.push_back(ContentPart::of_text(briefing_));
+    messages_.push_back(std::move(system));
+    last_prompt_tokens_ = 0;
+  }
+
+  ChatClient<Clock>& chat_;
+  std::string briefing_;
+  JudgeOptions options_;
+  std::vector<ChatMessage> messages_;
+  std::int64_t last_prompt_tokens_ = 0;
+  int restarts_ = 0;
+};
+
+/// Models the Judge concept over a conversation backend: ChatConversation (vLLM, llama.cpp, Ollama) or
+/// ResponsesConversation (GPT), which keeps the conversation server-side.
+template <class Clock, class Conversation>
+class VlmJudge {
+ public:
+  VlmJudge(Conversation& conversation, Clock& clock, asio::thread_pool& pool, const JudgeOptions& options)
+      : conversation_(conversation), clock_(clock), pool_(pool), options_(options) {}
+
   task<result<Decision>> decide(const JudgeInput& in) {
-    std::string text = begin_turn();
-    text += fmt::format("{}\nTrigger: {}\n",
-                        in.mode == JudgeMode::verification ? "VERIFICATION of the previous repair." : "DECISION.",
-                        in.trigger);
+    std::string text = fmt::format(
+        "{}\nTrigger: {}\n", in.mode == JudgeMode::verification ? "VERIFICATION of the previous repair." : "DECISION.",
+        in.trigger);
     if (in.expectation) text += fmt::format("Previous expectation: {}\n", *in.expectation);
     if (!in.failed_repair_kind.empty()) {
       text += "A repair of this kind failed; use a different kind:";
@@ -100,10 +170,9 @@ class VlmJudge {
   }
 
   task<result<Review>> review(const ReviewInput& in) {
-    std::string text = begin_turn();
-    text += fmt::format("SEGMENT {} DONE: {}. Segments left {}, primitives left {}.\nExecution log:\n",
-                        in.segment_index + 1, in.report ? to_string(in.report->stop) : "?", in.segments_left,
-                        in.primitives_left);
+    std::string text = fmt::format("SEGMENT {} DONE: {}. Segments left {}, primitives left {}.\nExecution log:\n",
+                                   in.segment_index + 1, in.report ? to_string(in.report->stop) : "?",
+                                   in.segments_left, in.primitives_left);
     if (in.report != nullptr)
       for (const auto& line : in.report->log) text += "  " + line + "\n";
     if (in.act_screening)
@@ -124,52 +193,31 @@ class VlmJudge {
     co_return reply;
   }
 
-  /// The conversation as it will be sent next (for tests and the trace).
-  const std::vector<ChatMessage>& conversation() const noexcept { return messages_; }
-  int restarts() const noexcept { return restarts_; }
+  int restarts() const noexcept { return conversation_.restarts(); }
 
  private:
-  // One turn: the user's text and image, the reply validated; an invalid reply goes back once with the
-  // validator's message.
+  // One turn with the reply validated; an invalid reply goes back once with the validator's message.
   template <class Parse>
   task<decltype(std::declval<Parse>()(std::string_view{}))> ask(std::string text, std::string image_url,
                                                                 std::string schema, Parse parse) {
-    ChatMessage user;
-    user.role = "user";
-    user.parts.push_back(ContentPart::of_text(std::move(text)));
-    if (!image_url.empty()) user.parts.push_back(ContentPart::of_image(std::move(image_url)));
-    messages_.push_back(std::move(user));
-    compact();
-    std::string last_error;
+    std::vector<ContentPart> parts;
+    parts.push_back(ContentPart::of_text(std::move(text)));
+    if (!image_url.empty()) parts.push_back(ContentPart::of_image(std::move(image_url)));
     Usage usage;
+    std::string last_error;
     for (int attempt = 0; attempt < 2; ++attempt) {
-      ChatRequest request;
-      request.messages = messages_;
-      request.temperature = options_.temperature;
-      request.max_tokens = options_.max_tokens;
-      if (options_.structured_output) {
-        request.schema_name = "reply";
-        request.schema_json = schema;
-      }
-      auto reply = co_await chat_.complete(request, options_.session);
+      auto reply = co_await conversation_.turn(std::move(parts), schema, recap_);
       if (!reply) co_return unexpected{reply.error_value()};
       usage += reply->usage;
-      last_prompt_tokens_ = reply->usage.input_tokens;
-      ChatMessage assistant;
-      assistant.role = "assistant";
-      assistant.parts.push_back(ContentPart::of_text(reply->content));
-      messages_.push_back(std::move(assistant));
-      auto parsed = parse(reply->content);
+      auto parsed = parse(reply->text);
       if (parsed) {
         parsed->usage = usage;
         co_return parsed;
       }
       last_error = parsed.error_value().message;
-      ChatMessage again;
-      again.role = "user";
-      again.parts.push_back(ContentPart::of_text(
-          "Your reply was invalid: " + last_error + "\nReply again with the corrected JSON object only."));
-      messages_.push_back(std::move(again));
+      parts.clear();
+      parts.push_back(ContentPart::of_text("Your reply was invalid: " + last_error +
+                                           "\nReply again with the corrected JSON object only."));
     }
     co_return fail(errc::invalid_reply, "the judge's reply was invalid twice; last: " + last_error);
   }
@@ -182,50 +230,11 @@ class VlmJudge {
     });
   }
 
-  // Older turns (beyond the first after the briefing and the last keep_turns) lose their images.
-  void compact() {
-    const std::size_t keep = static_cast<std::size_t>(options_.keep_turns) * 2;  // user + assistant per turn
-    if (messages_.size() <= 2 + keep) return;
-    for (std::size_t i = 2; i + keep < messages_.size(); ++i) {
-      auto& parts = messages_[i].parts;
-      for (auto& part : parts)
-        if (part.is_image) part = ContentPart::of_text("[image omitted: an older turn]");
-    }
-  }
-
-  void restart(const std::string& recap) {
-    messages_.clear();
-    ChatMessage system;
-    system.role = "system";
-    system.parts.push_back(ContentPart::of_text(judge_briefing(options_)));
-    messages_.push_back(std::move(system));
-    if (!recap.empty()) {
-      ++restarts_;
-      pending_recap_ = true;
-    }
-  }
-  // Past the token threshold the conversation restarts; the next prompt says so and carries the recap:
-  // visibly, never silently.
-  std::string begin_turn() {
-    if (last_prompt_tokens_ > options_.restart_tokens) {
-      restart(recap_);
-      last_prompt_tokens_ = 0;
-    }
-    if (!pending_recap_) return {};
-    pending_recap_ = false;
-    return "The conversation was restarted to stay within the context budget. What happened so far:\n" + recap_ +
-           "\n";
-  }
-
-  ChatClient<Clock>& chat_;
+  Conversation& conversation_;
   Clock& clock_;
   asio::thread_pool& pool_;
   JudgeOptions options_;
-  std::vector<ChatMessage> messages_;
-  std::string recap_;
-  bool pending_recap_ = false;
-  int restarts_ = 0;
-  std::int64_t last_prompt_tokens_ = 0;
+  std::string recap_;  // one line per call, for restarts
 };
 
 }  // namespace spotter::vlm
