@@ -73,6 +73,8 @@ int main(int argc, char** argv) {
   sim::TabletopEnv<RealClock> environment(**world, clock, pool, env_options);
   sim::ScriptedTabletopPolicy policy(**world, env_seed + 7);
 
+  auto config = make_config(cosmos_policy, ContextPreset::full_context, task->id, task->instruction,
+                            static_cast<std::int64_t>(task->official_steps * 1.8));
   vlm::HttpClient http(context.get_executor());
   vlm::ChatEndpoint judge_endpoint{"", model, *key,
                                    thinking == "vllm"     ? vlm::ThinkingOff::chat_template_kwargs
@@ -83,8 +85,10 @@ int main(int argc, char** argv) {
   screener_endpoint.timeout = std::chrono::seconds(30);
   vlm::ChatClient<RealClock> judge_chat(http, clock, judge_endpoint, {}, 1, &*replicas);
   vlm::ChatClient<RealClock> screener_chat(http, clock, screener_endpoint, {}, 2, &*replicas);
-  vlm::VlmScreener<RealClock> screener(screener_chat, clock, encoder);
-  vlm::JudgeOptions judge_options;
+  vlm::ScreenerOptions screener_options;
+  screener_options.telemetry_rows = config.context.telemetry_rows;
+  vlm::VlmScreener<RealClock> screener(screener_chat, clock, encoder, screener_options);
+  vlm::JudgeOptions judge_options = vlm::with_context({}, config.context);
   judge_options.session = fmt::format("{}:{}:{}", task->id, seed, episode);
   for (const char* camera : sim::TabletopWorld::cameras)
     judge_options.rules.cameras.push_back(CameraInfo{camera, 128, 128});
@@ -96,8 +100,6 @@ int main(int argc, char** argv) {
   limits.empty_grasp_mm = rules::empty_grasp_threshold_mm(rules::ScreeningRules{}, task->id);
   PrimitiveExecutor<sim::TabletopEnv<RealClock>> executor(environment, limits);
   sim::TabletopOracle oracle(**world);
-  auto config = make_config(cosmos_policy, ContextPreset::full_context, task->id, task->instruction,
-                            static_cast<std::int64_t>(task->official_steps * 1.8));
   Trace trace;
   auto parts = EpisodeParts{environment, policy, screener, judge, executor, clock};
   auto done = [&] { return oracle.task_succeeded(); };

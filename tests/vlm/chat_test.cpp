@@ -91,6 +91,32 @@ TEST_CASE("the screener's reply: RISK 0-10 and WHY, anything else is an error th
   CHECK_THAT(parse_screening("RISK: banana").error_value().message, Catch::Contains("RISK: banana"));
 }
 
+TEST_CASE("telemetry: the last N chunks as rows, the window's marked, older ones summarized", "[vlm][screener]") {
+  std::vector<ChunkPtr> history;
+  for (int i = 1; i <= 50; ++i) {
+    auto c = std::make_shared<ChunkRecord>();
+    c->index = i;
+    c->first_step = (i - 1) * 16;
+    c->end_step = i * 16;
+    ArmTelemetry a;
+    a.achieved_travel_m = 0.01;
+    c->arms.push_back(a);
+    if (i == 10) c->gripper_events.push_back(GripperEvent{150, GripperEventKind::closed, 0.0, 0, Eigen::Vector3d::Zero()});
+    history.push_back(c);
+  }
+  EpisodeView view;
+  view.instruction = "pick up the lime";
+  view.chunk_steps = 16;
+  view.history = history;
+  Window window{{history[48], history[49]}};
+  const std::string text = telemetry_text(window, view, 3);
+  CHECK_THAT(text, Catch::Contains("earlier chunks 1-47: travel 0.47 m, gripper closed 1 and opened 0 times"));
+  CHECK_THAT(text, Catch::Contains("\n 48 | 752-768 |"));
+  CHECK_THAT(text, Catch::Contains("\n*49 | 768-784 |"));
+  CHECK_THAT(text, Catch::Contains("\n*50 | 784-800 |"));
+  CHECK(text.find("\n 47 |") == std::string::npos);
+}
+
 TEST_CASE("an episode screened over HTTP goes on through server faults; each fault is a flag in the trace",
           "[vlm][screener]") {
   // The server answers in turn: fine, 500, truncated JSON, an unparseable risk, a reset, then fine again.

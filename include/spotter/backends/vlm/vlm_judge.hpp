@@ -17,6 +17,7 @@
 #include "spotter/core/montage.hpp"
 #include "spotter/primitives/plan_parse.hpp"
 #include "spotter/primitives/plan_schema.hpp"
+#include "spotter/runtime/episode_config.hpp"
 
 namespace spotter::vlm {
 
@@ -27,12 +28,21 @@ struct JudgeOptions {
   int jpeg_quality = 85;
   double temperature = 0.2;
   int max_tokens = 3000;
+  int telemetry_rows = 40;                 // chunks as telemetry rows (ContextLimits of the preset)
   int keep_turns = 20;                     // turns kept in full after the briefing (3 in the short preset)
   std::int64_t restart_tokens = 110'000;   // restart with a recap past this many prompt tokens (22k short)
   bool structured_output = true;           // send response_format json_schema
   std::string lessons;                     // general lessons retrieved for this task (the lessons issue fills it)
   std::string session;                     // routes the conversation to one replica (e.g. TASK:SEED:EPISODE)
 };
+
+/// The context limits of an episode's preset (telemetry rows, turns kept, restart threshold).
+inline JudgeOptions with_context(JudgeOptions options, const ContextLimits& context) {
+  options.telemetry_rows = context.telemetry_rows;
+  options.keep_turns = context.judge_turns_kept;
+  options.restart_tokens = context.restart_tokens;
+  return options;
+}
 
 /// The JSON Schema of a decision reply, built from the step schema.
 inline std::string decision_json_schema(const PlanRules& rules) {
@@ -157,7 +167,7 @@ class VlmJudge {
     for (const auto& s : in.screenings) text += fmt::format("Screener: risk {}: {}\n", s.risk, s.reason);
     if (!options_.lessons.empty()) text += "Lessons:\n" + options_.lessons + "\n";
     text += fmt::format("Interventions used {} of {}.\n", in.episode.interventions_used, in.episode.interventions_budget);
-    text += telemetry_text(in.window, in.episode);
+    text += telemetry_text(in.window, in.episode, options_.telemetry_rows);
     auto image = co_await montage_url(std::span<const ChunkPtr>(in.window.chunks));
     if (!image) co_return unexpected{image.error_value()};
     const JudgeMode mode = in.mode;

@@ -4,6 +4,7 @@
 // "RISK: <0-10>" and "WHY: <sentence>"; anything else, and any failed call, is an error, which the runtime
 // counts as a flag (the screener fails closed).
 #include <asio/thread_pool.hpp>
+#include <algorithm>
 #include <cctype>
 #include <string>
 #include <string_view>
@@ -22,15 +23,36 @@ inline constexpr std::string_view screener_instructions =
     "progress)? Reply with exactly two lines:\nRISK: <integer 0-10, 0 = clearly fine, 10 = certainly an error>\n"
     "WHY: <one sentence>";
 
-/// The telemetry of a window as text rows (one per chunk, oldest first), with its gripper events.
-inline std::string telemetry_text(const Window& window, const EpisodeView& episode) {
+/// Telemetry as text: the last `rows` chunks up to the window's end as rows (the window's own marked with *),
+/// older chunks summarized in one line, gripper events under their chunk; the chunk length actually in use.
+inline std::string telemetry_text(const Window& window, const EpisodeView& episode, int rows = 40) {
   std::string out =
       fmt::format("task: {}\nchunk length in use: {} steps; steps used {} of {}\n", episode.instruction,
                   episode.chunk_steps, episode.steps_used, episode.step_budget);
+  const int last = window.empty() ? 0 : window.chunks.back()->index;
+  const int first_in_window = window.empty() ? 0 : window.chunks.front()->index;
+  std::vector<ChunkPtr> chunks;
+  for (const auto& c : episode.history)
+    if (c->index <= last) chunks.push_back(c);
+  if (chunks.empty()) chunks.assign(window.chunks.begin(), window.chunks.end());
+  const std::size_t keep = static_cast<std::size_t>(std::max(rows, 1));
+  const std::size_t older = chunks.size() > keep ? chunks.size() - keep : 0;
+  if (older > 0) {
+    double travel = 0;
+    int closed = 0, opened = 0;
+    for (std::size_t i = 0; i < older; ++i) {
+      for (const auto& a : chunks[i]->arms) travel += a.achieved_travel_m;
+      for (const auto& e : chunks[i]->gripper_events) (e.kind == GripperEventKind::closed ? closed : opened) += 1;
+    }
+    out += fmt::format("earlier chunks {}-{}: travel {:.2f} m, gripper closed {} and opened {} times\n",
+                       chunks.front()->index, chunks[older - 1]->index, travel, closed, opened);
+  }
   out += "chunk | steps | commanded dx dy dz [m] | travel [m] | gripper cmd | aperture start->end [mm] | force [N]\n";
-  for (const auto& chunk : window.chunks) {
+  for (std::size_t i = older; i < chunks.size(); ++i) {
+    const auto& chunk = chunks[i];
+    const char* mark = chunk->index >= first_in_window ? "*" : " ";
     for (const auto& a : chunk->arms)
-      out += fmt::format("{} | {}-{} | {:+.3f} {:+.3f} {:+.3f} | {:.3f} | {:+.0f} | {:.0f}->{:.0f} | {:.1f}\n",
+      out += fmt::format("{}{} | {}-{} | {:+.3f} {:+.3f} {:+.3f} | {:.3f} | {:+.0f} | {:.0f}->{:.0f} | {:.1f}\n", mark,
                          chunk->index, chunk->first_step, chunk->end_step, a.commanded_translation_m.x(),
                          a.commanded_translation_m.y(), a.commanded_translation_m.z(), a.achieved_travel_m,
                          a.gripper_command, a.aperture_start_mm, a.aperture_mm, a.max_contact_force_n);
@@ -74,6 +96,7 @@ struct ScreenerOptions {
   ImageFormat format = ImageFormat::jpeg;
   int jpeg_quality = 85;
   int max_tokens = 120;
+  int telemetry_rows = 40;  // ContextLimits::telemetry_rows of the preset (3 short / 40 Cosmos / 10 pi0.5)
 };
 
 /// Models the Screener concept. The montage is built and encoded on `pool`, off the io_context thread.
@@ -100,7 +123,7 @@ class VlmScreener {
     system.parts.push_back(ContentPart::of_text(std::string(screener_instructions)));
     ChatMessage user;
     user.role = "user";
-    user.parts.push_back(ContentPart::of_text(telemetry_text(window, episode)));
+    user.parts.push_back(ContentPart::of_text(telemetry_text(window, episode, options_.telemetry_rows)));
     if (!image->empty()) user.parts.push_back(ContentPart::of_image(std::move(*image)));
     request.messages.push_back(std::move(system));
     request.messages.push_back(std::move(user));
