@@ -12,6 +12,8 @@
 
 #include "spotter/runtime/clock.hpp"
 #include "spotter/runtime/run.hpp"
+#include "spotter/spotter.hpp"
+#include "spotter/testing/doubles.hpp"
 #include "vlm/loopback_server.hpp"
 
 using namespace spotter;
@@ -200,4 +202,57 @@ TEST_CASE("the same judge over the Responses API continues the conversation serv
   CHECK_THAT(sent[0].body, Catch::Contains(R"("type":"input_image")"));
   CHECK_THAT(sent[1].body, Catch::Contains(R"("previous_response_id":"resp_1")"));
   CHECK_THAT(sent[1].body, Catch::Contains("Your reply was invalid:"));
+}
+
+TEST_CASE("in an episode, a judge whose server fails or answers nonsense is retried, then recorded; the episode "
+          "goes on",
+          "[vlm][judge]") {
+  // Every judge call fails: 500, then a reply that is not JSON twice, then a reset, in turn.
+  auto calls = std::make_shared<std::atomic<int>>(0);
+  LoopbackServer server([calls](const ServerRequest&) {
+    ServerReply r;
+    const int n = (*calls)++ % 4;
+    if (n == 0) {
+      r.status = 500;
+      r.body = R"({"error":{"message":"engine died"}})";
+    } else if (n == 3) {
+      r.reset = true;
+      r.body = "{}";
+    } else {
+      r.body = R"({"choices":[{"message":{"content":"I cannot decide."}}]})";
+    }
+    return r;
+  });
+  asio::io_context context;
+  RealClock clock(context);
+  HttpClient http(context.get_executor());
+  RetryOptions no_retries;
+  no_retries.max_retries = 0;
+  ChatClient<RealClock> chat(http, clock, ChatEndpoint{server.url(), "judge", "", ThinkingOff::chat_template_kwargs},
+                             no_retries);
+  JudgeOptions options;
+  ChatConversation<RealClock> conversation(chat, judge_briefing(options), options);
+  asio::thread_pool pool(1);
+  VlmJudge<RealClock, ChatConversation<RealClock>> judge(conversation, clock, pool, options);
+  spotter::testing::ScriptedEnvironment<RealClock> env(clock, 1e9);
+  spotter::testing::ScriptedPolicy<RealClock> policy(clock, 32, 16);
+  spotter::testing::ScriptedScreener<RealClock> screener(clock);
+  screener.risk = [](const Window&) { return 8; };  // every window flagged
+  spotter::testing::ScriptedRepairExecutor<RealClock> repairer(clock, 10, 1e9);
+  auto config = make_config(cosmos_policy, ContextPreset::full_context, "PickLimeToPlate", "pick up the lime", 16 * 10);
+  config.judge_retry.initial_backoff = duration::zero();  // no wall-clock sleeps in a test
+  config.judge_retry.max_backoff = duration::zero();
+  Trace trace;
+  auto parts = EpisodeParts{env, policy, screener, judge, repairer, clock};
+  auto never = [] { return false; };
+  auto result = run_to_completion(clock, run_episode(parts, never, config, trace));
+  REQUIRE(result);
+  CHECK(result->end_reason == EndReason::budget_spent);
+  CHECK(result->interventions == 0);  // a failed judge never moves the robot
+  std::string failures;
+  for (const auto& e : trace.events())
+    if (e.kind == EventKind::judge_failure || e.kind == EventKind::judge_call) failures += e.detail + "\n";
+  INFO(failures);
+  CHECK_THAT(failures, Catch::Contains("HTTP 500: engine died"));
+  CHECK_THAT(failures, Catch::Contains("invalid twice"));
 }
