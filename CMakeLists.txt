@@ -69,7 +69,7 @@ if(SPOTTER_BUILD_VLM)
   add_library(spotter::vlm ALIAS spotter_vlm)
   target_link_libraries(spotter_vlm PUBLIC spotter::spotter PkgConfig::SPOTTER_STB_VLM PRIVATE CURL::libcurl)
   target_compile_options(spotter_vlm PRIVATE -Wall -Wextra -Wpedantic $<$<BOOL:${SPOTTER_WARNINGS_AS_ERRORS}>:-Werror>)
-  set_target_properties(spotter_vlm PROPERTIES POSITION_INDEPENDENT_CODE ON)
+  set_target_properties(spotter_vlm PROPERTIES POSITION_INDEPENDENT_CODE ON EXPORT_NAME vlm)
 endif()
 
 # Warning flags for spotter's own executables (never forced on consumers).
@@ -109,6 +109,10 @@ if(SPOTTER_INSTALL)
   install(TARGETS spotter spotter_asio EXPORT spotterTargets)
   install(DIRECTORY include/spotter DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
   install(EXPORT spotterTargets NAMESPACE spotter:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/spotter)
+  if(TARGET spotter_vlm)  # spotter::vlm, found by the config when installed
+    install(TARGETS spotter_vlm EXPORT spotterVlmTargets)
+    install(EXPORT spotterVlmTargets NAMESPACE spotter:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/spotter)
+  endif()
   configure_package_config_file(cmake/spotterConfig.cmake.in
     ${CMAKE_CURRENT_BINARY_DIR}/spotterConfig.cmake
     INSTALL_DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/spotter)
