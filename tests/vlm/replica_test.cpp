@@ -9,27 +9,17 @@
 #include <set>
 
 #include "spotter/runtime/run.hpp"
+#include "vlm/clock_double.hpp"
 #include "vlm/loopback_server.hpp"
 
 using namespace spotter;
 using namespace spotter::vlm;
 using spotter::testing::LoopbackServer;
+using spotter::testing::ManualClockDouble;
 using spotter::testing::ServerReply;
 using spotter::testing::ServerRequest;
 
 namespace {
-struct ManualClockDouble {  // time moves only when the test says so; sleeps return at once
-  asio::io_context& io;
-  duration t{};
-  duration now() const { return t; }
-  task<void> sleep_for(duration) { co_return; }
-  void run() {
-    io.restart();
-    io.run();
-  }
-  asio::io_context& context() { return io; }
-};
-
 struct Replicas {
   Replicas() {
     for (int i = 0; i < 3; ++i) {

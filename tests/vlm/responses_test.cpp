@@ -8,6 +8,7 @@
 #include <mutex>
 
 #include "spotter/runtime/run.hpp"
+#include "vlm/clock_double.hpp"
 #include "vlm/loopback_server.hpp"
 
 using namespace spotter;
@@ -51,16 +52,6 @@ struct StatefulResponsesServer {
   LoopbackServer server;
 };
 
-struct NoSleepClockDouble {
-  asio::io_context& io;
-  duration now() const { return {}; }
-  task<void> sleep_for(duration) { co_return; }
-  void run() {
-    io.restart();
-    io.run();
-  }
-  asio::io_context& context() { return io; }
-};
 }  // namespace
 
 TEST_CASE("the Responses request body is exactly what is sent", "[vlm][responses]") {
@@ -98,9 +89,9 @@ TEST_CASE("the Responses reader: text, usage with cached and reasoning tokens, a
 TEST_CASE("a conversation continues server-side, and restarts visibly when the server lost it", "[vlm][responses]") {
   StatefulResponsesServer state;
   asio::io_context io;
-  NoSleepClockDouble clock{io};
+  spotter::testing::ManualClockDouble clock{io};
   HttpClient http(io.get_executor());
-  ResponsesConversation<NoSleepClockDouble> conversation(
+  ResponsesConversation<spotter::testing::ManualClockDouble> conversation(
       http, clock, ResponsesEndpoint{state.server.url(), "gpt-5", "", "medium"}, "BRIEFING");
   auto turn = [&](const std::string& text) {
     std::vector<ContentPart> input;

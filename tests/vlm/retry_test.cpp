@@ -8,6 +8,7 @@
 #include <atomic>
 #include <catch2/catch.hpp>
 
+#include "vlm/clock_double.hpp"
 #include "vlm/loopback_server.hpp"
 
 using namespace spotter;
@@ -17,14 +18,6 @@ using spotter::testing::ServerReply;
 using spotter::testing::ServerRequest;
 
 namespace {
-struct RecordingClockDouble {  // sleeps return at once; the requested delays are kept
-  std::vector<duration> slept;
-  task<void> sleep_for(duration d) {
-    slept.push_back(d);
-    co_return;
-  }
-};
-
 struct Outcome {
   result<HttpResponse> response;
   Attempts attempts;
@@ -34,7 +27,7 @@ struct Outcome {
 Outcome send(const std::string& url, RetryOptions options = {}) {
   asio::io_context context;
   HttpClient client(context.get_executor());
-  RecordingClockDouble clock;
+  spotter::testing::ManualClockDouble clock{context};
   std::mt19937_64 rng(7);
   Outcome out{fail(errc::unavailable, "not run"), {}, {}};
   HttpRequest request;

@@ -233,11 +233,7 @@ class VlmJudge {
   }
 
   task<result<std::string>> montage_url(std::span<const ChunkPtr> chunks) {
-    co_return co_await offload(pool_, clock_, [&]() -> result<std::string> {
-      const Montage montage = build_montage(chunks, options_.layout);
-      if (montage.image.empty()) return std::string();
-      return data_url(montage.image, options_.format, options_.jpeg_quality);
-    });
+    return montage_data_url(pool_, clock_, chunks, options_.layout, options_.format, options_.jpeg_quality);
   }
 
   Conversation& conversation_;

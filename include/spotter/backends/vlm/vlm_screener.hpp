@@ -63,6 +63,18 @@ inline std::string telemetry_text(const Window& window, const EpisodeView& episo
   return out;
 }
 
+/// The montage of chunks as a data URL ("" when they hold no frames), built and encoded on `pool`, off the
+/// io_context thread.
+template <class Clock>
+task<result<std::string>> montage_data_url(asio::thread_pool& pool, Clock& clock, std::span<const ChunkPtr> chunks,
+                                           const MontageLayout& layout, ImageFormat format, int jpeg_quality) {
+  co_return co_await offload(pool, clock, [&]() -> result<std::string> {
+    const Montage montage = build_montage(chunks, layout);
+    if (montage.image.empty()) return std::string();
+    return data_url(montage.image, format, jpeg_quality);
+  });
+}
+
 /// Reads "RISK: n" and "WHY: ..." from a reply; the error quotes what came back.
 inline result<Screening> parse_screening(std::string_view reply) {
   const auto excerpt = [&] { return std::string(reply.substr(0, 200)); };
@@ -107,12 +119,8 @@ class VlmScreener {
       : chat_(chat), clock_(clock), pool_(pool), options_(std::move(options)) {}
 
   task<result<Screening>> screen(const Window& window, const EpisodeView& episode) {
-    const std::span<const ChunkPtr> chunks(window.chunks);
-    auto image = co_await offload(pool_, clock_, [&]() -> result<std::string> {
-      const Montage montage = build_montage(chunks, options_.layout);
-      if (montage.image.empty()) return std::string();
-      return data_url(montage.image, options_.format, options_.jpeg_quality);
-    });
+    auto image = co_await montage_data_url(pool_, clock_, std::span<const ChunkPtr>(window.chunks), options_.layout,
+                                           options_.format, options_.jpeg_quality);
     if (!image) co_return unexpected{image.error_value()};
     ChatRequest request;
     request.temperature = 0.0;
