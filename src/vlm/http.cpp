@@ -9,6 +9,7 @@
 #include <algorithm>
 #include <asio/posix/stream_descriptor.hpp>
 #include <asio/redirect_error.hpp>
+#include <asio/this_coro.hpp>
 #include <asio/steady_timer.hpp>
 #include <asio/use_awaitable.hpp>
 #include <cctype>
@@ -166,8 +167,8 @@ struct HttpClient::Impl : std::enable_shared_from_this<Impl> {
   void arm(curl_socket_t fd, const std::shared_ptr<Socket>& socket) {
     const auto wait = [this, fd, socket](asio::posix::descriptor_base::wait_type type, bool& armed, int select) {
       armed = true;
-      socket->descriptor.async_wait(type, [weak = weak_from_this(), fd, socket, &armed, select,
-                                           type](const asio::error_code& ec) {
+      socket->descriptor.async_wait(type, [weak = weak_from_this(), fd, socket, &armed,
+                                           select](const asio::error_code& ec) {
         armed = false;
         auto me = weak.lock();
         if (!me || ec) return;
@@ -176,7 +177,6 @@ struct HttpClient::Impl : std::enable_shared_from_this<Impl> {
         me->act(fd, select);
         it = me->sockets.find(fd);
         if (it != me->sockets.end() && it->second == socket) me->arm(fd, socket);
-        (void)type;
       });
     };
     if ((socket->what & CURL_POLL_IN) && !socket->read_armed)
@@ -289,6 +289,10 @@ task<result<HttpResponse>> HttpClient::send(HttpRequest request) {
   while (!transfer->outcome) {
     asio::error_code ec;
     co_await transfer->signal.async_wait(asio::redirect_error(asio::use_awaitable, ec));
+    // Cancelled through Asio's per-operation cancellation (a bound cancellation slot, an || race): abandon it.
+    if (!transfer->outcome && (co_await asio::this_coro::cancellation_state).cancelled() != asio::cancellation_type::none)
+      impl_->finish(transfer, fail(errc::cancelled, fmt::format("{} {}: cancelled", transfer->request.method,
+                                                                  redacted(transfer->request.url))));
   }
   co_return std::move(*transfer->outcome);
 }

@@ -2,6 +2,8 @@
 // deadlines, bounded bodies, resets, refused connections, cancellation.
 #include "spotter/backends/vlm/http.hpp"
 
+#include <asio/bind_cancellation_slot.hpp>
+#include <asio/cancellation_signal.hpp>
 #include <asio/co_spawn.hpp>
 #include <asio/detached.hpp>
 #include <asio/io_context.hpp>
@@ -199,5 +201,34 @@ TEST_CASE("cancel_all fails the requests in flight with cancelled", "[vlm][http]
   asio::co_spawn(context, canceller, asio::detached);
   context.run();
   CHECK(cancelled == 3);
+  CHECK(client.in_flight() == 0);
+}
+
+TEST_CASE("a request abandoned through its cancellation slot completes with cancelled; others go on",
+          "[vlm][http]") {
+  LoopbackServer server([](const ServerRequest& request) {
+    ServerReply r;
+    if (request.target == "/slow") r.delay = std::chrono::milliseconds(300);
+    r.body = "done";
+    return r;
+  });
+  asio::io_context context;
+  HttpClient client(context.get_executor());
+  asio::cancellation_signal cancel;
+  std::optional<result<HttpResponse>> slow, quick;
+  auto slow_one = [&]() -> task<void> { slow = co_await client.send(post(server.url("/slow"), "{}")); };
+  auto quick_one = [&]() -> task<void> {
+    quick = co_await client.send(post(server.url("/quick"), "{}"));
+    cancel.emit(asio::cancellation_type::terminal);  // the slow one is still in flight
+  };
+  asio::co_spawn(context, slow_one, asio::bind_cancellation_slot(cancel.slot(), asio::detached));
+  asio::co_spawn(context, quick_one, asio::detached);
+  context.run();
+  REQUIRE(quick);
+  REQUIRE(*quick);
+  CHECK((*quick)->body == "done");
+  REQUIRE(slow);
+  REQUIRE_FALSE(*slow);
+  CHECK(slow->error_value().code == errc::cancelled);
   CHECK(client.in_flight() == 0);
 }

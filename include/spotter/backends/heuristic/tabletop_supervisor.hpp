@@ -1,10 +1,12 @@
 #pragma once
 // A no-network supervisor for the embedded world: a screener that scores risk from telemetry and gripper
 // events, and a judge that confirms a missed grasp from sensor evidence only (telemetry and camera images; it
-// never reads simulator state or the oracle) and repairs it with primitives: find the named object in a camera
-// image by colour, open, move above its pixel (the executor back-projects it with depth), descend, close, lift,
-// hand back. It states an expectation and checks it in the verification window; after a failed expectation it
-// tries a different kind of repair (the other camera). On tasks it does not understand (the drawer) it says ok.
+// never reads simulator state or the oracle) and repairs it with primitives in up to three segments: back off
+// (retreat to a recorded hover pose, or lift), open, move above the object's pixel found by colour (the executor
+// back-projects it with depth) and stop for a look; hop on when the 5 cm cap clipped the approach; aim with the
+// wrist camera, descend, close, lift, hand back. It states an expectation and checks it in the verification
+// window; after a failed expectation it tries a different kind of repair (the other camera). On tasks it does
+// not understand (the drawer) it says ok.
 #include <fmt/format.h>
 
 #include <algorithm>

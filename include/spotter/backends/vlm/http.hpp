@@ -53,6 +53,8 @@ class HttpClient {
 
   /// Sends one request. Transport failures (refused, reset, deadline, oversized body) are errors; any HTTP
   /// status is a response. Errors say what went wrong with which URL; they never contain header values.
+  /// Asio's per-operation cancellation (a cancellation slot bound to the awaiting coroutine) abandons the
+  /// transfer and completes with errc::cancelled.
   task<result<HttpResponse>> send(HttpRequest request);
 
   /// Fails every request in flight with errc::cancelled (they complete on the executor).
