@@ -164,8 +164,9 @@ TEST_CASE("older turns lose their images; past the token threshold the judge res
   Rig rig2(big.server.url(), tight);
   CHECK(rig2.run(rig2.judge.decide(decision_input())).verdict == Verdict::ok);
   CHECK(rig2.judge.restarts() == 0);
-  CHECK(rig2.run(rig2.judge.decide(decision_input())).verdict == Verdict::ok);  // starts with the restart
+  const Decision restarted = rig2.run(rig2.judge.decide(decision_input()));  // starts with the restart
   CHECK(rig2.judge.restarts() == 1);
+  CHECK(restarted.diagnosis == "[conversation restarted with a recap] fine");  // the trace's verdict shows it
   const std::string after = big.server.received().at(1).body;
   CHECK_THAT(after, Catch::Contains("The conversation was restarted"));
   CHECK(after.find("DECISION") != std::string::npos);

@@ -171,9 +171,11 @@ class VlmJudge {
     auto image = co_await montage_url(std::span<const ChunkPtr>(in.window.chunks));
     if (!image) co_return unexpected{image.error_value()};
     const JudgeMode mode = in.mode;
+    const int restarts_before = conversation_.restarts();
     auto reply = co_await ask(std::move(text), std::move(*image), decision_json_schema(options_.rules),
                               [this, mode](std::string_view r) { return parse_decision(r, mode, options_.rules); });
     if (!reply) co_return reply;
+    if (conversation_.restarts() != restarts_before) reply->diagnosis.insert(0, restarted_mark);
     recap_ += fmt::format("- {}: {} ({})\n", mode == JudgeMode::verification ? "verification" : "decision",
                           verdict_name(reply->verdict), reply->diagnosis);
     co_return reply;
@@ -197,13 +199,18 @@ class VlmJudge {
     chunks.push_back(look);
     auto image = co_await montage_url(std::span<const ChunkPtr>(chunks));
     if (!image) co_return unexpected{image.error_value()};
+    const int restarts_before = conversation_.restarts();
     auto reply = co_await ask(std::move(text), std::move(*image), review_json_schema(options_.rules),
                               [this](std::string_view r) { return parse_review(r, options_.rules); });
+    if (reply && conversation_.restarts() != restarts_before) reply->note.insert(0, restarted_mark);
     if (reply) recap_ += fmt::format("- review of segment {}: {}\n", in.segment_index + 1, reply->note);
     co_return reply;
   }
 
   int restarts() const noexcept { return conversation_.restarts(); }
+  /// Put in front of the diagnosis (or review note) of a call that restarted the conversation, so that the
+  /// trace shows it.
+  static constexpr std::string_view restarted_mark = "[conversation restarted with a recap] ";
 
  private:
   // One turn with the reply validated; an invalid reply goes back once with the validator's message.
