@@ -108,9 +108,7 @@ Outcome run_arm(const EpisodeId& id, Arm arm, asio::thread_pool& pool, Trace& tr
   latency::DelayedPolicy policy(scripted, clock, profile.inference, env_seed + 1);
   latency::DelayedScreener screener(telemetry, clock, profile.screener, env_seed + 2);
   latency::DelayedJudge judge(recording, clock, profile.judge, profile.review, env_seed + 3);
-  ExecutorLimits limits;
-  limits.workspace = Eigen::AlignedBox3d(Eigen::Vector3d(0.15, -0.45, 0.005), Eigen::Vector3d(0.95, 0.5, 0.5));
-  limits.empty_grasp_mm = rules::empty_grasp_threshold_mm(rules::ScreeningRules{}, id.task->id);
+  const ExecutorLimits limits = sim::executor_limits(*id.task);
   PrimitiveExecutor<sim::TabletopEnv<Clock>> executor(env, limits);
   sim::TabletopOracle oracle(**world);
   const double factor = arm == Arm::alone_1x ? 1.0 : 1.8;

@@ -95,9 +95,7 @@ int main(int argc, char** argv) {
   vlm::ChatConversation<RealClock> conversation(judge_chat, vlm::judge_briefing(judge_options), judge_options);
   vlm::VlmJudge<RealClock, vlm::ChatConversation<RealClock>> judge(conversation, clock, encoder, judge_options);
 
-  ExecutorLimits limits;
-  limits.workspace = Eigen::AlignedBox3d(Eigen::Vector3d(0.15, -0.45, 0.005), Eigen::Vector3d(0.95, 0.5, 0.5));
-  limits.empty_grasp_mm = rules::empty_grasp_threshold_mm(rules::ScreeningRules{}, task->id);
+  const ExecutorLimits limits = sim::executor_limits(*task);
   PrimitiveExecutor<sim::TabletopEnv<RealClock>> executor(environment, limits);
   sim::TabletopOracle oracle(**world);
   Trace trace;

@@ -34,8 +34,7 @@ Run run(std::string_view task_id, std::uint64_t env_seed, bool supervise) {
   REQUIRE(policy.failure() == sim::ScriptedTabletopPolicy::Failure::missed_grasp);
   heuristic::TelemetryScreener screener;
   heuristic::VisionJudge judge;
-  ExecutorLimits limits;
-  limits.workspace = Eigen::AlignedBox3d(Eigen::Vector3d(0.15, -0.45, 0.005), Eigen::Vector3d(0.95, 0.5, 0.5));
+  const ExecutorLimits limits = sim::executor_limits(*task);
   PrimitiveExecutor<sim::TabletopEnv<VirtualClock>> executor(env, limits);
   sim::TabletopOracle oracle(**world);
   auto config = make_config(cosmos_policy, ContextPreset::full_context, task->id, task->instruction,

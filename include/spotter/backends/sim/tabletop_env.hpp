@@ -10,9 +10,20 @@
 
 #include "spotter/backends/sim/tabletop_world.hpp"
 #include "spotter/concepts.hpp"
+#include "spotter/primitives/executor.hpp"
+#include "spotter/rules/screening_rules.hpp"
 #include "spotter/runtime/offload.hpp"
 
 namespace spotter::sim {
+
+/// The repair executor's limits on this world for a task: the box the arm may reach [m] and the task's
+/// empty-grasp threshold.
+inline ExecutorLimits executor_limits(const TaskSpec& task) {
+  ExecutorLimits limits;
+  limits.workspace = Eigen::AlignedBox3d(Eigen::Vector3d(0.15, -0.45, 0.005), Eigen::Vector3d(0.95, 0.5, 0.5));
+  limits.empty_grasp_mm = rules::empty_grasp_threshold_mm(rules::ScreeningRules{}, task.id);
+  return limits;
+}
 
 struct EnvOptions {
   bool record_frames = true;    // render 3 cameras at the middle and at the end of every chunk
@@ -32,9 +43,7 @@ class TabletopEnv {
       Observation o;
       o.step = world_.steps();
       o.arms.push_back(world_.arm());
-      if (options_.record_frames)
-        for (const char* camera : TabletopWorld::cameras)
-          if (auto view = world_.render(camera)) o.images.push_back(NamedImage{camera, view->rgb});
+      if (options_.record_frames) o.images = render_cameras();
       return o;
     });
   }
@@ -72,11 +81,18 @@ class TabletopEnv {
   result<CameraModel> camera_model(std::string_view camera) { return world_.camera_model(camera); }
 
  private:
+  // The three cameras' RGB now (on the pool thread, which holds the GL context).
+  std::vector<NamedImage> render_cameras() {
+    std::vector<NamedImage> images;
+    for (const char* camera : TabletopWorld::cameras)
+      if (auto view = world_.render(camera)) images.push_back(NamedImage{camera, view->rgb});
+    return images;
+  }
+
   void sample_frame(ChunkRecord& record) {
     Frame frame;
     frame.step = world_.steps();
-    for (const char* camera : TabletopWorld::cameras)
-      if (auto view = world_.render(camera)) frame.images.push_back(NamedImage{camera, view->rgb});
+    frame.images = render_cameras();
     record.frames.push_back(std::move(frame));
   }
 
