@@ -137,12 +137,11 @@ inline std::string server_message(std::string_view body) {
   if (const auto* m = string_at(error, "message")) return m->string();
   return {};
 }
-}  // namespace detail
-
-/// Reads a chat-completions response. A non-2xx status is an error carrying the server's message.
-inline result<ChatReply> parse_chat_response(long status, std::string_view body) {
+/// A model server's 2xx body parsed as JSON; otherwise the HTTP status with the server's message (5xx and 429
+/// are `unavailable`), or "not JSON".
+inline result<json::Value> ok_json_body(long status, std::string_view body) {
   if (status < 200 || status >= 300) {
-    const std::string message = detail::server_message(body);
+    const std::string message = server_message(body);
     return fail(status >= 500 || status == 429 ? errc::unavailable : errc::invalid_input,
                 fmt::format("HTTP {}{}{}", status, message.empty() ? "" : ": ", message));
   }
@@ -150,6 +149,25 @@ inline result<ChatReply> parse_chat_response(long status, std::string_view body)
   limits.max_bytes = 16u << 20;
   auto parsed = json::parse(body, limits);
   if (!parsed) return fail(errc::invalid_reply, "the response is not JSON: " + parsed.error_value().message);
+  return parsed;
+}
+
+/// A JSON POST to a model server; the key goes only into the Authorization header.
+inline HttpRequest json_post(std::string url, const std::string& api_key, std::string body, duration timeout) {
+  HttpRequest http;
+  http.url = std::move(url);
+  http.headers.emplace_back("content-type", "application/json");
+  if (!api_key.empty()) http.headers.emplace_back("authorization", "Bearer " + api_key);
+  http.body = std::move(body);
+  http.timeout = timeout;
+  return http;
+}
+}  // namespace detail
+
+/// Reads a chat-completions response. A non-2xx status is an error carrying the server's message.
+inline result<ChatReply> parse_chat_response(long status, std::string_view body) {
+  auto parsed = detail::ok_json_body(status, body);
+  if (!parsed) return unexpected{parsed.error_value()};
   const json::Value* choices = parsed->find("choices");
   if (choices == nullptr || !choices->is_array() || choices->array().empty())
     return fail(errc::invalid_reply, "the response has no choices");
@@ -186,11 +204,8 @@ class ChatClient {
       : http_(http), clock_(clock), endpoint_(std::move(endpoint)), retry_(retry), rng_(seed), replicas_(replicas) {}
 
   task<result<ChatReply>> complete(const ChatRequest& request, std::string_view session = {}) {
-    HttpRequest http;
-    http.headers.emplace_back("content-type", "application/json");
-    if (!endpoint_.api_key.empty()) http.headers.emplace_back("authorization", "Bearer " + endpoint_.api_key);
-    http.body = chat_request_body(endpoint_, request);
-    http.timeout = endpoint_.timeout;
+    HttpRequest http =
+        detail::json_post("", endpoint_.api_key, chat_request_body(endpoint_, request), endpoint_.timeout);
     last_attempts_ = {};
     if (replicas_ == nullptr) {
       http.url = endpoint_.base_url + "/v1/chat/completions";

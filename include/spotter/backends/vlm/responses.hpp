@@ -89,15 +89,8 @@ inline bool conversation_lost(long status, std::string_view body) {
 
 /// Reads a Responses API response; a status other than "completed" is an error naming it and its reason.
 inline result<ResponsesReply> parse_responses_response(long status, std::string_view body) {
-  if (status < 200 || status >= 300) {
-    const std::string message = detail::server_message(body);
-    return fail(status >= 500 || status == 429 ? errc::unavailable : errc::invalid_input,
-                fmt::format("HTTP {}{}{}", status, message.empty() ? "" : ": ", message));
-  }
-  json::Limits limits;
-  limits.max_bytes = 16u << 20;
-  auto parsed = json::parse(body, limits);
-  if (!parsed) return fail(errc::invalid_reply, "the response is not JSON: " + parsed.error_value().message);
+  auto parsed = detail::ok_json_body(status, body);
+  if (!parsed) return unexpected{parsed.error_value()};
   ResponsesReply reply;
   if (const auto* id = detail::string_at(&*parsed, "id")) reply.id = id->string();
   const auto* state = detail::string_at(&*parsed, "status");
@@ -193,12 +186,8 @@ class ResponsesConversation {
 
  private:
   task<result<HttpResponse>> post(const ResponsesRequest& request) {
-    HttpRequest http;
-    http.url = endpoint_.base_url + "/v1/responses";
-    http.headers.emplace_back("content-type", "application/json");
-    if (!endpoint_.api_key.empty()) http.headers.emplace_back("authorization", "Bearer " + endpoint_.api_key);
-    http.body = responses_request_body(endpoint_, request);
-    http.timeout = endpoint_.timeout;
+    const HttpRequest http = detail::json_post(endpoint_.base_url + "/v1/responses", endpoint_.api_key,
+                                               responses_request_body(endpoint_, request), endpoint_.timeout);
     co_return co_await send_with_retries(http_, http, clock_, retry_, rng_);
   }
 
