@@ -109,7 +109,7 @@ int main(int argc, char** argv) {
               oracle.task_succeeded() ? "yes" : "no", std::string(to_string(result->end_reason)).c_str(),
               result->summary.wall_s, result->summary.judge_calls, result->summary.repairs,
               static_cast<long long>(result->summary.tokens.total()));
-  for (const auto& r : replicas->stats())
+  for (const auto& r : replicas->stats(clock.now()))
     std::printf("  replica %s: %lld requests, %lld failures\n", r.base_url.c_str(),
                 static_cast<long long>(r.requests), static_cast<long long>(r.failures));
   std::ofstream out(trace_path);

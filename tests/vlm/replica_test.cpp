@@ -99,7 +99,7 @@ TEST_CASE("a failing replica is skipped for its cool-down, then the session come
   const std::string fallback = rig.ask(session);
   CHECK(fallback != home);
   CHECK(fallback.rfind("replica ", 0) == 0);
-  const auto stats = pool->stats();
+  const auto stats = pool->stats(rig.clock.now());
   CHECK(stats[static_cast<std::size_t>(home_index)].failures == 1);
   CHECK_FALSE(stats[static_cast<std::size_t>(home_index)].healthy);
   const int before = r.servers[static_cast<std::size_t>(home_index)]->requests();

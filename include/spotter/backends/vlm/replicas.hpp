@@ -49,15 +49,13 @@ class ReplicaPool {
 
   /// The replicas to try for a session, in order: its home replica, then the others in ring order; replicas
   /// that are down (failed within the cool-down) go last.
-  std::vector<std::size_t> route(std::string_view session, duration now) {
+  std::vector<std::size_t> route(std::string_view session, duration now) {  // non-const: round-robin for ""
     const std::size_t n = replicas_.size();
     const std::size_t home = session.empty() ? next_++ % n : static_cast<std::size_t>(fnv1a(session) % n);
     std::vector<std::size_t> up, down;
     for (std::size_t k = 0; k < n; ++k) {
       const std::size_t i = (home + k) % n;
-      Replica& r = replicas_[i];
-      r.stats.healthy = now >= r.down_until;
-      (r.stats.healthy ? up : down).push_back(i);
+      (replicas_[i].healthy(now) ? up : down).push_back(i);
     }
     up.insert(up.end(), down.begin(), down.end());
     return up;
@@ -67,18 +65,16 @@ class ReplicaPool {
     Replica& r = replicas_.at(i);
     ++r.stats.requests;
     if (took_over) ++r.stats.failovers_to;
-    if (!ok) {
-      ++r.stats.failures;
-      r.down_until = now + cooldown_;
-      r.stats.healthy = false;
-    } else {
-      r.down_until = duration::min();
-      r.stats.healthy = true;
-    }
+    if (!ok) ++r.stats.failures;
+    r.down_until = ok ? duration::min() : now + cooldown_;
   }
-  std::vector<ReplicaStats> stats() const {
+  /// Counters, and whether each replica is healthy at `now` (not failed within the cool-down).
+  std::vector<ReplicaStats> stats(duration now) const {
     std::vector<ReplicaStats> out;
-    for (const auto& r : replicas_) out.push_back(r.stats);
+    for (const auto& r : replicas_) {
+      out.push_back(r.stats);
+      out.back().healthy = r.healthy(now);
+    }
     return out;
   }
   std::size_t size() const noexcept { return replicas_.size(); }
@@ -87,6 +83,7 @@ class ReplicaPool {
   struct Replica {
     ReplicaStats stats;
     duration down_until;
+    bool healthy(duration now) const { return now >= down_until; }
   };
   static std::uint64_t fnv1a(std::string_view s) {  // stable across builds, unlike std::hash
     std::uint64_t h = 1469598103934665603ull;
