@@ -35,42 +35,7 @@ find_package(Eigen3 3.4 REQUIRED NO_MODULE)
 find_package(fmt REQUIRED)
 include(SpotterAsio)
 
-# spotter::spotter — the core: value types, concepts, rules, the runtime. Asio, Eigen and fmt only.
-add_library(spotter INTERFACE)
-add_library(spotter::spotter ALIAS spotter)
-target_compile_features(spotter INTERFACE cxx_std_20)
-target_include_directories(spotter INTERFACE
-  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
-  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
-target_link_libraries(spotter INTERFACE spotter::asio Eigen3::Eigen fmt::fmt)
-
-# spotter::mujoco — the embedded tabletop world (compiled: MuJoCo and OSMesa stay out of users' headers).
-if(SPOTTER_BUILD_MUJOCO)
-  find_package(mujoco REQUIRED)
-  # Debian's MuJoCo 2.2.2 target names /usr/include/libqhull_r, which need not exist.
-  set_target_properties(mujoco::mujoco PROPERTIES INTERFACE_INCLUDE_DIRECTORIES /usr/include)
-  find_package(PkgConfig REQUIRED)
-  pkg_check_modules(SPOTTER_OSMESA REQUIRED IMPORTED_TARGET osmesa)
-  add_library(spotter_mujoco STATIC src/sim/tabletop_world.cpp)
-  add_library(spotter::mujoco ALIAS spotter_mujoco)
-  target_link_libraries(spotter_mujoco PUBLIC spotter::spotter PRIVATE mujoco::mujoco PkgConfig::SPOTTER_OSMESA)
-  target_compile_options(spotter_mujoco PRIVATE -Wall -Wextra -Wpedantic $<$<BOOL:${SPOTTER_WARNINGS_AS_ERRORS}>:-Werror>)
-  set_target_properties(spotter_mujoco PROPERTIES POSITION_INDEPENDENT_CODE ON)
-endif()
-
-# spotter::vlm — HTTP on the io_context (libcurl multi driven by Asio) and the VLM clients (compiled: libcurl
-# stays out of users' headers).
-option(SPOTTER_BUILD_VLM "Build spotter::vlm, the HTTP transport and VLM clients (needs libcurl)" ${SPOTTER_IS_TOP_LEVEL})
-if(SPOTTER_BUILD_VLM)
-  find_package(CURL REQUIRED)
-  find_package(PkgConfig REQUIRED)
-  pkg_check_modules(SPOTTER_STB_VLM REQUIRED IMPORTED_TARGET stb)  # image encoding for the VLM requests
-  add_library(spotter_vlm STATIC src/vlm/http.cpp)
-  add_library(spotter::vlm ALIAS spotter_vlm)
-  target_link_libraries(spotter_vlm PUBLIC spotter::spotter PkgConfig::SPOTTER_STB_VLM PRIVATE CURL::libcurl)
-  target_compile_options(spotter_vlm PRIVATE -Wall -Wextra -Wpedantic $<$<BOOL:${SPOTTER_WARNINGS_AS_ERRORS}>:-Werror>)
-  set_target_properties(spotter_vlm PROPERTIES POSITION_INDEPENDENT_CODE ON EXPORT_NAME vlm)
-endif()
+find_package(simdjson REQUIRED)
 
 # Warning flags for spotter's own executables (never forced on consumers).
 add_library(spotter_warnings INTERFACE)
@@ -90,6 +55,57 @@ if(SPOTTER_SANITIZE)
   endif()
 endif()
 
+# Flags of spotter's own compiled components: warnings, and the sanitizers of a sanitizer build (every component
+# is instrumented, not only the tests).
+function(spotter_component target)
+  target_compile_options(${target} PRIVATE -Wall -Wextra -Wpedantic
+    $<$<AND:$<CXX_COMPILER_ID:GNU>,$<VERSION_LESS:$<CXX_COMPILER_VERSION>,13>>:-Wno-restrict>
+    $<$<BOOL:${SPOTTER_WARNINGS_AS_ERRORS}>:-Werror>)
+  if(TARGET spotter_sanitizers)
+    target_link_libraries(${target} PUBLIC $<BUILD_INTERFACE:spotter_sanitizers>)
+  endif()
+  set_target_properties(${target} PROPERTIES POSITION_INDEPENDENT_CODE ON)
+endfunction()
+
+# spotter::spotter — the core: value types, concepts, rules, the primitive language and the runtime, in headers;
+# compiled once here: the scheduler over type-erased adapters and the JSON reader (simdjson stays out of users'
+# headers). Users' headers need Asio, Eigen and fmt.
+add_library(spotter STATIC src/codec/json.cpp src/runtime/run_episode.cpp)
+add_library(spotter::spotter ALIAS spotter)
+target_compile_features(spotter PUBLIC cxx_std_20)
+target_include_directories(spotter PUBLIC
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
+  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+target_link_libraries(spotter PUBLIC spotter::asio Eigen3::Eigen fmt::fmt PRIVATE simdjson::simdjson)
+spotter_component(spotter)
+
+# spotter::mujoco — the embedded tabletop world (compiled: MuJoCo and OSMesa stay out of users' headers).
+if(SPOTTER_BUILD_MUJOCO)
+  find_package(mujoco REQUIRED)
+  # Debian's MuJoCo 2.2.2 target names /usr/include/libqhull_r, which need not exist.
+  set_target_properties(mujoco::mujoco PROPERTIES INTERFACE_INCLUDE_DIRECTORIES /usr/include)
+  find_package(PkgConfig REQUIRED)
+  pkg_check_modules(SPOTTER_OSMESA REQUIRED IMPORTED_TARGET osmesa)
+  add_library(spotter_mujoco STATIC src/sim/tabletop_world.cpp)
+  add_library(spotter::mujoco ALIAS spotter_mujoco)
+  target_link_libraries(spotter_mujoco PUBLIC spotter::spotter PRIVATE mujoco::mujoco PkgConfig::SPOTTER_OSMESA)
+  spotter_component(spotter_mujoco)
+endif()
+
+# spotter::vlm — HTTP on the io_context (libcurl multi driven by Asio) and the VLM clients (compiled: libcurl
+# stays out of users' headers).
+option(SPOTTER_BUILD_VLM "Build spotter::vlm, the HTTP transport and VLM clients (needs libcurl)" ${SPOTTER_IS_TOP_LEVEL})
+if(SPOTTER_BUILD_VLM)
+  find_package(CURL REQUIRED)
+  find_package(PkgConfig REQUIRED)
+  pkg_check_modules(SPOTTER_STB_VLM REQUIRED IMPORTED_TARGET stb)  # image encoding for the VLM requests
+  add_library(spotter_vlm STATIC src/vlm/http.cpp)
+  add_library(spotter::vlm ALIAS spotter_vlm)
+  target_link_libraries(spotter_vlm PUBLIC spotter::spotter PkgConfig::SPOTTER_STB_VLM PRIVATE CURL::libcurl)
+  spotter_component(spotter_vlm)
+  set_target_properties(spotter_vlm PROPERTIES EXPORT_NAME vlm)
+endif()
+
 if(SPOTTER_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)
@@ -106,7 +122,7 @@ endif()
 
 if(SPOTTER_INSTALL)
   include(CMakePackageConfigHelpers)
-  install(TARGETS spotter spotter_asio EXPORT spotterTargets)
+  install(TARGETS spotter spotter_asio EXPORT spotterTargets ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR})
   install(DIRECTORY include/spotter DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
   install(EXPORT spotterTargets NAMESPACE spotter:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/spotter)
   if(TARGET spotter_vlm)  # spotter::vlm, found by the config when installed

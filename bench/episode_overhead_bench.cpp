@@ -53,14 +53,16 @@ void BM_episode_overhead(benchmark::State& state) {
     bench::ProbeRig rig;
     if (size_px > 0) rig.env.frames = frames_of(size_px, 2);
     rig.config.step_budget = 16 * chunks;
-    rig.config.supervise = supervised;
     Trace trace;
-    auto parts = EpisodeParts{rig.env, rig.policy, rig.screener, rig.judge, rig.repairer, clock};
+    const Robot robot{rig.env, rig.policy};
+    auto never = [] { return false; };
     const auto allocs_before = allocations.load();
     const auto bytes_before = allocated_bytes.load();
     state.ResumeTiming();
-    auto result = run_to_completion(clock, run_episode(
-                                               parts, [] { return false; }, rig.config, trace));
+    auto result = run_to_completion(
+        clock, supervised ? run_episode(clock, robot, Supervision{rig.screener, rig.judge, rig.repairer}, never,
+                                        rig.config, trace)
+                          : run_episode(clock, robot, never, rig.config, trace));
     state.PauseTiming();
     allocs += allocations.load() - allocs_before;
     bytes += allocated_bytes.load() - bytes_before;

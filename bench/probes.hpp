@@ -122,7 +122,7 @@ struct ProbeRig {
   InstantScreener screener;
   InstantJudge judge;
   InstantRepairer repairer;
-  EpisodeConfig config = make_config(cosmos_policy, ContextPreset::full_context, "bench", "bench", 16 * 512);
+  EpisodeConfig config = make_config({.task_id = "bench", .instruction = "bench", .step_budget = 16 * 512});
 };
 
 /// Runs one 512-chunk episode on a RealClock (K = 1, W = 1 unless `wire` changes them) and reports the median
@@ -137,9 +137,9 @@ void measure_episode_latency(benchmark::State& state, Wire wire, std::size_t min
     rig.config.screening_period_chunks = 1;
     wire(rig);
     Trace trace;
-    auto parts = EpisodeParts{rig.env, rig.policy, rig.screener, rig.judge, rig.repairer, clock};
-    auto result = run_to_completion(clock, run_episode(
-                                               parts, [] { return false; }, rig.config, trace));
+    auto result = run_to_completion(
+        clock, run_episode(clock, Robot{rig.env, rig.policy}, Supervision{rig.screener, rig.judge, rig.repairer},
+                           [] { return false; }, rig.config, trace));
     if (!result || rig.probe.samples_ns.size() < min_samples) {
       state.SkipWithError("the episode did not produce enough samples");
       break;

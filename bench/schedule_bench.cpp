@@ -86,13 +86,14 @@ Figures run_one(const Schedule& s, const latency::Profile& profile, bool success
   };
 
   Trace trace;
-  auto config = make_config(cosmos_policy, ContextPreset::full_context, "schedule", "pick the object", budget_steps);
-  config.supervise = s.supervise;
+  auto config = make_config({.task_id = "schedule", .instruction = "pick the object", .step_budget = budget_steps});
   config.lead_limit_chunks = s.lead_limit;
   if (s.judge_every_window) config.trigger = rules::TriggerMode::every_window;
   auto done = [&] { return successful && env.execute_calls() >= successful_chunks; };
-  auto parts = EpisodeParts{env, policy, screener, judge, repairer, clock};
-  auto result = run_to_completion(clock, run_episode(parts, done, config, trace));
+  const Robot robot{env, policy};
+  auto result = run_to_completion(
+      clock, s.supervise ? run_episode(clock, robot, Supervision{screener, judge, repairer}, done, config, trace)
+                         : run_episode(clock, robot, done, config, trace));
   if (!result) {
     std::fprintf(stderr, "%s: %s\n", s.name.c_str(), result.error_value().describe().c_str());
     std::exit(1);

@@ -59,12 +59,12 @@ Outcome run_one(bool supervise, int miss, std::uint32_t seed) {
   };
 
   Outcome out;
-  auto config = make_config(cosmos_policy, ContextPreset::full_context, "PickLime",
-                            "pick the lime and place it on the plate", 480);
-  config.supervise = supervise;
-  auto parts = EpisodeParts{env, policy, screener, judge, repairer, clock};
-  auto result = run_to_completion(clock, run_episode(
-                                             parts, [] { return false; }, config, out.trace));
+  auto config = make_config({.task_id = "PickLime", .instruction = "pick the lime and place it on the plate", .step_budget = 480});
+  auto never = [] { return false; };
+  const Robot robot{.env = env, .policy = policy};
+  auto result = run_to_completion(
+      clock, supervise ? run_episode(clock, robot, Supervision{screener, judge, repairer}, never, config, out.trace)
+                       : run_episode(clock, robot, never, config, out.trace));
   if (!result) {
     std::fprintf(stderr, "episode failed to run: %s\n", result.error_value().describe().c_str());
     std::exit(1);

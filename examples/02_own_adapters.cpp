@@ -39,10 +39,12 @@ int main() {
   spotter::testing::ScriptedRepairExecutor<spotter::VirtualClock> repairer(clock);
   spotter::Trace trace;
   const auto config =
-      spotter::make_config(spotter::cosmos_policy, spotter::ContextPreset::full_context, "toy", "do the task", 320);
-  auto parts = spotter::EpisodeParts{robot, policy, screener, judge, repairer, clock};
+      spotter::make_config({.task_id = "toy", .instruction = "do the task", .step_budget = 320});
   auto done = [&] { return robot.step >= 160; };  // your success check; the supervisor never sees it
-  auto result = spotter::run_to_completion(clock, spotter::run_episode(parts, done, config, trace));
+  auto result = spotter::run_to_completion(
+      clock, spotter::run_episode(clock, spotter::Robot{.env = robot, .policy = policy},
+                                  spotter::Supervision{.screener = screener, .judge = judge, .repairer = repairer},
+                                  done, config, trace));
   if (!result) return 1;
   std::printf("%s after %lld steps, %.1f s of robot time, %d screener calls\n",
               std::string(spotter::to_string(result->end_reason)).c_str(), static_cast<long long>(result->steps_used),

@@ -14,7 +14,7 @@
 #include <spotter/backends/policy/scripted_tabletop_policy.hpp>
 #include <spotter/backends/sim/tabletop_env.hpp>
 #include <spotter/backends/vlm/image_encoding.hpp>
-#include <spotter/core/montage.hpp>
+#include <spotter/codec/montage.hpp>
 #include <spotter/primitives/executor.hpp>
 #include <spotter/spotter.hpp>
 
@@ -112,12 +112,15 @@ Outcome run_arm(const EpisodeId& id, Arm arm, asio::thread_pool& pool, Trace& tr
   PrimitiveExecutor<sim::TabletopEnv<Clock>> executor(env, limits);
   sim::TabletopOracle oracle(**world);
   const double factor = arm == Arm::alone_1x ? 1.0 : 1.8;
-  auto config = make_config(cosmos_policy, ContextPreset::full_context, id.task->id, id.task->instruction,
-                            static_cast<std::int64_t>(id.task->official_steps * factor));
-  config.supervise = arm == Arm::spotter_18x;
-  auto parts = EpisodeParts{env, policy, screener, judge, executor, clock};
+  const auto config = make_config({.task_id = id.task->id,
+                                   .instruction = id.task->instruction,
+                                   .step_budget = static_cast<std::int64_t>(id.task->official_steps * factor)});
   auto done = [&] { return oracle.task_succeeded(); };
-  auto result = run_to_completion(clock, run_episode(parts, done, config, trace));
+  const Robot robot{.env = env, .policy = policy};
+  auto result = run_to_completion(
+      clock, arm == Arm::spotter_18x
+                 ? run_episode(clock, robot, Supervision{screener, judge, executor}, done, config, trace)
+                 : run_episode(clock, robot, done, config, trace));
   if (!result) {
     std::fprintf(stderr, "episode failed to run: %s\n", result.error_value().describe().c_str());
     std::exit(1);

@@ -73,8 +73,9 @@ int main(int argc, char** argv) {
   sim::TabletopEnv<RealClock> environment(**world, clock, pool, env_options);
   sim::ScriptedTabletopPolicy policy(**world, env_seed + 7);
 
-  auto config = make_config(cosmos_policy, ContextPreset::full_context, task->id, task->instruction,
-                            static_cast<std::int64_t>(task->official_steps * 1.8));
+  const auto config = make_config({.task_id = task->id,
+                                   .instruction = task->instruction,
+                                   .step_budget = static_cast<std::int64_t>(task->official_steps * 1.8)});
   vlm::HttpClient http(context.get_executor());
   vlm::ChatEndpoint judge_endpoint{"", model, *key,
                                    thinking == "vllm"     ? vlm::ThinkingOff::chat_template_kwargs
@@ -86,9 +87,10 @@ int main(int argc, char** argv) {
   vlm::ChatClient<RealClock> judge_chat(http, clock, judge_endpoint, {}, 1, &*replicas);
   vlm::ChatClient<RealClock> screener_chat(http, clock, screener_endpoint, {}, 2, &*replicas);
   vlm::ScreenerOptions screener_options;
-  screener_options.telemetry_rows = config.context.telemetry_rows;
+  screener_options.context = config.context;
   vlm::VlmScreener<RealClock> screener(screener_chat, clock, encoder, screener_options);
-  vlm::JudgeOptions judge_options = vlm::with_context({}, config.context);
+  vlm::JudgeOptions judge_options;
+  judge_options.context = config.context;
   judge_options.session = fmt::format("{}:{}:{}", task->id, seed, episode);
   for (const char* camera : sim::TabletopWorld::cameras)
     judge_options.rules.cameras.push_back(CameraInfo{camera, 128, 128});
@@ -99,11 +101,11 @@ int main(int argc, char** argv) {
   PrimitiveExecutor<sim::TabletopEnv<RealClock>> executor(environment, limits);
   sim::TabletopOracle oracle(**world);
   Trace trace;
-  auto parts = EpisodeParts{environment, policy, screener, judge, executor, clock};
   auto done = [&] { return oracle.task_succeeded(); };
   std::printf("%s:%llu:%llu with %s on %zu replica(s)\n", task->id.c_str(), static_cast<unsigned long long>(seed),
               static_cast<unsigned long long>(episode), model.c_str(), replicas->size());
-  auto result = run_to_completion(clock, run_episode(parts, done, config, trace));
+  auto result = run_to_completion(clock, run_episode(clock, Robot{environment, policy},
+                                                     Supervision{screener, judge, executor}, done, config, trace));
   if (!result) return std::fprintf(stderr, "the episode did not run: %s\n", result.error_value().describe().c_str()), 1;
   std::printf("success: %s (%s), %.1f s, %d judge calls, %d repairs, %lld tokens\n",
               oracle.task_succeeded() ? "yes" : "no", std::string(to_string(result->end_reason)).c_str(),

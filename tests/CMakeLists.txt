@@ -40,9 +40,6 @@ endif()
 if(TARGET spotter_vlm)
   spotter_test(spotter_vlm_tests vlm/http_test.cpp vlm/retry_test.cpp vlm/chat_test.cpp vlm/judge_test.cpp vlm/replica_test.cpp vlm/responses_test.cpp)
   target_link_libraries(spotter_vlm_tests PRIVATE spotter::vlm)
-  if(TARGET spotter_sanitizers)
-    target_link_libraries(spotter_vlm PRIVATE spotter_sanitizers)
-  endif()
 endif()
 
 # The package as a user gets it: find_package from an installed tree, and add_subdirectory.

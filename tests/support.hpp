@@ -20,13 +20,19 @@ struct Rig {
   testing::ScriptedJudge<VirtualClock> judge{clock};
   testing::ScriptedRepairExecutor<VirtualClock> repairer{clock};
   Trace trace;
-  EpisodeConfig config = make_config(cosmos_policy, ContextPreset::full_context, "PickLime", "pick the lime", 400);
+  EpisodeConfig config = make_config({.task_id = "PickLime", .instruction = "pick the lime", .step_budget = 400});
   std::function<bool()> done = [] { return false; };
+  bool supervise = true;  // false: the policy alone (no Supervision given)
 
   EpisodeResult run() {
-    auto parts = EpisodeParts{env, policy, screener, judge, repairer, clock};
-    auto outcome = run_to_completion(clock, run_episode(
-                                                parts, [this] { return done(); }, config, trace));
+    auto is_done = [this] { return done(); };
+    const Robot robot{.env = env, .policy = policy};
+    auto outcome = supervise ? run_to_completion(clock, run_episode(clock, robot,
+                                                                    Supervision{.screener = screener,
+                                                                                .judge = judge,
+                                                                                .repairer = repairer},
+                                                                    is_done, config, trace))
+                             : run_to_completion(clock, run_episode(clock, robot, is_done, config, trace));
     REQUIRE(outcome.has_value());
     return *outcome;
   }

@@ -4,25 +4,23 @@
 //   spotter-plan-check [--as decision|verification|review|plan] [--cameras left:256x256,right:256x256,...]
 //                      [--arms N] [--workspace x0,y0,z0,x1,y1,z1] FILE|-
 //   spotter-plan-check --interface | --schema     print the primitive interface text / the step JSON Schema
+#include <spotter/io/read_file.hpp>
 #include <spotter/primitives/plan_parse.hpp>
 
 #include <cstdio>
-#include <fstream>
-#include <iostream>
-#include <iterator>
 #include <sstream>
 #include <string>
 #include <string_view>
 
 namespace {
 
-int usage(const char* self) {
-  std::fprintf(stderr,
+int usage(const char* self, std::FILE* to = stderr, int code = 2) {
+  std::fprintf(to,
                "usage: %s [--as decision|verification|review|plan] [--cameras NAME:WxH,...] [--arms N]\n"
                "          [--workspace x0,y0,z0,x1,y1,z1] FILE|-\n"
                "       %s --interface | --schema\n",
                self, self);
-  return 2;
+  return code;
 }
 
 bool parse_cameras(std::string_view list, spotter::PlanRules& rules) {
@@ -73,7 +71,9 @@ int main(int argc, char** argv) {
   for (int i = 1; i < argc; ++i) {
     const std::string_view arg = argv[i];
     auto next = [&]() -> std::string_view { return i + 1 < argc ? argv[++i] : ""; };
-    if (arg == "--interface") {
+    if (arg == "--help" || arg == "-h") {
+      return usage(argv[0], stdout, 0);
+    } else if (arg == "--interface") {
       std::fputs(spotter::primitive_interface_text(rules).c_str(), stdout);
       return 0;
     } else if (arg == "--schema") {
@@ -95,14 +95,9 @@ int main(int argc, char** argv) {
     }
   }
   if (path.empty()) return usage(argv[0]);
-  std::string text;
-  if (path == "-") {
-    text.assign(std::istreambuf_iterator<char>(std::cin), {});
-  } else {
-    std::ifstream file(path, std::ios::binary);
-    if (!file) return std::fprintf(stderr, "cannot read %s\n", path.c_str()), 2;
-    text.assign(std::istreambuf_iterator<char>(file), {});
-  }
+  auto read = spotter::io::read_text(path, 1u << 20);  // a reply is at most 1 MiB, like the runtime's limit
+  if (!read) return std::fprintf(stderr, "%s\n", read.error_value().message.c_str()), 2;
+  const std::string& text = *read;
 
   auto report = [](const spotter::error& e) {
     std::printf("REJECTED: %s\n", e.message.c_str());
@@ -117,17 +112,16 @@ int main(int argc, char** argv) {
   } else if (as == "review") {
     auto review = spotter::parse_review(text, rules);
     if (!review) return report(review.error_value());
-    constexpr const char* names[] = {"continue", "fixed", "giveup"};
-    std::printf("OK review %s plan %s\n", names[static_cast<int>(review->verdict)],
+    std::printf("OK review %s plan %s\n", std::string(spotter::to_string(review->verdict)).c_str(),
                 spotter::to_json(review->next).c_str());
   } else if (as == "decision" || as == "verification") {
     const auto mode = as == "decision" ? spotter::JudgeMode::decision : spotter::JudgeMode::verification;
     auto decision = spotter::parse_decision(text, mode, rules);
     if (!decision) return report(decision.error_value());
-    constexpr const char* verdicts[] = {"ok", "intervene", "giveup"};
-    std::printf("OK %s plan %s\n", verdicts[static_cast<int>(decision->verdict)],
+    std::printf("OK %s plan %s\n", std::string(spotter::to_string(decision->verdict)).c_str(),
                 spotter::to_json(decision->plan).c_str());
-    if (!decision->expectation.empty()) std::printf("expectation: %s\n", decision->expectation.c_str());
+    if (!decision->expectation.empty())
+      std::printf("expectation: %s\n", spotter::printable_excerpt(decision->expectation, 2000).c_str());
   } else {
     return usage(argv[0]);
   }

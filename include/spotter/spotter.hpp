@@ -2,7 +2,7 @@
 // The core of spotter: value types, concepts, rules and the runtime (Asio, Eigen and fmt only).
 #include "spotter/concepts.hpp"
 #include "spotter/core/trace.hpp"
-#include "spotter/core/trace_jsonl.hpp"
+#include "spotter/codec/trace_jsonl.hpp"
 #include "spotter/core/trace_summary.hpp"
 #include "spotter/rules/judge_trigger.hpp"
 #include "spotter/rules/repair_rules.hpp"

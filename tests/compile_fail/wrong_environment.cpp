@@ -14,7 +14,7 @@ spotter::task<spotter::EpisodeResult> attempt(spotter::VirtualClock& clock, spot
   spotter::testing::ScriptedScreener<spotter::VirtualClock> screener(clock);
   spotter::testing::ScriptedJudge<spotter::VirtualClock> judge(clock);
   spotter::testing::ScriptedRepairExecutor<spotter::VirtualClock> repairer(clock);
-  auto parts = spotter::EpisodeParts{env, policy, screener, judge, repairer, clock};
-  co_return co_await spotter::run_episode(
-      parts, [] { return false; }, config, trace);
+  co_return co_await spotter::run_episode(clock, spotter::Robot{env, policy},
+                                          spotter::Supervision{screener, judge, repairer}, [] { return false; },
+                                          config, trace);
 }

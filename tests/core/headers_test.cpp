@@ -3,8 +3,8 @@
 #include <sstream>
 
 #include "spotter/core/error.hpp"
-#include "spotter/core/json_escape.hpp"
-#include "spotter/core/trace_jsonl.hpp"
+#include "spotter/codec/json_escape.hpp"
+#include "spotter/codec/trace_jsonl.hpp"
 #include "spotter/core/trace_summary.hpp"
 
 using namespace spotter;

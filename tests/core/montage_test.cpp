@@ -1,8 +1,8 @@
-#include "spotter/core/montage.hpp"
+#include "spotter/codec/montage.hpp"
 
 #include <catch2/catch.hpp>
 
-#include "spotter/core/base64.hpp"
+#include "spotter/codec/base64.hpp"
 
 using namespace spotter;
 

@@ -332,10 +332,10 @@ TEST_CASE("executor in an episode: a success reached during the repair ends it a
     return d;
   };
   Trace trace;
-  auto config = make_config(cosmos_policy, ContextPreset::short_context, "lift", "lift the arm", 400);
-  auto parts = EpisodeParts{arm, policy, screener, judge, executor, clock};
+  auto config = make_config({.task_id = "lift", .instruction = "lift the arm", .step_budget = 400, .context = ContextPreset::short_context});
   auto done = [&] { return arm.pose(0).translation().z() >= 0.355; };
-  auto outcome = run_to_completion(clock, run_episode(parts, done, config, trace));
+  auto outcome = run_to_completion(
+      clock, run_episode(clock, Robot{arm, policy}, Supervision{screener, judge, executor}, done, config, trace));
   REQUIRE(outcome);
   CHECK(outcome->end_reason == EndReason::terminated);
   CHECK(outcome->interventions == 1);

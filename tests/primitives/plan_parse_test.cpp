@@ -59,7 +59,7 @@ TEST_CASE("judge replies: the exact outcome for each", "[primitives][parse]") {
        R"(step 1 (lift): unknown field "heigth_m"; step 1 (lift): missing "height_m")"},
       {decision(R"([{"op":"lift","height_m":"0.1"}])"), R"(step 1 (lift): "height_m" must be a number, got string)"},
       {decision(R"([{"op":"lift","height_m":0}])"), R"(step 1 (lift): "height_m" must be in (0, 0.3] m; got 0)"},
-      {decision(R"([{"op":"lift","height_m":1e400}])"), R"(step 1 (lift): "height_m" must be finite)"},
+      {decision(R"([{"op":"lift","height_m":1e400}])"), "invalid JSON at byte 156: number out of range (1e400)"},
       {decision(R"([{"op":"lift","height_m":NaN}])"),
        "invalid JSON at byte 156: unexpected character 'N', expected a value"},
       {decision(R"([{"op":"move_by","offset_m":[0.5,0.5,0]}])"),
@@ -104,6 +104,19 @@ TEST_CASE("judge replies: the exact outcome for each", "[primitives][parse]") {
       {R"({"verdict":"intervene","diagnosis":"x","expectation":"y","plan":[{"op":"lift")",
        "the JSON object in the reply is not closed (truncated reply?)"},
       {"```json\n{\"verdict\":\"ok\"", "a ``` code fence is never closed"},
+      // Bad input as a new user met it: a one-line fence, duplicates, depth, invalid UTF-8, control characters.
+      {"```json {\"verdict\":\"ok\",\"diagnosis\":\"fine\"}```", ""},
+      {R"(Here: ```{"verdict":"ok","diagnosis":"fine"}``` done)", ""},
+      {R"({"verdict":"ok","verdict":"intervene","diagnosis":"x"})", R"(invalid JSON at byte 16: duplicate member "verdict")"},
+      {R"({"verdict":"ok","diagnosis":"x","expectation":)" + std::string(40, '[') + std::string(40, ']') + "}",
+       "invalid JSON at byte 78: nesting deeper than 32"},
+      {"{\"verdict\":\"ok\",\"diagnosis\":\"caf\xc3\"}", "invalid JSON at byte 32: the text is not valid UTF-8"},
+      {"{\"verdict\":\"ok\",\"diagnosis\":\"\xff\xfe\"}", "invalid JSON at byte 29: the text is not valid UTF-8"},
+      {R"({"verdict":"ok","diagnosis":"x","\u001b[31mred":1})", R"(unknown field "\u001b[31mred")"},
+      {decision(R"([{"op":"\u001b[2Jwipe"}])"),
+       R"(step 1: unknown op "\u001b[2Jwipe" (known: move_to, move_by, lift, rotate_wrist, set_gripper, retreat, act, hand_back))"},
+      {R"({"verdict":"ok","diagnosis":"x",")" + std::string(38, 'k') + "\u00e9\u00e9" + R"(":1})",
+       R"(unknown field ")" + std::string(38, 'k') + "\xc3\xa9..." + R"(")"},
   };
   for (const auto& c : cases) {
     INFO(c.reply);

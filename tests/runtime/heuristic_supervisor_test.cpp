@@ -119,11 +119,21 @@ TEST_CASE("the vision judge repairs a missed grasp toward the object's pixel, an
     CHECK(hop->offset_m.norm() < 0.05);
   }
   CHECK(hops->next.steps.back().checkpoint);
-  // After a failed expectation: the other camera (a different kind of repair); here it cannot see the lime.
-  in.failed_repair_kind = {"lift"};
+  // After a failed expectation: a different kind of repair (the grasp turned), aimed with the right camera; here
+  // the right camera cannot see the lime.
+  in.failed_repair_kind = repair_kind(d->plan);
   CHECK(run(judge.decide(in))->verdict == Verdict::giveup);
+  Frame both = frame_with_lime();
+  both.images.push_back(NamedImage{"right", both.images.front().image});
+  missed->frames = {both};
+  auto other = run(judge.decide(in));
+  REQUIRE(other);
+  REQUIRE(other->verdict == Verdict::intervene);
+  CHECK(rules::check_repair_kind(repair_kind(other->plan), in.failed_repair_kind));  // a different kind: accepted
+  CHECK(std::get<PixelTarget>(std::get<MoveTo>(other->plan.steps.back().op).target).camera == "right");
+  missed->frames = {frame_with_lime()};
   // No empty grasp: nothing to do. A drawer task: not something it repairs.
-  in.failed_repair_kind.clear();
+  in.failed_repair_kind = {};
   in.window.chunks = {chunk_with({}, 44.0, 1, 0.1)};
   CHECK(run(judge.decide(in))->verdict == Verdict::ok);
   in.episode.instruction = "open the drawer";

@@ -29,7 +29,7 @@ GripperEvent closed_on_nothing() {
 
 TEST_CASE("the policy alone runs its chunks back to back in robot time", "[run_episode]") {
   Rig rig;
-  rig.config.supervise = false;
+  rig.supervise = false;
   const auto result = rig.run();
   CHECK(result.end_reason == EndReason::budget_spent);
   CHECK(result.steps_used == 400);
@@ -41,7 +41,7 @@ TEST_CASE("the policy alone runs its chunks back to back in robot time", "[run_e
 TEST_CASE("a zero-latency supervisor costs exactly nothing in virtual time", "[run_episode]") {
   for (int lead_limit = 1; lead_limit <= 6; ++lead_limit) {
     Rig alone;
-    alone.config.supervise = false;
+    alone.supervise = false;
     const auto a = alone.run();
     Rig supervised;
     supervised.config.lead_limit_chunks = lead_limit;
@@ -109,7 +109,9 @@ TEST_CASE("Figure 3(c): C2 and C3 flagged, the judge deliberates during C5, the 
   CHECK(screens[1]->chunk_first == 2);
   CHECK(screens[2]->chunk_first == 3);
   CHECK(screens[2]->end == milliseconds(3150));
-  CHECK(screens[3]->chunk_first == 6);  // C4 and C5 ran before the repair, which superseded them
+  // C4 and C5 ran before the repair: taken in at the takeover, they are screened with the verification window C6.
+  CHECK(screens[3]->chunk_first == 4);
+  CHECK(screens[3]->chunk_last == 6);
 
   const auto judges = rig.events(EventKind::judge_call);
   REQUIRE(judges.size() == 2);
@@ -231,9 +233,9 @@ struct ThrowingScreener {
 TEST_CASE("an adapter that throws is caught at the boundary and becomes a recorded failure", "[run_episode][failure]") {
   Rig rig;
   ThrowingScreener screener;
-  auto parts = EpisodeParts{rig.env, rig.policy, screener, rig.judge, rig.repairer, rig.clock};
-  auto outcome = run_to_completion(rig.clock, run_episode(
-                                                  parts, [] { return false; }, rig.config, rig.trace));
+  auto outcome = run_to_completion(
+      rig.clock, run_episode(rig.clock, Robot{rig.env, rig.policy}, Supervision{screener, rig.judge, rig.repairer},
+                             [] { return false; }, rig.config, rig.trace));
   REQUIRE(outcome);
   CHECK(outcome->summary.screener_failures == 12);
   bool named = false;
@@ -245,9 +247,9 @@ TEST_CASE("an adapter that throws is caught at the boundary and becomes a record
 TEST_CASE("a policy chunk with an invalid length ends the episode", "[run_episode][failure]") {
   Rig rig;
   testing::ScriptedPolicy<VirtualClock> bad(rig.clock, 32, 40);
-  auto parts = EpisodeParts{rig.env, bad, rig.screener, rig.judge, rig.repairer, rig.clock};
-  auto outcome = run_to_completion(rig.clock, run_episode(
-                                                  parts, [] { return false; }, rig.config, rig.trace));
+  auto outcome = run_to_completion(
+      rig.clock, run_episode(rig.clock, Robot{rig.env, bad}, Supervision{rig.screener, rig.judge, rig.repairer},
+                             [] { return false; }, rig.config, rig.trace));
   REQUIRE(outcome);
   CHECK(outcome->end_reason == EndReason::policy_failure);
   CHECK(outcome->end_detail.find("execute_steps = 40 for a horizon of 32") != std::string::npos);
@@ -397,7 +399,10 @@ TEST_CASE("a plan over the primitive budget is refused, not executed", "[run_epi
 
 TEST_CASE("the intervention budget caps repairs per episode", "[run_episode][repair]") {
   Rig rig;
-  rig.config = make_config(cosmos_policy, ContextPreset::short_context, "PickLime", "pick the lime", 2000);
+  rig.config = make_config({.task_id = "PickLime",
+                            .instruction = "pick the lime",
+                            .step_budget = 2000,
+                            .context = ContextPreset::short_context});
   rig.screener.risk = [](const Window&) { return 9; };
   rig.judge.decide_fn = [](const JudgeInput& in) {
     Decision d = intervene_with(testing::lift_and_hand_back(0.01 * static_cast<double>(in.window.first_index())));
@@ -494,4 +499,66 @@ TEST_CASE("the primitive budget counts the primitives that ran, not the steps af
   CHECK(rig.repairer.segments == 2);
   CHECK(rig.trace.count(EventKind::plan_rejected) == 0);
   CHECK(result.interventions == 1);
+}
+
+TEST_CASE("after a failed 3-segment repair the identical plan is refused and a different kind runs",
+          "[run_episode][repair][kind]") {
+  // The kind is the first segment's on both sides (core/plan.hpp): before, the failed side took every executed
+  // segment and the rule never fired after a multi-segment repair.
+  Rig rig;
+  rig.config.trigger = rules::TriggerMode::one_flag;
+  rig.config.step_budget = 1200;
+  rig.screener.risk = [](const Window&) { return 9; };
+  Segment approach;  // the plan of every decision but the third: lift, stop for a look
+  approach.steps.push_back(Step{Lift{0.02}});
+  approach.steps.back().checkpoint = true;
+  Segment other;  // a different kind: retreat to the takeover pose and hand back
+  other.steps.push_back(Step{Retreat{RetreatTarget::takeover_pose}});
+  other.steps.push_back(Step{HandBack{}});
+  int decisions = 0;
+  rig.judge.decide_fn = [&](const JudgeInput& in) {
+    if (in.mode == JudgeMode::verification) {
+      Decision d;
+      d.expectation_check = ExpectationOutcome::failed;
+      return d;
+    }
+    ++decisions;
+    return intervene_with(decisions == 3 ? other : approach);
+  };
+  rig.judge.review_fn = [](const ReviewInput& in) {
+    Review r;
+    if (in.segment_index < 2) {  // two more segments: three in all
+      r.verdict = ReviewVerdict::continue_repair;
+      r.next.steps.push_back(Step{MoveBy{Eigen::Vector3d(0.01, 0, 0)}});
+      r.next.steps.back().checkpoint = true;
+    }
+    return r;
+  };
+  const auto result = rig.run();
+  const auto segments = rig.events(EventKind::repair_segment);
+  REQUIRE(segments.size() >= 4);
+  CHECK(rig.judge.inputs.at(2).failed_repair_kind == repair_kind(approach));
+  const auto rejected = rig.events(EventKind::plan_rejected);
+  REQUIRE(!rejected.empty());
+  CHECK(rejected[0]->detail ==
+        "the previous repair of this kind (lift) did not meet its expectation; try a different kind of repair, not "
+        "a new offset");
+  // The refused plan moved nothing: the first repair's three segments, then the different kind's one.
+  CHECK(segments[0]->start < rejected[0]->start);
+  CHECK(segments[2]->end <= rejected[0]->start);
+  CHECK(segments[3]->start > rejected[0]->start);
+  CHECK(rig.repairer.segments == static_cast<int>(segments.size()));
+  CHECK(result.interventions >= 2);
+}
+
+TEST_CASE("chunks the episode ended before checking are listed in the result", "[run_episode]") {
+  Rig rig;
+  rig.screener.latency = [](int) { return seconds(4); };  // slower than the episode's last chunks
+  const auto result = rig.run();
+  REQUIRE(!result.unchecked_chunks.empty());
+  CHECK(result.unchecked_chunks.back() == 25);  // the last of the 25 chunks
+  for (const auto& w : rig.screener.windows)
+    for (const auto& c : w.chunks)
+      CHECK(std::find(result.unchecked_chunks.begin(), result.unchecked_chunks.end(), c->index) ==
+            result.unchecked_chunks.end());
 }

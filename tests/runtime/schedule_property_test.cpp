@@ -1,10 +1,13 @@
 // Randomized schedules: whatever the latencies, flags and verdicts, the trace shows the lead invariant
-// i - j <= K, pauses only at the lead limit or for a confirmed error, and every chunk checked at most once.
+// i - j <= K, pauses only at the lead limit or for a confirmed error, and every policy chunk checked exactly once
+// and screened exactly once — or listed in the result as unchecked when the episode ended first.
+#include <algorithm>
+#include <iostream>
+#include <map>
 #include <random>
 #include <set>
 
-#include <iostream>
-#include "spotter/core/trace_jsonl.hpp"
+#include "spotter/codec/trace_jsonl.hpp"
 #include "support.hpp"
 
 using namespace spotter;
@@ -120,10 +123,29 @@ void check_schedule(const Schedule& s) {
   CHECK(pauses == result.interventions);
   CHECK(result.summary.max_lead <= s.lead_limit);
 
-  std::set<int> screened;
+  // Exactly once: every policy chunk that ran is in one window_checked range, and (with a screener) in one
+  // screened window, unless the result lists it as never checked.
+  std::set<int> policy_chunks;
+  std::map<int, int> checked, screened;
+  for (const TraceEvent& e : rig.trace.events()) {
+    if (e.kind == EventKind::execution && !e.in_repair) policy_chunks.insert(e.chunk_first);
+    if (e.kind == EventKind::window_checked)
+      for (int c = e.chunk_first; c <= e.chunk_last; ++c) ++checked[c];
+  }
   for (const auto& w : rig.screener.windows)
     for (const auto& c : w.chunks)
-      if (c->source == ChunkSource::policy) REQUIRE(screened.insert(c->index).second);  // at most once
+      if (c->source == ChunkSource::policy) ++screened[c->index];
+  const auto& unchecked = result.unchecked_chunks;
+  REQUIRE(std::is_sorted(unchecked.begin(), unchecked.end()));
+  const bool screener_mode = rig.config.trigger != rules::TriggerMode::every_window;
+  for (int c : policy_chunks) {
+    INFO("chunk " << c);
+    const bool listed = std::count(unchecked.begin(), unchecked.end(), c) == 1;
+    if (screener_mode) REQUIRE(screened[c] + (listed ? 1 : 0) == 1);
+    REQUIRE(checked[c] <= 1);
+    if (!listed) REQUIRE(checked[c] == 1);
+  }
+  for (int c : unchecked) REQUIRE(policy_chunks.count(c) == 1);
 }
 
 }  // namespace

@@ -37,13 +37,15 @@ Run run(std::string_view task_id, std::uint64_t env_seed, bool supervise) {
   const ExecutorLimits limits = sim::executor_limits(*task);
   PrimitiveExecutor<sim::TabletopEnv<VirtualClock>> executor(env, limits);
   sim::TabletopOracle oracle(**world);
-  auto config = make_config(cosmos_policy, ContextPreset::full_context, task->id, task->instruction,
-                            static_cast<std::int64_t>(task->official_steps * 1.8));
-  config.supervise = supervise;
+  const auto config = make_config({.task_id = task->id,
+                                   .instruction = task->instruction,
+                                   .step_budget = static_cast<std::int64_t>(task->official_steps * 1.8)});
   Run out;
-  auto parts = EpisodeParts{env, policy, screener, judge, executor, clock};
   auto done = [&] { return oracle.task_succeeded(); };
-  auto result = run_to_completion(clock, run_episode(parts, done, config, out.trace));
+  const Robot robot{.env = env, .policy = policy};
+  auto result = run_to_completion(
+      clock, supervise ? run_episode(clock, robot, Supervision{screener, judge, executor}, done, config, out.trace)
+                       : run_episode(clock, robot, done, config, out.trace));
   REQUIRE(result);
   out.success = oracle.task_succeeded();
   out.result = std::move(*result);

@@ -146,11 +146,11 @@ TEST_CASE("an episode screened over HTTP goes on through server faults; each fau
   spotter::testing::ScriptedPolicy<RealClock> policy(clock, 32, 16);
   spotter::testing::ScriptedJudge<RealClock> judge(clock);
   spotter::testing::ScriptedRepairExecutor<RealClock> repairer(clock, 10, 1e9);
-  auto config = make_config(cosmos_policy, ContextPreset::full_context, "PickLimeToPlate", "pick up the lime", 16 * 16);
+  auto config = make_config({.task_id = "PickLimeToPlate", .instruction = "pick up the lime", .step_budget = 16 * 16});
   Trace trace;
-  auto parts = EpisodeParts{env, policy, screener, judge, repairer, clock};
   auto never = [] { return false; };
-  auto result = run_to_completion(clock, run_episode(parts, never, config, trace));
+  auto result = run_to_completion(
+      clock, run_episode(clock, Robot{env, policy}, Supervision{screener, judge, repairer}, never, config, trace));
   REQUIRE(result);
   CHECK(result->end_reason == EndReason::budget_spent);  // the episode went on to its budget
   CHECK(server.requests() >= 6);

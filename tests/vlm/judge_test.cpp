@@ -149,8 +149,8 @@ TEST_CASE("older turns lose their images; past the token threshold the judge res
           "[vlm][judge]") {
   const std::string ok = R"({"verdict":"ok","diagnosis":"fine"})";
   JudgeOptions options;
-  options.keep_turns = 1;
-  options.restart_tokens = 150'000;
+  options.context.judge_turns_kept = 1;
+  options.context.restart_tokens = 150'000;
   ScriptedChatServer chat({ok, ok, ok, ok}, 120'000);
   Rig rig(chat.server.url(), options);
   for (int i = 0; i < 3; ++i) CHECK(rig.run(rig.judge.decide(decision_input())).verdict == Verdict::ok);
@@ -159,7 +159,7 @@ TEST_CASE("older turns lose their images; past the token threshold the judge res
   CHECK_THAT(third, Catch::Contains("[image omitted: an older turn]"));
 
   JudgeOptions tight;
-  tight.restart_tokens = 100'000;
+  tight.context.restart_tokens = 100'000;
   ScriptedChatServer big({ok, ok}, 120'000);
   Rig rig2(big.server.url(), tight);
   CHECK(rig2.run(rig2.judge.decide(decision_input())).verdict == Verdict::ok);
@@ -240,13 +240,13 @@ TEST_CASE("in an episode, a judge whose server fails or answers nonsense is retr
   spotter::testing::ScriptedScreener<RealClock> screener(clock);
   screener.risk = [](const Window&) { return 8; };  // every window flagged
   spotter::testing::ScriptedRepairExecutor<RealClock> repairer(clock, 10, 1e9);
-  auto config = make_config(cosmos_policy, ContextPreset::full_context, "PickLimeToPlate", "pick up the lime", 16 * 10);
+  auto config = make_config({.task_id = "PickLimeToPlate", .instruction = "pick up the lime", .step_budget = 16 * 10});
   config.judge_retry.initial_backoff = duration::zero();  // no wall-clock sleeps in a test
   config.judge_retry.max_backoff = duration::zero();
   Trace trace;
-  auto parts = EpisodeParts{env, policy, screener, judge, repairer, clock};
   auto never = [] { return false; };
-  auto result = run_to_completion(clock, run_episode(parts, never, config, trace));
+  auto result = run_to_completion(
+      clock, run_episode(clock, Robot{env, policy}, Supervision{screener, judge, repairer}, never, config, trace));
   REQUIRE(result);
   CHECK(result->end_reason == EndReason::budget_spent);
   CHECK(result->interventions == 0);  // a failed judge never moves the robot

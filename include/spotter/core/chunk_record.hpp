@@ -2,11 +2,14 @@
 // z_i: the record of one executed chunk — what the supervisor sees of it, and nothing privileged.
 #include <Eigen/Core>
 #include <Eigen/Geometry>
+#include <array>
 #include <cstdint>
+#include <string_view>
 #include <memory>
 #include <vector>
 
 #include "spotter/core/image.hpp"
+#include "spotter/core/names.hpp"
 
 namespace spotter {
 
@@ -29,17 +32,33 @@ struct ArmTelemetry {
 };
 
 enum class GripperEventKind { opened, closed };
+template <>
+struct enum_names<GripperEventKind> {
+  static constexpr std::array<std::string_view, 2> names{"opened", "closed"};
+};
+static_assert(names_every_enumerator(GripperEventKind::closed));
 
-/// A gripper transition observed during the chunk.
+/// A closure below this aperture holds nothing: an empty grasp [mm] (the method's one default).
+inline constexpr double default_empty_grasp_mm = 12.0;
+/// On mug tasks a handle grasp reads 6-12 mm, so only a near-complete closure is empty there [mm].
+inline constexpr double mug_empty_grasp_mm = 4.0;
+
+/// A gripper transition, reported in the chunk in which it was commanded.
 struct GripperEvent {
-  std::int64_t step = 0;
+  std::int64_t step = 0;  // when the command changed
   GripperEventKind kind = GripperEventKind::closed;
-  double aperture_mm = 0.0;  // opening once the fingers settled [mm]; ~0 when closed on nothing
+  double aperture_mm = 0.0;  // once the fingers settled, or at the chunk's end if they had not [mm]; ~0: on nothing
   int arm = 0;
   Eigen::Vector3d ee_position_m = Eigen::Vector3d::Zero();  // where the end effector was [m]
+  bool settled = true;  // false: the fingers were still moving when the chunk ended (aperture_mm is not final)
 };
 
 enum class ChunkSource { policy, repair_act };
+template <>
+struct enum_names<ChunkSource> {
+  static constexpr std::array<std::string_view, 2> names{"policy", "repair_act"};
+};
+static_assert(names_every_enumerator(ChunkSource::repair_act));
 
 struct ChunkRecord {
   int index = 0;                // i, counted from 1 over the whole episode

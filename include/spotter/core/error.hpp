@@ -7,6 +7,8 @@
 #include <utility>
 #include <variant>
 
+#include "spotter/core/names.hpp"
+
 namespace spotter {
 
 enum class errc {
@@ -22,31 +24,13 @@ enum class errc {
   deadlock,          // the virtual clock found nothing runnable and nothing to wait for
 };
 
-constexpr std::string_view to_string(errc code) noexcept {
-  switch (code) {
-    case errc::invalid_input:
-      return "invalid_input";
-    case errc::invalid_reply:
-      return "invalid_reply";
-    case errc::unavailable:
-      return "unavailable";
-    case errc::timeout:
-      return "timeout";
-    case errc::cancelled:
-      return "cancelled";
-    case errc::adapter_failure:
-      return "adapter_failure";
-    case errc::adapter_threw:
-      return "adapter_threw";
-    case errc::budget_exhausted:
-      return "budget_exhausted";
-    case errc::unsafe_motion:
-      return "unsafe_motion";
-    case errc::deadlock:
-      return "deadlock";
-  }
-  return "unknown";
-}
+template <>
+struct enum_names<errc> {
+  static constexpr std::array<std::string_view, 10> names{
+      "invalid_input",   "invalid_reply", "unavailable",   "timeout",       "cancelled",
+      "adapter_failure", "adapter_threw", "budget_exhausted", "unsafe_motion", "deadlock"};
+};
+static_assert(names_every_enumerator(errc::deadlock));
 
 struct error {
   errc code = errc::adapter_failure;

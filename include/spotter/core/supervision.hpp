@@ -1,6 +1,7 @@
 #pragma once
 // What flows between the runtime and the supervisor's adapters (screener, judge). Only sensor data:
 // no simulator state and no success signal can be expressed here.
+#include <array>
 #include <cstdint>
 #include <optional>
 #include <span>
@@ -9,9 +10,10 @@
 #include <vector>
 
 #include "spotter/core/chunk_record.hpp"
+#include "spotter/core/names.hpp"
 #include "spotter/core/observation.hpp"
 #include "spotter/core/usage.hpp"
-#include "spotter/primitives/plan.hpp"
+#include "spotter/core/plan.hpp"
 
 namespace spotter {
 
@@ -45,11 +47,28 @@ struct Screening {
 };
 
 enum class Verdict { ok, intervene, giveup };
+template <>
+struct enum_names<Verdict> {
+  static constexpr std::array<std::string_view, 3> names{"ok", "intervene", "giveup"};
+};
+static_assert(names_every_enumerator(Verdict::giveup));
+
 enum class ExpectationOutcome { held, failed, cannot_tell };
+template <>
+struct enum_names<ExpectationOutcome> {
+  static constexpr std::array<std::string_view, 3> names{"held", "failed", "cannot_tell"};
+};
+static_assert(names_every_enumerator(ExpectationOutcome::cannot_tell));
+
 enum class JudgeMode {
   decision,      // may intervene
   verification,  // the forced check of the window after a repair: observe only
 };
+template <>
+struct enum_names<JudgeMode> {
+  static constexpr std::array<std::string_view, 2> names{"decision", "verification"};
+};
+static_assert(names_every_enumerator(JudgeMode::verification));
 
 struct JudgeInput {
   JudgeMode mode = JudgeMode::decision;
@@ -58,8 +77,9 @@ struct JudgeInput {
   std::string trigger;                // why the judge is called
   EpisodeView episode;
   std::optional<std::string> expectation;              // verification: the previous repair's expectation
+  Window before_repair;  // verification: chunks that ran between the verdict and the takeover (stale, pre-repair)
   std::optional<ExpectationOutcome> previous_outcome;  // the last verification's answer
-  std::vector<std::string> failed_repair_kind;         // a repair of this kind failed: try another
+  RepairKind failed_repair_kind;                       // a repair of this kind failed: try another
 };
 
 struct Decision {
@@ -85,12 +105,13 @@ enum class StopReason {
   refused,  // the segment was refused before any motion (invalid, unsafe or over budget)
 };
 
-constexpr std::string_view to_string(StopReason r) noexcept {
-  constexpr std::string_view names[] = {"plan_complete", "closed_on_nothing", "overshoot", "target_clipped",
-                                        "servo_missed",  "contact_force",     "budget",    "checkpoint",
-                                        "episode_done",  "hand_back",         "refused"};
-  return names[static_cast<int>(r)];
-}
+template <>
+struct enum_names<StopReason> {
+  static constexpr std::array<std::string_view, 11> names{
+      "plan_complete", "closed_on_nothing", "overshoot", "target_clipped", "servo_missed", "contact_force",
+      "budget",        "checkpoint",        "episode_done", "hand_back",   "refused"};
+};
+static_assert(names_every_enumerator(StopReason::refused));
 
 /// The execution log of one primitive, for the judge.
 struct ExecutedStep {
@@ -121,6 +142,11 @@ struct SegmentReport {
 };
 
 enum class ReviewVerdict { continue_repair, fixed, giveup };
+template <>
+struct enum_names<ReviewVerdict> {  // as the judge writes them in its "decision" member
+  static constexpr std::array<std::string_view, 3> names{"continue", "fixed", "giveup"};
+};
+static_assert(names_every_enumerator(ReviewVerdict::giveup));
 
 struct ReviewInput {
   int segment_index = 0;                  // 0-based

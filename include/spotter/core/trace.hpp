@@ -2,6 +2,7 @@
 // The trace: every span and decision of an episode, with virtual (clock) and real timestamps.
 // All figures of an episode (async time, sync-equivalent time, hidden supervision, stale steps, the lead)
 // are derived from it by summarize() (trace_summary.hpp).
+#include <array>
 #include <chrono>
 #include <cstddef>
 #include <cstdint>
@@ -9,6 +10,7 @@
 #include <string_view>
 #include <vector>
 
+#include "spotter/core/names.hpp"
 #include "spotter/core/time.hpp"
 #include "spotter/core/usage.hpp"
 
@@ -40,14 +42,15 @@ enum class EventKind {
   episode_end,        // detail: the end reason
 };
 
-constexpr std::string_view to_string(EventKind kind) noexcept {
-  constexpr std::string_view names[] = {
+template <>
+struct enum_names<EventKind> {
+  static constexpr std::array<std::string_view, 21> names{
       "inference",      "execution",        "lead_pause",     "repair_pause",  "screening",         "judge_call",
       "review_call",    "repair_segment",   "window_checked", "flag",          "judge_trigger",     "verdict",
       "expectation",    "screener_failure", "judge_failure",  "plan_rejected", "repair_suppressed", "repair_abandoned",
       "policy_failure", "env_failure",      "episode_end"};
-  return names[static_cast<int>(kind)];
-}
+};
+static_assert(names_every_enumerator(EventKind::episode_end));
 
 struct TraceEvent {
   EventKind kind = EventKind::episode_end;
@@ -61,6 +64,7 @@ struct TraceEvent {
   int lead = -1;           // inference: i - j when chunk i started
   bool in_repair = false;  // happened while the policy was parked for a repair
   int attempt = 0;         // judge_call / review_call: 1-based attempt
+  int risk = -1;           // screening: the screener's score (-1: none, e.g. the call failed)
   Usage usage;
   std::string detail;
 
@@ -97,6 +101,8 @@ class Trace {
     return event;
   }
   TraceEvent& operator[](event_id id) { return events_[id]; }
+  /// Room for `events` events, so that recording does not reallocate in the middle of an episode.
+  void reserve(std::size_t events) { events_.reserve(events); }
 
   const std::vector<TraceEvent>& events() const noexcept { return events_; }
   std::size_t count(EventKind kind) const noexcept {

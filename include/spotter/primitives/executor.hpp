@@ -15,7 +15,7 @@
 
 #include "spotter/concepts.hpp"
 #include "spotter/primitives/back_projection.hpp"
-#include "spotter/primitives/plan.hpp"
+#include "spotter/core/plan.hpp"
 
 namespace spotter {
 
@@ -32,7 +32,7 @@ struct ExecutorLimits {
   int max_act_chunks_per_step = 2;
   int max_act_chunks_per_intervention = 4;
   double max_contact_force_n = 40.0;
-  double empty_grasp_mm = 12.0;           // closing below this is "closed on nothing" (4 mm on mug tasks)
+  double empty_grasp_mm = default_empty_grasp_mm;  // closing below this is "closed on nothing" (4 mm on mug tasks)
   double pregrasp_open_mm = 30.0;         // the pre-grasp anchor is a pose with the gripper open wider than this
   std::int64_t pregrasp_lead_steps = 16;  // ... at least this many steps before the empty closure
   Eigen::AlignedBox3d workspace{Eigen::Vector3d(-1, -1, 0), Eigen::Vector3d(1, 1, 2)};  // targets outside refused [m]

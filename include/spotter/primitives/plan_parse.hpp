@@ -1,25 +1,31 @@
 #pragma once
 // From a judge's reply to a validated Decision or Review: tolerant extraction of the JSON object from real
-// model output, then strict validation against the primitive table (plan_schema.hpp). Every problem is
-// reported, each naming the step, the field and why, in words that can go back to the judge verbatim.
+// model output, then strict validation against the primitive table (plan_schema.hpp), which also drives the
+// parser and the normalized JSON written back (to_json). Every problem is reported, each naming the step, the
+// field and why, in words that can go back to the judge verbatim (printable, valid UTF-8).
 #include <fmt/format.h>
 
 #include <cmath>
+#include <initializer_list>
 #include <optional>
-#include <set>
 #include <string>
 #include <string_view>
 #include <vector>
 
-#include "spotter/core/json.hpp"
+#include "spotter/codec/json.hpp"
+#include "spotter/codec/json_escape.hpp"
+#include "spotter/codec/utf8.hpp"
+#include "spotter/core/plan.hpp"
 #include "spotter/core/supervision.hpp"
-#include "spotter/primitives/plan.hpp"
 #include "spotter/primitives/plan_rules.hpp"
 #include "spotter/primitives/plan_schema.hpp"
 
 namespace spotter {
 
 namespace detail {
+
+// Text from the reply quoted in a message: short, printable, valid UTF-8.
+inline std::string quoted(std::string_view s) { return printable_excerpt(s, 40); }
 
 class PlanReader {
  public:
@@ -68,22 +74,23 @@ class PlanReader {
     }
     const OpSpec* spec = nullptr;
     for (const auto& s : specs_)
-      if (s.name == op_value->string()) spec = &s;
+      if (s.name() == op_value->string()) spec = &s;
     if (spec == nullptr) {
       std::string known;
-      for (const auto& s : specs_) known += (known.empty() ? "" : ", ") + std::string(s.name);
+      for (const auto& s : specs_) known += (known.empty() ? "" : ", ") + std::string(s.name());
       errors.push_back(
-          fmt::format("step {}: unknown op \"{}\" (known: {})", position, printable(op_value->string()), known));
+          fmt::format("step {}: unknown op \"{}\" (known: {})", position, quoted(op_value->string()), known));
       return std::nullopt;
     }
-    const std::string where = fmt::format("step {} ({})", position, spec->name);
+    const std::string where = fmt::format("step {} ({})", position, spec->name());
     const std::size_t errors_before = errors.size();
     for (const auto& [key, value] : item.object()) {
       bool known = key == "op" || key == "arm" || key == "checkpoint";
       for (const auto& f : spec->fields) known = known || f.name == key;
-      if (!known) errors.push_back(fmt::format("{}: unknown field \"{}\"", where, printable(key)));
+      if (!known) errors.push_back(fmt::format("{}: unknown field \"{}\"", where, quoted(key)));
     }
     Step step;
+    step.op = make_primitive(spec->index);
     if (const auto* arm = item.find("arm")) step.arm = integer(*arm, where, "arm", 0, rules_.arms - 1).value_or(0);
     if (const auto* checkpoint = item.find("checkpoint")) {
       if (checkpoint->is_bool())
@@ -92,66 +99,45 @@ class PlanReader {
         errors.push_back(
             fmt::format("{}: \"checkpoint\" must be true or false, got {}", where, json::type_name(*checkpoint)));
     }
-    auto field = [&](std::string_view name) -> const json::Value* {
-      const json::Value* v = item.find(name);
-      for (const auto& f : spec->fields)
-        if (f.name == name && f.required && v == nullptr)
-          errors.push_back(fmt::format("{}: missing \"{}\"", where, name));
-      return v;
-    };
-    auto spec_of = [&](std::string_view name) -> const FieldSpec& {
-      for (const auto& f : spec->fields)
-        if (f.name == name) return f;
-      return spec->fields.front();
-    };
-    const std::string_view op = spec->name;
-    if (op == "move_to") {
-      if (const auto* t = field("target"))
-        step.op = MoveTo{target(*t, where, "target").value_or(Eigen::Vector3d::Zero())};
-    } else if (op == "move_by") {
-      if (const auto* v = field("offset_m"))
-        step.op =
-            MoveBy{vector3(*v, where, "offset_m", spec_of("offset_m").max, "m").value_or(Eigen::Vector3d::Zero())};
-    } else if (op == "lift") {
-      if (const auto* v = field("height_m")) step.op = Lift{number(*v, where, spec_of("height_m")).value_or(0.0)};
-    } else if (op == "rotate_wrist") {
-      if (const auto* v = field("angle_rad"))
-        step.op = RotateWrist{number(*v, where, spec_of("angle_rad")).value_or(0.0)};
-    } else if (op == "set_gripper") {
-      if (const auto* v = field("command"))
-        step.op =
-            SetGripper{choice(*v, where, spec_of("command")) == "close" ? GripperCommand::close : GripperCommand::open};
-    } else if (op == "retreat") {
-      Retreat retreat;
-      const std::string to = field("to") ? choice(*item.find("to"), where, spec_of("to")) : "";
-      retreat.target = to == "pregrasp_anchor" ? RetreatTarget::pregrasp_anchor
-                       : to == "chunk"         ? RetreatTarget::chunk_pose
-                                               : RetreatTarget::takeover_pose;
-      const json::Value* chunk = item.find("chunk");
-      if (to == "chunk" && chunk == nullptr) errors.push_back(where + ": \"to\": \"chunk\" needs \"chunk\"");
-      if (to != "chunk" && chunk != nullptr) errors.push_back(where + ": \"chunk\" is only for \"to\": \"chunk\"");
-      if (chunk != nullptr) retreat.chunk = integer(*chunk, where, "chunk", 1, 1'000'000).value_or(1);
-      step.op = retreat;
-    } else if (op == "move_both_arms") {
-      MoveBothArms both;
-      if (const auto* v = field("left")) both.left = arm_motion(*v, where, "left");
-      if (const auto* v = field("right")) both.right = arm_motion(*v, where, "right");
-      step.op = both;
-    } else if (op == "act") {
-      if (const auto* v = field("chunks"))
-        step.op = Act{integer(*v, where, "chunks", 1, rules_.max_act_chunks_per_step).value_or(1)};
-    } else {
-      step.op = HandBack{};
+    std::vector<std::string_view> present;
+    for (const auto& f : spec->fields) {
+      const json::Value* v = item.find(f.name);
+      if (v == nullptr) {
+        if (f.required) errors.push_back(fmt::format("{}: missing \"{}\"", where, f.name));
+        continue;
+      }
+      present.push_back(f.name);
+      if (auto value = read(*v, where, f)) f.store(step.op, *value);
     }
+    if (errors.size() == errors_before && spec->check != nullptr)
+      if (std::string problem = spec->check(step.op, present); !problem.empty())
+        errors.push_back(where + ": " + problem);
     if (errors.size() != errors_before) return std::nullopt;
     return step;
   }
 
-  // Model output can hold anything; keep messages printable and short.
-  static std::string printable(std::string_view s) {
-    std::string out;
-    for (char c : s.substr(0, 40)) out += (static_cast<unsigned char>(c) < 0x20) ? '?' : c;
-    return s.size() > 40 ? out + "..." : out;
+  std::optional<FieldValue> read(const json::Value& v, const std::string& where, const FieldSpec& f) {
+    switch (f.kind) {
+      case FieldKind::number:
+        if (auto x = number(v, where, f)) return *x;
+        return std::nullopt;
+      case FieldKind::integer:
+        if (auto x = integer(v, where, f.name, static_cast<int>(f.min), static_cast<int>(f.max))) return *x;
+        return std::nullopt;
+      case FieldKind::choice:
+        if (auto x = choice(v, where, f)) return *x;
+        return std::nullopt;
+      case FieldKind::vector3:
+        if (auto x = vector3(v, where, f.name, f.max, f.unit)) return *x;
+        return std::nullopt;
+      case FieldKind::target:
+        if (auto x = target(v, where, f.name)) return *x;
+        return std::nullopt;
+      case FieldKind::arm_motion:
+        if (auto x = arm_motion(v, where, f.name)) return *x;
+        return std::nullopt;
+    }
+    return std::nullopt;
   }
 
   std::optional<double> finite(const json::Value& v, const std::string& where, std::string_view name) {
@@ -186,14 +172,14 @@ class PlanReader {
     }
     return static_cast<int>(*x);
   }
-  std::string choice(const json::Value& v, const std::string& where, const FieldSpec& f) {
-    std::string options;
-    for (auto c : f.choices) options += (options.empty() ? "\"" : " | \"") + std::string(c) + "\"";
+  std::optional<std::string_view> choice(const json::Value& v, const std::string& where, const FieldSpec& f) {
     if (v.is_string())
       for (auto c : f.choices)
-        if (c == v.string()) return v.string();
+        if (c == v.string()) return c;
+    std::string options;
+    for (auto c : f.choices) options += (options.empty() ? "\"" : " | \"") + std::string(c) + "\"";
     errors.push_back(fmt::format("{}: \"{}\" must be {}", where, f.name, options));
-    return {};
+    return std::nullopt;
   }
   std::optional<Eigen::Vector3d> vector3(const json::Value& v, const std::string& where, std::string_view name,
                                          double max_norm, std::string_view unit) {
@@ -214,8 +200,7 @@ class PlanReader {
     }
     return out;
   }
-  std::optional<std::variant<Eigen::Vector3d, PixelTarget>> target(const json::Value& v, const std::string& where,
-                                                                   std::string_view name) {
+  std::optional<Target> target(const json::Value& v, const std::string& where, std::string_view name) {
     if (!v.is_object()) {
       errors.push_back(fmt::format("{}: \"{}\" must be an object", where, name));
       return std::nullopt;
@@ -224,7 +209,7 @@ class PlanReader {
     if (const auto* world = v.find("world_m")) {
       for (const auto& [key, _] : v.object())
         if (key != "world_m")
-          errors.push_back(fmt::format("{}: unknown field \"{}\" beside \"world_m\"", inner, printable(key)));
+          errors.push_back(fmt::format("{}: unknown field \"{}\" beside \"world_m\"", inner, quoted(key)));
       auto p = vector3(*world, inner, "world_m", 1e3, "m");
       if (!p) return std::nullopt;
       if (rules_.workspace && !rules_.workspace->contains(*p)) {
@@ -242,7 +227,7 @@ class PlanReader {
     }
     for (const auto& [key, _] : v.object())
       if (key != "camera" && key != "pixel" && key != "dz_m")
-        errors.push_back(fmt::format("{}: unknown field \"{}\"", inner, printable(key)));
+        errors.push_back(fmt::format("{}: unknown field \"{}\"", inner, quoted(key)));
     const CameraInfo* info = nullptr;
     if (camera->is_string())
       for (const auto& c : rules_.cameras)
@@ -251,7 +236,7 @@ class PlanReader {
       std::string known;
       for (const auto& c : rules_.cameras) known += (known.empty() ? "" : ", ") + c.name;
       errors.push_back(fmt::format("{}: unknown camera{} (known: {})", inner,
-                                   camera->is_string() ? " \"" + printable(camera->string()) + "\"" : "", known));
+                                   camera->is_string() ? " \"" + quoted(camera->string()) + "\"" : "", known));
       return std::nullopt;
     }
     if (!pixel->is_array() || pixel->array().size() != 2) {
@@ -262,9 +247,8 @@ class PlanReader {
     auto col = integer(pixel->array()[1], inner, "pixel col", 0, info->width - 1);
     double dz = 0;
     if (const auto* d = v.find("dz_m")) {
-      FieldSpec dz_spec{
-          "dz_m", FieldKind::number, false, -rules_.max_vertical_offset_m, rules_.max_vertical_offset_m, false, "m", {},
-          ""};
+      FieldSpec dz_spec{"dz_m", FieldKind::number, false, -rules_.max_vertical_offset_m,
+                        rules_.max_vertical_offset_m, false, "m", {}, ""};
       auto x = number(*d, inner, dz_spec);
       if (!x) return std::nullopt;
       dz = *x;
@@ -272,15 +256,16 @@ class PlanReader {
     if (!row || !col) return std::nullopt;
     return PixelTarget{info->name, *row, *col, dz};
   }
-  ArmMotion arm_motion(const json::Value& v, const std::string& where, std::string_view name) {
+  std::optional<ArmMotion> arm_motion(const json::Value& v, const std::string& where, std::string_view name) {
     if (v.is_object())
       if (const auto* offset = v.find("offset_m")) {
         if (v.object().size() != 1) errors.push_back(fmt::format("{} {}: \"offset_m\" stands alone", where, name));
         auto o = vector3(*offset, fmt::format("{} {}", where, name), "offset_m", rules_.max_offset_m, "m");
-        return ArmMotion{MoveBy{o.value_or(Eigen::Vector3d::Zero())}};
+        if (!o) return std::nullopt;
+        return ArmMotion{MoveBy{*o}};
       }
     auto t = target(v, where, name);
-    if (!t) return ArmMotion{MoveBy{}};
+    if (!t) return std::nullopt;
     if (auto* p = std::get_if<Eigen::Vector3d>(&*t)) return ArmMotion{*p};
     return ArmMotion{std::get<PixelTarget>(*t)};
   }
@@ -309,7 +294,7 @@ inline void refuse_unknown_keys(const json::Value& object, std::initializer_list
   for (const auto& [key, _] : object.object()) {
     bool ok = false;
     for (auto k : known) ok = ok || k == key;
-    if (!ok) errors.push_back(fmt::format("unknown field \"{}\"", key.substr(0, 40)));
+    if (!ok) errors.push_back(fmt::format("unknown field \"{}\"", quoted(key)));
   }
 }
 
@@ -321,6 +306,15 @@ inline std::string optional_string(const json::Value& object, std::string_view k
     return {};
   }
   return v->string();
+}
+
+/// An enum member by its names (enum_names<E>); a message naming the choices if it is absent or not one.
+template <NamedEnum E>
+std::optional<E> named_member(const json::Value& object, std::string_view key, std::vector<std::string>& errors) {
+  const auto* v = object.find(key);
+  std::optional<E> value = v != nullptr && v->is_string() ? from_string<E>(v->string()) : std::nullopt;
+  if (!value) errors.push_back(fmt::format("\"{}\" must be {}", key, choices_text<E>()));
+  return value;
 }
 
 /// The "plan" member: required (and validated) when `wanted`, otherwise absent, null or empty.
@@ -360,34 +354,18 @@ inline result<Decision> parse_decision(std::string_view reply, JudgeMode mode, c
   std::vector<std::string> errors;
   detail::refuse_unknown_keys(*object, {"verdict", "diagnosis", "expectation", "plan", "expectation_held"}, errors);
   Decision d;
-  const std::string verdict = detail::optional_string(*object, "verdict", errors);
-  if (verdict == "ok")
-    d.verdict = Verdict::ok;
-  else if (verdict == "intervene")
-    d.verdict = Verdict::intervene;
-  else if (verdict == "giveup")
-    d.verdict = Verdict::giveup;
-  else
-    errors.push_back(R"("verdict" must be "ok" | "intervene" | "giveup")");
+  const auto verdict = detail::named_member<Verdict>(*object, "verdict", errors);
+  if (verdict) d.verdict = *verdict;
+  const bool intervene = verdict == Verdict::intervene;
   d.diagnosis = detail::optional_string(*object, "diagnosis", errors);
   d.expectation = detail::optional_string(*object, "expectation", errors);
-  if (verdict == "intervene" && d.expectation.empty())
-    errors.push_back("\"intervene\" needs an \"expectation\" for the next window");
-  d.plan = detail::plan_member(*object, verdict == "intervene", "intervene", verdict, "\"intervene\" needs a \"plan\"",
-                               rules, errors);
-  const auto* held = object->find("expectation_held");
-  if (held != nullptr) {
-    const std::string h = held->is_string() ? held->string() : "";
-    if (h == "held")
-      d.expectation_check = ExpectationOutcome::held;
-    else if (h == "failed")
-      d.expectation_check = ExpectationOutcome::failed;
-    else if (h == "cannot_tell")
-      d.expectation_check = ExpectationOutcome::cannot_tell;
-    else
-      errors.push_back(R"("expectation_held" must be "held" | "failed" | "cannot_tell")");
+  if (intervene && d.expectation.empty()) errors.push_back("\"intervene\" needs an \"expectation\" for the next window");
+  d.plan = detail::plan_member(*object, intervene, "intervene", verdict ? to_string(*verdict) : "", 
+                               "\"intervene\" needs a \"plan\"", rules, errors);
+  if (object->find("expectation_held") != nullptr) {
+    d.expectation_check = detail::named_member<ExpectationOutcome>(*object, "expectation_held", errors);
   } else if (mode == JudgeMode::verification) {
-    errors.push_back("a verification must say \"expectation_held\": \"held\" | \"failed\" | \"cannot_tell\"");
+    errors.push_back("a verification must say \"expectation_held\": " + choices_text<ExpectationOutcome>());
   }
   if (!errors.empty()) return fail(errc::invalid_reply, detail::join_errors(errors));
   return d;
@@ -400,66 +378,52 @@ inline result<Review> parse_review(std::string_view reply, const PlanRules& rule
   std::vector<std::string> errors;
   detail::refuse_unknown_keys(*object, {"decision", "note", "plan"}, errors);
   Review r;
-  const std::string decision = detail::optional_string(*object, "decision", errors);
-  if (decision == "continue")
-    r.verdict = ReviewVerdict::continue_repair;
-  else if (decision == "fixed")
-    r.verdict = ReviewVerdict::fixed;
-  else if (decision == "giveup")
-    r.verdict = ReviewVerdict::giveup;
-  else
-    errors.push_back(R"("decision" must be "continue" | "fixed" | "giveup")");
+  const auto decision = detail::named_member<ReviewVerdict>(*object, "decision", errors);
+  if (decision) r.verdict = *decision;
   r.note = detail::optional_string(*object, "note", errors);
-  r.next = detail::plan_member(*object, decision == "continue", "continue", decision,
-                               "\"continue\" needs a \"plan\" for the next segment", rules, errors);
+  r.next = detail::plan_member(*object, decision == ReviewVerdict::continue_repair, "continue",
+                               decision ? to_string(*decision) : "", "\"continue\" needs a \"plan\" for the next segment",
+                               rules, errors);
   if (!errors.empty()) return fail(errc::invalid_reply, detail::join_errors(errors));
   return r;
 }
 
-/// The normalized JSON of a segment (what the validator understood), one step per element.
+/// The normalized JSON of a segment (what the validator understood), one step per element, written from the
+/// same table the parser reads with.
 inline std::string to_json(const Segment& segment) {
+  PlanRules every_op;
+  every_op.arms = 2;  // the table with move_both_arms; limits do not matter for writing
+  const std::vector<OpSpec> specs = primitive_specs(every_op);
   auto vec = [](const Eigen::Vector3d& v) { return fmt::format("[{},{},{}]", v[0], v[1], v[2]); };
-  auto target = [&](const auto& t) -> std::string {
+  auto target = [&](const Target& t) -> std::string {
     if (const auto* p = std::get_if<Eigen::Vector3d>(&t)) return fmt::format("{{\"world_m\":{}}}", vec(*p));
     const auto& px = std::get<PixelTarget>(t);
-    return fmt::format("{{\"camera\":\"{}\",\"pixel\":[{},{}],\"dz_m\":{}}}", px.camera, px.row, px.col, px.dz_m);
+    std::string camera;
+    append_json_string(camera, px.camera);
+    return fmt::format("{{\"camera\":{},\"pixel\":[{},{}],\"dz_m\":{}}}", camera, px.row, px.col, px.dz_m);
   };
-  auto arm_motion = [&](const ArmMotion& m) -> std::string {
-    if (const auto* o = std::get_if<MoveBy>(&m.motion)) return fmt::format("{{\"offset_m\":{}}}", vec(o->offset_m));
-    if (const auto* p = std::get_if<Eigen::Vector3d>(&m.motion)) return fmt::format("{{\"world_m\":{}}}", vec(*p));
-    return target(std::variant<Eigen::Vector3d, PixelTarget>(std::get<PixelTarget>(m.motion)));
+  auto value = [&](const FieldValue& v) -> std::string {
+    if (const auto* x = std::get_if<double>(&v)) return fmt::format("{}", *x);
+    if (const auto* x = std::get_if<int>(&v)) return fmt::format("{}", *x);
+    if (const auto* x = std::get_if<std::string_view>(&v)) return fmt::format("\"{}\"", *x);
+    if (const auto* x = std::get_if<Eigen::Vector3d>(&v)) return vec(*x);
+    if (const auto* x = std::get_if<Target>(&v)) return target(*x);
+    const auto& m = std::get<ArmMotion>(v).motion;
+    if (const auto* o = std::get_if<MoveBy>(&m)) return fmt::format("{{\"offset_m\":{}}}", vec(o->offset_m));
+    if (const auto* p = std::get_if<Eigen::Vector3d>(&m)) return target(*p);
+    return target(std::get<PixelTarget>(m));
   };
-  constexpr std::string_view retreat_names[] = {"takeover_pose", "pregrasp_anchor", "chunk"};
   std::string out = "[";
   for (const auto& step : segment.steps) {
     if (out.size() > 1) out += ",";
-    std::string fields = std::visit(
-        [&](const auto& op) -> std::string {
-          using T = std::decay_t<decltype(op)>;
-          if constexpr (std::is_same_v<T, MoveTo>)
-            return ",\"target\":" + target(op.target);
-          else if constexpr (std::is_same_v<T, MoveBy>)
-            return ",\"offset_m\":" + vec(op.offset_m);
-          else if constexpr (std::is_same_v<T, Lift>)
-            return fmt::format(",\"height_m\":{}", op.height_m);
-          else if constexpr (std::is_same_v<T, RotateWrist>)
-            return fmt::format(",\"angle_rad\":{}", op.angle_rad);
-          else if constexpr (std::is_same_v<T, SetGripper>)
-            return op.command == GripperCommand::close ? ",\"command\":\"close\"" : ",\"command\":\"open\"";
-          else if constexpr (std::is_same_v<T, Retreat>)
-            return fmt::format(",\"to\":\"{}\"", retreat_names[static_cast<int>(op.target)]) +
-                   (op.target == RetreatTarget::chunk_pose ? fmt::format(",\"chunk\":{}", op.chunk) : "");
-          else if constexpr (std::is_same_v<T, MoveBothArms>)
-            return ",\"left\":" + arm_motion(op.left) + ",\"right\":" + arm_motion(op.right);
-          else if constexpr (std::is_same_v<T, Act>)
-            return fmt::format(",\"chunks\":{}", op.chunks);
-          else
-            return "";
-        },
-        step.op);
-    out += fmt::format("{{\"op\":\"{}\"{}{}{}}}", op_name(step.op), fields,
-                       step.arm != 0 ? fmt::format(",\"arm\":{}", step.arm) : "",
-                       step.checkpoint ? ",\"checkpoint\":true" : "");
+    out += fmt::format("{{\"op\":\"{}\"", op_name(step.op));
+    for (const auto& spec : specs)
+      if (spec.index == step.op.index())
+        for (const auto& f : spec.fields)
+          if (auto v = f.load(step.op)) out += fmt::format(",\"{}\":{}", f.name, value(*v));
+    if (step.arm != 0) out += fmt::format(",\"arm\":{}", step.arm);
+    if (step.checkpoint) out += ",\"checkpoint\":true";
+    out += "}";
   }
   return out + "]";
 }

@@ -1,13 +1,20 @@
 #pragma once
-// The one description of the primitive interface. From it come the JSON Schema of a plan step (for
-// structured-output requests) and the interface text shown to the judge, so the prompt cannot drift from
-// the validator (plan_parse.hpp), which checks the same fields with the same limits.
+// The one description of the primitive interface. From it come the validator and the parser of plan steps
+// (plan_parse.hpp), the normalized JSON a plan is written back as, the JSON Schema of a step (for structured-
+// output requests) and the interface text shown to the judge — so none of them can drift from the others.
+// Each field says its kind, its limits, and how it is read from and written into its primitive.
 #include <fmt/format.h>
 
+#include <Eigen/Core>
+#include <algorithm>
+#include <optional>
 #include <string>
 #include <string_view>
+#include <utility>
+#include <variant>
 #include <vector>
 
+#include "spotter/core/plan.hpp"
 #include "spotter/primitives/plan_rules.hpp"
 
 namespace spotter {
@@ -21,6 +28,11 @@ enum class FieldKind {
   arm_motion,  // a target, or {"offset_m": [dx, dy, dz]}
 };
 
+using Target = std::variant<Eigen::Vector3d, PixelTarget>;
+
+/// A field's value once read, by kind: number, integer, choice (its text), vector3, target, arm motion.
+using FieldValue = std::variant<double, int, std::string_view, Eigen::Vector3d, Target, ArmMotion>;
+
 struct FieldSpec {
   std::string_view name;
   FieldKind kind;
@@ -31,81 +43,119 @@ struct FieldSpec {
   std::string_view unit;  // "m", "rad", "chunks", ""
   std::vector<std::string_view> choices;
   std::string_view doc;
+  void (*store)(Primitive&, const FieldValue&) = nullptr;        // the value into its primitive
+  std::optional<FieldValue> (*load)(const Primitive&) = nullptr;  // and back (nullopt: not written)
 };
 
 struct OpSpec {
-  std::string_view name;
+  std::size_t index;  // in the Primitive variant and op_names
   std::string_view doc;
   std::vector<FieldSpec> fields;
+  /// A rule across fields, checked after they were read: a message, or empty.
+  std::string (*check)(const Primitive&, const std::vector<std::string_view>& present) = nullptr;
+
+  std::string_view name() const noexcept { return op_names[index]; }
 };
 
-/// Every primitive, its fields and their limits under `rules`.
+namespace detail {
+template <class P>
+P& as(Primitive& p) {
+  if (!std::holds_alternative<P>(p)) p = P{};
+  return std::get<P>(p);
+}
+template <std::size_t... I>
+Primitive make_primitive_at(std::size_t index, std::index_sequence<I...>) {
+  Primitive out;
+  ((index == I ? (out.emplace<I>(), 0) : 0), ...);
+  return out;
+}
+}  // namespace detail
+
+/// A default primitive of the variant's alternative `index`.
+inline Primitive make_primitive(std::size_t index) {
+  return detail::make_primitive_at(index, std::make_index_sequence<std::variant_size_v<Primitive>>{});
+}
+
+/// Every primitive, its fields and their limits under `rules` (move_both_arms only with two arms).
 inline std::vector<OpSpec> primitive_specs(const PlanRules& rules) {
-  const double max_chunk = 1e6;
+  using detail::as;
+  const std::vector<std::string_view> retreat_choices(enum_names<RetreatTarget>::names.begin(),
+                                                      enum_names<RetreatTarget>::names.end());
+  const std::vector<std::string_view> gripper_choices(enum_names<GripperCommand>::names.begin(),
+                                                      enum_names<GripperCommand>::names.end());
+  constexpr std::string_view target_doc =
+      "{\"world_m\": [x, y, z]} in metres, or {\"camera\": name, \"pixel\": [row, col], \"dz_m\": offset} — one "
+      "pixel of a camera image (row 0 at the top), lifted to 3-D with that pixel's depth, then raised by dz_m";
   std::vector<OpSpec> specs{
-      {"move_to",
+      {0,
        "move the end effector to a target point",
-       {{"target",
-         FieldKind::target,
-         true,
-         0,
-         0,
-         false,
-         "",
-         {},
-         "{\"world_m\": [x, y, z]} in metres, or {\"camera\": name, \"pixel\": [row, col], \"dz_m\": offset} — one "
-         "pixel of a camera image (row 0 at the top), lifted to 3-D with that pixel's depth, then raised by dz_m"}}},
-      {"move_by",
+       {{"target", FieldKind::target, true, 0, 0, false, "", {}, target_doc,
+         [](Primitive& p, const FieldValue& v) { as<MoveTo>(p).target = std::get<Target>(v); },
+         [](const Primitive& p) -> std::optional<FieldValue> { return std::get<MoveTo>(p).target; }}}},
+      {1,
        "translate the end effector by a displacement in the world frame",
-       {{"offset_m", FieldKind::vector3, true, 0, rules.max_offset_m, false, "m", {}, ""}}},
-      {"lift",
+       {{"offset_m", FieldKind::vector3, true, 0, rules.max_offset_m, false, "m", {}, "",
+         [](Primitive& p, const FieldValue& v) { as<MoveBy>(p).offset_m = std::get<Eigen::Vector3d>(v); },
+         [](const Primitive& p) -> std::optional<FieldValue> { return std::get<MoveBy>(p).offset_m; }}}},
+      {2,
        "raise the end effector",
-       {{"height_m", FieldKind::number, true, 0, rules.max_lift_m, true, "m", {}, ""}}},
-      {"rotate_wrist",
+       {{"height_m", FieldKind::number, true, 0, rules.max_lift_m, true, "m", {}, "",
+         [](Primitive& p, const FieldValue& v) { as<Lift>(p).height_m = std::get<double>(v); },
+         [](const Primitive& p) -> std::optional<FieldValue> { return std::get<Lift>(p).height_m; }}}},
+      {3,
        "rotate the wrist about the gripper's approach axis",
-       {{"angle_rad", FieldKind::number, true, -rules.max_rotation_rad, rules.max_rotation_rad, false, "rad", {}, ""}}},
-      {"set_gripper",
+       {{"angle_rad", FieldKind::number, true, -rules.max_rotation_rad, rules.max_rotation_rad, false, "rad", {}, "",
+         [](Primitive& p, const FieldValue& v) { as<RotateWrist>(p).angle_rad = std::get<double>(v); },
+         [](const Primitive& p) -> std::optional<FieldValue> { return std::get<RotateWrist>(p).angle_rad; }}}},
+      {4,
        "open or close the gripper",
-       {{"command", FieldKind::choice, true, 0, 0, false, "", {"open", "close"}, ""}}},
-      {"retreat",
+       {{"command", FieldKind::choice, true, 0, 0, false, "", gripper_choices, "",
+         [](Primitive& p, const FieldValue& v) {
+           as<SetGripper>(p).command = from_string<GripperCommand>(std::get<std::string_view>(v)).value();
+         },
+         [](const Primitive& p) -> std::optional<FieldValue> {
+           return to_string(std::get<SetGripper>(p).command);
+         }}}},
+      {5,
        "return the arm (not the scene) to a recorded earlier pose; the fingers open first if they held something",
-       {{"to",
-         FieldKind::choice,
-         true,
-         0,
-         0,
-         false,
-         "",
-         {"takeover_pose", "pregrasp_anchor", "chunk"},
+       {{"to", FieldKind::choice, true, 0, 0, false, "", retreat_choices,
          "takeover_pose: where the repair began; pregrasp_anchor: before the last empty grasp; chunk: the pose at "
-         "the start of the given chunk"},
-        {"chunk", FieldKind::integer, false, 1, max_chunk, false, "", {}, "required with \"to\": \"chunk\""}}},
-      {"move_both_arms",
+         "the start of the given chunk",
+         [](Primitive& p, const FieldValue& v) {
+           as<Retreat>(p).target = from_string<RetreatTarget>(std::get<std::string_view>(v)).value();
+         },
+         [](const Primitive& p) -> std::optional<FieldValue> { return to_string(std::get<Retreat>(p).target); }},
+        {"chunk", FieldKind::integer, false, 1, 1e6, false, "", {}, "required with \"to\": \"chunk\"",
+         [](Primitive& p, const FieldValue& v) { as<Retreat>(p).chunk = std::get<int>(v); },
+         [](const Primitive& p) -> std::optional<FieldValue> {
+           const auto& r = std::get<Retreat>(p);
+           if (r.target != RetreatTarget::chunk_pose) return std::nullopt;
+           return r.chunk;
+         }}},
+       [](const Primitive& p, const std::vector<std::string_view>& present) -> std::string {
+         const bool chunk = std::find(present.begin(), present.end(), "chunk") != present.end();
+         const bool to_chunk = std::get<Retreat>(p).target == RetreatTarget::chunk_pose;
+         if (to_chunk && !chunk) return "\"to\": \"chunk\" needs \"chunk\"";
+         if (!to_chunk && chunk) return "\"chunk\" is only for \"to\": \"chunk\"";
+         return {};
+       }},
+      {6,
        "move the two arms synchronously",
-       {{"left",
-         FieldKind::arm_motion,
-         true,
-         0,
-         rules.max_offset_m,
-         false,
-         "",
-         {},
-         "a target as for move_to, or {\"offset_m\": [dx, dy, dz]}"},
-        {"right", FieldKind::arm_motion, true, 0, rules.max_offset_m, false, "", {}, "as for left"}}},
-      {"act",
+       {{"left", FieldKind::arm_motion, true, 0, rules.max_offset_m, false, "", {},
+         "a target as for move_to, or {\"offset_m\": [dx, dy, dz]}",
+         [](Primitive& p, const FieldValue& v) { as<MoveBothArms>(p).left = std::get<ArmMotion>(v); },
+         [](const Primitive& p) -> std::optional<FieldValue> { return std::get<MoveBothArms>(p).left; }},
+        {"right", FieldKind::arm_motion, true, 0, rules.max_offset_m, false, "", {}, "as for left",
+         [](Primitive& p, const FieldValue& v) { as<MoveBothArms>(p).right = std::get<ArmMotion>(v); },
+         [](const Primitive& p) -> std::optional<FieldValue> { return std::get<MoveBothArms>(p).right; }}}},
+      {7,
        "let the policy run for some chunks (they are screened too)",
-       {{"chunks",
-         FieldKind::integer,
-         true,
-         1,
-         static_cast<double>(rules.max_act_chunks_per_step),
-         false,
-         "chunks",
-         {},
-         ""}}},
-      {"hand_back", "end the takeover; the policy resumes", {}},
+       {{"chunks", FieldKind::integer, true, 1, static_cast<double>(rules.max_act_chunks_per_step), false, "chunks",
+         {}, "", [](Primitive& p, const FieldValue& v) { as<Act>(p).chunks = std::get<int>(v); },
+         [](const Primitive& p) -> std::optional<FieldValue> { return std::get<Act>(p).chunks; }}}},
+      {8, "end the takeover; the policy resumes", {}},
   };
-  if (rules.arms < 2) std::erase_if(specs, [](const OpSpec& op) { return op.name == "move_both_arms"; });
+  if (rules.arms < 2) std::erase_if(specs, [](const OpSpec& op) { return op.name() == "move_both_arms"; });
   return specs;
 }
 
@@ -152,7 +202,7 @@ inline std::string primitive_interface_text(const PlanRules& rules) {
       rules.max_steps, rules.arms > 1 ? fmt::format("\"arm\" (0..{}) and ", rules.arms - 1) : std::string(),
       cameras.empty() ? "none" : cameras);
   for (const auto& op : primitive_specs(rules)) {
-    out += fmt::format("- {}: {}", op.name, op.doc);
+    out += fmt::format("- {}: {}", op.name(), op.doc);
     for (const auto& f : op.fields) out += "; " + detail::field_text(f);
     out += "\n";
   }
@@ -181,7 +231,7 @@ inline std::string step_json_schema(const PlanRules& rules) {
   for (const auto& op : primitive_specs(rules)) {
     std::string properties = fmt::format(
         R"("op":{{"const":"{}"}},"arm":{{"type":"integer","minimum":0,"maximum":{}}},"checkpoint":{{"type":"boolean"}})",
-        op.name, rules.arms - 1);
+        op.name(), rules.arms - 1);
     std::string required = R"("op")";
     for (const auto& f : op.fields) {
       std::string schema;

@@ -2,7 +2,11 @@
 // When the judge is called (METHOD.md, "Screening and the judge trigger"). Pure function of the check
 // history.
 #include <span>
+#include <array>
 #include <string>
+#include <string_view>
+
+#include "spotter/core/names.hpp"
 
 namespace spotter::rules {
 
@@ -11,6 +15,15 @@ enum class TriggerMode {
   one_flag,               // short-context preset: one flagged check suffices
   every_window,           // "no screener" mode: the judge examines every window
 };
+}  // namespace spotter::rules
+namespace spotter {
+template <>
+struct enum_names<rules::TriggerMode> {
+  static constexpr std::array<std::string_view, 3> names{"two_consecutive_flags", "one_flag", "every_window"};
+};
+static_assert(names_every_enumerator(rules::TriggerMode::every_window));
+}  // namespace spotter
+namespace spotter::rules {
 
 /// What one completed check recorded.
 struct CheckRecord {

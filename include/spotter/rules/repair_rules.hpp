@@ -7,7 +7,7 @@
 #include <vector>
 
 #include "spotter/core/error.hpp"
-#include "spotter/primitives/plan.hpp"
+#include "spotter/core/plan.hpp"
 
 namespace spotter::rules {
 
@@ -35,16 +35,13 @@ inline result<void> check_segment(const Segment& segment, int segments_used, int
   return {};
 }
 
-/// After a failed expectation the next intervention must try a different KIND of repair, not a new offset.
-inline result<void> check_repair_kind(const std::vector<std::string>& proposed,
-                                      const std::vector<std::string>& failed_kind) {
-  if (!failed_kind.empty() && proposed == failed_kind) {
-    std::string kind;
-    for (const auto& op : proposed) kind += (kind.empty() ? "" : ", ") + op;
-    return fail(errc::invalid_input,
-                "the previous repair of this kind (" + kind +
-                    ") did not meet its expectation; try a different kind of repair, not a new offset");
-  }
+/// After a failed expectation the next intervention must try a different KIND of repair, not a new offset
+/// (core/plan.hpp defines a kind).
+inline result<void> check_repair_kind(const RepairKind& proposed, const RepairKind& failed) {
+  if (!failed.empty() && proposed == failed)
+    return fail(errc::invalid_input, "the previous repair of this kind (" + proposed.text() +
+                                         ") did not meet its expectation; try a different kind of repair, not a "
+                                         "new offset");
   return {};
 }
 

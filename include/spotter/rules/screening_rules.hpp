@@ -22,9 +22,8 @@ struct TaskThreshold {
 
 struct ScreeningRules {
   int risk_threshold = 3;        // τ, on the 0..10 risk scale
-  double empty_grasp_mm = 12.0;  // a closure below this aperture is an empty grasp [mm]
-  // Mug tasks: a handle grasp reads 6-12 mm, so only a near-complete closure counts there.
-  std::vector<TaskThreshold> empty_grasp_overrides{{"mug", 4.0}};
+  double empty_grasp_mm = default_empty_grasp_mm;  // a closure below this aperture is an empty grasp [mm]
+  std::vector<TaskThreshold> empty_grasp_overrides{{"mug", mug_empty_grasp_mm}};
 };
 
 inline bool contains_case_insensitive(std::string_view haystack, std::string_view needle) {
@@ -41,11 +40,34 @@ inline double empty_grasp_threshold_mm(const ScreeningRules& rules, std::string_
   return rules.empty_grasp_mm;
 }
 
-/// E_i: a closure below the threshold (a fully closed 0 mm grasp included) in the NEWLY screened chunks.
-inline bool empty_gripper_evidence(std::span<const ChunkPtr> new_chunks, double threshold_mm) {
-  for (const auto& chunk : new_chunks)
+/// Whether `chunk` shows, at rest, the outcome of a closure that was still moving when `before` ended: it ran
+/// right after `before` (no repair in between), the arm's gripper stayed closed with no new transition, and it
+/// ended below the threshold.
+inline bool unsettled_closure_ended_empty(const ChunkRecord& before, const ChunkRecord& chunk, double threshold_mm) {
+  if (chunk.first_step != before.end_step) return false;
+  for (const auto& event : before.gripper_events) {
+    if (event.kind != GripperEventKind::closed || event.settled) continue;
+    const auto arm = static_cast<std::size_t>(event.arm);
+    bool moved_again = false;
+    for (const auto& later : chunk.gripper_events) moved_again = moved_again || later.arm == event.arm;
+    if (!moved_again && arm < chunk.arms.size() && chunk.arms[arm].gripper_command > 0 &&
+        chunk.arms[arm].aperture_mm < threshold_mm)
+      return true;
+  }
+  return false;
+}
+
+/// E_i: empty-gripper evidence in the NEWLY screened chunks — a closure below the threshold (a fully closed 0 mm
+/// grasp included), or a closure still moving when its chunk ended that the next chunk shows at rest below it.
+/// `before` is the chunk that ran just before the new ones (nullptr at the start).
+inline bool empty_gripper_evidence(std::span<const ChunkPtr> new_chunks, const ChunkRecord* before,
+                                   double threshold_mm) {
+  for (const auto& chunk : new_chunks) {
     for (const auto& event : chunk->gripper_events)
       if (event.kind == GripperEventKind::closed && event.aperture_mm < threshold_mm) return true;
+    if (before != nullptr && unsettled_closure_ended_empty(*before, *chunk, threshold_mm)) return true;
+    before = chunk.get();
+  }
   return false;
 }
 
@@ -60,11 +82,12 @@ struct Flag {
   std::string reason;
 };
 
-/// The flag of a check from its screening (or the screener's error) and the new chunks.
+/// The flag of a check from its screening (or the screener's error) and the new chunks (`before`: the chunk that
+/// ran just before them, or nullptr).
 inline Flag flag_check(const result<Screening>& screening, std::span<const ChunkPtr> new_chunks,
-                       const ScreeningRules& rules, std::string_view task_id) {
+                       const ChunkRecord* before, const ScreeningRules& rules, std::string_view task_id) {
   Flag flag;
-  flag.empty_grasp = empty_gripper_evidence(new_chunks, empty_grasp_threshold_mm(rules, task_id));
+  flag.empty_grasp = empty_gripper_evidence(new_chunks, before, empty_grasp_threshold_mm(rules, task_id));
   if (!screening) {
     flag.screening_failed = true;
     flag.reason = "screening failed (" + screening.error_value().describe() + ")";

@@ -3,9 +3,13 @@
 #include <fmt/format.h>
 
 #include <cstdint>
+#include <array>
 #include <string>
+#include <string_view>
+#include <utility>
 
 #include "spotter/core/error.hpp"
+#include "spotter/core/names.hpp"
 #include "spotter/core/time.hpp"
 #include "spotter/rules/judge_trigger.hpp"
 #include "spotter/rules/repair_rules.hpp"
@@ -41,7 +45,6 @@ struct EpisodeConfig {
   int chunk_steps = 16;             // executed steps per policy chunk (for prompts and views)
   int lead_limit_chunks = 4;        // K: chunk i may start only if i - j <= K
   int screening_period_chunks = 2;  // W: a check every W chunks (sooner at the lead limit)
-  bool supervise = true;            // false: the policy alone (no screener, no judge)
   rules::TriggerMode trigger = rules::TriggerMode::two_consecutive_flags;
   rules::ScreeningRules screening;
   rules::RepairBudgets repair;
@@ -60,25 +63,41 @@ struct PolicyPreset {
 inline constexpr PolicyPreset cosmos_policy{32, 16, 4, 2, 40};
 inline constexpr PolicyPreset pi05_policy{50, 25, 2, 1, 10};
 
+/// The judge's context configurations of the paper.
 enum class ContextPreset { short_context, full_context, one_shot };
+template <>
+struct enum_names<ContextPreset> {
+  static constexpr std::array<std::string_view, 3> names{"short", "full", "1-shot"};
+};
+static_assert(names_every_enumerator(ContextPreset::one_shot));
 
-inline EpisodeConfig make_config(const PolicyPreset& policy, ContextPreset context, std::string task_id,
-                                 std::string instruction, std::int64_t step_budget) {
+/// What make_config() needs, by name: `make_config({.task_id = "PickLime", .instruction = "pick the lime",
+/// .step_budget = 540})` is Cosmos Policy with the full context.
+struct EpisodeSpec {
+  std::string task_id;
+  std::string instruction;
+  std::int64_t step_budget = 0;  // T
+  PolicyPreset policy = cosmos_policy;
+  ContextPreset context = ContextPreset::full_context;
+};
+
+/// The paper's configuration of one episode.
+inline EpisodeConfig make_config(EpisodeSpec spec) {
   EpisodeConfig config;
-  config.task_id = std::move(task_id);
-  config.instruction = std::move(instruction);
-  config.step_budget = step_budget;
-  config.chunk_steps = policy.chunk_steps;
-  config.lead_limit_chunks = policy.lead_limit_chunks;
-  config.screening_period_chunks = policy.screening_period;
-  if (context == ContextPreset::short_context) {
+  config.task_id = std::move(spec.task_id);
+  config.instruction = std::move(spec.instruction);
+  config.step_budget = spec.step_budget;
+  config.chunk_steps = spec.policy.chunk_steps;
+  config.lead_limit_chunks = spec.policy.lead_limit_chunks;
+  config.screening_period_chunks = spec.policy.screening_period;
+  if (spec.context == ContextPreset::short_context) {
     config.trigger = rules::TriggerMode::one_flag;
     config.repair.max_interventions = 3;
     config.context = {3, 3, 22'000, false};
   } else {
     config.trigger = rules::TriggerMode::two_consecutive_flags;
     config.repair.max_interventions = 8;
-    config.context = {policy.telemetry_rows, 20, 110'000, context == ContextPreset::one_shot};
+    config.context = {spec.policy.telemetry_rows, 20, 110'000, spec.context == ContextPreset::one_shot};
   }
   return config;
 }

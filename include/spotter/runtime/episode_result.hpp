@@ -1,9 +1,12 @@
 #pragma once
 // How an episode ended, and its figures.
+#include <array>
 #include <cstdint>
 #include <string>
 #include <string_view>
+#include <vector>
 
+#include "spotter/core/names.hpp"
 #include "spotter/core/trace_summary.hpp"
 
 namespace spotter {
@@ -16,17 +19,20 @@ enum class EndReason {
   invalid_config,  // the episode config was rejected before anything ran
 };
 
-constexpr std::string_view to_string(EndReason r) noexcept {
-  constexpr std::string_view names[] = {"terminated", "budget_spent", "policy_failure", "env_failure",
-                                        "invalid_config"};
-  return names[static_cast<int>(r)];
-}
+template <>
+struct enum_names<EndReason> {
+  static constexpr std::array<std::string_view, 5> names{"terminated", "budget_spent", "policy_failure",
+                                                         "env_failure", "invalid_config"};
+};
+static_assert(names_every_enumerator(EndReason::invalid_config));
 
 struct EpisodeResult {
   EndReason end_reason = EndReason::budget_spent;
   std::string end_detail;
   std::int64_t steps_used = 0;  // every executed step, repairs included
   int interventions = 0;        // repairs started
+  std::vector<int> unchecked_chunks;  // policy chunks never screened (without a screener: never judged), in order:
+                                      // the episode ended first
   TraceSummary summary;         // derived from the trace
 };
 

@@ -17,11 +17,12 @@
 #include <string_view>
 
 #include "spotter/concepts.hpp"
+#include "spotter/rules/screening_rules.hpp"
 
 namespace spotter::heuristic {
 
 struct ScreenerThresholds {
-  double empty_mm = 12.0;         // closed below this: nothing in the hand
+  double empty_mm = default_empty_grasp_mm;  // closed below this: nothing in the hand
   double stall_travel_m = 0.005;  // moved less than this ...
   double stall_command_m = 0.02;  // ... while commanded more than this
 };
@@ -31,12 +32,17 @@ class TelemetryScreener {
  public:
   explicit TelemetryScreener(ScreenerThresholds t = {}) : t_(t) {}
 
-  task<result<Screening>> screen(const Window& window, const EpisodeView&) {
+  task<result<Screening>> screen(const Window& window, const EpisodeView& episode) {
     Screening s;
     s.risk = 1;
     s.reason = "routine motion";
     int transitions = 0;
+    const ChunkRecord* before = previous(window, episode);
     for (const auto& chunk : window.chunks) {
+      if (before != nullptr && rules::unsettled_closure_ended_empty(*before, *chunk, t_.empty_mm))
+        raise(s, 8, fmt::format("the gripper closed on nothing (it came to rest below {:.0f} mm in chunk {})",
+                                t_.empty_mm, chunk->index));
+      before = chunk.get();
       transitions += static_cast<int>(chunk->gripper_events.size());
       const ArmTelemetry* arm = chunk->arms.empty() ? nullptr : &chunk->arms.front();
       for (const auto& e : chunk->gripper_events) {
@@ -57,6 +63,13 @@ class TelemetryScreener {
   }
 
  private:
+  // The chunk that ran just before the window, from the history.
+  static const ChunkRecord* previous(const Window& window, const EpisodeView& episode) {
+    if (window.empty()) return nullptr;
+    for (std::size_t i = episode.history.size(); i-- > 1;)
+      if (episode.history[i] == window.chunks.front()) return episode.history[i - 1].get();
+    return nullptr;
+  }
   static void raise(Screening& s, int risk, std::string why) {
     if (risk > s.risk) {
       s.risk = risk;
@@ -76,13 +89,14 @@ struct ColourTarget {
 /// The judge of the embedded world: sensor evidence only.
 class VisionJudge {
  public:
-  double empty_mm = 12.0;
+  double empty_mm = default_empty_grasp_mm;
   double held_mm = 20.0;     // the expectation: the gripper holds something wider than this after the lift
   double open_mm = 62.0;     // closed but this wide: the fingers are blocked, not holding (fully open is 70 mm)
   double descent_m = 0.05;   // the approach stops this far above the grasp height (one relaxed move down)
   double hop_m = 0.045;      // a short move, under the 5 cm cap
   double reach_m = 0.075;    // a target this close to a visited position is within the relaxed cap (8 cm)
   int recent_chunks = 4;     // telemetry before the window that still counts as evidence
+  double turn_rad = 0.3;     // the other kind of grasp: the fingers turned by this much (under the 0.35 rad cap)
 
   task<result<Decision>> decide(const JudgeInput& in) {
     Decision d;
@@ -102,8 +116,11 @@ class VisionJudge {
       d.diagnosis = "no evidence of a missed grasp";
       co_return d;
     }
-    // The kind of repair: the left camera first; after a failed expectation, the right camera.
-    const std::string camera = in.failed_repair_kind.empty() ? "left" : "right";
+    // The first kind of repair approaches straight from above, seen by the left camera. After a failed
+    // expectation it tries another kind: the grasp turned about the approach axis (a new angle of the fingers,
+    // not a new offset), aimed with the right camera.
+    const bool other_kind = !in.failed_repair_kind.empty();
+    const std::string camera = other_kind ? "right" : "left";
     const auto pixel = find_latest(in.window, camera, *colour);
     if (!pixel) {
       d.verdict = Verdict::giveup;
@@ -128,6 +145,7 @@ class VisionJudge {
     else if (hand_height(in.episode) < 0.10)
       d.plan.steps.push_back(Step{Lift{0.045}});  // within the 5 cm cap
     d.plan.steps.push_back(Step{SetGripper{GripperCommand::open}});
+    if (other_kind) d.plan.steps.push_back(Step{RotateWrist{turn_rad}});
     Step approach{MoveTo{PixelTarget{camera, pixel->first, pixel->second, approach_dz()}}};
     approach.checkpoint = true;
     d.plan.steps.push_back(std::move(approach));

@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <asio/thread_pool.hpp>
 #include <cmath>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -106,6 +107,8 @@ class TabletopEnv {
     record.first_step = world_.steps();
     Eigen::Vector3d previous = start.ee_pose.translation();
     double command = world_.gripper_command();
+    std::optional<GripperEvent> pending;  // a transition whose fingers are still moving
+    std::int64_t settle_at = 0;
     for (int i = 0; i < chunk.execute_steps; ++i) {
       Eigen::Matrix<double, 7, 1> a = chunk.actions.row(i).head<7>().transpose();
       world_.step(a);
@@ -117,19 +120,21 @@ class TabletopEnv {
       previous = now.ee_pose.translation();
       if (world_.gripper_command() != command) {
         command = world_.gripper_command();
-        pending_ = GripperEvent{world_.steps(), command > 0 ? GripperEventKind::closed : GripperEventKind::opened, 0.0,
-                                0, now.ee_pose.translation()};
-        settle_at_ = world_.steps() + 8;
+        if (pending) record.gripper_events.push_back(unsettled(*pending, now));  // overtaken by the next command
+        pending = GripperEvent{world_.steps(), command > 0 ? GripperEventKind::closed : GripperEventKind::opened, 0.0,
+                               0, now.ee_pose.translation()};
+        settle_at = world_.steps() + settle_steps;
       }
-      // A transition is reported once the fingers settled (in the next chunk if need be).
-      if (settle_at_ >= 0 && world_.steps() >= settle_at_) {
-        pending_.aperture_mm = now.aperture_mm;
-        record.gripper_events.push_back(pending_);
-        settle_at_ = -1;
+      if (pending && world_.steps() >= settle_at) {
+        pending->aperture_mm = now.aperture_mm;
+        record.gripper_events.push_back(*pending);
+        pending.reset();
       }
       if (options_.record_frames && i + 1 == chunk.execute_steps / 2) sample_frame(record);
     }
     const ArmState end = world_.arm();
+    // An event belongs to the chunk in which it happened: one still settling is reported here, marked so.
+    if (pending) record.gripper_events.push_back(unsettled(*pending, end));
     t.gripper_command = world_.gripper_command();
     t.aperture_mm = end.aperture_mm;
     t.ee_pose_end = end.ee_pose;
@@ -140,12 +145,18 @@ class TabletopEnv {
     return record;
   }
 
+  static GripperEvent unsettled(GripperEvent event, const ArmState& now) {
+    event.aperture_mm = now.aperture_mm;
+    event.settled = false;
+    return event;
+  }
+
+  static constexpr std::int64_t settle_steps = 8;  // the fingers come to rest within this many steps [steps]
+
   TabletopWorld& world_;
   C& clock_;
   asio::thread_pool& pool_;
   EnvOptions options_;
-  GripperEvent pending_;
-  std::int64_t settle_at_ = -1;
 };
 
 }  // namespace spotter::sim

@@ -15,8 +15,8 @@
 
 #include "spotter/backends/vlm/replicas.hpp"
 #include "spotter/backends/vlm/retry.hpp"
-#include "spotter/core/json.hpp"
-#include "spotter/core/json_escape.hpp"
+#include "spotter/codec/json.hpp"
+#include "spotter/codec/json_escape.hpp"
 #include "spotter/core/usage.hpp"
 
 namespace spotter::vlm {

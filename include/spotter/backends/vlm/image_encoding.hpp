@@ -7,7 +7,7 @@
 #include <string>
 #include <vector>
 
-#include "spotter/core/base64.hpp"
+#include "spotter/codec/base64.hpp"
 #include "spotter/core/error.hpp"
 #include "spotter/core/image.hpp"
 

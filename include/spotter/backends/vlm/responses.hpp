@@ -12,8 +12,8 @@
 
 #include "spotter/backends/vlm/chat.hpp"
 #include "spotter/backends/vlm/retry.hpp"
-#include "spotter/core/json.hpp"
-#include "spotter/core/json_escape.hpp"
+#include "spotter/codec/json.hpp"
+#include "spotter/codec/json_escape.hpp"
 
 namespace spotter::vlm {
 

@@ -3,9 +3,9 @@
 // primitive interface generated from the primitives' schema, the budgets, the verification rule); each call adds
 // the instruction, the window's montage and telemetry, the events, lessons, and the previous expectation; the
 // reply is decision JSON (or review JSON after a segment). An invalid reply is sent back once with the
-// validator's message, then reported as invalid (never "ok"). Context: the briefing and the last `keep_turns`
-// turns in full, older turns compacted to their text; past `restart_tokens` prompt tokens the conversation
-// restarts from the briefing and a text recap, and the recap is visible in the next prompt.
+// validator's message, then reported as invalid (never "ok"). Context (the preset's ContextLimits): the briefing
+// and the last judge_turns_kept turns in full, older turns compacted to their text; past restart_tokens prompt
+// tokens the conversation restarts from the briefing and a text recap, and the recap is visible in the next prompt.
 #include <asio/thread_pool.hpp>
 #include <string>
 #include <vector>
@@ -14,7 +14,7 @@
 #include "spotter/backends/vlm/responses.hpp"
 #include "spotter/backends/vlm/image_encoding.hpp"
 #include "spotter/backends/vlm/vlm_screener.hpp"
-#include "spotter/core/montage.hpp"
+#include "spotter/codec/montage.hpp"
 #include "spotter/primitives/plan_parse.hpp"
 #include "spotter/primitives/plan_schema.hpp"
 #include "spotter/runtime/episode_config.hpp"
@@ -28,21 +28,12 @@ struct JudgeOptions {
   int jpeg_quality = 85;
   double temperature = 0.2;
   int max_tokens = 3000;
-  int telemetry_rows = 40;                 // chunks as telemetry rows (ContextLimits of the preset)
-  int keep_turns = 20;                     // turns kept in full after the briefing (3 in the short preset)
-  std::int64_t restart_tokens = 110'000;   // restart with a recap past this many prompt tokens (22k short)
+  ContextLimits context;                   // the preset's: telemetry rows, turns kept, restart threshold
   bool structured_output = true;           // send response_format json_schema
   std::string lessons;                     // general lessons retrieved for this task (the lessons issue fills it)
   std::string session;                     // routes the conversation to one replica (e.g. TASK:SEED:EPISODE)
 };
 
-/// The context limits of an episode's preset (telemetry rows, turns kept, restart threshold).
-inline JudgeOptions with_context(JudgeOptions options, const ContextLimits& context) {
-  options.telemetry_rows = context.telemetry_rows;
-  options.keep_turns = context.judge_turns_kept;
-  options.restart_tokens = context.restart_tokens;
-  return options;
-}
 
 /// The JSON Schema of a decision reply, built from the step schema.
 inline std::string decision_json_schema(const PlanRules& rules) {
@@ -54,10 +45,6 @@ inline std::string review_json_schema(const PlanRules& rules) {
   return fmt::format(
       R"({{"type":"object","properties":{{"decision":{{"type":"string","enum":["continue","fixed","giveup"]}},"note":{{"type":"string"}},"plan":{{"type":"array","items":{},"maxItems":{}}}}},"required":["decision"],"additionalProperties":false}})",
       step_json_schema(rules), rules.max_steps);
-}
-
-inline std::string_view verdict_name(Verdict v) {
-  return v == Verdict::ok ? "ok" : v == Verdict::intervene ? "intervene" : "giveup";
 }
 
 /// The briefing: the first message of every judge conversation.
@@ -77,8 +64,8 @@ inline std::string judge_briefing(const JudgeOptions& o) {
 }
 
 /// A judge conversation over chat completions: the briefing as the system message, the first turn and the last
-/// `keep_turns` turns in full, older turns compacted to their text, and a restart from the briefing past
-/// `restart_tokens` prompt tokens (the recap then opens the next turn).
+/// context.judge_turns_kept turns in full, older turns compacted to their text, and a restart from the briefing
+/// past context.restart_tokens prompt tokens (the recap then opens the next turn).
 template <class Clock>
 class ChatConversation {
  public:
@@ -88,7 +75,7 @@ class ChatConversation {
   }
 
   task<result<TurnReply>> turn(std::vector<ContentPart> parts, std::string schema, const std::string& recap) {
-    if (last_prompt_tokens_ > options_.restart_tokens) {
+    if (last_prompt_tokens_ > options_.context.restart_tokens) {
       restart();
       ++restarts_;
       parts.insert(parts.begin(), ContentPart::of_text(restart_note(recap)));
@@ -122,9 +109,9 @@ class ChatConversation {
   const std::vector<ChatMessage>& messages() const noexcept { return messages_; }
 
  private:
-  // Older turns (beyond the first after the briefing and the last keep_turns) lose their images.
+  // Older turns (beyond the first after the briefing and the last judge_turns_kept) lose their images.
   void compact() {
-    const std::size_t keep = static_cast<std::size_t>(options_.keep_turns) * 2;  // user + assistant per turn
+    const std::size_t keep = static_cast<std::size_t>(options_.context.judge_turns_kept) * 2;  // user + assistant per turn
     for (std::size_t i = 2; i + keep < messages_.size(); ++i)
       for (auto& part : messages_[i].parts)
         if (part.is_image) part = ContentPart::of_text("[image omitted: an older turn]");
@@ -159,15 +146,12 @@ class VlmJudge {
         "{}\nTrigger: {}\n", in.mode == JudgeMode::verification ? "VERIFICATION of the previous repair." : "DECISION.",
         in.trigger);
     if (in.expectation) text += fmt::format("Previous expectation: {}\n", *in.expectation);
-    if (!in.failed_repair_kind.empty()) {
-      text += "A repair of this kind failed; use a different kind:";
-      for (const auto& k : in.failed_repair_kind) text += " " + k;
-      text += "\n";
-    }
+    if (!in.failed_repair_kind.empty())
+      text += "A repair of this kind failed; use a different kind: " + in.failed_repair_kind.text() + "\n";
     for (const auto& s : in.screenings) text += fmt::format("Screener: risk {}: {}\n", s.risk, s.reason);
     if (!options_.lessons.empty()) text += "Lessons:\n" + options_.lessons + "\n";
     text += fmt::format("Interventions used {} of {}.\n", in.episode.interventions_used, in.episode.interventions_budget);
-    text += telemetry_text(in.window, in.episode, options_.telemetry_rows);
+    text += telemetry_text(in.window, in.episode, options_.context.telemetry_rows);
     auto image = co_await montage_url(std::span<const ChunkPtr>(in.window.chunks));
     if (!image) co_return unexpected{image.error_value()};
     const JudgeMode mode = in.mode;
@@ -177,7 +161,7 @@ class VlmJudge {
     if (!reply) co_return reply;
     if (conversation_.restarts() != restarts_before) reply->diagnosis.insert(0, restarted_mark);
     recap_ += fmt::format("- {}: {} ({})\n", mode == JudgeMode::verification ? "verification" : "decision",
-                          verdict_name(reply->verdict), reply->diagnosis);
+                          to_string(reply->verdict), reply->diagnosis);
     co_return reply;
   }
 

@@ -11,8 +11,9 @@
 
 #include "spotter/backends/vlm/chat.hpp"
 #include "spotter/backends/vlm/image_encoding.hpp"
-#include "spotter/core/montage.hpp"
+#include "spotter/codec/montage.hpp"
 #include "spotter/core/supervision.hpp"
+#include "spotter/runtime/episode_config.hpp"
 #include "spotter/runtime/offload.hpp"
 
 namespace spotter::vlm {
@@ -108,7 +109,7 @@ struct ScreenerOptions {
   ImageFormat format = ImageFormat::jpeg;
   int jpeg_quality = 85;
   int max_tokens = 120;
-  int telemetry_rows = 40;  // ContextLimits::telemetry_rows of the preset (3 short / 40 Cosmos / 10 pi0.5)
+  ContextLimits context;  // the preset's; the screener uses its telemetry rows (3 short / 40 Cosmos / 10 pi0.5)
 };
 
 /// Models the Screener concept. The montage is built and encoded on `pool`, off the io_context thread.
@@ -131,7 +132,7 @@ class VlmScreener {
     system.parts.push_back(ContentPart::of_text(std::string(screener_instructions)));
     ChatMessage user;
     user.role = "user";
-    user.parts.push_back(ContentPart::of_text(telemetry_text(window, episode, options_.telemetry_rows)));
+    user.parts.push_back(ContentPart::of_text(telemetry_text(window, episode, options_.context.telemetry_rows)));
     if (!image->empty()) user.parts.push_back(ContentPart::of_image(std::move(*image)));
     request.messages.push_back(std::move(system));
     request.messages.push_back(std::move(user));

@@ -1,0 +1,159 @@
+#pragma once
+// The type-erased boundary between your adapters and the scheduler: one small interface per concept (AnyClock,
+// AnyEnvironment, AnyPolicy, AnyScreener, AnyJudge, AnyRepairExecutor), each modelling its concept itself, and a
+// reference wrapper that erases a concrete adapter (EnvironmentRef<E>, ...). A call forwards the adapter's own
+// coroutine — no extra coroutine frame — so the scheduler can be compiled once (in spotter::spotter) for every
+// combination of adapters, and a backend chosen at run time (from a config) plugs in through the same interface.
+#include <asio/io_context.hpp>
+#include <string_view>
+#include <utility>
+#include <vector>
+
+#include "spotter/concepts.hpp"
+
+namespace spotter {
+
+class AnyClock {
+ public:
+  virtual ~AnyClock() = default;
+  virtual duration now() const = 0;
+  virtual task<void> sleep_for(duration d) = 0;
+  virtual asio::io_context& context() = 0;
+};
+
+class AnyEnvironment {
+ public:
+  virtual ~AnyEnvironment() = default;
+  virtual task<result<Observation>> observe() = 0;
+  virtual task<result<ChunkRecord>> execute(const ActionChunk& chunk) = 0;
+};
+
+class AnyPolicy {
+ public:
+  virtual ~AnyPolicy() = default;
+  virtual task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction) = 0;
+};
+
+class AnyScreener {
+ public:
+  virtual ~AnyScreener() = default;
+  virtual task<result<Screening>> screen(const Window& window, const EpisodeView& episode) = 0;
+};
+
+class AnyJudge {
+ public:
+  virtual ~AnyJudge() = default;
+  virtual task<result<Decision>> decide(const JudgeInput& input) = 0;
+  virtual task<result<Review>> review(const ReviewInput& input) = 0;
+};
+
+class AnyRepairExecutor {
+ public:
+  virtual ~AnyRepairExecutor() = default;
+  virtual task<result<SegmentReport>> execute(const Segment& segment, RepairContext& context) = 0;
+};
+
+static_assert(Environment<AnyEnvironment> && Policy<AnyPolicy> && Screener<AnyScreener> && Judge<AnyJudge> &&
+              RepairExecutor<AnyRepairExecutor> && TellsTime<AnyClock>);
+
+/// Erases a clock. (The scheduler needs only now(), sleep_for() and the io_context; run() stays with you.)
+template <class C>
+class ClockRef final : public AnyClock {
+ public:
+  explicit ClockRef(C& clock) : clock_(clock) {}
+  duration now() const override { return clock_.now(); }
+  task<void> sleep_for(duration d) override { return clock_.sleep_for(d); }
+  asio::io_context& context() override { return clock_.context(); }
+
+ private:
+  C& clock_;
+};
+
+template <class E>
+class EnvironmentRef final : public AnyEnvironment {
+ public:
+  explicit EnvironmentRef(E& env) : env_(env) {}
+  task<result<Observation>> observe() override { return env_.observe(); }
+  task<result<ChunkRecord>> execute(const ActionChunk& chunk) override { return env_.execute(chunk); }
+
+ private:
+  E& env_;
+};
+
+template <class P>
+class PolicyRef final : public AnyPolicy {
+ public:
+  explicit PolicyRef(P& policy) : policy_(policy) {}
+  task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction) override {
+    return policy_.infer(observation, instruction);
+  }
+
+ private:
+  P& policy_;
+};
+
+template <class S>
+class ScreenerRef final : public AnyScreener {
+ public:
+  explicit ScreenerRef(S& screener) : screener_(screener) {}
+  task<result<Screening>> screen(const Window& window, const EpisodeView& episode) override {
+    return screener_.screen(window, episode);
+  }
+
+ private:
+  S& screener_;
+};
+
+template <class J>
+class JudgeRef final : public AnyJudge {
+ public:
+  explicit JudgeRef(J& judge) : judge_(judge) {}
+  task<result<Decision>> decide(const JudgeInput& input) override { return judge_.decide(input); }
+  task<result<Review>> review(const ReviewInput& input) override { return judge_.review(input); }
+
+ private:
+  J& judge_;
+};
+
+template <class R>
+class RepairExecutorRef final : public AnyRepairExecutor {
+ public:
+  explicit RepairExecutorRef(R& repairer) : repairer_(repairer) {}
+  task<result<SegmentReport>> execute(const Segment& segment, RepairContext& context) override {
+    return repairer_.execute(segment, context);
+  }
+
+ private:
+  R& repairer_;
+};
+
+/// A non-owning `bool()` callable (the termination predicate): a pointer and a function, no allocation.
+class PredicateRef {
+ public:
+  template <class F>
+  explicit PredicateRef(F& f) noexcept
+      : object_(&f), call_([](void* object) { return static_cast<bool>((*static_cast<F*>(object))()); }) {}
+  bool operator()() const { return call_(object_); }
+
+ private:
+  void* object_;
+  bool (*call_)(void*);
+};
+
+namespace runtime {
+/// The adapters of one episode, erased. Without a screener, judge and repairer the policy runs alone.
+struct Adapters {
+  AnyClock& clock;
+  AnyEnvironment& env;
+  AnyPolicy& policy;
+  PredicateRef is_done;  // the caller's termination predicate; never reaches the supervisor
+  AnyScreener* screener = nullptr;
+  AnyJudge* judge = nullptr;
+  AnyRepairExecutor* repairer = nullptr;
+
+  bool supervised() const noexcept { return screener != nullptr && judge != nullptr && repairer != nullptr; }
+};
+
+}  // namespace runtime
+
+}  // namespace spotter

@@ -1,0 +1,59 @@
+#pragma once
+// Calls to the judge with retries: each attempt is a span in the trace; a failed attempt is retried after a
+// backoff on the episode's clock (0.5 s, 1 s, ... up to 8 s); when every attempt failed, the failure is recorded
+// (judge_failure) and the caller treats it as no intervention — never as "ok" in disguise.
+#include <optional>
+#include <string>
+
+#include "spotter/runtime/episode_state.hpp"
+
+namespace spotter::runtime {
+
+namespace detail {
+template <class Reply, class Input, class Call>
+task<std::optional<Reply>> with_retries(EpisodeState& s, EventKind kind, const Input& input, int first, int last,
+                                        const char* what, Call call) {
+  std::string last_error;
+  for (int attempt = 1; attempt <= s.config.judge_retry.max_attempts; ++attempt) {
+    const auto id = s.begin(kind, first, last);
+    s.trace[id].attempt = attempt;
+    result<Reply> reply = fail(errc::adapter_failure, "not called");
+    try {
+      reply = co_await call(input);
+    } catch (...) {
+      reply = caught(what);
+    }
+    TraceEvent& e = s.end(id);
+    if (reply) {
+      e.usage = reply->usage;
+      co_return std::move(*reply);
+    }
+    last_error = reply.error_value().describe();
+    e.detail = "failed: " + last_error;
+    if (attempt < s.config.judge_retry.max_attempts)
+      co_await s.parts.clock.sleep_for(s.config.judge_retry.backoff(attempt));
+  }
+  s.instant(EventKind::judge_failure,
+            fmt::format("{} failed {} times; treated as no intervention: {}", to_string(kind),
+                        s.config.judge_retry.max_attempts, last_error),
+            first, last);
+  co_return std::nullopt;
+}
+}  // namespace detail
+
+/// A decision or verification call. nullopt: every attempt failed (recorded).
+inline task<std::optional<Decision>> decide(EpisodeState& s, const JudgeInput& input) {
+  AnyJudge& judge = *s.parts.judge;
+  return detail::with_retries<Decision>(s, EventKind::judge_call, input, input.window.first_index(),
+                                        input.window.last_index(), "judge decide()",
+                                        [&judge](const JudgeInput& in) { return judge.decide(in); });
+}
+
+/// A review of the segment just executed. nullopt: every attempt failed (recorded); the repair hands back.
+inline task<std::optional<Review>> review(EpisodeState& s, const ReviewInput& input) {
+  AnyJudge& judge = *s.parts.judge;
+  return detail::with_retries<Review>(s, EventKind::review_call, input, 0, 0, "judge review()",
+                                      [&judge](const ReviewInput& in) { return judge.review(in); });
+}
+
+}  // namespace spotter::runtime

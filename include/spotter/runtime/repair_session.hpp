@@ -1,0 +1,134 @@
+#pragma once
+// A repair: once the policy loop is parked at its chunk boundary, the plan runs segment by segment through the
+// repair executor (at most 3 segments and 8 primitives), the judge reviewing a fresh observation after each one
+// (continue, fixed, give up); then the policy resumes from the repaired state and the next window is a forced
+// verification of the judge's expectation.
+//
+// No chunk is discarded: the policy chunks that completed between the verdict and the takeover (the verdict's
+// stale steps, recorded with it) are taken in at the takeover — j advances, so the lead limit cannot hold the
+// policy after the repair — and screened with the verification window, which shows them to the judge apart from
+// the chunks that ran after the repair. Nothing waits for them: the repair starts at the boundary.
+#include <asio/use_awaitable.hpp>
+#include <span>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "spotter/rules/repair_rules.hpp"
+#include "spotter/runtime/judge_calls.hpp"
+#include "spotter/runtime/policy_loop.hpp"
+#include "spotter/runtime/screening.hpp"
+
+namespace spotter::runtime {
+
+/// What the repair executor may use while the policy is parked.
+class RepairSession final : public RepairContext {
+ public:
+  explicit RepairSession(EpisodeState& state) : s_(state) {}
+
+  std::int64_t remaining_steps() const override { return s_.remaining_steps(); }
+  void count_steps(std::int64_t steps) override { s_.steps_used += std::max<std::int64_t>(steps, 0); }
+  bool episode_should_end() override { return s_.should_end(); }
+  std::span<const Eigen::Isometry3d> takeover_pose() const override { return s_.takeover_pose; }
+  int intervention_index() const override { return s_.interventions; }
+  std::span<const ChunkPtr> history() const override { return s_.history; }
+  task<result<ChunkPtr>> act_chunk() override {
+    if (s_.should_end()) co_return fail(errc::budget_exhausted, "the episode has ended; no act chunk was run");
+    auto chunk = co_await run_chunk(s_, 0);
+    if (!chunk) co_return unexpected{chunk.error_value()};
+    s_.history.push_back(*chunk);
+    co_return *chunk;
+  }
+
+ private:
+  EpisodeState& s_;
+};
+
+/// One segment through the repair executor, as a span.
+inline task<result<SegmentReport>> execute_segment(EpisodeState& s, RepairSession& session, const Segment& segment) {
+  const auto id = s.begin(EventKind::repair_segment);
+  result<SegmentReport> report = fail(errc::adapter_failure, "not executed");
+  try {
+    report = co_await s.parts.repairer->execute(segment, session);
+  } catch (...) {
+    report = caught("repair executor execute()");
+  }
+  TraceEvent& e = s.end(id);
+  if (!report) {
+    e.detail = "failed: " + report.error_value().describe();
+  } else {
+    e.steps = report->control_steps;
+    e.detail = std::string(to_string(report->stop));
+    if (!report->stop_detail.empty()) e.detail += ": " + report->stop_detail;
+  }
+  co_return report;
+}
+
+inline task<void> repair_session(EpisodeState& s, Decision decision) {
+  const int boundary = co_await s.parked.async_receive(asio::use_awaitable);
+  if (boundary == 0) {
+    s.repair_requested = false;
+    s.instant(EventKind::repair_abandoned, "the episode ended before the policy reached a chunk boundary");
+    co_return;
+  }
+  s.in_repair = true;
+  ++s.interventions;
+  s.drain(s.before_repair.chunks);  // the policy chunks that completed between the verdict and this boundary
+  s.mark_checked(s.before_repair.chunks, "taken in at the takeover; screened with the verification window");
+  s.takeover_pose = s.history.empty() ? std::vector<Eigen::Isometry3d>{} : s.history.back()->end_pose;
+  s.last_repair_kind = repair_kind(decision.plan);
+
+  RepairSession session(s);
+  Segment segment = std::move(decision.plan);
+  int primitives_used = 0;
+  for (int index = 0;; ++index) {
+    if (auto ok = rules::check_segment(segment, index, primitives_used, s.config.repair); !ok) {
+      s.instant(EventKind::plan_rejected, ok.error_value().message);
+      break;
+    }
+    auto report = co_await execute_segment(s, session, segment);
+    // The budget counts the primitives that ran; steps after a stop never moved the arm.
+    primitives_used += report ? std::min(report->primitives_executed, static_cast<int>(segment.steps.size()))
+                              : static_cast<int>(segment.steps.size());
+    if (!report || s.should_end()) break;
+    // Act chunks are screened like any other chunk, before anything else is decided.
+    std::optional<Screening> act_screening;
+    if (!report->act_chunks.empty()) {
+      Window acted{report->act_chunks};
+      if (s.uses_screener()) act_screening = (co_await screen(s, acted)).screening;
+      s.mark_checked(acted.chunks, "act chunks of the repair");
+    }
+    if (report->stop == StopReason::hand_back) break;
+    if (index + 1 >= s.config.repair.max_segments) break;  // the segment budget is spent: hand back
+    result<Observation> checkpoint = fail(errc::adapter_failure, "not observed");
+    try {
+      checkpoint = co_await s.parts.env.observe();
+    } catch (...) {
+      checkpoint = caught("environment observe()");
+    }
+    if (!checkpoint) {
+      s.end_with(EndReason::env_failure, "observe() failed: " + checkpoint.error_value().describe());
+      s.instant(EventKind::env_failure, s.end_detail);
+      break;
+    }
+    ReviewInput input;
+    input.segment_index = index;
+    input.report = &*report;
+    input.checkpoint = std::move(*checkpoint);
+    input.act_screening = std::move(act_screening);
+    input.diagnosis = decision.diagnosis;
+    input.segments_left = s.config.repair.max_segments - index - 1;
+    input.primitives_left = s.config.repair.max_primitives - primitives_used;
+    input.episode = s.view();
+    auto verdict = co_await review(s, input);
+    if (!verdict || verdict->verdict != ReviewVerdict::continue_repair) break;
+    segment = std::move(verdict->next);
+  }
+  s.expectation = std::move(decision.expectation);
+  s.verification_pending = true;
+  s.in_repair = false;
+  s.repair_requested = false;
+  s.resume.try_send(asio::error_code{}, 1);
+}
+
+}  // namespace spotter::runtime

@@ -1,0 +1,44 @@
+#pragma once
+// One screening of a window of chunks, and its flag f = [r >= τ] ∨ E ∨ F (rules/screening_rules.hpp): the
+// screener's call is a span in the trace with its risk and reason; a failed call or an invalid score is a flag
+// (fail closed) and a screener_failure event; a flag is a flag event.
+#include <optional>
+#include <string>
+
+#include "spotter/rules/screening_rules.hpp"
+#include "spotter/runtime/episode_state.hpp"
+
+namespace spotter::runtime {
+
+struct ScreenOutcome {
+  rules::Flag flag;
+  std::optional<Screening> screening;  // when the call succeeded
+};
+
+inline task<ScreenOutcome> screen(EpisodeState& s, const Window& window) {
+  const auto id = s.begin(EventKind::screening, window.first_index(), window.last_index());
+  result<Screening> screening = fail(errc::adapter_failure, "not called");
+  try {
+    screening = co_await s.parts.screener->screen(window, s.view());
+  } catch (...) {
+    screening = caught("screener screen()");
+  }
+  TraceEvent& e = s.end(id);
+  ScreenOutcome out;
+  const ChunkRecord* before = window.empty() ? nullptr : s.previous_of(window.chunks.front());
+  out.flag = rules::flag_check(screening, window.chunks, before, s.config.screening, s.config.task_id);
+  if (screening) {
+    e.usage = screening->usage;
+    e.risk = screening->risk;
+    e.detail = screening->reason;
+    out.screening = std::move(*screening);
+  } else {
+    e.detail = "failed: " + screening.error_value().describe();
+  }
+  if (out.flag.screening_failed)
+    s.instant(EventKind::screener_failure, out.flag.reason, window.first_index(), window.last_index());
+  if (out.flag.flagged) s.instant(EventKind::flag, out.flag.reason, window.first_index(), window.last_index());
+  co_return out;
+}
+
+}  // namespace spotter::runtime
