@@ -70,13 +70,17 @@ endfunction()
 # spotter::spotter — the core: value types, concepts, rules, the primitive language and the runtime, in headers;
 # compiled once here: the scheduler over type-erased adapters and the JSON reader (simdjson stays out of users'
 # headers). Users' headers need Asio, Eigen and fmt.
-add_library(spotter STATIC src/codec/json.cpp src/runtime/run_episode.cpp)
+add_library(spotter STATIC src/codec/json.cpp src/runtime/clock.cpp src/runtime/episode_config.cpp src/runtime/run_episode.cpp
+  src/testing/doubles.cpp)
 add_library(spotter::spotter ALIAS spotter)
 target_compile_features(spotter PUBLIC cxx_std_20)
 target_include_directories(spotter PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
   $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
 target_link_libraries(spotter PUBLIC spotter::asio Eigen3::Eigen fmt::fmt PRIVATE simdjson::simdjson)
+if(SPOTTER_ASIO_SEPARATE_COMPILATION)
+  target_sources(spotter PRIVATE src/runtime/asio.cpp)
+endif()
 spotter_component(spotter)
 
 # spotter::mujoco — the embedded tabletop world (compiled: MuJoCo and OSMesa stay out of users' headers).

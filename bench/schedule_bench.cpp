@@ -43,11 +43,11 @@ constexpr int miss_chunk = 6;  // a failed episode closes on nothing here and ne
 Figures run_one(const Schedule& s, const latency::Profile& profile, bool successful, std::uint32_t seed) {
   asio::io_context context;
   Clock clock(context);
-  testing::ScriptedEnvironment<Clock> env(clock);  // a chunk lasts its steps at 20 Hz
-  testing::ScriptedPolicy<Clock> fast_policy(clock, 32, 16);
-  testing::ScriptedScreener<Clock> fast_screener(clock);
-  testing::ScriptedJudge<Clock> fast_judge(clock);
-  testing::ScriptedRepairExecutor<Clock> repairer(clock);
+  testing::ScriptedEnvironment env(clock);  // a chunk lasts its steps at 20 Hz
+  testing::ScriptedPolicy fast_policy(clock, 32, 16);
+  testing::ScriptedScreener fast_screener(clock);
+  testing::ScriptedJudge fast_judge(clock);
+  testing::ScriptedRepairExecutor repairer(clock);
   latency::DelayedPolicy policy(fast_policy, clock, profile.inference, seed);
   latency::DelayedScreener screener(fast_screener, clock, profile.screener, seed + 1);
   latency::DelayedJudge judge(fast_judge, clock, profile.judge, profile.review, seed + 2);

@@ -11,3 +11,11 @@ target_compile_definitions(spotter_asio INTERFACE ASIO_STANDALONE ASIO_NO_DEPREC
   # clang with libstdc++: Asio does not detect coroutine support by itself.
   $<$<CXX_COMPILER_ID:Clang>:ASIO_HAS_CO_AWAIT=1 ASIO_HAS_STD_COROUTINE=1>)
 target_link_libraries(spotter_asio INTERFACE Threads::Threads)
+
+# Asio compiled once (ASIO_SEPARATE_COMPILATION; its implementation is in spotter::spotter) instead of in every
+# translation unit: about 1 s and 40 MB less per translation unit that runs coroutines. Off by default when spotter
+# is a subproject, because a project that compiles Asio's implementation itself would then have it twice.
+option(SPOTTER_ASIO_SEPARATE_COMPILATION "Compile Asio once, in spotter::spotter" ${SPOTTER_IS_TOP_LEVEL})
+if(SPOTTER_ASIO_SEPARATE_COMPILATION)
+  target_compile_definitions(spotter_asio INTERFACE ASIO_SEPARATE_COMPILATION)
+endif()

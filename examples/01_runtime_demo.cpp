@@ -4,6 +4,7 @@
 //   spotter_demo [--episodes N] [--trace FILE]
 //
 // Everything here is scripted (spotter/testing/doubles.hpp): it shows the scheduling, not a robot.
+#include <spotter/codec/trace_jsonl.hpp>
 #include <spotter/spotter.hpp>
 #include <spotter/testing/doubles.hpp>
 
@@ -28,11 +29,11 @@ struct Outcome {
 Outcome run_one(bool supervise, int miss, std::uint32_t seed) {
   asio::io_context context;
   Clock clock(context);
-  testing::ScriptedEnvironment<Clock> env(clock);
-  testing::ScriptedPolicy<Clock> policy(clock, 32, 16, std::chrono::milliseconds(120));  // inference 120 ms
-  testing::ScriptedScreener<Clock> screener(clock);
-  testing::ScriptedJudge<Clock> judge(clock);
-  testing::ScriptedRepairExecutor<Clock> repairer(clock);
+  testing::ScriptedEnvironment env(clock);
+  testing::ScriptedPolicy policy(clock, 32, 16, std::chrono::milliseconds(120));  // inference 120 ms
+  testing::ScriptedScreener screener(clock);
+  testing::ScriptedJudge judge(clock);
+  testing::ScriptedRepairExecutor repairer(clock);
   std::mt19937 rng(seed);
   screener.latency = [&](int) { return from_seconds(std::uniform_real_distribution<double>(0.8, 1.6)(rng)); };
   judge.latency = [&](int) { return from_seconds(std::uniform_real_distribution<double>(4.0, 9.0)(rng)); };

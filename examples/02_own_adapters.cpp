@@ -34,9 +34,9 @@ int main() {
   spotter::VirtualClock clock(context);
   MyRobot robot{clock};
   MyPolicy policy;
-  spotter::testing::ScriptedScreener<spotter::VirtualClock> screener(clock);
-  spotter::testing::ScriptedJudge<spotter::VirtualClock> judge(clock);
-  spotter::testing::ScriptedRepairExecutor<spotter::VirtualClock> repairer(clock);
+  spotter::testing::ScriptedScreener screener(clock);
+  spotter::testing::ScriptedJudge judge(clock);
+  spotter::testing::ScriptedRepairExecutor repairer(clock);
   spotter::Trace trace;
   const auto config =
       spotter::make_config({.task_id = "toy", .instruction = "do the task", .step_budget = 320});

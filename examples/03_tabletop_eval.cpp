@@ -16,6 +16,7 @@
 #include <spotter/backends/vlm/image_encoding.hpp>
 #include <spotter/codec/montage.hpp>
 #include <spotter/primitives/executor.hpp>
+#include <spotter/codec/trace_jsonl.hpp>
 #include <spotter/spotter.hpp>
 
 #include <atomic>

@@ -12,6 +12,7 @@
 #include <spotter/backends/vlm/vlm_judge.hpp>
 #include <spotter/backends/vlm/vlm_screener.hpp>
 #include <spotter/primitives/executor.hpp>
+#include <spotter/codec/trace_jsonl.hpp>
 #include <spotter/spotter.hpp>
 
 #include <cstdio>

@@ -14,11 +14,11 @@ namespace spotter::test {
 struct Rig {
   asio::io_context context;  // declared before the clock: the clock dies first
   VirtualClock clock{context};
-  testing::ScriptedEnvironment<VirtualClock> env{clock};
-  testing::ScriptedPolicy<VirtualClock> policy{clock, 32, 16};
-  testing::ScriptedScreener<VirtualClock> screener{clock};
-  testing::ScriptedJudge<VirtualClock> judge{clock};
-  testing::ScriptedRepairExecutor<VirtualClock> repairer{clock};
+  testing::ScriptedEnvironment env{clock};
+  testing::ScriptedPolicy policy{clock, 32, 16};
+  testing::ScriptedScreener screener{clock};
+  testing::ScriptedJudge judge{clock};
+  testing::ScriptedRepairExecutor repairer{clock};
   Trace trace;
   EpisodeConfig config = make_config({.task_id = "PickLime", .instruction = "pick the lime", .step_budget = 400});
   std::function<bool()> done = [] { return false; };

@@ -1,15 +1,14 @@
 #pragma once
-// The core of spotter: value types, concepts, rules and the runtime (Asio, Eigen and fmt only).
+// The core of spotter — what running an episode over your own adapters needs: the concepts, the value types, the
+// clocks, the configuration and run_episode(). Kept light on purpose (it is in every translation unit of a robot
+// stack that uses spotter); include what you use beyond it: spotter/codec/trace_jsonl.hpp (writing a trace),
+// spotter/runtime/offload.hpp (a thread pool for CPU-heavy adapter work), spotter/primitives/* (the repair plan
+// language and its executor), spotter/rules/* (the decision rules as pure functions).
 #include "spotter/concepts.hpp"
 #include "spotter/core/trace.hpp"
-#include "spotter/codec/trace_jsonl.hpp"
 #include "spotter/core/trace_summary.hpp"
-#include "spotter/rules/judge_trigger.hpp"
-#include "spotter/rules/repair_rules.hpp"
-#include "spotter/rules/screening_rules.hpp"
 #include "spotter/runtime/clock.hpp"
 #include "spotter/runtime/episode_config.hpp"
-#include "spotter/runtime/offload.hpp"
 #include "spotter/runtime/run.hpp"
 #include "spotter/runtime/run_episode.hpp"
 #include "spotter/version.hpp"

@@ -11,7 +11,7 @@
 
 namespace spotter::runtime {
 
-task<EpisodeResult> run_erased(const Adapters& adapters, EpisodeConfig config, Trace& trace) {
+task<EpisodeResult> run_erased(std::unique_ptr<AdapterBundle> bundle, EpisodeConfig config, Trace& trace) {
   using namespace asio::experimental::awaitable_operators;
   if (auto valid = validate(config); !valid) {
     EpisodeResult rejected;
@@ -19,6 +19,7 @@ task<EpisodeResult> run_erased(const Adapters& adapters, EpisodeConfig config, T
     rejected.end_detail = valid.error_value().message;
     co_return rejected;
   }
+  const Adapters adapters = bundle->adapters();
   EpisodeState state(adapters, config, trace);
   if (adapters.supervised())
     co_await (policy_loop(state) && supervisor(state));

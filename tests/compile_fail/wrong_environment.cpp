@@ -10,10 +10,10 @@ struct ForgotExecute {
 spotter::task<spotter::EpisodeResult> attempt(spotter::VirtualClock& clock, spotter::Trace& trace,
                                               const spotter::EpisodeConfig& config) {
   ForgotExecute env;
-  spotter::testing::ScriptedPolicy<spotter::VirtualClock> policy(clock, 32, 16);
-  spotter::testing::ScriptedScreener<spotter::VirtualClock> screener(clock);
-  spotter::testing::ScriptedJudge<spotter::VirtualClock> judge(clock);
-  spotter::testing::ScriptedRepairExecutor<spotter::VirtualClock> repairer(clock);
+  spotter::testing::ScriptedPolicy policy(clock, 32, 16);
+  spotter::testing::ScriptedScreener screener(clock);
+  spotter::testing::ScriptedJudge judge(clock);
+  spotter::testing::ScriptedRepairExecutor repairer(clock);
   co_return co_await spotter::run_episode(clock, spotter::Robot{env, policy},
                                           spotter::Supervision{screener, judge, repairer}, [] { return false; },
                                           config, trace);

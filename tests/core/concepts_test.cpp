@@ -96,11 +96,11 @@ static_assert(Clock<RealClock>);
 static_assert(!Clock<archetype::Policy>);
 
 // The test doubles model what they stand in for.
-static_assert(CartesianControl<testing::ScriptedEnvironment<VirtualClock>>);
-static_assert(Policy<testing::ScriptedPolicy<VirtualClock>>);
-static_assert(Screener<testing::ScriptedScreener<VirtualClock>>);
-static_assert(Judge<testing::ScriptedJudge<VirtualClock>>);
-static_assert(RepairExecutor<testing::ScriptedRepairExecutor<VirtualClock>>);
+static_assert(CartesianControl<testing::ScriptedEnvironment>);
+static_assert(Policy<testing::ScriptedPolicy>);
+static_assert(Screener<testing::ScriptedScreener>);
+static_assert(Judge<testing::ScriptedJudge>);
+static_assert(RepairExecutor<testing::ScriptedRepairExecutor>);
 
 // The readable diagnostics accept every model (their failing branches are compile errors by design).
 static_assert(diagnose::environment<archetype::Environment>());

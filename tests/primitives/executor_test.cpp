@@ -318,9 +318,9 @@ TEST_CASE("executor in an episode: a success reached during the repair ends it a
   asio::io_context context;
   VirtualClock clock(context);
   KinematicArm arm;
-  testing::ScriptedPolicy<VirtualClock> policy(clock, 32, 16);
-  testing::ScriptedScreener<VirtualClock> screener(clock);
-  testing::ScriptedJudge<VirtualClock> judge(clock);
+  testing::ScriptedPolicy policy(clock, 32, 16);
+  testing::ScriptedScreener screener(clock);
+  testing::ScriptedJudge judge(clock);
   PrimitiveExecutor<KinematicArm> executor(arm);
   screener.risk = [](const Window& w) { return w.first_index() == 1 ? 8 : 0; };
   judge.decide_fn = [](const JudgeInput&) {

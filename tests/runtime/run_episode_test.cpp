@@ -246,7 +246,7 @@ TEST_CASE("an adapter that throws is caught at the boundary and becomes a record
 
 TEST_CASE("a policy chunk with an invalid length ends the episode", "[run_episode][failure]") {
   Rig rig;
-  testing::ScriptedPolicy<VirtualClock> bad(rig.clock, 32, 40);
+  testing::ScriptedPolicy bad(rig.clock, 32, 40);
   auto outcome = run_to_completion(
       rig.clock, run_episode(rig.clock, Robot{rig.env, bad}, Supervision{rig.screener, rig.judge, rig.repairer},
                              [] { return false; }, rig.config, rig.trace));

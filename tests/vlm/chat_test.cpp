@@ -142,10 +142,10 @@ TEST_CASE("an episode screened over HTTP goes on through server faults; each fau
                              no_retries);
   asio::thread_pool pool(1);
   VlmScreener<RealClock> screener(chat, clock, pool);
-  spotter::testing::ScriptedEnvironment<RealClock> env(clock, 1e9);  // chunks take nanoseconds
-  spotter::testing::ScriptedPolicy<RealClock> policy(clock, 32, 16);
-  spotter::testing::ScriptedJudge<RealClock> judge(clock);
-  spotter::testing::ScriptedRepairExecutor<RealClock> repairer(clock, 10, 1e9);
+  spotter::testing::ScriptedEnvironment env(clock, 1e9);  // chunks take nanoseconds
+  spotter::testing::ScriptedPolicy policy(clock, 32, 16);
+  spotter::testing::ScriptedJudge judge(clock);
+  spotter::testing::ScriptedRepairExecutor repairer(clock, 10, 1e9);
   auto config = make_config({.task_id = "PickLimeToPlate", .instruction = "pick up the lime", .step_budget = 16 * 16});
   Trace trace;
   auto never = [] { return false; };

@@ -235,11 +235,11 @@ TEST_CASE("in an episode, a judge whose server fails or answers nonsense is retr
   ChatConversation<RealClock> conversation(chat, judge_briefing(options), options);
   asio::thread_pool pool(1);
   VlmJudge<RealClock, ChatConversation<RealClock>> judge(conversation, clock, pool, options);
-  spotter::testing::ScriptedEnvironment<RealClock> env(clock, 1e9);
-  spotter::testing::ScriptedPolicy<RealClock> policy(clock, 32, 16);
-  spotter::testing::ScriptedScreener<RealClock> screener(clock);
+  spotter::testing::ScriptedEnvironment env(clock, 1e9);
+  spotter::testing::ScriptedPolicy policy(clock, 32, 16);
+  spotter::testing::ScriptedScreener screener(clock);
   screener.risk = [](const Window&) { return 8; };  // every window flagged
-  spotter::testing::ScriptedRepairExecutor<RealClock> repairer(clock, 10, 1e9);
+  spotter::testing::ScriptedRepairExecutor repairer(clock, 10, 1e9);
   auto config = make_config({.task_id = "PickLimeToPlate", .instruction = "pick up the lime", .step_budget = 16 * 10});
   config.judge_retry.initial_backoff = duration::zero();  // no wall-clock sleeps in a test
   config.judge_retry.max_backoff = duration::zero();

@@ -1,7 +1,5 @@
 #pragma once
 // Budgets of a repair and the verification rule (METHOD.md, "The judge"). Pure functions.
-#include <fmt/format.h>
-
 #include <optional>
 #include <string>
 #include <vector>
@@ -27,11 +25,13 @@ inline result<void> check_segment(const Segment& segment, int segments_used, int
   if (segment.steps.empty()) return fail(errc::invalid_input, "the plan segment has no steps");
   if (segments_used >= budgets.max_segments)
     return fail(errc::budget_exhausted,
-                fmt::format("segment budget spent: {} of {} segments used", segments_used, budgets.max_segments));
+                "segment budget spent: " + std::to_string(segments_used) + " of " +
+                    std::to_string(budgets.max_segments) + " segments used");
   const int left = budgets.max_primitives - primitives_used;
   if (static_cast<int>(segment.steps.size()) > left)
-    return fail(errc::budget_exhausted, fmt::format("the segment has {} primitives but only {} of {} are left",
-                                                    segment.steps.size(), left, budgets.max_primitives));
+    return fail(errc::budget_exhausted, "the segment has " + std::to_string(segment.steps.size()) +
+                                            " primitives but only " + std::to_string(left) + " of " +
+                                            std::to_string(budgets.max_primitives) + " are left");
   return {};
 }
 

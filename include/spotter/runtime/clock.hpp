@@ -7,13 +7,13 @@
 // such a job is in flight. Schedules with seconds of modelled latency run in microseconds, and the same
 // program always produces the same interleaving. Real sockets are not modelled: use RealClock for them.
 //
-// Construct a clock after its io_context and destroy it before (pending sleeps die with the clock).
+// Construct a clock after its io_context and destroy it before (pending sleeps die with the clock). Their
+// non-template members are compiled in spotter::spotter (src/runtime/clock.cpp).
 #include <algorithm>
 #include <asio/associated_executor.hpp>
 #include <asio/async_result.hpp>
 #include <asio/io_context.hpp>
 #include <asio/post.hpp>
-#include <asio/steady_timer.hpp>
 #include <asio/use_awaitable.hpp>
 #include <chrono>
 #include <cstddef>
@@ -33,17 +33,11 @@ class RealClock {
   explicit RealClock(asio::io_context& context) : context_(context), epoch_(std::chrono::steady_clock::now()) {}
 
   duration now() const { return std::chrono::duration_cast<duration>(std::chrono::steady_clock::now() - epoch_); }
-  task<void> sleep_for(duration d) {
-    asio::steady_timer timer(context_, d);
-    co_await timer.async_wait(asio::use_awaitable);
-  }
+  task<void> sleep_for(duration d);  // on an asio::steady_timer (src/runtime/clock.cpp)
   void job_started() noexcept {}
   void job_finished() noexcept {}
   /// Runs the io_context until it has no more work.
-  void run() {
-    context_.restart();
-    context_.run();
-  }
+  void run();
   asio::io_context& context() noexcept { return context_; }
 
  private:
@@ -70,7 +64,7 @@ class VirtualClock {
         },
         token);
   }
-  task<void> sleep_for(duration d) { co_await async_sleep(d, asio::use_awaitable); }
+  task<void> sleep_for(duration d);  // async_sleep as a coroutine (src/runtime/clock.cpp)
 
   /// A job was offloaded (call on the io_context thread) / its completion was delivered back.
   void job_started() noexcept { ++jobs_in_flight_; }
@@ -78,22 +72,7 @@ class VirtualClock {
   std::size_t pending_sleeps() const noexcept { return waiters_.size(); }
 
   /// Runs the context: everything runnable first, then the earliest wake-up, until nothing is left.
-  void run() {
-    for (;;) {
-      context_.restart();
-      context_.poll();
-      if (jobs_in_flight_ > 0) {
-        context_.restart();
-        if (context_.run_one() == 0 && jobs_in_flight_ > 0) return;  // a job lost its completion: give up
-        continue;
-      }
-      if (waiters_.empty()) return;
-      Waiter next = std::move(const_cast<Waiter&>(waiters_.top()));
-      waiters_.pop();
-      now_ = next.at;
-      next.wakeup->post();
-    }
-  }
+  void run();
   asio::io_context& context() noexcept { return context_; }
 
  private:

@@ -2,6 +2,8 @@
 // The one explicit state of an episode, shared by the scheduler's coroutines (policy_loop.hpp, supervisor.hpp,
 // judge_calls.hpp, repair_session.hpp), which all run on one io_context thread: the adapters, the two channels
 // that carry the lead limit and the chunk records, the episode's progress, and what the supervisor knows.
+#include <fmt/format.h>
+
 #include <asio/experimental/channel.hpp>
 #include <exception>
 #include <optional>

@@ -2,6 +2,8 @@
 // Calls to the judge with retries: each attempt is a span in the trace; a failed attempt is retried after a
 // backoff on the episode's clock (0.5 s, 1 s, ... up to 8 s); when every attempt failed, the failure is recorded
 // (judge_failure) and the caller treats it as no intervention — never as "ok" in disguise.
+#include <fmt/format.h>
+
 #include <optional>
 #include <string>
 

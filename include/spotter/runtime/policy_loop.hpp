@@ -3,6 +3,8 @@
 // boundary, either at the lead limit (chunk i may start only if i - j <= K) or when parked for a confirmed error.
 // The lead limit is backpressure: a permit goes into a channel of capacity K before each policy chunk starts, and
 // with K permits outstanding the send blocks (a lead_pause span) until the supervisor takes one back.
+#include <fmt/format.h>
+
 #include <asio/use_awaitable.hpp>
 #include <memory>
 #include <utility>

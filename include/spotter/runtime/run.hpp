@@ -8,6 +8,7 @@
 
 #include "spotter/core/error.hpp"
 #include "spotter/core/task.hpp"
+#include "spotter/runtime/episode_result.hpp"
 
 namespace spotter {
 
@@ -39,5 +40,12 @@ result<T> run_to_completion(Clock& clock, task<T> work) {
     return std::move(*value);
   }
 }
+
+class VirtualClock;
+class RealClock;
+/// The same for an episode on spotter's clocks, compiled once in spotter::spotter (the template above would
+/// generate Asio's spawning machinery in every translation unit that runs an episode).
+result<EpisodeResult> run_to_completion(VirtualClock& clock, task<EpisodeResult> work);
+result<EpisodeResult> run_to_completion(RealClock& clock, task<EpisodeResult> work);
 
 }  // namespace spotter

@@ -11,6 +11,8 @@
 // compiled once in spotter::spotter: two coroutines on the clock's io_context — the policy loop
 // (runtime/policy_loop.hpp) and the supervisor (runtime/supervisor.hpp) — over one EpisodeState.
 #include <concepts>
+#include <memory>
+#include <utility>
 
 #include "spotter/concepts.hpp"
 #include "spotter/core/trace.hpp"
@@ -36,8 +38,16 @@ struct Supervision {
 };
 
 namespace runtime {
-/// The scheduler over erased adapters (src/runtime/run_episode.cpp). The adapters must outlive the task.
-task<EpisodeResult> run_erased(const Adapters& adapters, EpisodeConfig config, Trace& trace);
+/// The erased adapters of one episode, owned by the episode's coroutine (so that run_episode() itself is a plain
+/// function: no coroutine of the scheduler is instantiated in your translation unit).
+class AdapterBundle {
+ public:
+  virtual ~AdapterBundle() = default;
+  virtual Adapters adapters() = 0;
+};
+/// The scheduler over erased adapters (src/runtime/run_episode.cpp). The adapters the bundle refers to must
+/// outlive the task.
+task<EpisodeResult> run_erased(std::unique_ptr<AdapterBundle> bundle, EpisodeConfig config, Trace& trace);
 }  // namespace runtime
 
 namespace detail {
@@ -55,11 +65,15 @@ template <class C, class E, class P, class Done>
 task<EpisodeResult> run_episode(C& clock, Robot<E, P> robot, Done is_done, EpisodeConfig config, Trace& trace) {
   static_assert(diagnose::clock<C>() && diagnose::environment<E>() && diagnose::policy<P>() &&
                 detail::termination_predicate<Done>());
-  ClockRef<C> erased_clock(clock);
-  EnvironmentRef<E> env(robot.env);
-  PolicyRef<P> policy(robot.policy);
-  const runtime::Adapters adapters{erased_clock, env, policy, PredicateRef(is_done)};
-  co_return co_await runtime::run_erased(adapters, std::move(config), trace);
+  struct Bundle final : runtime::AdapterBundle {
+    Bundle(C& c, Robot<E, P> r, Done d) : clock(c), env(r.env), policy(r.policy), done(std::move(d)) {}
+    runtime::Adapters adapters() override { return {clock, env, policy, PredicateRef(done)}; }
+    ClockRef<C> clock;
+    EnvironmentRef<E> env;
+    PolicyRef<P> policy;
+    Done done;
+  };
+  return runtime::run_erased(std::make_unique<Bundle>(clock, robot, std::move(is_done)), std::move(config), trace);
 }
 
 /// Runs one supervised episode: as above, with the screener, the judge and the repairs beside the policy. The
@@ -70,14 +84,23 @@ task<EpisodeResult> run_episode(C& clock, Robot<E, P> robot, Supervision<S, J, R
   static_assert(diagnose::clock<C>() && diagnose::environment<E>() && diagnose::policy<P>() &&
                 diagnose::screener<S>() && diagnose::judge<J>() && diagnose::repair_executor<R>() &&
                 detail::termination_predicate<Done>());
-  ClockRef<C> erased_clock(clock);
-  EnvironmentRef<E> env(robot.env);
-  PolicyRef<P> policy(robot.policy);
-  ScreenerRef<S> screener(supervision.screener);
-  JudgeRef<J> judge(supervision.judge);
-  RepairExecutorRef<R> repairer(supervision.repairer);
-  const runtime::Adapters adapters{erased_clock, env, policy, PredicateRef(is_done), &screener, &judge, &repairer};
-  co_return co_await runtime::run_erased(adapters, std::move(config), trace);
+  struct Bundle final : runtime::AdapterBundle {
+    Bundle(C& c, Robot<E, P> r, Supervision<S, J, R> s, Done d)
+        : clock(c), env(r.env), policy(r.policy), screener(s.screener), judge(s.judge), repairer(s.repairer),
+          done(std::move(d)) {}
+    runtime::Adapters adapters() override {
+      return {clock, env, policy, PredicateRef(done), &screener, &judge, &repairer};
+    }
+    ClockRef<C> clock;
+    EnvironmentRef<E> env;
+    PolicyRef<P> policy;
+    ScreenerRef<S> screener;
+    JudgeRef<J> judge;
+    RepairExecutorRef<R> repairer;
+    Done done;
+  };
+  return runtime::run_erased(std::make_unique<Bundle>(clock, robot, supervision, std::move(is_done)),
+                             std::move(config), trace);
 }
 
 }  // namespace spotter

@@ -5,6 +5,8 @@
 // policy loop at its next chunk boundary and runs the repair (repair_session.hpp); the window after a repair is
 // always judged, observation only. Each policy chunk is checked exactly once; chunks the episode ended before
 // checking are listed in the result.
+#include <fmt/format.h>
+
 #include <asio/use_awaitable.hpp>
 #include <optional>
 #include <string>

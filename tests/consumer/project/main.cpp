@@ -7,11 +7,11 @@
 int main() {
   asio::io_context context;
   spotter::VirtualClock clock(context);
-  spotter::testing::ScriptedEnvironment<spotter::VirtualClock> env(clock);
-  spotter::testing::ScriptedPolicy<spotter::VirtualClock> policy(clock, 32, 16);
-  spotter::testing::ScriptedScreener<spotter::VirtualClock> screener(clock);
-  spotter::testing::ScriptedJudge<spotter::VirtualClock> judge(clock);
-  spotter::testing::ScriptedRepairExecutor<spotter::VirtualClock> repairer(clock);
+  spotter::testing::ScriptedEnvironment env(clock);
+  spotter::testing::ScriptedPolicy policy(clock, 32, 16);
+  spotter::testing::ScriptedScreener screener(clock);
+  spotter::testing::ScriptedJudge judge(clock);
+  spotter::testing::ScriptedRepairExecutor repairer(clock);
   spotter::Trace trace;
   auto config =
       spotter::make_config({.task_id = "demo", .instruction = "pick the lime", .step_budget = 320});
