@@ -7,6 +7,9 @@
 #include <vector>
 
 #include "baselines.hpp"
+#ifdef SPOTTER_CALLGRIND_PROBE
+#include <valgrind/callgrind.h>
+#endif
 #include "spotter/concepts.hpp"
 #include "spotter/testing/doubles.hpp"
 
@@ -14,16 +17,32 @@ namespace spotter::bench {
 
 using steady = std::chrono::steady_clock;
 
-/// Latencies between two marks, in nanoseconds.
+/// Latencies between two marks, in nanoseconds. Built with -DSPOTTER_CALLGRIND_PROBE, the marks also switch
+/// callgrind's collection on and off, so `valgrind --tool=callgrind --collect-atstart=no` counts exactly the
+/// instructions between them (scripts/bench.sh --instructions).
 struct Probe {
   steady::time_point mark{};
   std::vector<double> samples_ns;
-  void start() { mark = steady::now(); }
+  void start() {
+#ifdef SPOTTER_CALLGRIND_PROBE
+    if (mark == steady::time_point{}) CALLGRIND_TOGGLE_COLLECT;
+#endif
+    mark = steady::now();
+  }
   void stop() {
-    if (mark != steady::time_point{})
+    if (mark != steady::time_point{}) {
       samples_ns.push_back(std::chrono::duration<double, std::nano>(steady::now() - mark).count());
+#ifdef SPOTTER_CALLGRIND_PROBE
+      CALLGRIND_TOGGLE_COLLECT;
+#endif
+    }
     mark = {};
   }
+#ifdef SPOTTER_CALLGRIND_PROBE
+  ~Probe() {
+    if (mark != steady::time_point{}) CALLGRIND_TOGGLE_COLLECT;  // a start without a stop (the episode's end)
+  }
+#endif
   /// The median sample: one hand-off's typical cost, robust to the rare page fault or vector growth.
   double median_ns() const {
     if (samples_ns.empty()) return 0;

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Installs what is missing, builds everything, and runs every test; exits non-zero on any failure.
 #   scripts/test.sh                       the full suite (warnings are errors)
-#   scripts/test.sh --sanitize LIST       core, runtime and transport tests under -fsanitize=LIST (e.g. address,undefined)
+#   scripts/test.sh --sanitize LIST       every component's tests (core, runtime, transport, world) and a small
+#                                         evaluation on 3 lanes under -fsanitize=LIST (e.g. address,undefined)
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 "$root/scripts/install-deps.sh"
@@ -10,13 +11,20 @@ if [[ "${1:-}" == "--sanitize" ]]; then
   sanitizers=${2:?"--sanitize needs a list, e.g. address,undefined"}
   build="$root/build-${sanitizers//,/-}"
   cmake -S "$root" -B "$build" -DCMAKE_BUILD_TYPE=Debug -DSPOTTER_WARNINGS_AS_ERRORS=ON \
-    -DSPOTTER_SANITIZE="$sanitizers" -DSPOTTER_BUILD_EXAMPLES=OFF -DSPOTTER_INSTALL=OFF >/dev/null
-  cmake --build "$build" --target spotter_core_tests spotter_runtime_tests spotter_vlm_tests -j"$jobs"
+    -DSPOTTER_SANITIZE="$sanitizers" -DSPOTTER_BUILD_EXAMPLES=ON -DSPOTTER_INSTALL=OFF >/dev/null
+  cmake --build "$build" -j"$jobs" --target spotter_core_tests spotter_runtime_tests spotter_vlm_tests \
+    spotter_sim_tests spotter_tabletop_eval
   export ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
+  export LSAN_OPTIONS="suppressions=$root/tests/sanitizers/lsan.supp:print_suppressions=0"
   export TSAN_OPTIONS=halt_on_error=1:second_deadlock_stack=1
+  export LP_NUM_THREADS=0  # llvmpipe renders on the calling thread: no uninstrumented Mesa threads
   "$build/tests/spotter_core_tests"
   "$build/tests/spotter_runtime_tests"
   "$build/tests/spotter_vlm_tests"
+  "$build/tests/spotter_sim_tests"
+  # The evaluation with 3 lanes: each its own world, GL context and io_context, one thread pool per lane.
+  "$build/examples/spotter_tabletop_eval" --episodes-per-task 1 --lanes 3 --out "$build/sanitized_eval" >/dev/null
+  echo "sanitizers ($sanitizers): every component clean"
   exit 0
 fi
 build="$root/build"

@@ -67,10 +67,34 @@ endforeach()
 add_library(spotter_header_check OBJECT ${spotter_header_tus})
 target_link_libraries(spotter_header_check PRIVATE spotter::spotter spotter_warnings)
 
-# A wrong adapter gets a readable message, not a wall of template errors.
+# A wrong adapter gets a readable message, not a wall of template errors: one case per concept.
 get_target_property(_eigen_includes Eigen3::Eigen INTERFACE_INCLUDE_DIRECTORIES)
-add_test(NAME diagnostic_wrong_environment
+foreach(case
+    "ENVIRONMENT|your environment does not model spotter::Environment: did you implement `spotter::task<spotter::result<spotter::ChunkRecord>> execute"
+    "POLICY|your policy does not model spotter::Policy: did you implement"
+    "SCREENER|your screener does not model spotter::Screener: did you implement"
+    "JUDGE|your judge does not model spotter::Judge: did you implement `spotter::task<spotter::result<spotter::Review>> review"
+    "OMNISCIENT_JUDGE|a judge must not hold the success predicate"
+    "REPAIR_EXECUTOR|your repair executor does not model spotter::RepairExecutor"
+    "CLOCK|your clock does not model spotter::Clock: did you implement `asio::io_context& context")
+  string(REPLACE "|" ";" parts "${case}")
+  list(GET parts 0 name)
+  list(GET parts 1 message)
+  string(TOLOWER "${name}" lower)
+  if(name STREQUAL "OMNISCIENT_JUDGE")
+    set(define OMNISCIENT_JUDGE)
+  else()
+    set(define WRONG_${name})
+  endif()
+  add_test(NAME diagnostic_${lower}
+    COMMAND ${CMAKE_CXX_COMPILER} -std=c++20 -fsyntax-only -DASIO_STANDALONE -D${define} -I${PROJECT_SOURCE_DIR}/include
+            -I${SPOTTER_ASIO_INCLUDE_DIR} -I${_eigen_includes} ${CMAKE_CURRENT_SOURCE_DIR}/compile_fail/wrong_adapter.cpp)
+  string(REPLACE "`" "." pattern "${message}")
+  string(REPLACE "<" "." pattern "${pattern}")
+  string(REPLACE ">" "." pattern "${pattern}")
+  string(REPLACE "&" "." pattern "${pattern}")
+  set_tests_properties(diagnostic_${lower} PROPERTIES PASS_REGULAR_EXPRESSION "${pattern}")
+endforeach()
+add_test(NAME diagnostic_control_compiles
   COMMAND ${CMAKE_CXX_COMPILER} -std=c++20 -fsyntax-only -DASIO_STANDALONE -I${PROJECT_SOURCE_DIR}/include
-          -I${SPOTTER_ASIO_INCLUDE_DIR} -I${_eigen_includes} ${CMAKE_CURRENT_SOURCE_DIR}/compile_fail/wrong_environment.cpp)
-set_tests_properties(diagnostic_wrong_environment PROPERTIES
-  PASS_REGULAR_EXPRESSION "your environment does not model spotter::Environment: did you implement")
+          -I${SPOTTER_ASIO_INCLUDE_DIR} -I${_eigen_includes} ${CMAKE_CURRENT_SOURCE_DIR}/compile_fail/wrong_adapter.cpp)

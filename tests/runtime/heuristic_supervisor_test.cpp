@@ -1,6 +1,7 @@
 // The no-network supervisor of the embedded world, on synthetic records (sensor data only).
 #include "spotter/backends/heuristic/tabletop_supervisor.hpp"
 
+#include "co_test.hpp"
 #include "support.hpp"
 
 using namespace spotter;
@@ -34,9 +35,7 @@ template <class T>
 T run(task<T> t) {
   asio::io_context context;
   VirtualClock clock(context);
-  auto out = run_to_completion(clock, std::move(t));
-  REQUIRE(out);
-  return std::move(*out);
+  return test::co_run(clock, std::move(t));
 }
 }  // namespace
 

@@ -157,6 +157,7 @@ TEST_CASE("an episode screened over HTTP goes on through server faults; each fau
   std::string details;
   int flags = 0;
   for (const auto& e : trace.events()) {
+    if (e.kind == EventKind::screening && e.risk >= 0) details += "risk " + std::to_string(e.risk) + ": ";
     if (e.kind == EventKind::screening || e.kind == EventKind::screener_failure) details += e.detail + "\n";
     flags += e.kind == EventKind::flag ? 1 : 0;
   }

@@ -8,30 +8,19 @@
 #include <asio/detached.hpp>
 #include <asio/io_context.hpp>
 #include <catch2/catch.hpp>
+#include <functional>
 
+#include "co_test.hpp"
 #include "vlm/loopback_server.hpp"
 
 using namespace spotter;
 using namespace spotter::vlm;
+using spotter::testing::Gate;
 using spotter::testing::LoopbackServer;
 using spotter::testing::ServerReply;
 using spotter::testing::ServerRequest;
 
 namespace {
-// Runs one coroutine to completion on a fresh io_context (the only thread that touches the client).
-template <class F>
-void run(F body) {
-  asio::io_context context;
-  HttpClient client(context.get_executor());
-  bool finished = false;
-  auto main = [&]() -> task<void> {
-    co_await body(client);
-    finished = true;
-  };
-  asio::co_spawn(context, main, asio::detached);
-  context.run();
-  REQUIRE(finished);
-}
 
 HttpRequest post(const std::string& url, std::string body, duration timeout = std::chrono::seconds(10)) {
   HttpRequest r;
@@ -42,40 +31,60 @@ HttpRequest post(const std::string& url, std::string body, duration timeout = st
   return r;
 }
 
+// (Handlers are named functions, not lambdas: g++ 12 warns wrongly about lambdas inside coroutine bodies.)
+ServerReply held_reply(const std::shared_ptr<Gate>& gate) {
+  ServerReply r;
+  r.hold = gate;
+  r.body = "late";
+  return r;
+}
+ServerReply faulty(const ServerRequest& request) {
+  ServerReply r;
+  r.body = std::string(4000, 'y');
+  if (request.target == "/cut") r.cut_after_bytes = 100;
+  if (request.target == "/reset") r.reset = true;
+  return r;
+}
+ServerReply in_pieces(const ServerRequest&) {
+  ServerReply r;
+  r.body = std::string(1000, 'z');
+  r.in_pieces = true;
+  return r;
+}
 ServerReply echo(const ServerRequest& request) {
   ServerReply reply;
   reply.body = request.method + " " + request.target + " " + request.body;
   reply.headers.emplace_back("x-seen-type", request.header("content-type"));
   return reply;
 }
+int closed_port() {
+  LoopbackServer gone(echo);
+  return std::stoi(gone.url().substr(gone.url().rfind(':') + 1));
+}
 }  // namespace
 
-TEST_CASE("a POST gets the server's status, headers and body", "[vlm][http]") {
+CO_TEST_CASE("a POST gets the server's status, headers and body", "[vlm][http]") {
   LoopbackServer server(echo);
-  run([&](HttpClient& client) -> task<void> {
-    auto response = co_await client.send(post(server.url("/v1/chat/completions"), R"({"a":1})"));
-    REQUIRE(response);
-    CHECK(response->status == 200);
-    CHECK(response->body == R"(POST /v1/chat/completions {"a":1})");
-    CHECK(response->header("x-seen-type") == std::optional<std::string_view>("application/json"));
-  });
+  HttpClient client(co.context.get_executor());
+  auto response = co_await client.send(post(server.url("/v1/chat/completions"), R"({"a":1})"));
+  REQUIRE(response);
+  CHECK(response->status == 200);
+  CHECK(response->body == R"(POST /v1/chat/completions {"a":1})");
+  CHECK(response->header("x-seen-type") == std::optional<std::string_view>("application/json"));
   CHECK(server.received().at(0).header("expect").empty());  // no 100-continue round trip
 }
 
-TEST_CASE("sequential requests reuse one kept-alive connection", "[vlm][http]") {
+CO_TEST_CASE("sequential requests reuse one kept-alive connection", "[vlm][http]") {
   LoopbackServer server(echo);
-  std::size_t opened = 0;
-  run([&](HttpClient& client) -> task<void> {
-    for (int i = 0; i < 10; ++i) {
-      auto response = co_await client.send(post(server.url("/x"), std::to_string(i)));
-      REQUIRE(response);
-      CHECK(response->body == "POST /x " + std::to_string(i));
-    }
-    opened = client.connections_opened();
-  });
+  HttpClient client(co.context.get_executor());
+  for (int i = 0; i < 10; ++i) {
+    auto response = co_await client.send(post(server.url("/x"), std::to_string(i)));
+    REQUIRE(response);
+    CHECK(response->body == "POST /x " + std::to_string(i));
+  }
+  CHECK(client.connections_opened() == 1);
   CHECK(server.requests() == 10);
   CHECK(server.connections() == 1);
-  CHECK(opened == 1);
 }
 
 TEST_CASE("64 concurrent requests over one io_context thread all complete with their own replies", "[vlm][http]") {
@@ -96,20 +105,17 @@ TEST_CASE("64 concurrent requests over one io_context thread all complete with t
   CHECK(server.requests() == 64);
 }
 
-TEST_CASE("a reply slower than the deadline fails with timeout, naming the URL", "[vlm][http]") {
-  LoopbackServer server([](const ServerRequest&) {
-    ServerReply r;
-    r.delay = std::chrono::milliseconds(1500);
-    r.body = "late";
-    return r;
-  });
-  run([&](HttpClient& client) -> task<void> {
-    auto response = co_await client.send(post(server.url("/slow?key=secret"), "{}", std::chrono::milliseconds(150)));
-    REQUIRE_FALSE(response);
-    CHECK(response.error_value().code == errc::timeout);
-    CHECK_THAT(response.error_value().message, Catch::Contains("/slow"));
-    CHECK_THAT(response.error_value().message, !Catch::Contains("secret"));  // no query string in errors
-  });
+CO_TEST_CASE("a reply slower than the deadline fails with timeout, naming the URL", "[vlm][http]") {
+  auto late = std::make_shared<Gate>();  // the reply comes only after the client has given up
+  LoopbackServer server(std::bind(held_reply, late));
+  HttpClient client(co.context.get_executor());
+  auto response = co_await client.send(post(server.url("/slow?key=secret"), "{}", std::chrono::milliseconds(150)));
+  late->release();
+  REQUIRE_FALSE(response);
+  CHECK(response.error_value().code == errc::timeout);
+  CHECK(late->waiting() == 1);  // the server was still holding the reply when the deadline passed
+  CHECK_THAT(response.error_value().message, Catch::Contains("/slow"));
+  CHECK_THAT(response.error_value().message, !Catch::Contains("secret"));  // no query string in errors
 }
 
 TEST_CASE("a body larger than the bound fails the request instead of growing memory", "[vlm][http]") {
@@ -131,56 +137,37 @@ TEST_CASE("a body larger than the bound fails the request instead of growing mem
   CHECK_THAT(outcome->error_value().message, Catch::Contains("larger than 1048576 bytes"));
 }
 
-TEST_CASE("a truncated body, a reset connection and a refused connection are transport errors", "[vlm][http]") {
-  LoopbackServer server([](const ServerRequest& request) {
-    ServerReply r;
-    r.body = std::string(4000, 'y');
-    if (request.target == "/cut") r.cut_after_bytes = 100;
-    if (request.target == "/reset") r.reset = true;
-    return r;
-  });
-  run([&](HttpClient& client) -> task<void> {
-    auto cut = co_await client.send(post(server.url("/cut"), "{}"));
-    REQUIRE_FALSE(cut);
-    CHECK(cut.error_value().code == errc::unavailable);
-    auto reset = co_await client.send(post(server.url("/reset"), "{}"));
-    REQUIRE_FALSE(reset);
-    CHECK(reset.error_value().code == errc::unavailable);
-    // The client goes on working after both.
-    auto fine = co_await client.send(post(server.url("/fine"), "{}"));
-    REQUIRE(fine);
-    CHECK(fine->body.size() == 4000);
-  });
-  int closed_port = 0;
-  {
-    LoopbackServer gone(echo);
-    closed_port = std::stoi(gone.url().substr(gone.url().rfind(':') + 1));
-  }
-  run([&](HttpClient& client) -> task<void> {
-    auto refused = co_await client.send(post("http://127.0.0.1:" + std::to_string(closed_port) + "/", "{}"));
-    REQUIRE_FALSE(refused);
-    CHECK(refused.error_value().code == errc::unavailable);
-  });
+CO_TEST_CASE("a truncated body, a reset connection and a refused connection are transport errors", "[vlm][http]") {
+  LoopbackServer server(faulty);
+  HttpClient client(co.context.get_executor());
+  auto cut = co_await client.send(post(server.url("/cut"), "{}"));
+  REQUIRE_FALSE(cut);
+  CHECK(cut.error_value().code == errc::unavailable);
+  auto reset = co_await client.send(post(server.url("/reset"), "{}"));
+  REQUIRE_FALSE(reset);
+  CHECK(reset.error_value().code == errc::unavailable);
+  // The client goes on working after both.
+  auto fine = co_await client.send(post(server.url("/fine"), "{}"));
+  REQUIRE(fine);
+  CHECK(fine->body.size() == 4000);
+  auto refused = co_await client.send(post("http://127.0.0.1:" + std::to_string(closed_port()) + "/", "{}"));
+  REQUIRE_FALSE(refused);
+  CHECK(refused.error_value().code == errc::unavailable);
 }
 
-TEST_CASE("a slow body still arrives whole within the deadline", "[vlm][http]") {
-  LoopbackServer server([](const ServerRequest&) {
-    ServerReply r;
-    r.body = std::string(1000, 'z');
-    r.body_gap = std::chrono::milliseconds(20);
-    return r;
-  });
-  run([&](HttpClient& client) -> task<void> {
-    auto response = co_await client.send(post(server.url("/trickle"), "{}"));
-    REQUIRE(response);
-    CHECK(response->body == std::string(1000, 'z'));
-  });
+CO_TEST_CASE("a body sent in pieces arrives whole", "[vlm][http]") {
+  LoopbackServer server(in_pieces);
+  HttpClient client(co.context.get_executor());
+  auto response = co_await client.send(post(server.url("/pieces"), "{}"));
+  REQUIRE(response);
+  CHECK(response->body == std::string(1000, 'z'));
 }
 
 TEST_CASE("cancel_all fails the requests in flight with cancelled", "[vlm][http]") {
-  LoopbackServer server([](const ServerRequest&) {
+  auto held = std::make_shared<Gate>();  // released only after the cancellation: no race with a real delay
+  LoopbackServer server([held](const ServerRequest&) {
     ServerReply r;
-    r.delay = std::chrono::milliseconds(300);
+    r.hold = held;
     return r;
   });
   asio::io_context context;
@@ -193,22 +180,24 @@ TEST_CASE("cancel_all fails the requests in flight with cancelled", "[vlm][http]
     };
     asio::co_spawn(context, one, asio::detached);
   }
-  // Cancel once the three requests are on their way.
+  // Cancel once the server holds all three requests.
   auto canceller = [&]() -> task<void> {
-    while (server.requests() < 3) co_await asio::post(context, asio::use_awaitable);
+    while (held->waiting() < 3) co_await asio::post(context, asio::use_awaitable);
     client.cancel_all();
   };
   asio::co_spawn(context, canceller, asio::detached);
   context.run();
+  held->release();
   CHECK(cancelled == 3);
   CHECK(client.in_flight() == 0);
 }
 
 TEST_CASE("a request abandoned through its cancellation slot completes with cancelled; others go on",
           "[vlm][http]") {
-  LoopbackServer server([](const ServerRequest& request) {
+  auto held = std::make_shared<Gate>();  // the slow reply waits until the cancellation is done
+  LoopbackServer server([held](const ServerRequest& request) {
     ServerReply r;
-    if (request.target == "/slow") r.delay = std::chrono::milliseconds(300);
+    if (request.target == "/slow") r.hold = held;
     r.body = "done";
     return r;
   });
@@ -219,11 +208,13 @@ TEST_CASE("a request abandoned through its cancellation slot completes with canc
   auto slow_one = [&]() -> task<void> { slow = co_await client.send(post(server.url("/slow"), "{}")); };
   auto quick_one = [&]() -> task<void> {
     quick = co_await client.send(post(server.url("/quick"), "{}"));
-    cancel.emit(asio::cancellation_type::terminal);  // the slow one is still in flight
+    while (held->waiting() < 1) co_await asio::post(context, asio::use_awaitable);
+    cancel.emit(asio::cancellation_type::terminal);  // the slow one is still held by the server
   };
   asio::co_spawn(context, slow_one, asio::bind_cancellation_slot(cancel.slot(), asio::detached));
   asio::co_spawn(context, quick_one, asio::detached);
   context.run();
+  held->release();
   REQUIRE(quick);
   REQUIRE(*quick);
   CHECK((*quick)->body == "done");

@@ -14,6 +14,7 @@
 #include "spotter/runtime/run.hpp"
 #include "spotter/spotter.hpp"
 #include "spotter/testing/doubles.hpp"
+#include "co_test.hpp"
 #include "vlm/loopback_server.hpp"
 
 using namespace spotter;
@@ -52,10 +53,9 @@ struct Rig {
   }
   template <class T>
   T run(task<result<T>> work) {
-    auto value = run_to_completion(clock, std::move(work));
+    auto value = test::co_run(clock, std::move(work));
     REQUIRE(value);
-    REQUIRE(*value);
-    return std::move(**value);
+    return std::move(*value);
   }
   JudgeOptions options;
   asio::io_context context;

@@ -1,7 +1,8 @@
 #pragma once
 // A loopback HTTP/1.1 test server on an ephemeral port of 127.0.0.1, for the transport and client tests. One
 // thread accepts, one thread per connection serves it (keep-alive). The handler decides each reply, including
-// faults: a delay before answering, a reply cut off mid-body, a connection reset, a slow body.
+// faults: a reply held back until the test releases it (a slow server, without sleeping), a reply cut off
+// mid-body, a connection reset, a body sent in pieces.
 #include <arpa/inet.h>
 #include <netinet/in.h>
 #include <netinet/tcp.h>
@@ -10,7 +11,9 @@
 
 #include <atomic>
 #include <chrono>
+#include <condition_variable>
 #include <functional>
+#include <memory>
 #include <mutex>
 #include <string>
 #include <thread>
@@ -28,15 +31,43 @@ struct ServerRequest {
   }
 };
 
+/// Holds replies back until the test releases it: a server that is slow exactly as long as the test needs
+/// (until the client has timed out or cancelled), with no sleep anywhere. The server releases it when it stops.
+class Gate {
+ public:
+  void release() {
+    {
+      std::lock_guard lock(mutex_);
+      open_ = true;
+    }
+    opened_.notify_all();
+  }
+  void wait() {
+    std::unique_lock lock(mutex_);
+    ++waiting_;
+    opened_.wait(lock, [&] { return open_; });
+  }
+  int waiting() const {
+    std::lock_guard lock(mutex_);
+    return waiting_;
+  }
+
+ private:
+  mutable std::mutex mutex_;
+  std::condition_variable opened_;
+  bool open_ = false;
+  int waiting_ = 0;
+};
+
 struct ServerReply {
   int status = 200;
   std::vector<std::pair<std::string, std::string>> headers{{"content-type", "application/json"}};
   std::string body;
   // Faults.
-  std::chrono::milliseconds delay{0};     // before the reply
-  std::size_t cut_after_bytes = 0;        // >0: send this much of the body, then close (truncated)
-  bool reset = false;                     // close with RST after the head and part of the body
-  std::chrono::milliseconds body_gap{0};  // >0: send the body in 4 pieces with this gap
+  std::shared_ptr<Gate> hold;       // the reply waits until this gate is released
+  std::size_t cut_after_bytes = 0;  // >0: send this much of the body, then close (truncated)
+  bool reset = false;               // close with RST after the head and part of the body
+  bool in_pieces = false;           // send the body in 4 separate writes
 };
 
 class LoopbackServer {
@@ -59,6 +90,10 @@ class LoopbackServer {
   }
   ~LoopbackServer() {
     stopping_ = true;
+    {
+      std::lock_guard lock(mutex_);
+      for (auto& gate : gates_) gate->release();  // nothing stays held once the test is over
+    }
     ::shutdown(listener_, SHUT_RDWR);
     ::close(listener_);
     acceptor_.join();
@@ -147,7 +182,14 @@ class LoopbackServer {
         received_.push_back(request);
       }
       const ServerReply reply = handler_(request);
-      if (reply.delay.count() > 0) std::this_thread::sleep_for(reply.delay);  // the server's behaviour
+      if (reply.hold) {
+        {
+          std::lock_guard lock(mutex_);
+          gates_.push_back(reply.hold);
+          if (stopping_) reply.hold->release();
+        }
+        reply.hold->wait();
+      }
       std::string out = "HTTP/1.1 " + std::to_string(reply.status) + " X\r\n";
       for (const auto& [n, v] : reply.headers) out += n + ": " + v + "\r\n";
       out += "content-length: " + std::to_string(reply.body.size()) + "\r\n\r\n";
@@ -163,13 +205,11 @@ class LoopbackServer {
         send_all(fd, out.data(), out.size());
         return finish(fd);
       }
-      if (reply.body_gap.count() > 0) {
+      if (reply.in_pieces) {
         send_all(fd, out.data(), out.size());
         const std::size_t piece = reply.body.size() / 4 + 1;
-        for (std::size_t at = 0; at < reply.body.size(); at += piece) {
-          std::this_thread::sleep_for(reply.body_gap);
+        for (std::size_t at = 0; at < reply.body.size(); at += piece)
           if (!send_all(fd, reply.body.data() + at, std::min(piece, reply.body.size() - at))) return finish(fd);
-        }
         continue;
       }
       out += reply.body;
@@ -191,6 +231,7 @@ class LoopbackServer {
   mutable std::mutex mutex_;
   std::vector<int> open_;
   std::vector<ServerRequest> received_;
+  std::vector<std::shared_ptr<Gate>> gates_;
   std::thread acceptor_;
   std::vector<std::thread> workers_;
 };

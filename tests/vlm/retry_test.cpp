@@ -8,6 +8,7 @@
 #include <atomic>
 #include <catch2/catch.hpp>
 
+#include "co_test.hpp"
 #include "vlm/clock_double.hpp"
 #include "vlm/loopback_server.hpp"
 
@@ -33,11 +34,7 @@ Outcome send(const std::string& url, RetryOptions options = {}) {
   HttpRequest request;
   request.url = url;
   request.body = "{}";
-  auto one = [&]() -> task<void> {
-    out.response = co_await send_with_retries(client, request, clock, options, rng, &out.attempts);
-  };
-  asio::co_spawn(context, one, asio::detached);
-  context.run();
+  out.response = test::co_run(clock, send_with_retries(client, request, clock, options, rng, &out.attempts));
   out.slept = clock.slept;
   return out;
 }

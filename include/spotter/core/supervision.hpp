@@ -74,7 +74,7 @@ struct JudgeInput {
   JudgeMode mode = JudgeMode::decision;
   Window window;                      // the flagged windows combined, or the verification window
   std::vector<Screening> screenings;  // of the checks that led to this call (may be empty)
-  std::string trigger;                // why the judge is called
+  std::string_view trigger;           // why the judge is called (a fixed text)
   EpisodeView episode;
   std::optional<std::string> expectation;              // verification: the previous repair's expectation
   Window before_repair;  // verification: chunks that ran between the verdict and the takeover (stale, pre-repair)

@@ -77,21 +77,29 @@ class Trace {
 
   Trace() : wall_epoch_(std::chrono::steady_clock::now()) {}
 
+  /// The clock's own time is steady real time since `clock_epoch` (a RealClock): wall timestamps are then derived
+  /// from the clock time they are recorded with, instead of reading the clock a second time. Reset by
+  /// use_own_wall_clock().
+  void use_clock_as_wall(std::chrono::steady_clock::time_point clock_epoch) {
+    wall_from_clock_ = true;
+    wall_offset_ = std::chrono::duration_cast<duration>(clock_epoch - wall_epoch_);
+  }
+  void use_own_wall_clock() noexcept { wall_from_clock_ = false; }
+
   /// Opens a span at clock time `now`; close it with end().
   event_id begin(EventKind kind, duration now, int chunk_first = 0, int chunk_last = 0) {
-    TraceEvent event;
+    TraceEvent& event = events_.emplace_back();  // built in place: no temporary to move
     event.kind = kind;
     event.start = event.end = now;
-    event.wall_start = event.wall_end = wall_now();
+    event.wall_start = event.wall_end = wall_at(now);
     event.chunk_first = chunk_first;
     event.chunk_last = chunk_last;
-    events_.push_back(std::move(event));
     return events_.size() - 1;
   }
   TraceEvent& end(event_id id, duration now) {
     TraceEvent& event = events_[id];
     event.end = now;
-    event.wall_end = wall_now();
+    event.wall_end = wall_at(now);
     return event;
   }
   /// Records an instant event and returns it for the caller to fill in.
@@ -101,10 +109,11 @@ class Trace {
     return event;
   }
   TraceEvent& operator[](event_id id) { return events_[id]; }
+
+  /// In the order recorded. A reference to an event is valid until the next one is recorded.
+  const std::vector<TraceEvent>& events() const noexcept { return events_; }
   /// Room for `events` events, so that recording does not reallocate in the middle of an episode.
   void reserve(std::size_t events) { events_.reserve(events); }
-
-  const std::vector<TraceEvent>& events() const noexcept { return events_; }
   std::size_t count(EventKind kind) const noexcept {
     std::size_t n = 0;
     for (const auto& event : events_) n += event.kind == kind ? 1 : 0;
@@ -112,10 +121,13 @@ class Trace {
   }
 
  private:
-  duration wall_now() const {
+  duration wall_at(duration clock_now) const {
+    if (wall_from_clock_) return clock_now + wall_offset_;
     return std::chrono::duration_cast<duration>(std::chrono::steady_clock::now() - wall_epoch_);
   }
   std::chrono::steady_clock::time_point wall_epoch_;
+  bool wall_from_clock_ = false;
+  duration wall_offset_{};
   std::vector<TraceEvent> events_;
 };
 

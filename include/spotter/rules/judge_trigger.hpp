@@ -36,7 +36,7 @@ struct CheckRecord {
 struct Trigger {
   bool call_judge = false;
   bool verification = false;  // observation-only check of the window after a repair
-  std::string reason;
+  std::string_view reason;    // a fixed text
 };
 
 /// `previous` are the earlier checks of the episode, oldest first; `current` holds this check's flags.

@@ -5,6 +5,8 @@
 // coroutine — no extra coroutine frame — so the scheduler can be compiled once (in spotter::spotter) for every
 // combination of adapters, and a backend chosen at run time (from a config) plugs in through the same interface.
 #include <asio/io_context.hpp>
+#include <chrono>
+#include <optional>
 #include <string_view>
 #include <utility>
 #include <vector>
@@ -19,6 +21,8 @@ class AnyClock {
   virtual duration now() const = 0;
   virtual task<void> sleep_for(duration d) = 0;
   virtual asio::io_context& context() = 0;
+  /// When now() is steady real time since this epoch (a RealClock); nullopt for a virtual clock.
+  virtual std::optional<std::chrono::steady_clock::time_point> steady_epoch() const { return std::nullopt; }
 };
 
 class AnyEnvironment {
@@ -64,6 +68,12 @@ class ClockRef final : public AnyClock {
   duration now() const override { return clock_.now(); }
   task<void> sleep_for(duration d) override { return clock_.sleep_for(d); }
   asio::io_context& context() override { return clock_.context(); }
+  std::optional<std::chrono::steady_clock::time_point> steady_epoch() const override {
+    if constexpr (requires { clock_.steady_epoch(); })
+      return clock_.steady_epoch();
+    else
+      return std::nullopt;
+  }
 
  private:
   C& clock_;

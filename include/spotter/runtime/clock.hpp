@@ -39,6 +39,8 @@ class RealClock {
   /// Runs the io_context until it has no more work.
   void run();
   asio::io_context& context() noexcept { return context_; }
+  /// now() is steady time since this point.
+  std::chrono::steady_clock::time_point steady_epoch() const noexcept { return epoch_; }
 
  private:
   asio::io_context& context_;

@@ -17,6 +17,7 @@
 #include "spotter/runtime/adapters.hpp"
 #include "spotter/runtime/episode_config.hpp"
 #include "spotter/runtime/episode_result.hpp"
+#include "spotter/runtime/record_pool.hpp"
 
 namespace spotter::runtime {
 
@@ -45,11 +46,15 @@ class EpisodeState {
         records(adapters.clock.context(), static_cast<std::size_t>(episode_config.lead_limit_chunks) + 2),
         parked(adapters.clock.context(), 1),
         resume(adapters.clock.context(), 1) {
-    // About six events a chunk; reserving keeps recording free of reallocation.
+    // About five events a chunk without repairs, a dozen with; reserving keeps recording free of reallocation.
     trace.reserve(trace.events().size() +
-                  static_cast<std::size_t>(6 * (episode_config.step_budget / std::max(1, episode_config.chunk_steps) + 4)));
+                  static_cast<std::size_t>(8 * (episode_config.step_budget / std::max(1, episode_config.chunk_steps) + 8)));
     history.reserve(static_cast<std::size_t>(episode_config.step_budget / std::max(1, episode_config.chunk_steps) + 8));
+    if (auto epoch = adapters.clock.steady_epoch()) trace.use_clock_as_wall(*epoch);  // one clock read a stamp
   }
+  ~EpisodeState() { trace.use_own_wall_clock(); }
+  EpisodeState(const EpisodeState&) = delete;
+  EpisodeState& operator=(const EpisodeState&) = delete;
 
   Adapters parts;
   const EpisodeConfig& config;
@@ -69,6 +74,9 @@ class EpisodeState {
   bool repair_requested = false;  // the policy loop parks at its next chunk boundary
   bool in_repair = false;
   int interventions = 0;
+  duration chunk_ended{};  // when the last chunk's execution ended (the lead pause that follows starts then)
+  std::optional<Trace::event_id> gate_pause;  // open while the policy loop waits at the lead limit
+  int held_permits = 0;  // permits of checked chunks held back while a repair that took over at the gate runs
   std::optional<EndReason> end_reason;
   std::string end_detail;
 
@@ -82,19 +90,23 @@ class EpisodeState {
   std::optional<ExpectationOutcome> last_outcome;
   RepairKind last_repair_kind;
   RepairKind failed_repair_kind;
-  std::vector<Eigen::Isometry3d> takeover_pose;
+  std::span<const Eigen::Isometry3d> takeover_pose;  // the boundary pose of the last record (records are immutable)
+  RecordPool records_pool;     // where the policy loop's records live
   Window before_repair;        // completed between the verdict and the takeover: screened with the verification
   std::vector<int> unchecked;  // policy chunks never screened (without a screener: never judged); the episode ended
 
   bool uses_screener() const noexcept { return config.trigger != rules::TriggerMode::every_window; }
   duration now() const { return parts.clock.now(); }
 
-  Trace::event_id begin(EventKind kind, int first = 0, int last = 0) {
-    const auto id = trace.begin(kind, now(), first, last);
+  Trace::event_id begin(EventKind kind, int first = 0, int last = 0) { return begin_at(now(), kind, first, last); }
+  TraceEvent& end(Trace::event_id id) { return trace.end(id, now()); }
+  /// The same at a time read just before: where one span ends as the next begins (no clock read between them).
+  Trace::event_id begin_at(duration at, EventKind kind, int first = 0, int last = 0) {
+    const auto id = trace.begin(kind, at, first, last);
     trace[id].in_repair = in_repair;
     return id;
   }
-  TraceEvent& end(Trace::event_id id) { return trace.end(id, now()); }
+  TraceEvent& end_at(duration at, Trace::event_id id) { return trace.end(id, at); }
   TraceEvent& instant(EventKind kind, std::string detail, int first = 0, int last = 0) {
     TraceEvent& e = trace.instant(kind, now(), std::move(detail), first, last);
     e.in_repair = in_repair;
@@ -156,13 +168,22 @@ class EpisodeState {
     return open;
   }
 
-  /// j advances to the last of `chunks`; one permit comes back per policy chunk among them.
-  void mark_checked(std::span<const ChunkPtr> chunks, std::string detail) {
+  /// j advances to the last of `chunks`; one permit comes back per policy chunk among them — or is held back
+  /// (returned by release_permits()) while a repair runs with the policy loop waiting at the gate.
+  void mark_checked(std::span<const ChunkPtr> chunks, std::string detail, bool hold_permits = false) {
     if (chunks.empty()) return;
     checked_through = std::max(checked_through, chunks.back()->index);
     instant(EventKind::window_checked, std::move(detail), chunks.front()->index, chunks.back()->index);
     for (const auto& chunk : chunks)
-      if (chunk->source == ChunkSource::policy) permits.try_receive([](asio::error_code, int) {});
+      if (chunk->source == ChunkSource::policy) {
+        if (hold_permits)
+          ++held_permits;
+        else
+          permits.try_receive([](asio::error_code, int) {});
+      }
+  }
+  void release_permits() {
+    for (; held_permits > 0; --held_permits) permits.try_receive([](asio::error_code, int) {});
   }
 
   /// The episode ended with these chunks completed and never checked: the result lists them.

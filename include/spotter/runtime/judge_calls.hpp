@@ -19,7 +19,7 @@ task<std::optional<Reply>> with_retries(EpisodeState& s, EventKind kind, const I
   for (int attempt = 1; attempt <= s.config.judge_retry.max_attempts; ++attempt) {
     const auto id = s.begin(kind, first, last);
     s.trace[id].attempt = attempt;
-    result<Reply> reply = fail(errc::adapter_failure, "not called");
+    result<Reply> reply;  // assigned below, or the adapter's exception
     try {
       reply = co_await call(input);
     } catch (...) {

@@ -7,7 +7,9 @@
 #include <asio/post.hpp>
 #include <asio/thread_pool.hpp>
 #include <asio/use_awaitable.hpp>
+#include <atomic>
 #include <exception>
+#include <memory>
 #include <functional>
 #include <optional>
 #include <type_traits>
@@ -52,14 +54,19 @@ task<std::invoke_result_t<F&>> offload(asio::thread_pool& pool, Clock& clock, F 
               } catch (...) {
                 failure = std::current_exception();
               }
-              // The guard travels with the completion and is released on the awaiting executor: released
-              // here, it could touch an io_context that the resumed coroutine has already let go of.
+              // The completion runs on the awaiting executor, and only once this thread has left post(): the
+              // resumed coroutine may end the episode and its io_context be destroyed right after it, so nothing
+              // here may still be inside the io_context then. The work guard travels with the completion too.
+              auto posted = std::make_shared<std::atomic<bool>>(false);
               auto executor = work.get_executor();
               asio::post(executor, [handler = std::move(handler), work = std::move(work), failure,
-                                    value = std::move(value)]() mutable {
+                                    value = std::move(value), posted]() mutable {
+                posted->wait(false);
                 std::move(handler)(failure, std::move(value));
                 work.reset();
               });
+              posted->store(true);
+              posted->notify_one();
             });
           },
           asio::use_awaitable);

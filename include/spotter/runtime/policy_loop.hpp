@@ -17,7 +17,7 @@ namespace spotter::runtime {
 /// does each chunk of an act step in a repair. A failure ends the episode with its reason.
 inline task<result<ChunkPtr>> run_chunk(EpisodeState& s, int lead) {
   const int index = s.next_chunk_index++;
-  result<Observation> observation = fail(errc::adapter_failure, "not observed");
+  result<Observation> observation;  // assigned below, or the adapter's exception
   try {
     observation = co_await s.parts.env.observe();
   } catch (...) {
@@ -30,13 +30,14 @@ inline task<result<ChunkPtr>> run_chunk(EpisodeState& s, int lead) {
   }
   const auto inference = s.begin(EventKind::inference, index, index);
   s.trace[inference].lead = lead;
-  result<ActionChunk> chunk = fail(errc::adapter_failure, "not inferred");
+  result<ActionChunk> chunk;  // assigned below, or the adapter's exception
   try {
     chunk = co_await s.parts.policy.infer(*observation, s.config.instruction);
   } catch (...) {
     chunk = caught("policy infer()");
   }
-  s.end(inference);
+  const duration inferred = s.now();
+  s.end_at(inferred, inference);
   if (chunk && (chunk->execute_steps < 1 || chunk->execute_steps > chunk->horizon()))
     chunk = fail(errc::invalid_reply, fmt::format("the policy returned execute_steps = {} for a horizon of {}",
                                                   chunk->execute_steps, chunk->horizon()));
@@ -46,8 +47,8 @@ inline task<result<ChunkPtr>> run_chunk(EpisodeState& s, int lead) {
     co_return unexpected{chunk.error_value()};
   }
   chunk->execute_steps = chunk->steps_within(s.remaining_steps());
-  const auto execution = s.begin(EventKind::execution, index, index);
-  result<ChunkRecord> record = fail(errc::adapter_failure, "not executed");
+  const auto execution = s.begin_at(inferred, EventKind::execution, index, index);  // gap-free by construction
+  result<ChunkRecord> record;  // assigned below, or the adapter's exception
   try {
     record = co_await s.parts.env.execute(*chunk);
   } catch (...) {
@@ -68,38 +69,47 @@ inline task<result<ChunkPtr>> run_chunk(EpisodeState& s, int lead) {
   record->end_step = s.steps_used + steps;
   record->source = s.in_repair ? ChunkSource::repair_act : ChunkSource::policy;
   s.steps_used += steps;
-  s.end(execution).steps = steps;
-  co_return std::make_shared<const ChunkRecord>(std::move(*record));
+  s.chunk_ended = s.now();
+  s.end_at(s.chunk_ended, execution).steps = steps;
+  co_return s.records_pool.make(std::move(*record));
 }
 
-/// Waits at a chunk boundary while the supervisor runs a repair (a repair_pause span).
-inline task<void> park(EpisodeState& s) {
+/// Waits at a chunk boundary while the supervisor runs a repair (a repair_pause span). Returns when it ended.
+inline task<duration> park(EpisodeState& s) {
   const auto pause = s.begin(EventKind::repair_pause);
   s.parked.try_send(asio::error_code{}, 1);
   co_await s.resume.async_receive(asio::use_awaitable);
-  s.end(pause);
+  const duration resumed = s.now();
+  s.end_at(resumed, pause);
+  co_return resumed;
 }
 
 inline task<void> policy_loop(EpisodeState& s) {
   const bool supervised = s.parts.supervised();
+  duration boundary = s.now();  // when the policy loop reached its current chunk boundary
   for (;;) {
     if (s.should_end()) break;
-    if (s.repair_requested) co_await park(s);
+    if (s.repair_requested) boundary = co_await park(s);
     if (s.should_end()) break;
     if (supervised && !s.permits.try_send(asio::error_code{}, 0)) {
-      // At the lead limit: i - j would exceed K. Wait for the supervisor to take a permit back.
-      const auto pause = s.begin(EventKind::lead_pause, s.next_chunk_index, s.next_chunk_index);
+      // At the lead limit: i - j would exceed K. Wait for the supervisor to take a permit back. Nothing has
+      // suspended since the boundary was reached, so the pause starts then (the timeline has no gap).
+      s.gate_pause = s.begin_at(boundary, EventKind::lead_pause, s.next_chunk_index, s.next_chunk_index);
       co_await s.permits.async_send(asio::error_code{}, 0, asio::use_awaitable);
-      s.end(pause);
+      if (s.gate_pause) s.end(*s.gate_pause);  // (a repair that took over at the gate closed it already)
+      s.gate_pause.reset();
       if (s.repair_requested) co_await park(s);
       if (s.should_end()) break;
     }
     auto chunk = co_await run_chunk(s, s.next_chunk_index - s.checked_through);
     if (!chunk) break;
+    boundary = s.chunk_ended;
     // The channel holds K + 2 records and at most K chunks are unchecked, so try_send always has room; it hands
     // the record to a waiting supervisor without suspending the policy loop.
-    if (supervised && !s.records.try_send(asio::error_code{}, *chunk))
+    if (supervised && !s.records.try_send(asio::error_code{}, *chunk)) {
       co_await s.records.async_send(asio::error_code{}, *chunk, asio::use_awaitable);
+      boundary = s.now();
+    }
   }
   s.instant(EventKind::episode_end, std::string(to_string(*s.end_reason)) + ": " + s.end_detail).steps = s.steps_used;
   if (supervised) {

@@ -47,7 +47,7 @@ class RepairSession final : public RepairContext {
 /// One segment through the repair executor, as a span.
 inline task<result<SegmentReport>> execute_segment(EpisodeState& s, RepairSession& session, const Segment& segment) {
   const auto id = s.begin(EventKind::repair_segment);
-  result<SegmentReport> report = fail(errc::adapter_failure, "not executed");
+  result<SegmentReport> report;  // assigned below, or the adapter's exception
   try {
     report = co_await s.parts.repairer->execute(segment, session);
   } catch (...) {
@@ -64,9 +64,17 @@ inline task<result<SegmentReport>> execute_segment(EpisodeState& s, RepairSessio
   co_return report;
 }
 
-inline task<void> repair_session(EpisodeState& s, Decision decision) {
-  const int boundary = co_await s.parked.async_receive(asio::use_awaitable);
-  if (boundary == 0) {
+/// `at_gate`: the policy loop waits at the lead limit (at a chunk boundary), so the repair takes over at once,
+/// without the hand-off through park(): the loop's lead pause becomes its repair pause, and the permits of what is
+/// checked meanwhile are held back until the repair ends (a permit would wake the loop).
+inline task<void> repair_session(EpisodeState& s, Decision decision, bool at_gate) {
+  std::optional<Trace::event_id> gate_repair_pause;
+  if (at_gate) {
+    const duration takeover = s.now();
+    s.end_at(takeover, *s.gate_pause);
+    s.gate_pause.reset();
+    gate_repair_pause = s.begin_at(takeover, EventKind::repair_pause);  // a span of the policy loop's timeline
+  } else if (co_await s.parked.async_receive(asio::use_awaitable) == 0) {
     s.repair_requested = false;
     s.instant(EventKind::repair_abandoned, "the episode ended before the policy reached a chunk boundary");
     co_return;
@@ -74,8 +82,8 @@ inline task<void> repair_session(EpisodeState& s, Decision decision) {
   s.in_repair = true;
   ++s.interventions;
   s.drain(s.before_repair.chunks);  // the policy chunks that completed between the verdict and this boundary
-  s.mark_checked(s.before_repair.chunks, "taken in at the takeover; screened with the verification window");
-  s.takeover_pose = s.history.empty() ? std::vector<Eigen::Isometry3d>{} : s.history.back()->end_pose;
+  s.mark_checked(s.before_repair.chunks, "taken in at the takeover; screened with the verification window", at_gate);
+  s.takeover_pose = s.history.empty() ? std::span<const Eigen::Isometry3d>{} : s.history.back()->end_pose;
   s.last_repair_kind = repair_kind(decision.plan);
 
   RepairSession session(s);
@@ -100,7 +108,7 @@ inline task<void> repair_session(EpisodeState& s, Decision decision) {
     }
     if (report->stop == StopReason::hand_back) break;
     if (index + 1 >= s.config.repair.max_segments) break;  // the segment budget is spent: hand back
-    result<Observation> checkpoint = fail(errc::adapter_failure, "not observed");
+    result<Observation> checkpoint;  // assigned below, or the adapter's exception
     try {
       checkpoint = co_await s.parts.env.observe();
     } catch (...) {
@@ -128,7 +136,12 @@ inline task<void> repair_session(EpisodeState& s, Decision decision) {
   s.verification_pending = true;
   s.in_repair = false;
   s.repair_requested = false;
-  s.resume.try_send(asio::error_code{}, 1);
+  if (gate_repair_pause) {
+    s.end(*gate_repair_pause);
+    s.release_permits();  // the policy loop resumes from its gate
+  } else {
+    s.resume.try_send(asio::error_code{}, 1);
+  }
 }
 
 }  // namespace spotter::runtime

@@ -17,7 +17,7 @@ struct ScreenOutcome {
 
 inline task<ScreenOutcome> screen(EpisodeState& s, const Window& window) {
   const auto id = s.begin(EventKind::screening, window.first_index(), window.last_index());
-  result<Screening> screening = fail(errc::adapter_failure, "not called");
+  result<Screening> screening;  // assigned below, or the adapter's exception
   try {
     screening = co_await s.parts.screener->screen(window, s.view());
   } catch (...) {

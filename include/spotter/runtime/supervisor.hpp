@@ -27,8 +27,9 @@ inline std::string refuse_repair(const EpisodeState& s, const Decision& decision
     return fmt::format("intervention budget spent ({} of {})", s.interventions, s.config.repair.max_interventions);
   if (decision.expectation.empty()) return "an intervention must state an expectation for the next window";
   if (auto ok = rules::check_segment(decision.plan, 0, 0, s.config.repair); !ok) return ok.error_value().message;
-  if (auto ok = rules::check_repair_kind(repair_kind(decision.plan), s.failed_repair_kind); !ok)
-    return ok.error_value().message;
+  if (!s.failed_repair_kind.empty())  // (the kind is computed only when a failed one must be compared)
+    if (auto ok = rules::check_repair_kind(repair_kind(decision.plan), s.failed_repair_kind); !ok)
+      return ok.error_value().message;
   return {};
 }
 
@@ -54,7 +55,7 @@ inline void record_verification(EpisodeState& s, const std::optional<Decision>& 
 
 /// One check of a window: screen, flag, maybe judge, maybe repair. A verification window is screened together
 /// with the chunks taken in at the takeover (they ran before the repair and were not screened yet).
-inline task<void> check(EpisodeState& s, Window window) {
+inline task<void> check(EpisodeState& s, const Window& window) {
   ScreenOutcome screened;
   if (s.uses_screener()) {
     if (s.verification_pending && !s.before_repair.empty()) {
@@ -79,7 +80,7 @@ inline task<void> check(EpisodeState& s, Window window) {
   std::optional<Decision> decision;
   if (trigger.call_judge) {
     current.judge_called = true;
-    s.instant(EventKind::judge_trigger, trigger.reason, window.first_index(), window.last_index());
+    s.instant(EventKind::judge_trigger, std::string(trigger.reason), window.first_index(), window.last_index());
     JudgeInput input;
     input.mode = trigger.verification ? JudgeMode::verification : JudgeMode::decision;
     input.window = (trigger.verification || s.streak.empty()) ? window : s.streak;
@@ -119,8 +120,11 @@ inline task<void> check(EpisodeState& s, Window window) {
   current.intervened = repair;
   s.checks.push_back(current);
   if (repair) s.repair_requested = true;  // before permits return: the policy loop must park, not start a chunk
-  s.mark_checked(window.chunks, !s.uses_screener() ? "judged" : trigger.call_judge ? "screened and judged" : "screened");
-  if (repair) co_await repair_session(s, std::move(*decision));
+  // The policy loop waiting at the lead limit is at a chunk boundary already: the repair takes over at once.
+  const bool at_gate = repair && s.gate_pause.has_value();
+  s.mark_checked(window.chunks, !s.uses_screener() ? "judged" : trigger.call_judge ? "screened, judged" : "screened",
+                 at_gate);
+  if (repair) co_await repair_session(s, std::move(*decision), at_gate);
 }
 
 inline task<void> supervisor(EpisodeState& s) {
@@ -142,7 +146,8 @@ inline task<void> supervisor(EpisodeState& s) {
       s.note_unchecked(pending.chunks);
       co_return;
     }
-    co_await check(s, std::exchange(pending, {}));
+    co_await check(s, pending);
+    pending.chunks.clear();  // the buffer is reused: no allocation per check
   }
 }
 

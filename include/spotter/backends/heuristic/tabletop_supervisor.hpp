@@ -311,4 +311,6 @@ class VisionJudge {
   }
 };
 
+static_assert(Screener<TelemetryScreener> && Judge<VisionJudge>);
+
 }  // namespace spotter::heuristic

@@ -7,6 +7,7 @@
 #include <string>
 #include <string_view>
 
+#include "spotter/runtime/adapters.hpp"
 #include "spotter/concepts.hpp"
 
 namespace spotter::latency {
@@ -107,5 +108,9 @@ class DelayedJudge {
   Model review_;
   Sampler sampler_;
 };
+
+// The wrappers model what they wrap (checked here over the erased adapters of runtime/adapters.hpp).
+static_assert(Policy<DelayedPolicy<AnyPolicy, AnyClock>> && Screener<DelayedScreener<AnyScreener, AnyClock>> &&
+              Judge<DelayedJudge<AnyJudge, AnyClock>>);
 
 }  // namespace spotter::latency

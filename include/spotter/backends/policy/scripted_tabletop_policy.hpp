@@ -164,4 +164,6 @@ class ScriptedTabletopPolicy {
   bool pushing_ = false;
 };
 
+static_assert(Policy<ScriptedTabletopPolicy>);
+
 }  // namespace spotter::sim

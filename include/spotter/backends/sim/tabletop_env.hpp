@@ -9,6 +9,7 @@
 #include <string>
 #include <vector>
 
+#include "spotter/runtime/clock.hpp"
 #include "spotter/backends/sim/tabletop_world.hpp"
 #include "spotter/concepts.hpp"
 #include "spotter/primitives/executor.hpp"
@@ -158,5 +159,8 @@ class TabletopEnv {
   asio::thread_pool& pool_;
   EnvOptions options_;
 };
+
+static_assert(CartesianControl<TabletopEnv<VirtualClock>> && DepthSensing<TabletopEnv<VirtualClock>>);
+static_assert(RepairExecutor<PrimitiveExecutor<TabletopEnv<VirtualClock>>>);
 
 }  // namespace spotter::sim

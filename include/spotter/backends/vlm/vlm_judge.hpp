@@ -10,6 +10,8 @@
 #include <string>
 #include <vector>
 
+#include "spotter/concepts.hpp"
+#include "spotter/runtime/clock.hpp"
 #include "spotter/backends/vlm/chat.hpp"
 #include "spotter/backends/vlm/responses.hpp"
 #include "spotter/backends/vlm/image_encoding.hpp"
@@ -233,5 +235,7 @@ class VlmJudge {
   JudgeOptions options_;
   std::string recap_;  // one line per call, for restarts
 };
+
+static_assert(Judge<VlmJudge<RealClock, ChatConversation<RealClock>>> && Judge<VlmJudge<RealClock, ResponsesConversation<RealClock>>>);
 
 }  // namespace spotter::vlm

@@ -9,6 +9,8 @@
 #include <string>
 #include <string_view>
 
+#include "spotter/concepts.hpp"
+#include "spotter/runtime/clock.hpp"
 #include "spotter/backends/vlm/chat.hpp"
 #include "spotter/backends/vlm/image_encoding.hpp"
 #include "spotter/codec/montage.hpp"
@@ -150,5 +152,7 @@ class VlmScreener {
   asio::thread_pool& pool_;
   ScreenerOptions options_;
 };
+
+static_assert(Screener<VlmScreener<RealClock>>);
 
 }  // namespace spotter::vlm
