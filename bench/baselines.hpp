@@ -17,14 +17,44 @@
 #include <deque>
 #include <mutex>
 #include <thread>
+#include <vector>
+#include <algorithm>
+#ifdef SPOTTER_CALLGRIND_PROBE
+#include <cstdio>
+#include <valgrind/callgrind.h>
+#endif
 
 namespace spotter::bench {
 
+/// Instruction counting (scripts/bench.sh --instructions): how many measured intervals callgrind collected, and of
+/// which kind, printed at exit so that the script can divide.
+struct CollectedIntervals {
+  long framework = 0;
+  long channel_round_trips = 0;
+#ifdef SPOTTER_CALLGRIND_PROBE
+  ~CollectedIntervals() {
+    std::fprintf(stderr, "collected intervals: framework %ld, channel round trips %ld\n", framework,
+                 channel_round_trips);
+  }
+#endif
+};
+inline CollectedIntervals collected;
+
+inline double percentile_of(std::vector<double> samples, double p) {
+  if (samples.empty()) return 0;
+  const auto k = static_cast<std::size_t>(p / 100.0 * static_cast<double>(samples.size() - 1));
+  std::nth_element(samples.begin(), samples.begin() + static_cast<std::ptrdiff_t>(k), samples.end());
+  return samples[k];
+}
+
+/// Arg: the channels' capacity (0: a rendezvous, as Boost.Cobalt's published figures; 1: spotter's case).
 inline void BM_baseline_asio_channel_handoff(benchmark::State& state) {
   constexpr int messages = 4096;
+  const auto capacity = static_cast<std::size_t>(state.range(0));
+  std::vector<double> one_way_ns;
   for (auto _ : state) {
     asio::io_context context;
-    asio::experimental::channel<void(asio::error_code, int)> to(context, 1), back(context, 1);
+    asio::experimental::channel<void(asio::error_code, int)> to(context, capacity), back(context, capacity);
     double total_ns = 0;
     auto consumer = [&]() -> asio::awaitable<void> {
       for (int i = 0; i < messages; ++i) {
@@ -34,10 +64,20 @@ inline void BM_baseline_asio_channel_handoff(benchmark::State& state) {
     };
     auto producer = [&]() -> asio::awaitable<void> {
       for (int i = 0; i < messages; ++i) {
+#ifdef SPOTTER_CALLGRIND_PROBE
+        CALLGRIND_TOGGLE_COLLECT;
+#endif
         const auto t0 = std::chrono::steady_clock::now();
         co_await to.async_send(asio::error_code{}, i, asio::use_awaitable);
         co_await back.async_receive(asio::use_awaitable);
-        total_ns += std::chrono::duration<double, std::nano>(std::chrono::steady_clock::now() - t0).count();
+        const double round_trip_ns =
+            std::chrono::duration<double, std::nano>(std::chrono::steady_clock::now() - t0).count();
+        total_ns += round_trip_ns;
+        one_way_ns.push_back(round_trip_ns / 2);
+#ifdef SPOTTER_CALLGRIND_PROBE
+        CALLGRIND_TOGGLE_COLLECT;
+        ++collected.channel_round_trips;
+#endif
       }
     };
     asio::co_spawn(context, consumer(), asio::detached);
@@ -45,6 +85,8 @@ inline void BM_baseline_asio_channel_handoff(benchmark::State& state) {
     context.run();
     state.SetIterationTime(total_ns / messages / 2 * 1e-9);  // one way
   }
+  state.counters["p50_ns"] = percentile_of(one_way_ns, 50);
+  state.counters["p99_ns"] = percentile_of(one_way_ns, 99);
 }
 
 inline void BM_baseline_mutex_condvar_handoff(benchmark::State& state) {
@@ -101,6 +143,9 @@ inline void BM_baseline_atomic_spin_pingpong(benchmark::State& state) {
 
 inline void register_baselines() {
   benchmark::RegisterBenchmark("baseline/asio_channel_handoff", BM_baseline_asio_channel_handoff)
+      ->ArgName("capacity")
+      ->Arg(0)
+      ->Arg(1)
       ->UseManualTime()
       ->Iterations(40)
       ->Unit(benchmark::kNanosecond);

@@ -97,24 +97,30 @@ void BM_judge_request_json(benchmark::State& state) {
   state.counters["body_bytes"] = static_cast<double>(size);
 }
 
+// A chat-completions response with the judge's 7-step plan after `padding_bytes` of prose (a long reasoning),
+// read the way the client reads it: the response JSON, then the plan found in the content and validated.
 void BM_judge_response_parse(benchmark::State& state) {
+  const auto padding_bytes = static_cast<std::size_t>(state.range(0));
+  std::string prose;
+  while (prose.size() < padding_bytes) prose += "The fingers closed to the left of the lime; the wrist camera shows it. ";
   const std::string content =
       R"({"verdict":"intervene","diagnosis":"the fingers closed beside the lime","expectation":"aperture above 20 mm after the lift","plan":[{"op":"retreat","to":"pregrasp_anchor"},{"op":"set_gripper","command":"open"},{"op":"move_to","target":{"camera":"left","pixel":[131,97],"dz_m":0.06}},{"op":"move_by","offset_m":[0,0,-0.06]},{"op":"set_gripper","command":"close"},{"op":"lift","height_m":0.1},{"op":"hand_back"}]})";
   std::string response =
       R"({"id":"chatcmpl-1","object":"chat.completion","model":"qwen","choices":[{"index":0,"message":{"role":"assistant","content":)";
-  append_json_string(response, "The fingers missed.\n```json\n" + content + "\n```");
+  append_json_string(response, prose + "The fingers missed.\n```json\n" + content + "\n```");
   response +=
       R"(},"finish_reason":"stop"}],"usage":{"prompt_tokens":9120,"completion_tokens":181,"total_tokens":9301}})";
   PlanRules rules;
   rules.cameras = {{"left", 256, 256}, {"right", 256, 256}, {"wrist", 256, 256}};
   for (auto _ : state) {
-    auto value = json::parse(response);
+    auto value = json::parse(response, json::Limits{16u << 20, 32});
     const auto* choices = value->find("choices");
     const auto* message = choices->array()[0].find("message");
     auto decision = parse_decision(message->find("content")->string(), JudgeMode::decision, rules);
     if (!decision) state.SkipWithError("the decision did not parse");
     benchmark::DoNotOptimize(decision);
   }
+  state.counters["response_bytes"] = static_cast<double>(response.size());
 }
 }  // namespace
 
@@ -130,6 +136,10 @@ int main(int argc, char** argv) {
       ->Arg(256)
       ->Unit(benchmark::kMillisecond);
   benchmark::RegisterBenchmark("dispatch/judge_request_json", BM_judge_request_json)->Unit(benchmark::kMicrosecond);
-  benchmark::RegisterBenchmark("dispatch/judge_response_parse", BM_judge_response_parse)->Unit(benchmark::kMicrosecond);
+  benchmark::RegisterBenchmark("dispatch/judge_response_parse", BM_judge_response_parse)
+      ->ArgName("prose_bytes")
+      ->Arg(0)
+      ->Arg(1 << 20)
+      ->Unit(benchmark::kMicrosecond);
   return spotter::bench::run_benchmarks(argc, argv);
 }

@@ -12,7 +12,7 @@ int main(int argc, char** argv) {
                                        rig.env.after_execute = &rig.probe;
                                        rig.screener.at_screen = &rig.probe;
                                      },
-                                     500);
+                                     400);
                                })
       ->UseManualTime()
       ->Iterations(40)

@@ -12,7 +12,7 @@ int main(int argc, char** argv) {
                                        rig.screener.after_screen = &rig.probe;
                                        rig.env.at_observe = &rig.probe;
                                      },
-                                     500);
+                                     400);
                                })
       ->UseManualTime()
       ->Iterations(40)

@@ -23,6 +23,13 @@ using steady = std::chrono::steady_clock;
 struct Probe {
   steady::time_point mark{};
   std::vector<double> samples_ns;
+  /// Ends an interval that will never be stopped (the episode is ending): it is not counted.
+  void abandon() {
+#ifdef SPOTTER_CALLGRIND_PROBE
+    if (mark != steady::time_point{}) CALLGRIND_TOGGLE_COLLECT;
+#endif
+    mark = {};
+  }
   void start() {
 #ifdef SPOTTER_CALLGRIND_PROBE
     if (mark == steady::time_point{}) CALLGRIND_TOGGLE_COLLECT;
@@ -34,15 +41,11 @@ struct Probe {
       samples_ns.push_back(std::chrono::duration<double, std::nano>(steady::now() - mark).count());
 #ifdef SPOTTER_CALLGRIND_PROBE
       CALLGRIND_TOGGLE_COLLECT;
+      ++collected.framework;
 #endif
     }
     mark = {};
   }
-#ifdef SPOTTER_CALLGRIND_PROBE
-  ~Probe() {
-    if (mark != steady::time_point{}) CALLGRIND_TOGGLE_COLLECT;  // a start without a stop (the episode's end)
-  }
-#endif
   /// The median sample: one hand-off's typical cost, robust to the rare page fault or vector growth.
   double median_ns() const {
     if (samples_ns.empty()) return 0;
@@ -142,12 +145,26 @@ struct ProbeRig {
   InstantJudge judge;
   InstantRepairer repairer;
   EpisodeConfig config = make_config({.task_id = "bench", .instruction = "bench", .step_budget = 16 * 512});
+  std::int64_t end_step = 16 * 500;  // the episode ends here (the termination predicate), before its budget
 };
 
-/// Runs one 512-chunk episode on a RealClock (K = 1, W = 1 unless `wire` changes them) and reports the median
-/// latency between the probe's marks as the iteration time.
+/// The p-th percentile (0..100) of samples [ns].
+inline double percentile(std::vector<double> samples, double p) {
+  if (samples.empty()) return 0;
+  const auto k = static_cast<std::size_t>(p / 100.0 * static_cast<double>(samples.size() - 1));
+  std::nth_element(samples.begin(), samples.begin() + static_cast<std::ptrdiff_t>(k), samples.end());
+  return samples[k];
+}
+inline void report_percentiles(benchmark::State& state, const std::vector<double>& samples) {
+  state.counters["p50_ns"] = percentile(samples, 50);
+  state.counters["p99_ns"] = percentile(samples, 99);
+}
+
+/// Runs one episode of 500 chunks on a RealClock (K = 1, W = 1 unless `wire` changes them) and reports the median
+/// latency between the probe's marks as the iteration time, with the p50 and p99 over every sample of the run.
 template <class Wire>
 void measure_episode_latency(benchmark::State& state, Wire wire, std::size_t min_samples) {
+  std::vector<double> all;
   for (auto _ : state) {
     asio::io_context context;
     RealClock clock(context);
@@ -156,15 +173,22 @@ void measure_episode_latency(benchmark::State& state, Wire wire, std::size_t min
     rig.config.screening_period_chunks = 1;
     wire(rig);
     Trace trace;
+    auto done = [&rig] {
+      if (rig.env.steps < rig.end_step) return false;
+      rig.probe.abandon();  // an interval the episode's end cuts off is not a sample
+      return true;
+    };
     auto result = run_to_completion(
         clock, run_episode(clock, Robot{rig.env, rig.policy}, Supervision{rig.screener, rig.judge, rig.repairer},
-                           [] { return false; }, rig.config, trace));
+                           done, rig.config, trace));
     if (!result || rig.probe.samples_ns.size() < min_samples) {
       state.SkipWithError("the episode did not produce enough samples");
       break;
     }
     state.SetIterationTime(rig.probe.median_ns() * 1e-9);
+    all.insert(all.end(), rig.probe.samples_ns.begin(), rig.probe.samples_ns.end());
   }
+  report_percentiles(state, all);
 }
 
 inline int run_benchmarks(int argc, char** argv) {

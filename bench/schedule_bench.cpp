@@ -3,8 +3,15 @@
 // consults the judge every round, on scripted successful and failed episodes; then sweeps over K and over
 // the judge's latency. Every number comes from run_episode itself, with latency wrappers on test doubles.
 //
-//   spotter_schedule_bench [--episodes N] [--json FILE]
+//   spotter_schedule_bench [--episodes N] [--json FILE] [--profile paper-qwen|none]
+//                          [--inference S] [--screener S] [--judge S] [--review S] [--jitter F]
+//
+// The service times (seconds per call) and their jitter (a fraction of the mean) override the profile's, so
+// "what if my judge took 8 s" is `--judge 8`.
 #include <fmt/format.h>
+
+#include <charconv>
+#include <cmath>
 
 #include <sys/utsname.h>
 #include <cstdio>
@@ -130,32 +137,77 @@ std::string json_row(const Row& r) {
   return fmt::format(R"({{"schedule":"{}","successful":{},"failed":{}}})", r.name, fig(r.successful), fig(r.failed));
 }
 
+// A whole number or a decimal, nothing after it ("2x" is an error, not 2).
+std::optional<double> strict_number(std::string_view text) {
+  double value = 0;
+  const auto [end, error] = std::from_chars(text.data(), text.data() + text.size(), value);
+  if (error != std::errc{} || end != text.data() + text.size() || !std::isfinite(value)) return std::nullopt;
+  return value;
+}
+
+int usage(const char* self, const std::string& why) {
+  if (!why.empty()) std::fprintf(stderr, "%s: %s\n", self, why.c_str());
+  std::fprintf(stderr,
+               "usage: %s [--episodes N] [--json FILE] [--profile paper-qwen|none]\n"
+               "          [--inference S] [--screener S] [--judge S] [--review S] [--jitter F]\n",
+               self);
+  return 2;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
   int episodes = 20;
   std::string json_path;
+  latency::Profile profile = latency::paper_qwen_profile();
+  std::optional<double> jitter;
+  std::vector<std::pair<latency::Model*, double>> overrides;
   for (int i = 1; i < argc; ++i) {
     const std::string_view arg = argv[i];
-    if (arg == "--episodes" && i + 1 < argc)
-      episodes = std::max(1, std::atoi(argv[++i]));
-    else if (arg == "--json" && i + 1 < argc)
-      json_path = argv[++i];
-    else
-      return std::fprintf(stderr, "usage: %s [--episodes N] [--json FILE]\n", argv[0]), 2;
+    if (arg == "--help" || arg == "-h") return usage(argv[0], ""), 0;
+    if (i + 1 >= argc) return usage(argv[0], std::string(arg) + " needs a value");
+    const std::string_view value = argv[++i];
+    if (arg == "--episodes") {
+      const auto n = strict_number(value);
+      if (!n || *n < 1 || *n > 10'000 || *n != std::floor(*n)) return usage(argv[0], "--episodes: a whole number 1..10000");
+      episodes = static_cast<int>(*n);
+    } else if (arg == "--json") {
+      json_path = value;
+    } else if (arg == "--profile") {
+      auto named = latency::profile_named(value);
+      if (!named) return usage(argv[0], "--profile: paper-qwen or none");
+      profile = *named;
+    } else if (arg == "--jitter") {
+      jitter = strict_number(value);
+      if (!jitter || *jitter < 0 || *jitter >= 1) return usage(argv[0], "--jitter: a fraction in [0, 1)");
+    } else if (arg == "--inference" || arg == "--screener" || arg == "--judge" || arg == "--review") {
+      const auto s = strict_number(value);
+      if (!s || *s < 0 || *s > 3600) return usage(argv[0], std::string(arg) + ": seconds in [0, 3600]");
+      latency::Model* model = arg == "--inference" ? &profile.inference
+                              : arg == "--screener" ? &profile.screener
+                              : arg == "--judge"    ? &profile.judge
+                                                    : &profile.review;
+      overrides.emplace_back(model, *s);
+    } else {
+      return usage(argv[0], "unknown option " + std::string(arg));
+    }
+  }
+  for (auto [model, s] : overrides) model->mean = from_seconds(s);
+  if (!overrides.empty() || jitter) profile.name = "custom (" + profile.name + " with overrides)";
+  if (jitter) {
+    profile.inference.jitter = profile.screener.jitter = profile.judge.jitter = profile.review.jitter = *jitter;
   }
   utsname machine{};
   uname(&machine);
-  const auto profile = latency::paper_qwen_profile();
   std::printf("spotter schedule benchmark (virtual time) on %s %s %s\n", machine.sysname, machine.release,
               machine.machine);
   std::printf(
-      "profile %s: inference %.1f s, screener %.1f s, judge %.1f s, review %.1f s (+-20%%); Cosmos chunks "
+      "profile %s: inference %.1f s, screener %.1f s, judge %.1f s, review %.1f s (+-%.0f%%); Cosmos chunks "
       "(16 of 32 steps, 20 Hz), W = 2; %d successful (done after %d chunks) and %d failed (empty grasp at "
       "chunk %d, budget %lld steps) episodes per row\n\n",
       profile.name.c_str(), to_seconds(profile.inference.mean), to_seconds(profile.screener.mean),
-      to_seconds(profile.judge.mean), to_seconds(profile.review.mean), episodes, successful_chunks, episodes,
-      miss_chunk, static_cast<long long>(budget_steps));
+      to_seconds(profile.judge.mean), to_seconds(profile.review.mean), 100 * profile.judge.jitter, episodes,
+      successful_chunks, episodes, miss_chunk, static_cast<long long>(budget_steps));
 
   const std::vector<Schedule> schedules = {
       {"policy alone", false, 4, false},

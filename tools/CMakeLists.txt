@@ -14,4 +14,14 @@ if(SPOTTER_BUILD_TESTS)
   add_test(NAME plan_check_rejects_message COMMAND spotter_plan_check --as plan ${data}/plan_invalid.json)
   set_tests_properties(plan_check_rejects_message PROPERTIES PASS_REGULAR_EXPRESSION
     "REJECTED: step 2 \\(lift\\): \"height_m\" must be in \\(0, 0.3\\] m; got 0.5")
+  # Bad input as a new user gives it: a clear message and exit code 2, never an abort or an unbounded read.
+  function(spotter_tool_expect name exit regex)
+    add_test(NAME ${name} COMMAND ${CMAKE_COMMAND} "-DCOMMAND=$<TARGET_FILE:spotter_plan_check>;${ARGN}"
+             -DEXIT=${exit} "-DREGEX=${regex}" -P ${CMAKE_CURRENT_SOURCE_DIR}/expect.cmake)
+  endfunction()
+  spotter_tool_expect(plan_check_directory 2 "is a directory, not a file" ${data})
+  spotter_tool_expect(plan_check_endless_file 2 "/dev/zero is larger than 1048576 bytes" /dev/zero)
+  spotter_tool_expect(plan_check_missing_file 2 "cannot read /nonexistent/reply.txt: No such file" /nonexistent/reply.txt)
+  spotter_tool_expect(plan_check_help 0 "usage: " --help)
+  spotter_tool_expect(plan_check_control_characters 1 "unknown field \"\\\\u001b\\[31mred\"" ${data}/reply_control_characters.txt)
 endif()

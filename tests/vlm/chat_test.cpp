@@ -89,6 +89,12 @@ TEST_CASE("the screener's reply: RISK 0-10 and WHY, anything else is an error th
     if (!r) CHECK(r.error_value().code == errc::invalid_reply);
   }
   CHECK_THAT(parse_screening("RISK: banana").error_value().message, Catch::Contains("RISK: banana"));
+  // The excerpt that goes into the trace is cut on a character boundary and shows control characters escaped.
+  std::string long_reply = "\x1b[2J" + std::string(197, 'a') + "\xc3\xa9\xc3\xa9 and more";
+  const auto message = parse_screening(long_reply).error_value().message;
+  CHECK(valid_utf8(message));
+  CHECK(message.find('\x1b') == std::string::npos);
+  CHECK_THAT(message, Catch::Contains("\\u001b[2J") && Catch::Contains("...\""));
 }
 
 TEST_CASE("telemetry: the last N chunks as rows, the window's marked, older ones summarized", "[vlm][screener]") {

@@ -2,8 +2,10 @@
 // The judge's repair vocabulary as value types. A plan segment is a short list of steps; a repair is at
 // most 3 segments and 8 steps in all (rules/repair_rules.hpp). The names the judge writes are here, once.
 #include <Eigen/Core>
+#include <algorithm>
 #include <array>
 #include <cstddef>
+#include <cstdint>
 #include <optional>
 #include <string>
 #include <string_view>
@@ -101,12 +103,30 @@ inline std::string_view op_name(const Primitive& op) { return op_names[op.index(
 /// three short hops are one move, and aiming at the same object from the other camera is a new offset of the
 /// same move.
 struct RepairKind {
-  std::vector<std::string> operations;
+  /// One operation of a kind: which primitive, the choice that changes what it does, and the arm.
+  struct Operation {
+    std::uint8_t op = 0;         // index in op_names
+    std::int8_t choice = -1;     // open/close, the retreat target, or the rotation's sense (0 +, 1 -); -1 none
+    std::uint8_t arm = 0;
+    friend bool operator==(const Operation&, const Operation&) = default;
+  };
+  std::vector<Operation> operations;
 
   bool empty() const noexcept { return operations.empty(); }
+  /// As the judge is told it: "retreat:pregrasp_anchor, set_gripper:open, move_to".
   std::string text() const {
     std::string out;
-    for (const auto& op : operations) out += (out.empty() ? "" : ", ") + op;
+    for (const auto& o : operations) {
+      if (!out.empty()) out += ", ";
+      out += op_names[o.op];
+      if (o.choice >= 0) {
+        out += ':';
+        if (op_names[o.op] == "set_gripper") out += to_string(static_cast<GripperCommand>(o.choice));
+        else if (op_names[o.op] == "retreat") out += to_string(static_cast<RetreatTarget>(o.choice));
+        else out += o.choice == 0 ? "+" : "-";
+      }
+      if (o.arm != 0) out += "@arm" + std::to_string(o.arm);
+    }
     return out;
   }
   friend bool operator==(const RepairKind&, const RepairKind&) = default;
@@ -114,13 +134,15 @@ struct RepairKind {
 
 inline RepairKind repair_kind(const Segment& proposed) {
   RepairKind kind;
+  kind.operations.reserve(proposed.steps.size());
   for (const auto& step : proposed.steps) {
-    std::string name(op_name(step.op));
-    if (const auto* gripper = std::get_if<SetGripper>(&step.op)) name += ":" + std::string(to_string(gripper->command));
-    if (const auto* retreat = std::get_if<Retreat>(&step.op)) name += ":" + std::string(to_string(retreat->target));
-    if (const auto* rotate = std::get_if<RotateWrist>(&step.op)) name += rotate->angle_rad >= 0 ? ":+" : ":-";
-    if (step.arm != 0) name += "@arm" + std::to_string(step.arm);
-    if (kind.operations.empty() || kind.operations.back() != name) kind.operations.push_back(std::move(name));
+    RepairKind::Operation o;
+    o.op = static_cast<std::uint8_t>(step.op.index());
+    if (const auto* gripper = std::get_if<SetGripper>(&step.op)) o.choice = static_cast<std::int8_t>(gripper->command);
+    if (const auto* retreat = std::get_if<Retreat>(&step.op)) o.choice = static_cast<std::int8_t>(retreat->target);
+    if (const auto* rotate = std::get_if<RotateWrist>(&step.op)) o.choice = rotate->angle_rad >= 0 ? 0 : 1;
+    o.arm = static_cast<std::uint8_t>(std::clamp(step.arm, 0, 255));
+    if (kind.operations.empty() || !(kind.operations.back() == o)) kind.operations.push_back(o);
   }
   return kind;
 }

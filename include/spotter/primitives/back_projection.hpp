@@ -20,6 +20,11 @@ enum class ImageOrigin {
   top_left,     // OpenCV: row 0 at the top
   bottom_left,  // OpenGL: row 0 at the bottom
 };
+template <>
+struct enum_names<ImageOrigin> {
+  static constexpr std::array<std::string_view, 2> names{"top_left", "bottom_left"};
+};
+static_assert(names_every_enumerator(ImageOrigin::bottom_left));
 
 /// The OpenCV-convention row of a row given in `origin`.
 inline double opencv_row(double row, int height, ImageOrigin origin) noexcept {

@@ -27,6 +27,12 @@ enum class FieldKind {
   target,      // {"world_m": [x, y, z]} or {"camera": name, "pixel": [row, col], "dz_m": number}
   arm_motion,  // a target, or {"offset_m": [dx, dy, dz]}
 };
+template <>
+struct enum_names<FieldKind> {
+  static constexpr std::array<std::string_view, 6> names{"number", "integer", "choice", "vector3", "target",
+                                                         "arm_motion"};
+};
+static_assert(names_every_enumerator(FieldKind::arm_motion));
 
 using Target = std::variant<Eigen::Vector3d, PixelTarget>;
 

@@ -44,16 +44,8 @@ class RepairSession final : public RepairContext {
   EpisodeState& s_;
 };
 
-/// One segment through the repair executor, as a span.
-inline task<result<SegmentReport>> execute_segment(EpisodeState& s, RepairSession& session, const Segment& segment) {
-  const auto id = s.begin(EventKind::repair_segment);
-  result<SegmentReport> report;  // assigned below, or the adapter's exception
-  try {
-    report = co_await s.parts.repairer->execute(segment, session);
-  } catch (...) {
-    report = caught("repair executor execute()");
-  }
-  TraceEvent& e = s.end(id);
+/// What a segment's span says: its control steps and why it stopped (or how it failed).
+inline void describe_segment(TraceEvent& e, const result<SegmentReport>& report) {
   if (!report) {
     e.detail = "failed: " + report.error_value().describe();
   } else {
@@ -61,7 +53,6 @@ inline task<result<SegmentReport>> execute_segment(EpisodeState& s, RepairSessio
     e.detail = std::string(to_string(report->stop));
     if (!report->stop_detail.empty()) e.detail += ": " + report->stop_detail;
   }
-  co_return report;
 }
 
 /// `at_gate`: the policy loop waits at the lead limit (at a chunk boundary), so the repair takes over at once,
@@ -94,7 +85,15 @@ inline task<void> repair_session(EpisodeState& s, Decision decision, bool at_gat
       s.instant(EventKind::plan_rejected, ok.error_value().message);
       break;
     }
-    auto report = co_await execute_segment(s, session, segment);
+    // The segment through the repair executor, as a span (inline: no coroutine frame of its own).
+    const auto segment_span = s.begin(EventKind::repair_segment);
+    result<SegmentReport> report;  // assigned below, or the adapter's exception
+    try {
+      report = co_await s.parts.repairer->execute(segment, session);
+    } catch (...) {
+      report = caught("repair executor execute()");
+    }
+    describe_segment(s.end(segment_span), report);
     // The budget counts the primitives that ran; steps after a stop never moved the arm.
     primitives_used += report ? std::min(report->primitives_executed, static_cast<int>(segment.steps.size()))
                               : static_cast<int>(segment.steps.size());

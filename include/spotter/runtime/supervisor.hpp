@@ -83,11 +83,15 @@ inline task<void> check(EpisodeState& s, const Window& window) {
     s.instant(EventKind::judge_trigger, std::string(trigger.reason), window.first_index(), window.last_index());
     JudgeInput input;
     input.mode = trigger.verification ? JudgeMode::verification : JudgeMode::decision;
-    input.window = (trigger.verification || s.streak.empty()) ? window : s.streak;
-    if (screened.screening && s.streak_screenings.empty())
-      input.screenings.push_back(*screened.screening);
+    // The streak is consumed by this call: moved into the input, not copied.
+    if (trigger.verification || s.streak.empty())
+      input.window = window;
     else
-      input.screenings = s.streak_screenings;
+      input.window = std::move(s.streak);
+    if (screened.screening && s.streak_screenings.empty())
+      input.screenings.push_back(std::move(*screened.screening));
+    else
+      input.screenings = std::move(s.streak_screenings);
     input.trigger = trigger.reason;
     input.episode = s.view();
     if (trigger.verification) {
@@ -96,7 +100,7 @@ inline task<void> check(EpisodeState& s, const Window& window) {
     }
     input.previous_outcome = s.last_outcome;
     input.failed_repair_kind = s.failed_repair_kind;
-    s.streak = {};
+    s.streak = {};  // (moved-from: emptied for the next streak)
     s.streak_screenings.clear();
     decision = co_await decide(s, input);
     if (decision)

@@ -3,6 +3,7 @@
 // clock this turns test doubles (or fast real adapters) into a model of deployed ones, so that episode times
 // mean what the paper's tables mean; the scheduling code path is the real one.
 #include <cstdint>
+#include <optional>
 #include <random>
 #include <string>
 #include <string_view>
@@ -51,6 +52,16 @@ inline Profile paper_qwen_profile() {
           {milliseconds(2500), 0.2},
           {milliseconds(20000), 0.2},
           {milliseconds(10000), 0.2}};
+}
+
+/// No modelled service time at all (every adapter as fast as the code).
+inline Profile no_latency_profile() { return {"none", {}, {}, {}, {}}; }
+
+/// A built-in profile by name: "paper-qwen" or "none".
+inline std::optional<Profile> profile_named(std::string_view name) {
+  if (name == "paper-qwen") return paper_qwen_profile();
+  if (name == "none") return no_latency_profile();
+  return std::nullopt;
 }
 
 template <class P, class C>

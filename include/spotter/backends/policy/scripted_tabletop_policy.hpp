@@ -164,6 +164,13 @@ class ScriptedTabletopPolicy {
   bool pushing_ = false;
 };
 
+}  // namespace spotter::sim
+template <>
+struct spotter::enum_names<spotter::sim::ScriptedTabletopPolicy::Failure> {
+  static constexpr std::array<std::string_view, 4> names{"none", "missed_grasp", "premature_release", "wrong_object"};
+};
+static_assert(spotter::names_every_enumerator(spotter::sim::ScriptedTabletopPolicy::Failure::wrong_object));
+namespace spotter::sim {
 static_assert(Policy<ScriptedTabletopPolicy>);
 
 }  // namespace spotter::sim

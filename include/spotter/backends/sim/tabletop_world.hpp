@@ -18,10 +18,18 @@
 #include "spotter/core/camera.hpp"
 #include "spotter/core/error.hpp"
 #include "spotter/core/image.hpp"
+#include "spotter/core/names.hpp"
 
 namespace spotter::sim {
 
 enum class TaskKind { pick_place, open_drawer, close_drawer };
+}  // namespace spotter::sim
+template <>
+struct spotter::enum_names<spotter::sim::TaskKind> {
+  static constexpr std::array<std::string_view, 3> names{"pick_place", "open_drawer", "close_drawer"};
+};
+static_assert(spotter::names_every_enumerator(spotter::sim::TaskKind::close_drawer));
+namespace spotter::sim {
 
 struct TaskSpec {
   std::string id;           // e.g. "PickLimeToPlate"

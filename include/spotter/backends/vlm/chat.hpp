@@ -17,6 +17,7 @@
 #include "spotter/backends/vlm/retry.hpp"
 #include "spotter/codec/json.hpp"
 #include "spotter/codec/json_escape.hpp"
+#include "spotter/codec/utf8.hpp"
 #include "spotter/core/usage.hpp"
 
 namespace spotter::vlm {
@@ -27,6 +28,13 @@ enum class ThinkingOff {
   reasoning_effort_none,  // Ollama: "reasoning_effort": "none"
   not_sent,               // a model without a thinking mode
 };
+}  // namespace spotter::vlm
+template <>
+struct spotter::enum_names<spotter::vlm::ThinkingOff> {  // as a config names them
+  static constexpr std::array<std::string_view, 3> names{"chat_template_kwargs", "reasoning_effort_none", "none"};
+};
+static_assert(spotter::names_every_enumerator(spotter::vlm::ThinkingOff::not_sent));
+namespace spotter::vlm {
 
 struct ChatEndpoint {
   std::string base_url;  // e.g. http://127.0.0.1:8000 (without /v1)
@@ -133,8 +141,8 @@ inline std::string server_message(std::string_view body) {
   if (!parsed) return {};
   const json::Value* error = parsed->find("error");
   if (error == nullptr) return {};
-  if (error->is_string()) return error->string();
-  if (const auto* m = string_at(error, "message")) return m->string();
+  if (error->is_string()) return printable_excerpt(error->string(), 500);
+  if (const auto* m = string_at(error, "message")) return printable_excerpt(m->string(), 500);
   return {};
 }
 /// A model server's 2xx body parsed as JSON; otherwise the HTTP status with the server's message (5xx and 429

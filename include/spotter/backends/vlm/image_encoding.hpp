@@ -22,6 +22,13 @@ inline void append_bytes(void* context, void* data, int size) {
 }  // namespace detail
 
 enum class ImageFormat { jpeg, png };
+}  // namespace spotter::vlm
+template <>
+struct spotter::enum_names<spotter::vlm::ImageFormat> {
+  static constexpr std::array<std::string_view, 2> names{"jpeg", "png"};
+};
+static_assert(spotter::names_every_enumerator(spotter::vlm::ImageFormat::png));
+namespace spotter::vlm {
 
 /// Encodes an RGB image; quality 1..100 for JPEG.
 inline result<std::vector<std::uint8_t>> encode(const Image& image, ImageFormat format, int jpeg_quality = 85) {

@@ -14,6 +14,7 @@
 #include "spotter/backends/vlm/chat.hpp"
 #include "spotter/backends/vlm/image_encoding.hpp"
 #include "spotter/codec/montage.hpp"
+#include "spotter/codec/utf8.hpp"
 #include "spotter/core/supervision.hpp"
 #include "spotter/runtime/episode_config.hpp"
 #include "spotter/runtime/offload.hpp"
@@ -80,7 +81,7 @@ task<result<std::string>> montage_data_url(asio::thread_pool& pool, Clock& clock
 
 /// Reads "RISK: n" and "WHY: ..." from a reply; the error quotes what came back.
 inline result<Screening> parse_screening(std::string_view reply) {
-  const auto excerpt = [&] { return std::string(reply.substr(0, 200)); };
+  const auto excerpt = [&] { return printable_excerpt(reply, 200); };  // cut on a UTF-8 boundary, no raw controls
   const auto risk_at = reply.find("RISK:");
   if (risk_at == std::string_view::npos)
     return fail(errc::invalid_reply, fmt::format("no \"RISK:\" line in the screener's reply: \"{}\"", excerpt()));
@@ -100,7 +101,7 @@ inline result<Screening> parse_screening(std::string_view reply) {
     text = text.substr(0, text.find('\n'));
     while (!text.empty() && (text.front() == ' ')) text.remove_prefix(1);
     while (!text.empty() && (text.back() == ' ' || text.back() == '\r')) text.remove_suffix(1);
-    s.reason = std::string(text);
+    s.reason = printable_excerpt(text, 500);
   }
   if (s.reason.empty()) s.reason = "(the screener gave no reason)";
   return s;
