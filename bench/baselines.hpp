@@ -6,6 +6,7 @@
 // Each reports the one-way hand-off time per message as its iteration time.
 #include <benchmark/benchmark.h>
 
+#include <algorithm>
 #include <asio/co_spawn.hpp>
 #include <asio/detached.hpp>
 #include <asio/experimental/channel.hpp>
@@ -18,10 +19,9 @@
 #include <mutex>
 #include <thread>
 #include <vector>
-#include <algorithm>
 #ifdef SPOTTER_CALLGRIND_PROBE
-#include <cstdio>
 #include <valgrind/callgrind.h>
+#include <cstdio>
 #endif
 
 namespace spotter::bench {

@@ -102,7 +102,8 @@ void BM_judge_request_json(benchmark::State& state) {
 void BM_judge_response_parse(benchmark::State& state) {
   const auto padding_bytes = static_cast<std::size_t>(state.range(0));
   std::string prose;
-  while (prose.size() < padding_bytes) prose += "The fingers closed to the left of the lime; the wrist camera shows it. ";
+  while (prose.size() < padding_bytes)
+    prose += "The fingers closed to the left of the lime; the wrist camera shows it. ";
   const std::string content =
       R"({"verdict":"intervene","diagnosis":"the fingers closed beside the lime","expectation":"aperture above 20 mm after the lift","plan":[{"op":"retreat","to":"pregrasp_anchor"},{"op":"set_gripper","command":"open"},{"op":"move_to","target":{"camera":"left","pixel":[131,97],"dz_m":0.06}},{"op":"move_by","offset_m":[0,0,-0.06]},{"op":"set_gripper","command":"close"},{"op":"lift","height_m":0.1},{"op":"hand_back"}]})";
   std::string response =

@@ -88,7 +88,8 @@ Cost measure(F run) {
   const auto allocations_before = allocations.load();
   const auto t0 = steady::now();
   run();
-  return {std::chrono::duration<double, std::nano>(steady::now() - t0).count(), allocations.load() - allocations_before};
+  return {std::chrono::duration<double, std::nano>(steady::now() - t0).count(),
+          allocations.load() - allocations_before};
 }
 
 // Args: supervised (0/1), frame size in px (0 = no frames).

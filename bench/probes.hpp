@@ -179,8 +179,8 @@ void measure_episode_latency(benchmark::State& state, Wire wire, std::size_t min
       return true;
     };
     auto result = run_to_completion(
-        clock, run_episode(clock, Robot{rig.env, rig.policy}, Supervision{rig.screener, rig.judge, rig.repairer},
-                           done, rig.config, trace));
+        clock, run_episode(clock, Robot{rig.env, rig.policy}, Supervision{rig.screener, rig.judge, rig.repairer}, done,
+                           rig.config, trace));
     if (!result || rig.probe.samples_ns.size() < min_samples) {
       state.SkipWithError("the episode did not produce enough samples");
       break;

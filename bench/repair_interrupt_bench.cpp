@@ -10,7 +10,11 @@ int main(int argc, char** argv) {
                                  measure_episode_latency(
                                      state,
                                      [](ProbeRig& rig) {
-                                       rig.config = spotter::make_config({.task_id = "bench", .instruction = "bench", .step_budget = 16 * 512, .context = spotter::ContextPreset::short_context});
+                                       rig.config =
+                                           spotter::make_config({.task_id = "bench",
+                                                                 .instruction = "bench",
+                                                                 .step_budget = 16 * 512,
+                                                                 .context = spotter::ContextPreset::short_context});
                                        rig.config.lead_limit_chunks = 1;
                                        rig.config.screening_period_chunks = 1;
                                        rig.config.repair.max_interventions = 1'000'000;

@@ -169,7 +169,8 @@ int main(int argc, char** argv) {
     const std::string_view value = argv[++i];
     if (arg == "--episodes") {
       const auto n = strict_number(value);
-      if (!n || *n < 1 || *n > 10'000 || *n != std::floor(*n)) return usage(argv[0], "--episodes: a whole number 1..10000");
+      if (!n || *n < 1 || *n > 10'000 || *n != std::floor(*n))
+        return usage(argv[0], "--episodes: a whole number 1..10000");
       episodes = static_cast<int>(*n);
     } else if (arg == "--json") {
       json_path = value;
@@ -183,7 +184,7 @@ int main(int argc, char** argv) {
     } else if (arg == "--inference" || arg == "--screener" || arg == "--judge" || arg == "--review") {
       const auto s = strict_number(value);
       if (!s || *s < 0 || *s > 3600) return usage(argv[0], std::string(arg) + ": seconds in [0, 3600]");
-      latency::Model* model = arg == "--inference" ? &profile.inference
+      latency::Model* model = arg == "--inference"  ? &profile.inference
                               : arg == "--screener" ? &profile.screener
                               : arg == "--judge"    ? &profile.judge
                                                     : &profile.review;

@@ -60,7 +60,8 @@ Outcome run_one(bool supervise, int miss, std::uint32_t seed) {
   };
 
   Outcome out;
-  auto config = make_config({.task_id = "PickLime", .instruction = "pick the lime and place it on the plate", .step_budget = 480});
+  auto config = make_config(
+      {.task_id = "PickLime", .instruction = "pick the lime and place it on the plate", .step_budget = 480});
   auto never = [] { return false; };
   const Robot robot{.env = env, .policy = policy};
   auto result = run_to_completion(
@@ -75,21 +76,21 @@ Outcome run_one(bool supervise, int miss, std::uint32_t seed) {
 }
 
 void print_timeline(const Trace& trace, int episode) {
-  std::printf("\nTimeline of episode %d (virtual seconds; E = executor, S = supervisor):\n", episode);
+  std::printf("\nTimeline of episode %d (virtual seconds; P = policy loop, S = supervisor):\n", episode);
   for (const auto& e : trace.events()) {
-    const bool executor =
+    const bool policy_loop =
         e.kind == EventKind::execution || e.kind == EventKind::lead_pause || e.kind == EventKind::repair_pause;
     const bool supervisor = e.kind == EventKind::screening || e.kind == EventKind::judge_call ||
                             e.kind == EventKind::repair_segment || e.kind == EventKind::verdict ||
                             e.kind == EventKind::flag || e.kind == EventKind::judge_trigger ||
                             e.kind == EventKind::expectation || e.kind == EventKind::episode_end;
-    if (!executor && !supervisor) continue;
+    if (!policy_loop && !supervisor) continue;
     std::string chunks = e.chunk_first == 0
                              ? ""
                              : (e.chunk_first == e.chunk_last
                                     ? "C" + std::to_string(e.chunk_first)
                                     : "C" + std::to_string(e.chunk_first) + "-C" + std::to_string(e.chunk_last));
-    std::printf("  %6.2f-%6.2f  %s %-15s %-7s %s\n", to_seconds(e.start), to_seconds(e.end), executor ? "E" : "S",
+    std::printf("  %6.2f-%6.2f  %s %-15s %-7s %s\n", to_seconds(e.start), to_seconds(e.end), policy_loop ? "P" : "S",
                 std::string(to_string(e.kind)).c_str(), chunks.c_str(), e.detail.c_str());
   }
 }

@@ -38,8 +38,7 @@ int main() {
   spotter::testing::ScriptedJudge judge(clock);
   spotter::testing::ScriptedRepairExecutor repairer(clock);
   spotter::Trace trace;
-  const auto config =
-      spotter::make_config({.task_id = "toy", .instruction = "do the task", .step_budget = 320});
+  const auto config = spotter::make_config({.task_id = "toy", .instruction = "do the task", .step_budget = 320});
   auto done = [&] { return robot.step >= 160; };  // your success check; the supervisor never sees it
   auto result = spotter::run_to_completion(
       clock, spotter::run_episode(clock, spotter::Robot{.env = robot, .policy = policy},

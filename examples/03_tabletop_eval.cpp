@@ -15,8 +15,8 @@
 #include <spotter/backends/sim/tabletop_env.hpp>
 #include <spotter/backends/vlm/image_encoding.hpp>
 #include <spotter/codec/montage.hpp>
-#include <spotter/primitives/executor.hpp>
 #include <spotter/codec/trace_jsonl.hpp>
+#include <spotter/primitives/executor.hpp>
 #include <spotter/spotter.hpp>
 
 #include <atomic>
@@ -75,8 +75,8 @@ struct RecordingJudge {  // passes through, saving what the judge saw
   task<result<Review>> review(const ReviewInput& in) {
     auto r = co_await inner.review(in);
     if (show_repairs && in.report != nullptr) {
-      std::string text = fmt::format("[{}] segment {}: {}\n", saver.episode, in.segment_index + 1,
-                                     to_string(in.report->stop));
+      std::string text =
+          fmt::format("[{}] segment {}: {}\n", saver.episode, in.segment_index + 1, to_string(in.report->stop));
       for (const auto& line : in.report->log) text += "    " + line + "\n";
       if (r) text += fmt::format("  -> {}\n", r->note);
       std::fputs(text.c_str(), stderr);
@@ -174,8 +174,10 @@ int main(int argc, char** argv) {
     } else if (arg == "--out" && i + 1 < argc) {
       out = argv[++i];
     } else {
-      std::fprintf(stderr, "usage: %s [--episodes-per-task N] [--seed S] [--lanes L] [--out DIR] [--only TASK[:SEED:EPISODE]]\n"
-                   "       [--latency paper-qwen] [--show-repairs]\n", argv[0]);
+      std::fprintf(stderr,
+                   "usage: %s [--episodes-per-task N] [--seed S] [--lanes L] [--out DIR] [--only TASK[:SEED:EPISODE]]\n"
+                   "       [--latency paper-qwen] [--show-repairs]\n",
+                   argv[0]);
       return 2;
     }
   }

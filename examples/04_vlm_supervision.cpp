@@ -11,8 +11,8 @@
 #include <spotter/backends/sim/tabletop_env.hpp>
 #include <spotter/backends/vlm/vlm_judge.hpp>
 #include <spotter/backends/vlm/vlm_screener.hpp>
-#include <spotter/primitives/executor.hpp>
 #include <spotter/codec/trace_jsonl.hpp>
+#include <spotter/primitives/executor.hpp>
 #include <spotter/spotter.hpp>
 
 #include <cstdio>
@@ -43,12 +43,18 @@ int main(int argc, char** argv) {
   bool pace = true;
   for (int i = 1; i < argc; ++i) {
     const std::string_view arg = argv[i];
-    if (arg == "--task" && i + 1 < argc) task_id = argv[++i];
-    else if (arg == "--episode" && i + 1 < argc) episode = std::strtoull(argv[++i], nullptr, 10);
-    else if (arg == "--seed" && i + 1 < argc) seed = std::strtoull(argv[++i], nullptr, 10);
-    else if (arg == "--trace" && i + 1 < argc) trace_path = argv[++i];
-    else if (arg == "--no-pace") pace = false;
-    else return usage(argv[0], fmt::format("unknown argument {}", arg));
+    if (arg == "--task" && i + 1 < argc)
+      task_id = argv[++i];
+    else if (arg == "--episode" && i + 1 < argc)
+      episode = std::strtoull(argv[++i], nullptr, 10);
+    else if (arg == "--seed" && i + 1 < argc)
+      seed = std::strtoull(argv[++i], nullptr, 10);
+    else if (arg == "--trace" && i + 1 < argc)
+      trace_path = argv[++i];
+    else if (arg == "--no-pace")
+      pace = false;
+    else
+      return usage(argv[0], fmt::format("unknown argument {}", arg));
   }
   const std::string urls = env("SPOTTER_VLM_BASE_URLS"), model = env("SPOTTER_VLM_MODEL");
   if (urls.empty() || model.empty()) return usage(argv[0], "SPOTTER_VLM_BASE_URLS and SPOTTER_VLM_MODEL are required");
@@ -67,7 +73,7 @@ int main(int argc, char** argv) {
   if (!world) return std::fprintf(stderr, "%s\n", world.error_value().describe().c_str()), 1;
   asio::io_context context;
   RealClock clock(context);
-  asio::thread_pool pool(1);  // physics and rendering (one GL thread)
+  asio::thread_pool pool(1);     // physics and rendering (one GL thread)
   asio::thread_pool encoder(1);  // montages and JPEG, off the io_context thread
   sim::EnvOptions env_options;
   env_options.pace_robot_time = pace;
@@ -113,8 +119,8 @@ int main(int argc, char** argv) {
               result->summary.wall_s, result->summary.judge_calls, result->summary.repairs,
               static_cast<long long>(result->summary.tokens.total()));
   for (const auto& r : replicas->stats(clock.now()))
-    std::printf("  replica %s: %lld requests, %lld failures\n", r.base_url.c_str(),
-                static_cast<long long>(r.requests), static_cast<long long>(r.failures));
+    std::printf("  replica %s: %lld requests, %lld failures\n", r.base_url.c_str(), static_cast<long long>(r.requests),
+                static_cast<long long>(r.failures));
   std::ofstream out(trace_path);
   write_jsonl(out, trace, judge_options.session);
   std::printf("trace: %s\n", trace_path.c_str());

@@ -61,9 +61,9 @@ void run_co_test(Body body) {
 
 #define SPOTTER_CO_TEST_JOIN2(a, b) a##b
 #define SPOTTER_CO_TEST_JOIN(a, b) SPOTTER_CO_TEST_JOIN2(a, b)
-#define SPOTTER_CO_TEST_CASE_IMPL(body, ...)                            \
-  static spotter::task<void> body(spotter::test::CoContext& co);         \
-  TEST_CASE(__VA_ARGS__) { spotter::test::run_co_test(body); }           \
+#define SPOTTER_CO_TEST_CASE_IMPL(body, ...)                     \
+  static spotter::task<void> body(spotter::test::CoContext& co); \
+  TEST_CASE(__VA_ARGS__) { spotter::test::run_co_test(body); }   \
   static spotter::task<void> body([[maybe_unused]] spotter::test::CoContext& co)
 /// A test case whose body is a coroutine (see above).
 #define CO_TEST_CASE(...) SPOTTER_CO_TEST_CASE_IMPL(SPOTTER_CO_TEST_JOIN(spotter_co_test_body_, __LINE__), __VA_ARGS__)

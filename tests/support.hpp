@@ -27,12 +27,12 @@ struct Rig {
   EpisodeResult run() {
     auto is_done = [this] { return done(); };
     const Robot robot{.env = env, .policy = policy};
-    auto outcome = supervise ? run_to_completion(clock, run_episode(clock, robot,
-                                                                    Supervision{.screener = screener,
-                                                                                .judge = judge,
-                                                                                .repairer = repairer},
-                                                                    is_done, config, trace))
-                             : run_to_completion(clock, run_episode(clock, robot, is_done, config, trace));
+    auto outcome = supervise
+                       ? run_to_completion(
+                             clock, run_episode(clock, robot,
+                                                Supervision{.screener = screener, .judge = judge, .repairer = repairer},
+                                                is_done, config, trace))
+                       : run_to_completion(clock, run_episode(clock, robot, is_done, config, trace));
     REQUIRE(outcome.has_value());
     return *outcome;
   }

@@ -4,10 +4,10 @@
 // message can say what was expected there — the judge gets it back verbatim.
 #include <simdjson.h>
 
+#include <fmt/format.h>
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
-#include <fmt/format.h>
 #include <optional>
 #include <string>
 #include <vector>
@@ -140,8 +140,10 @@ class Locator {
     for (std::size_t i = 0; i < at; ++i) {
       const char c = text_[i];
       if (in_string) {
-        if (c == '\\') ++i;
-        else if (c == '"') in_string = false;
+        if (c == '\\')
+          ++i;
+        else if (c == '"')
+          in_string = false;
       } else if (c == '"') {
         in_string = true;
       } else if (c == '{' || c == '[') {

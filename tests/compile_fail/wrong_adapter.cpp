@@ -52,12 +52,12 @@ spotter::task<spotter::EpisodeResult> attempt(spotter::VirtualClock& clock, spot
                               config, trace);
 #elif defined(WRONG_JUDGE)
   wrong::Judge bad;
-  return spotter::run_episode(clock, spotter::Robot{env, policy}, spotter::Supervision{screener, bad, repairer},
-                              never, config, trace);
+  return spotter::run_episode(clock, spotter::Robot{env, policy}, spotter::Supervision{screener, bad, repairer}, never,
+                              config, trace);
 #elif defined(OMNISCIENT_JUDGE)
   wrong::OmniscientJudge bad;
-  return spotter::run_episode(clock, spotter::Robot{env, policy}, spotter::Supervision{screener, bad, repairer},
-                              never, config, trace);
+  return spotter::run_episode(clock, spotter::Robot{env, policy}, spotter::Supervision{screener, bad, repairer}, never,
+                              config, trace);
 #elif defined(WRONG_REPAIR_EXECUTOR)
   wrong::RepairExecutor bad;
   return spotter::run_episode(clock, spotter::Robot{env, policy}, spotter::Supervision{screener, judge, bad}, never,

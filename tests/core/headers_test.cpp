@@ -2,9 +2,9 @@
 #include <catch2/catch.hpp>
 #include <sstream>
 
-#include "spotter/core/error.hpp"
 #include "spotter/codec/json_escape.hpp"
 #include "spotter/codec/trace_jsonl.hpp"
+#include "spotter/core/error.hpp"
 #include "spotter/core/trace_summary.hpp"
 
 using namespace spotter;

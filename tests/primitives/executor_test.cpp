@@ -332,7 +332,8 @@ TEST_CASE("executor in an episode: a success reached during the repair ends it a
     return d;
   };
   Trace trace;
-  auto config = make_config({.task_id = "lift", .instruction = "lift the arm", .step_budget = 400, .context = ContextPreset::short_context});
+  auto config = make_config(
+      {.task_id = "lift", .instruction = "lift the arm", .step_budget = 400, .context = ContextPreset::short_context});
   auto done = [&] { return arm.pose(0).translation().z() >= 0.355; };
   auto outcome = run_to_completion(
       clock, run_episode(clock, Robot{arm, policy}, Supervision{screener, judge, executor}, done, config, trace));

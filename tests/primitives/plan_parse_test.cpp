@@ -107,7 +107,8 @@ TEST_CASE("judge replies: the exact outcome for each", "[primitives][parse]") {
       // Bad input as a new user met it: a one-line fence, duplicates, depth, invalid UTF-8, control characters.
       {"```json {\"verdict\":\"ok\",\"diagnosis\":\"fine\"}```", ""},
       {R"(Here: ```{"verdict":"ok","diagnosis":"fine"}``` done)", ""},
-      {R"({"verdict":"ok","verdict":"intervene","diagnosis":"x"})", R"(invalid JSON at byte 16: duplicate member "verdict")"},
+      {R"({"verdict":"ok","verdict":"intervene","diagnosis":"x"})",
+       R"(invalid JSON at byte 16: duplicate member "verdict")"},
       {R"({"verdict":"ok","diagnosis":"x","expectation":)" + std::string(40, '[') + std::string(40, ']') + "}",
        "invalid JSON at byte 78: nesting deeper than 32"},
       {"{\"verdict\":\"ok\",\"diagnosis\":\"caf\xc3\"}", "invalid JSON at byte 32: the text is not valid UTF-8"},

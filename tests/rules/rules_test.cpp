@@ -177,14 +177,16 @@ TEST_CASE("presets: the paper's configurations, and the chunk length is the poli
   CHECK(pi.lead_limit_chunks == 2);
   CHECK(pi.screening_period_chunks == 1);
   CHECK(pi.context.telemetry_rows == 10);
-  const auto cosmos = make_config({.task_id = "t", .instruction = "i", .step_budget = 900, .context = ContextPreset::one_shot});
+  const auto cosmos =
+      make_config({.task_id = "t", .instruction = "i", .step_budget = 900, .context = ContextPreset::one_shot});
   CHECK(cosmos.chunk_steps == 16);
   CHECK(cosmos.lead_limit_chunks == 4);
   CHECK(cosmos.screening_period_chunks == 2);
   CHECK(cosmos.context.telemetry_rows == 40);
   CHECK(cosmos.context.one_shot_example);
   CHECK(cosmos.repair.max_interventions == 8);
-  const auto short_context = make_config({.task_id = "t", .instruction = "i", .step_budget = 900, .context = ContextPreset::short_context});
+  const auto short_context =
+      make_config({.task_id = "t", .instruction = "i", .step_budget = 900, .context = ContextPreset::short_context});
   CHECK(short_context.trigger == TriggerMode::one_flag);
   CHECK(short_context.repair.max_interventions == 3);
   CHECK(short_context.context.restart_tokens == 22'000);

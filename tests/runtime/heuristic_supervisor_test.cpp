@@ -75,7 +75,7 @@ TEST_CASE("the vision judge repairs a missed grasp toward the object's pixel, an
   CHECK(pixel.camera == "left");
   CHECK(pixel.row == 11);  // just below the top edge (10 + 2), never past the centroid (11)
   CHECK(pixel.col == 21);
-  CHECK(d->plan.steps.size() == 3);  // lift, open, approach ...
+  CHECK(d->plan.steps.size() == 3);        // lift, open, approach ...
   CHECK(d->plan.steps.back().checkpoint);  // ... then a look before the grasp
   // The review after the approach: no wrist image here, so straight down, close, lift.
   SegmentReport reached;

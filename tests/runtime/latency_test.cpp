@@ -14,9 +14,10 @@ TEST_CASE("latency wrappers add their service time on the clock, and nothing els
   latency::DelayedScreener screener(rig.screener, rig.clock, latency::Model{milliseconds(100), 0.0}, 2);
   latency::DelayedJudge judge(rig.judge, rig.clock, latency::Model{milliseconds(700), 0.0},
                               latency::Model{milliseconds(50), 0.0}, 3);
-  auto outcome = run_to_completion(
-      rig.clock, run_episode(rig.clock, Robot{rig.env, policy}, Supervision{screener, judge, rig.repairer},
-                             [] { return false; }, rig.config, rig.trace));
+  auto outcome =
+      run_to_completion(rig.clock, run_episode(
+                                       rig.clock, Robot{rig.env, policy}, Supervision{screener, judge, rig.repairer},
+                                       [] { return false; }, rig.config, rig.trace));
   REQUIRE(outcome);
   // 4 chunks of 0.3 s inference + 0.8 s execution; the judge (0.7 s) is hidden behind chunks 3-4.
   CHECK(outcome->summary.wall_s == Approx(4.4));

@@ -234,8 +234,9 @@ TEST_CASE("an adapter that throws is caught at the boundary and becomes a record
   Rig rig;
   ThrowingScreener screener;
   auto outcome = run_to_completion(
-      rig.clock, run_episode(rig.clock, Robot{rig.env, rig.policy}, Supervision{screener, rig.judge, rig.repairer},
-                             [] { return false; }, rig.config, rig.trace));
+      rig.clock, run_episode(
+                     rig.clock, Robot{rig.env, rig.policy}, Supervision{screener, rig.judge, rig.repairer},
+                     [] { return false; }, rig.config, rig.trace));
   REQUIRE(outcome);
   CHECK(outcome->summary.screener_failures == 12);
   bool named = false;
@@ -248,8 +249,9 @@ TEST_CASE("a policy chunk with an invalid length ends the episode", "[run_episod
   Rig rig;
   testing::ScriptedPolicy bad(rig.clock, 32, 40);
   auto outcome = run_to_completion(
-      rig.clock, run_episode(rig.clock, Robot{rig.env, bad}, Supervision{rig.screener, rig.judge, rig.repairer},
-                             [] { return false; }, rig.config, rig.trace));
+      rig.clock, run_episode(
+                     rig.clock, Robot{rig.env, bad}, Supervision{rig.screener, rig.judge, rig.repairer},
+                     [] { return false; }, rig.config, rig.trace));
   REQUIRE(outcome);
   CHECK(outcome->end_reason == EndReason::policy_failure);
   CHECK(outcome->end_detail.find("execute_steps = 40 for a horizon of 32") != std::string::npos);
@@ -304,12 +306,12 @@ TEST_CASE("the policy pauses only at the lead limit or for a confirmed error", "
     return intervene_with(testing::lift_and_hand_back());
   };
   const auto result = rig.run();
-  // The executor's own spans tile its timeline without gaps: it is busy, at the lead limit, or parked.
+  // The policy loop's own spans tile its timeline without gaps: it is busy, at the lead limit, or parked.
   duration cursor{};
   for (const auto& e : rig.trace.events()) {
-    const bool executor = e.kind == EventKind::inference || e.kind == EventKind::execution ||
-                          e.kind == EventKind::lead_pause || e.kind == EventKind::repair_pause;
-    if (!executor || e.in_repair) continue;
+    const bool policy_loop = e.kind == EventKind::inference || e.kind == EventKind::execution ||
+                             e.kind == EventKind::lead_pause || e.kind == EventKind::repair_pause;
+    if (!policy_loop || e.in_repair) continue;
     CHECK(e.start == cursor);
     cursor = e.end;
   }
@@ -327,7 +329,7 @@ TEST_CASE("a success reached during a repair ends the episode and is not undone"
     for (int i = 0; i < 4; ++i) plan.steps.push_back(Step{Lift{0.01}});
     return intervene_with(plan);
   };
-  // The zero-latency verdict on C1-C2 comes while C3 runs (the executor does not wait at the C2 boundary), so
+  // The zero-latency verdict on C1-C2 comes while C3 runs (the policy loop does not wait at the C2 boundary), so
   // the repair starts at the C3 boundary (2.4 s); the task is done 15 of its 40 steps later.
   rig.done = [&] { return rig.trace.count(EventKind::repair_segment) == 1 && rig.clock.now() >= milliseconds(3150); };
   const auto result = rig.run();

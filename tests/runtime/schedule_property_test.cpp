@@ -77,7 +77,7 @@ void check_schedule(const Schedule& s) {
   int last_checked = 0;      // window_checked ranges must be disjoint and increasing
   int accepted_repairs = 0;  // intervene verdicts acted upon, so far
   int pauses = 0;
-  duration cursor{};  // the executor's timeline
+  duration cursor{};  // the policy loop's timeline
   bool ended = false;
   for (const TraceEvent& e : rig.trace.events()) {
     switch (e.kind) {
@@ -109,9 +109,9 @@ void check_schedule(const Schedule& s) {
       default:
         break;
     }
-    const bool executor_span = e.kind == EventKind::inference || e.kind == EventKind::execution ||
-                               e.kind == EventKind::lead_pause || e.kind == EventKind::repair_pause;
-    if (executor_span && !e.in_repair && !ended) {
+    const bool policy_loop_span = e.kind == EventKind::inference || e.kind == EventKind::execution ||
+                                  e.kind == EventKind::lead_pause || e.kind == EventKind::repair_pause;
+    if (policy_loop_span && !e.in_repair && !ended) {
       REQUIRE(e.start == cursor);  // no gap: busy, at the lead limit, or parked
       cursor = e.end;
     }

@@ -25,8 +25,8 @@ struct Approach {
   Eigen::Vector3d object_m;
 };
 struct Intervention {
-  double pixel_error_px = 1e9;     // the judge's pixel to the object's projected top
-  Eigen::Vector3d seen_object_m;   // where the object was when the judge decided
+  double pixel_error_px = 1e9;              // the judge's pixel to the object's projected top
+  Eigen::Vector3d seen_object_m;            // where the object was when the judge decided
   std::optional<Eigen::Vector3d> target_m;  // the approach point the executor lifted from that pixel
   std::vector<Approach> approaches;
 };
@@ -151,8 +151,9 @@ TEST_CASE("over 8 always-miss episodes, every repair whose target the judge saw 
   }
   CHECK(approaches >= 2);  // the property was exercised
   WARN("8 always-miss episodes: " << interventions << " interventions, " << seen << " on the object's pixel, "
-       << occluded << " of them with the depth there off the object, " << approaches << " approaches checked (the object had moved before " << moved << " of them), " << rescued
-       << " rescued");
+                                  << occluded << " of them with the depth there off the object, " << approaches
+                                  << " approaches checked (the object had moved before " << moved << " of them), "
+                                  << rescued << " rescued");
 }
 
 TEST_CASE("the policy alone fails an always-miss episode on its budget", "[sim]") {
@@ -187,8 +188,8 @@ TEST_CASE("a gripper event belongs to the chunk where it happened, even when a r
   first.end_step = 16;
   REQUIRE(first.gripper_events.size() == 1);
   CHECK(first.gripper_events[0].kind == GripperEventKind::closed);
-  CHECK(first.gripper_events[0].step == 16);       // commanded at the chunk's last step ...
-  CHECK_FALSE(first.gripper_events[0].settled);    // ... so not settled when it ended (8 steps to settle)
+  CHECK(first.gripper_events[0].step == 16);     // commanded at the chunk's last step ...
+  CHECK_FALSE(first.gripper_events[0].settled);  // ... so not settled when it ended (8 steps to settle)
 
   SECTION("run right after it, the next chunk shows the closure at rest on nothing: evidence of an empty grasp") {
     ChunkRecord next = *test::co_run(clock, env.execute(keep_closed));

@@ -21,7 +21,8 @@ using spotter::testing::ServerRequest;
 
 namespace {
 std::string chat_reply(std::string_view content) {
-  return std::string(R"({"id":"c1","object":"chat.completion","choices":[{"index":0,"message":{"role":"assistant","content":)") +
+  return std::string(
+             R"({"id":"c1","object":"chat.completion","choices":[{"index":0,"message":{"role":"assistant","content":)") +
          json_string(content) +
          R"(},"finish_reason":"stop"}],"usage":{"prompt_tokens":812,"completion_tokens":14,"total_tokens":826,"prompt_tokens_details":{"cached_tokens":768}}})";
 }
@@ -39,15 +40,17 @@ TEST_CASE("the chat request body is exactly what is sent, per backend", "[vlm][c
   request.messages.push_back(user);
   request.schema_name = "decision";
   request.schema_json = R"({"type":"object"})";
-  CHECK(chat_request_body(vllm, request) ==
-        R"({"model":"Qwen/Qwen3-VL-8B-Instruct","messages":[{"role":"user","content":[{"type":"text","text":"Is the lime \"held\"?\n"},{"type":"image_url","image_url":{"url":"data:image/png;base64,iVBORw0KGgo="}}]}],"temperature":0.2,"max_tokens":3000,"stream":false,"chat_template_kwargs":{"enable_thinking":false},"response_format":{"type":"json_schema","json_schema":{"name":"decision","schema":{"type":"object"}}}})");
+  CHECK(
+      chat_request_body(vllm, request) ==
+      R"({"model":"Qwen/Qwen3-VL-8B-Instruct","messages":[{"role":"user","content":[{"type":"text","text":"Is the lime \"held\"?\n"},{"type":"image_url","image_url":{"url":"data:image/png;base64,iVBORw0KGgo="}}]}],"temperature":0.2,"max_tokens":3000,"stream":false,"chat_template_kwargs":{"enable_thinking":false},"response_format":{"type":"json_schema","json_schema":{"name":"decision","schema":{"type":"object"}}}})");
   ChatEndpoint ollama = vllm;
   ollama.thinking = ThinkingOff::reasoning_effort_none;
   request.schema_json.clear();
   request.temperature = 0;
   request.max_tokens = 120;
-  CHECK(chat_request_body(ollama, request) ==
-        R"({"model":"Qwen/Qwen3-VL-8B-Instruct","messages":[{"role":"user","content":[{"type":"text","text":"Is the lime \"held\"?\n"},{"type":"image_url","image_url":{"url":"data:image/png;base64,iVBORw0KGgo="}}]}],"temperature":0,"max_tokens":120,"stream":false,"reasoning_effort":"none"})");
+  CHECK(
+      chat_request_body(ollama, request) ==
+      R"({"model":"Qwen/Qwen3-VL-8B-Instruct","messages":[{"role":"user","content":[{"type":"text","text":"Is the lime \"held\"?\n"},{"type":"image_url","image_url":{"url":"data:image/png;base64,iVBORw0KGgo="}}]}],"temperature":0,"max_tokens":120,"stream":false,"reasoning_effort":"none"})");
 }
 
 TEST_CASE("the chat response reader: content, reasoning, usage with cached tokens, and errors", "[vlm][chat]") {
@@ -107,7 +110,8 @@ TEST_CASE("telemetry: the last N chunks as rows, the window's marked, older ones
     ArmTelemetry a;
     a.achieved_travel_m = 0.01;
     c->arms.push_back(a);
-    if (i == 10) c->gripper_events.push_back(GripperEvent{150, GripperEventKind::closed, 0.0, 0, Eigen::Vector3d::Zero()});
+    if (i == 10)
+      c->gripper_events.push_back(GripperEvent{150, GripperEventKind::closed, 0.0, 0, Eigen::Vector3d::Zero()});
     history.push_back(c);
   }
   EpisodeView view;
@@ -130,12 +134,26 @@ TEST_CASE("an episode screened over HTTP goes on through server faults; each fau
   LoopbackServer server([calls](const ServerRequest&) {
     ServerReply r;
     switch ((*calls)++ % 6) {
-      case 0: r.body = chat_reply("RISK: 1\nWHY: routine"); break;
-      case 1: r.status = 500; r.body = R"({"error":{"message":"engine died"}})"; break;
-      case 2: r.body = R"({"choices":[{"message":{"content":"RI)"; break;
-      case 3: r.body = chat_reply("RISK: banana"); break;
-      case 4: r.body = chat_reply("RISK: 1\nWHY: x"); r.reset = true; break;
-      default: r.body = chat_reply("RISK: 0\nWHY: fine"); break;
+      case 0:
+        r.body = chat_reply("RISK: 1\nWHY: routine");
+        break;
+      case 1:
+        r.status = 500;
+        r.body = R"({"error":{"message":"engine died"}})";
+        break;
+      case 2:
+        r.body = R"({"choices":[{"message":{"content":"RI)";
+        break;
+      case 3:
+        r.body = chat_reply("RISK: banana");
+        break;
+      case 4:
+        r.body = chat_reply("RISK: 1\nWHY: x");
+        r.reset = true;
+        break;
+      default:
+        r.body = chat_reply("RISK: 0\nWHY: fine");
+        break;
     }
     return r;
   });
@@ -144,8 +162,8 @@ TEST_CASE("an episode screened over HTTP goes on through server faults; each fau
   HttpClient http(context.get_executor());
   RetryOptions no_retries;  // retries have their own tests (on a recording clock); none here
   no_retries.max_retries = 0;
-  ChatClient<RealClock> chat(http, clock, ChatEndpoint{server.url(), "screener-model", "", ThinkingOff::chat_template_kwargs},
-                             no_retries);
+  ChatClient<RealClock> chat(
+      http, clock, ChatEndpoint{server.url(), "screener-model", "", ThinkingOff::chat_template_kwargs}, no_retries);
   asio::thread_pool pool(1);
   VlmScreener<RealClock> screener(chat, clock, pool);
   spotter::testing::ScriptedEnvironment env(clock, 1e9);  // chunks take nanoseconds

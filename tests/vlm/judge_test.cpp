@@ -10,11 +10,11 @@
 #include <deque>
 #include <mutex>
 
+#include "co_test.hpp"
 #include "spotter/runtime/clock.hpp"
 #include "spotter/runtime/run.hpp"
 #include "spotter/spotter.hpp"
 #include "spotter/testing/doubles.hpp"
-#include "co_test.hpp"
 #include "vlm/loopback_server.hpp"
 
 using namespace spotter;
@@ -27,8 +27,7 @@ namespace {
 // A chat server that answers with the scripted contents in order (and a prompt-token count).
 struct ScriptedChatServer {
   explicit ScriptedChatServer(std::vector<std::string> replies, std::int64_t prompt_tokens = 1000)
-      : contents(replies.begin(), replies.end()),
-        server([this, prompt_tokens](const ServerRequest&) {
+      : contents(replies.begin(), replies.end()), server([this, prompt_tokens](const ServerRequest&) {
           std::lock_guard lock(mutex);
           ServerReply r;
           const std::string content = contents.empty() ? std::string("{}") : contents.front();
@@ -44,9 +43,13 @@ struct ScriptedChatServer {
 
 struct Rig {
   explicit Rig(const std::string& url, JudgeOptions o = {})
-      : options(with_camera(std::move(o))), clock(context), http(context.get_executor()),
+      : options(with_camera(std::move(o))),
+        clock(context),
+        http(context.get_executor()),
         chat(http, clock, ChatEndpoint{url, "judge-model", "", ThinkingOff::chat_template_kwargs}),
-        conversation(chat, judge_briefing(options), options), pool(1), judge(conversation, clock, pool, options) {}
+        conversation(chat, judge_briefing(options), options),
+        pool(1),
+        judge(conversation, clock, pool, options) {}
   static JudgeOptions with_camera(JudgeOptions o) {
     o.rules.cameras.push_back(CameraInfo{"left", 128, 128});
     return o;
@@ -95,8 +98,8 @@ TEST_CASE("a decision: briefing, montage and telemetry go out; the plan comes ba
   CHECK(d.plan.steps.size() == 2);
   CHECK(d.usage.input_tokens == 1000);
   const std::string sent = chat.server.received().at(0).body;
-  CHECK_THAT(sent, Catch::Contains("move_to"));                  // the primitive interface is in the briefing
-  CHECK_THAT(sent, Catch::Contains("\"response_format\""));      // structured output
+  CHECK_THAT(sent, Catch::Contains("move_to"));              // the primitive interface is in the briefing
+  CHECK_THAT(sent, Catch::Contains("\"response_format\""));  // structured output
   CHECK_THAT(sent, Catch::Contains("\"temperature\":0.2,\"max_tokens\":3000"));
   CHECK_THAT(sent, Catch::Contains("data:image/jpeg;base64,"));  // the montage
   CHECK_THAT(sent, Catch::Contains("chunk length in use: 16 steps"));
@@ -121,8 +124,9 @@ TEST_CASE("an invalid reply goes back once with the validator's message; twice i
 }
 
 TEST_CASE("verification and review replies", "[vlm][judge]") {
-  ScriptedChatServer chat({R"({"verdict":"ok","diagnosis":"the lime is held","expectation_held":"held"})",
-                           R"({"decision":"continue","note":"lower","plan":[{"op":"move_by","offset_m":[0,0,-0.03]}]})"});
+  ScriptedChatServer chat(
+      {R"({"verdict":"ok","diagnosis":"the lime is held","expectation_held":"held"})",
+       R"({"decision":"continue","note":"lower","plan":[{"op":"move_by","offset_m":[0,0,-0.03]}]})"});
   Rig rig(chat.server.url());
   JudgeInput in = decision_input();
   in.mode = JudgeMode::verification;
@@ -205,9 +209,10 @@ TEST_CASE("the same judge over the Responses API continues the conversation serv
   CHECK_THAT(sent[1].body, Catch::Contains("Your reply was invalid:"));
 }
 
-TEST_CASE("in an episode, a judge whose server fails or answers nonsense is retried, then recorded; the episode "
-          "goes on",
-          "[vlm][judge]") {
+TEST_CASE(
+    "in an episode, a judge whose server fails or answers nonsense is retried, then recorded; the episode "
+    "goes on",
+    "[vlm][judge]") {
   // Every judge call fails: 500, then a reply that is not JSON twice, then a reset, in turn.
   auto calls = std::make_shared<std::atomic<int>>(0);
   LoopbackServer server([calls](const ServerRequest&) {

@@ -65,8 +65,8 @@ inline result<std::string_view> extract_object(std::string_view reply) {
   std::string_view body = reply;
   if (const auto fence = reply.find("```"); fence != std::string_view::npos) {
     std::size_t start = fence + 3;
-    while (start < reply.size() && (std::isalnum(static_cast<unsigned char>(reply[start])) || reply[start] == '_' ||
-                                    reply[start] == '-'))
+    while (start < reply.size() &&
+           (std::isalnum(static_cast<unsigned char>(reply[start])) || reply[start] == '_' || reply[start] == '-'))
       ++start;  // the language tag, e.g. json
     const auto close = reply.find("```", start);
     if (close == std::string_view::npos) return fail(errc::invalid_reply, "a ``` code fence is never closed");

@@ -4,8 +4,8 @@
 #include <Eigen/Geometry>
 #include <array>
 #include <cstdint>
-#include <string_view>
 #include <memory>
+#include <string_view>
 #include <vector>
 
 #include "spotter/core/image.hpp"

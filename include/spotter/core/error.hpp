@@ -27,7 +27,7 @@ enum class errc {
 template <>
 struct enum_names<errc> {
   static constexpr std::array<std::string_view, 10> names{
-      "invalid_input",   "invalid_reply", "unavailable",   "timeout",       "cancelled",
+      "invalid_input",   "invalid_reply", "unavailable",      "timeout",       "cancelled",
       "adapter_failure", "adapter_threw", "budget_exhausted", "unsafe_motion", "deadlock"};
 };
 static_assert(names_every_enumerator(errc::deadlock));

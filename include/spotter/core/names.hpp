@@ -16,7 +16,9 @@ template <class E>
 struct enum_names;
 
 template <class E>
-concept NamedEnum = std::is_enum_v<E> && requires { enum_names<E>::names.size(); };
+concept NamedEnum = std::is_enum_v<E> && requires {
+  enum_names<E>::names.size();
+};
 
 /// True when the table of E names exactly the enumerators 0..last.
 template <NamedEnum E>

@@ -81,9 +81,8 @@ struct Segment {
 };
 
 /// The primitives' names as they appear in the judge's JSON, in the order of the Primitive variant.
-inline constexpr std::array<std::string_view, 9> op_names{"move_to", "move_by",        "lift", "rotate_wrist",
-                                                          "set_gripper", "retreat", "move_both_arms", "act",
-                                                          "hand_back"};
+inline constexpr std::array<std::string_view, 9> op_names{
+    "move_to", "move_by", "lift", "rotate_wrist", "set_gripper", "retreat", "move_both_arms", "act", "hand_back"};
 static_assert(op_names.size() == std::variant_size_v<Primitive>);
 
 /// The index of a primitive in the Primitive variant (and in op_names) by its JSON name.
@@ -105,8 +104,8 @@ inline std::string_view op_name(const Primitive& op) { return op_names[op.index(
 struct RepairKind {
   /// One operation of a kind: which primitive, the choice that changes what it does, and the arm.
   struct Operation {
-    std::uint8_t op = 0;         // index in op_names
-    std::int8_t choice = -1;     // open/close, the retreat target, or the rotation's sense (0 +, 1 -); -1 none
+    std::uint8_t op = 0;      // index in op_names
+    std::int8_t choice = -1;  // open/close, the retreat target, or the rotation's sense (0 +, 1 -); -1 none
     std::uint8_t arm = 0;
     friend bool operator==(const Operation&, const Operation&) = default;
   };
@@ -121,9 +120,12 @@ struct RepairKind {
       out += op_names[o.op];
       if (o.choice >= 0) {
         out += ':';
-        if (op_names[o.op] == "set_gripper") out += to_string(static_cast<GripperCommand>(o.choice));
-        else if (op_names[o.op] == "retreat") out += to_string(static_cast<RetreatTarget>(o.choice));
-        else out += o.choice == 0 ? "+" : "-";
+        if (op_names[o.op] == "set_gripper")
+          out += to_string(static_cast<GripperCommand>(o.choice));
+        else if (op_names[o.op] == "retreat")
+          out += to_string(static_cast<RetreatTarget>(o.choice));
+        else
+          out += o.choice == 0 ? "+" : "-";
       }
       if (o.arm != 0) out += "@arm" + std::to_string(o.arm);
     }

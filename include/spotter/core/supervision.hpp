@@ -12,8 +12,8 @@
 #include "spotter/core/chunk_record.hpp"
 #include "spotter/core/names.hpp"
 #include "spotter/core/observation.hpp"
-#include "spotter/core/usage.hpp"
 #include "spotter/core/plan.hpp"
+#include "spotter/core/usage.hpp"
 
 namespace spotter {
 
@@ -76,7 +76,7 @@ struct JudgeInput {
   std::vector<Screening> screenings;  // of the checks that led to this call (may be empty)
   std::string_view trigger;           // why the judge is called (a fixed text)
   EpisodeView episode;
-  std::optional<std::string> expectation;              // verification: the previous repair's expectation
+  std::optional<std::string> expectation;  // verification: the previous repair's expectation
   Window before_repair;  // verification: chunks that ran between the verdict and the takeover (stale, pre-repair)
   std::optional<ExpectationOutcome> previous_outcome;  // the last verification's answer
   RepairKind failed_repair_kind;                       // a repair of this kind failed: try another
@@ -108,8 +108,8 @@ enum class StopReason {
 template <>
 struct enum_names<StopReason> {
   static constexpr std::array<std::string_view, 11> names{
-      "plan_complete", "closed_on_nothing", "overshoot", "target_clipped", "servo_missed", "contact_force",
-      "budget",        "checkpoint",        "episode_done", "hand_back",   "refused"};
+      "plan_complete", "closed_on_nothing", "overshoot",    "target_clipped", "servo_missed", "contact_force",
+      "budget",        "checkpoint",        "episode_done", "hand_back",      "refused"};
 };
 static_assert(names_every_enumerator(StopReason::refused));
 
@@ -120,11 +120,11 @@ struct ExecutedStep {
   int arm = 0;
   Eigen::Vector3d requested_m = Eigen::Vector3d::Zero();  // the target asked for (pixels lifted to 3-D) [m]
   Eigen::Vector3d target_m = Eigen::Vector3d::Zero();     // the target actually servoed to (after caps) [m]
-  Eigen::Vector3d before_m = Eigen::Vector3d::Zero();  // end effector before [m]
-  Eigen::Vector3d after_m = Eigen::Vector3d::Zero();   // end effector after [m]
-  double moved_m = 0.0;                                // path length [m]
-  double aperture_mm = 0.0;                            // after the step [mm]
-  double max_force_n = 0.0;                            // during the step [N]
+  Eigen::Vector3d before_m = Eigen::Vector3d::Zero();     // end effector before [m]
+  Eigen::Vector3d after_m = Eigen::Vector3d::Zero();      // end effector after [m]
+  double moved_m = 0.0;                                   // path length [m]
+  double aperture_mm = 0.0;                               // after the step [mm]
+  double max_force_n = 0.0;                               // during the step [N]
   std::int64_t control_steps = 0;
   std::vector<std::string> flags;  // "clipped", "servo_missed", "overshoot", ...
   std::string note;                // e.g. how a pixel was lifted to 3-D

@@ -18,10 +18,10 @@ namespace spotter {
 
 enum class EventKind {
   // spans (start < end possible)
-  inference,       // executor: policy.infer
-  execution,       // executor: env.execute of one chunk
-  lead_pause,      // executor: blocked at the lead limit i - j = K
-  repair_pause,    // executor: parked at a chunk boundary while a repair runs
+  inference,       // policy loop: policy.infer
+  execution,       // policy loop: env.execute of one chunk
+  lead_pause,      // policy loop: blocked at the lead limit i - j = K
+  repair_pause,    // policy loop: parked at a chunk boundary while a repair runs
   screening,       // supervisor: one screener call
   judge_call,      // supervisor: one decision or verification call (one attempt)
   review_call,     // supervisor: one segment review call (one attempt)

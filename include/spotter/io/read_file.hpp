@@ -4,12 +4,12 @@
 // limit is ever read (reading /dev/zero stops at the limit).
 #include <fmt/format.h>
 
+#include <sys/stat.h>
 #include <algorithm>
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
 #include <string>
-#include <sys/stat.h>
 
 #include "spotter/core/error.hpp"
 

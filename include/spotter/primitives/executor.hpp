@@ -14,8 +14,8 @@
 #include <vector>
 
 #include "spotter/concepts.hpp"
-#include "spotter/primitives/back_projection.hpp"
 #include "spotter/core/plan.hpp"
+#include "spotter/primitives/back_projection.hpp"
 
 namespace spotter {
 

@@ -247,8 +247,9 @@ class PlanReader {
     auto col = integer(pixel->array()[1], inner, "pixel col", 0, info->width - 1);
     double dz = 0;
     if (const auto* d = v.find("dz_m")) {
-      FieldSpec dz_spec{"dz_m", FieldKind::number, false, -rules_.max_vertical_offset_m,
-                        rules_.max_vertical_offset_m, false, "m", {}, ""};
+      FieldSpec dz_spec{
+          "dz_m", FieldKind::number, false, -rules_.max_vertical_offset_m, rules_.max_vertical_offset_m, false, "m", {},
+          ""};
       auto x = number(*d, inner, dz_spec);
       if (!x) return std::nullopt;
       dz = *x;
@@ -359,8 +360,9 @@ inline result<Decision> parse_decision(std::string_view reply, JudgeMode mode, c
   const bool intervene = verdict == Verdict::intervene;
   d.diagnosis = detail::optional_string(*object, "diagnosis", errors);
   d.expectation = detail::optional_string(*object, "expectation", errors);
-  if (intervene && d.expectation.empty()) errors.push_back("\"intervene\" needs an \"expectation\" for the next window");
-  d.plan = detail::plan_member(*object, intervene, "intervene", verdict ? to_string(*verdict) : "", 
+  if (intervene && d.expectation.empty())
+    errors.push_back("\"intervene\" needs an \"expectation\" for the next window");
+  d.plan = detail::plan_member(*object, intervene, "intervene", verdict ? to_string(*verdict) : "",
                                "\"intervene\" needs a \"plan\"", rules, errors);
   if (object->find("expectation_held") != nullptr) {
     d.expectation_check = detail::named_member<ExpectationOutcome>(*object, "expectation_held", errors);
@@ -382,8 +384,8 @@ inline result<Review> parse_review(std::string_view reply, const PlanRules& rule
   if (decision) r.verdict = *decision;
   r.note = detail::optional_string(*object, "note", errors);
   r.next = detail::plan_member(*object, decision == ReviewVerdict::continue_repair, "continue",
-                               decision ? to_string(*decision) : "", "\"continue\" needs a \"plan\" for the next segment",
-                               rules, errors);
+                               decision ? to_string(*decision) : "",
+                               "\"continue\" needs a \"plan\" for the next segment", rules, errors);
   if (!errors.empty()) return fail(errc::invalid_reply, detail::join_errors(errors));
   return r;
 }

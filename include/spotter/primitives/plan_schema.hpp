@@ -29,8 +29,8 @@ enum class FieldKind {
 };
 template <>
 struct enum_names<FieldKind> {
-  static constexpr std::array<std::string_view, 6> names{"number", "integer", "choice", "vector3", "target",
-                                                         "arm_motion"};
+  static constexpr std::array<std::string_view, 6> names{"number",  "integer", "choice",
+                                                         "vector3", "target",  "arm_motion"};
 };
 static_assert(names_every_enumerator(FieldKind::arm_motion));
 
@@ -49,7 +49,7 @@ struct FieldSpec {
   std::string_view unit;  // "m", "rad", "chunks", ""
   std::vector<std::string_view> choices;
   std::string_view doc;
-  void (*store)(Primitive&, const FieldValue&) = nullptr;        // the value into its primitive
+  void (*store)(Primitive&, const FieldValue&) = nullptr;         // the value into its primitive
   std::optional<FieldValue> (*load)(const Primitive&) = nullptr;  // and back (nullopt: not written)
 };
 
@@ -95,22 +95,54 @@ inline std::vector<OpSpec> primitive_specs(const PlanRules& rules) {
   std::vector<OpSpec> specs{
       {0,
        "move the end effector to a target point",
-       {{"target", FieldKind::target, true, 0, 0, false, "", {}, target_doc,
+       {{"target",
+         FieldKind::target,
+         true,
+         0,
+         0,
+         false,
+         "",
+         {},
+         target_doc,
          [](Primitive& p, const FieldValue& v) { as<MoveTo>(p).target = std::get<Target>(v); },
          [](const Primitive& p) -> std::optional<FieldValue> { return std::get<MoveTo>(p).target; }}}},
       {1,
        "translate the end effector by a displacement in the world frame",
-       {{"offset_m", FieldKind::vector3, true, 0, rules.max_offset_m, false, "m", {}, "",
+       {{"offset_m",
+         FieldKind::vector3,
+         true,
+         0,
+         rules.max_offset_m,
+         false,
+         "m",
+         {},
+         "",
          [](Primitive& p, const FieldValue& v) { as<MoveBy>(p).offset_m = std::get<Eigen::Vector3d>(v); },
          [](const Primitive& p) -> std::optional<FieldValue> { return std::get<MoveBy>(p).offset_m; }}}},
       {2,
        "raise the end effector",
-       {{"height_m", FieldKind::number, true, 0, rules.max_lift_m, true, "m", {}, "",
+       {{"height_m",
+         FieldKind::number,
+         true,
+         0,
+         rules.max_lift_m,
+         true,
+         "m",
+         {},
+         "",
          [](Primitive& p, const FieldValue& v) { as<Lift>(p).height_m = std::get<double>(v); },
          [](const Primitive& p) -> std::optional<FieldValue> { return std::get<Lift>(p).height_m; }}}},
       {3,
        "rotate the wrist about the gripper's approach axis",
-       {{"angle_rad", FieldKind::number, true, -rules.max_rotation_rad, rules.max_rotation_rad, false, "rad", {}, "",
+       {{"angle_rad",
+         FieldKind::number,
+         true,
+         -rules.max_rotation_rad,
+         rules.max_rotation_rad,
+         false,
+         "rad",
+         {},
+         "",
          [](Primitive& p, const FieldValue& v) { as<RotateWrist>(p).angle_rad = std::get<double>(v); },
          [](const Primitive& p) -> std::optional<FieldValue> { return std::get<RotateWrist>(p).angle_rad; }}}},
       {4,
@@ -119,9 +151,7 @@ inline std::vector<OpSpec> primitive_specs(const PlanRules& rules) {
          [](Primitive& p, const FieldValue& v) {
            as<SetGripper>(p).command = from_string<GripperCommand>(std::get<std::string_view>(v)).value();
          },
-         [](const Primitive& p) -> std::optional<FieldValue> {
-           return to_string(std::get<SetGripper>(p).command);
-         }}}},
+         [](const Primitive& p) -> std::optional<FieldValue> { return to_string(std::get<SetGripper>(p).command); }}}},
       {5,
        "return the arm (not the scene) to a recorded earlier pose; the fingers open first if they held something",
        {{"to", FieldKind::choice, true, 0, 0, false, "", retreat_choices,
@@ -131,7 +161,15 @@ inline std::vector<OpSpec> primitive_specs(const PlanRules& rules) {
            as<Retreat>(p).target = from_string<RetreatTarget>(std::get<std::string_view>(v)).value();
          },
          [](const Primitive& p) -> std::optional<FieldValue> { return to_string(std::get<Retreat>(p).target); }},
-        {"chunk", FieldKind::integer, false, 1, 1e6, false, "", {}, "required with \"to\": \"chunk\"",
+        {"chunk",
+         FieldKind::integer,
+         false,
+         1,
+         1e6,
+         false,
+         "",
+         {},
+         "required with \"to\": \"chunk\"",
          [](Primitive& p, const FieldValue& v) { as<Retreat>(p).chunk = std::get<int>(v); },
          [](const Primitive& p) -> std::optional<FieldValue> {
            const auto& r = std::get<Retreat>(p);
@@ -147,17 +185,40 @@ inline std::vector<OpSpec> primitive_specs(const PlanRules& rules) {
        }},
       {6,
        "move the two arms synchronously",
-       {{"left", FieldKind::arm_motion, true, 0, rules.max_offset_m, false, "", {},
+       {{"left",
+         FieldKind::arm_motion,
+         true,
+         0,
+         rules.max_offset_m,
+         false,
+         "",
+         {},
          "a target as for move_to, or {\"offset_m\": [dx, dy, dz]}",
          [](Primitive& p, const FieldValue& v) { as<MoveBothArms>(p).left = std::get<ArmMotion>(v); },
          [](const Primitive& p) -> std::optional<FieldValue> { return std::get<MoveBothArms>(p).left; }},
-        {"right", FieldKind::arm_motion, true, 0, rules.max_offset_m, false, "", {}, "as for left",
+        {"right",
+         FieldKind::arm_motion,
+         true,
+         0,
+         rules.max_offset_m,
+         false,
+         "",
+         {},
+         "as for left",
          [](Primitive& p, const FieldValue& v) { as<MoveBothArms>(p).right = std::get<ArmMotion>(v); },
          [](const Primitive& p) -> std::optional<FieldValue> { return std::get<MoveBothArms>(p).right; }}}},
       {7,
        "let the policy run for some chunks (they are screened too)",
-       {{"chunks", FieldKind::integer, true, 1, static_cast<double>(rules.max_act_chunks_per_step), false, "chunks",
-         {}, "", [](Primitive& p, const FieldValue& v) { as<Act>(p).chunks = std::get<int>(v); },
+       {{"chunks",
+         FieldKind::integer,
+         true,
+         1,
+         static_cast<double>(rules.max_act_chunks_per_step),
+         false,
+         "chunks",
+         {},
+         "",
+         [](Primitive& p, const FieldValue& v) { as<Act>(p).chunks = std::get<int>(v); },
          [](const Primitive& p) -> std::optional<FieldValue> { return std::get<Act>(p).chunks; }}}},
       {8, "end the takeover; the policy resumes", {}},
   };

@@ -1,8 +1,8 @@
 #pragma once
 // When the judge is called (METHOD.md, "Screening and the judge trigger"). Pure function of the check
 // history.
-#include <span>
 #include <array>
+#include <span>
 #include <string>
 #include <string_view>
 

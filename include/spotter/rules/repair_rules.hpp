@@ -24,9 +24,8 @@ inline result<void> check_segment(const Segment& segment, int segments_used, int
                                   const RepairBudgets& budgets) {
   if (segment.steps.empty()) return fail(errc::invalid_input, "the plan segment has no steps");
   if (segments_used >= budgets.max_segments)
-    return fail(errc::budget_exhausted,
-                "segment budget spent: " + std::to_string(segments_used) + " of " +
-                    std::to_string(budgets.max_segments) + " segments used");
+    return fail(errc::budget_exhausted, "segment budget spent: " + std::to_string(segments_used) + " of " +
+                                            std::to_string(budgets.max_segments) + " segments used");
   const int left = budgets.max_primitives - primitives_used;
   if (static_cast<int>(segment.steps.size()) > left)
     return fail(errc::budget_exhausted, "the segment has " + std::to_string(segment.steps.size()) +

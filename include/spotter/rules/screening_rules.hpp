@@ -21,7 +21,7 @@ struct TaskThreshold {
 };
 
 struct ScreeningRules {
-  int risk_threshold = 3;        // τ, on the 0..10 risk scale
+  int risk_threshold = 3;                          // τ, on the 0..10 risk scale
   double empty_grasp_mm = default_empty_grasp_mm;  // a closure below this aperture is an empty grasp [mm]
   std::vector<TaskThreshold> empty_grasp_overrides{{"mug", mug_empty_grasp_mm}};
 };

@@ -1,7 +1,7 @@
 #pragma once
 // Every knob of one supervised episode, with the paper's configurations as presets.
-#include <cstdint>
 #include <array>
+#include <cstdint>
 #include <string>
 #include <string_view>
 #include <utility>

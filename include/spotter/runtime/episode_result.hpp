@@ -21,19 +21,19 @@ enum class EndReason {
 
 template <>
 struct enum_names<EndReason> {
-  static constexpr std::array<std::string_view, 5> names{"terminated", "budget_spent", "policy_failure",
-                                                         "env_failure", "invalid_config"};
+  static constexpr std::array<std::string_view, 5> names{"terminated", "budget_spent", "policy_failure", "env_failure",
+                                                         "invalid_config"};
 };
 static_assert(names_every_enumerator(EndReason::invalid_config));
 
 struct EpisodeResult {
   EndReason end_reason = EndReason::budget_spent;
   std::string end_detail;
-  std::int64_t steps_used = 0;  // every executed step, repairs included
-  int interventions = 0;        // repairs started
+  std::int64_t steps_used = 0;        // every executed step, repairs included
+  int interventions = 0;              // repairs started
   std::vector<int> unchecked_chunks;  // policy chunks never screened (without a screener: never judged), in order:
                                       // the episode ended first
-  TraceSummary summary;         // derived from the trace
+  TraceSummary summary;               // derived from the trace
 };
 
 }  // namespace spotter

@@ -47,8 +47,9 @@ class EpisodeState {
         parked(adapters.clock.context(), 1),
         resume(adapters.clock.context(), 1) {
     // About five events a chunk without repairs, a dozen with; reserving keeps recording free of reallocation.
-    trace.reserve(trace.events().size() +
-                  static_cast<std::size_t>(8 * (episode_config.step_budget / std::max(1, episode_config.chunk_steps) + 8)));
+    trace.reserve(
+        trace.events().size() +
+        static_cast<std::size_t>(8 * (episode_config.step_budget / std::max(1, episode_config.chunk_steps) + 8)));
     history.reserve(static_cast<std::size_t>(episode_config.step_budget / std::max(1, episode_config.chunk_steps) + 8));
     if (auto epoch = adapters.clock.steady_epoch()) trace.use_clock_as_wall(*epoch);  // one clock read a stamp
   }
@@ -91,7 +92,7 @@ class EpisodeState {
   RepairKind last_repair_kind;
   RepairKind failed_repair_kind;
   std::span<const Eigen::Isometry3d> takeover_pose;  // the boundary pose of the last record (records are immutable)
-  RecordPool records_pool;     // where the policy loop's records live
+  RecordPool records_pool;                           // where the policy loop's records live
   Window before_repair;        // completed between the verdict and the takeover: screened with the verification
   std::vector<int> unchecked;  // policy chunks never screened (without a screener: never judged); the episode ended
 

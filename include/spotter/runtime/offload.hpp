@@ -9,8 +9,8 @@
 #include <asio/use_awaitable.hpp>
 #include <atomic>
 #include <exception>
-#include <memory>
 #include <functional>
+#include <memory>
 #include <optional>
 #include <type_traits>
 #include <utility>

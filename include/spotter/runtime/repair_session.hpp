@@ -107,7 +107,7 @@ inline task<void> repair_session(EpisodeState& s, Decision decision, bool at_gat
     }
     if (report->stop == StopReason::hand_back) break;
     if (index + 1 >= s.config.repair.max_segments) break;  // the segment budget is spent: hand back
-    result<Observation> checkpoint;  // assigned below, or the adapter's exception
+    result<Observation> checkpoint;                        // assigned below, or the adapter's exception
     try {
       checkpoint = co_await s.parts.env.observe();
     } catch (...) {

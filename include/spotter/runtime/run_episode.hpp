@@ -86,7 +86,12 @@ task<EpisodeResult> run_episode(C& clock, Robot<E, P> robot, Supervision<S, J, R
                 detail::termination_predicate<Done>());
   struct Bundle final : runtime::AdapterBundle {
     Bundle(C& c, Robot<E, P> r, Supervision<S, J, R> s, Done d)
-        : clock(c), env(r.env), policy(r.policy), screener(s.screener), judge(s.judge), repairer(s.repairer),
+        : clock(c),
+          env(r.env),
+          policy(r.policy),
+          screener(s.screener),
+          judge(s.judge),
+          repairer(s.repairer),
           done(std::move(d)) {}
     runtime::Adapters adapters() override {
       return {clock, env, policy, PredicateRef(done), &screener, &judge, &repairer};
@@ -99,8 +104,8 @@ task<EpisodeResult> run_episode(C& clock, Robot<E, P> robot, Supervision<S, J, R
     RepairExecutorRef<R> repairer;
     Done done;
   };
-  return runtime::run_erased(std::make_unique<Bundle>(clock, robot, supervision, std::move(is_done)),
-                             std::move(config), trace);
+  return runtime::run_erased(std::make_unique<Bundle>(clock, robot, supervision, std::move(is_done)), std::move(config),
+                             trace);
 }
 
 }  // namespace spotter

@@ -126,7 +126,10 @@ inline task<void> check(EpisodeState& s, const Window& window) {
   if (repair) s.repair_requested = true;  // before permits return: the policy loop must park, not start a chunk
   // The policy loop waiting at the lead limit is at a chunk boundary already: the repair takes over at once.
   const bool at_gate = repair && s.gate_pause.has_value();
-  s.mark_checked(window.chunks, !s.uses_screener() ? "judged" : trigger.call_judge ? "screened, judged" : "screened",
+  s.mark_checked(window.chunks,
+                 !s.uses_screener()   ? "judged"
+                 : trigger.call_judge ? "screened, judged"
+                                      : "screened",
                  at_gate);
   if (repair) co_await repair_session(s, std::move(*decision), at_gate);
 }

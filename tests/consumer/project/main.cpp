@@ -13,12 +13,12 @@ int main() {
   spotter::testing::ScriptedJudge judge(clock);
   spotter::testing::ScriptedRepairExecutor repairer(clock);
   spotter::Trace trace;
-  auto config =
-      spotter::make_config({.task_id = "demo", .instruction = "pick the lime", .step_budget = 320});
+  auto config = spotter::make_config({.task_id = "demo", .instruction = "pick the lime", .step_budget = 320});
   auto result = spotter::run_to_completion(
-      clock, spotter::run_episode(clock, spotter::Robot{.env = env, .policy = policy},
-                                  spotter::Supervision{.screener = screener, .judge = judge, .repairer = repairer},
-                                  [] { return false; }, config, trace));
+      clock, spotter::run_episode(
+                 clock, spotter::Robot{.env = env, .policy = policy},
+                 spotter::Supervision{.screener = screener, .judge = judge, .repairer = repairer}, [] { return false; },
+                 config, trace));
   if (!result) return 1;
   std::printf("spotter %s: steps %lld of 320\n", spotter::version_string, static_cast<long long>(result->steps_used));
   return 0;

@@ -23,8 +23,8 @@ namespace spotter::heuristic {
 
 struct ScreenerThresholds {
   double empty_mm = default_empty_grasp_mm;  // closed below this: nothing in the hand
-  double stall_travel_m = 0.005;  // moved less than this ...
-  double stall_command_m = 0.02;  // ... while commanded more than this
+  double stall_travel_m = 0.005;             // moved less than this ...
+  double stall_command_m = 0.02;             // ... while commanded more than this
 };
 
 /// Screener from telemetry: closed on nothing, carrying nothing, a stall, repeated opening and closing.
@@ -40,8 +40,9 @@ class TelemetryScreener {
     const ChunkRecord* before = previous(window, episode);
     for (const auto& chunk : window.chunks) {
       if (before != nullptr && rules::unsettled_closure_ended_empty(*before, *chunk, t_.empty_mm))
-        raise(s, 8, fmt::format("the gripper closed on nothing (it came to rest below {:.0f} mm in chunk {})",
-                                t_.empty_mm, chunk->index));
+        raise(s, 8,
+              fmt::format("the gripper closed on nothing (it came to rest below {:.0f} mm in chunk {})", t_.empty_mm,
+                          chunk->index));
       before = chunk.get();
       transitions += static_cast<int>(chunk->gripper_events.size());
       const ArmTelemetry* arm = chunk->arms.empty() ? nullptr : &chunk->arms.front();
@@ -90,13 +91,13 @@ struct ColourTarget {
 class VisionJudge {
  public:
   double empty_mm = default_empty_grasp_mm;
-  double held_mm = 20.0;     // the expectation: the gripper holds something wider than this after the lift
-  double open_mm = 62.0;     // closed but this wide: the fingers are blocked, not holding (fully open is 70 mm)
-  double descent_m = 0.05;   // the approach stops this far above the grasp height (one relaxed move down)
-  double hop_m = 0.045;      // a short move, under the 5 cm cap
-  double reach_m = 0.075;    // a target this close to a visited position is within the relaxed cap (8 cm)
-  int recent_chunks = 4;     // telemetry before the window that still counts as evidence
-  double turn_rad = 0.3;     // the other kind of grasp: the fingers turned by this much (under the 0.35 rad cap)
+  double held_mm = 20.0;    // the expectation: the gripper holds something wider than this after the lift
+  double open_mm = 62.0;    // closed but this wide: the fingers are blocked, not holding (fully open is 70 mm)
+  double descent_m = 0.05;  // the approach stops this far above the grasp height (one relaxed move down)
+  double hop_m = 0.045;     // a short move, under the 5 cm cap
+  double reach_m = 0.075;   // a target this close to a visited position is within the relaxed cap (8 cm)
+  int recent_chunks = 4;    // telemetry before the window that still counts as evidence
+  double turn_rad = 0.3;    // the other kind of grasp: the fingers turned by this much (under the 0.35 rad cap)
 
   task<result<Decision>> decide(const JudgeInput& in) {
     Decision d;
@@ -208,8 +209,8 @@ class VisionJudge {
   // Down to the grasp (at the wrist camera's pixel of the object, or straight down), close, lift.
   void append_grasp(Segment& segment, const std::optional<std::pair<int, int>>& wrist_pixel) const {
     if (wrist_pixel)
-      segment.steps.push_back(Step{MoveTo{
-          PixelTarget{"wrist", wrist_pixel->first, wrist_pixel->second, colour_.grasp_m - colour_.top_m}}});
+      segment.steps.push_back(
+          Step{MoveTo{PixelTarget{"wrist", wrist_pixel->first, wrist_pixel->second, colour_.grasp_m - colour_.top_m}}});
     else
       segment.steps.push_back(Step{MoveBy{Eigen::Vector3d(0, 0, -descent_m)}});
     segment.steps.push_back(Step{SetGripper{GripperCommand::close}});

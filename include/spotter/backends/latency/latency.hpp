@@ -8,8 +8,8 @@
 #include <string>
 #include <string_view>
 
-#include "spotter/runtime/adapters.hpp"
 #include "spotter/concepts.hpp"
+#include "spotter/runtime/adapters.hpp"
 
 namespace spotter::latency {
 

@@ -9,11 +9,11 @@
 #include <string>
 #include <vector>
 
-#include "spotter/runtime/clock.hpp"
 #include "spotter/backends/sim/tabletop_world.hpp"
 #include "spotter/concepts.hpp"
 #include "spotter/primitives/executor.hpp"
 #include "spotter/rules/screening_rules.hpp"
+#include "spotter/runtime/clock.hpp"
 #include "spotter/runtime/offload.hpp"
 
 namespace spotter::sim {

@@ -109,8 +109,8 @@ inline std::string chat_request_body(const ChatEndpoint& endpoint, const ChatReq
     }
     out += "]}";
   }
-  out += fmt::format("],\"temperature\":{},\"max_tokens\":{},\"stream\":false", request.temperature,
-                     request.max_tokens);
+  out +=
+      fmt::format("],\"temperature\":{},\"max_tokens\":{},\"stream\":false", request.temperature, request.max_tokens);
   if (endpoint.thinking == ThinkingOff::chat_template_kwargs)
     out += ",\"chat_template_kwargs\":{\"enable_thinking\":false}";
   else if (endpoint.thinking == ThinkingOff::reasoning_effort_none)

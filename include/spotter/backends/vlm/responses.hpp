@@ -112,7 +112,8 @@ inline result<ResponsesReply> parse_responses_response(long status, std::string_
       for (const auto& part : content->array()) {
         const auto* part_type = detail::string_at(&part, "type");
         const auto* text = detail::string_at(&part, "text");
-        if (part_type != nullptr && part_type->string() == "output_text" && text != nullptr) reply.text += text->string();
+        if (part_type != nullptr && part_type->string() == "output_text" && text != nullptr)
+          reply.text += text->string();
       }
     }
   if (reply.id.empty()) return fail(errc::invalid_reply, "the response has no id");
@@ -120,10 +121,10 @@ inline result<ResponsesReply> parse_responses_response(long status, std::string_
   const json::Value* usage = parsed->find("usage");
   reply.usage.input_tokens = detail::count_at(usage, "input_tokens");
   reply.usage.output_tokens = detail::count_at(usage, "output_tokens");
-  reply.usage.cached_tokens = detail::count_at(usage == nullptr ? nullptr : usage->find("input_tokens_details"),
-                                               "cached_tokens");
-  reply.usage.reasoning_tokens = detail::count_at(usage == nullptr ? nullptr : usage->find("output_tokens_details"),
-                                                  "reasoning_tokens");
+  reply.usage.cached_tokens =
+      detail::count_at(usage == nullptr ? nullptr : usage->find("input_tokens_details"), "cached_tokens");
+  reply.usage.reasoning_tokens =
+      detail::count_at(usage == nullptr ? nullptr : usage->find("output_tokens_details"), "reasoning_tokens");
   return reply;
 }
 
@@ -134,8 +135,14 @@ class ResponsesConversation {
   ResponsesConversation(HttpClient& http, Clock& clock, ResponsesEndpoint endpoint, std::string instructions,
                         RetryOptions retry = {}, std::uint64_t seed = 1, std::int64_t restart_tokens = 110'000,
                         int max_output_tokens = 3000)
-      : http_(http), clock_(clock), endpoint_(std::move(endpoint)), instructions_(std::move(instructions)),
-        retry_(retry), rng_(seed), restart_tokens_(restart_tokens), max_output_tokens_(max_output_tokens) {}
+      : http_(http),
+        clock_(clock),
+        endpoint_(std::move(endpoint)),
+        instructions_(std::move(instructions)),
+        retry_(retry),
+        rng_(seed),
+        restart_tokens_(restart_tokens),
+        max_output_tokens_(max_output_tokens) {}
 
   /// One judge turn (the VlmJudge's conversation interface): past `restart_tokens` input tokens the
   /// conversation starts over with the recap in front of the turn.

@@ -10,15 +10,15 @@
 #include <string>
 #include <vector>
 
-#include "spotter/concepts.hpp"
-#include "spotter/runtime/clock.hpp"
 #include "spotter/backends/vlm/chat.hpp"
-#include "spotter/backends/vlm/responses.hpp"
 #include "spotter/backends/vlm/image_encoding.hpp"
+#include "spotter/backends/vlm/responses.hpp"
 #include "spotter/backends/vlm/vlm_screener.hpp"
 #include "spotter/codec/montage.hpp"
+#include "spotter/concepts.hpp"
 #include "spotter/primitives/plan_parse.hpp"
 #include "spotter/primitives/plan_schema.hpp"
+#include "spotter/runtime/clock.hpp"
 #include "spotter/runtime/episode_config.hpp"
 
 namespace spotter::vlm {
@@ -30,12 +30,11 @@ struct JudgeOptions {
   int jpeg_quality = 85;
   double temperature = 0.2;
   int max_tokens = 3000;
-  ContextLimits context;                   // the preset's: telemetry rows, turns kept, restart threshold
-  bool structured_output = true;           // send response_format json_schema
-  std::string lessons;                     // general lessons retrieved for this task (the lessons issue fills it)
-  std::string session;                     // routes the conversation to one replica (e.g. TASK:SEED:EPISODE)
+  ContextLimits context;          // the preset's: telemetry rows, turns kept, restart threshold
+  bool structured_output = true;  // send response_format json_schema
+  std::string lessons;            // general lessons retrieved for this task (the lessons issue fills it)
+  std::string session;            // routes the conversation to one replica (e.g. TASK:SEED:EPISODE)
 };
-
 
 /// The JSON Schema of a decision reply, built from the step schema.
 inline std::string decision_json_schema(const PlanRules& rules) {
@@ -113,7 +112,8 @@ class ChatConversation {
  private:
   // Older turns (beyond the first after the briefing and the last judge_turns_kept) lose their images.
   void compact() {
-    const std::size_t keep = static_cast<std::size_t>(options_.context.judge_turns_kept) * 2;  // user + assistant per turn
+    const std::size_t keep =
+        static_cast<std::size_t>(options_.context.judge_turns_kept) * 2;  // user + assistant per turn
     for (std::size_t i = 2; i + keep < messages_.size(); ++i)
       for (auto& part : messages_[i].parts)
         if (part.is_image) part = ContentPart::of_text("[image omitted: an older turn]");
@@ -152,7 +152,8 @@ class VlmJudge {
       text += "A repair of this kind failed; use a different kind: " + in.failed_repair_kind.text() + "\n";
     for (const auto& s : in.screenings) text += fmt::format("Screener: risk {}: {}\n", s.risk, s.reason);
     if (!options_.lessons.empty()) text += "Lessons:\n" + options_.lessons + "\n";
-    text += fmt::format("Interventions used {} of {}.\n", in.episode.interventions_used, in.episode.interventions_budget);
+    text +=
+        fmt::format("Interventions used {} of {}.\n", in.episode.interventions_used, in.episode.interventions_budget);
     text += telemetry_text(in.window, in.episode, options_.context.telemetry_rows);
     auto image = co_await montage_url(std::span<const ChunkPtr>(in.window.chunks));
     if (!image) co_return unexpected{image.error_value()};
@@ -169,12 +170,13 @@ class VlmJudge {
 
   task<result<Review>> review(const ReviewInput& in) {
     std::string text = fmt::format("SEGMENT {} DONE: {}. Segments left {}, primitives left {}.\nExecution log:\n",
-                                   in.segment_index + 1, in.report ? to_string(in.report->stop) : "?",
-                                   in.segments_left, in.primitives_left);
+                                   in.segment_index + 1, in.report ? to_string(in.report->stop) : "?", in.segments_left,
+                                   in.primitives_left);
     if (in.report != nullptr)
       for (const auto& line : in.report->log) text += "  " + line + "\n";
     if (in.act_screening)
-      text += fmt::format("Screener on the act chunks: risk {}: {}\n", in.act_screening->risk, in.act_screening->reason);
+      text +=
+          fmt::format("Screener on the act chunks: risk {}: {}\n", in.act_screening->risk, in.act_screening->reason);
     // The fresh look: the checkpoint's cameras as a one-column montage.
     auto look = std::make_shared<ChunkRecord>();
     Frame frame;
@@ -236,6 +238,7 @@ class VlmJudge {
   std::string recap_;  // one line per call, for restarts
 };
 
-static_assert(Judge<VlmJudge<RealClock, ChatConversation<RealClock>>> && Judge<VlmJudge<RealClock, ResponsesConversation<RealClock>>>);
+static_assert(Judge<VlmJudge<RealClock, ChatConversation<RealClock>>> &&
+              Judge<VlmJudge<RealClock, ResponsesConversation<RealClock>>>);
 
 }  // namespace spotter::vlm

@@ -3,19 +3,19 @@
 // order) and its telemetry as text; temperature 0, at most 120 output tokens, thinking off. The reply is
 // "RISK: <0-10>" and "WHY: <sentence>"; anything else, and any failed call, is an error, which the runtime
 // counts as a flag (the screener fails closed).
-#include <asio/thread_pool.hpp>
 #include <algorithm>
+#include <asio/thread_pool.hpp>
 #include <cctype>
 #include <string>
 #include <string_view>
 
-#include "spotter/concepts.hpp"
-#include "spotter/runtime/clock.hpp"
 #include "spotter/backends/vlm/chat.hpp"
 #include "spotter/backends/vlm/image_encoding.hpp"
 #include "spotter/codec/montage.hpp"
 #include "spotter/codec/utf8.hpp"
+#include "spotter/concepts.hpp"
 #include "spotter/core/supervision.hpp"
+#include "spotter/runtime/clock.hpp"
 #include "spotter/runtime/episode_config.hpp"
 #include "spotter/runtime/offload.hpp"
 
@@ -30,9 +30,8 @@ inline constexpr std::string_view screener_instructions =
 /// Telemetry as text: the last `rows` chunks up to the window's end as rows (the window's own marked with *),
 /// older chunks summarized in one line, gripper events under their chunk; the chunk length actually in use.
 inline std::string telemetry_text(const Window& window, const EpisodeView& episode, int rows = 40) {
-  std::string out =
-      fmt::format("task: {}\nchunk length in use: {} steps; steps used {} of {}\n", episode.instruction,
-                  episode.chunk_steps, episode.steps_used, episode.step_budget);
+  std::string out = fmt::format("task: {}\nchunk length in use: {} steps; steps used {} of {}\n", episode.instruction,
+                                episode.chunk_steps, episode.steps_used, episode.step_budget);
   const int last = window.empty() ? 0 : window.chunks.back()->index;
   const int first_in_window = window.empty() ? 0 : window.chunks.front()->index;
   std::vector<ChunkPtr> chunks;
@@ -92,8 +91,8 @@ inline result<Screening> parse_screening(std::string_view reply) {
     risk = risk * 10 + (reply[i] - '0');
   const bool trailing_junk = i < reply.size() && reply[i] != '\n' && reply[i] != '\r' && reply[i] != ' ';
   if (digits == 0 || trailing_junk || risk > 10)
-    return fail(errc::invalid_reply, fmt::format("RISK must be an integer 0-10 in the screener's reply: \"{}\"",
-                                                 excerpt()));
+    return fail(errc::invalid_reply,
+                fmt::format("RISK must be an integer 0-10 in the screener's reply: \"{}\"", excerpt()));
   Screening s;
   s.risk = risk;
   if (const auto why = reply.find("WHY:"); why != std::string_view::npos) {
