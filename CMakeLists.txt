@@ -94,6 +94,7 @@ if(SPOTTER_BUILD_MUJOCO)
   add_library(spotter::mujoco ALIAS spotter_mujoco)
   target_link_libraries(spotter_mujoco PUBLIC spotter::spotter PRIVATE mujoco::mujoco PkgConfig::SPOTTER_OSMESA)
   spotter_component(spotter_mujoco)
+  set_target_properties(spotter_mujoco PROPERTIES EXPORT_NAME mujoco)
 endif()
 
 # spotter::vlm — HTTP on the io_context (libcurl multi driven by Asio) and the VLM clients (compiled: libcurl
@@ -108,6 +109,19 @@ if(SPOTTER_BUILD_VLM)
   target_link_libraries(spotter_vlm PUBLIC spotter::spotter PkgConfig::SPOTTER_STB_VLM PRIVATE CURL::libcurl)
   spotter_component(spotter_vlm)
   set_target_properties(spotter_vlm PROPERTIES EXPORT_NAME vlm)
+endif()
+
+# spotter::eval — the evaluation as a library: configs (TOML), episode sets, the arms, lanes, durable result lines,
+# resume, shards and the paper's paired statistics (compiled: toml++ stays out of users' headers).
+option(SPOTTER_BUILD_EVAL "Build spotter::eval and the spotter command (needs spotter::mujoco, spotter::vlm, toml++)"
+       ${SPOTTER_IS_TOP_LEVEL})
+if(SPOTTER_BUILD_EVAL AND TARGET spotter_mujoco AND TARGET spotter_vlm)
+  find_package(tomlplusplus 3 REQUIRED)
+  add_library(spotter_eval STATIC src/eval/config.cpp src/eval/results.cpp src/eval/run.cpp src/eval/summary.cpp)
+  add_library(spotter::eval ALIAS spotter_eval)
+  target_link_libraries(spotter_eval PUBLIC spotter::mujoco spotter::vlm PRIVATE tomlplusplus::tomlplusplus)
+  spotter_component(spotter_eval)
+  set_target_properties(spotter_eval PROPERTIES EXPORT_NAME eval)
 endif()
 
 if(SPOTTER_BUILD_TESTS)
@@ -132,6 +146,10 @@ if(SPOTTER_INSTALL)
   if(TARGET spotter_vlm)  # spotter::vlm, found by the config when installed
     install(TARGETS spotter_vlm EXPORT spotterVlmTargets)
     install(EXPORT spotterVlmTargets NAMESPACE spotter:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/spotter)
+  endif()
+  if(TARGET spotter_eval)  # spotter::mujoco and spotter::eval, with the world and the evaluation
+    install(TARGETS spotter_mujoco spotter_eval EXPORT spotterEvalTargets)
+    install(EXPORT spotterEvalTargets NAMESPACE spotter:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/spotter)
   endif()
   configure_package_config_file(cmake/spotterConfig.cmake.in
     ${CMAKE_CURRENT_BINARY_DIR}/spotterConfig.cmake

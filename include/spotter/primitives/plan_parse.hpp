@@ -25,7 +25,7 @@ namespace spotter {
 namespace detail {
 
 // Text from the reply quoted in a message: short, printable, valid UTF-8.
-inline std::string quoted(std::string_view s) { return printable_excerpt(s, 40); }
+inline std::string reply_excerpt(std::string_view s) { return printable_excerpt(s, 40); }
 
 class PlanReader {
  public:
@@ -79,7 +79,7 @@ class PlanReader {
       std::string known;
       for (const auto& s : specs_) known += (known.empty() ? "" : ", ") + std::string(s.name());
       errors.push_back(
-          fmt::format("step {}: unknown op \"{}\" (known: {})", position, quoted(op_value->string()), known));
+          fmt::format("step {}: unknown op \"{}\" (known: {})", position, reply_excerpt(op_value->string()), known));
       return std::nullopt;
     }
     const std::string where = fmt::format("step {} ({})", position, spec->name());
@@ -87,7 +87,7 @@ class PlanReader {
     for (const auto& [key, value] : item.object()) {
       bool known = key == "op" || key == "arm" || key == "checkpoint";
       for (const auto& f : spec->fields) known = known || f.name == key;
-      if (!known) errors.push_back(fmt::format("{}: unknown field \"{}\"", where, quoted(key)));
+      if (!known) errors.push_back(fmt::format("{}: unknown field \"{}\"", where, reply_excerpt(key)));
     }
     Step step;
     step.op = make_primitive(spec->index);
@@ -209,7 +209,7 @@ class PlanReader {
     if (const auto* world = v.find("world_m")) {
       for (const auto& [key, _] : v.object())
         if (key != "world_m")
-          errors.push_back(fmt::format("{}: unknown field \"{}\" beside \"world_m\"", inner, quoted(key)));
+          errors.push_back(fmt::format("{}: unknown field \"{}\" beside \"world_m\"", inner, reply_excerpt(key)));
       auto p = vector3(*world, inner, "world_m", 1e3, "m");
       if (!p) return std::nullopt;
       if (rules_.workspace && !rules_.workspace->contains(*p)) {
@@ -227,7 +227,7 @@ class PlanReader {
     }
     for (const auto& [key, _] : v.object())
       if (key != "camera" && key != "pixel" && key != "dz_m")
-        errors.push_back(fmt::format("{}: unknown field \"{}\"", inner, quoted(key)));
+        errors.push_back(fmt::format("{}: unknown field \"{}\"", inner, reply_excerpt(key)));
     const CameraInfo* info = nullptr;
     if (camera->is_string())
       for (const auto& c : rules_.cameras)
@@ -236,7 +236,7 @@ class PlanReader {
       std::string known;
       for (const auto& c : rules_.cameras) known += (known.empty() ? "" : ", ") + c.name;
       errors.push_back(fmt::format("{}: unknown camera{} (known: {})", inner,
-                                   camera->is_string() ? " \"" + quoted(camera->string()) + "\"" : "", known));
+                                   camera->is_string() ? " \"" + reply_excerpt(camera->string()) + "\"" : "", known));
       return std::nullopt;
     }
     if (!pixel->is_array() || pixel->array().size() != 2) {
@@ -295,7 +295,7 @@ inline void refuse_unknown_keys(const json::Value& object, std::initializer_list
   for (const auto& [key, _] : object.object()) {
     bool ok = false;
     for (auto k : known) ok = ok || k == key;
-    if (!ok) errors.push_back(fmt::format("unknown field \"{}\"", quoted(key)));
+    if (!ok) errors.push_back(fmt::format("unknown field \"{}\"", reply_excerpt(key)));
   }
 }
 

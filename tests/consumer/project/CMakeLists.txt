@@ -1,7 +1,7 @@
 cmake_minimum_required(VERSION 3.20)
 project(spotter_consumer LANGUAGES CXX)
 if(SPOTTER_CONSUMER_MODE STREQUAL "find_package")
-  find_package(spotter 0.2 REQUIRED)
+  find_package(spotter 0.3 REQUIRED)
 else()
   set(SPOTTER_BUILD_VLM ON CACHE BOOL "spotter::vlm too" FORCE)
   add_subdirectory(${SPOTTER_SOURCE} spotter)

@@ -1,0 +1,100 @@
+#pragma once
+// The configuration of an evaluation, from one TOML file that names every part: the world, the policy, the
+// supervisor, the paper's preset and its overrides, the latency model on the virtual clock, and the run itself.
+// Every key is checked: an unknown key, a wrong type or a value out of range is an error naming the file, the line
+// and the key ("configs/x.toml:12: supervisor.api must be "chat" or "responses""). Flags of `spotter run`
+// override the file. Compiled in spotter::eval (toml++ stays out of users' headers).
+#include <cstdint>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "spotter/core/error.hpp"
+#include "spotter/eval/arms.hpp"
+#include "spotter/runtime/episode_config.hpp"
+
+namespace spotter::eval {
+
+struct RunSettings {
+  std::string set = "builtin:tabletop-full";  // a file of TASK:SEED:EPISODE lines, or builtin:NAME
+  std::vector<Arm> arms{Arm::alone_1x, Arm::alone, Arm::spotter};
+  int lanes = 2;                 // episodes in flight at once
+  std::string out = "out/eval";  // the results directory
+};
+
+struct WorldSettings {
+  std::string kind = "tabletop";  // the embedded MuJoCo world
+  int image_px = 128;             // camera images (128 or 256)
+};
+
+struct PolicySettings {
+  std::string kind = "scripted";  // the embedded world's stand-in VLA
+  double missed_grasp = 0.30;     // failure rates of the scripted policy
+  double premature_release = 0.06;
+  double wrong_object = 0.04;
+  double retry_by_chance = 0.25;
+};
+
+struct VlmSettings {
+  std::string api = "chat";       // the judge's: "chat" (chat completions: vLLM, llama.cpp, Ollama) or "responses"; the
+                                  // screener always speaks chat completions
+  std::vector<std::string> urls;  // replica base URLs, e.g. http://127.0.0.1:8000
+  std::string model;
+  std::string screener_model;                     // empty: the judge's model
+  std::string thinking = "chat_template_kwargs";  // how thinking is switched off: or reasoning_effort_none, none
+  std::string reasoning_effort = "medium";        // the Responses API judge's reasoning effort ("" is not sent)
+  std::string key_env;                            // an environment variable holding the API key
+  std::string key_file;                           // or a file (its first line)
+  double timeout_s = 120;                         // per request
+};
+
+struct SupervisorSettings {
+  std::string kind = "heuristic";  // "heuristic" (no network) or "vlm"
+  VlmSettings vlm;
+};
+
+struct EpisodeSettings {
+  std::string policy = "cosmos";  // the chunking preset: "cosmos" (16 of 32, K 4, W 2) or "pi05" (25 of 50, K 2, W 1)
+  ContextPreset context = ContextPreset::full_context;
+  double budget_factor = 1.8;           // T = factor x the task's step limit
+  std::optional<int> lead_limit;        // K; absent: the preset's
+  std::optional<int> screening_period;  // W
+  std::optional<int> risk_threshold;    // τ
+  std::optional<int> max_interventions;
+  std::optional<int> max_segments;
+  std::optional<int> max_primitives;
+};
+
+struct LatencySettings {
+  std::string profile = "none";  // "none" or "paper-qwen"; the service times below override it
+  std::optional<double> inference_s, screener_s, judge_s, review_s;
+  std::optional<double> jitter;  // a fraction of the mean
+};
+
+struct EvalConfig {
+  std::string source;  // the file it came from (for messages)
+  RunSettings run;
+  WorldSettings world;
+  PolicySettings policy;
+  SupervisorSettings supervisor;
+  EpisodeSettings episode;
+  LatencySettings latency;
+};
+
+/// Reads and checks a config file.
+result<EvalConfig> load_config(const std::string& path);
+/// The same from text (`source` names it in messages).
+result<EvalConfig> parse_config(std::string_view text, const std::string& source);
+
+/// The effective configuration as TOML (`spotter run --print-config`); parse_config() reads it back unchanged.
+std::string to_toml(const EvalConfig& config);
+
+/// What a result depends on, as a hash: everything but the run's lanes, output directory and arms (and never an
+/// API key). Results written under one hash are refused under another.
+std::string config_hash(const EvalConfig& config);
+
+/// The episode configuration of one task for one arm (presets, overrides, the arm's schedule).
+EpisodeConfig episode_config(const EvalConfig& config, Arm arm, const std::string& task_id,
+                             const std::string& instruction, int official_steps);
+
+}  // namespace spotter::eval

@@ -1,0 +1,350 @@
+// The evaluation config: TOML through toml++, every key checked and named with its file and line.
+#include "spotter/eval/config.hpp"
+
+#include <fmt/format.h>
+
+#include <toml++/toml.h>
+#include <cmath>
+
+#include "spotter/backends/latency/latency.hpp"
+#include "spotter/io/read_file.hpp"
+
+namespace spotter::eval {
+namespace {
+
+/// One table of the file: typed reads that remember what was read, so that every other key is reported.
+class Section {
+ public:
+  Section(const toml::table* table, std::string prefix, const std::string& file, std::vector<std::string>& errors)
+      : table_(table), prefix_(std::move(prefix)), file_(file), errors_(errors) {}
+
+  bool present() const { return table_ != nullptr; }
+
+  void string(const char* key, std::string& out, std::initializer_list<const char*> choices = {}) {
+    const toml::node* n = take(key);
+    if (n == nullptr) return;
+    const auto* v = n->as_string();
+    if (v == nullptr) return error(*n, key, "must be a string");
+    const std::string value = v->get();
+    if (choices.size() > 0) {
+      std::string listed;
+      bool ok = false;
+      for (std::size_t i = 0; i < choices.size(); ++i) {
+        if (i > 0) listed += i + 1 == choices.size() ? " or " : ", ";
+        listed += fmt::format("\"{}\"", choices.begin()[i]);
+        ok = ok || value == choices.begin()[i];
+      }
+      if (!ok) return error(*n, key, "must be " + listed);
+    }
+    out = value;
+  }
+  void strings(const char* key, std::vector<std::string>& out) {
+    const toml::node* n = take(key);
+    if (n == nullptr) return;
+    const auto* a = n->as_array();
+    if (a == nullptr) return error(*n, key, "must be an array of strings");
+    std::vector<std::string> values;
+    for (const auto& item : *a) {
+      const auto* s = item.as_string();
+      if (s == nullptr) return error(item, key, "must be an array of strings");
+      values.push_back(s->get());
+    }
+    out = std::move(values);
+  }
+  void integer(const char* key, int& out, long long min, long long max) {
+    std::optional<int> v;
+    optional_integer(key, v, min, max);
+    if (v) out = *v;
+  }
+  void optional_integer(const char* key, std::optional<int>& out, long long min, long long max) {
+    const toml::node* n = take(key);
+    if (n == nullptr) return;
+    const auto* v = n->as_integer();
+    if (v == nullptr) return error(*n, key, fmt::format("must be a whole number in {}..{}", min, max));
+    if (v->get() < min || v->get() > max)
+      return error(*n, key, fmt::format("must be in {}..{} (got {})", min, max, v->get()));
+    out = static_cast<int>(v->get());
+  }
+  void number(const char* key, double& out, double min, double max) {
+    std::optional<double> v;
+    optional_number(key, v, min, max);
+    if (v) out = *v;
+  }
+  void optional_number(const char* key, std::optional<double>& out, double min, double max) {
+    const toml::node* n = take(key);
+    if (n == nullptr) return;
+    std::optional<double> value;
+    if (const auto* f = n->as_floating_point()) value = f->get();
+    if (const auto* i = n->as_integer()) value = static_cast<double>(i->get());
+    if (!value || !std::isfinite(*value))
+      return error(*n, key, fmt::format("must be a number in [{:g}, {:g}]", min, max));
+    if (*value < min || *value > max)
+      return error(*n, key, fmt::format("must be in [{:g}, {:g}] (got {:g})", min, max, *value));
+    out = *value;
+  }
+  template <NamedEnum E>
+  void named(const char* key, E& out) {
+    const toml::node* n = take(key);
+    if (n == nullptr) return;
+    const auto* s = n->as_string();
+    const auto value = s == nullptr ? std::nullopt : from_string<E>(s->get());
+    if (!value) return error(*n, key, "must be " + choices_text<E>());
+    out = *value;
+  }
+  void arms(const char* key, std::vector<Arm>& out) {
+    const toml::node* n = take(key);
+    if (n == nullptr) return;
+    const auto* a = n->as_array();
+    if (a == nullptr || a->empty()) return error(*n, key, "must be a non-empty array of arm names");
+    std::vector<Arm> arms;
+    for (const auto& item : *a) {
+      const auto* s = item.as_string();
+      const auto arm = s == nullptr ? std::nullopt : from_string<Arm>(s->get());
+      if (!arm) return error(item, key, "has an unknown arm (known: " + choices_text<Arm>() + ")");
+      for (Arm earlier : arms)
+        if (earlier == *arm) return error(item, key, "names " + s->get() + " twice");
+      arms.push_back(*arm);
+    }
+    out = std::move(arms);
+  }
+  /// A sub-table (absent: a Section that reads nothing).
+  Section table(const char* key) {
+    const toml::node* n = take(key);
+    if (n == nullptr) return Section(nullptr, path(key), file_, errors_);
+    if (!n->is_table()) {
+      error(*n, key, "must be a table");
+      return Section(nullptr, path(key), file_, errors_);
+    }
+    return Section(n->as_table(), path(key), file_, errors_);
+  }
+  /// Every key that was not read is an error.
+  void finish() {
+    if (table_ == nullptr) return;
+    for (const auto& [key, node] : *table_) {
+      bool read = false;
+      for (const auto& k : read_) read = read || k == key.str();
+      if (!read)
+        errors_.push_back(fmt::format("{}:{}: unknown key {}", file_, node.source().begin.line, path(key.str())));
+    }
+  }
+
+ private:
+  std::string path(std::string_view key) const {
+    return prefix_.empty() ? std::string(key) : prefix_ + "." + std::string(key);
+  }
+  const toml::node* take(const char* key) {
+    if (table_ == nullptr) return nullptr;
+    read_.emplace_back(key);
+    return table_->get(key);
+  }
+  void error(const toml::node& n, const char* key, const std::string& what) {
+    errors_.push_back(fmt::format("{}:{}: {} {}", file_, n.source().begin.line, path(key), what));
+  }
+
+  const toml::table* table_;
+  std::string prefix_;
+  const std::string& file_;
+  std::vector<std::string>& errors_;
+  std::vector<std::string> read_;
+};
+
+std::string join(const std::vector<std::string>& lines) {
+  std::string out;
+  for (const auto& l : lines) out += (out.empty() ? "" : "\n") + l;
+  return out;
+}
+
+// FNV-1a, 64 bits: a stable hash of the text that describes what the results depend on.
+std::string fnv1a(std::string_view text) {
+  std::uint64_t h = 1469598103934665603ull;
+  for (unsigned char c : text) {
+    h ^= c;
+    h *= 1099511628211ull;
+  }
+  return fmt::format("{:016x}", h);
+}
+
+std::string quoted(const std::string& s) {
+  std::string out = "\"";
+  for (char c : s) {
+    if (c == '"' || c == '\\') out += '\\';
+    out += c;
+  }
+  return out + "\"";
+}
+
+}  // namespace
+
+result<EvalConfig> parse_config(std::string_view text, const std::string& source) {
+  toml::table document;
+  try {
+    document = toml::parse(text, source);
+  } catch (const toml::parse_error& e) {
+    return fail(errc::invalid_input,
+                fmt::format("{}:{}: {}", source, e.source().begin.line, std::string(e.description())));
+  }
+  EvalConfig c;
+  c.source = source;
+  std::vector<std::string> errors;
+  Section root(&document, "", source, errors);
+
+  Section run = root.table("run");
+  run.string("set", c.run.set);
+  run.arms("arms", c.run.arms);
+  run.integer("lanes", c.run.lanes, 1, 256);
+  run.string("out", c.run.out);
+  run.finish();
+
+  Section world = root.table("world");
+  world.string("kind", c.world.kind, {"tabletop"});
+  world.integer("image_px", c.world.image_px, 64, 512);
+  world.finish();
+
+  Section policy = root.table("policy");
+  policy.string("kind", c.policy.kind, {"scripted"});
+  policy.number("missed_grasp", c.policy.missed_grasp, 0, 1);
+  policy.number("premature_release", c.policy.premature_release, 0, 1);
+  policy.number("wrong_object", c.policy.wrong_object, 0, 1);
+  policy.number("retry_by_chance", c.policy.retry_by_chance, 0, 1);
+  policy.finish();
+
+  Section supervisor = root.table("supervisor");
+  supervisor.string("kind", c.supervisor.kind, {"heuristic", "vlm"});
+  supervisor.string("api", c.supervisor.vlm.api, {"chat", "responses"});
+  supervisor.strings("urls", c.supervisor.vlm.urls);
+  supervisor.string("model", c.supervisor.vlm.model);
+  supervisor.string("screener_model", c.supervisor.vlm.screener_model);
+  supervisor.string("thinking", c.supervisor.vlm.thinking, {"chat_template_kwargs", "reasoning_effort_none", "none"});
+  supervisor.string("reasoning_effort", c.supervisor.vlm.reasoning_effort, {"", "minimal", "low", "medium", "high"});
+  supervisor.string("key_env", c.supervisor.vlm.key_env);
+  supervisor.string("key_file", c.supervisor.vlm.key_file);
+  supervisor.number("timeout_s", c.supervisor.vlm.timeout_s, 1, 3600);
+  supervisor.finish();
+  if (c.supervisor.kind == "vlm" && (c.supervisor.vlm.urls.empty() || c.supervisor.vlm.model.empty()))
+    errors.push_back(source + ": supervisor.kind = \"vlm\" needs supervisor.urls and supervisor.model");
+
+  Section episode = root.table("episode");
+  episode.string("policy", c.episode.policy, {"cosmos", "pi05"});
+  episode.named("context", c.episode.context);
+  episode.number("budget_factor", c.episode.budget_factor, 0.1, 10);
+  episode.optional_integer("lead_limit", c.episode.lead_limit, 1, 64);
+  episode.optional_integer("screening_period", c.episode.screening_period, 1, 64);
+  episode.optional_integer("risk_threshold", c.episode.risk_threshold, 0, 10);
+  episode.optional_integer("max_interventions", c.episode.max_interventions, 0, 100);
+  episode.optional_integer("max_segments", c.episode.max_segments, 1, 10);
+  episode.optional_integer("max_primitives", c.episode.max_primitives, 1, 64);
+  episode.finish();
+
+  Section latency = root.table("latency");
+  latency.string("profile", c.latency.profile, {"none", "paper-qwen"});
+  latency.optional_number("inference_s", c.latency.inference_s, 0, 3600);
+  latency.optional_number("screener_s", c.latency.screener_s, 0, 3600);
+  latency.optional_number("judge_s", c.latency.judge_s, 0, 3600);
+  latency.optional_number("review_s", c.latency.review_s, 0, 3600);
+  latency.optional_number("jitter", c.latency.jitter, 0, 0.99);
+  latency.finish();
+
+  root.finish();
+  if (!errors.empty()) return fail(errc::invalid_input, join(errors));
+  return c;
+}
+
+result<EvalConfig> load_config(const std::string& path) {
+  auto text = io::read_text(path, 1u << 20);
+  if (!text) return unexpected{text.error_value()};
+  return parse_config(*text, path);
+}
+
+std::string to_toml(const EvalConfig& c) {
+  std::string arms;
+  for (Arm a : c.run.arms) arms += fmt::format("{}\"{}\"", arms.empty() ? "" : ", ", to_string(a));
+  std::string urls;
+  for (const auto& u : c.supervisor.vlm.urls) urls += (urls.empty() ? "" : ", ") + quoted(u);
+  std::string out;
+  out += fmt::format("[run]\nset = {}\narms = [{}]\nlanes = {}\nout = {}\n\n", quoted(c.run.set), arms, c.run.lanes,
+                     quoted(c.run.out));
+  out += fmt::format("[world]\nkind = {}\nimage_px = {}\n\n", quoted(c.world.kind), c.world.image_px);
+  out += fmt::format(
+      "[policy]\nkind = {}\nmissed_grasp = {}\npremature_release = {}\nwrong_object = {}\nretry_by_chance = {}\n\n",
+      quoted(c.policy.kind), c.policy.missed_grasp, c.policy.premature_release, c.policy.wrong_object,
+      c.policy.retry_by_chance);
+  const auto& v = c.supervisor.vlm;
+  out += fmt::format(
+      "[supervisor]\nkind = {}\napi = {}\nurls = [{}]\nmodel = {}\nscreener_model = {}\nthinking = {}\n"
+      "reasoning_effort = {}\nkey_env = {}\nkey_file = {}\ntimeout_s = {}\n\n",
+      quoted(c.supervisor.kind), quoted(v.api), urls, quoted(v.model), quoted(v.screener_model), quoted(v.thinking),
+      quoted(v.reasoning_effort), quoted(v.key_env), quoted(v.key_file), v.timeout_s);
+  out += fmt::format("[episode]\npolicy = {}\ncontext = \"{}\"\nbudget_factor = {}\n", quoted(c.episode.policy),
+                     to_string(c.episode.context), c.episode.budget_factor);
+  auto optional = [&](const char* key, const std::optional<int>& value) {
+    if (value) out += fmt::format("{} = {}\n", key, *value);
+  };
+  optional("lead_limit", c.episode.lead_limit);
+  optional("screening_period", c.episode.screening_period);
+  optional("risk_threshold", c.episode.risk_threshold);
+  optional("max_interventions", c.episode.max_interventions);
+  optional("max_segments", c.episode.max_segments);
+  optional("max_primitives", c.episode.max_primitives);
+  out += fmt::format("\n[latency]\nprofile = {}\n", quoted(c.latency.profile));
+  auto seconds = [&](const char* key, const std::optional<double>& value) {
+    if (value) out += fmt::format("{} = {}\n", key, *value);
+  };
+  seconds("inference_s", c.latency.inference_s);
+  seconds("screener_s", c.latency.screener_s);
+  seconds("judge_s", c.latency.judge_s);
+  seconds("review_s", c.latency.review_s);
+  seconds("jitter", c.latency.jitter);
+  return out;
+}
+
+std::string config_hash(const EvalConfig& c) {
+  EvalConfig what = c;
+  what.run.lanes = 0;  // none of these change a result line
+  what.run.out.clear();
+  what.run.arms.clear();
+  what.supervisor.vlm.key_env.clear();
+  what.supervisor.vlm.key_file.clear();
+  return fnv1a(to_toml(what));
+}
+
+EpisodeConfig episode_config(const EvalConfig& c, Arm arm, const std::string& task_id, const std::string& instruction,
+                             int official_steps) {
+  EpisodeSpec spec;
+  spec.task_id = task_id;
+  spec.instruction = instruction;
+  spec.policy = c.episode.policy == "pi05" ? pi05_policy : cosmos_policy;
+  spec.context = arm == Arm::spotter_short      ? ContextPreset::short_context
+                 : arm == Arm::spotter_full     ? ContextPreset::full_context
+                 : arm == Arm::spotter_one_shot ? ContextPreset::one_shot
+                                                : c.episode.context;
+  const double factor = arm == Arm::alone_1x ? 1.0 : c.episode.budget_factor;
+  spec.step_budget = static_cast<std::int64_t>(std::llround(official_steps * factor));
+  EpisodeConfig config = make_config(std::move(spec));
+  if (c.episode.lead_limit) config.lead_limit_chunks = *c.episode.lead_limit;
+  if (c.episode.screening_period) config.screening_period_chunks = *c.episode.screening_period;
+  if (c.episode.risk_threshold) config.screening.risk_threshold = *c.episode.risk_threshold;
+  if (c.episode.max_interventions) config.repair.max_interventions = *c.episode.max_interventions;
+  if (c.episode.max_segments) config.repair.max_segments = *c.episode.max_segments;
+  if (c.episode.max_primitives) config.repair.max_primitives = *c.episode.max_primitives;
+  switch (arm) {
+    case Arm::no_screener:
+      config.trigger = rules::TriggerMode::every_window;
+      break;
+    case Arm::sync:  // K = W: the policy may run only as far as the next check
+      config.lead_limit_chunks = config.screening_period_chunks;
+      break;
+    case Arm::vlm_led:  // the judge on every window, and the policy waits for it
+      config.trigger = rules::TriggerMode::every_window;
+      config.lead_limit_chunks = config.screening_period_chunks;
+      break;
+    case Arm::screener_retry:
+    case Arm::oracle_retry:  // one flag suffices for the fixed retry
+      config.trigger = rules::TriggerMode::one_flag;
+      break;
+    default:
+      break;
+  }
+  return config;
+}
+
+}  // namespace spotter::eval

@@ -1,0 +1,541 @@
+// Running an evaluation on the embedded tabletop world: the arms, the lanes, durable result lines, resume.
+#include "spotter/eval/run.hpp"
+
+#include <fmt/format.h>
+#include <fmt/ranges.h>
+
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <set>
+#include <thread>
+
+#include "spotter/backends/heuristic/tabletop_supervisor.hpp"
+#include "spotter/backends/latency/latency.hpp"
+#include "spotter/backends/policy/scripted_tabletop_policy.hpp"
+#include "spotter/backends/sim/tabletop_env.hpp"
+#include "spotter/backends/vlm/vlm_judge.hpp"
+#include "spotter/backends/vlm/vlm_screener.hpp"
+#include "spotter/codec/trace_jsonl.hpp"
+#include "spotter/io/read_file.hpp"
+#include "spotter/primitives/executor.hpp"
+#include "spotter/runtime/adapters.hpp"
+#include "spotter/runtime/clock.hpp"
+#include "spotter/runtime/run.hpp"
+#include "spotter/runtime/run_episode.hpp"
+#include "spotter/version.hpp"
+
+namespace spotter::eval {
+// Not an anonymous namespace: these types instantiate coroutine templates of the headers (-Wsubobject-linkage).
+namespace detail {
+
+// ---- the baselines' stand-ins ---------------------------------------------------------------------------------
+
+/// The fixed retry of the screener-retry and oracle-retry arms: no judge; on a call, retreat to the pre-grasp
+/// pose, open, hand back. A verification cannot tell (nothing looks).
+struct FixedRetryJudge {
+  task<result<Decision>> decide(const JudgeInput& in) {
+    Decision d;
+    if (in.mode == JudgeMode::verification) {
+      d.expectation_check = ExpectationOutcome::cannot_tell;
+      d.diagnosis = "fixed retry: no judge to verify";
+      co_return d;
+    }
+    d.verdict = Verdict::intervene;
+    d.diagnosis = "fixed retry on a flag";
+    d.expectation = "the next window is not flagged";
+    d.plan.steps.push_back(Step{Retreat{RetreatTarget::pregrasp_anchor}});
+    d.plan.steps.push_back(Step{SetGripper{GripperCommand::open}});
+    d.plan.steps.push_back(Step{HandBack{}});
+    co_return d;
+  }
+  task<result<Review>> review(const ReviewInput&) { co_return Review{}; }
+};
+
+/// PRIVILEGED (oracle-retry only): flags a window when the simulator's state says the grasp failed — the gripper
+/// closed without the task's object in it. It reads the world on the world's own thread.
+template <class Clock>
+class OracleDetector {
+ public:
+  OracleDetector(const sim::TabletopWorld& world, Clock& clock, asio::thread_pool& physics)
+      : world_(world), clock_(clock), physics_(physics) {}
+  task<result<Screening>> screen(const Window&, const EpisodeView&) {
+    const bool failed = co_await offload(physics_, clock_, [this] {
+      const auto& task = world_.task();
+      return task.kind == sim::TaskKind::pick_place && world_.gripper_command() > 0 && !world_.object_held(task.object);
+    });
+    Screening s;
+    s.risk = failed ? 9 : 0;
+    s.reason = failed ? "ground truth: the gripper closed without the object" : "ground truth: no failure";
+    co_return s;
+  }
+
+ private:
+  const sim::TabletopWorld& world_;
+  Clock& clock_;
+  asio::thread_pool& physics_;
+};
+
+/// The API key: from the key file, or the environment variable the config names (which must then be set).
+result<std::string> api_key(const VlmSettings& v) {
+  if (v.key_file.empty() && !v.key_env.empty()) {
+    const char* value = std::getenv(v.key_env.c_str());
+    if (value == nullptr || *value == '\0')
+      return fail(errc::invalid_input, fmt::format("supervisor.key_env names {}, which is not set", v.key_env));
+  }
+  return vlm::load_api_key(v.key_env, v.key_file);
+}
+
+// ---- one episode ------------------------------------------------------------------------------------------
+
+latency::Profile latency_profile(const EvalConfig& c) {
+  latency::Profile p = *latency::profile_named(c.latency.profile);
+  const auto set = [](latency::Model& m, const std::optional<double>& s) {
+    if (s) m.mean = from_seconds(*s);
+  };
+  set(p.inference, c.latency.inference_s);
+  set(p.screener, c.latency.screener_s);
+  set(p.judge, c.latency.judge_s);
+  set(p.review, c.latency.review_s);
+  if (c.latency.jitter) p.inference.jitter = p.screener.jitter = p.judge.jitter = p.review.jitter = *c.latency.jitter;
+  return p;
+}
+
+/// What a VLM-supervised run shares between its lanes: one HTTP client and one replica pool.
+struct VlmShared {
+  vlm::HttpClient& http;
+  vlm::ReplicaPool& replicas;
+  std::string key;
+  asio::thread_pool& encoder;
+};
+
+struct EpisodeRecord {
+  ResultLine line;
+  Trace trace;
+};
+
+ResultLine line_of(const EpisodeId& id, Arm arm, bool success, const EpisodeResult& r, const Trace& trace,
+                   const std::string& config_hash) {
+  ResultLine l;
+  l.task = id.task;
+  l.seed = id.seed;
+  l.episode = id.episode;
+  l.arm = arm;
+  l.privileged = privileged(arm);
+  l.success = success;
+  l.end = std::string(to_string(r.end_reason));
+  l.end_detail = r.end_detail;
+  l.steps = r.steps_used;
+  l.wall_s = r.summary.wall_s;
+  l.sync_equivalent_s = r.summary.sync_equivalent_s;
+  l.interventions = r.interventions;
+  l.judge_calls = r.summary.judge_calls;
+  l.judge_attempts = r.summary.judge_attempts;
+  l.screened_windows = r.summary.screen_calls;
+  for (const auto& e : trace.events()) {
+    if (e.kind == EventKind::judge_call || e.kind == EventKind::review_call) l.model_s += to_seconds(e.length());
+    if (e.kind == EventKind::screening) l.screen_s += to_seconds(e.length());
+    if (e.kind == EventKind::verdict && e.detail.rfind("intervene", 0) == 0 && e.steps > 0) ++l.stale_ivs;
+  }
+  l.stale_steps = r.summary.stale_steps_total;
+  l.tokens = r.summary.tokens;
+  l.unchecked_chunks = static_cast<int>(r.unchecked_chunks.size());
+  l.spotter = version_string;
+  l.config = config_hash;
+  return l;
+}
+
+/// One episode of one arm on the tabletop world, on `clock` (a VirtualClock, or a RealClock with VLM servers).
+template <class Clock>
+task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, const std::string& hash,
+                                             const EpisodeId& id, Arm arm, asio::thread_pool& physics,
+                                             VlmShared* vlm_shared) {
+  auto spec = sim::find_task(id.task);
+  if (!spec) co_return unexpected{spec.error_value()};
+  const std::uint64_t env_seed = sim::environment_seed(id.seed, id.episode);
+  sim::WorldOptions world_options;
+  world_options.image_px = c.world.image_px;
+  world_options.render = supervised(arm);
+  auto created =
+      co_await offload(physics, clock, [&] { return sim::TabletopWorld::create(*spec, env_seed, world_options); });
+  if (!created) co_return unexpected{created.error_value()};
+  sim::TabletopWorld& world = **created;
+
+  sim::EnvOptions env_options;
+  env_options.record_frames = supervised(arm);
+  sim::TabletopEnv<Clock> env(world, clock, physics, env_options);
+  sim::FailureRates rates;
+  rates.missed_grasp = c.policy.missed_grasp;
+  rates.premature_release = c.policy.premature_release;
+  rates.wrong_object = c.policy.wrong_object;
+  rates.retry_by_chance = c.policy.retry_by_chance;
+  const bool pi05 = c.episode.policy == "pi05";
+  sim::ScriptedTabletopPolicy scripted(world, env_seed + 7, pi05 ? 50 : 32, pi05 ? 25 : 16, rates);
+  const latency::Profile profile = latency_profile(c);
+  latency::DelayedPolicy policy(scripted, clock, profile.inference, env_seed + 1);
+  sim::TabletopOracle oracle(world);
+  const EpisodeConfig config = episode_config(c, arm, spec->id, spec->instruction, spec->official_steps);
+  auto done = [&] { return oracle.task_succeeded(); };
+
+  EpisodeRecord record;
+  result<EpisodeResult> outcome = fail(errc::adapter_failure, "not run");
+  const Robot robot{.env = env, .policy = policy};
+  if (!supervised(arm)) {
+    outcome = co_await run_episode(clock, robot, done, config, record.trace);
+  } else {
+    // The screener and the judge of this arm, erased, then delayed by the latency model.
+    heuristic::TelemetryScreener telemetry;
+    heuristic::VisionJudge vision;
+    FixedRetryJudge fixed_retry;
+    OracleDetector<Clock> oracle_detector(world, clock, physics);
+    std::unique_ptr<AnyScreener> screener;
+    std::unique_ptr<AnyJudge> judge;
+    // VLM backends (supervisor.kind = "vlm").
+    std::optional<vlm::ChatClient<Clock>> judge_chat, screener_chat;
+    std::optional<vlm::VlmScreener<Clock>> vlm_screener;
+    std::optional<vlm::ChatConversation<Clock>> chat_conversation;
+    std::optional<vlm::ResponsesConversation<Clock>> responses_conversation;
+    std::optional<vlm::VlmJudge<Clock, vlm::ChatConversation<Clock>>> chat_judge;
+    std::optional<vlm::VlmJudge<Clock, vlm::ResponsesConversation<Clock>>> responses_judge;
+    if (c.supervisor.kind == "vlm") {
+      if constexpr (std::is_same_v<Clock, RealClock>) {
+        const auto& v = c.supervisor.vlm;
+        const vlm::ThinkingOff thinking = v.thinking == "reasoning_effort_none"
+                                              ? vlm::ThinkingOff::reasoning_effort_none
+                                          : v.thinking == "none" ? vlm::ThinkingOff::not_sent
+                                                                 : vlm::ThinkingOff::chat_template_kwargs;
+        vlm::ChatEndpoint judge_endpoint{"", v.model, vlm_shared->key, thinking, from_seconds(v.timeout_s)};
+        vlm::ChatEndpoint screener_endpoint = judge_endpoint;
+        if (!v.screener_model.empty()) screener_endpoint.model = v.screener_model;
+        judge_chat.emplace(vlm_shared->http, clock, judge_endpoint, vlm::RetryOptions{}, env_seed + 11,
+                           &vlm_shared->replicas);
+        screener_chat.emplace(vlm_shared->http, clock, screener_endpoint, vlm::RetryOptions{}, env_seed + 12,
+                              &vlm_shared->replicas);
+        vlm::ScreenerOptions screener_options;
+        screener_options.context = config.context;
+        vlm_screener.emplace(*screener_chat, clock, vlm_shared->encoder, screener_options);
+        vlm::JudgeOptions judge_options;
+        judge_options.context = config.context;
+        judge_options.session = id.name() + " " + std::string(to_string(arm));
+        for (const char* camera : sim::TabletopWorld::cameras)
+          judge_options.rules.cameras.push_back(CameraInfo{camera, c.world.image_px, c.world.image_px});
+        judge_options.rules.workspace = sim::executor_limits(*spec).workspace;
+        if (v.api == "responses") {
+          vlm::ResponsesEndpoint endpoint{v.urls.front(), v.model, vlm_shared->key, v.reasoning_effort,
+                                          from_seconds(v.timeout_s)};
+          responses_conversation.emplace(vlm_shared->http, clock, endpoint, vlm::judge_briefing(judge_options),
+                                         vlm::RetryOptions{}, env_seed + 13, config.context.restart_tokens);
+          responses_judge.emplace(*responses_conversation, clock, vlm_shared->encoder, judge_options);
+          judge = std::make_unique<JudgeRef<vlm::VlmJudge<Clock, vlm::ResponsesConversation<Clock>>>>(*responses_judge);
+        } else {
+          chat_conversation.emplace(*judge_chat, vlm::judge_briefing(judge_options), judge_options);
+          chat_judge.emplace(*chat_conversation, clock, vlm_shared->encoder, judge_options);
+          judge = std::make_unique<JudgeRef<vlm::VlmJudge<Clock, vlm::ChatConversation<Clock>>>>(*chat_judge);
+        }
+        screener = std::make_unique<ScreenerRef<vlm::VlmScreener<Clock>>>(*vlm_screener);
+      }
+    } else {
+      screener = std::make_unique<ScreenerRef<heuristic::TelemetryScreener>>(telemetry);
+      judge = std::make_unique<JudgeRef<heuristic::VisionJudge>>(vision);
+    }
+    if (arm == Arm::screener_retry || arm == Arm::oracle_retry)
+      judge = std::make_unique<JudgeRef<FixedRetryJudge>>(fixed_retry);
+    if (arm == Arm::oracle_retry) screener = std::make_unique<ScreenerRef<OracleDetector<Clock>>>(oracle_detector);
+    latency::DelayedScreener delayed_screener(*screener, clock, profile.screener, env_seed + 2);
+    latency::DelayedJudge delayed_judge(*judge, clock, profile.judge, profile.review, env_seed + 3);
+    PrimitiveExecutor<sim::TabletopEnv<Clock>> executor(env, sim::executor_limits(*spec));
+    outcome = co_await run_episode(clock, robot, Supervision{delayed_screener, delayed_judge, executor}, done, config,
+                                   record.trace);
+  }
+  if (!outcome) co_return unexpected{outcome.error_value()};
+  const bool success = co_await offload(physics, clock, [&] { return oracle.task_succeeded(); });
+  record.line = line_of(id, arm, success, *outcome, record.trace, hash);
+  // The world (its GL context) goes away on its own thread.
+  co_await offload(physics, clock, [&] { created->reset(); });
+  co_return record;
+}
+
+// ---- the run ----------------------------------------------------------------------------------------------
+
+struct WorkItem {
+  EpisodeId id;
+  Arm arm;
+};
+
+/// Writes a finished episode: its trace first (the line names it), then the line, durably; then progress.
+class Sink {
+ public:
+  Sink(std::string directory, ResultsWriter writer, const RunOptions& options)
+      : directory_(std::move(directory)), writer_(std::move(writer)), options_(options) {}
+
+  result<void> write(EpisodeRecord& record) {
+    std::lock_guard lock(mutex_);
+    if (options_.write_traces) {
+      const std::string name = fmt::format("traces/{}_{}_{}_{}.jsonl", record.line.task, record.line.seed,
+                                           record.line.episode, to_string(record.line.arm));
+      std::ofstream out(directory_ + "/" + name, std::ios::trunc);
+      write_jsonl(out, record.trace, record.line.id().name());
+      out.flush();
+      if (!out) return fail(errc::invalid_input, fmt::format("cannot write {}/{}", directory_, name));
+      record.line.trace = name;
+    }
+    if (auto ok = writer_.append(record.line); !ok) return ok;
+    ++written_;
+    if (options_.progress != nullptr) options_.progress->finished(record.line);
+    return {};
+  }
+  std::size_t written() const {
+    std::lock_guard lock(mutex_);
+    return written_;
+  }
+
+ private:
+  std::string directory_;
+  ResultsWriter writer_;
+  const RunOptions& options_;
+  mutable std::mutex mutex_;
+  std::size_t written_ = 0;
+};
+
+bool stop_requested(const RunOptions& o) { return o.stop != nullptr && o.stop->load(); }
+
+// Lanes as threads, each episode on its own virtual clock (and io_context).
+result<void> run_virtual(const EvalConfig& c, const std::string& hash, const std::vector<WorkItem>& work, Sink& sink,
+                         const RunOptions& options) {
+  std::atomic<std::size_t> next{0};
+  std::mutex failure_lock;
+  std::optional<error> failure;
+  auto lane = [&] {
+    asio::thread_pool physics(1);  // this lane's world: physics and its GL context on one thread
+    for (;;) {
+      if (stop_requested(options)) return;
+      {
+        std::lock_guard lock(failure_lock);
+        if (failure) return;
+      }
+      const std::size_t i = next++;
+      if (i >= work.size()) return;
+      asio::io_context context;
+      VirtualClock clock(context);
+      auto record =
+          run_to_completion(clock, tabletop_episode(clock, c, hash, work[i].id, work[i].arm, physics, nullptr));
+      result<void> written = record && *record ? sink.write(**record) : result<void>{};
+      const error* problem = !record    ? &record.error_value()
+                             : !*record ? &record->error_value()
+                             : !written ? &written.error_value()
+                                        : nullptr;
+      if (problem != nullptr) {
+        std::lock_guard lock(failure_lock);
+        if (!failure)
+          failure = error{problem->code,
+                          fmt::format("{} ({}): {}", work[i].id.name(), to_string(work[i].arm), problem->message)};
+        return;
+      }
+    }
+  };
+  std::vector<std::thread> lanes;
+  const int n = std::max(1, std::min<int>(c.run.lanes, static_cast<int>(work.size())));
+  for (int l = 0; l < n; ++l) lanes.emplace_back(lane);
+  for (auto& t : lanes) t.join();
+  if (failure) return unexpected{*failure};
+  return {};
+}
+
+// Lanes as coroutines on one io_context in real time, sharing one HTTP client and replica pool (VLM servers).
+result<void> run_real(const EvalConfig& c, const std::string& hash, const std::vector<WorkItem>& work, Sink& sink,
+                      const RunOptions& options) {
+  auto replicas = vlm::ReplicaPool::parse(fmt::format("{}", fmt::join(c.supervisor.vlm.urls, ",")));
+  if (!replicas) return fail(errc::invalid_input, "supervisor.urls: " + replicas.error_value().message);
+  auto key = api_key(c.supervisor.vlm);
+  if (!key) return unexpected{key.error_value()};
+  asio::io_context context;
+  RealClock clock(context);
+  vlm::HttpClient http(context.get_executor());
+  asio::thread_pool encoder(2);
+  VlmShared shared{http, *replicas, *key, encoder};
+  std::size_t next = 0;
+  std::optional<error> failure;
+  const int n = std::max(1, std::min<int>(c.run.lanes, static_cast<int>(work.size())));
+  std::vector<std::unique_ptr<asio::thread_pool>> physics;
+  for (int l = 0; l < n; ++l) physics.push_back(std::make_unique<asio::thread_pool>(1));
+  int running = n;
+  for (int l = 0; l < n; ++l) {
+    auto lane = [&, l]() -> task<void> {
+      while (!failure && !stop_requested(options) && next < work.size()) {
+        const WorkItem item = work[next++];
+        auto record = co_await tabletop_episode(clock, c, hash, item.id, item.arm,
+                                                *physics[static_cast<std::size_t>(l)], &shared);
+        result<void> written = record ? sink.write(*record) : result<void>{};
+        const error* problem = !record ? &record.error_value() : !written ? &written.error_value() : nullptr;
+        if (problem != nullptr && !failure)
+          failure =
+              error{problem->code, fmt::format("{} ({}): {}", item.id.name(), to_string(item.arm), problem->message)};
+      }
+      --running;
+    };
+    asio::co_spawn(context, lane, [&](std::exception_ptr e) {
+      if (e && !failure) failure = error{errc::adapter_threw, "a lane threw"};
+    });
+  }
+  clock.run();
+  if (failure) return unexpected{*failure};
+  if (running != 0) return fail(errc::deadlock, "the lanes did not finish");
+  return {};
+}
+
+std::string redacted(const std::string& url) {
+  std::string out = url.substr(0, url.find_first_of("?#"));
+  if (const auto scheme = out.find("://"); scheme != std::string::npos)
+    if (const auto at = out.find('@', scheme); at != std::string::npos && at < out.find('/', scheme + 3))
+      out = out.substr(0, scheme + 3) + out.substr(at + 1);
+  return out;
+}
+
+}  // namespace detail
+
+using namespace detail;
+
+std::string task_family(const std::string& task) {
+  auto spec = sim::find_task(task);
+  return spec && spec->kind == sim::TaskKind::pick_place ? "pick-and-place" : "mechanism";
+}
+
+const std::vector<std::string>& task_families() {
+  static const std::vector<std::string> order{"pick-and-place", "mechanism"};
+  return order;
+}
+
+result<void> check_tasks(const EvalConfig&, const std::vector<EpisodeId>& set) {
+  for (const auto& id : set)
+    if (auto spec = sim::find_task(id.task); !spec) return unexpected{spec.error_value()};
+  return {};
+}
+
+result<std::vector<EpisodeId>> load_set(const EvalConfig& config, const std::string& name) {
+  std::vector<std::string> tasks;
+  for (const auto& t : sim::builtin_tasks()) tasks.push_back(t.id);
+  if (name == "builtin:tabletop-full") return grid_set(tasks, 500, 16);
+  if (name == "builtin:tabletop-quick") return grid_set(tasks, 500, 2);
+  if (name.rfind("builtin:", 0) == 0)
+    return fail(
+        errc::invalid_input,
+        fmt::format("unknown built-in set \"{}\" (known: builtin:tabletop-quick, builtin:tabletop-full)", name));
+  auto text = io::read_text(name, 16u << 20);
+  if (!text) return unexpected{text.error_value()};
+  (void)config;
+  return parse_episode_set(*text, name, [](std::string_view task) -> result<void> {
+    if (auto spec = sim::find_task(task); !spec) return unexpected{spec.error_value()};
+    return {};
+  });
+}
+
+result<void> preflight(const EvalConfig& c) {
+  if (c.supervisor.kind != "vlm") return {};
+  const auto& v = c.supervisor.vlm;
+  auto key = api_key(v);
+  if (!key) return unexpected{key.error_value()};
+  asio::io_context context;
+  RealClock clock(context);
+  vlm::HttpClient http(context.get_executor());
+  // The judge through its API; the screener (the judge's model if none is named) through chat completions.
+  const std::string screener_model = v.screener_model.empty() ? v.model : v.screener_model;
+  std::vector<std::pair<std::string, bool>> models{{v.model, v.api == "responses"}};
+  if (v.api == "responses" || screener_model != v.model) models.emplace_back(screener_model, false);
+  std::string problems;
+  for (const auto& url : v.urls)
+    for (const auto& [model, responses] : models) {
+      vlm::HttpRequest request;
+      request.url = url + (responses ? "/v1/responses" : "/v1/chat/completions");
+      request.headers.emplace_back("content-type", "application/json");
+      if (!key->empty()) request.headers.emplace_back("authorization", "Bearer " + *key);
+      std::string name;
+      append_json_string(name, model);
+      request.body =
+          responses
+              ? fmt::format(R"({{"model":{},"input":"Reply with OK.","max_output_tokens":16}})", name)
+              : fmt::format(
+                    R"({{"model":{},"messages":[{{"role":"user","content":"Reply with OK."}}],"max_tokens":1}})", name);
+      request.timeout = std::chrono::seconds(30);
+      auto response = run_to_completion(clock, http.send(request));
+      std::string problem;
+      if (!response || !*response)
+        problem = !response ? response.error_value().message : (*response).error_value().message;
+      else if ((**response).status < 200 || (**response).status >= 300)
+        problem = fmt::format("HTTP {}: {}", (**response).status, vlm::detail::server_message((**response).body));
+      if (!problem.empty()) {
+        // Never the key, nor credentials or a query in the URL (the transport's message may quote the URL).
+        if (!key->empty())
+          for (auto at = problem.find(*key); at != std::string::npos; at = problem.find(*key))
+            problem.replace(at, key->size(), "***");
+        if (const auto at = problem.find(url); at != std::string::npos) problem.replace(at, url.size(), redacted(url));
+        problems += fmt::format("\n  {} (model {}): {}", redacted(url), model, printable_excerpt(problem, 300));
+      }
+    }
+  if (!problems.empty()) return fail(errc::unavailable, "a configured server does not answer:" + problems);
+  return {};
+}
+
+result<RunReport> run_evaluation(const EvalConfig& c, const std::vector<EpisodeId>& set, const RunOptions& options) {
+  if (auto ok = check_tasks(c, set); !ok) return unexpected{ok.error_value()};
+  for (Arm arm : c.run.arms)  // a config no episode could run with is an error before the first one
+    if (auto ok = validate(episode_config(c, arm, "check", "check", 300)); !ok)
+      return fail(errc::invalid_input,
+                  fmt::format("{}: arm {}: {}", c.source, to_string(arm), ok.error_value().message));
+  const std::string hash = config_hash(c);
+  Manifest manifest{version_string,      hash,       options.set_name,
+                    set_hash(set),       set.size(), options.shard_index,
+                    options.shard_count, c.run.arms, {}};
+  for (const auto& id : set)
+    if (std::find(manifest.seeds.begin(), manifest.seeds.end(), id.seed) == manifest.seeds.end())
+      manifest.seeds.push_back(id.seed);
+  if (auto ok = claim_directory(c.run.out, manifest); !ok) return unexpected{ok.error_value()};
+  std::error_code ec;
+  if (options.write_traces) std::filesystem::create_directories(c.run.out + "/traces", ec);
+  if (ec) return fail(errc::invalid_input, fmt::format("cannot create {}/traces: {}", c.run.out, ec.message()));
+
+  RunReport report;
+  report.results_path = c.run.out + "/results.jsonl";
+  auto existing = read_results(report.results_path);
+  if (!existing) return unexpected{existing.error_value()};
+  std::set<std::string> done;
+  for (const auto& l : existing->lines) {
+    if (l.config != hash)
+      return fail(errc::invalid_input,
+                  fmt::format("{} holds a line of config {} (this run: {})", report.results_path, l.config, hash));
+    done.insert(l.id().name() + " " + std::string(to_string(l.arm)));
+  }
+  const std::vector<EpisodeId>& selected = options.only ? *options.only : set;
+  std::vector<WorkItem> work;
+  for (const auto& id : selected)
+    for (Arm arm : c.run.arms) {
+      ++report.total;
+      if (done.count(id.name() + " " + std::string(to_string(arm))) != 0)
+        ++report.skipped;
+      else
+        work.push_back({id, arm});
+    }
+  auto writer = ResultsWriter::open(report.results_path, existing->complete_bytes);
+  if (!writer) return unexpected{writer.error_value()};
+  Sink sink(c.run.out, std::move(*writer), options);
+  if (options.progress != nullptr) {
+    std::vector<ResultLine> done_here;  // the lines of this run's episodes and arms
+    for (const auto& l : existing->lines)
+      if (std::find(c.run.arms.begin(), c.run.arms.end(), l.arm) != c.run.arms.end() &&
+          std::find(selected.begin(), selected.end(), l.id()) != selected.end())
+        done_here.push_back(l);
+    options.progress->started(selected.size(), c.run.arms, done_here);
+  }
+  const result<void> ran = work.empty()                 ? result<void>{}
+                           : c.supervisor.kind == "vlm" ? run_real(c, hash, work, sink, options)
+                                                        : run_virtual(c, hash, work, sink, options);
+  report.ran = sink.written();
+  report.interrupted = stop_requested(options) && report.ran + report.skipped < report.total;
+  if (report.interrupted && options.progress != nullptr) options.progress->stopping();
+  if (!ran) report.failure = ran.error_value();
+  return report;
+}
+
+}  // namespace spotter::eval

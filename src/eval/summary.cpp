@@ -1,0 +1,178 @@
+// The paper's tables from result lines.
+#include "spotter/eval/summary.hpp"
+
+#include <fmt/format.h>
+
+#include <algorithm>
+#include <map>
+#include <random>
+#include <set>
+#include <tuple>
+
+namespace spotter::eval {
+
+result<std::vector<ResultLine>> merge_results(const std::vector<std::string>& paths) {
+  std::vector<ResultLine> all;
+  std::map<std::string, std::string> seen;  // "TASK:SEED:EPISODE arm" -> where
+  std::string config, config_from;
+  for (const auto& path : paths) {
+    auto file = read_results(path);
+    if (!file) return unexpected{file.error_value()};
+    int number = 0;
+    for (auto& line : file->lines) {
+      ++number;
+      const std::string where = fmt::format("{}:{}", path, number);
+      if (config.empty()) {
+        config = line.config;
+        config_from = where;
+      } else if (line.config != config) {
+        return fail(errc::invalid_input, fmt::format("{}: results of config {}, but {} is of config {}: they do not "
+                                                     "merge",
+                                                     where, line.config, config_from, config));
+      }
+      const std::string key = line.id().name() + " " + std::string(to_string(line.arm));
+      if (auto [it, fresh] = seen.emplace(key, where); !fresh)
+        return fail(errc::invalid_input, fmt::format("{}: {} is also at {}", where, key, it->second));
+      all.push_back(std::move(line));
+    }
+  }
+  return all;
+}
+
+Summary summarize_results(std::vector<ResultLine> lines, const FamilyOf& family,
+                          const std::vector<std::string>& family_order, std::uint64_t seed) {
+  // One canonical order, so that the bootstrap resamples the same episodes whatever order the lines came in.
+  std::sort(lines.begin(), lines.end(), [](const ResultLine& a, const ResultLine& b) {
+    return std::tie(a.task, a.seed, a.episode, a.arm) < std::tie(b.task, b.seed, b.episode, b.arm);
+  });
+  Summary s;
+  std::vector<Arm> arms;
+  std::set<std::string> others;
+  for (const auto& l : lines) {
+    if (std::find(arms.begin(), arms.end(), l.arm) == arms.end()) arms.push_back(l.arm);
+    others.insert(family(l.task));
+  }
+  for (const auto& f : family_order)
+    if (others.erase(f) != 0) s.families.push_back(f);
+  s.families.insert(s.families.end(), others.begin(), others.end());
+  std::sort(arms.begin(), arms.end());
+  if (std::find(arms.begin(), arms.end(), Arm::alone) != arms.end()) s.reference = Arm::alone;
+  // Outcomes of the reference arm by episode, for the paired figures.
+  std::map<std::string, const ResultLine*> reference;
+  if (s.reference)
+    for (const auto& l : lines)
+      if (l.arm == *s.reference) reference[l.id().name()] = &l;
+
+  for (Arm arm : arms) {
+    ArmFigures a;
+    a.arm = arm;
+    std::map<std::string, std::pair<int, int>> by_family;  // successes, episodes
+    int successes = 0, successful = 0;
+    double wall_successful = 0, wall_failed = 0;
+    std::vector<int> paired;  // success here minus success alone, per episode both ran
+    for (const auto& l : lines) {
+      if (l.arm != arm) continue;
+      ++a.episodes;
+      auto& f = by_family[family(l.task)];
+      f.second += 1;
+      if (l.success) {
+        f.first += 1;
+        ++successes;
+        ++successful;
+        wall_successful += l.wall_s;
+      } else {
+        wall_failed += l.wall_s;
+      }
+      a.wall_s_all += l.wall_s;
+      a.sync_equivalent_s_all += l.sync_equivalent_s;
+      a.judge_calls += l.judge_calls;
+      a.repairs += l.interventions;
+      a.tokens += static_cast<double>(l.tokens.total());
+      if (s.reference && arm != *s.reference)
+        if (auto it = reference.find(l.id().name()); it != reference.end()) {
+          const int d = static_cast<int>(l.success) - static_cast<int>(it->second->success);
+          paired.push_back(d);
+          if (d > 0 && l.interventions > 0) ++a.rescued;
+          if (d < 0 && l.interventions > 0) ++a.lost;
+        }
+    }
+    const double n = std::max(1, a.episodes);
+    for (const auto& name : s.families) {
+      const auto it = by_family.find(name);
+      a.success_by_family.emplace_back(
+          name, it == by_family.end() || it->second.second == 0 ? 0.0 : 100.0 * it->second.first / it->second.second);
+    }
+    a.success = 100.0 * successes / n;
+    a.wall_s_successful = successful ? wall_successful / successful : 0;
+    a.wall_s_failed = a.episodes - successful ? wall_failed / (a.episodes - successful) : 0;
+    a.wall_s_all /= n;
+    a.sync_equivalent_s_all /= n;
+    a.judge_calls /= n;
+    a.repairs /= n;
+    a.tokens /= n;
+    if (!paired.empty()) {
+      double sum = 0;
+      for (int d : paired) sum += d;
+      a.difference = 100.0 * sum / static_cast<double>(paired.size());
+      std::mt19937_64 rng(seed);
+      std::uniform_int_distribution<std::size_t> pick(0, paired.size() - 1);
+      std::vector<double> means;
+      for (int b = 0; b < 1000; ++b) {
+        double total = 0;
+        for (std::size_t i = 0; i < paired.size(); ++i) total += paired[pick(rng)];
+        means.push_back(100.0 * total / static_cast<double>(paired.size()));
+      }
+      std::sort(means.begin(), means.end());
+      a.difference_low = means[25];
+      a.difference_high = means[974];
+    }
+    s.arms.push_back(std::move(a));
+  }
+  return s;
+}
+
+std::string render(const Summary& s) {
+  auto label = [](Arm arm) { return std::string(to_string(arm)) + (privileged(arm) ? " (privileged)" : ""); };
+  std::string out = fmt::format("{:<28}", "Success (%)");
+  for (const auto& f : s.families) out += fmt::format(" {:>16}", f);
+  out += fmt::format(" {:>16}\n", "all");
+  const ArmFigures* reference = nullptr;
+  for (const auto& a : s.arms)
+    if (s.reference && a.arm == *s.reference) reference = &a;
+  for (const auto& a : s.arms) {
+    out += fmt::format("{:<28}", label(a.arm));
+    const bool delta = reference != nullptr && &a != reference && supervised(a.arm);
+    for (std::size_t k = 0; k < a.success_by_family.size(); ++k) {
+      const double v = a.success_by_family[k].second;
+      if (delta)
+        out += fmt::format(" {:7.1f} ({:+6.1f})", v, v - reference->success_by_family[k].second);
+      else
+        out += fmt::format(" {:16.1f}", v);
+    }
+    out += delta ? fmt::format(" {:7.1f} ({:+6.1f})\n", a.success, a.success - reference->success)
+                 : fmt::format(" {:16.1f}\n", a.success);
+  }
+  if (reference != nullptr) {
+    out += fmt::format("\nPaired against {} on the same episodes (95% bootstrap interval, 1,000 resamples):\n",
+                       to_string(reference->arm));
+    for (const auto& a : s.arms)
+      if (a.difference && &a != reference)
+        out += fmt::format("  {:<26} {:+6.1f} points [{:+.1f}, {:+.1f}]{}\n", label(a.arm), *a.difference,
+                           *a.difference_low, *a.difference_high,
+                           supervised(a.arm)
+                               ? fmt::format("; rescued by a repair {}, lost after one {}", a.rescued, a.lost)
+                               : std::string());
+  }
+  out += fmt::format("\n{:<28} {:>8} {:>11} {:>8}   {:>16} {:>12} {:>8} {:>10}\n", "Per episode", "time (s)",
+                     "successful", "failed", "sync estimate (s)", "judge calls", "repairs", "tokens");
+  for (const auto& a : s.arms)
+    out += fmt::format("{:<28} {:8.1f} {:11.1f} {:8.1f}   {:16.1f} {:12.2f} {:8.2f} {:10.0f}\n", label(a.arm),
+                       a.wall_s_all, a.wall_s_successful, a.wall_s_failed, a.sync_equivalent_s_all, a.judge_calls,
+                       a.repairs, a.tokens);
+  out +=
+      "(time: robot time on the episode's clock; the sync estimate assumes every check blocked execution — the\n"
+      "measured synchronous schedule is the arm \"sync\")\n";
+  return out;
+}
+
+}  // namespace spotter::eval
