@@ -42,6 +42,16 @@ if(TARGET spotter_vlm)
   target_link_libraries(spotter_vlm_tests PRIVATE spotter::vlm)
 endif()
 
+# The evaluation: configs, sets, results, resume, shards, lanes (on the embedded world), and the CLI killed at
+# random points.
+if(TARGET spotter_eval)
+  spotter_test(spotter_eval_tests eval/config_test.cpp eval/results_test.cpp eval/run_test.cpp eval/kill_test.cpp
+    eval/vlm_run_test.cpp)
+  target_link_libraries(spotter_eval_tests PRIVATE spotter::eval)
+  target_compile_definitions(spotter_eval_tests PRIVATE SPOTTER_CLI="$<TARGET_FILE:spotter_cli>")
+  add_dependencies(spotter_eval_tests spotter_cli)
+endif()
+
 # The package as a user gets it: find_package from an installed tree, and add_subdirectory.
 if(SPOTTER_INSTALL)
   add_test(NAME consumer_find_package

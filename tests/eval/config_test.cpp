@@ -1,0 +1,138 @@
+// The evaluation config: every bad file gets file:line:key; the echo reads back; the hash says what results depend
+// on; the episode configuration of each arm is what the README says it is.
+#include <catch2/catch.hpp>
+#include <string>
+
+#include "spotter/eval/config.hpp"
+
+using namespace spotter;
+using namespace spotter::eval;
+
+namespace {
+std::string message_of(std::string_view text) {
+  auto c = parse_config(text, "configs/x.toml");
+  REQUIRE_FALSE(c);
+  return c.error_value().message;
+}
+}  // namespace
+
+TEST_CASE("a bad config names the file, the line and the key", "[eval][config]") {
+  struct Case {
+    const char* text;
+    const char* message;
+  };
+  const Case cases[] = {
+      {"[run]\nlanes = 0\n", "configs/x.toml:2: run.lanes must be in 1..256 (got 0)"},
+      {"[run]\nlanes = \"2\"\n", "configs/x.toml:2: run.lanes must be a whole number in 1..256"},
+      {"[run]\nlanes = 2.5\n", "configs/x.toml:2: run.lanes must be a whole number in 1..256"},
+      {"[run]\narms = []\n", "configs/x.toml:2: run.arms must be a non-empty array of arm names"},
+      {"[run]\narms = [\"alone\", \"spoter\"]\n", "configs/x.toml:2: run.arms has an unknown arm (known: "},
+      {"[run]\narms = [\"alone\", \"alone\"]\n", "configs/x.toml:2: run.arms names alone twice"},
+      {"[run]\nsets = \"x\"\n", "configs/x.toml:2: unknown key run.sets"},
+      {"\n\n[runn]\n", "configs/x.toml:3: unknown key runn"},
+      {"run = 3\n", "configs/x.toml:1: run must be a table"},
+      {"[world]\nkind = \"robosuite\"\n", "configs/x.toml:2: world.kind must be \"tabletop\""},
+      {"[world]\nimage_px = 4096\n", "configs/x.toml:2: world.image_px must be in 64..512 (got 4096)"},
+      {"[policy]\nmissed_grasp = 1.5\n", "configs/x.toml:2: policy.missed_grasp must be in [0, 1] (got 1.5)"},
+      {"[policy]\nmissed_grasp = nan\n", "configs/x.toml:2: policy.missed_grasp must be a number in [0, 1]"},
+      {"[supervisor]\nkind = \"vlm\"\napi = \"completions\"\n",
+       "configs/x.toml:3: supervisor.api must be \"chat\" or \"responses\""},
+      {"[supervisor]\nkind = \"vlm\"\n",
+       "configs/x.toml: supervisor.kind = \"vlm\" needs supervisor.urls and supervisor.model"},
+      {"[supervisor]\nurls = \"http://a\"\n", "configs/x.toml:2: supervisor.urls must be an array of strings"},
+      {"[supervisor]\nurls = [\"http://a\", 3]\n", "configs/x.toml:2: supervisor.urls must be an array of strings"},
+      {"[supervisor]\nthinking = \"off\"\n",
+       "configs/x.toml:2: supervisor.thinking must be \"chat_template_kwargs\", \"reasoning_effort_none\" or \"none\""},
+      {"[episode]\ncontext = \"medium\"\n", "configs/x.toml:2: episode.context must be "},
+      {"[episode]\npolicy = \"octo\"\n", "configs/x.toml:2: episode.policy must be \"cosmos\" or \"pi05\""},
+      {"[episode]\nlead_limit = 0\n", "configs/x.toml:2: episode.lead_limit must be in 1..64 (got 0)"},
+      {"[episode]\nrisk_threshold = 11\n", "configs/x.toml:2: episode.risk_threshold must be in 0..10 (got 11)"},
+      {"[latency]\nprofile = \"fast\"\n", "configs/x.toml:2: latency.profile must be \"none\" or \"paper-qwen\""},
+      {"[latency]\njitter = 1.0\n", "configs/x.toml:2: latency.jitter must be in [0, 0.99] (got 1)"},
+      {"[latency]\njudge_s = -1\n", "configs/x.toml:2: latency.judge_s must be in [0, 3600] (got -1)"},
+      {"[run\n", "configs/x.toml:1: "},
+      {"[run]\nlanes = 2\nlanes = 3\n", "configs/x.toml:3: "},
+  };
+  for (const auto& c : cases) {
+    INFO(c.text);
+    CHECK_THAT(message_of(c.text), Catch::Contains(c.message));
+  }
+}
+
+TEST_CASE("every problem of a config is reported at once, each on its line", "[eval][config]") {
+  const std::string m = message_of("[run]\nlanes = 0\nfoo = 1\n[episode]\nbudget_factor = 100\n");
+  CHECK_THAT(m, Catch::Contains("configs/x.toml:2: run.lanes"));
+  CHECK_THAT(m, Catch::Contains("configs/x.toml:3: unknown key run.foo"));
+  CHECK_THAT(m, Catch::Contains("configs/x.toml:5: episode.budget_factor must be in [0.1, 10] (got 100)"));
+}
+
+TEST_CASE("a missing config file is named", "[eval][config]") {
+  auto c = load_config("/nonexistent/x.toml");
+  REQUIRE_FALSE(c);
+  CHECK_THAT(c.error_value().message, Catch::Contains("/nonexistent/x.toml"));
+}
+
+TEST_CASE("the config echo reads back to the same config and hash", "[eval][config]") {
+  auto c = parse_config(
+      "[run]\nset = \"sets/a.txt\"\narms = [\"alone\", \"sync\"]\nlanes = 5\n"
+      "[supervisor]\nkind = \"vlm\"\napi = \"responses\"\nurls = [\"http://127.0.0.1:1\", \"http://127.0.0.1:2\"]\n"
+      "model = \"m \\\"quoted\\\"\"\nkey_env = \"KEY\"\n"
+      "[episode]\npolicy = \"pi05\"\ncontext = \"short\"\nlead_limit = 3\n"
+      "[latency]\nprofile = \"paper-qwen\"\njudge_s = 12.5\njitter = 0.1\n",
+      "a.toml");
+  REQUIRE(c);
+  auto back = parse_config(to_toml(*c), "echo");
+  REQUIRE(back);
+  CHECK(to_toml(*back) == to_toml(*c));
+  CHECK(config_hash(*back) == config_hash(*c));
+  CHECK(back->supervisor.vlm.model == "m \"quoted\"");
+  CHECK(back->supervisor.vlm.urls.size() == 2);
+  CHECK(back->episode.lead_limit == 3);
+  CHECK(back->latency.judge_s == 12.5);
+}
+
+TEST_CASE("the hash changes with what a result depends on, not with lanes, output, arms or the key", "[eval][config]") {
+  const EvalConfig base;
+  const std::string h = config_hash(base);
+  EvalConfig same = base;
+  same.run.lanes = 17;
+  same.run.out = "elsewhere";
+  same.run.arms = {Arm::sync};
+  same.supervisor.vlm.key_env = "OTHER_KEY";
+  CHECK(config_hash(same) == h);
+  EvalConfig other = base;
+  other.policy.missed_grasp = 0.31;
+  CHECK(config_hash(other) != h);
+  other = base;
+  other.episode.lead_limit = 3;
+  CHECK(config_hash(other) != h);
+  other = base;
+  other.latency.profile = "paper-qwen";
+  CHECK(config_hash(other) != h);
+  other = base;
+  other.run.set = "builtin:tabletop-quick";
+  CHECK(config_hash(other) != h);
+}
+
+TEST_CASE("each arm's episode configuration is its documented schedule", "[eval][config]") {
+  EvalConfig c;
+  auto config = [&](Arm arm) { return episode_config(c, arm, "PickLime", "pick the lime", 300); };
+  CHECK(config(Arm::alone_1x).step_budget == 300);
+  CHECK(config(Arm::alone).step_budget == 540);
+  CHECK(config(Arm::spotter).step_budget == 540);
+  CHECK(config(Arm::spotter).lead_limit_chunks == 4);
+  CHECK(config(Arm::spotter).screening_period_chunks == 2);
+  CHECK(config(Arm::spotter).trigger == rules::TriggerMode::two_consecutive_flags);
+  CHECK(config(Arm::spotter_short).trigger == rules::TriggerMode::one_flag);
+  CHECK(config(Arm::spotter_short).repair.max_interventions == 3);
+  CHECK(config(Arm::spotter_full).repair.max_interventions == 8);
+  CHECK(config(Arm::no_screener).trigger == rules::TriggerMode::every_window);
+  CHECK(config(Arm::sync).lead_limit_chunks == config(Arm::sync).screening_period_chunks);
+  CHECK(config(Arm::vlm_led).trigger == rules::TriggerMode::every_window);
+  CHECK(config(Arm::vlm_led).lead_limit_chunks == config(Arm::vlm_led).screening_period_chunks);
+  CHECK(config(Arm::screener_retry).trigger == rules::TriggerMode::one_flag);
+  c.episode.policy = "pi05";
+  c.episode.lead_limit = 7;
+  CHECK(config(Arm::spotter).lead_limit_chunks == 7);
+  CHECK(config(Arm::sync).lead_limit_chunks == 1);  // K = W for pi0.5
+}

@@ -1,0 +1,171 @@
+// `spotter run` killed with SIGKILL at random points, then resumed: after the last resume the results hold every
+// (episode, arm) exactly once, equal to an uninterrupted run; the episodes in flight at each kill were run again.
+// The test waits on events (inotify on the results directory, a pidfd for the process), never on the clock.
+#include <fcntl.h>
+#include <poll.h>
+#include <signal.h>
+#include <spawn.h>
+#include <sys/inotify.h>
+#include <sys/syscall.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <catch2/catch.hpp>
+#include <filesystem>
+#include <fstream>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "spotter/eval/results.hpp"
+
+#ifndef SPOTTER_CLI
+#error "SPOTTER_CLI: the path of the spotter program"
+#endif
+
+extern char** environ;
+
+namespace {
+using namespace spotter::eval;
+
+std::string fresh_directory(const std::string& name) {
+  const auto dir = std::filesystem::temp_directory_path() / ("spotter_kill_" + name + "_" + std::to_string(::getpid()));
+  std::filesystem::remove_all(dir);
+  std::filesystem::create_directories(dir);
+  return dir.string();
+}
+
+pid_t spawn_run(const std::string& config, const std::string& out) {
+  std::vector<std::string> args{SPOTTER_CLI, "run", "--config", config, "--out", out, "--quiet", "--no-traces"};
+  std::vector<char*> argv;
+  for (auto& a : args) argv.push_back(a.data());
+  argv.push_back(nullptr);
+  posix_spawn_file_actions_t actions;
+  posix_spawn_file_actions_init(&actions);
+  posix_spawn_file_actions_addopen(&actions, STDOUT_FILENO, "/dev/null", O_WRONLY, 0);
+  posix_spawn_file_actions_addopen(&actions, STDERR_FILENO, "/dev/null", O_WRONLY, 0);
+  pid_t pid = -1;
+  const int rc = posix_spawn(&pid, argv[0], &actions, nullptr, argv.data(), environ);
+  posix_spawn_file_actions_destroy(&actions);
+  REQUIRE(rc == 0);
+  return pid;
+}
+
+int wait_exit(pid_t pid) {
+  int status = 0;
+  REQUIRE(::waitpid(pid, &status, 0) == pid);
+  return status;
+}
+
+std::size_t complete_lines(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  const std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  return static_cast<std::size_t>(std::count(text.begin(), text.end(), '\n'));
+}
+
+/// Runs `spotter run` until the results hold `kill_at` complete lines, then sends `signal`. Returns false if the run
+/// ended by itself first (it had fewer lines left to write); `status` is its wait status.
+bool run_and_kill(const std::string& config, const std::string& out, std::size_t kill_at, int signal = SIGKILL,
+                  int* status_out = nullptr) {
+  std::filesystem::create_directories(out);
+  const int watch = ::inotify_init1(IN_CLOEXEC | IN_NONBLOCK);
+  REQUIRE(watch >= 0);
+  REQUIRE(::inotify_add_watch(watch, out.c_str(), IN_MODIFY | IN_CREATE) >= 0);
+  const pid_t pid = spawn_run(config, out);
+  const int exited = static_cast<int>(::syscall(SYS_pidfd_open, pid, 0));
+  REQUIRE(exited >= 0);
+  const std::string results = out + "/results.jsonl";
+  bool killed = false;
+  for (;;) {
+    if (complete_lines(results) >= kill_at) {
+      ::kill(pid, signal);
+      killed = true;
+      break;
+    }
+    pollfd fds[2] = {{watch, POLLIN, 0}, {exited, POLLIN, 0}};
+    REQUIRE(::poll(fds, 2, 300'000) > 0);  // an event, or a hung run fails the test after 5 minutes
+    if (fds[1].revents != 0) break;        // it finished before the kill point
+    char events[4096];
+    while (::read(watch, events, sizeof events) > 0) {
+    }
+  }
+  const int status = wait_exit(pid);
+  ::close(exited);
+  ::close(watch);
+  if (killed && signal == SIGKILL) CHECK((WIFSIGNALED(status) && WTERMSIG(status) == SIGKILL));
+  if (status_out != nullptr) *status_out = status;
+  return killed;
+}
+
+std::vector<std::string> sorted_lines(const std::string& path) {
+  auto file = read_results(path);
+  REQUIRE(file);
+  std::vector<std::string> out;
+  for (const auto& l : file->lines) out.push_back(to_json(l));
+  std::sort(out.begin(), out.end());
+  return out;
+}
+}  // namespace
+
+namespace {
+std::string write_fixture(const std::string& dir) {
+  const std::string set = dir + "/set.txt", config = dir + "/eval.toml";
+  std::ofstream(set) << "# a small set\nPickLimeToPlate:500:0\nPickLimeToPlate:500:1\nPickCubeToPlate:500:0\n"
+                        "PickCanToPlate:500:1\nOpenDrawer:500:0\nCloseDrawer:500:1\n";
+  std::ofstream(config) << "[run]\nset = \"" << set << "\"\narms = [\"alone\", \"spotter\"]\nlanes = 2\n";
+  return config;
+}
+}  // namespace
+
+TEST_CASE("SIGINT and SIGTERM stop a run after the episodes in flight are written", "[eval][kill]") {
+  for (int signal : {SIGINT, SIGTERM}) {
+    const std::string dir = fresh_directory("interrupt");
+    const std::string config = write_fixture(dir), out = dir + "/out";
+    int status = 0;
+    REQUIRE(run_and_kill(config, out, 1, signal, &status));
+    CHECK(WIFEXITED(status));
+    CHECK(WEXITSTATUS(status) == 1);  // interrupted: the run is not complete
+    // The other lane was in the middle of an episode when the first line was written: it finished and was kept.
+    const std::size_t written = complete_lines(out + "/results.jsonl");
+    CHECK(written >= 2);
+    CHECK(written < 12);
+    REQUIRE(wait_exit(spawn_run(config, out)) == 0);
+    CHECK(complete_lines(out + "/results.jsonl") == 12);
+    std::filesystem::remove_all(dir);
+  }
+}
+
+TEST_CASE("a run killed at random points resumes with no line lost or duplicated", "[eval][kill]") {
+  const std::string dir = fresh_directory("random");
+  const std::string config = write_fixture(dir);
+  const std::size_t total = 12;
+
+  const std::string reference = dir + "/reference";
+  REQUIRE(wait_exit(spawn_run(config, reference)) == 0);
+  const auto expected = sorted_lines(reference + "/results.jsonl");
+  REQUIRE(expected.size() == total);
+
+  std::mt19937 rng(Catch::rngSeed());
+  const std::string out = dir + "/killed";
+  std::size_t kills = 0;
+  // Kill points in increasing order, from "before the first line" to "before the last".
+  for (std::size_t at = 0; at < total;) {
+    at = std::uniform_int_distribution<std::size_t>(at, std::min(total - 1, at + 4))(rng);
+    INFO("kill once " << at << " lines are written");
+    if (!run_and_kill(config, out, at)) break;
+    ++kills;
+    auto file = read_results(out + "/results.jsonl");
+    REQUIRE(file);  // every complete line parses; a torn tail would be cut on resume
+    std::vector<std::string> names;
+    for (const auto& l : file->lines) names.push_back(l.id().name() + " " + std::string(to_string(l.arm)));
+    std::sort(names.begin(), names.end());
+    CHECK(std::adjacent_find(names.begin(), names.end()) == names.end());  // nothing twice
+    ++at;
+  }
+  CHECK(kills >= 2);
+  REQUIRE(wait_exit(spawn_run(config, out)) == 0);  // the last resume completes the set
+  CHECK(complete_lines(out + "/results.jsonl") == total);
+  CHECK(sorted_lines(out + "/results.jsonl") == expected);
+  std::filesystem::remove_all(dir);
+}

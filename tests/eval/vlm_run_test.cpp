@@ -1,0 +1,119 @@
+// The evaluation with VLM supervision, against a loopback test double of a chat-completions server: the servers
+// are checked before the first episode (a bad one named by URL, never with its key), and episodes run as
+// coroutine lanes on one io_context, sharing one HTTP client.
+#include <unistd.h>
+
+#include <atomic>
+#include <catch2/catch.hpp>
+#include <cstdlib>
+#include <filesystem>
+
+#include "spotter/codec/json_escape.hpp"
+#include "spotter/eval/run.hpp"
+#include "vlm/loopback_server.hpp"
+
+using namespace spotter;
+using namespace spotter::eval;
+using spotter::testing::LoopbackServer;
+using spotter::testing::ServerReply;
+using spotter::testing::ServerRequest;
+
+namespace {
+ServerReply reply(int status, std::string body) {
+  ServerReply r;
+  r.status = status;
+  r.body = std::move(body);
+  return r;
+}
+
+std::string chat_reply(const std::string& content) {
+  std::string body = R"({"choices":[{"index":0,"message":{"role":"assistant","content":)";
+  append_json_string(body, content);
+  return body +
+         R"(}}],"usage":{"prompt_tokens":120,"completion_tokens":9,"prompt_tokens_details":{"cached_tokens":100}}})";
+}
+
+/// TEST DOUBLE of a vLLM server: the screener model flags every window, the judge model finds nothing wrong.
+ServerReply vlm_double(const ServerRequest& request, std::atomic<int>& screener_calls, std::atomic<int>& judge_calls) {
+  if (request.target != "/v1/chat/completions") return reply(404, "{}");
+  if (request.body.find(R"("model":"screener-double")") != std::string::npos) {
+    ++screener_calls;
+    return reply(200, chat_reply("RISK: 8 the grasp may have missed"));
+  }
+  ++judge_calls;
+  return reply(200, chat_reply(R"({"verdict":"ok","diagnosis":"the gripper holds the object"})"));
+}
+
+EvalConfig vlm_config(const std::string& url, const std::string& out) {
+  EvalConfig c;
+  c.run.arms = {Arm::spotter};
+  c.run.lanes = 2;
+  c.run.out = out;
+  c.supervisor.kind = "vlm";
+  c.supervisor.vlm.urls = {url};
+  c.supervisor.vlm.model = "judge-double";
+  c.supervisor.vlm.screener_model = "screener-double";
+  c.supervisor.vlm.timeout_s = 30;
+  return c;
+}
+}  // namespace
+
+TEST_CASE("VLM-supervised episodes run as coroutine lanes against the configured server", "[eval][vlm]") {
+  std::atomic<int> screener_calls{0}, judge_calls{0};
+  LoopbackServer server([&](const ServerRequest& r) { return vlm_double(r, screener_calls, judge_calls); });
+  const auto dir =
+      (std::filesystem::temp_directory_path() / ("spotter_vlm_run_" + std::to_string(::getpid()))).string();
+  std::filesystem::remove_all(dir);
+  const EvalConfig c = vlm_config(server.url(), dir);
+  REQUIRE(preflight(c));
+  const auto set = grid_set({"PickLimeToPlate"}, 500, 2);
+  RunOptions options;
+  options.write_traces = false;
+  auto report = run_evaluation(c, set, options);
+  REQUIRE(report);
+  if (report->failure) FAIL(report->failure->message);
+  CHECK(report->ran == 2);
+  auto file = read_results(report->results_path);
+  REQUIRE(file);
+  REQUIRE(file->lines.size() == 2);
+  int windows = 0, calls = 0;
+  for (const auto& l : file->lines) {
+    windows += l.screened_windows;
+    calls += l.judge_calls;
+    CHECK(l.tokens.input_tokens > 0);
+    CHECK(l.tokens.cached_tokens > 0);
+    CHECK(l.interventions == 0);  // the judge found nothing to repair
+  }
+  CHECK(windows == screener_calls.load() - 1);  // every screening the server answered is counted (less preflight's)
+  CHECK(calls > 0);
+  CHECK(calls <= judge_calls.load());
+  std::filesystem::remove_all(dir);
+}
+
+TEST_CASE("a server that refuses or is absent is named with its URL before any episode, never with the key",
+          "[eval][vlm]") {
+  ::setenv("SPOTTER_TEST_VLM_KEY", "sk-secret-123", 1);
+  LoopbackServer refusing([](const ServerRequest& r) {
+    CHECK(r.header("authorization") == "Bearer sk-secret-123");
+    return reply(401, R"({"error":{"message":"invalid API key"}})");
+  });
+  EvalConfig c = vlm_config(refusing.url(), "unused");
+  c.supervisor.vlm.key_env = "SPOTTER_TEST_VLM_KEY";
+  c.supervisor.vlm.urls.push_back("http://user:pw@127.0.0.1:1/?token=abc");  // nothing listens on port 1
+  auto checked = preflight(c);
+  REQUIRE_FALSE(checked);
+  const std::string& m = checked.error_value().message;
+  CHECK_THAT(m, Catch::Contains(refusing.url() + " (model judge-double): HTTP 401: invalid API key"));
+  CHECK_THAT(m, Catch::Contains("http://127.0.0.1:1/ (model judge-double): "));
+  CHECK_THAT(m, !Catch::Contains("sk-secret-123"));
+  CHECK_THAT(m, !Catch::Contains("pw@"));
+  CHECK_THAT(m, !Catch::Contains("token=abc"));
+
+  c.supervisor.vlm.key_env = "SPOTTER_TEST_VLM_KEY_UNSET";
+  ::unsetenv("SPOTTER_TEST_VLM_KEY_UNSET");
+  auto unset = preflight(c);
+  REQUIRE_FALSE(unset);
+  CHECK_THAT(unset.error_value().message,
+             Catch::Contains("supervisor.key_env names SPOTTER_TEST_VLM_KEY_UNSET, which is not set"));
+  ::unsetenv("SPOTTER_TEST_VLM_KEY");
+}
