@@ -1,0 +1,479 @@
+// spotter: the command-line program.
+//
+//   spotter run --config FILE.toml [--set FILE] [--arms A,B] [--out DIR] [--lanes L] [--shard i/n] [--only SEL]
+//               [--print-config] [--no-traces] [--quiet]
+//   spotter summary PATH...          results files, or directories holding them (shards included)
+//   spotter plan check [--as decision|verification|review|plan] [--cameras ...] [--arms N] [--workspace ...] FILE|-
+//   spotter plan interface | plan schema
+//   spotter arms                     the arms, one line each
+//   spotter --version
+//
+// Exit codes: 0 ok, 1 the run failed (or was interrupted, or a plan was rejected), 2 bad usage, config or set.
+#include <fmt/format.h>
+#include <fmt/ranges.h>
+#include <signal.h>
+#include <unistd.h>
+#include <CLI/CLI.hpp>
+
+#include <atomic>
+#include <charconv>
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <map>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "spotter/eval/run.hpp"
+#include "spotter/eval/summary.hpp"
+#include "spotter/io/read_file.hpp"
+#include "spotter/primitives/plan_parse.hpp"
+#include "spotter/version.hpp"
+
+namespace {
+using namespace spotter;
+
+constexpr int exit_ok = 0, exit_failed = 1, exit_usage = 2;
+
+std::atomic<bool> stop_requested{false};
+static_assert(std::atomic<bool>::is_always_lock_free);  // set from a signal handler
+
+extern "C" void on_stop_signal(int) { stop_requested.store(true); }
+
+void install_stop_handlers() {
+  struct sigaction action {};
+  action.sa_handler = on_stop_signal;
+  action.sa_flags = SA_RESETHAND;  // a second signal stops at once
+  sigemptyset(&action.sa_mask);
+  sigaction(SIGINT, &action, nullptr);
+  sigaction(SIGTERM, &action, nullptr);
+}
+
+int complain(const std::string& message, int code) {
+  std::fprintf(stderr, "spotter: %s\n", message.c_str());
+  return code;
+}
+
+/// A whole decimal number in [min, max], nothing else ("2x", " 2", "0x10" are errors).
+std::optional<long long> strict_integer(std::string_view text, long long min, long long max) {
+  long long value = 0;
+  const auto [end, error] = std::from_chars(text.data(), text.data() + text.size(), value);
+  if (text.empty() || error != std::errc{} || end != text.data() + text.size() || value < min || value > max)
+    return std::nullopt;
+  return value;
+}
+
+// ---- progress ---------------------------------------------------------------------------------------------
+
+/// Episodes done / total per arm, running success per arm, judge calls and the ETA: one line rewritten in place on
+/// a terminal, plain lines every 10% (or 60 s) otherwise; nothing with --quiet.
+class ProgressDisplay final : public eval::Progress {
+ public:
+  explicit ProgressDisplay(bool terminal) : terminal_(terminal) {}
+
+  void started(std::size_t episodes, const std::vector<eval::Arm>& arms,
+               const std::vector<eval::ResultLine>& done) override {
+    episodes_ = episodes;
+    for (eval::Arm arm : arms) counts_[arm];
+    for (const auto& l : done) count(l);
+    to_run_ = episodes * arms.size() - done.size();
+    start_ = last_line_ = std::chrono::steady_clock::now();
+    std::fprintf(stderr, "spotter: %zu episodes x %zu arms; %zu already done, %zu to run\n", episodes, arms.size(),
+                 done.size(), to_run_);
+  }
+  void finished(const eval::ResultLine& line) override {
+    count(line);
+    ++ran_;
+    const auto now = std::chrono::steady_clock::now();
+    const bool tenth = to_run_ >= 10 ? ran_ % (to_run_ / 10) == 0 : true;
+    if (terminal_) {
+      std::fprintf(stderr, "\r%s\033[K", status(now).c_str());
+      if (ran_ == to_run_) std::fputc('\n', stderr);
+    } else if (tenth || ran_ == to_run_ || now - last_line_ > std::chrono::seconds(60)) {
+      std::fprintf(stderr, "%s\n", status(now).c_str());
+      last_line_ = now;
+    }
+  }
+  void stopping() override {
+    std::fprintf(stderr, "%sspotter: stopped after the episodes in flight; the same command resumes\n",
+                 terminal_ ? "\n" : "");
+  }
+
+ private:
+  struct Count {
+    int done = 0, successes = 0;
+  };
+  void count(const eval::ResultLine& l) {
+    auto& c = counts_[l.arm];
+    ++c.done;
+    c.successes += l.success ? 1 : 0;
+    judge_calls_ += l.judge_calls;
+  }
+  std::string status(std::chrono::steady_clock::time_point now) const {
+    std::string text;
+    for (const auto& [arm, c] : counts_)
+      text += fmt::format("{}{} {}/{} {:.0f}%", text.empty() ? "" : " | ", to_string(arm), c.done, episodes_,
+                          c.done ? 100.0 * c.successes / c.done : 0.0);
+    text += fmt::format(" | judge calls {}", judge_calls_);
+    const double elapsed_s = std::chrono::duration<double>(now - start_).count();
+    if (ran_ > 0 && ran_ < to_run_) {
+      const auto eta_s =
+          static_cast<long long>(elapsed_s / static_cast<double>(ran_) * static_cast<double>(to_run_ - ran_));
+      text += fmt::format(" | ETA {}m{:02}s", eta_s / 60, eta_s % 60);
+    } else {
+      text += fmt::format(" | {:.0f} s", elapsed_s);
+    }
+    return text;
+  }
+
+  bool terminal_;
+  std::size_t episodes_ = 0, to_run_ = 0, ran_ = 0;
+  std::map<eval::Arm, Count> counts_;
+  long long judge_calls_ = 0;
+  std::chrono::steady_clock::time_point start_, last_line_;
+};
+
+// ---- spotter run ------------------------------------------------------------------------------------------
+
+struct RunFlags {
+  std::string config, set, arms, out, lanes, shard, only;
+  bool print_config = false, no_traces = false, quiet = false;
+};
+
+struct Shard {
+  int index = 0, count = 1;
+};
+
+/// --shard i/n, else SLURM_ARRAY_TASK_ID (less SLURM_ARRAY_TASK_MIN) of SLURM_ARRAY_TASK_COUNT, else
+/// JOB_COMPLETION_INDEX (a Kubernetes Indexed Job) of SPOTTER_SHARD_COUNT.
+result<Shard> shard_from(const std::string& flag) {
+  auto parse = [](std::string_view index, std::string_view count, const std::string& what) -> result<Shard> {
+    const auto n = strict_integer(count, 1, 1'000'000);
+    const auto i = n ? strict_integer(index, 0, *n - 1) : std::nullopt;
+    if (!n || !i) return fail(errc::invalid_input, what);
+    return Shard{static_cast<int>(*i), static_cast<int>(*n)};
+  };
+  if (!flag.empty()) {
+    const auto slash = flag.find('/');
+    if (slash == std::string::npos)
+      return fail(errc::invalid_input, "--shard \"" + flag + "\": expected i/n with 0 <= i < n");
+    return parse(std::string_view(flag).substr(0, slash), std::string_view(flag).substr(slash + 1),
+                 "--shard \"" + flag + "\": expected i/n with 0 <= i < n");
+  }
+  auto env = [](const char* name) -> std::string {
+    const char* v = std::getenv(name);
+    return v == nullptr ? "" : v;
+  };
+  if (const std::string id = env("SLURM_ARRAY_TASK_ID"); !id.empty()) {
+    const std::string count = env("SLURM_ARRAY_TASK_COUNT"), min = env("SLURM_ARRAY_TASK_MIN");
+    const auto task = strict_integer(id, 0, 1'000'000'000);
+    const auto first = min.empty() ? std::optional<long long>(0) : strict_integer(min, 0, 1'000'000'000);
+    if (!task || !first || *task < *first)
+      return fail(errc::invalid_input,
+                  fmt::format("SLURM_ARRAY_TASK_ID={} (SLURM_ARRAY_TASK_MIN={}) is not a shard index", id, min));
+    return parse(std::to_string(*task - *first), count,
+                 fmt::format("SLURM_ARRAY_TASK_ID={} of SLURM_ARRAY_TASK_COUNT={} is not a shard (use --array=0-N or "
+                             "a contiguous range)",
+                             id, count));
+  }
+  if (const std::string index = env("JOB_COMPLETION_INDEX"); !index.empty()) {
+    const std::string count = env("SPOTTER_SHARD_COUNT");
+    if (count.empty())
+      return fail(errc::invalid_input,
+                  "JOB_COMPLETION_INDEX is set (a Kubernetes Indexed Job): set SPOTTER_SHARD_COUNT "
+                  "to the job's completions, or pass --shard i/n");
+    return parse(index, count,
+                 fmt::format("JOB_COMPLETION_INDEX={} of SPOTTER_SHARD_COUNT={} is not a shard", index, count));
+  }
+  return Shard{};
+}
+
+result<std::vector<eval::Arm>> arms_from(const std::string& list) {
+  std::vector<eval::Arm> arms;
+  std::stringstream in(list);
+  std::string name;
+  while (std::getline(in, name, ',')) {
+    const auto arm = from_string<eval::Arm>(name);
+    if (!arm)
+      return fail(errc::invalid_input,
+                  fmt::format("--arms: unknown arm \"{}\" (known: {})", name, choices_text<eval::Arm>()));
+    if (std::find(arms.begin(), arms.end(), *arm) != arms.end())
+      return fail(errc::invalid_input, fmt::format("--arms names {} twice", name));
+    arms.push_back(*arm);
+  }
+  if (arms.empty()) return fail(errc::invalid_input, "--arms: name at least one arm");
+  return arms;
+}
+
+int print_summary(const std::vector<std::string>& paths) {
+  auto lines = eval::merge_results(paths);
+  if (!lines) return complain(lines.error_value().message, exit_usage);
+  if (lines->empty()) return complain("no result lines in " + fmt::format("{}", fmt::join(paths, ", ")), exit_failed);
+  std::fputs(eval::render(eval::summarize_results(*lines, eval::task_family, eval::task_families())).c_str(), stdout);
+  return exit_ok;
+}
+
+int run_command(const RunFlags& flags) {
+  auto loaded = eval::load_config(flags.config);
+  if (!loaded) return complain(loaded.error_value().message, exit_usage);
+  eval::EvalConfig config = std::move(*loaded);
+  if (!flags.set.empty()) config.run.set = flags.set;
+  if (!flags.out.empty()) config.run.out = flags.out;
+  if (!flags.arms.empty()) {
+    auto arms = arms_from(flags.arms);
+    if (!arms) return complain(arms.error_value().message, exit_usage);
+    config.run.arms = *arms;
+  }
+  if (!flags.lanes.empty()) {
+    const auto lanes = strict_integer(flags.lanes, 1, 256);
+    if (!lanes) return complain("--lanes \"" + flags.lanes + "\": expected a whole number in 1..256", exit_usage);
+    config.run.lanes = static_cast<int>(*lanes);
+  }
+  if (flags.print_config) {
+    std::fputs(eval::to_toml(config).c_str(), stdout);
+    return exit_ok;
+  }
+  auto shard = shard_from(flags.shard);
+  if (!shard) return complain(shard.error_value().message, exit_usage);
+  auto set = eval::load_set(config, config.run.set);
+  if (!set) return complain(set.error_value().message, exit_usage);
+  eval::RunOptions options;
+  options.set_name = config.run.set;
+  options.shard_index = shard->index;
+  options.shard_count = shard->count;
+  options.write_traces = !flags.no_traces;
+  if (shard->count > 1) {
+    *set = eval::shard_of(*set, shard->index, shard->count);
+    if (set->empty())
+      return complain(fmt::format("shard {}/{} of {} is empty (more shards than episodes)", shard->index, shard->count,
+                                  config.run.set),
+                      exit_usage);
+    config.run.out += fmt::format("/shard-{}-of-{}", shard->index, shard->count);
+  }
+  if (!flags.only.empty()) {
+    auto only = eval::select_episodes(*set, flags.only);
+    if (!only) return complain(only.error_value().message, exit_usage);
+    options.only = std::move(*only);
+  }
+  if (auto ok = eval::preflight(config); !ok) return complain(ok.error_value().message, exit_usage);
+
+  ProgressDisplay progress(isatty(STDERR_FILENO) == 1);
+  if (!flags.quiet) options.progress = &progress;
+  options.stop = &stop_requested;
+  install_stop_handlers();
+  auto report = eval::run_evaluation(config, *set, options);
+  if (!report) return complain(report.error_value().message, exit_usage);  // found before any episode ran
+  if (report->failure) {
+    return complain(
+        fmt::format("the run failed: {}\n{} of {} (episode, arm) pairs are written in {}; the same command "
+                    "resumes",
+                    report->failure->message, report->ran + report->skipped, report->total, report->results_path),
+        exit_failed);
+  }
+  if (!flags.quiet) {
+    if (int code = print_summary({report->results_path}); code != exit_ok) return code;
+    std::printf("\nresults: %s (%zu ran now, %zu already there, %zu of %zu done)\n", report->results_path.c_str(),
+                report->ran, report->skipped, report->ran + report->skipped, report->total);
+  }
+  if (report->interrupted) return complain("interrupted; the same command resumes", exit_failed);
+  return exit_ok;
+}
+
+/// Every results file a path names: the file itself, or every results.jsonl under a directory (shards too).
+result<std::vector<std::string>> results_files(const std::vector<std::string>& paths) {
+  std::vector<std::string> files;
+  for (const auto& p : paths) {
+    std::error_code ec;
+    if (!std::filesystem::is_directory(p, ec)) {
+      if (!std::filesystem::exists(p, ec)) return fail(errc::invalid_input, p + ": no such file or directory");
+      files.push_back(p);
+      continue;
+    }
+    std::vector<std::string> found;
+    for (auto it = std::filesystem::recursive_directory_iterator(p, ec);
+         !ec && it != std::filesystem::recursive_directory_iterator(); it.increment(ec))
+      if (it->path().filename() == "results.jsonl") found.push_back(it->path().string());
+    if (ec) return fail(errc::invalid_input, fmt::format("{}: {}", p, ec.message()));
+    if (found.empty()) return fail(errc::invalid_input, p + " holds no results.jsonl");
+    std::sort(found.begin(), found.end());
+    files.insert(files.end(), found.begin(), found.end());
+  }
+  return files;
+}
+
+// ---- spotter plan check -----------------------------------------------------------------------------------
+
+struct PlanFlags {
+  std::string as = "decision", cameras, arms, workspace, file;
+};
+
+bool parse_cameras(std::string_view list, PlanRules& rules) {
+  rules.cameras.clear();
+  std::stringstream in{std::string(list)};
+  std::string item;
+  while (std::getline(in, item, ',')) {
+    const auto colon = item.find(':');
+    const auto x = item.find('x', colon == std::string::npos ? 0 : colon);
+    if (colon == std::string::npos || x == std::string::npos) return false;
+    const auto width = strict_integer(std::string_view(item).substr(colon + 1, x - colon - 1), 1, 16384);
+    const auto height = strict_integer(std::string_view(item).substr(x + 1), 1, 16384);
+    if (colon == 0 || !width || !height) return false;
+    rules.cameras.push_back(CameraInfo{item.substr(0, colon), static_cast<int>(*width), static_cast<int>(*height)});
+  }
+  return !rules.cameras.empty();
+}
+
+bool parse_workspace(std::string_view text, PlanRules& rules) {
+  double v[6];
+  std::size_t at = 0;
+  for (int k = 0; k < 6; ++k) {
+    const auto comma = k < 5 ? text.find(',', at) : text.size();
+    if (comma == std::string_view::npos) return false;
+    const auto item = text.substr(at, comma - at);
+    const auto [end, error] = std::from_chars(item.data(), item.data() + item.size(), v[k]);
+    if (item.empty() || error != std::errc{} || end != item.data() + item.size() || !std::isfinite(v[k])) return false;
+    at = comma + 1;
+  }
+  rules.workspace = Eigen::AlignedBox3d(Eigen::Vector3d(v[0], v[1], v[2]), Eigen::Vector3d(v[3], v[4], v[5]));
+  return !rules.workspace->isEmpty();
+}
+
+PlanRules default_rules() {
+  PlanRules rules;
+  rules.cameras = {{"left", 256, 256}, {"right", 256, 256}, {"wrist", 256, 256}};
+  return rules;
+}
+
+result<PlanRules> rules_from(const PlanFlags& flags) {
+  PlanRules rules = default_rules();
+  if (!flags.cameras.empty() && !parse_cameras(flags.cameras, rules))
+    return fail(errc::invalid_input, "--cameras: expected NAME:WxH,...");
+  if (!flags.arms.empty()) {
+    const auto arms = strict_integer(flags.arms, 1, 2);
+    if (!arms) return fail(errc::invalid_input, "--arms: 1 or 2");
+    rules.arms = static_cast<int>(*arms);
+  }
+  if (!flags.workspace.empty() && !parse_workspace(flags.workspace, rules))
+    return fail(errc::invalid_input, "--workspace: expected x0,y0,z0,x1,y1,z1 with x0 < x1, y0 < y1, z0 < z1");
+  return rules;
+}
+
+int plan_check(const PlanFlags& flags) {
+  auto rules = rules_from(flags);
+  if (!rules) return complain(rules.error_value().message, exit_usage);
+  auto read = io::read_text(flags.file, 1u << 20);  // a reply is at most 1 MiB, like the runtime's limit
+  if (!read) return complain(read.error_value().message, exit_usage);
+  const std::string& text = *read;
+  auto report = [](const error& e) {
+    std::printf("REJECTED: %s\n", e.message.c_str());
+    return exit_failed;
+  };
+  if (flags.as == "plan") {
+    auto value = json::parse(text);
+    if (!value) return report(value.error_value());
+    auto plan = parse_plan(*value, *rules);
+    if (!plan) return report(plan.error_value());
+    std::printf("OK plan %s\n", to_json(*plan).c_str());
+  } else if (flags.as == "review") {
+    auto review = parse_review(text, *rules);
+    if (!review) return report(review.error_value());
+    std::printf("OK review %s plan %s\n", std::string(to_string(review->verdict)).c_str(),
+                to_json(review->next).c_str());
+  } else {
+    const auto mode = flags.as == "decision" ? JudgeMode::decision : JudgeMode::verification;
+    auto decision = parse_decision(text, mode, *rules);
+    if (!decision) return report(decision.error_value());
+    std::printf("OK %s plan %s\n", std::string(to_string(decision->verdict)).c_str(), to_json(decision->plan).c_str());
+    if (!decision->expectation.empty())
+      std::printf("expectation: %s\n", printable_excerpt(decision->expectation, 2000).c_str());
+  }
+  return exit_ok;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"spotter " + std::string(version_string) +
+               ": the policy leads, vision-language models supervise it in parallel and repair what went wrong"};
+  app.set_version_flag("--version", std::string("spotter ") + version_string);
+  app.require_subcommand(1);
+  app.footer(
+      "Examples:\n"
+      "  spotter run --config configs/tabletop.toml                 the embedded evaluation (resumes if interrupted)\n"
+      "  spotter run --config configs/tabletop.toml --set builtin:tabletop-quick --arms alone,spotter,sync\n"
+      "  spotter run --config my.toml --shard 3/8                   shard 3 of 8 into OUT/shard-3-of-8\n"
+      "  spotter summary out/                                       merge every results.jsonl under out/\n"
+      "  spotter plan check reply.txt                               validate a judge reply\n"
+      "Exit codes: 0 ok, 1 the run failed or was interrupted (or a plan was rejected), 2 bad usage, config or set.");
+
+  RunFlags run;
+  auto* run_cmd = app.add_subcommand("run",
+                                     "Run (or resume) an evaluation: every (episode, arm) its results directory "
+                                     "does not hold yet");
+  run_cmd->add_option("--config", run.config, "the evaluation config (TOML), e.g. configs/tabletop.toml")->required();
+  run_cmd->add_option("--set", run.set,
+                      "episode set: a file of TASK:SEED:EPISODE lines, or builtin:tabletop-quick | "
+                      "builtin:tabletop-full (overrides run.set)");
+  run_cmd->add_option("--arms", run.arms, "comma-separated arms (overrides run.arms); see `spotter arms`");
+  run_cmd->add_option("--out", run.out, "results directory (overrides run.out); an existing one is resumed");
+  run_cmd->add_option("--lanes", run.lanes, "episodes in flight at once, 1..256 (overrides run.lanes)");
+  run_cmd->add_option("--shard", run.shard,
+                      "run shard i of n (0 <= i < n) into OUT/shard-i-of-n; default from "
+                      "SLURM_ARRAY_TASK_ID/COUNT or JOB_COMPLETION_INDEX + SPOTTER_SHARD_COUNT");
+  run_cmd->add_option("--only", run.only, "only TASK or TASK:SEED:EPISODE of the set");
+  run_cmd->add_flag("--print-config", run.print_config, "print the effective config (file and flags) and exit");
+  run_cmd->add_flag("--no-traces", run.no_traces, "write no per-episode traces");
+  run_cmd->add_flag("--quiet", run.quiet, "no progress and no table");
+
+  std::vector<std::string> summary_paths;
+  auto* summary_cmd = app.add_subcommand("summary",
+                                         "The paper's tables from any number of results files or directories "
+                                         "(shards merge; inconsistent files are refused)");
+  summary_cmd->add_option("paths", summary_paths, "results.jsonl files or directories holding them")->required();
+
+  PlanFlags plan;
+  auto* plan_cmd =
+      app.add_subcommand("plan", "The primitive language: check a judge reply or plan, print the interface");
+  plan_cmd->require_subcommand(1);
+  auto* check_cmd = plan_cmd->add_subcommand("check", "Validate a judge reply or a plan file the way the runtime will");
+  check_cmd->add_option("--as", plan.as, "what FILE holds")
+      ->check(CLI::IsMember({"decision", "verification", "review", "plan"}));
+  check_cmd->add_option("--cameras", plan.cameras, "cameras NAME:WxH,... (default left, right, wrist at 256x256)");
+  check_cmd->add_option("--arms", plan.arms, "arms of the robot, 1 or 2");
+  check_cmd->add_option("--workspace", plan.workspace, "workspace box x0,y0,z0,x1,y1,z1 [m]");
+  check_cmd->add_option("file", plan.file, "the reply or plan, or - for stdin")->required();
+  auto* interface_cmd = plan_cmd->add_subcommand("interface", "Print the primitive interface text the judge is given");
+  auto* schema_cmd = plan_cmd->add_subcommand("schema", "Print the JSON Schema of a plan step");
+
+  auto* arms_cmd = app.add_subcommand("arms", "List the arms, one line each");
+
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::CallForHelp& e) {
+    return app.exit(e);
+  } catch (const CLI::CallForVersion& e) {
+    return app.exit(e);
+  } catch (const CLI::ParseError& e) {
+    app.exit(e);
+    return exit_usage;
+  }
+  if (*run_cmd) return run_command(run);
+  if (*summary_cmd) {
+    auto files = results_files(summary_paths);
+    if (!files) return complain(files.error_value().message, exit_usage);
+    return print_summary(*files);
+  }
+  if (*check_cmd) return plan_check(plan);
+  if (*interface_cmd) return std::fputs(primitive_interface_text(default_rules()).c_str(), stdout), exit_ok;
+  if (*schema_cmd) return std::puts(step_json_schema(default_rules()).c_str()), exit_ok;
+  if (*arms_cmd) {
+    for (std::size_t a = 0; a < enum_names<eval::Arm>::names.size(); ++a) {
+      const auto arm = static_cast<eval::Arm>(a);
+      std::printf("%-15s %s\n", std::string(to_string(arm)).c_str(), std::string(eval::describe(arm)).c_str());
+    }
+    return exit_ok;
+  }
+  return exit_usage;
+}
