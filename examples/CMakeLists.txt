@@ -1,6 +1,4 @@
 # Each example is one standalone file; the tests run them, so they keep working.
-find_package(PkgConfig REQUIRED)
-pkg_check_modules(SPOTTER_STB_EXAMPLES REQUIRED IMPORTED_TARGET stb)
 add_executable(spotter_demo 01_runtime_demo.cpp)
 add_executable(spotter_example_own_adapters 02_own_adapters.cpp)
 foreach(target spotter_demo spotter_example_own_adapters)
@@ -12,12 +10,15 @@ if(SPOTTER_BUILD_TESTS)
   add_test(NAME example_own_adapters COMMAND spotter_example_own_adapters)
 endif()
 
-if(TARGET spotter_mujoco)
+if(TARGET spotter_eval)
   add_executable(spotter_tabletop_eval 03_tabletop_eval.cpp)
-  target_link_libraries(spotter_tabletop_eval PRIVATE spotter::mujoco spotter_warnings PkgConfig::SPOTTER_STB_EXAMPLES)
+  target_link_libraries(spotter_tabletop_eval PRIVATE spotter::eval spotter_warnings)
   if(SPOTTER_BUILD_TESTS)
-    add_test(NAME example_tabletop_eval COMMAND spotter_tabletop_eval --episodes-per-task 1 --out ${CMAKE_CURRENT_BINARY_DIR}/tabletop_eval)
-    set_tests_properties(example_tabletop_eval PROPERTIES PASS_REGULAR_EXPRESSION "95% bootstrap interval")
+    add_test(NAME example_tabletop_eval_clean COMMAND ${CMAKE_COMMAND} -E rm -rf ${CMAKE_CURRENT_BINARY_DIR}/tabletop_eval)
+    add_test(NAME example_tabletop_eval COMMAND spotter_tabletop_eval ${CMAKE_CURRENT_BINARY_DIR}/tabletop_eval)
+    set_tests_properties(example_tabletop_eval_clean PROPERTIES FIXTURES_SETUP example_eval_clean)
+    set_tests_properties(example_tabletop_eval PROPERTIES FIXTURES_REQUIRED example_eval_clean
+      PASS_REGULAR_EXPRESSION "95% bootstrap interval.*36 \\(episode, arm\\) pairs ran now, 0 were already")
   endif()
 endif()
 

@@ -40,6 +40,8 @@ for scenario in ("handoff", "lead_gate", "repair_interrupt"):
 PY
 "$build/bench/spotter_schedule_bench" --json "$out/schedule.json"
 echo
+# 64 VLM-supervised episodes as coroutine lanes against a loopback server answering in 1 s (about a minute).
+if [[ -x "$build/bench/spotter_eval_lanes_bench" ]]; then "$build/bench/spotter_eval_lanes_bench" --lanes 64; echo; fi
 if [[ -f "$root/build/compile_commands.json" ]]; then bash "$root/scripts/compile_times.sh"; fi
 
 if ((instructions)); then

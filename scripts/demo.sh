@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
-# Installs what is missing, builds, and runs the main demo: the embedded MuJoCo evaluation (96 episodes on
-# identical scenes for the policy alone at 1.0x and 1.8x and Spotter at 1.8x). Extra arguments go to the demo,
-# e.g. --episodes-per-task 50 for a larger set, --latency paper-qwen for the paper's service times.
+# Installs what is missing, builds the spotter command, and runs the main demo: the embedded MuJoCo evaluation
+# (configs/tabletop.toml: 96 episodes on identical scenes for the policy alone at 1.0x and 1.8x and Spotter at
+# 1.8x) into out/tabletop, then prints the paper's tables. A rerun resumes (nothing is run twice); extra arguments
+# go to `spotter run`, e.g. --arms alone,spotter,sync or --config configs/tabletop-paper-time.toml.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 "$root/scripts/install-deps.sh"
 cmake -S "$root" -B "$root/build" -DCMAKE_BUILD_TYPE=Release -DSPOTTER_BUILD_TESTS=OFF >/dev/null
-cmake --build "$root/build" --target spotter_tabletop_eval -j"$(nproc)"
-mkdir -p "$root/out"
-cd "$root/out"
-exec "$root/build/examples/spotter_tabletop_eval" "$@"
+cmake --build "$root/build" --target spotter_cli -j"$(nproc)"
+cd "$root"
+exec "$root/build/tools/spotter" run --config configs/tabletop.toml "$@"

@@ -2,7 +2,7 @@
 # Installs the Debian 12 packages spotter needs, only those that are missing (run as root).
 set -euo pipefail
 packages=(build-essential cmake pkg-config libasio-dev libeigen3-dev libfmt-dev catch2 libbenchmark-dev libstb-dev
-  libmujoco-dev libosmesa6-dev libqhull-dev libcurl4-openssl-dev)
+  libmujoco-dev libosmesa6-dev libqhull-dev libcurl4-openssl-dev libsimdjson-dev libtomlplusplus-dev libcli11-dev)
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
