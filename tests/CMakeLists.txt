@@ -9,7 +9,9 @@ function(spotter_test name)
   if(TARGET spotter_sanitizers)
     target_link_libraries(${name} PRIVATE spotter_sanitizers)
   endif()
-  catch_discover_tests(${name} TEST_PREFIX "${name}:")
+  # --warn NoTests: a name ctest cannot hand to Catch intact (a ";" is a CMake list separator) fails instead of
+  # matching nothing and passing.
+  catch_discover_tests(${name} TEST_PREFIX "${name}:" EXTRA_ARGS --warn NoTests)
 endfunction()
 
 # Pure code: value types, concepts, rules (no scheduling).
@@ -38,7 +40,8 @@ endif()
 
 # The HTTP transport and VLM clients, against loopback servers.
 if(TARGET spotter_vlm)
-  spotter_test(spotter_vlm_tests vlm/http_test.cpp vlm/retry_test.cpp vlm/chat_test.cpp vlm/judge_test.cpp vlm/replica_test.cpp vlm/responses_test.cpp)
+  spotter_test(spotter_vlm_tests vlm/http_test.cpp vlm/retry_test.cpp vlm/chat_test.cpp vlm/judge_test.cpp vlm/replica_test.cpp vlm/responses_test.cpp
+    vlm/serving_test.cpp)
   target_link_libraries(spotter_vlm_tests PRIVATE spotter::vlm)
 endif()
 

@@ -110,7 +110,7 @@ static_assert(diagnose::judge<archetype::Judge>());
 static_assert(diagnose::repair_executor<archetype::Repairer>());
 static_assert(diagnose::clock<VirtualClock>());
 
-TEST_CASE("concept checks are compile-time; this case pins that the TU was built", "[concepts]") {
+TEST_CASE("concept checks are compile-time, this case pins that the TU was built", "[concepts]") {
   CHECK(Environment<archetype::Environment>);
   CHECK_FALSE(Screener<negative::OmniscientScreener>);
 }

@@ -139,7 +139,7 @@ TEST_CASE("a result line reads back field for field, with the reference's names 
   CHECK(back->tokens.cached_tokens == 900);
 }
 
-TEST_CASE("a malformed results file names the line; a torn tail is cut off and rewritten", "[eval][results]") {
+TEST_CASE("a malformed results file names the line, a torn tail is cut off and rewritten", "[eval][results]") {
   const std::string dir = fresh_directory("torn");
   std::filesystem::create_directories(dir);
   const std::string path = dir + "/results.jsonl";

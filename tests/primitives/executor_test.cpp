@@ -141,7 +141,7 @@ TEST_CASE("executor: contact force above 40 N stops the segment", "[executor]") 
   CHECK(b.arm.pose(0).translation().z() > 0.255);  // stopped at the first step in contact
 }
 
-TEST_CASE("executor: closing on nothing stops the segment; closing on an object does not", "[executor]") {
+TEST_CASE("executor: closing on nothing stops the segment, closing on an object does not", "[executor]") {
   Bench empty;
   empty.arm.closed_aperture_mm = 0.0;
   const auto missed = empty.run({Step{SetGripper{GripperCommand::close}}, Step{Lift{0.05}}});

@@ -100,7 +100,7 @@ TEST_CASE("trigger: new empty-gripper evidence calls at once unless the judge in
   CHECK(judge_trigger(history, empty, mode, false).call_judge);
 }
 
-TEST_CASE("trigger: short context needs one flag; no-screener mode judges every window", "[rules][trigger]") {
+TEST_CASE("trigger: short context needs one flag, no-screener mode judges every window", "[rules][trigger]") {
   const CheckRecord flagged{true, false, false, false};
   CHECK(judge_trigger({}, flagged, TriggerMode::one_flag, false).call_judge);
   CHECK_FALSE(judge_trigger({}, CheckRecord{}, TriggerMode::one_flag, false).call_judge);

@@ -72,7 +72,7 @@ TEST_CASE("a grasp offset by 6 cm misses and the gripper closes on nothing", "[s
   CHECK(world->arm().aperture_mm < 12);
 }
 
-TEST_CASE("the oracle: placed and released on the plate is success; held above it, or beside it, is not", "[sim]") {
+TEST_CASE("the oracle: placed and released on the plate is success, held above it, or beside it, is not", "[sim]") {
   auto world = make("PickCubeToPlate");
   TabletopOracle oracle(*world);
   CHECK_FALSE(oracle.task_succeeded());

@@ -192,7 +192,7 @@ TEST_CASE("cancel_all fails the requests in flight with cancelled", "[vlm][http]
   CHECK(client.in_flight() == 0);
 }
 
-TEST_CASE("a request abandoned through its cancellation slot completes with cancelled; others go on", "[vlm][http]") {
+TEST_CASE("a request abandoned through its cancellation slot completes with cancelled, others go on", "[vlm][http]") {
   auto held = std::make_shared<Gate>();  // the slow reply waits until the cancellation is done
   LoopbackServer server([held](const ServerRequest& request) {
     ServerReply r;

@@ -37,15 +37,14 @@ struct Replicas {
       }));
     }
   }
-  std::string list() const {
-    return servers[0]->url() + "," + servers[1]->url() + "/, " + servers[2]->url();
-  }
+  std::string list() const { return servers[0]->url() + "," + servers[1]->url() + "/, " + servers[2]->url(); }
   std::vector<std::shared_ptr<std::atomic<bool>>> failing;
   std::vector<std::unique_ptr<LoopbackServer>> servers;
 };
 
 struct Rig {
-  explicit Rig(ReplicaPool& pool) : clock{io}, http(io.get_executor()), chat(http, clock, endpoint(), no_retries(), 1, &pool) {}
+  explicit Rig(ReplicaPool& pool)
+      : clock{io}, http(io.get_executor()), chat(http, clock, endpoint(), no_retries(), 1, &pool) {}
   static ChatEndpoint endpoint() { return ChatEndpoint{"", "m", "", ThinkingOff::not_sent}; }
   static RetryOptions no_retries() {
     RetryOptions o;
@@ -75,7 +74,7 @@ TEST_CASE("replica lists parse the same everywhere, and bad entries are named", 
         "replica \"ftp://b\" is not an http:// or https:// base URL");
 }
 
-TEST_CASE("a session always goes to its home replica; sessions spread over replicas", "[vlm][replicas]") {
+TEST_CASE("a session always goes to its home replica, sessions spread over replicas", "[vlm][replicas]") {
   Replicas r;
   auto pool = ReplicaPool::parse(r.list());
   REQUIRE(pool);
