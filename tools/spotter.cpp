@@ -257,7 +257,9 @@ int run_command(const RunFlags& flags) {
     if (!only) return complain(only.error_value().message, exit_usage);
     options.only = std::move(*only);
   }
-  if (auto ok = eval::preflight(config); !ok) return complain(ok.error_value().message, exit_usage);
+  std::vector<std::string> warnings;
+  if (auto ok = eval::preflight(config, &warnings); !ok) return complain(ok.error_value().message, exit_usage);
+  for (const auto& w : warnings) std::fprintf(stderr, "spotter: %s\n", w.c_str());
 
   ProgressDisplay progress(isatty(STDERR_FILENO) == 1);
   if (!flags.quiet) options.progress = &progress;

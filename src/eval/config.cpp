@@ -7,6 +7,7 @@
 #include <cmath>
 
 #include "spotter/backends/latency/latency.hpp"
+#include "spotter/backends/vlm/url.hpp"
 #include "spotter/io/read_file.hpp"
 
 namespace spotter::eval {
@@ -50,6 +51,29 @@ class Section {
       values.push_back(s->get());
     }
     out = std::move(values);
+  }
+  /// Base URLs of servers: each checked (http(s), a host, no query string or fragment); shown redacted.
+  void urls(const char* key, std::vector<std::string>& out) {
+    const toml::node* n = take(key);
+    if (n == nullptr) return;
+    const auto* a = n->as_array();
+    if (a == nullptr) return error(*n, key, "must be an array of base URLs");
+    std::vector<std::string> values;
+    for (const auto& item : *a) {
+      const auto* s = item.as_string();
+      if (s == nullptr) return error(item, key, "must be an array of base URLs");
+      auto url = vlm::check_base_url(s->get());
+      if (!url) return error(item, key, url.error_value().message);
+      values.push_back(std::move(*url));
+    }
+    out = std::move(values);
+  }
+  void boolean(const char* key, bool& out) {
+    const toml::node* n = take(key);
+    if (n == nullptr) return;
+    const auto* v = n->as_boolean();
+    if (v == nullptr) return error(*n, key, "must be true or false");
+    out = v->get();
   }
   void integer(const char* key, int& out, long long min, long long max) {
     std::optional<int> v;
@@ -211,7 +235,7 @@ result<EvalConfig> parse_config(std::string_view text, const std::string& source
   Section supervisor = root.table("supervisor");
   supervisor.string("kind", c.supervisor.kind, {"heuristic", "vlm"});
   supervisor.string("api", c.supervisor.vlm.api, {"chat", "responses"});
-  supervisor.strings("urls", c.supervisor.vlm.urls);
+  supervisor.urls("urls", c.supervisor.vlm.urls);
   supervisor.string("model", c.supervisor.vlm.model);
   supervisor.string("screener_model", c.supervisor.vlm.screener_model);
   supervisor.string("thinking", c.supervisor.vlm.thinking, {"chat_template_kwargs", "reasoning_effort_none", "none"});
@@ -219,6 +243,11 @@ result<EvalConfig> parse_config(std::string_view text, const std::string& source
   supervisor.string("key_env", c.supervisor.vlm.key_env);
   supervisor.string("key_file", c.supervisor.vlm.key_file);
   supervisor.number("timeout_s", c.supervisor.vlm.timeout_s, 1, 3600);
+  supervisor.integer("max_images", c.supervisor.vlm.max_images, 1, 1000);
+  supervisor.boolean("stateless", c.supervisor.vlm.stateless);
+  supervisor.number("decision_deadline_s", c.supervisor.vlm.decision_deadline_s, 1, 7200);
+  supervisor.number("screening_deadline_s", c.supervisor.vlm.screening_deadline_s, 1, 3600);
+  supervisor.number("stall_s", c.supervisor.vlm.stall_s, 1, 3600);
   supervisor.finish();
   if (c.supervisor.kind == "vlm" && (c.supervisor.vlm.urls.empty() || c.supervisor.vlm.model.empty()))
     errors.push_back(source + ": supervisor.kind = \"vlm\" needs supervisor.urls and supervisor.model");
@@ -259,7 +288,7 @@ std::string to_toml(const EvalConfig& c) {
   std::string arms;
   for (Arm a : c.run.arms) arms += fmt::format("{}\"{}\"", arms.empty() ? "" : ", ", to_string(a));
   std::string urls;
-  for (const auto& u : c.supervisor.vlm.urls) urls += (urls.empty() ? "" : ", ") + quoted(u);
+  for (const auto& u : c.supervisor.vlm.urls) urls += (urls.empty() ? "" : ", ") + quoted(vlm::redact_url(u));
   std::string out;
   out += fmt::format("[run]\nset = {}\narms = [{}]\nlanes = {}\nout = {}\n\n", quoted(c.run.set), arms, c.run.lanes,
                      quoted(c.run.out));
@@ -271,9 +300,11 @@ std::string to_toml(const EvalConfig& c) {
   const auto& v = c.supervisor.vlm;
   out += fmt::format(
       "[supervisor]\nkind = {}\napi = {}\nurls = [{}]\nmodel = {}\nscreener_model = {}\nthinking = {}\n"
-      "reasoning_effort = {}\nkey_env = {}\nkey_file = {}\ntimeout_s = {}\n\n",
+      "reasoning_effort = {}\nkey_env = {}\nkey_file = {}\ntimeout_s = {}\nmax_images = {}\nstateless = {}\n"
+      "decision_deadline_s = {}\nscreening_deadline_s = {}\nstall_s = {}\n\n",
       quoted(c.supervisor.kind), quoted(v.api), urls, quoted(v.model), quoted(v.screener_model), quoted(v.thinking),
-      quoted(v.reasoning_effort), quoted(v.key_env), quoted(v.key_file), v.timeout_s);
+      quoted(v.reasoning_effort), quoted(v.key_env), quoted(v.key_file), v.timeout_s, v.max_images, v.stateless,
+      v.decision_deadline_s, v.screening_deadline_s, v.stall_s);
   out += fmt::format("[episode]\npolicy = {}\ncontext = \"{}\"\nbudget_factor = {}\n", quoted(c.episode.policy),
                      to_string(c.episode.context), c.episode.budget_factor);
   auto optional = [&](const char* key, const std::optional<int>& value) {

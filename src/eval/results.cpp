@@ -83,11 +83,11 @@ std::string to_json(const ResultLine& l) {
   append_json_string(out, l.end_detail);
   out += fmt::format(
       R"(,"steps":{},"wall_s":{:.3f},"sync_equivalent_s":{:.3f},"interventions":{},"judge_calls":{},"judge_attempts":{},)"
-      R"("screened_windows":{},"model_s":{:.3f},"screen_s":{:.3f},"stale_steps":{},"stale_ivs":{},)"
+      R"("http_attempts":{},"http_failures":{},"screened_windows":{},"model_s":{:.3f},"screen_s":{:.3f},"stale_steps":{},"stale_ivs":{},)"
       R"("tokens":{{"in":{},"out":{},"cached":{}}},"unchecked_chunks":{},"trace":)",
-      l.steps, l.wall_s, l.sync_equivalent_s, l.interventions, l.judge_calls, l.judge_attempts, l.screened_windows,
-      l.model_s, l.screen_s, l.stale_steps, l.stale_ivs, l.tokens.input_tokens, l.tokens.output_tokens,
-      l.tokens.cached_tokens, l.unchecked_chunks);
+      l.steps, l.wall_s, l.sync_equivalent_s, l.interventions, l.judge_calls, l.judge_attempts, l.http_attempts,
+      l.http_failures, l.screened_windows, l.model_s, l.screen_s, l.stale_steps, l.stale_ivs, l.tokens.input_tokens,
+      l.tokens.output_tokens, l.tokens.cached_tokens, l.unchecked_chunks);
   append_json_string(out, l.trace);
   out += ",\"spotter\":";
   append_json_string(out, l.spotter);
@@ -123,6 +123,8 @@ result<ResultLine> parse_result_line(std::string_view text) {
   l.interventions = static_cast<int>(f.number("interventions"));
   l.judge_calls = static_cast<int>(f.number("judge_calls"));
   l.judge_attempts = static_cast<int>(f.number("judge_attempts"));
+  l.http_attempts = static_cast<int>(f.number("http_attempts"));
+  l.http_failures = static_cast<int>(f.number("http_failures"));
   l.screened_windows = static_cast<int>(f.number("screened_windows"));
   l.model_s = f.number("model_s");
   l.screen_s = f.number("screen_s");

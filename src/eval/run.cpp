@@ -4,6 +4,11 @@
 #include <fmt/format.h>
 #include <fmt/ranges.h>
 
+#include <fcntl.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <map>
@@ -17,6 +22,7 @@
 #include "spotter/backends/latency/latency.hpp"
 #include "spotter/backends/policy/scripted_tabletop_policy.hpp"
 #include "spotter/backends/sim/tabletop_env.hpp"
+#include "spotter/backends/vlm/url.hpp"
 #include "spotter/backends/vlm/vlm_judge.hpp"
 #include "spotter/backends/vlm/vlm_screener.hpp"
 #include "spotter/codec/trace_jsonl.hpp"
@@ -134,6 +140,8 @@ ResultLine line_of(const EpisodeId& id, Arm arm, bool success, const EpisodeResu
   l.interventions = r.interventions;
   l.judge_calls = r.summary.judge_calls;
   l.judge_attempts = r.summary.judge_attempts;
+  l.http_attempts = r.summary.http_attempts;
+  l.http_failures = r.summary.http_failures;
   l.screened_windows = r.summary.screen_calls;
   for (const auto& e : trace.events()) {
     if (e.kind == EventKind::judge_call || e.kind == EventKind::review_call) l.model_s += to_seconds(e.length());
@@ -148,11 +156,75 @@ ResultLine line_of(const EpisodeId& id, Arm arm, bool success, const EpisodeResu
   return l;
 }
 
+/// The trace file of an episode, relative to the results directory.
+std::string trace_name(const EpisodeId& id, Arm arm) {
+  return fmt::format("traces/{}_{}_{}_{}.jsonl", id.task, id.seed, id.episode, to_string(arm));
+}
+
+/// Streams an episode's trace to a file as the episode runs: one line per completed event (one write each, with
+/// its sequence number "seq"), so that a run killed mid-episode keeps what happened up to the kill. The whole
+/// trace replaces it when the episode is written.
+class TraceStream {
+ public:
+  TraceStream(const std::string& path, std::string episode) : episode_(std::move(episode)) {
+    fd_ = ::open(path.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+  }
+  ~TraceStream() {
+    if (fd_ >= 0) ::close(fd_);
+  }
+  TraceStream(const TraceStream&) = delete;
+  TraceStream& operator=(const TraceStream&) = delete;
+
+  /// Writes the events completed since the last call (spans once they have ended).
+  void operator()(const Trace& trace) {
+    if (fd_ < 0) return;
+    const auto& events = trace.events();
+    std::erase_if(open_, [&](std::size_t i) {
+      if (events[i].open) return false;
+      write(i, events[i]);
+      return true;
+    });
+    for (; next_ < events.size(); ++next_)
+      if (events[next_].open)
+        open_.push_back(next_);
+      else
+        write(next_, events[next_]);
+  }
+
+ private:
+  void write(std::size_t seq, const TraceEvent& event) {
+    std::string line = fmt::format("{{\"seq\":{},", seq) + to_json(event, episode_).substr(1) + "\n";
+    if (::write(fd_, line.data(), line.size()) != static_cast<ssize_t>(line.size())) {
+      ::close(fd_);  // a full disk: the stream stops (the final trace write reports the error)
+      fd_ = -1;
+    }
+  }
+  int fd_ = -1;
+  std::string episode_;
+  std::size_t next_ = 0;
+  std::vector<std::size_t> open_;  // spans still running
+};
+
+/// Puts every HTTP attempt of a model client into the episode's trace: status, error, retry delay and tokens.
+template <class Clock>
+vlm::AttemptObserver attempts_into(Trace& trace, Clock& clock, std::string role) {
+  return [&trace, &clock, role = std::move(role)](const vlm::AttemptRecord& a) {
+    std::string detail =
+        fmt::format("{} {}: {}", role, a.url, a.status != 0 ? fmt::format("HTTP {}", a.status) : "no response");
+    if (!a.error.empty()) detail += " (" + printable_excerpt(a.error, 300) + ")";
+    if (a.retry_in > duration::zero()) detail += fmt::format("; retry in {:.2f} s", to_seconds(a.retry_in));
+    TraceEvent& e = trace.instant(EventKind::http_attempt, clock.now(), std::move(detail));
+    e.http_status = static_cast<int>(a.status);
+    e.failed = !a.error.empty();
+    e.usage = a.usage;
+  };
+}
+
 /// One episode of one arm on the tabletop world, on `clock` (a VirtualClock, or a RealClock with VLM servers).
 template <class Clock>
 task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, const std::string& hash,
                                              const EpisodeId& id, Arm arm, asio::thread_pool& physics,
-                                             VlmShared* vlm_shared) {
+                                             VlmShared* vlm_shared, std::string stream_path = {}) {
   auto spec = sim::find_task(id.task);
   if (!spec) co_return unexpected{spec.error_value()};
   const std::uint64_t env_seed = sim::environment_seed(id.seed, id.episode);
@@ -181,6 +253,11 @@ task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, 
   auto done = [&] { return oracle.task_succeeded(); };
 
   EpisodeRecord record;
+  std::optional<TraceStream> stream;
+  if (!stream_path.empty()) {
+    stream.emplace(stream_path, id.name());
+    record.trace.on_record([&stream](const Trace& trace) { (*stream)(trace); });
+  }
   result<EpisodeResult> outcome = fail(errc::adapter_failure, "not run");
   const Robot robot{.env = env, .policy = policy};
   if (!supervised(arm)) {
@@ -207,27 +284,34 @@ task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, 
                                               ? vlm::ThinkingOff::reasoning_effort_none
                                           : v.thinking == "none" ? vlm::ThinkingOff::not_sent
                                                                  : vlm::ThinkingOff::chat_template_kwargs;
-        vlm::ChatEndpoint judge_endpoint{"", v.model, vlm_shared->key, thinking, from_seconds(v.timeout_s)};
+        vlm::ChatEndpoint judge_endpoint{"",          v.model, vlm_shared->key, thinking, from_seconds(v.timeout_s),
+                                         v.max_images};
         vlm::ChatEndpoint screener_endpoint = judge_endpoint;
         if (!v.screener_model.empty()) screener_endpoint.model = v.screener_model;
         judge_chat.emplace(vlm_shared->http, clock, judge_endpoint, vlm::RetryOptions{}, env_seed + 11,
                            &vlm_shared->replicas);
         screener_chat.emplace(vlm_shared->http, clock, screener_endpoint, vlm::RetryOptions{}, env_seed + 12,
                               &vlm_shared->replicas);
+        judge_chat->observe_attempts(attempts_into(record.trace, clock, "judge"));
+        screener_chat->observe_attempts(attempts_into(record.trace, clock, "screener"));
         vlm::ScreenerOptions screener_options;
         screener_options.context = config.context;
+        screener_options.deadline = from_seconds(v.screening_deadline_s);
         vlm_screener.emplace(*screener_chat, clock, vlm_shared->encoder, screener_options);
         vlm::JudgeOptions judge_options;
         judge_options.context = config.context;
         judge_options.session = id.name() + " " + std::string(to_string(arm));
+        judge_options.decision_deadline = from_seconds(v.decision_deadline_s);
         for (const char* camera : sim::TabletopWorld::cameras)
           judge_options.rules.cameras.push_back(CameraInfo{camera, c.world.image_px, c.world.image_px});
         judge_options.rules.workspace = sim::executor_limits(*spec).workspace;
         if (v.api == "responses") {
-          vlm::ResponsesEndpoint endpoint{v.urls.front(), v.model, vlm_shared->key, v.reasoning_effort,
-                                          from_seconds(v.timeout_s)};
+          vlm::ResponsesEndpoint endpoint{
+              v.urls.front(), v.model,    vlm_shared->key, v.reasoning_effort, from_seconds(v.timeout_s),
+              v.max_images,   v.stateless};
           responses_conversation.emplace(vlm_shared->http, clock, endpoint, vlm::judge_briefing(judge_options),
                                          vlm::RetryOptions{}, env_seed + 13, config.context.restart_tokens);
+          responses_conversation->observe_attempts(attempts_into(record.trace, clock, "judge"));
           responses_judge.emplace(*responses_conversation, clock, vlm_shared->encoder, judge_options);
           judge = std::make_unique<JudgeRef<vlm::VlmJudge<Clock, vlm::ResponsesConversation<Clock>>>>(*responses_judge);
         } else {
@@ -249,6 +333,10 @@ task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, 
     PrimitiveExecutor<sim::TabletopEnv<Clock>> executor(env, sim::executor_limits(*spec));
     outcome = co_await run_episode(clock, robot, Supervision{delayed_screener, delayed_judge, executor}, done, config,
                                    record.trace);
+  }
+  if (stream) {
+    (*stream)(record.trace);
+    record.trace.on_record(nullptr);  // the stream ends with this frame; the record outlives it
   }
   if (!outcome) co_return unexpected{outcome.error_value()};
   const bool success = co_await offload(physics, clock, [&] { return oracle.task_succeeded(); });
@@ -274,12 +362,14 @@ class Sink {
   result<void> write(EpisodeRecord& record) {
     std::lock_guard lock(mutex_);
     if (options_.write_traces) {
-      const std::string name = fmt::format("traces/{}_{}_{}_{}.jsonl", record.line.task, record.line.seed,
-                                           record.line.episode, to_string(record.line.arm));
+      const std::string name = trace_name(record.line.id(), record.line.arm);
       std::ofstream out(directory_ + "/" + name, std::ios::trunc);
       write_jsonl(out, record.trace, record.line.id().name());
       out.flush();
-      if (!out) return fail(errc::invalid_input, fmt::format("cannot write {}/{}", directory_, name));
+      if (!out)
+        return fail(errc::invalid_input, fmt::format("cannot write {}/{}: {}", directory_, name, std::strerror(errno)));
+      std::error_code ignored;  // the stream's file has served its purpose
+      std::filesystem::remove(directory_ + "/" + name + ".partial", ignored);
       record.line.trace = name;
     }
     if (auto ok = writer_.append(record.line); !ok) return ok;
@@ -299,6 +389,11 @@ class Sink {
   mutable std::mutex mutex_;
   std::size_t written_ = 0;
 };
+
+/// Where an episode's trace streams while it runs ("" when traces are not written).
+std::string stream_path(const EvalConfig& c, const RunOptions& o, const WorkItem& item) {
+  return o.write_traces ? c.run.out + "/" + trace_name(item.id, item.arm) + ".partial" : std::string();
+}
 
 bool stop_requested(const RunOptions& o) { return o.stop != nullptr && o.stop->load(); }
 
@@ -320,8 +415,8 @@ result<void> run_virtual(const EvalConfig& c, const std::string& hash, const std
       if (i >= work.size()) return;
       asio::io_context context;
       VirtualClock clock(context);
-      auto record =
-          run_to_completion(clock, tabletop_episode(clock, c, hash, work[i].id, work[i].arm, physics, nullptr));
+      auto record = run_to_completion(clock, tabletop_episode(clock, c, hash, work[i].id, work[i].arm, physics, nullptr,
+                                                              stream_path(c, options, work[i])));
       result<void> written = record && *record ? sink.write(**record) : result<void>{};
       const error* problem = !record    ? &record.error_value()
                              : !*record ? &record->error_value()
@@ -353,7 +448,9 @@ result<void> run_real(const EvalConfig& c, const std::string& hash, const std::v
   if (!key) return unexpected{key.error_value()};
   asio::io_context context;
   RealClock clock(context);
-  vlm::HttpClient http(context.get_executor());
+  vlm::HttpOptions http_options;
+  http_options.stall_after = from_seconds(c.supervisor.vlm.stall_s);
+  vlm::HttpClient http(context.get_executor(), http_options);
   asio::thread_pool encoder(2);
   VlmShared shared{http, *replicas, *key, encoder};
   std::size_t next = 0;
@@ -366,8 +463,9 @@ result<void> run_real(const EvalConfig& c, const std::string& hash, const std::v
     auto lane = [&, l]() -> task<void> {
       while (!failure && !stop_requested(options) && next < work.size()) {
         const WorkItem item = work[next++];
-        auto record = co_await tabletop_episode(clock, c, hash, item.id, item.arm,
-                                                *physics[static_cast<std::size_t>(l)], &shared);
+        auto record =
+            co_await tabletop_episode(clock, c, hash, item.id, item.arm, *physics[static_cast<std::size_t>(l)], &shared,
+                                      stream_path(c, options, item));
         result<void> written = record ? sink.write(*record) : result<void>{};
         const error* problem = !record ? &record.error_value() : !written ? &written.error_value() : nullptr;
         if (problem != nullptr && !failure)
@@ -384,14 +482,6 @@ result<void> run_real(const EvalConfig& c, const std::string& hash, const std::v
   if (failure) return unexpected{*failure};
   if (running != 0) return fail(errc::deadlock, "the lanes did not finish");
   return {};
-}
-
-std::string redacted(const std::string& url) {
-  std::string out = url.substr(0, url.find_first_of("?#"));
-  if (const auto scheme = out.find("://"); scheme != std::string::npos)
-    if (const auto at = out.find('@', scheme); at != std::string::npos && at < out.find('/', scheme + 3))
-      out = out.substr(0, scheme + 3) + out.substr(at + 1);
-  return out;
 }
 
 }  // namespace detail
@@ -432,14 +522,19 @@ result<std::vector<EpisodeId>> load_set(const EvalConfig& config, const std::str
   });
 }
 
-result<void> preflight(const EvalConfig& c) {
+result<void> preflight(const EvalConfig& c, std::vector<std::string>* warnings) {
   if (c.supervisor.kind != "vlm") return {};
   const auto& v = c.supervisor.vlm;
   auto key = api_key(v);
   if (!key) return unexpected{key.error_value()};
+  if (warnings != nullptr)
+    for (const auto& url : v.urls)
+      if (auto w = vlm::plain_http_key_warning(url, !key->empty())) warnings->push_back(std::move(*w));
   asio::io_context context;
   RealClock clock(context);
-  vlm::HttpClient http(context.get_executor());
+  vlm::HttpOptions http_options;
+  http_options.stall_after = from_seconds(c.supervisor.vlm.stall_s);
+  vlm::HttpClient http(context.get_executor(), http_options);
   // The judge through its API; the screener (the judge's model if none is named) through chat completions.
   const std::string screener_model = v.screener_model.empty() ? v.model : v.screener_model;
   std::vector<std::pair<std::string, bool>> models{{v.model, v.api == "responses"}};
@@ -470,8 +565,9 @@ result<void> preflight(const EvalConfig& c) {
         if (!key->empty())
           for (auto at = problem.find(*key); at != std::string::npos; at = problem.find(*key))
             problem.replace(at, key->size(), "***");
-        if (const auto at = problem.find(url); at != std::string::npos) problem.replace(at, url.size(), redacted(url));
-        problems += fmt::format("\n  {} (model {}): {}", redacted(url), model, printable_excerpt(problem, 300));
+        if (const auto at = problem.find(url); at != std::string::npos)
+          problem.replace(at, url.size(), vlm::redact_url(url));
+        problems += fmt::format("\n  {} (model {}): {}", vlm::redact_url(url), model, printable_excerpt(problem, 300));
       }
     }
   if (!problems.empty()) return fail(errc::unavailable, "a configured server does not answer:" + problems);

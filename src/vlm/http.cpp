@@ -3,14 +3,16 @@
 // a curl callback (Debian's 7.88 refuses that): the callbacks only arm Asio waits and timers.
 #include "spotter/backends/vlm/http.hpp"
 
+#include "spotter/backends/vlm/url.hpp"
+
 #include <curl/curl.h>
 #include <fmt/format.h>
 
 #include <algorithm>
 #include <asio/posix/stream_descriptor.hpp>
 #include <asio/redirect_error.hpp>
-#include <asio/this_coro.hpp>
 #include <asio/steady_timer.hpp>
+#include <asio/this_coro.hpp>
 #include <asio/use_awaitable.hpp>
 #include <cctype>
 #include <cstdlib>
@@ -50,13 +52,6 @@ std::string no_proxy_list() {
   return list;
 }
 
-// A URL without its query string or credentials, for error messages.
-std::string redacted(std::string_view url) {
-  if (const auto at = url.find('@'); at != std::string_view::npos)
-    if (const auto scheme = url.find("://"); scheme != std::string_view::npos && scheme < at)
-      return std::string(url.substr(0, scheme + 3)) + redacted(url.substr(at + 1));
-  return std::string(url.substr(0, url.find('?')));
-}
 }  // namespace
 
 struct HttpClient::Impl : std::enable_shared_from_this<Impl> {
@@ -167,17 +162,18 @@ struct HttpClient::Impl : std::enable_shared_from_this<Impl> {
   void arm(curl_socket_t fd, const std::shared_ptr<Socket>& socket) {
     const auto wait = [this, fd, socket](asio::posix::descriptor_base::wait_type type, bool& armed, int select) {
       armed = true;
-      socket->descriptor.async_wait(type, [weak = weak_from_this(), fd, socket, &armed,
-                                           select](const asio::error_code& ec) {
-        armed = false;
-        auto me = weak.lock();
-        if (!me || ec) return;
-        auto it = me->sockets.find(fd);
-        if (it == me->sockets.end() || it->second != socket) return;  // removed, or the fd number was reused
-        me->act(fd, select);
-        it = me->sockets.find(fd);
-        if (it != me->sockets.end() && it->second == socket) me->arm(fd, socket);
-      });
+      socket->descriptor.async_wait(type,
+                                    [weak = weak_from_this(), fd, socket, &armed, select](const asio::error_code& ec) {
+                                      armed = false;
+                                      auto me = weak.lock();
+                                      if (!me || ec) return;
+                                      auto it = me->sockets.find(fd);
+                                      if (it == me->sockets.end() || it->second != socket)
+                                        return;  // removed, or the fd number was reused
+                                      me->act(fd, select);
+                                      it = me->sockets.find(fd);
+                                      if (it != me->sockets.end() && it->second == socket) me->arm(fd, socket);
+                                    });
     };
     if ((socket->what & CURL_POLL_IN) && !socket->read_armed)
       wait(asio::posix::descriptor_base::wait_read, socket->read_armed, CURL_CSELECT_IN);
@@ -202,14 +198,18 @@ struct HttpClient::Impl : std::enable_shared_from_this<Impl> {
         finish(t, std::move(t->response));
         continue;
       }
-      const std::string where = fmt::format("{} {}", t->request.method, redacted(t->request.url));
+      const std::string where = fmt::format("{} {}", t->request.method, redact_url(t->request.url));
       if (t->too_large)
         finish(t, fail(errc::unavailable, fmt::format("{}: the response is larger than {} bytes", where, t->limit)));
+      else if (code == CURLE_OPERATION_TIMEDOUT &&
+               std::string_view(t->error).find("too slow") != std::string_view::npos)
+        finish(t, fail(errc::timeout,
+                       fmt::format("{}: stalled: no byte arrived for {} s", where,
+                                   std::chrono::duration_cast<std::chrono::seconds>(options.stall_after).count())));
       else if (code == CURLE_OPERATION_TIMEDOUT)
-        finish(t, fail(errc::timeout, fmt::format("{}: no complete response within {} ms", where,
-                                                  std::chrono::duration_cast<std::chrono::milliseconds>(
-                                                      t->request.timeout)
-                                                      .count())));
+        finish(t, fail(errc::timeout,
+                       fmt::format("{}: no complete response within {} ms", where,
+                                   std::chrono::duration_cast<std::chrono::milliseconds>(t->request.timeout).count())));
       else
         finish(t, fail(errc::unavailable, fmt::format("{}: {} ({})", where, curl_easy_strerror(code),
                                                       t->error[0] != '\0' ? t->error : "no detail")));
@@ -240,6 +240,12 @@ struct HttpClient::Impl : std::enable_shared_from_this<Impl> {
     curl_easy_setopt(
         easy, CURLOPT_CONNECTTIMEOUT_MS,
         static_cast<long>(std::chrono::duration_cast<std::chrono::milliseconds>(options.connect_timeout).count()));
+    if (options.stall_after >= std::chrono::seconds(1)) {  // the stall detector: less than 1 byte/s for that long
+      curl_easy_setopt(easy, CURLOPT_LOW_SPEED_LIMIT, 1L);
+      curl_easy_setopt(
+          easy, CURLOPT_LOW_SPEED_TIME,
+          static_cast<long>(std::chrono::duration_cast<std::chrono::seconds>(options.stall_after).count()));
+    }
     curl_easy_setopt(easy, CURLOPT_SSL_VERIFYPEER, options.verify_tls ? 1L : 0L);
     curl_easy_setopt(easy, CURLOPT_SSL_VERIFYHOST, options.verify_tls ? 2L : 0L);
     curl_easy_setopt(easy, CURLOPT_NOPROXY, no_proxy.c_str());
@@ -290,9 +296,10 @@ task<result<HttpResponse>> HttpClient::send(HttpRequest request) {
     asio::error_code ec;
     co_await transfer->signal.async_wait(asio::redirect_error(asio::use_awaitable, ec));
     // Cancelled through Asio's per-operation cancellation (a bound cancellation slot, an || race): abandon it.
-    if (!transfer->outcome && (co_await asio::this_coro::cancellation_state).cancelled() != asio::cancellation_type::none)
+    if (!transfer->outcome &&
+        (co_await asio::this_coro::cancellation_state).cancelled() != asio::cancellation_type::none)
       impl_->finish(transfer, fail(errc::cancelled, fmt::format("{} {}: cancelled", transfer->request.method,
-                                                                  redacted(transfer->request.url))));
+                                                                redact_url(transfer->request.url))));
   }
   co_return std::move(*transfer->outcome);
 }

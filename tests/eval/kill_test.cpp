@@ -18,6 +18,7 @@
 #include <string>
 #include <vector>
 
+#include "spotter/codec/json.hpp"
 #include "spotter/eval/results.hpp"
 
 #ifndef SPOTTER_CLI
@@ -36,8 +37,9 @@ std::string fresh_directory(const std::string& name) {
   return dir.string();
 }
 
-pid_t spawn_run(const std::string& config, const std::string& out) {
-  std::vector<std::string> args{SPOTTER_CLI, "run", "--config", config, "--out", out, "--quiet", "--no-traces"};
+pid_t spawn_run(const std::string& config, const std::string& out, bool traces = false) {
+  std::vector<std::string> args{SPOTTER_CLI, "run", "--config", config, "--out", out, "--quiet"};
+  if (!traces) args.emplace_back("--no-traces");
   std::vector<char*> argv;
   for (auto& a : args) argv.push_back(a.data());
   argv.push_back(nullptr);
@@ -67,12 +69,12 @@ std::size_t complete_lines(const std::string& path) {
 /// Runs `spotter run` until the results hold `kill_at` complete lines, then sends `signal`. Returns false if the run
 /// ended by itself first (it had fewer lines left to write); `status` is its wait status.
 bool run_and_kill(const std::string& config, const std::string& out, std::size_t kill_at, int signal = SIGKILL,
-                  int* status_out = nullptr) {
+                  int* status_out = nullptr, bool traces = false) {
   std::filesystem::create_directories(out);
   const int watch = ::inotify_init1(IN_CLOEXEC | IN_NONBLOCK);
   REQUIRE(watch >= 0);
   REQUIRE(::inotify_add_watch(watch, out.c_str(), IN_MODIFY | IN_CREATE) >= 0);
-  const pid_t pid = spawn_run(config, out);
+  const pid_t pid = spawn_run(config, out, traces);
   const int exited = static_cast<int>(::syscall(SYS_pidfd_open, pid, 0));
   REQUIRE(exited >= 0);
   const std::string results = out + "/results.jsonl";
@@ -167,5 +169,32 @@ TEST_CASE("a run killed at random points resumes with no line lost or duplicated
   REQUIRE(wait_exit(spawn_run(config, out)) == 0);  // the last resume completes the set
   CHECK(complete_lines(out + "/results.jsonl") == total);
   CHECK(sorted_lines(out + "/results.jsonl") == expected);
+  std::filesystem::remove_all(dir);
+}
+
+TEST_CASE("a run killed mid-episode keeps the running episodes' traces, readable up to the kill", "[eval][kill]") {
+  const std::string dir = fresh_directory("trace");
+  const std::string config = write_fixture(dir), out = dir + "/out";
+  REQUIRE(run_and_kill(config, out, 1, SIGKILL, nullptr, true));
+  int partial = 0, events = 0;
+  for (const auto& entry : std::filesystem::directory_iterator(out + "/traces")) {
+    const std::string path = entry.path().string();
+    if (path.size() < 8 || path.substr(path.size() - 8) != ".partial") continue;
+    ++partial;
+    std::ifstream in(path);
+    for (std::string line; std::getline(in, line);) {
+      auto event = spotter::json::parse(line);
+      INFO(path << ": " << line);
+      REQUIRE(event);  // every line was written whole
+      CHECK(event->find("seq") != nullptr);
+      CHECK(event->find("kind") != nullptr);
+      ++events;
+    }
+  }
+  CHECK(partial >= 1);  // the other lane was in the middle of an episode
+  CHECK(events > 0);
+  REQUIRE(wait_exit(spawn_run(config, out, true)) == 0);  // the resume reruns it and leaves whole traces only
+  for (const auto& entry : std::filesystem::directory_iterator(out + "/traces"))
+    CHECK(entry.path().extension() == ".jsonl");
   std::filesystem::remove_all(dir);
 }

@@ -7,6 +7,7 @@
 #include <catch2/catch.hpp>
 #include <cstdlib>
 #include <filesystem>
+#include <fstream>
 
 #include "spotter/codec/json_escape.hpp"
 #include "spotter/eval/run.hpp"
@@ -33,15 +34,30 @@ std::string chat_reply(const std::string& content) {
          R"(}}],"usage":{"prompt_tokens":120,"completion_tokens":9,"prompt_tokens_details":{"cached_tokens":100}}})";
 }
 
-/// TEST DOUBLE of a vLLM server: the screener model flags every window, the judge model finds nothing wrong.
-ServerReply vlm_double(const ServerRequest& request, std::atomic<int>& screener_calls, std::atomic<int>& judge_calls) {
+int images_in(const std::string& body) {
+  int n = 0;
+  constexpr std::string_view part = R"("type":"image_url")";
+  for (auto at = body.find(part); at != std::string::npos; at = body.find(part, at + part.size())) ++n;
+  return n;
+}
+
+/// TEST DOUBLE of a vLLM server with a reasoning parser, served with --limit-mm-per-prompt '{"image": 4}': more
+/// images are refused with vLLM's 400. Both models think aloud first, in a <think> block that says the opposite of
+/// the answer: the screener model flags every window, the judge model finds nothing wrong.
+ServerReply vlm_double(const ServerRequest& request, std::atomic<int>& screener_calls, std::atomic<int>& judge_calls,
+                       std::atomic<int>* refused = nullptr) {
   if (request.target != "/v1/chat/completions") return reply(404, "{}");
+  if (images_in(request.body) > 4) {
+    if (refused != nullptr) ++*refused;
+    return reply(400, R"({"object":"error","message":"At most 4 image(s) may be provided in one prompt.","code":400})");
+  }
   if (request.body.find(R"("model":"screener-double")") != std::string::npos) {
     ++screener_calls;
-    return reply(200, chat_reply("RISK: 8 the grasp may have missed"));
+    return reply(200, chat_reply("<think>RISK: 0 it looks fine</think>\nRISK: 8\nWHY: the grasp may have missed"));
   }
   ++judge_calls;
-  return reply(200, chat_reply(R"({"verdict":"ok","diagnosis":"the gripper holds the object"})"));
+  return reply(200, chat_reply(R"(<think>{"verdict":"giveup","diagnosis":"hopeless"}</think>)"
+                               R"({"verdict":"ok","diagnosis":"the gripper holds the object"})"));
 }
 
 EvalConfig vlm_config(const std::string& url, const std::string& out) {
@@ -59,16 +75,19 @@ EvalConfig vlm_config(const std::string& url, const std::string& out) {
 }  // namespace
 
 TEST_CASE("VLM-supervised episodes run as coroutine lanes against the configured server", "[eval][vlm]") {
-  std::atomic<int> screener_calls{0}, judge_calls{0};
-  LoopbackServer server([&](const ServerRequest& r) { return vlm_double(r, screener_calls, judge_calls); });
+  std::atomic<int> screener_calls{0}, judge_calls{0}, refused{0};
+  LoopbackServer server([&](const ServerRequest& r) { return vlm_double(r, screener_calls, judge_calls, &refused); });
   const auto dir =
       (std::filesystem::temp_directory_path() / ("spotter_vlm_run_" + std::to_string(::getpid()))).string();
   std::filesystem::remove_all(dir);
-  const EvalConfig c = vlm_config(server.url(), dir);
+  EvalConfig c = vlm_config(server.url(), dir);
+  c.policy.missed_grasp = 1;  // every grasp misses and the judge never repairs: whole episodes of judge calls
+  c.policy.retry_by_chance = 0;
+  c.episode.context = ContextPreset::short_context;  // one flag calls the judge
   REQUIRE(preflight(c));
   const auto set = grid_set({"PickLimeToPlate"}, 500, 2);
+  const int preflight_requests = server.requests();
   RunOptions options;
-  options.write_traces = false;
   auto report = run_evaluation(c, set, options);
   REQUIRE(report);
   if (report->failure) FAIL(report->failure->message);
@@ -76,17 +95,33 @@ TEST_CASE("VLM-supervised episodes run as coroutine lanes against the configured
   auto file = read_results(report->results_path);
   REQUIRE(file);
   REQUIRE(file->lines.size() == 2);
-  int windows = 0, calls = 0;
+  int windows = 0, calls = 0, attempts = 0;
+  std::int64_t input_tokens = 0;
   for (const auto& l : file->lines) {
     windows += l.screened_windows;
     calls += l.judge_calls;
-    CHECK(l.tokens.input_tokens > 0);
+    attempts += l.http_attempts;
+    input_tokens += l.tokens.input_tokens;
     CHECK(l.tokens.cached_tokens > 0);
-    CHECK(l.interventions == 0);  // the judge found nothing to repair
+    CHECK(l.interventions == 0);  // the judge found nothing to repair (not the "giveup" inside its thinking)
+    CHECK(l.judge_calls >= 10);   // a whole episode of judge calls (the screener's "RISK: 0" thinking is not read)
+    CHECK(l.http_failures == 0);
+    // The trace streamed while the episode ran was replaced by the whole trace, which has every attempt.
+    CHECK_FALSE(std::filesystem::exists(dir + "/" + l.trace + ".partial"));
+    std::ifstream trace(dir + "/" + l.trace);
+    int traced_attempts = 0;
+    for (std::string line; std::getline(trace, line);)
+      if (line.find(R"("kind":"http_attempt")") != std::string::npos) {
+        ++traced_attempts;
+        CHECK_THAT(line, Catch::Contains(R"("http_status":200)"));  // no 400 reached the trace
+      }
+    CHECK(traced_attempts == l.http_attempts);
   }
+  CHECK(refused.load() == 0);                   // the image limit of 4 held for every judge call of both episodes
   CHECK(windows == screener_calls.load() - 1);  // every screening the server answered is counted (less preflight's)
-  CHECK(calls > 0);
   CHECK(calls <= judge_calls.load());
+  CHECK(attempts == server.requests() - preflight_requests);  // every request the server saw is in a line
+  CHECK(input_tokens == 120 * attempts);                      // the tokens the server reported, every one
   std::filesystem::remove_all(dir);
 }
 
@@ -104,7 +139,7 @@ TEST_CASE("a server that refuses or is absent is named with its URL before any e
   REQUIRE_FALSE(checked);
   const std::string& m = checked.error_value().message;
   CHECK_THAT(m, Catch::Contains(refusing.url() + " (model judge-double): HTTP 401: invalid API key"));
-  CHECK_THAT(m, Catch::Contains("http://127.0.0.1:1/ (model judge-double): "));
+  CHECK_THAT(m, Catch::Contains("http://***@127.0.0.1:1/?*** (model judge-double): "));
   CHECK_THAT(m, !Catch::Contains("sk-secret-123"));
   CHECK_THAT(m, !Catch::Contains("pw@"));
   CHECK_THAT(m, !Catch::Contains("token=abc"));

@@ -76,7 +76,7 @@ TEST_CASE("the chat response reader: content, reasoning, usage with cached token
   CHECK(parse_chat_response(200, R"({"choices":[)").error_value().code == errc::invalid_reply);
   CHECK(parse_chat_response(200, R"({"choices":[]})").error_value().message == "the response has no choices");
   CHECK(parse_chat_response(200, R"({"choices":[{"message":{"content":null}}]})").error_value().message ==
-        "the response's first choice has no message content");
+        "the response's first choice has no message content (nor reasoning)");
 }
 
 TEST_CASE("the screener's reply: RISK 0-10 and WHY, anything else is an error that quotes it", "[vlm][screener]") {
@@ -84,7 +84,7 @@ TEST_CASE("the screener's reply: RISK 0-10 and WHY, anything else is an error th
   REQUIRE(ok);
   CHECK(ok->risk == 7);
   CHECK(ok->reason == "the gripper closed on nothing.");
-  CHECK(parse_screening("Sure! RISK: 0\r\nWHY: all good\r\n")->risk == 0);
+  CHECK(parse_screening("Sure!\nRISK: 0\r\nWHY: all good\r\n")->risk == 0);
   CHECK(parse_screening("RISK: 3")->reason == "(the screener gave no reason)");
   for (const char* bad : {"RISK: 11", "RISK: banana", "RISK: 5.5", "RISK: -1", "I think it is fine", ""}) {
     auto r = parse_screening(bad);
@@ -127,7 +127,7 @@ TEST_CASE("telemetry: the last N chunks as rows, the window's marked, older ones
   CHECK(text.find("\n 47 |") == std::string::npos);
 }
 
-TEST_CASE("an episode screened over HTTP goes on through server faults; each fault is a flag in the trace",
+TEST_CASE("an episode screened over HTTP goes on through server faults, each fault is a flag in the trace",
           "[vlm][screener]") {
   // The server answers in turn: fine, 500, truncated JSON, an unparseable risk, a reset, then fine again.
   auto calls = std::make_shared<std::atomic<int>>(0);

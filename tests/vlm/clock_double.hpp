@@ -13,10 +13,12 @@ struct ManualClockDouble {
   explicit ManualClockDouble(asio::io_context& context) : io(context) {}
   asio::io_context& io;
   duration t{};
+  bool sleeps_advance = false;  // a sleep moves the time on by its length (deadline tests)
   std::vector<duration> slept;
   duration now() const { return t; }
   task<void> sleep_for(duration d) {
     slept.push_back(d);
+    if (sleeps_advance) t += d;
     co_return;
   }
   void job_started() noexcept {}

@@ -90,7 +90,7 @@ const std::string intervene =
     R"({"verdict":"intervene","diagnosis":"missed grasp","expectation":"aperture above 20 mm after the lift","plan":[{"op":"set_gripper","command":"open"},{"op":"lift","height_m":0.05}]})";
 }  // namespace
 
-TEST_CASE("a decision: briefing, montage and telemetry go out; the plan comes back validated", "[vlm][judge]") {
+TEST_CASE("a decision: briefing, montage and telemetry go out, the plan comes back validated", "[vlm][judge]") {
   ScriptedChatServer chat({intervene});
   Rig rig(chat.server.url());
   const Decision d = rig.run(rig.judge.decide(decision_input()));
@@ -105,7 +105,7 @@ TEST_CASE("a decision: briefing, montage and telemetry go out; the plan comes ba
   CHECK_THAT(sent, Catch::Contains("chunk length in use: 16 steps"));
 }
 
-TEST_CASE("an invalid reply goes back once with the validator's message; twice invalid is an error", "[vlm][judge]") {
+TEST_CASE("an invalid reply goes back once with the validator's message, twice invalid is an error", "[vlm][judge]") {
   ScriptedChatServer chat({R"({"verdict":"intervene","diagnosis":"x"})", intervene});
   Rig rig(chat.server.url());
   const Decision d = rig.run(rig.judge.decide(decision_input()));
@@ -149,7 +149,7 @@ TEST_CASE("verification and review replies", "[vlm][judge]") {
   CHECK_THAT(chat.server.received().at(1).body, Catch::Contains("1 lift arm 0: moved 0.050 m"));
 }
 
-TEST_CASE("older turns lose their images; past the token threshold the judge restarts with a visible recap",
+TEST_CASE("older turns lose their images, past the token threshold the judge restarts with a visible recap",
           "[vlm][judge]") {
   const std::string ok = R"({"verdict":"ok","diagnosis":"fine"})";
   JudgeOptions options;
@@ -210,7 +210,7 @@ TEST_CASE("the same judge over the Responses API continues the conversation serv
 }
 
 TEST_CASE(
-    "in an episode, a judge whose server fails or answers nonsense is retried, then recorded; the episode "
+    "in an episode, a judge whose server fails or answers nonsense is retried, then recorded, the episode "
     "goes on",
     "[vlm][judge]") {
   // Every judge call fails: 500, then a reply that is not JSON twice, then a reset, in turn.

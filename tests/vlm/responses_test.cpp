@@ -30,7 +30,8 @@ struct StatefulResponsesServer {
             auto it = chains.find(previous->string());
             if (it == chains.end()) {
               r.status = 400;
-              r.body = R"({"error":{"message":"Previous response with id not found.","code":"previous_response_not_found"}})";
+              r.body =
+                  R"({"error":{"message":"Previous response with id not found.","code":"previous_response_not_found"}})";
               return r;
             }
             turn = it->second + 1;
@@ -63,8 +64,9 @@ TEST_CASE("the Responses request body is exactly what is sent", "[vlm][responses
   request.previous_response_id = "resp_1";
   request.schema_json = R"({"type":"object"})";
   request.schema_name = "decision";
-  CHECK(responses_request_body(endpoint, request) ==
-        R"({"model":"gpt-5","instructions":"You supervise a robot.","input":[{"role":"user","content":[{"type":"input_text","text":"window 3"},{"type":"input_image","image_url":"data:image/jpeg;base64,/9j/","detail":"auto"}]}],"previous_response_id":"resp_1","reasoning":{"effort":"medium"},"text":{"format":{"type":"json_schema","name":"decision","schema":{"type":"object"},"strict":false}},"max_output_tokens":3000,"store":true})");
+  CHECK(
+      responses_request_body(endpoint, request) ==
+      R"({"model":"gpt-5","instructions":"You supervise a robot.","input":[{"role":"user","content":[{"type":"input_text","text":"window 3"},{"type":"input_image","image_url":"data:image/jpeg;base64,/9j/","detail":"auto"}]}],"previous_response_id":"resp_1","reasoning":{"effort":"medium"},"text":{"format":{"type":"json_schema","name":"decision","schema":{"type":"object"},"strict":false}},"max_output_tokens":3000,"store":true})");
 }
 
 TEST_CASE("the Responses reader: text, usage with cached and reasoning tokens, and unfinished responses",
@@ -76,12 +78,14 @@ TEST_CASE("the Responses reader: text, usage with cached and reasoning tokens, a
   CHECK(ok->id == "resp_9");
   CHECK(ok->text == R"({"verdict":"ok"})");
   CHECK(ok->usage == Usage{10, 7, 4, 3});
-  CHECK(parse_responses_response(200, R"({"id":"r","status":"incomplete","incomplete_details":{"reason":"max_output_tokens"}})")
+  CHECK(parse_responses_response(
+            200, R"({"id":"r","status":"incomplete","incomplete_details":{"reason":"max_output_tokens"}})")
             .error_value()
             .message == "the response is incomplete: max_output_tokens");
-  CHECK(parse_responses_response(200, R"({"id":"r","status":"failed","error":{"code":"server_error","message":"boom"}})")
-            .error_value()
-            .code == errc::unavailable);
+  CHECK(
+      parse_responses_response(200, R"({"id":"r","status":"failed","error":{"code":"server_error","message":"boom"}})")
+          .error_value()
+          .code == errc::unavailable);
   CHECK(parse_responses_response(401, R"({"error":{"message":"Incorrect API key provided"}})").error_value().message ==
         "HTTP 401: Incorrect API key provided");
 }

@@ -6,6 +6,7 @@
 #include <chrono>
 #include <cstddef>
 #include <cstdint>
+#include <functional>
 #include <string>
 #include <string_view>
 #include <vector>
@@ -39,16 +40,17 @@ enum class EventKind {
   repair_abandoned,   // the episode ended before the repair could start
   policy_failure,     // ends the episode
   env_failure,        // ends the episode
+  http_attempt,       // one HTTP attempt to a model server (status, error, retry delay in detail; its tokens)
   episode_end,        // detail: the end reason
 };
 
 template <>
 struct enum_names<EventKind> {
-  static constexpr std::array<std::string_view, 21> names{
+  static constexpr std::array<std::string_view, 22> names{
       "inference",      "execution",        "lead_pause",     "repair_pause",  "screening",         "judge_call",
       "review_call",    "repair_segment",   "window_checked", "flag",          "judge_trigger",     "verdict",
       "expectation",    "screener_failure", "judge_failure",  "plan_rejected", "repair_suppressed", "repair_abandoned",
-      "policy_failure", "env_failure",      "episode_end"};
+      "policy_failure", "env_failure",      "http_attempt",   "episode_end"};
 };
 static_assert(names_every_enumerator(EventKind::episode_end));
 
@@ -65,6 +67,9 @@ struct TraceEvent {
   bool in_repair = false;  // happened while the policy was parked for a repair
   int attempt = 0;         // judge_call / review_call: 1-based attempt
   int risk = -1;           // screening: the screener's score (-1: none, e.g. the call failed)
+  int http_status = 0;     // http_attempt: the status (0: a transport error)
+  bool failed = false;     // http_attempt: the attempt failed (status, transport, or an unreadable reply)
+  bool open = false;       // a span not ended yet
   Usage usage;
   std::string detail;
 
@@ -88,16 +93,19 @@ class Trace {
 
   /// Opens a span at clock time `now`; close it with end().
   event_id begin(EventKind kind, duration now, int chunk_first = 0, int chunk_last = 0) {
+    if (on_record_) on_record_(*this);           // the events before this one are filled in by now
     TraceEvent& event = events_.emplace_back();  // built in place: no temporary to move
     event.kind = kind;
     event.start = event.end = now;
     event.wall_start = event.wall_end = wall_at(now);
     event.chunk_first = chunk_first;
     event.chunk_last = chunk_last;
+    event.open = true;
     return events_.size() - 1;
   }
   TraceEvent& end(event_id id, duration now) {
     TraceEvent& event = events_[id];
+    event.open = false;
     event.end = now;
     event.wall_end = wall_at(now);
     return event;
@@ -105,6 +113,7 @@ class Trace {
   /// Records an instant event and returns it for the caller to fill in.
   TraceEvent& instant(EventKind kind, duration now, std::string detail = {}, int chunk_first = 0, int chunk_last = 0) {
     TraceEvent& event = events_[begin(kind, now, chunk_first, chunk_last)];
+    event.open = false;
     event.detail = std::move(detail);
     return event;
   }
@@ -114,6 +123,9 @@ class Trace {
   const std::vector<TraceEvent>& events() const noexcept { return events_; }
   /// Room for `events` events, so that recording does not reallocate in the middle of an episode.
   void reserve(std::size_t events) { events_.reserve(events); }
+  /// Called before each event is recorded, when the earlier ones are complete (e.g. to stream them to a file as
+  /// the episode runs). The callback must not record events.
+  void on_record(std::function<void(const Trace&)> callback) { on_record_ = std::move(callback); }
   std::size_t count(EventKind kind) const noexcept {
     std::size_t n = 0;
     for (const auto& event : events_) n += event.kind == kind ? 1 : 0;
@@ -129,6 +141,7 @@ class Trace {
   bool wall_from_clock_ = false;
   duration wall_offset_{};
   std::vector<TraceEvent> events_;
+  std::function<void(const Trace&)> on_record_;
 };
 
 }  // namespace spotter

@@ -26,7 +26,9 @@ struct TraceSummary {
   int screener_failures = 0;
   int judge_failures = 0;
   int plans_rejected = 0;
-  Usage tokens;
+  Usage tokens;           // every HTTP attempt's when the trace has them (failed and retried ones), else the calls'
+  int http_attempts = 0;  // attempts to model servers (when the backends record them)
+  int http_failures = 0;  // of which failed
   std::int64_t stale_steps_total = 0;  // steps executed beyond the judged window when verdicts arrived
   std::int64_t stale_steps_max = 0;
   int max_lead = 0;  // largest i - j when a chunk started
@@ -35,10 +37,15 @@ struct TraceSummary {
 inline TraceSummary summarize(const Trace& trace) {
   TraceSummary s;
   duration lead{}, repair{}, supervision{}, busy{}, last{};
+  Usage call_tokens, attempt_tokens;
   for (const TraceEvent& e : trace.events()) {
     last = std::max({last, e.start, e.end});
-    s.tokens += e.usage;
+    (e.kind == EventKind::http_attempt ? attempt_tokens : call_tokens) += e.usage;
     switch (e.kind) {
+      case EventKind::http_attempt:
+        ++s.http_attempts;
+        s.http_failures += e.failed ? 1 : 0;
+        break;
       case EventKind::inference:
         if (!e.in_repair) {
           busy += e.length();
@@ -96,6 +103,7 @@ inline TraceSummary summarize(const Trace& trace) {
     }
     if (e.kind == EventKind::episode_end) break;
   }
+  s.tokens = s.http_attempts > 0 ? attempt_tokens : call_tokens;
   s.wall_s = to_seconds(last);
   s.policy_busy_s = to_seconds(busy);
   s.lead_pause_s = to_seconds(lead);

@@ -46,6 +46,11 @@ struct VlmSettings {
   std::string key_env;                            // an environment variable holding the API key
   std::string key_file;                           // or a file (its first line)
   double timeout_s = 120;                         // per request
+  int max_images = 4;                             // images per prompt the servers take (vLLM's --limit-mm-per-prompt)
+  bool stateless = false;            // Responses API: send the whole conversation every call (no stored state)
+  double decision_deadline_s = 300;  // one judge decision or review, retries and re-asks included
+  double screening_deadline_s = 60;  // one screening, retries included (then it counts as a flag)
+  double stall_s = 60;               // no byte from a server for this long: the request fails, naming the server
 };
 
 struct SupervisorSettings {

@@ -30,17 +30,19 @@ struct ResultLine {
   double sync_equivalent_s = 0;  // the estimate: as if every check had blocked execution (a labelled secondary)
   int interventions = 0;         // repairs started
   int judge_calls = 0;           // decision and verification calls (first attempts)
-  int judge_attempts = 0;        // with retries
+  int judge_attempts = 0;        // with re-asks after an invalid reply
+  int http_attempts = 0;         // HTTP attempts to model servers, retries and failovers included
+  int http_failures = 0;         // of which failed (a status other than 2xx, no response, an unreadable reply)
   int screened_windows = 0;
   double model_s = 0;            // time in judge calls (decisions, verifications, reviews)
   double screen_s = 0;           // time in screener calls
   std::int64_t stale_steps = 0;  // steps run beyond what the judge saw, summed over verdicts
   int stale_ivs = 0;             // interventions whose verdict came with stale steps
-  Usage tokens;
-  int unchecked_chunks = 0;  // chunks the episode ended before checking
-  std::string trace;         // the trace file (relative to the results directory), if written
-  std::string spotter;       // spotter's version
-  std::string config;        // the config hash
+  Usage tokens;                  // as the servers counted them, over every attempt (failed and retried ones included)
+  int unchecked_chunks = 0;      // chunks the episode ended before checking
+  std::string trace;             // the trace file (relative to the results directory), if written
+  std::string spotter;           // spotter's version
+  std::string config;            // the config hash
 
   EpisodeId id() const { return {task, seed, episode}; }
 };

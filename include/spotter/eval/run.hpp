@@ -51,8 +51,9 @@ std::string task_family(const std::string& task);
 const std::vector<std::string>& task_families();
 
 /// Asks every configured server for a one-token answer before the first episode; a missing or misconfigured one is
-/// named with its URL (credentials and queries left out), never with the key.
-result<void> preflight(const EvalConfig& config);
+/// named with its URL (credentials and queries left out), never with the key. `warnings` receives one line per
+/// server that would get the key over plain http from another machine.
+result<void> preflight(const EvalConfig& config, std::vector<std::string>* warnings = nullptr);
 
 /// Runs what the results directory does not hold yet. An error is a problem found before any episode ran (a path,
 /// a directory of another config); a failure while running is the report's `failure`.

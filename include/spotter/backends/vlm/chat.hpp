@@ -5,8 +5,10 @@
 // the response read by another; the client retries on the episode's clock.
 #include <fmt/format.h>
 
+#include <algorithm>
 #include <cstdio>
 #include <cstdlib>
+#include <functional>
 #include <optional>
 #include <random>
 #include <string>
@@ -15,6 +17,7 @@
 
 #include "spotter/backends/vlm/replicas.hpp"
 #include "spotter/backends/vlm/retry.hpp"
+#include "spotter/backends/vlm/url.hpp"
 #include "spotter/codec/json.hpp"
 #include "spotter/codec/json_escape.hpp"
 #include "spotter/codec/utf8.hpp"
@@ -42,6 +45,7 @@ struct ChatEndpoint {
   std::string api_key;  // empty: no Authorization header; never logged
   ThinkingOff thinking = ThinkingOff::chat_template_kwargs;
   duration timeout = std::chrono::seconds(120);
+  int max_images = 4;  // images per prompt the server takes (vLLM's --limit-mm-per-prompt); never exceeded
 };
 
 struct ContentPart {
@@ -65,6 +69,41 @@ struct ChatRequest {
   std::string schema_json;  // a JSON Schema, as JSON text
 };
 
+/// Keeps a conversation within a server's image limit: images are dropped from the oldest messages first (each
+/// replaced by a line of text saying so, the text kept); the last message's images are never dropped, nor those of
+/// message `pinned` (the newest window) unless the limit leaves no room for them. An error when the last message
+/// alone has more images than the limit: the caller sends nothing.
+inline result<int> fit_images(std::vector<ChatMessage>& messages, int max_images,
+                              std::size_t pinned = static_cast<std::size_t>(-1)) {
+  const auto images_in = [](const ChatMessage& m) {
+    return static_cast<int>(std::count_if(m.parts.begin(), m.parts.end(), [](const auto& p) { return p.is_image; }));
+  };
+  int total = 0;
+  for (const auto& m : messages) total += images_in(m);
+  const int newest = messages.empty() ? 0 : images_in(messages.back());
+  if (newest > max_images)
+    return fail(errc::invalid_input,
+                fmt::format("the turn has {} images and the server takes at most {} per prompt", newest, max_images));
+  int dropped = 0;
+  for (int pass = 0; pass < 2 && total > max_images; ++pass)  // the pinned window only in the second pass
+    for (std::size_t i = 0; i + 1 < messages.size() && total > max_images; ++i) {
+      if (i == pinned && pass == 0) continue;
+      for (auto& part : messages[i].parts)
+        if (part.is_image && total > max_images) {
+          part = ContentPart::of_text("[image omitted: the server's image limit per prompt]");
+          --total;
+          ++dropped;
+        }
+    }
+  return dropped;
+}
+
+/// How one judge turn is sent.
+struct TurnOptions {
+  bool window = false;                  // the turn shows a window (kept over older images)
+  duration deadline = duration::max();  // clock time by which the turn must be answered, retries included
+};
+
 /// One judge turn's answer, whichever API carried it.
 struct TurnReply {
   std::string text;
@@ -77,12 +116,41 @@ inline std::string restart_note(const std::string& recap) {
 }
 
 struct ChatReply {
-  std::string content;
-  std::string reasoning;  // when the server returned reasoning text
+  std::string content;                 // the answer: the message content without <think> blocks
+  std::string reasoning;               // the reasoning field, or the <think> blocks of the content
+  bool answer_from_reasoning = false;  // content was empty: the answer is read from the reasoning (a fallback)
   std::string finish_reason;
   Usage usage;
   bool cached_reported = false;  // whether the server reported cached prompt tokens at all
 };
+
+/// Splits a reasoning model's text into the answer and its thinking: every <think>...</think> block is thinking,
+/// so is everything before a </think> that has no opening tag (chat templates that open the block in the prompt)
+/// and everything after an opening tag that is never closed (a reply cut inside its thinking).
+inline std::string strip_thinking(std::string_view text, std::string* thinking = nullptr) {
+  constexpr std::string_view open = "<think>", close = "</think>";
+  std::string answer;
+  const auto keep_thought = [&](std::string_view t) {
+    if (thinking != nullptr) *thinking += t;
+  };
+  const auto first_open = text.find(open), first_close = text.find(close);
+  if (first_close != std::string_view::npos && first_close < first_open) {
+    keep_thought(text.substr(0, first_close));
+    text.remove_prefix(first_close + close.size());
+  }
+  for (;;) {
+    const auto at = text.find(open);
+    answer += text.substr(0, at);
+    if (at == std::string_view::npos) break;
+    const auto end = text.find(close, at);
+    keep_thought(text.substr(at + open.size(), end == std::string_view::npos ? end : end - at - open.size()));
+    if (end == std::string_view::npos) break;
+    text.remove_prefix(end + close.size());
+  }
+  const auto first = answer.find_first_not_of(" \t\r\n");
+  if (first == std::string::npos) return {};
+  return answer.substr(first, answer.find_last_not_of(" \t\r\n") - first + 1);
+}
 
 /// The exact JSON body of a request (key order fixed, so that a change in what is sent shows in a diff).
 inline std::string chat_request_body(const ChatEndpoint& endpoint, const ChatRequest& request) {
@@ -133,16 +201,18 @@ inline const json::Value* string_at(const json::Value* object, std::string_view 
   const json::Value* v = object == nullptr ? nullptr : object->find(key);
   return v != nullptr && v->is_string() ? v : nullptr;
 }
-/// The server's own error message ({"error":{"message":...}} or {"error":"..."}), if the body has one.
+/// The server's own error message: {"error":{"message":...}} (OpenAI, newer vLLM), {"error":"..."}, or a top-level
+/// "message" (older vLLM's {"object":"error","message":...}), if the body has one.
 inline std::string server_message(std::string_view body) {
   json::Limits limits;
   limits.max_bytes = 64u << 10;
   auto parsed = json::parse(body.substr(0, limits.max_bytes), limits);
-  if (!parsed) return {};
-  const json::Value* error = parsed->find("error");
-  if (error == nullptr) return {};
-  if (error->is_string()) return printable_excerpt(error->string(), 500);
-  if (const auto* m = string_at(error, "message")) return printable_excerpt(m->string(), 500);
+  if (!parsed || !parsed->is_object()) return {};
+  if (const json::Value* error = parsed->find("error")) {
+    if (error->is_string()) return printable_excerpt(error->string(), 500);
+    if (const auto* m = string_at(error, "message")) return printable_excerpt(m->string(), 500);
+  }
+  if (const auto* m = string_at(&*parsed, "message")) return printable_excerpt(m->string(), 500);
   return {};
 }
 /// A model server's 2xx body parsed as JSON; otherwise the HTTP status with the server's message (5xx and 429
@@ -182,14 +252,21 @@ inline result<ChatReply> parse_chat_response(long status, std::string_view body)
   const json::Value& choice = choices->array().front();
   const json::Value* message = choice.find("message");
   const json::Value* content = detail::string_at(message, "content");
-  if (content == nullptr) return fail(errc::invalid_reply, "the response's first choice has no message content");
   ChatReply reply;
-  reply.content = content->string();
-  for (const char* key : {"reasoning", "reasoning_content"})
-    if (const auto* r = detail::string_at(message, key)) {
-      reply.reasoning = r->string();
+  if (content != nullptr) reply.content = strip_thinking(content->string(), &reply.reasoning);
+  for (const char* key : {"reasoning_content", "reasoning"})
+    if (const auto* r = detail::string_at(message, key); r != nullptr && !r->string().empty()) {
+      reply.reasoning = r->string() + reply.reasoning;
       break;
     }
+  if (reply.content.empty() && !reply.reasoning.empty()) {
+    // vLLM with a reasoning parser puts a model's whole answer there when the template's thinking is off.
+    reply.content = strip_thinking(reply.reasoning);
+    if (reply.content.empty()) reply.content = reply.reasoning;
+    reply.answer_from_reasoning = true;
+  }
+  if (reply.content.empty())
+    return fail(errc::invalid_reply, "the response's first choice has no message content (nor reasoning)");
   if (const auto* f = detail::string_at(&choice, "finish_reason")) reply.finish_reason = f->string();
   const json::Value* usage = parsed->find("usage");
   reply.usage.input_tokens = detail::count_at(usage, "prompt_tokens");
@@ -202,8 +279,75 @@ inline result<ChatReply> parse_chat_response(long status, std::string_view body)
   return reply;
 }
 
+/// One HTTP attempt to a model server, as the trace records it.
+struct AttemptRecord {
+  std::string url;      // redacted
+  long status = 0;      // 0: no HTTP status (a transport error)
+  std::string error;    // what went wrong (transport, the server's message, an unreadable body); empty: fine
+  duration retry_in{};  // the delay before the next attempt (zero: none follows)
+  Usage usage;          // the tokens the body reported, also of a reply that was then refused
+};
+/// Receives every attempt (e.g. to put it into the episode's trace). Called on the io_context thread.
+using AttemptObserver = std::function<void(const AttemptRecord&)>;
+
+/// What a client has done so far: every call and attempt, and the tokens of all of them (failed and retried ones
+/// included), as the servers counted them.
+struct ClientCounters {
+  int calls = 0;
+  int attempts = 0;
+  int failed_attempts = 0;
+  int truncated_replies = 0;  // finish_reason "length": retried once with twice the room
+  Usage usage;
+};
+
+namespace detail {
+/// The usage a model server reported in a body (chat: prompt/completion tokens; Responses: input/output tokens).
+inline Usage reported_usage(std::string_view body) {
+  Usage u;
+  json::Limits limits;
+  limits.max_bytes = 16u << 20;
+  auto parsed = json::parse(body, limits);
+  if (!parsed || !parsed->is_object()) return u;
+  const json::Value* usage = parsed->find("usage");
+  u.input_tokens = count_at(usage, "prompt_tokens") + count_at(usage, "input_tokens");
+  u.output_tokens = count_at(usage, "completion_tokens") + count_at(usage, "output_tokens");
+  const json::Value* usage_or_null = usage != nullptr && usage->is_object() ? usage : nullptr;
+  for (const char* key : {"prompt_tokens_details", "input_tokens_details"})
+    if (usage_or_null != nullptr) u.cached_tokens += count_at(usage_or_null->find(key), "cached_tokens");
+  if (usage_or_null != nullptr)
+    u.reasoning_tokens = count_at(usage_or_null->find("output_tokens_details"), "reasoning_tokens");
+  return u;
+}
+
+/// Counts an attempt and tells the observer; returns its record.
+inline AttemptRecord count_attempt(ClientCounters& counters, const AttemptObserver& observer, std::string url,
+                                   const result<HttpResponse>& outcome, duration retry_in, std::string error = {}) {
+  AttemptRecord record;
+  record.url = redact_url(url);
+  record.retry_in = retry_in;
+  if (!outcome) {
+    record.error = outcome.error_value().message;
+  } else {
+    record.status = outcome->status;
+    if (outcome->status < 200 || outcome->status >= 300) {
+      const std::string message = server_message(outcome->body);
+      record.error = fmt::format("HTTP {}{}{}", outcome->status, message.empty() ? "" : ": ", message);
+    }
+    record.usage = reported_usage(outcome->body);
+  }
+  if (record.error.empty()) record.error = std::move(error);
+  ++counters.attempts;
+  if (!record.error.empty()) ++counters.failed_attempts;
+  counters.usage += record.usage;
+  if (observer) observer(record);
+  return record;
+}
+}  // namespace detail
+
 /// A chat-completions endpoint on an HttpClient, with retries on the episode's clock. With a replica pool, each
-/// call goes to its session's home replica and fails over to the next one on a transport error or a 5xx.
+/// call goes to its session's home replica and fails over to the next one on a transport error or a 5xx; every
+/// attempt counts in the replica's health (a 4xx, a redirect or an unreadable 200 as a failure). A reply cut at
+/// max_tokens (finish_reason "length") is asked again once with twice the room, then is an error that says so.
 template <class Clock>
 class ChatClient {
  public:
@@ -211,13 +355,41 @@ class ChatClient {
              ReplicaPool* replicas = nullptr)
       : http_(http), clock_(clock), endpoint_(std::move(endpoint)), retry_(retry), rng_(seed), replicas_(replicas) {}
 
-  task<result<ChatReply>> complete(const ChatRequest& request, std::string_view session = {}) {
+  /// `deadline` (clock time) bounds the call: retries, failovers and the truncation retry included.
+  task<result<ChatReply>> complete(ChatRequest request, std::string_view session = {},
+                                   duration deadline = duration::max()) {
+    ++counters_.calls;
+    last_attempts_ = {};
+    const int max_tokens = request.max_tokens;
+    for (int truncations = 0;; ++truncations) {
+      auto reply = co_await complete_once(request, session, deadline);
+      if (!reply || reply->finish_reason != "length") co_return reply;
+      ++counters_.truncated_replies;
+      if (truncations == 1)
+        co_return fail(errc::invalid_reply,
+                       fmt::format("the reply was cut off at max_tokens (finish_reason \"length\"): at {}, and again "
+                                   "at {}; raise max_tokens",
+                                   max_tokens, request.max_tokens));
+      request.max_tokens = max_tokens * 2;
+    }
+  }
+  const ChatEndpoint& endpoint() const noexcept { return endpoint_; }
+  /// How many attempts the last call took, and the delays between them.
+  const Attempts& last_attempts() const noexcept { return last_attempts_; }
+  const ClientCounters& counters() const noexcept { return counters_; }
+  void observe_attempts(AttemptObserver observer) { observer_ = std::move(observer); }
+
+ private:
+  task<result<ChatReply>> complete_once(const ChatRequest& request, std::string_view session, duration deadline) {
     HttpRequest http =
         detail::json_post("", endpoint_.api_key, chat_request_body(endpoint_, request), endpoint_.timeout);
-    last_attempts_ = {};
     if (replicas_ == nullptr) {
       http.url = endpoint_.base_url + "/v1/chat/completions";
-      auto response = co_await send_with_retries(http_, http, clock_, retry_, rng_, &last_attempts_);
+      const auto on_attempt = [&](const result<HttpResponse>& outcome, duration retry_in) {
+        detail::count_attempt(counters_, observer_, http.url, outcome, retry_in, unreadable(outcome));
+      };  // named, not a temporary inside co_await (PITFALLS: g++ 12)
+      auto response =
+          co_await send_with_retries(http_, http, clock_, retry_, rng_, &last_attempts_, deadline, on_attempt);
       if (!response) co_return unexpected{response.error_value()};
       co_return parse_chat_response(response->status, response->body);
     }
@@ -225,20 +397,29 @@ class ChatClient {
     std::string failures;
     for (std::size_t k = 0; k < order.size(); ++k) {
       http.url = replicas_->base_url(order[k]) + "/v1/chat/completions";
-      auto response = co_await send_with_retries(http_, http, clock_, retry_, rng_, &last_attempts_);
-      const bool server_down = !response || response->status >= 500;
-      replicas_->report(order[k], !server_down, clock_.now(), k > 0);
+      const auto on_attempt = [&](const result<HttpResponse>& outcome, duration retry_in) {
+        auto record = detail::count_attempt(counters_, observer_, http.url, outcome, retry_in, unreadable(outcome));
+        replicas_->report(order[k], record.error.empty(), clock_.now(), k > 0);
+      };
+      auto response =
+          co_await send_with_retries(http_, http, clock_, retry_, rng_, &last_attempts_, deadline, on_attempt);
+      const bool server_down = !response || response->status >= 500 || response->status == 429;
       if (!server_down) co_return parse_chat_response(response->status, response->body);
-      failures += fmt::format("{}{}: {}", failures.empty() ? "" : "; ", replicas_->base_url(order[k]),
+      if (!response && response.error_value().code == errc::timeout && deadline != duration::max() &&
+          clock_.now() >= deadline)
+        co_return unexpected{response.error_value()};  // the call's time is up: no failover
+      failures += fmt::format("{}{}: {}", failures.empty() ? "" : "; ", replicas_->display_url(order[k]),
                               response ? fmt::format("HTTP {}", response->status) : response.error_value().message);
     }
     co_return fail(errc::unavailable, "every replica failed: " + failures);
   }
-  const ChatEndpoint& endpoint() const noexcept { return endpoint_; }
-  /// How many attempts the last call took, and the delays between them.
-  const Attempts& last_attempts() const noexcept { return last_attempts_; }
+  // A 2xx whose body is not a readable reply is a failed attempt too (in the counters and the replica's health).
+  static std::string unreadable(const result<HttpResponse>& outcome) {
+    if (!outcome || outcome->status < 200 || outcome->status >= 300) return {};
+    auto reply = parse_chat_response(outcome->status, outcome->body);
+    return reply ? std::string() : reply.error_value().message;
+  }
 
- private:
   HttpClient& http_;
   Clock& clock_;
   ChatEndpoint endpoint_;
@@ -246,6 +427,8 @@ class ChatClient {
   std::mt19937_64 rng_;
   ReplicaPool* replicas_;
   Attempts last_attempts_;
+  ClientCounters counters_;
+  AttemptObserver observer_;
 };
 
 /// An API key from a file (first line) or an environment variable; the key itself never appears in errors.

@@ -41,6 +41,7 @@ struct HttpOptions {
   std::size_t max_response_bytes = 16u << 20;  // a larger body fails the request
   bool verify_tls = true;
   duration connect_timeout = std::chrono::seconds(10);
+  duration stall_after = std::chrono::seconds(60);  // no byte for this long (whole seconds, >= 1 s): a named stall
 };
 
 /// One client per io_context thread; not thread-safe (like the io_context's coroutines that use it).

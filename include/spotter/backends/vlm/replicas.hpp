@@ -10,16 +10,17 @@
 #include <string_view>
 #include <vector>
 
+#include "spotter/backends/vlm/url.hpp"
 #include "spotter/core/error.hpp"
 #include "spotter/core/time.hpp"
 
 namespace spotter::vlm {
 
 struct ReplicaStats {
-  std::string base_url;
+  std::string base_url;  // redacted (fit to print)
   std::int64_t requests = 0;
   std::int64_t failures = 0;
-  std::int64_t failovers_to = 0;  // calls it took over from a failed replica
+  std::int64_t failovers_to = 0;  // attempts it took over from a failed replica
   bool healthy = true;
 };
 
@@ -30,13 +31,9 @@ class ReplicaPool {
     std::vector<std::string> urls;
     while (!list.empty()) {
       const auto comma = list.find(',');
-      std::string_view item = list.substr(0, comma);
-      while (!item.empty() && item.front() == ' ') item.remove_prefix(1);
-      while (!item.empty() && (item.back() == ' ' || item.back() == '/')) item.remove_suffix(1);
-      if (item.rfind("http://", 0) != 0 && item.rfind("https://", 0) != 0)
-        return fail(errc::invalid_input,
-                    fmt::format("replica \"{}\" is not an http:// or https:// base URL", std::string(item)));
-      urls.emplace_back(item);
+      auto url = check_base_url(list.substr(0, comma));
+      if (!url) return fail(errc::invalid_input, "replica " + url.error_value().message);
+      urls.push_back(std::move(*url));
       list = comma == std::string_view::npos ? std::string_view() : list.substr(comma + 1);
     }
     if (urls.empty()) return fail(errc::invalid_input, "the replica list is empty");
@@ -44,7 +41,7 @@ class ReplicaPool {
   }
 
   ReplicaPool(std::vector<std::string> base_urls, duration cooldown) : cooldown_(cooldown) {
-    for (auto& url : base_urls) replicas_.push_back(Replica{ReplicaStats{std::move(url)}, duration::min()});
+    for (auto& url : base_urls) replicas_.push_back(Replica{url, ReplicaStats{redact_url(url)}, duration::min()});
   }
 
   /// The replicas to try for a session, in order: its home replica, then the others in ring order; replicas
@@ -60,7 +57,11 @@ class ReplicaPool {
     up.insert(up.end(), down.begin(), down.end());
     return up;
   }
-  const std::string& base_url(std::size_t i) const { return replicas_.at(i).stats.base_url; }
+  /// The URL requests go to (credentials and all: never print it).
+  const std::string& base_url(std::size_t i) const { return replicas_.at(i).url; }
+  /// The URL fit to print.
+  const std::string& display_url(std::size_t i) const { return replicas_.at(i).stats.base_url; }
+  /// One attempt's outcome: every failed attempt counts, and marks the replica down for the cool-down.
   void report(std::size_t i, bool ok, duration now, bool took_over) {
     Replica& r = replicas_.at(i);
     ++r.stats.requests;
@@ -81,6 +82,7 @@ class ReplicaPool {
 
  private:
   struct Replica {
+    std::string url;
     ReplicaStats stats;
     duration down_until;
     bool healthy(duration now) const { return now >= down_until; }

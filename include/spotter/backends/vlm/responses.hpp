@@ -6,6 +6,7 @@
 // counted and the recap is part of the next input.
 #include <fmt/format.h>
 
+#include <algorithm>
 #include <random>
 #include <string>
 #include <vector>
@@ -23,11 +24,14 @@ struct ResponsesEndpoint {
   std::string api_key;                      // never logged
   std::string reasoning_effort = "medium";  // empty: not sent
   duration timeout = std::chrono::seconds(300);
+  int max_images = 4;      // images per prompt the server takes; a stored conversation counts all of its turns'
+  bool stateless = false;  // send the whole conversation every call (store false), for servers that do not store
 };
 
 struct ResponsesRequest {
   std::string instructions;
-  std::vector<ContentPart> input;  // one user message
+  std::vector<ChatMessage> history;  // earlier user and assistant messages (the stateless mode), in order
+  std::vector<ContentPart> input;    // this turn's user message
   std::string previous_response_id;
   int max_output_tokens = 3000;
   std::string schema_name;
@@ -46,21 +50,33 @@ inline std::string responses_request_body(const ResponsesEndpoint& endpoint, con
   append_json_string(out, endpoint.model);
   out += ",\"instructions\":";
   append_json_string(out, request.instructions);
-  out += ",\"input\":[{\"role\":\"user\",\"content\":[";
-  for (std::size_t i = 0; i < request.input.size(); ++i) {
-    const ContentPart& part = request.input[i];
-    if (i) out += ',';
-    if (part.is_image) {
-      out += "{\"type\":\"input_image\",\"image_url\":";
-      append_json_string(out, part.image_url);
-      out += ",\"detail\":\"auto\"}";
-    } else {
-      out += "{\"type\":\"input_text\",\"text\":";
-      append_json_string(out, part.text);
-      out += '}';
+  out += ",\"input\":[";
+  const auto message = [&out](std::string_view role, const std::vector<ContentPart>& parts) {
+    out += "{\"role\":";
+    append_json_string(out, role);
+    out += ",\"content\":[";
+    const bool assistant = role == "assistant";  // its earlier replies go back as output_text
+    for (std::size_t i = 0; i < parts.size(); ++i) {
+      const ContentPart& part = parts[i];
+      if (i) out += ',';
+      if (part.is_image) {
+        out += "{\"type\":\"input_image\",\"image_url\":";
+        append_json_string(out, part.image_url);
+        out += ",\"detail\":\"auto\"}";
+      } else {
+        out += assistant ? "{\"type\":\"output_text\",\"text\":" : "{\"type\":\"input_text\",\"text\":";
+        append_json_string(out, part.text);
+        out += '}';
+      }
     }
+    out += "]}";
+  };
+  for (const auto& m : request.history) {
+    message(m.role, m.parts);
+    out += ',';
   }
-  out += "]}]";
+  message("user", request.input);
+  out += ']';
   if (!request.previous_response_id.empty()) {
     out += ",\"previous_response_id\":";
     append_json_string(out, request.previous_response_id);
@@ -76,15 +92,17 @@ inline std::string responses_request_body(const ResponsesEndpoint& endpoint, con
     // Not strict: strict mode needs every property required, and a decision has optional ones.
     out += ",\"schema\":" + request.schema_json + ",\"strict\":false}}";
   }
-  out += fmt::format(",\"max_output_tokens\":{},\"store\":true}}", request.max_output_tokens);
+  out += fmt::format(",\"max_output_tokens\":{},\"store\":{}}}", request.max_output_tokens, !endpoint.stateless);
   return out;
 }
 
-/// Whether an error response says the server no longer has the previous response.
+/// Whether an error response says the server no longer has the previous response: OpenAI answers 400 (or 404)
+/// with code previous_response_not_found; vLLM answers 404 "Response with id '...' not found".
 inline bool conversation_lost(long status, std::string_view body) {
   if (status != 400 && status != 404) return false;
-  return body.find("previous_response_not_found") != std::string_view::npos ||
-         (body.find("previous response") != std::string_view::npos && body.find("not found") != std::string_view::npos);
+  if (body.find("previous_response_not_found") != std::string_view::npos) return true;
+  const std::string message = detail::server_message(body);
+  return status == 404 && message.find("not found") != std::string::npos;
 }
 
 /// Reads a Responses API response; a status other than "completed" is an error naming it and its reason.
@@ -128,7 +146,9 @@ inline result<ResponsesReply> parse_responses_response(long status, std::string_
   return reply;
 }
 
-/// One server-side conversation (an episode's judge), continued with previous_response_id.
+/// One judge conversation (an episode's) over the Responses API: continued server-side with
+/// previous_response_id, or — stateless — sent whole every call. A stored conversation is restarted with a recap
+/// before it would hold more images than the server takes per prompt (the server counts every turn's).
 template <class Clock>
 class ResponsesConversation {
  public:
@@ -144,15 +164,21 @@ class ResponsesConversation {
         restart_tokens_(restart_tokens),
         max_output_tokens_(max_output_tokens) {}
 
-  /// One judge turn (the VlmJudge's conversation interface): past `restart_tokens` input tokens the
-  /// conversation starts over with the recap in front of the turn.
-  task<result<TurnReply>> turn(std::vector<ContentPart> parts, std::string schema, const std::string& recap) {
-    if (last_input_tokens_ > restart_tokens_ && !last_id_.empty()) {
+  /// One judge turn (the VlmJudge's conversation interface): past `restart_tokens` input tokens, or past the
+  /// image limit, the conversation starts over with the recap in front of the turn. A failed turn is not kept.
+  task<result<TurnReply>> turn(std::vector<ContentPart> parts, std::string schema, const std::string& recap,
+                               TurnOptions options = {}) {
+    const int images = static_cast<int>(std::count_if(parts.begin(), parts.end(), [](auto& p) { return p.is_image; }));
+    const bool over_images = !endpoint_.stateless && images_in_chain_ + images > endpoint_.max_images;
+    if ((last_input_tokens_ > restart_tokens_ || over_images) && (!last_id_.empty() || !history_.empty())) {
       last_id_.clear();
+      history_.clear();
+      images_in_chain_ = 0;
+      newest_window_ = no_window;
       ++restarts_;
       parts.insert(parts.begin(), ContentPart::of_text(restart_note(recap)));
     }
-    auto reply = co_await send(std::move(parts), recap, "reply", std::move(schema), max_output_tokens_);
+    auto reply = co_await send(std::move(parts), recap, "reply", std::move(schema), max_output_tokens_, options);
     if (!reply) co_return unexpected{reply.error_value()};
     last_input_tokens_ = reply->usage.input_tokens;
     TurnReply out;
@@ -163,40 +189,83 @@ class ResponsesConversation {
 
   /// Sends one user turn. `recap` is what the turn should carry if the conversation has to restart.
   task<result<ResponsesReply>> send(std::vector<ContentPart> input, const std::string& recap, std::string schema_name,
-                                    std::string schema_json, int max_output_tokens = 3000) {
+                                    std::string schema_json, int max_output_tokens = 3000, TurnOptions options = {}) {
     ResponsesRequest request;
     request.instructions = instructions_;
-    request.input = input;
-    request.previous_response_id = last_id_;
+    request.input = std::move(input);
+    request.previous_response_id = endpoint_.stateless ? std::string() : last_id_;
     request.max_output_tokens = max_output_tokens;
     request.schema_name = std::move(schema_name);
     request.schema_json = std::move(schema_json);
-    auto response = co_await post(request);
+    if (endpoint_.stateless) {
+      // The history plus this turn within the image limit: this turn's message is the last one.
+      std::vector<ChatMessage> all = history_;
+      ChatMessage user;  // (member by member: g++ 12 and braced lists in coroutines)
+      user.role = "user";
+      user.parts = request.input;
+      all.push_back(std::move(user));
+      const std::size_t window = options.window ? all.size() - 1 : newest_window_;
+      auto fitted = fit_images(all, endpoint_.max_images, window);
+      if (!fitted) co_return unexpected{fitted.error_value()};
+      images_dropped_ += *fitted;
+      request.input = std::move(all.back().parts);
+      all.pop_back();
+      history_ = all;  // what was dropped stays dropped
+      request.history = std::move(all);
+    }
+    auto response = co_await post(request, options.deadline);
     if (!response) co_return unexpected{response.error_value()};
-    if (!last_id_.empty() && conversation_lost(response->status, response->body)) {
+    if (!request.previous_response_id.empty() && conversation_lost(response->status, response->body)) {
       // The server lost the conversation: start a new one with the recap in front of this turn.
       ++restarts_;
+      images_in_chain_ = 0;
       request.previous_response_id.clear();
       request.input.insert(request.input.begin(),
                            ContentPart::of_text("The earlier conversation was lost on the server and restarted. What "
                                                 "happened so far:\n" +
                                                 recap));
-      response = co_await post(request);
+      response = co_await post(request, options.deadline);
       if (!response) co_return unexpected{response.error_value()};
     }
     auto reply = parse_responses_response(response->status, response->body);
-    if (reply) last_id_ = reply->id;
+    if (!reply) co_return reply;
+    if (endpoint_.stateless) {
+      if (options.window) newest_window_ = history_.size();
+      ChatMessage user;
+      user.role = "user";
+      user.parts = std::move(request.input);
+      history_.push_back(std::move(user));
+      ChatMessage assistant;
+      assistant.role = "assistant";
+      assistant.parts.push_back(ContentPart::of_text(reply->text));
+      history_.push_back(std::move(assistant));
+    } else {
+      last_id_ = reply->id;
+      images_in_chain_ += static_cast<int>(
+          std::count_if(request.input.begin(), request.input.end(), [](auto& p) { return p.is_image; }));
+    }
     co_return reply;
   }
   int restarts() const noexcept { return restarts_; }
+  int images_dropped() const noexcept { return images_dropped_; }
   const std::string& last_response_id() const noexcept { return last_id_; }
+  const ClientCounters& counters() const noexcept { return counters_; }
+  void observe_attempts(AttemptObserver observer) { observer_ = std::move(observer); }
 
  private:
-  task<result<HttpResponse>> post(const ResponsesRequest& request) {
+  task<result<HttpResponse>> post(const ResponsesRequest& request, duration deadline) {
     const HttpRequest http = detail::json_post(endpoint_.base_url + "/v1/responses", endpoint_.api_key,
                                                responses_request_body(endpoint_, request), endpoint_.timeout);
-    co_return co_await send_with_retries(http_, http, clock_, retry_, rng_);
+    ++counters_.calls;
+    const auto on_attempt = [&](const result<HttpResponse>& outcome, duration retry_in) {
+      std::string unreadable;
+      if (outcome && outcome->status >= 200 && outcome->status < 300)
+        if (auto r = parse_responses_response(outcome->status, outcome->body); !r) unreadable = r.error_value().message;
+      detail::count_attempt(counters_, observer_, http.url, outcome, retry_in, std::move(unreadable));
+    };
+    co_return co_await send_with_retries(http_, http, clock_, retry_, rng_, nullptr, deadline, on_attempt);
   }
+  static constexpr std::size_t no_window = static_cast<std::size_t>(-1);
 
   HttpClient& http_;
   Clock& clock_;
@@ -208,7 +277,13 @@ class ResponsesConversation {
   int max_output_tokens_;
   std::int64_t last_input_tokens_ = 0;
   std::string last_id_;
+  std::vector<ChatMessage> history_;  // the stateless mode's conversation
+  std::size_t newest_window_ = no_window;
+  int images_in_chain_ = 0;  // images the stored conversation holds on the server
   int restarts_ = 0;
+  int images_dropped_ = 0;
+  ClientCounters counters_;
+  AttemptObserver observer_;
 };
 
 }  // namespace spotter::vlm

@@ -2,6 +2,7 @@
 // Retries in the manner of the official OpenAI SDK: 408, 409, 429 and 5xx and connection errors are retried
 // (`x-should-retry` overrides), the server's `retry-after-ms` / `retry-after` is honoured when 0 < d <= 120 s,
 // otherwise min(0.5 s * 2^n, 8 s) * (1 - 0.25 * jitter); 2 retries by default. Sleeps on the episode's clock.
+#include <fmt/format.h>
 #include <algorithm>
 #include <charconv>
 #include <cmath>
@@ -55,17 +56,37 @@ struct Attempts {
   std::vector<duration> delays;  // slept before each retry
 };
 
-/// Sends with retries; the last outcome is returned when the retries are spent or not worth it.
-template <class Clock>
+/// Called after every attempt with its outcome and the delay before the next one (zero: none follows).
+struct IgnoreAttempts {
+  void operator()(const result<HttpResponse>&, duration) const noexcept {}
+};
+
+/// Sends with retries; the last outcome is returned when the retries are spent or not worth it. `deadline` (clock
+/// time) bounds the whole call, retries included: each attempt's timeout is cut to what is left, no retry sleeps
+/// past it, and an attempt that would start after it fails with `timeout`.
+template <class Clock, class OnAttempt = IgnoreAttempts>
 task<result<HttpResponse>> send_with_retries(HttpClient& client, const HttpRequest& request, Clock& clock,
                                              const RetryOptions& options, std::mt19937_64& rng,
-                                             Attempts* attempts = nullptr) {
+                                             Attempts* attempts = nullptr, duration deadline = duration::max(),
+                                             OnAttempt on_attempt = {}) {
   for (int retry = 0;; ++retry) {
-    auto outcome = co_await client.send(request);
+    const duration left = deadline == duration::max() ? duration::max() : deadline - clock.now();
+    if (left <= duration::zero())
+      co_return fail(errc::timeout, fmt::format("the call's overall deadline passed after {} attempt{}", retry,
+                                                retry == 1 ? "" : "s"));
+    HttpRequest attempt = request;
+    attempt.timeout = std::min(request.timeout, left);
+    auto outcome = co_await client.send(std::move(attempt));
     if (attempts != nullptr) ++attempts->count;
-    if (retry >= options.max_retries || !should_retry(outcome)) co_return outcome;
-    const double jitter = std::uniform_real_distribution<double>(0.0, 1.0)(rng);
-    const duration delay = retry_delay(outcome ? &*outcome : nullptr, retry, options, jitter);
+    bool again = retry < options.max_retries && should_retry(outcome);
+    duration delay{};
+    if (again) {
+      const double jitter = std::uniform_real_distribution<double>(0.0, 1.0)(rng);
+      delay = retry_delay(outcome ? &*outcome : nullptr, retry, options, jitter);
+      again = deadline == duration::max() || clock.now() + delay < deadline;  // no retry past the deadline
+    }
+    on_attempt(outcome, again ? delay : duration::zero());
+    if (!again) co_return outcome;
     if (attempts != nullptr) attempts->delays.push_back(delay);
     co_await clock.sleep_for(delay);
   }

@@ -34,6 +34,7 @@ struct JudgeOptions {
   bool structured_output = true;  // send response_format json_schema
   std::string lessons;            // general lessons retrieved for this task (the lessons issue fills it)
   std::string session;            // routes the conversation to one replica (e.g. TASK:SEED:EPISODE)
+  duration decision_deadline = std::chrono::seconds(300);  // one decision or review, retries and re-asks included
 };
 
 /// The JSON Schema of a decision reply, built from the step schema.
@@ -75,17 +76,29 @@ class ChatConversation {
     restart();
   }
 
-  task<result<TurnReply>> turn(std::vector<ContentPart> parts, std::string schema, const std::string& recap) {
+  /// One turn. A turn that fails leaves no trace in the history (its user message is rolled back).
+  task<result<TurnReply>> turn(std::vector<ContentPart> parts, std::string schema, const std::string& recap,
+                               TurnOptions turn_options = {}) {
     if (last_prompt_tokens_ > options_.context.restart_tokens) {
       restart();
       ++restarts_;
       parts.insert(parts.begin(), ContentPart::of_text(restart_note(recap)));
     }
+    const std::size_t rollback = messages_.size();
+    const std::size_t window_before = newest_window_;
     ChatMessage user;
     user.role = "user";
     user.parts = std::move(parts);
     messages_.push_back(std::move(user));
+    if (turn_options.window) newest_window_ = messages_.size() - 1;
     compact();
+    auto fitted = fit_images(messages_, chat_.endpoint().max_images, newest_window_);
+    if (!fitted) {
+      messages_.resize(rollback);
+      newest_window_ = window_before;
+      co_return unexpected{fitted.error_value()};
+    }
+    images_dropped_ += *fitted;
     ChatRequest request;
     request.messages = messages_;
     request.temperature = options_.temperature;
@@ -94,8 +107,12 @@ class ChatConversation {
       request.schema_name = "reply";
       request.schema_json = std::move(schema);
     }
-    auto reply = co_await chat_.complete(request, options_.session);
-    if (!reply) co_return unexpected{reply.error_value()};
+    auto reply = co_await chat_.complete(std::move(request), options_.session, turn_options.deadline);
+    if (!reply) {
+      messages_.resize(rollback);
+      newest_window_ = window_before;
+      co_return unexpected{reply.error_value()};
+    }
     last_prompt_tokens_ = reply->usage.input_tokens;
     ChatMessage assistant;
     assistant.role = "assistant";
@@ -107,6 +124,8 @@ class ChatConversation {
     co_return out;
   }
   int restarts() const noexcept { return restarts_; }
+  /// Images replaced by text to stay within the server's image limit, so far.
+  int images_dropped() const noexcept { return images_dropped_; }
   const std::vector<ChatMessage>& messages() const noexcept { return messages_; }
 
  private:
@@ -125,14 +144,18 @@ class ChatConversation {
     system.parts.push_back(ContentPart::of_text(briefing_));
     messages_.push_back(std::move(system));
     last_prompt_tokens_ = 0;
+    newest_window_ = no_window;
   }
+  static constexpr std::size_t no_window = static_cast<std::size_t>(-1);
 
   ChatClient<Clock>& chat_;
   std::string briefing_;
   JudgeOptions options_;
   std::vector<ChatMessage> messages_;
   std::int64_t last_prompt_tokens_ = 0;
+  std::size_t newest_window_ = no_window;  // the user message of the newest window
   int restarts_ = 0;
+  int images_dropped_ = 0;
 };
 
 /// Models the Judge concept over a conversation backend: ChatConversation (vLLM, llama.cpp, Ollama) or
@@ -159,8 +182,8 @@ class VlmJudge {
     if (!image) co_return unexpected{image.error_value()};
     const JudgeMode mode = in.mode;
     const int restarts_before = conversation_.restarts();
-    auto reply = co_await ask(std::move(text), std::move(*image), decision_json_schema(options_.rules),
-                              [this, mode](std::string_view r) { return parse_decision(r, mode, options_.rules); });
+    const auto parse = [this, mode](std::string_view r) { return parse_decision(r, mode, options_.rules); };
+    auto reply = co_await ask(std::move(text), std::move(*image), decision_json_schema(options_.rules), parse, true);
     if (!reply) co_return reply;
     if (conversation_.restarts() != restarts_before) reply->diagnosis.insert(0, restarted_mark);
     recap_ += fmt::format("- {}: {} ({})\n", mode == JudgeMode::verification ? "verification" : "decision",
@@ -188,8 +211,8 @@ class VlmJudge {
     auto image = co_await montage_url(std::span<const ChunkPtr>(chunks));
     if (!image) co_return unexpected{image.error_value()};
     const int restarts_before = conversation_.restarts();
-    auto reply = co_await ask(std::move(text), std::move(*image), review_json_schema(options_.rules),
-                              [this](std::string_view r) { return parse_review(r, options_.rules); });
+    const auto parse = [this](std::string_view r) { return parse_review(r, options_.rules); };
+    auto reply = co_await ask(std::move(text), std::move(*image), review_json_schema(options_.rules), parse, false);
     if (reply && conversation_.restarts() != restarts_before) reply->note.insert(0, restarted_mark);
     if (reply) recap_ += fmt::format("- review of segment {}: {}\n", in.segment_index + 1, reply->note);
     co_return reply;
@@ -201,17 +224,21 @@ class VlmJudge {
   static constexpr std::string_view restarted_mark = "[conversation restarted with a recap] ";
 
  private:
-  // One turn with the reply validated; an invalid reply goes back once with the validator's message.
+  // One turn with the reply validated; an invalid reply goes back once with the validator's message. The
+  // decision's deadline covers both.
   template <class Parse>
   task<decltype(std::declval<Parse>()(std::string_view{}))> ask(std::string text, std::string image_url,
-                                                                std::string schema, Parse parse) {
+                                                                std::string schema, Parse parse, bool window) {
+    TurnOptions turn_options;
+    turn_options.window = window;
+    turn_options.deadline = clock_.now() + options_.decision_deadline;
     std::vector<ContentPart> parts;
     parts.push_back(ContentPart::of_text(std::move(text)));
     if (!image_url.empty()) parts.push_back(ContentPart::of_image(std::move(image_url)));
     Usage usage;
     std::string last_error;
     for (int attempt = 0; attempt < 2; ++attempt) {
-      auto reply = co_await conversation_.turn(std::move(parts), schema, recap_);
+      auto reply = co_await conversation_.turn(std::move(parts), schema, recap_, turn_options);
       if (!reply) co_return unexpected{reply.error_value()};
       usage += reply->usage;
       auto parsed = parse(reply->text);
@@ -221,6 +248,7 @@ class VlmJudge {
       }
       last_error = parsed.error_value().message;
       parts.clear();
+      turn_options.window = false;  // the correction shows no window
       parts.push_back(ContentPart::of_text("Your reply was invalid: " + last_error +
                                            "\nReply again with the corrected JSON object only."));
     }

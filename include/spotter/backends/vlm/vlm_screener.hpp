@@ -78,29 +78,53 @@ task<result<std::string>> montage_data_url(asio::thread_pool& pool, Clock& clock
   });
 }
 
-/// Reads "RISK: n" and "WHY: ..." from a reply; the error quotes what came back.
-inline result<Screening> parse_screening(std::string_view reply) {
+namespace detail {
+inline std::string_view trimmed(std::string_view s) {
+  while (!s.empty() && (s.front() == ' ' || s.front() == '\t' || s.front() == '*')) s.remove_prefix(1);
+  while (!s.empty() && (s.back() == ' ' || s.back() == '\t' || s.back() == '\r' || s.back() == '*')) s.remove_suffix(1);
+  return s;
+}
+/// The score of a line "RISK: n" (0-10, nothing else on the line; markdown bold tolerated), or -1.
+inline int risk_line(std::string_view line) {
+  line = trimmed(line);
+  if (line.rfind("RISK:", 0) != 0) return -1;
+  const std::string_view value = trimmed(line.substr(5));
+  if (value.empty() || value.size() > 2) return -1;
+  int risk = 0;
+  for (char c : value) {
+    if (!std::isdigit(static_cast<unsigned char>(c))) return -1;
+    risk = risk * 10 + (c - '0');
+  }
+  return risk <= 10 ? risk : -1;
+}
+}  // namespace detail
+
+/// Reads the answer's last well-formed "RISK: n" line (a model that reasons aloud may write others before it)
+/// and the "WHY: ..." line after it; <think> blocks are not part of the answer. The error quotes what came back.
+inline result<Screening> parse_screening(std::string_view raw_reply) {
+  const std::string answer = strip_thinking(raw_reply);
+  const std::string_view reply = answer;
   const auto excerpt = [&] { return printable_excerpt(reply, 200); };  // cut on a UTF-8 boundary, no raw controls
-  const auto risk_at = reply.find("RISK:");
-  if (risk_at == std::string_view::npos)
-    return fail(errc::invalid_reply, fmt::format("no \"RISK:\" line in the screener's reply: \"{}\"", excerpt()));
-  std::size_t i = risk_at + 5;
-  while (i < reply.size() && reply[i] == ' ') ++i;
-  int risk = 0, digits = 0;
-  for (; i < reply.size() && std::isdigit(static_cast<unsigned char>(reply[i])) && digits < 3; ++i, ++digits)
-    risk = risk * 10 + (reply[i] - '0');
-  const bool trailing_junk = i < reply.size() && reply[i] != '\n' && reply[i] != '\r' && reply[i] != ' ';
-  if (digits == 0 || trailing_junk || risk > 10)
+  int risk = -1;
+  std::size_t risk_end = 0;
+  for (std::size_t at = 0; at <= reply.size();) {
+    const std::size_t end = std::min(reply.find('\n', at), reply.size());
+    if (const int r = detail::risk_line(reply.substr(at, end - at)); r >= 0) {
+      risk = r;
+      risk_end = end;
+    }
+    at = end + 1;
+  }
+  if (risk < 0) {
+    if (reply.find("RISK:") == std::string_view::npos)
+      return fail(errc::invalid_reply, fmt::format("no \"RISK:\" line in the screener's reply: \"{}\"", excerpt()));
     return fail(errc::invalid_reply,
-                fmt::format("RISK must be an integer 0-10 in the screener's reply: \"{}\"", excerpt()));
+                fmt::format("RISK must be an integer 0-10 on its own line in the screener's reply: \"{}\"", excerpt()));
+  }
   Screening s;
   s.risk = risk;
-  if (const auto why = reply.find("WHY:"); why != std::string_view::npos) {
-    std::string_view text = reply.substr(why + 4);
-    text = text.substr(0, text.find('\n'));
-    while (!text.empty() && (text.front() == ' ')) text.remove_prefix(1);
-    while (!text.empty() && (text.back() == ' ' || text.back() == '\r')) text.remove_suffix(1);
-    s.reason = printable_excerpt(text, 500);
+  if (const auto why = reply.find("WHY:", risk_end); why != std::string_view::npos) {
+    s.reason = printable_excerpt(detail::trimmed(reply.substr(why + 4, reply.find('\n', why) - why - 4)), 500);
   }
   if (s.reason.empty()) s.reason = "(the screener gave no reason)";
   return s;
@@ -111,6 +135,7 @@ struct ScreenerOptions {
   ImageFormat format = ImageFormat::jpeg;
   int jpeg_quality = 85;
   int max_tokens = 120;
+  duration deadline = std::chrono::seconds(60);  // one screening, retries included (then it fails closed: a flag)
   ContextLimits context;  // the preset's; the screener uses its telemetry rows (3 short / 40 Cosmos / 10 pi0.5)
 };
 
@@ -138,7 +163,8 @@ class VlmScreener {
     if (!image->empty()) user.parts.push_back(ContentPart::of_image(std::move(*image)));
     request.messages.push_back(std::move(system));
     request.messages.push_back(std::move(user));
-    auto reply = co_await chat_.complete(request);
+    const duration deadline = clock_.now() + options_.deadline;
+    auto reply = co_await chat_.complete(std::move(request), {}, deadline);
     if (!reply) co_return unexpected{reply.error_value()};
     auto screening = parse_screening(reply->content);
     if (!screening) co_return screening;
