@@ -104,7 +104,7 @@ if(SPOTTER_BUILD_VLM)
   find_package(CURL REQUIRED)
   find_package(PkgConfig REQUIRED)
   pkg_check_modules(SPOTTER_STB_VLM REQUIRED IMPORTED_TARGET stb)  # image encoding for the VLM requests
-  add_library(spotter_vlm STATIC src/vlm/http.cpp)
+  add_library(spotter_vlm STATIC src/vlm/http.cpp src/vlm/montage_labels.cpp)
   add_library(spotter::vlm ALIAS spotter_vlm)
   target_link_libraries(spotter_vlm PUBLIC spotter::spotter PkgConfig::SPOTTER_STB_VLM PRIVATE CURL::libcurl)
   spotter_component(spotter_vlm)

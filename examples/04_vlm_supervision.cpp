@@ -95,9 +95,11 @@ int main(int argc, char** argv) {
   vlm::ChatClient<RealClock> screener_chat(http, clock, screener_endpoint, {}, 2, &*replicas);
   vlm::ScreenerOptions screener_options;
   screener_options.context = config.context;
+  screener_options.layout = sim::vlm_montage_layout(**world);  // labelled tiles, objects >= 24 px
   vlm::VlmScreener<RealClock> screener(screener_chat, clock, encoder, screener_options);
   vlm::JudgeOptions judge_options;
   judge_options.context = config.context;
+  judge_options.layout = screener_options.layout;
   judge_options.session = fmt::format("{}:{}:{}", task->id, seed, episode);
   for (const char* camera : sim::TabletopWorld::cameras)
     judge_options.rules.cameras.push_back(CameraInfo{camera, 128, 128});

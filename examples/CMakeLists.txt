@@ -25,11 +25,16 @@ endif()
 if(TARGET spotter_mujoco AND TARGET spotter_vlm)
   add_executable(spotter_vlm_supervision 04_vlm_supervision.cpp)
   target_link_libraries(spotter_vlm_supervision PRIVATE spotter::mujoco spotter::vlm spotter_warnings)
+  add_executable(spotter_montage 05_montage.cpp)
+  target_link_libraries(spotter_montage PRIVATE spotter::mujoco spotter::vlm spotter_warnings)
   if(SPOTTER_BUILD_TESTS)
     # Without a server configured it must say what is missing (a real server is the user's).
     add_test(NAME example_vlm_supervision_usage COMMAND ${CMAKE_COMMAND} -E env --unset=SPOTTER_VLM_BASE_URLS
              $<TARGET_FILE:spotter_vlm_supervision>)
     set_tests_properties(example_vlm_supervision_usage PROPERTIES WILL_FAIL FALSE
       PASS_REGULAR_EXPRESSION "SPOTTER_VLM_BASE_URLS and SPOTTER_VLM_MODEL are required")
+    add_test(NAME example_montage COMMAND spotter_montage ${CMAKE_CURRENT_BINARY_DIR})
+    set_tests_properties(example_montage PROPERTIES PASS_REGULAR_EXPRESSION
+      "montage-vlm.jpg: 2121x1692 px; The image is a grid of camera views: rows top to bottom are the left, right and wrist cameras; columns left to right are control steps 8, 16, 24, 32; each tile is labelled")
   endif()
 endif()

@@ -297,11 +297,13 @@ task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, 
         vlm::ScreenerOptions screener_options;
         screener_options.context = config.context;
         screener_options.deadline = from_seconds(v.screening_deadline_s);
+        screener_options.layout = sim::vlm_montage_layout(world);
         vlm_screener.emplace(*screener_chat, clock, vlm_shared->encoder, screener_options);
         vlm::JudgeOptions judge_options;
         judge_options.context = config.context;
         judge_options.session = id.name() + " " + std::string(to_string(arm));
         judge_options.decision_deadline = from_seconds(v.decision_deadline_s);
+        judge_options.layout = screener_options.layout;
         for (const char* camera : sim::TabletopWorld::cameras)
           judge_options.rules.cameras.push_back(CameraInfo{camera, c.world.image_px, c.world.image_px});
         judge_options.rules.workspace = sim::executor_limits(*spec).workspace;

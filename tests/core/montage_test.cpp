@@ -60,3 +60,40 @@ TEST_CASE("base64 of RFC 4648's test vectors", "[core]") {
   CHECK(b64("fooba") == "Zm9vYmE=");
   CHECK(b64("foobar") == "Zm9vYmFy");
 }
+
+TEST_CASE("a labelled montage: strips, separators, crops, and a caption that names rows and steps", "[core][montage]") {
+  auto chunk = std::make_shared<ChunkRecord>();
+  for (int f = 0; f < 2; ++f) {
+    Frame frame;
+    frame.step = 8 * (f + 1);
+    // Left: its right half is bright; cropping to that half shows only bright pixels.
+    auto pixels = std::shared_ptr<std::uint8_t[]>(new std::uint8_t[64 * 64 * 3]);
+    for (int y = 0; y < 64; ++y)
+      for (int x = 0; x < 64; ++x) std::fill_n(pixels.get() + (y * 64 + x) * 3, 3, x < 32 ? 10 : 250);
+    frame.images.push_back(NamedImage{"left", Image{64, 64, pixels}});
+    frame.images.push_back(NamedImage{"wrist", solid(64, 120)});
+    chunk->frames.push_back(std::move(frame));
+  }
+  std::vector<ChunkPtr> chunks{chunk};
+  MontageLayout layout;
+  layout.cameras = {"left", "wrist"};
+  layout.tile_width = layout.tile_height = 32;
+  layout.label_px = 10;
+  layout.separator_px = 2;
+  layout.crops = {CropBox{0.5, 0, 1, 1}};  // left: its right half; wrist: whole
+  const Montage m = build_montage(chunks, layout);
+  REQUIRE(m.image.width == 2 * 32 + 2);
+  REQUIRE(m.image.height == 2 * (32 + 10) + 2);
+  auto at = [&](int row, int col) { return m.image.rgb[static_cast<std::size_t>((row * m.image.width + col) * 3)]; };
+  for (int x = 0; x < 32; ++x) CHECK(at(10 + 16, x) == 250);  // only the cropped half
+  CHECK(at(10 + 16, 32) == 24);                               // a separator column
+  CHECK(at(3, 5) == 24);                                      // the label strip, before labels are drawn
+  CHECK(at(42 + 2 + 10 + 5, 34 + 5) == 120);                  // wrist, second column
+  REQUIRE(m.labels.size() == 4);
+  CHECK(m.labels[0].text == "left step 8");
+  CHECK(m.labels[3].text == "wrist step 16");
+  CHECK(m.labels[3].x == 34 + 3);
+  CHECK(montage_caption(m) ==
+        "The image is a grid of camera views: rows top to bottom are the left and wrist cameras; columns left to "
+        "right are control steps 8, 16; each tile is labelled with its camera and step.");
+}

@@ -51,6 +51,10 @@ ServerReply vlm_double(const ServerRequest& request, std::atomic<int>& screener_
     if (refused != nullptr) ++*refused;
     return reply(400, R"({"object":"error","message":"At most 4 image(s) may be provided in one prompt.","code":400})");
   }
+  // Every prompt says which montage row is which camera.
+  if (images_in(request.body) > 0 &&
+      request.body.find("rows top to bottom are the left, right and wrist cameras") == std::string::npos)
+    return reply(400, R"({"error":{"message":"a montage without its caption"}})");
   if (request.body.find(R"("model":"screener-double")") != std::string::npos) {
     ++screener_calls;
     return reply(200, chat_reply("<think>RISK: 0 it looks fine</think>\nRISK: 8\nWHY: the grasp may have missed"));

@@ -2,6 +2,7 @@
 
 #include <catch2/catch.hpp>
 
+#include "spotter/backends/sim/tabletop_env.hpp"
 #include "spotter/primitives/back_projection.hpp"
 
 using namespace spotter;
@@ -162,4 +163,43 @@ TEST_CASE("back-projecting the rendered pixel of a known point with the rendered
     }
     CHECK(checked >= 1);
   }
+}
+
+TEST_CASE("the VLM montage shows every object at least 24 px across in the left and right tiles", "[sim][montage]") {
+  // Measured, not assumed: each object's apparent diameter (its size over its depth, times the focal length) in
+  // the source image, times the tile's scale over the crop. Never given to a supervisor.
+  const std::vector<std::pair<std::string, double>> objects{{"lime", 0.05}, {"cube", 0.04}, {"can", 0.044}};
+  double smallest = 1e9, largest = 0;
+  for (int image_px : {128, 256})
+    for (const auto& task : builtin_tasks()) {
+      if (task.kind != TaskKind::pick_place) continue;
+      for (std::uint64_t seed = 0; seed < 4; ++seed) {
+        WorldOptions options;
+        options.image_px = image_px;
+        auto world = TabletopWorld::create(task, environment_seed(500, seed), options);
+        REQUIRE(world);
+        const MontageLayout layout = vlm_montage_layout(**world);
+        for (std::size_t row = 0; row < 2; ++row) {  // left, right (the wrist camera's view changes as it moves)
+          auto model = (*world)->camera_model(layout.cameras[row]);
+          REQUIRE(model);
+          const CropBox crop = layout.crops.at(row);
+          CHECK_FALSE(crop.whole());
+          const double scale = layout.tile_width / ((crop.x1 - crop.x0) * model->width);
+          for (const auto& [name, size_m] : objects) {
+            const auto p = project(*model, (*world)->object_position(name));
+            REQUIRE(p);
+            INFO(task.id << " " << layout.cameras[row] << " " << name << " at " << p->row << ", " << p->col);
+            CHECK(p->col >= crop.x0 * model->width);  // inside the crop
+            CHECK(p->col <= crop.x1 * model->width);
+            CHECK(p->row >= crop.y0 * model->height);
+            CHECK(p->row <= crop.y1 * model->height);
+            const double across_px = size_m * model->intrinsics(0, 0) / p->depth_m * scale;
+            smallest = std::min(smallest, across_px);
+            largest = std::max(largest, across_px);
+          }
+        }
+      }
+    }
+  WARN("objects in the VLM montage's left/right tiles: " << smallest << " to " << largest << " px across");
+  CHECK(smallest >= 24);
 }

@@ -9,6 +9,7 @@
 #include <set>
 
 #include "co_test.hpp"
+#include "spotter/backends/vlm/montage_labels.hpp"
 #include "spotter/backends/vlm/url.hpp"
 #include "spotter/backends/vlm/vlm_judge.hpp"
 #include "spotter/runtime/clock.hpp"
@@ -535,4 +536,28 @@ CO_TEST_CASE("a server that stops sending is named as stalled", "[vlm][serving]"
   CHECK(r.error_value().code == errc::timeout);
   CHECK_THAT(r.error_value().message, Catch::Contains("stalled: no byte arrived for 1 s"));
   CHECK_THAT(r.error_value().message, Catch::Contains(server.url()));
+}
+
+TEST_CASE("tile labels are drawn in the label strips and nowhere else", "[vlm][serving]") {
+  auto chunk = std::make_shared<ChunkRecord>();
+  Frame frame;
+  frame.step = 48;
+  auto pixels = std::make_shared<std::uint8_t[]>(64 * 64 * 3);  // black camera images
+  frame.images.push_back(NamedImage{"left", Image{64, 64, pixels}});
+  chunk->frames.push_back(frame);
+  std::vector<ChunkPtr> chunks{chunk};
+  MontageLayout layout;
+  layout.cameras = {"left"};
+  layout.tile_width = layout.tile_height = 128;
+  layout.label_px = 24;
+  Montage m = build_montage(chunks, layout);
+  const Image before = m.image;
+  draw_labels(m);
+  int in_strip = 0, elsewhere = 0;
+  for (int y = 0; y < m.image.height; ++y)
+    for (int x = 0; x < m.image.width; ++x)
+      if (m.image.rgb[static_cast<std::size_t>((y * m.image.width + x) * 3)] == 255) ++(y < 24 ? in_strip : elsewhere);
+  CHECK(in_strip > 50);  // "left step 48" at twice the font's size
+  CHECK(elsewhere == 0);
+  CHECK(before.rgb[0] == 24);  // the montage built before is untouched (images are immutable)
 }

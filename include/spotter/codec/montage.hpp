@@ -16,11 +16,20 @@
 
 namespace spotter {
 
+/// The part of a camera image a tile shows, as fractions of its width and height (the whole image by default).
+struct CropBox {
+  double x0 = 0, y0 = 0, x1 = 1, y1 = 1;
+  bool whole() const noexcept { return x0 <= 0 && y0 <= 0 && x1 >= 1 && y1 >= 1; }
+};
+
 struct MontageLayout {
   std::vector<std::string> cameras{"left", "right", "wrist"};  // rows, top to bottom
   int max_columns = 10;
-  int tile_width = 128;   // [px]
-  int tile_height = 128;  // [px]
+  int tile_width = 128;        // [px]
+  int tile_height = 128;       // [px]
+  std::vector<CropBox> crops;  // per camera row (missing: the whole image), e.g. framed on the workspace
+  int label_px = 0;            // a strip above each tile for its camera and step (0: none)
+  int separator_px = 0;        // dark lines between tiles
 };
 
 /// Indices of `count` items to keep: evenly spread, the first and the last always among them.
@@ -39,9 +48,29 @@ inline std::vector<std::size_t> spread_indices(std::size_t count, std::size_t ke
 }
 
 struct Montage {
+  struct Label {
+    int x = 0, y = 0;  // top-left of the text [px]
+    std::string text;
+  };
   Image image;
   std::vector<std::int64_t> column_steps;  // the episode step of each column
+  std::vector<std::string> rows;           // the camera of each row, top to bottom
+  std::vector<Label> labels;               // one per tile when the layout has a label strip (drawn by the caller)
+  int label_px = 0;                        // the strip's height, which the text fills
 };
+
+/// What the prompt says about a montage, so that a model knows which row is which camera and when each column was.
+inline std::string montage_caption(const Montage& m) {
+  if (m.image.empty()) return "No images.";
+  std::string out = "The image is a grid of camera views: rows top to bottom are the ";
+  for (std::size_t r = 0; r < m.rows.size(); ++r)
+    out += (r == 0 ? "" : r + 1 == m.rows.size() ? " and " : ", ") + m.rows[r];
+  out += " cameras; columns left to right are control steps ";
+  for (std::size_t c = 0; c < m.column_steps.size(); ++c)
+    out += (c == 0 ? "" : ", ") + std::to_string(m.column_steps[c]);
+  out += m.labels.empty() ? "." : "; each tile is labelled with its camera and step.";
+  return out;
+}
 
 /// Builds the montage of every frame in `chunks` (time order). A camera missing from a frame leaves its
 /// tile black.
@@ -51,35 +80,46 @@ inline Montage build_montage(std::span<const ChunkPtr> chunks, const MontageLayo
     for (const auto& frame : chunk->frames) frames.push_back(&frame);
   const auto columns = spread_indices(frames.size(), static_cast<std::size_t>(std::max(layout.max_columns, 0)));
   Montage montage;
-  const int width = layout.tile_width * static_cast<int>(columns.size());
-  const int height = layout.tile_height * static_cast<int>(layout.cameras.size());
-  if (width == 0 || height == 0) return montage;
+  montage.rows = layout.cameras;
+  montage.label_px = std::max(layout.label_px, 0);
+  const int sep = std::max(layout.separator_px, 0), label = std::max(layout.label_px, 0);
+  const int cell_w = layout.tile_width + sep, cell_h = layout.tile_height + label + sep;
+  const int width = columns.empty() ? 0 : cell_w * static_cast<int>(columns.size()) - sep;
+  const int height = layout.cameras.empty() ? 0 : cell_h * static_cast<int>(layout.cameras.size()) - sep;
+  if (width <= 0 || height <= 0 || layout.tile_width <= 0 || layout.tile_height <= 0) return montage;
   const std::size_t row_bytes = static_cast<std::size_t>(width) * 3;
-  auto pixels = std::shared_ptr<std::uint8_t[]>(new std::uint8_t[row_bytes * static_cast<std::size_t>(height)]());
+  const std::uint8_t background = sep > 0 || label > 0 ? 24 : 0;  // separators and label strips: near black
+  auto pixels = std::shared_ptr<std::uint8_t[]>(new std::uint8_t[row_bytes * static_cast<std::size_t>(height)]);
+  std::fill_n(pixels.get(), row_bytes * static_cast<std::size_t>(height), background);
   std::vector<std::size_t> source_offset(static_cast<std::size_t>(layout.tile_width));  // byte offset per tile column
-  int mapped_width = -1;
   for (std::size_t c = 0; c < columns.size(); ++c) {
     const Frame& frame = *frames[columns[c]];
     montage.column_steps.push_back(frame.step);
     for (std::size_t r = 0; r < layout.cameras.size(); ++r) {
+      const int x0 = static_cast<int>(c) * cell_w, y0 = static_cast<int>(r) * cell_h + label;
+      if (label > 0)
+        montage.labels.push_back({x0 + 3, y0 - label + 2, layout.cameras[r] + " step " + std::to_string(frame.step)});
       const Image* source = nullptr;
       for (const auto& named : frame.images)
         if (named.camera == layout.cameras[r] && !named.image.empty()) source = &named.image;
-      if (source == nullptr) continue;
-      if (source->width != mapped_width) {
-        mapped_width = source->width;
-        for (int x = 0; x < layout.tile_width; ++x)
-          source_offset[static_cast<std::size_t>(x)] =
-              static_cast<std::size_t>(x * source->width / layout.tile_width) * 3;
-      }
+      if (source == nullptr) continue;  // black (or the background)
+      const CropBox crop = r < layout.crops.size() ? layout.crops[r] : CropBox{};
+      const double cx0 = std::clamp(crop.x0, 0.0, 1.0) * source->width,
+                   cx1 = std::clamp(crop.x1, 0.0, 1.0) * source->width;
+      const double cy0 = std::clamp(crop.y0, 0.0, 1.0) * source->height,
+                   cy1 = std::clamp(crop.y1, 0.0, 1.0) * source->height;
+      const auto source_x = [&](int x) {
+        return std::clamp(static_cast<int>(cx0 + (x + 0.5) * (cx1 - cx0) / layout.tile_width), 0, source->width - 1);
+      };
+      for (int x = 0; x < layout.tile_width; ++x)
+        source_offset[static_cast<std::size_t>(x)] = static_cast<std::size_t>(source_x(x)) * 3;
       for (int y = 0; y < layout.tile_height; ++y) {
-        const int sy = y * source->height / layout.tile_height;
+        const int sy =
+            std::clamp(static_cast<int>(cy0 + (y + 0.5) * (cy1 - cy0) / layout.tile_height), 0, source->height - 1);
         const std::uint8_t* src_row =
             source->rgb.get() + static_cast<std::size_t>(sy) * static_cast<std::size_t>(source->width) * 3;
         std::uint8_t* dst =
-            pixels.get() +
-            (r * static_cast<std::size_t>(layout.tile_height) + static_cast<std::size_t>(y)) * row_bytes +
-            c * static_cast<std::size_t>(layout.tile_width) * 3;
+            pixels.get() + static_cast<std::size_t>(y0 + y) * row_bytes + static_cast<std::size_t>(x0) * 3;
         for (int x = 0; x < layout.tile_width; ++x) {
           const std::uint8_t* px = src_row + source_offset[static_cast<std::size_t>(x)];
           dst[0] = px[0];

@@ -10,7 +10,9 @@
 #include <vector>
 
 #include "spotter/backends/sim/tabletop_world.hpp"
+#include "spotter/codec/montage.hpp"
 #include "spotter/concepts.hpp"
+#include "spotter/primitives/back_projection.hpp"
 #include "spotter/primitives/executor.hpp"
 #include "spotter/rules/screening_rules.hpp"
 #include "spotter/runtime/clock.hpp"
@@ -25,6 +27,45 @@ inline ExecutorLimits executor_limits(const TaskSpec& task) {
   limits.workspace = Eigen::AlignedBox3d(Eigen::Vector3d(0.15, -0.45, 0.005), Eigen::Vector3d(0.95, 0.5, 0.5));
   limits.empty_grasp_mm = rules::empty_grasp_threshold_mm(rules::ScreeningRules{}, task.id);
   return limits;
+}
+
+/// The table area where this world's tasks happen [m]: what a camera for a VLM is framed on (like robosuite's
+/// agentview cameras), not something the supervisor perceives.
+inline Eigen::AlignedBox3d manipulation_region() {
+  return Eigen::AlignedBox3d(Eigen::Vector3d(0.3, -0.28, 0.0), Eigen::Vector3d(0.72, 0.26, 0.08));
+}
+
+/// The montage a VLM reads on this world: labelled tiles with separators, at most 4 columns (a window of W = 2
+/// chunks); the left and right cameras cropped to a square around the manipulation region (the wrist camera
+/// whole). 528 px tiles are what it takes for every object to be >= 24 px across (measured in
+/// tests/sim/tabletop_world_test.cpp: 24-42 px); the cameras are far (#13 frames them closer), so at 128 px
+/// renders this is nearest-neighbour enlargement, at 256 px it carries detail.
+inline MontageLayout vlm_montage_layout(const TabletopWorld& world, int tile_px = 528) {
+  MontageLayout layout;
+  layout.max_columns = 4;
+  layout.tile_width = layout.tile_height = tile_px;
+  layout.label_px = 34;
+  layout.separator_px = 3;
+  const Eigen::AlignedBox3d region = manipulation_region();
+  for (const auto& camera : layout.cameras) {
+    auto model = world.camera_model(camera);
+    CropBox crop;
+    if (model && camera != "wrist") {
+      double r0 = 1e9, r1 = -1e9, c0 = 1e9, c1 = -1e9;
+      for (int corner = 0; corner < 8; ++corner)
+        if (auto p = project(*model, region.corner(static_cast<Eigen::AlignedBox3d::CornerType>(corner)))) {
+          r0 = std::min(r0, p->row), r1 = std::max(r1, p->row), c0 = std::min(c0, p->col), c1 = std::max(c1, p->col);
+        }
+      const double side = std::max(r1 - r0, c1 - c0) * 1.05, w = model->width, h = model->height;
+      if (side > 0 && side < std::min(w, h)) {  // a square around the region's centre, kept inside the image
+        const double cx = std::clamp((c0 + c1) / 2, side / 2, w - side / 2);
+        const double cy = std::clamp((r0 + r1) / 2, side / 2, h - side / 2);
+        crop = CropBox{(cx - side / 2) / w, (cy - side / 2) / h, (cx + side / 2) / w, (cy + side / 2) / h};
+      }
+    }
+    layout.crops.push_back(crop);
+  }
+  return layout;
 }
 
 struct EnvOptions {

@@ -178,12 +178,14 @@ class VlmJudge {
     text +=
         fmt::format("Interventions used {} of {}.\n", in.episode.interventions_used, in.episode.interventions_budget);
     text += telemetry_text(in.window, in.episode, options_.context.telemetry_rows);
-    auto image = co_await montage_url(std::span<const ChunkPtr>(in.window.chunks));
+    auto image = co_await montage_url(std::span<const ChunkPtr>(in.window.chunks), options_.layout);
     if (!image) co_return unexpected{image.error_value()};
+    text += image->caption + "\n";
     const JudgeMode mode = in.mode;
     const int restarts_before = conversation_.restarts();
     const auto parse = [this, mode](std::string_view r) { return parse_decision(r, mode, options_.rules); };
-    auto reply = co_await ask(std::move(text), std::move(*image), decision_json_schema(options_.rules), parse, true);
+    auto reply =
+        co_await ask(std::move(text), std::move(image->url), decision_json_schema(options_.rules), parse, true);
     if (!reply) co_return reply;
     if (conversation_.restarts() != restarts_before) reply->diagnosis.insert(0, restarted_mark);
     recap_ += fmt::format("- {}: {} ({})\n", mode == JudgeMode::verification ? "verification" : "decision",
@@ -200,19 +202,28 @@ class VlmJudge {
     if (in.act_screening)
       text +=
           fmt::format("Screener on the act chunks: risk {}: {}\n", in.act_screening->risk, in.act_screening->reason);
-    // The fresh look: the checkpoint's cameras as a one-column montage.
+    // The fresh look: the checkpoint's cameras as a one-column montage at their full resolution, uncropped.
     auto look = std::make_shared<ChunkRecord>();
     Frame frame;
     frame.step = in.checkpoint.step;
     frame.images = in.checkpoint.images;
+    MontageLayout full = options_.layout;
+    full.max_columns = 1;
+    full.crops.clear();
+    for (const auto& named : frame.images)
+      if (!named.image.empty()) {
+        full.tile_width = named.image.width;
+        full.tile_height = named.image.height;
+      }
     look->frames.push_back(std::move(frame));
     std::vector<ChunkPtr> chunks;
     chunks.push_back(look);
-    auto image = co_await montage_url(std::span<const ChunkPtr>(chunks));
+    auto image = co_await montage_url(std::span<const ChunkPtr>(chunks), full);
     if (!image) co_return unexpected{image.error_value()};
+    text += image->caption + "\n";
     const int restarts_before = conversation_.restarts();
     const auto parse = [this](std::string_view r) { return parse_review(r, options_.rules); };
-    auto reply = co_await ask(std::move(text), std::move(*image), review_json_schema(options_.rules), parse, false);
+    auto reply = co_await ask(std::move(text), std::move(image->url), review_json_schema(options_.rules), parse, false);
     if (reply && conversation_.restarts() != restarts_before) reply->note.insert(0, restarted_mark);
     if (reply) recap_ += fmt::format("- review of segment {}: {}\n", in.segment_index + 1, reply->note);
     co_return reply;
@@ -255,8 +266,8 @@ class VlmJudge {
     co_return fail(errc::invalid_reply, "the judge's reply was invalid twice; last: " + last_error);
   }
 
-  task<result<std::string>> montage_url(std::span<const ChunkPtr> chunks) {
-    return montage_data_url(pool_, clock_, chunks, options_.layout, options_.format, options_.jpeg_quality);
+  task<result<MontageImage>> montage_url(std::span<const ChunkPtr> chunks, const MontageLayout& layout) {
+    return montage_data_url(pool_, clock_, chunks, layout, options_.format, options_.jpeg_quality);
   }
 
   Conversation& conversation_;

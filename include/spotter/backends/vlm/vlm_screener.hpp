@@ -11,6 +11,7 @@
 
 #include "spotter/backends/vlm/chat.hpp"
 #include "spotter/backends/vlm/image_encoding.hpp"
+#include "spotter/backends/vlm/montage_labels.hpp"
 #include "spotter/codec/montage.hpp"
 #include "spotter/codec/utf8.hpp"
 #include "spotter/concepts.hpp"
@@ -66,15 +67,24 @@ inline std::string telemetry_text(const Window& window, const EpisodeView& episo
   return out;
 }
 
-/// The montage of chunks as a data URL ("" when they hold no frames), built and encoded on `pool`, off the
-/// io_context thread.
+/// A montage ready for a prompt: the image as a data URL ("" when the chunks hold no frames) and the sentence that
+/// says which row is which camera and which column which step.
+struct MontageImage {
+  std::string url;
+  std::string caption;
+};
+
+/// The montage of chunks, labelled and encoded on `pool`, off the io_context thread.
 template <class Clock>
-task<result<std::string>> montage_data_url(asio::thread_pool& pool, Clock& clock, std::span<const ChunkPtr> chunks,
-                                           const MontageLayout& layout, ImageFormat format, int jpeg_quality) {
-  co_return co_await offload(pool, clock, [&]() -> result<std::string> {
-    const Montage montage = build_montage(chunks, layout);
-    if (montage.image.empty()) return std::string();
-    return data_url(montage.image, format, jpeg_quality);
+task<result<MontageImage>> montage_data_url(asio::thread_pool& pool, Clock& clock, std::span<const ChunkPtr> chunks,
+                                            const MontageLayout& layout, ImageFormat format, int jpeg_quality) {
+  co_return co_await offload(pool, clock, [&]() -> result<MontageImage> {
+    Montage montage = build_montage(chunks, layout);
+    if (montage.image.empty()) return MontageImage{};
+    draw_labels(montage);
+    auto url = data_url(montage.image, format, jpeg_quality);
+    if (!url) return unexpected{url.error_value()};
+    return MontageImage{std::move(*url), montage_caption(montage)};
   });
 }
 
@@ -159,8 +169,9 @@ class VlmScreener {
     system.parts.push_back(ContentPart::of_text(std::string(screener_instructions)));
     ChatMessage user;
     user.role = "user";
-    user.parts.push_back(ContentPart::of_text(telemetry_text(window, episode, options_.context.telemetry_rows)));
-    if (!image->empty()) user.parts.push_back(ContentPart::of_image(std::move(*image)));
+    user.parts.push_back(
+        ContentPart::of_text(telemetry_text(window, episode, options_.context.telemetry_rows) + image->caption + "\n"));
+    if (!image->url.empty()) user.parts.push_back(ContentPart::of_image(std::move(image->url)));
     request.messages.push_back(std::move(system));
     request.messages.push_back(std::move(user));
     const duration deadline = clock_.now() + options_.deadline;
