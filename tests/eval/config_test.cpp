@@ -95,6 +95,18 @@ TEST_CASE("the config echo reads back to the same config and hash", "[eval][conf
   CHECK(back->latency.judge_s == 12.5);
 }
 
+TEST_CASE("the config echo never shows credentials of a URL, and they do not change the hash", "[eval][config]") {
+  auto c = parse_config("[supervisor]\nurls = [\"http://user:s3cret@gpu-7:8000\"]\n", "a.toml");
+  REQUIRE(c);
+  CHECK(c->supervisor.vlm.urls.at(0) == "http://user:s3cret@gpu-7:8000");  // what requests go to
+  const std::string echo = to_toml(*c);
+  CHECK_THAT(echo, Catch::Contains("urls = [\"http://***@gpu-7:8000\"]"));
+  CHECK_THAT(echo, !Catch::Contains("s3cret"));
+  auto other = parse_config("[supervisor]\nurls = [\"http://user:other@gpu-7:8000\"]\n", "b.toml");
+  REQUIRE(other);
+  CHECK(config_hash(*other) == config_hash(*c));
+}
+
 TEST_CASE("the hash changes with what a result depends on, not with lanes, output, arms or the key", "[eval][config]") {
   const EvalConfig base;
   const std::string h = config_hash(base);

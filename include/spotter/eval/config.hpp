@@ -91,7 +91,8 @@ result<EvalConfig> load_config(const std::string& path);
 /// The same from text (`source` names it in messages).
 result<EvalConfig> parse_config(std::string_view text, const std::string& source);
 
-/// The effective configuration as TOML (`spotter run --print-config`); parse_config() reads it back unchanged.
+/// The effective configuration as TOML (`spotter run --print-config`); parse_config() reads it back unchanged,
+/// except that credentials and queries in URLs are shown redacted (never printed).
 std::string to_toml(const EvalConfig& config);
 
 /// What a result depends on, as a hash: everything but the run's lanes, output directory and arms (and never an
