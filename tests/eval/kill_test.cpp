@@ -66,21 +66,24 @@ std::size_t complete_lines(const std::string& path) {
   return static_cast<std::size_t>(std::count(text.begin(), text.end(), '\n'));
 }
 
-/// Runs `spotter run` until the results hold `kill_at` complete lines, then sends `signal`. Returns false if the run
-/// ended by itself first (it had fewer lines left to write); `status` is its wait status.
-bool run_and_kill(const std::string& config, const std::string& out, std::size_t kill_at, int signal = SIGKILL,
-                  int* status_out = nullptr, bool traces = false) {
+/// Runs `spotter run` until `ready()` holds (checked whenever a file in OUT or OUT/traces changes), then sends
+/// `signal`. Returns false if the run ended by itself first; `status` is its wait status.
+template <class Ready>
+bool run_until(const std::string& config, const std::string& out, Ready ready, int signal, int* status_out,
+               bool traces) {
   std::filesystem::create_directories(out);
   const int watch = ::inotify_init1(IN_CLOEXEC | IN_NONBLOCK);
   REQUIRE(watch >= 0);
   REQUIRE(::inotify_add_watch(watch, out.c_str(), IN_MODIFY | IN_CREATE) >= 0);
+  bool watching_traces = false;
   const pid_t pid = spawn_run(config, out, traces);
   const int exited = static_cast<int>(::syscall(SYS_pidfd_open, pid, 0));
   REQUIRE(exited >= 0);
-  const std::string results = out + "/results.jsonl";
   bool killed = false;
   for (;;) {
-    if (complete_lines(results) >= kill_at) {
+    if (!watching_traces && std::filesystem::exists(out + "/traces"))
+      watching_traces = ::inotify_add_watch(watch, (out + "/traces").c_str(), IN_MODIFY | IN_CREATE) >= 0;
+    if (ready()) {
       ::kill(pid, signal);
       killed = true;
       break;
@@ -98,6 +101,14 @@ bool run_and_kill(const std::string& config, const std::string& out, std::size_t
   if (killed && signal == SIGKILL) CHECK((WIFSIGNALED(status) && WTERMSIG(status) == SIGKILL));
   if (status_out != nullptr) *status_out = status;
   return killed;
+}
+
+/// Runs `spotter run` until the results hold `kill_at` complete lines, then sends `signal`.
+bool run_and_kill(const std::string& config, const std::string& out, std::size_t kill_at, int signal = SIGKILL,
+                  int* status_out = nullptr) {
+  const std::string results = out + "/results.jsonl";
+  return run_until(
+      config, out, [&] { return complete_lines(results) >= kill_at; }, signal, status_out, false);
 }
 
 std::vector<std::string> sorted_lines(const std::string& path) {
@@ -175,7 +186,14 @@ TEST_CASE("a run killed at random points resumes with no line lost or duplicated
 TEST_CASE("a run killed mid-episode keeps the running episodes' traces, readable up to the kill", "[eval][kill]") {
   const std::string dir = fresh_directory("trace");
   const std::string config = write_fixture(dir), out = dir + "/out";
-  REQUIRE(run_and_kill(config, out, 1, SIGKILL, nullptr, true));
+  // Killed once an episode has been written and another's streamed trace holds a few events: mid-episode.
+  const auto streaming = [&] {
+    if (complete_lines(out + "/results.jsonl") < 1 || !std::filesystem::exists(out + "/traces")) return false;
+    for (const auto& entry : std::filesystem::directory_iterator(out + "/traces"))
+      if (entry.path().extension() == ".partial" && complete_lines(entry.path().string()) >= 3) return true;
+    return false;
+  };
+  REQUIRE(run_until(config, out, streaming, SIGKILL, nullptr, true));
   int partial = 0, events = 0;
   for (const auto& entry : std::filesystem::directory_iterator(out + "/traces")) {
     const std::string path = entry.path().string();
