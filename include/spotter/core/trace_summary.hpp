@@ -38,14 +38,17 @@ inline TraceSummary summarize(const Trace& trace) {
   TraceSummary s;
   duration lead{}, repair{}, supervision{}, busy{}, last{};
   Usage call_tokens, attempt_tokens;
+  bool ended = false;
   for (const TraceEvent& e : trace.events()) {
+    if (e.kind == EventKind::http_attempt) {  // counted also after the end: a call in flight then was still paid for
+      ++s.http_attempts;
+      s.http_failures += e.failed ? 1 : 0;
+      attempt_tokens += e.usage;
+    }
+    if (ended) continue;
     last = std::max({last, e.start, e.end});
-    (e.kind == EventKind::http_attempt ? attempt_tokens : call_tokens) += e.usage;
+    if (e.kind != EventKind::http_attempt) call_tokens += e.usage;
     switch (e.kind) {
-      case EventKind::http_attempt:
-        ++s.http_attempts;
-        s.http_failures += e.failed ? 1 : 0;
-        break;
       case EventKind::inference:
         if (!e.in_repair) {
           busy += e.length();
@@ -101,7 +104,7 @@ inline TraceSummary summarize(const Trace& trace) {
       default:
         break;
     }
-    if (e.kind == EventKind::episode_end) break;
+    ended = ended || e.kind == EventKind::episode_end;
   }
   s.tokens = s.http_attempts > 0 ? attempt_tokens : call_tokens;
   s.wall_s = to_seconds(last);
