@@ -3,11 +3,13 @@
 
 #include <fmt/format.h>
 
+
 #include <toml++/toml.h>
 #include <cmath>
 
 #include "spotter/backends/latency/latency.hpp"
 #include "spotter/backends/vlm/url.hpp"
+#include "spotter/codec/fnv1a.hpp"
 #include "spotter/io/read_file.hpp"
 
 namespace spotter::eval {
@@ -178,16 +180,6 @@ std::string join(const std::vector<std::string>& lines) {
   return out;
 }
 
-// FNV-1a, 64 bits: a stable hash of the text that describes what the results depend on.
-std::string fnv1a(std::string_view text) {
-  std::uint64_t h = 1469598103934665603ull;
-  for (unsigned char c : text) {
-    h ^= c;
-    h *= 1099511628211ull;
-  }
-  return fmt::format("{:016x}", h);
-}
-
 std::string quoted(const std::string& s) {
   std::string out = "\"";
   for (char c : s) {
@@ -335,7 +327,7 @@ std::string config_hash(const EvalConfig& c) {
   what.run.arms.clear();
   what.supervisor.vlm.key_env.clear();
   what.supervisor.vlm.key_file.clear();
-  return fnv1a(to_toml(what));
+  return fmt::format("{:016x}", fnv1a(to_toml(what)));
 }
 
 EpisodeConfig episode_config(const EvalConfig& c, Arm arm, const std::string& task_id, const std::string& instruction,

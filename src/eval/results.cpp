@@ -14,6 +14,7 @@
 #include <cstring>
 #include <filesystem>
 
+#include "spotter/codec/fnv1a.hpp"
 #include "spotter/codec/json.hpp"
 #include "spotter/codec/json_escape.hpp"
 #include "spotter/io/read_file.hpp"
@@ -61,15 +62,6 @@ struct Fields {
     return v->boolean();
   }
 };
-
-std::string fnv1a(std::string_view text) {
-  std::uint64_t h = 1469598103934665603ull;
-  for (unsigned char c : text) {
-    h ^= c;
-    h *= 1099511628211ull;
-  }
-  return fmt::format("{:016x}", h);
-}
 
 }  // namespace
 
@@ -276,7 +268,7 @@ result<void> claim_directory_write(const std::string& path, const Manifest& m) {
 std::string set_hash(const std::vector<EpisodeId>& set) {
   std::string all;
   for (const auto& id : set) all += id.name() + "\n";
-  return fnv1a(all);
+  return fmt::format("{:016x}", fnv1a(all));
 }
 
 result<void> claim_directory(const std::string& directory, const Manifest& m) {

@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "spotter/backends/vlm/url.hpp"
+#include "spotter/codec/fnv1a.hpp"
 #include "spotter/core/error.hpp"
 #include "spotter/core/time.hpp"
 
@@ -87,11 +88,6 @@ class ReplicaPool {
     duration down_until;
     bool healthy(duration now) const { return now >= down_until; }
   };
-  static std::uint64_t fnv1a(std::string_view s) {  // stable across builds, unlike std::hash
-    std::uint64_t h = 1469598103934665603ull;
-    for (unsigned char c : s) h = (h ^ c) * 1099511628211ull;
-    return h;
-  }
   std::vector<Replica> replicas_;
   duration cooldown_;
   std::size_t next_ = 0;
