@@ -111,15 +111,33 @@ if(SPOTTER_BUILD_VLM)
   set_target_properties(spotter_vlm PROPERTIES EXPORT_NAME vlm)
 endif()
 
+# spotter::policy — clients of real policy servers: the HTTP + NPZ servers of Cosmos Policy and π0.5, and openpi's
+# WebSocket + msgpack server (compiled: libzip and msgpack stay out of users' headers).
+option(SPOTTER_BUILD_POLICY "Build spotter::policy, the policy-server clients (needs spotter::vlm, libzip, msgpack)"
+       ${SPOTTER_IS_TOP_LEVEL})
+if(SPOTTER_BUILD_POLICY AND TARGET spotter_vlm)
+  find_package(PkgConfig REQUIRED)
+  pkg_check_modules(SPOTTER_LIBZIP REQUIRED IMPORTED_TARGET libzip)
+  find_package(msgpack REQUIRED)
+  find_package(OpenSSL REQUIRED)  # SHA-1 of the WebSocket handshake
+  add_library(spotter_policy STATIC src/policy/npz.cpp src/policy/layout.cpp src/policy/http_npz.cpp
+    src/policy/websocket.cpp src/policy/openpi.cpp)
+  add_library(spotter::policy ALIAS spotter_policy)
+  target_link_libraries(spotter_policy PUBLIC spotter::vlm PRIVATE PkgConfig::SPOTTER_LIBZIP msgpackc-cxx OpenSSL::Crypto)
+  target_compile_definitions(spotter_policy PRIVATE MSGPACK_NO_BOOST)
+  spotter_component(spotter_policy)
+  set_target_properties(spotter_policy PROPERTIES EXPORT_NAME policy)
+endif()
+
 # spotter::eval — the evaluation as a library: configs (TOML), episode sets, the arms, lanes, durable result lines,
 # resume, shards and the paper's paired statistics (compiled: toml++ stays out of users' headers).
-option(SPOTTER_BUILD_EVAL "Build spotter::eval and the spotter command (needs spotter::mujoco, spotter::vlm, toml++)"
+option(SPOTTER_BUILD_EVAL "Build spotter::eval and the spotter command (needs spotter::mujoco, spotter::vlm, spotter::policy, toml++)"
        ${SPOTTER_IS_TOP_LEVEL})
-if(SPOTTER_BUILD_EVAL AND TARGET spotter_mujoco AND TARGET spotter_vlm)
+if(SPOTTER_BUILD_EVAL AND TARGET spotter_mujoco AND TARGET spotter_vlm AND TARGET spotter_policy)
   find_package(tomlplusplus 3 REQUIRED)
   add_library(spotter_eval STATIC src/eval/config.cpp src/eval/results.cpp src/eval/run.cpp src/eval/summary.cpp)
   add_library(spotter::eval ALIAS spotter_eval)
-  target_link_libraries(spotter_eval PUBLIC spotter::mujoco spotter::vlm PRIVATE tomlplusplus::tomlplusplus)
+  target_link_libraries(spotter_eval PUBLIC spotter::mujoco spotter::vlm spotter::policy PRIVATE tomlplusplus::tomlplusplus)
   spotter_component(spotter_eval)
   set_target_properties(spotter_eval PROPERTIES EXPORT_NAME eval)
 endif()
@@ -146,6 +164,10 @@ if(SPOTTER_INSTALL)
   if(TARGET spotter_vlm)  # spotter::vlm, found by the config when installed
     install(TARGETS spotter_vlm EXPORT spotterVlmTargets)
     install(EXPORT spotterVlmTargets NAMESPACE spotter:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/spotter)
+  endif()
+  if(TARGET spotter_policy)  # spotter::policy, the policy-server clients
+    install(TARGETS spotter_policy EXPORT spotterPolicyTargets)
+    install(EXPORT spotterPolicyTargets NAMESPACE spotter:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/spotter)
   endif()
   if(TARGET spotter_eval)  # spotter::mujoco and spotter::eval, with the world and the evaluation
     install(TARGETS spotter_mujoco spotter_eval EXPORT spotterEvalTargets)

@@ -21,6 +21,15 @@ if(SPOTTER_BUILD_TESTS)
   set_tests_properties(bench_smoke_schedule PROPERTIES PASS_REGULAR_EXPRESSION "sweep over the lead limit K")
 endif()
 
+# One policy-server round trip's client side: encode + decode for both protocols (no network, no server).
+if(TARGET spotter_policy)
+  add_executable(spotter_bench_policy_codec policy_codec_bench.cpp)
+  target_link_libraries(spotter_bench_policy_codec PRIVATE spotter::policy benchmark::benchmark spotter_warnings)
+  if(SPOTTER_BUILD_TESTS)
+    add_test(NAME bench_smoke_policy_codec COMMAND spotter_bench_policy_codec --benchmark_min_time=0.01)
+  endif()
+endif()
+
 # Lanes as coroutines against a loopback VLM server that answers in 1 s (scripts/bench.sh runs it).
 if(TARGET spotter_eval)
   add_executable(spotter_eval_lanes_bench eval_lanes_bench.cpp)

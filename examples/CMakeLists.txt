@@ -38,3 +38,22 @@ if(TARGET spotter_mujoco AND TARGET spotter_vlm)
       "montage-vlm.jpg: 2121x1692 px; The image is a grid of camera views: rows top to bottom are the left, right and wrist cameras; columns left to right are control steps 8, 16, 24, 32; each tile is labelled")
   endif()
 endif()
+
+if(TARGET spotter_mujoco AND TARGET spotter_policy)
+  add_executable(spotter_policy_server 06_policy_server.cpp)
+  target_link_libraries(spotter_policy_server PRIVATE spotter::mujoco spotter::policy spotter_warnings)
+  if(SPOTTER_BUILD_TESTS)
+    # Against the fixture servers of tests/policy (numpy's HTTP + NPZ server, an openpi server from websockets).
+    set(_fixtures ${PROJECT_SOURCE_DIR}/tests/policy/fixtures)
+    add_test(NAME example_policy_server_npz COMMAND ${_fixtures}/with_server.sh npz_policy_server.py --
+             $<TARGET_FILE:spotter_policy_server> --npz http://127.0.0.1:@PORT@/timed --queries 2 --no-pace
+             --trace ${CMAKE_CURRENT_BINARY_DIR}/policy_npz_trace.jsonl)
+    set_tests_properties(example_policy_server_npz PROPERTIES PASS_REGULAR_EXPRESSION
+      "policy server: [0-9]+ inferences, round trip [0-9.]+ ms, server [0-9.]+ ms")
+    add_test(NAME example_policy_server_openpi COMMAND ${_fixtures}/with_server.sh openpi_server.py --
+             $<TARGET_FILE:spotter_policy_server> --openpi ws://127.0.0.1:@PORT@/libero/ok --cameras left,wrist --no-pace
+             --trace ${CMAKE_CURRENT_BINARY_DIR}/policy_openpi_trace.jsonl)
+    set_tests_properties(example_policy_server_openpi PROPERTIES PASS_REGULAR_EXPRESSION
+      "openpi server metadata: .*spotter openpi fixture.*policy server: [0-9]+ inferences, round trip [0-9.]+ ms, server 17.2 ms")
+  endif()
+endif()

@@ -45,12 +45,21 @@ if(TARGET spotter_vlm)
   target_link_libraries(spotter_vlm_tests PRIVATE spotter::vlm)
 endif()
 
+# The policy-server clients: the NPZ codec against numpy, the HTTP + NPZ client and the openpi client against
+# fixture servers in Python (numpy, msgpack, websockets), the WebSocket framing against a raw loopback peer.
+if(TARGET spotter_policy)
+  spotter_test(spotter_policy_tests policy/npz_test.cpp policy/http_npz_test.cpp policy/openpi_test.cpp)
+  target_link_libraries(spotter_policy_tests PRIVATE spotter::policy PkgConfig::SPOTTER_LIBZIP)
+  target_compile_definitions(spotter_policy_tests PRIVATE SPOTTER_POLICY_FIXTURES="${CMAKE_CURRENT_SOURCE_DIR}/policy/fixtures")
+endif()
+
 # The evaluation: configs, sets, results, resume, shards, lanes (on the embedded world), and the CLI killed at
 # random points.
 if(TARGET spotter_eval)
   spotter_test(spotter_eval_tests eval/config_test.cpp eval/results_test.cpp eval/run_test.cpp eval/kill_test.cpp
-    eval/vlm_run_test.cpp)
+    eval/vlm_run_test.cpp eval/policy_run_test.cpp)
   target_link_libraries(spotter_eval_tests PRIVATE spotter::eval)
+  target_compile_definitions(spotter_eval_tests PRIVATE SPOTTER_POLICY_FIXTURES="${CMAKE_CURRENT_SOURCE_DIR}/policy/fixtures")
   target_compile_definitions(spotter_eval_tests PRIVATE SPOTTER_CLI="$<TARGET_FILE:spotter_cli>")
   add_dependencies(spotter_eval_tests spotter_cli)
 endif()

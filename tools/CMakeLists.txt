@@ -53,6 +53,13 @@ if(SPOTTER_BUILD_TESTS)
   spotter_cli_expect(cli_out_proc 2 "cannot create /proc/x" run ${tiny} --out /proc/x/eval)
   spotter_cli_expect(cli_out_file 2 "cannot create .*tabletop.toml: Not a directory" run ${tiny} --out ${config})
   spotter_cli_expect(cli_print_config 0 "lanes = 7" run --config ${config} --lanes 7 --print-config)
+  # The policy-server templates read as they are shipped; an absent server is named before any episode.
+  spotter_cli_expect(cli_config_policy_npz 0 "kind = .http-npz..*url = .http://127.0.0.1:8777..*compress = true"
+                     run --config ${PROJECT_SOURCE_DIR}/configs/policy-npz.toml --print-config)
+  spotter_cli_expect(cli_config_policy_openpi 0 "url = .ws://127.0.0.1:8000..*layout = .libero..*execute_steps = 5"
+                     run --config ${PROJECT_SOURCE_DIR}/configs/policy-openpi.toml --print-config)
+  spotter_cli_expect(cli_policy_absent 2 "the policy server does not answer:.*http://127.0.0.1:1"
+                     run --config ${data}/config_policy_absent.toml --set ${data}/set_tiny.txt --no-traces)
   add_test(NAME cli_slurm_out_of_range COMMAND ${CMAKE_COMMAND} -E env SLURM_ARRAY_TASK_ID=3 SLURM_ARRAY_TASK_COUNT=2
            ${CMAKE_COMMAND} "-DCOMMAND=$<TARGET_FILE:spotter_cli>;run;${tiny}" -DEXIT=2
            "-DREGEX=SLURM_ARRAY_TASK_ID=3 of SLURM_ARRAY_TASK_COUNT=2 is not a shard" -P ${CMAKE_CURRENT_SOURCE_DIR}/expect.cmake)

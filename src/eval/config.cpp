@@ -3,7 +3,6 @@
 
 #include <fmt/format.h>
 
-
 #include <toml++/toml.h>
 #include <cmath>
 
@@ -217,12 +216,36 @@ result<EvalConfig> parse_config(std::string_view text, const std::string& source
   world.finish();
 
   Section policy = root.table("policy");
-  policy.string("kind", c.policy.kind, {"scripted"});
+  policy.string("kind", c.policy.kind, {"scripted", "http-npz", "openpi"});
   policy.number("missed_grasp", c.policy.missed_grasp, 0, 1);
   policy.number("premature_release", c.policy.premature_release, 0, 1);
   policy.number("wrong_object", c.policy.wrong_object, 0, 1);
   policy.number("retry_by_chance", c.policy.retry_by_chance, 0, 1);
+  policy.string("url", c.policy.url);
+  policy.number("timeout_s", c.policy.timeout_s, 0.01, 3600);
+  policy.integer("num_queries", c.policy.num_queries, 1, 32);
+  policy.integer("image_px", c.policy.image_px, 16, 1024);
+  policy.integer("action_dims", c.policy.action_dims, 1, 64);
+  policy.integer("keep_dims", c.policy.keep_dims, 1, 64);
+  policy.optional_integer("execute_steps", c.policy.execute_steps, 1, 1000);
+  policy.string("layout", c.policy.layout, {"libero", "droid", "aloha", "robotwin"});
+  policy.strings("cameras", c.policy.cameras);
+  policy.string("key_env", c.policy.key_env);
+  policy.boolean("compress", c.policy.compress);
   policy.finish();
+  if (c.policy.kind != "scripted") {
+    const bool openpi = c.policy.kind == "openpi";
+    const char* scheme = openpi ? "ws://" : "http";
+    if (c.policy.url.rfind(scheme, 0) != 0)
+      errors.push_back(fmt::format("{}: policy.kind = \"{}\" needs policy.url = \"{}host:port\"", source, c.policy.kind,
+                                   openpi ? "ws://" : "http://"));
+    else if (!openpi)
+      if (auto url = vlm::check_base_url(c.policy.url); !url)
+        errors.push_back(fmt::format("{}: policy.url: {}", source, url.error_value().message));
+    if (c.policy.keep_dims > c.policy.action_dims)
+      errors.push_back(fmt::format("{}: policy.keep_dims ({}) is more than policy.action_dims ({})", source,
+                                   c.policy.keep_dims, c.policy.action_dims));
+  }
 
   Section supervisor = root.table("supervisor");
   supervisor.string("kind", c.supervisor.kind, {"heuristic", "vlm"});
@@ -286,9 +309,21 @@ std::string to_toml(const EvalConfig& c) {
                      quoted(c.run.out));
   out += fmt::format("[world]\nkind = {}\nimage_px = {}\n\n", quoted(c.world.kind), c.world.image_px);
   out += fmt::format(
-      "[policy]\nkind = {}\nmissed_grasp = {}\npremature_release = {}\nwrong_object = {}\nretry_by_chance = {}\n\n",
+      "[policy]\nkind = {}\nmissed_grasp = {}\npremature_release = {}\nwrong_object = {}\nretry_by_chance = {}\n",
       quoted(c.policy.kind), c.policy.missed_grasp, c.policy.premature_release, c.policy.wrong_object,
       c.policy.retry_by_chance);
+  if (c.policy.kind != "scripted") {  // the server's settings only where they mean something (and in the hash)
+    std::string cameras;
+    for (const auto& camera : c.policy.cameras) cameras += (cameras.empty() ? "" : ", ") + quoted(camera);
+    out += fmt::format(
+        "url = {}\ntimeout_s = {}\nnum_queries = {}\nimage_px = {}\naction_dims = {}\nkeep_dims = {}\nlayout = {}\n"
+        "cameras = [{}]\nkey_env = {}\ncompress = {}\n",
+        quoted(vlm::redact_url(c.policy.url)), c.policy.timeout_s, c.policy.num_queries, c.policy.image_px,
+        c.policy.action_dims, c.policy.keep_dims, quoted(c.policy.layout), cameras, quoted(c.policy.key_env),
+        c.policy.compress);
+    if (c.policy.execute_steps) out += fmt::format("execute_steps = {}\n", *c.policy.execute_steps);
+  }
+  out += "\n";
   const auto& v = c.supervisor.vlm;
   out += fmt::format(
       "[supervisor]\nkind = {}\napi = {}\nurls = [{}]\nmodel = {}\nscreener_model = {}\nthinking = {}\n"
@@ -327,6 +362,7 @@ std::string config_hash(const EvalConfig& c) {
   what.run.arms.clear();
   what.supervisor.vlm.key_env.clear();
   what.supervisor.vlm.key_file.clear();
+  what.policy.key_env.clear();
   return fmt::format("{:016x}", fnv1a(to_toml(what)));
 }
 

@@ -76,10 +76,12 @@ std::string to_json(const ResultLine& l) {
   out += fmt::format(
       R"(,"steps":{},"wall_s":{:.3f},"sync_equivalent_s":{:.3f},"interventions":{},"judge_calls":{},"judge_attempts":{},)"
       R"("http_attempts":{},"http_failures":{},"screened_windows":{},"model_s":{:.3f},"screen_s":{:.3f},"stale_steps":{},"stale_ivs":{},)"
-      R"("tokens":{{"in":{},"out":{},"cached":{}}},"unchecked_chunks":{},"trace":)",
+      R"("tokens":{{"in":{},"out":{},"cached":{}}},"unchecked_chunks":{},"inferences":{},"inference_s":{:.4f},)"
+      R"("inference_server_s":{:.4f},"trace":)",
       l.steps, l.wall_s, l.sync_equivalent_s, l.interventions, l.judge_calls, l.judge_attempts, l.http_attempts,
       l.http_failures, l.screened_windows, l.model_s, l.screen_s, l.stale_steps, l.stale_ivs, l.tokens.input_tokens,
-      l.tokens.output_tokens, l.tokens.cached_tokens, l.unchecked_chunks);
+      l.tokens.output_tokens, l.tokens.cached_tokens, l.unchecked_chunks, l.inferences, l.inference_s,
+      l.inference_server_s);
   append_json_string(out, l.trace);
   out += ",\"spotter\":";
   append_json_string(out, l.spotter);
@@ -130,6 +132,11 @@ result<ResultLine> parse_result_line(std::string_view text) {
     if (f.problem.empty() && !t.problem.empty()) f.problem = "tokens: " + t.problem;
   }
   l.unchecked_chunks = static_cast<int>(f.number("unchecked_chunks"));
+  if (value->find("inferences") != nullptr) {  // since 0.4.0: lines written before have no inference timing
+    l.inferences = static_cast<int>(f.number("inferences"));
+    l.inference_s = f.number("inference_s");
+    l.inference_server_s = f.number("inference_server_s");
+  }
   l.trace = f.text("trace");
   l.spotter = f.text("spotter");
   l.config = f.text("config");

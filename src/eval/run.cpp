@@ -20,6 +20,8 @@
 
 #include "spotter/backends/heuristic/tabletop_supervisor.hpp"
 #include "spotter/backends/latency/latency.hpp"
+#include "spotter/backends/policy/http_npz_policy.hpp"
+#include "spotter/backends/policy/openpi_policy.hpp"
 #include "spotter/backends/policy/scripted_tabletop_policy.hpp"
 #include "spotter/backends/sim/tabletop_env.hpp"
 #include "spotter/backends/vlm/url.hpp"
@@ -95,6 +97,15 @@ result<std::string> api_key(const VlmSettings& v) {
   return vlm::load_api_key(v.key_env, v.key_file);
 }
 
+/// openpi's API key: from the variable the config names (which must then be set), or none.
+result<std::string> policy_api_key(const PolicySettings& p) {
+  if (p.key_env.empty()) return std::string();
+  const char* value = std::getenv(p.key_env.c_str());
+  if (value == nullptr || *value == '\0')
+    return fail(errc::invalid_input, fmt::format("policy.key_env names {}, which is not set", p.key_env));
+  return std::string(value);
+}
+
 // ---- one episode ------------------------------------------------------------------------------------------
 
 latency::Profile latency_profile(const EvalConfig& c) {
@@ -110,13 +121,40 @@ latency::Profile latency_profile(const EvalConfig& c) {
   return p;
 }
 
-/// What a VLM-supervised run shares between its lanes: one HTTP client and one replica pool.
+/// What a run in real time (VLM servers, a policy server) shares between its lanes: one HTTP client, and for VLM
+/// servers one replica pool.
 struct VlmShared {
   vlm::HttpClient& http;
-  vlm::ReplicaPool& replicas;
+  vlm::ReplicaPool* replicas;  // null without VLM servers
   std::string key;
   asio::thread_pool& encoder;
+  std::string policy_key;  // openpi's API key, if any
 };
+
+/// Whether a config's parts talk to servers (then the run is in real time, lanes as coroutines).
+bool remote_parts(const EvalConfig& c) { return c.supervisor.kind == "vlm" || c.policy.kind != "scripted"; }
+
+/// The cameras a policy server gets, in its order: the config's, or the world's left, right, wrist.
+std::vector<std::string> policy_cameras(const EvalConfig& c) {
+  if (!c.policy.cameras.empty()) return c.policy.cameras;
+  return {sim::TabletopWorld::cameras[0], sim::TabletopWorld::cameras[1], sim::TabletopWorld::cameras[2]};
+}
+
+/// Every policy-server attempt into the episode's trace: status, error, round trip and the server's own time.
+template <class Clock>
+policy::PolicyAttemptObserver policy_attempts_into(Trace& trace, Clock& clock) {
+  return [&trace, &clock](const policy::PolicyAttempt& a) {
+    std::string detail = fmt::format("policy {}: {}, round trip {:.1f} ms", a.url,
+                                     a.status != 0 ? fmt::format("HTTP {}", a.status) : std::string("exchange"),
+                                     to_seconds(a.round_trip) * 1e3);
+    if (a.server_time) detail += fmt::format(", server {:.1f} ms", to_seconds(*a.server_time) * 1e3);
+    if (!a.error.empty()) detail += " (" + printable_excerpt(a.error, 300) + ")";
+    if (a.retried) detail += "; retried";
+    TraceEvent& e = trace.instant(EventKind::http_attempt, clock.now(), std::move(detail));
+    e.http_status = static_cast<int>(a.status);
+    e.failed = !a.error.empty();
+  };
+}
 
 struct EpisodeRecord {
   ResultLine line;
@@ -151,6 +189,9 @@ ResultLine line_of(const EpisodeId& id, Arm arm, bool success, const EpisodeResu
   l.stale_steps = r.summary.stale_steps_total;
   l.tokens = r.summary.tokens;
   l.unchecked_chunks = static_cast<int>(r.unchecked_chunks.size());
+  l.inferences = r.summary.inferences;
+  l.inference_s = r.summary.inference_s;
+  l.inference_server_s = r.summary.inference_server_s;
   l.spotter = version_string;
   l.config = config_hash;
   return l;
@@ -230,14 +271,14 @@ task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, 
   const std::uint64_t env_seed = sim::environment_seed(id.seed, id.episode);
   sim::WorldOptions world_options;
   world_options.image_px = c.world.image_px;
-  world_options.render = supervised(arm);
+  world_options.render = supervised(arm) || c.policy.kind != "scripted";  // a policy server sees the cameras
   auto created =
       co_await offload(physics, clock, [&] { return sim::TabletopWorld::create(*spec, env_seed, world_options); });
   if (!created) co_return unexpected{created.error_value()};
   sim::TabletopWorld& world = **created;
 
   sim::EnvOptions env_options;
-  env_options.record_frames = supervised(arm);
+  env_options.record_frames = supervised(arm) || c.policy.kind != "scripted";
   sim::TabletopEnv<Clock> env(world, clock, physics, env_options);
   sim::FailureRates rates;
   rates.missed_grasp = c.policy.missed_grasp;
@@ -247,12 +288,56 @@ task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, 
   const bool pi05 = c.episode.policy == "pi05";
   sim::ScriptedTabletopPolicy scripted(world, env_seed + 7, pi05 ? 50 : 32, pi05 ? 25 : 16, rates);
   const latency::Profile profile = latency_profile(c);
-  latency::DelayedPolicy policy(scripted, clock, profile.inference, env_seed + 1);
   sim::TabletopOracle oracle(world);
   const EpisodeConfig config = episode_config(c, arm, spec->id, spec->instruction, spec->official_steps);
   auto done = [&] { return oracle.task_succeeded(); };
 
   EpisodeRecord record;
+  // The policy: the scripted stand-in, or a client of a policy server (real time only).
+  std::unique_ptr<AnyPolicy> chosen = std::make_unique<PolicyRef<sim::ScriptedTabletopPolicy>>(scripted);
+  std::optional<policy::HttpNpzPolicy<Clock>> npz_policy;
+  std::optional<policy::OpenpiPolicy> openpi_policy;
+  if constexpr (std::is_same_v<Clock, RealClock>) {
+    const auto& p = c.policy;
+    const std::vector<std::string> cameras = policy_cameras(c);
+    const int execute = p.execute_steps.value_or(config.chunk_steps);
+    if (p.kind == "http-npz") {
+      policy::HttpNpzOptions o;
+      o.base_url = p.url;
+      o.timeout = from_seconds(p.timeout_s);
+      o.num_queries = p.num_queries;
+      o.seed = env_seed;
+      o.image_px = p.image_px;
+      o.action_dims = p.action_dims;
+      o.keep_dims = p.keep_dims;
+      o.execute_steps = execute;
+      if (!cameras.empty()) o.primary_camera = cameras[0];
+      if (cameras.size() > 1) o.secondary_camera = cameras[1];
+      if (cameras.size() > 2) o.wrist_camera = cameras[2];
+      o.session = fmt::format("{}-{}", id.name(), to_string(arm));
+      o.deflate_request = p.compress;
+      npz_policy.emplace(vlm_shared->http, clock, std::move(o), &vlm_shared->encoder);
+      npz_policy->observe_attempts(policy_attempts_into(record.trace, clock));
+      chosen = std::make_unique<PolicyRef<policy::HttpNpzPolicy<Clock>>>(*npz_policy);
+    } else if (p.kind == "openpi") {
+      policy::OpenpiOptions o;
+      o.url = p.url;
+      o.api_key = vlm_shared->policy_key;
+      o.layout = *policy::parse_openpi_layout(p.layout);  // checked with the config
+      o.cameras = p.cameras;
+      if (o.cameras.empty())
+        for (const auto& camera : cameras) o.cameras.push_back(camera);
+      o.image_px = p.image_px;
+      o.action_dims = p.action_dims;
+      o.keep_dims = p.keep_dims;
+      o.execute_steps = execute;
+      o.timeout = from_seconds(p.timeout_s);
+      openpi_policy.emplace(clock.context().get_executor(), std::move(o));
+      openpi_policy->observe_attempts(policy_attempts_into(record.trace, clock));
+      chosen = std::make_unique<PolicyRef<policy::OpenpiPolicy>>(*openpi_policy);
+    }
+  }
+  latency::DelayedPolicy policy(*chosen, clock, profile.inference, env_seed + 1);
   std::optional<TraceStream> stream;
   if (!stream_path.empty()) {
     stream.emplace(stream_path, id.name());
@@ -289,9 +374,9 @@ task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, 
         vlm::ChatEndpoint screener_endpoint = judge_endpoint;
         if (!v.screener_model.empty()) screener_endpoint.model = v.screener_model;
         judge_chat.emplace(vlm_shared->http, clock, judge_endpoint, vlm::RetryOptions{}, env_seed + 11,
-                           &vlm_shared->replicas);
+                           vlm_shared->replicas);
         screener_chat.emplace(vlm_shared->http, clock, screener_endpoint, vlm::RetryOptions{}, env_seed + 12,
-                              &vlm_shared->replicas);
+                              vlm_shared->replicas);
         judge_chat->observe_attempts(attempts_into(record.trace, clock, "judge"));
         screener_chat->observe_attempts(attempts_into(record.trace, clock, "screener"));
         vlm::ScreenerOptions screener_options;
@@ -336,6 +421,7 @@ task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, 
     outcome = co_await run_episode(clock, robot, Supervision{delayed_screener, delayed_judge, executor}, done, config,
                                    record.trace);
   }
+  if (openpi_policy) co_await openpi_policy->close();  // one connection per episode, closed with 1000
   if (stream) {
     (*stream)(record.trace);
     record.trace.on_record(nullptr);  // the stream ends with this frame; the record outlives it
@@ -444,17 +530,25 @@ result<void> run_virtual(const EvalConfig& c, const std::string& hash, const std
 // Lanes as coroutines on one io_context in real time, sharing one HTTP client and replica pool (VLM servers).
 result<void> run_real(const EvalConfig& c, const std::string& hash, const std::vector<WorkItem>& work, Sink& sink,
                       const RunOptions& options) {
-  auto replicas = vlm::ReplicaPool::parse(fmt::format("{}", fmt::join(c.supervisor.vlm.urls, ",")));
-  if (!replicas) return fail(errc::invalid_input, "supervisor.urls: " + replicas.error_value().message);
-  auto key = api_key(c.supervisor.vlm);
-  if (!key) return unexpected{key.error_value()};
+  std::optional<vlm::ReplicaPool> replicas;
+  std::string key;
+  if (c.supervisor.kind == "vlm") {
+    auto pool = vlm::ReplicaPool::parse(fmt::format("{}", fmt::join(c.supervisor.vlm.urls, ",")));
+    if (!pool) return fail(errc::invalid_input, "supervisor.urls: " + pool.error_value().message);
+    replicas.emplace(std::move(*pool));
+    auto loaded = api_key(c.supervisor.vlm);
+    if (!loaded) return unexpected{loaded.error_value()};
+    key = std::move(*loaded);
+  }
+  auto policy_key = policy_api_key(c.policy);
+  if (!policy_key) return unexpected{policy_key.error_value()};
   asio::io_context context;
   RealClock clock(context);
   vlm::HttpOptions http_options;
   http_options.stall_after = from_seconds(c.supervisor.vlm.stall_s);
   vlm::HttpClient http(context.get_executor(), http_options);
   asio::thread_pool encoder(2);
-  VlmShared shared{http, *replicas, *key, encoder};
+  VlmShared shared{http, replicas ? &*replicas : nullptr, key, encoder, *policy_key};
   std::size_t next = 0;
   std::optional<error> failure;
   const int n = std::max(1, std::min<int>(c.run.lanes, static_cast<int>(work.size())));
@@ -524,7 +618,45 @@ result<std::vector<EpisodeId>> load_set(const EvalConfig& config, const std::str
   });
 }
 
+/// The policy server answers: GET /health (http-npz), or a connection with its metadata frame (openpi).
+result<void> policy_preflight(const EvalConfig& c) {
+  if (c.policy.kind == "scripted") return {};
+  auto key = policy_api_key(c.policy);
+  if (!key) return unexpected{key.error_value()};
+  asio::io_context context;
+  RealClock clock(context);
+  result<void> answered;
+  if (c.policy.kind == "http-npz") {
+    vlm::HttpClient http(context.get_executor());
+    policy::HttpNpzOptions o;
+    o.base_url = c.policy.url;
+    o.timeout = std::chrono::seconds(30);
+    policy::HttpNpzPolicy<RealClock> client(http, clock, o);
+    auto outcome = run_to_completion(clock, client.health());
+    answered = !outcome ? result<void>(unexpected{outcome.error_value()}) : *outcome;
+  } else {
+    policy::OpenpiOptions o;
+    o.url = c.policy.url;
+    o.api_key = *key;
+    o.connect_timeout = std::chrono::seconds(30);
+    policy::OpenpiPolicy client(context.get_executor(), o);
+    auto connect = [&]() -> task<result<void>> {
+      auto connected = co_await client.connect();
+      co_await client.close();
+      co_return connected;
+    };
+    auto outcome = run_to_completion(clock, connect());
+    answered = !outcome ? result<void>(unexpected{outcome.error_value()}) : *outcome;
+  }
+  if (!answered)
+    return fail(errc::unavailable,
+                fmt::format("the policy server does not answer:\n  {}: {}", vlm::redact_url(c.policy.url),
+                            printable_excerpt(answered.error_value().message, 300)));
+  return {};
+}
+
 result<void> preflight(const EvalConfig& c, std::vector<std::string>* warnings) {
+  if (auto ok = policy_preflight(c); !ok) return ok;
   if (c.supervisor.kind != "vlm") return {};
   const auto& v = c.supervisor.vlm;
   auto key = api_key(v);
@@ -626,9 +758,9 @@ result<RunReport> run_evaluation(const EvalConfig& c, const std::vector<EpisodeI
         done_here.push_back(l);
     options.progress->started(selected.size(), c.run.arms, done_here);
   }
-  const result<void> ran = work.empty()                 ? result<void>{}
-                           : c.supervisor.kind == "vlm" ? run_real(c, hash, work, sink, options)
-                                                        : run_virtual(c, hash, work, sink, options);
+  const result<void> ran = work.empty()      ? result<void>{}
+                           : remote_parts(c) ? run_real(c, hash, work, sink, options)
+                                             : run_virtual(c, hash, work, sink, options);
   report.ran = sink.written();
   report.interrupted = stop_requested(options) && report.ran + report.skipped < report.total;
   if (report.interrupted && options.progress != nullptr) options.progress->stopping();

@@ -88,6 +88,9 @@ Summary summarize_results(std::vector<ResultLine> lines, const FamilyOf& family,
       a.judge_calls += l.judge_calls;
       a.repairs += l.interventions;
       a.tokens += static_cast<double>(l.tokens.total());
+      a.inferences += l.inferences;
+      a.inference_ms += 1e3 * l.inference_s;
+      a.inference_server_ms += 1e3 * l.inference_server_s;
       if (s.reference && arm != *s.reference)
         if (auto it = reference.find(l.id().name()); it != reference.end()) {
           const int d = static_cast<int>(l.success) - static_cast<int>(it->second->success);
@@ -110,6 +113,10 @@ Summary summarize_results(std::vector<ResultLine> lines, const FamilyOf& family,
     a.judge_calls /= n;
     a.repairs /= n;
     a.tokens /= n;
+    if (a.inferences > 0) {
+      a.inference_ms /= a.inferences;
+      a.inference_server_ms /= a.inferences;
+    }
     if (!paired.empty()) {
       double sum = 0;
       for (int d : paired) sum += d;
@@ -172,6 +179,15 @@ std::string render(const Summary& s) {
   out +=
       "(time: robot time on the episode's clock; the sync estimate assumes every check blocked execution — the\n"
       "measured synchronous schedule is the arm \"sync\")\n";
+  bool served = false;  // a policy server that reports its own time
+  for (const auto& a : s.arms) served = served || a.inference_server_ms > 0;
+  if (served) {
+    out += fmt::format("\n{:<28} {:>11} {:>16} {:>12} {:>16}\n", "Policy server", "inferences", "round trip (ms)",
+                       "server (ms)", "client+net (ms)");
+    for (const auto& a : s.arms)
+      out += fmt::format("{:<28} {:11} {:16.1f} {:12.1f} {:16.1f}\n", label(a.arm), a.inferences, a.inference_ms,
+                         a.inference_server_ms, a.inference_ms - a.inference_server_ms);
+  }
   return out;
 }
 

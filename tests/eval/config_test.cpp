@@ -35,6 +35,20 @@ TEST_CASE("a bad config names the file, the line and the key", "[eval][config]")
       {"[world]\nimage_px = 4096\n", "configs/x.toml:2: world.image_px must be in 64..512 (got 4096)"},
       {"[policy]\nmissed_grasp = 1.5\n", "configs/x.toml:2: policy.missed_grasp must be in [0, 1] (got 1.5)"},
       {"[policy]\nmissed_grasp = nan\n", "configs/x.toml:2: policy.missed_grasp must be a number in [0, 1]"},
+      {"[policy]\nkind = \"lerobot\"\n",
+       "configs/x.toml:2: policy.kind must be \"scripted\", \"http-npz\" or \"openpi\""},
+      {"[policy]\nkind = \"http-npz\"\n",
+       "configs/x.toml: policy.kind = \"http-npz\" needs policy.url = \"http://host:port\""},
+      {"[policy]\nkind = \"openpi\"\nurl = \"http://gpu:8000\"\n",
+       "configs/x.toml: policy.kind = \"openpi\" needs policy.url = \"ws://host:port\""},
+      {"[policy]\nkind = \"http-npz\"\nurl = \"http://gpu:8777/?tok=1\"\n",
+       "configs/x.toml: policy.url: the base URL \"http://gpu:8777/?***\" has a query string"},
+      {"[policy]\nkind = \"http-npz\"\nurl = \"http://gpu:8777\"\naction_dims = 7\nkeep_dims = 12\n",
+       "configs/x.toml: policy.keep_dims (12) is more than policy.action_dims (7)"},
+      {"[policy]\nlayout = \"bridge\"\n",
+       "configs/x.toml:2: policy.layout must be \"libero\", \"droid\", \"aloha\" or \"robotwin\""},
+      {"[policy]\nnum_queries = 33\n", "configs/x.toml:2: policy.num_queries must be in 1..32 (got 33)"},
+      {"[policy]\ncameras = \"left\"\n", "configs/x.toml:2: policy.cameras must be an array of strings"},
       {"[supervisor]\nkind = \"vlm\"\napi = \"completions\"\n",
        "configs/x.toml:3: supervisor.api must be \"chat\" or \"responses\""},
       {"[supervisor]\nkind = \"vlm\"\n",
@@ -93,6 +107,30 @@ TEST_CASE("the config echo reads back to the same config and hash", "[eval][conf
   CHECK(back->supervisor.vlm.urls.size() == 2);
   CHECK(back->episode.lead_limit == 3);
   CHECK(back->latency.judge_s == 12.5);
+}
+
+TEST_CASE("a policy server's settings read back, and change the hash", "[eval][config]") {
+  auto c = parse_config(
+      "[policy]\nkind = \"openpi\"\nurl = \"ws://gpu-3:8000\"\nlayout = \"droid\"\ncameras = [\"left\", \"wrist\"]\n"
+      "action_dims = 8\nexecute_steps = 8\nkey_env = \"OPENPI_KEY\"\ntimeout_s = 5\n",
+      "a.toml");
+  REQUIRE(c);
+  auto back = parse_config(to_toml(*c), "echo");
+  REQUIRE(back);
+  CHECK(to_toml(*back) == to_toml(*c));
+  CHECK(back->policy.cameras == std::vector<std::string>{"left", "wrist"});
+  CHECK(back->policy.execute_steps == 8);
+  CHECK(back->policy.layout == "droid");
+  EvalConfig other = *c;
+  other.policy.layout = "libero";
+  CHECK(config_hash(other) != config_hash(*c));
+  other = *c;
+  other.policy.key_env = "ANOTHER";  // where the key comes from changes no result
+  CHECK(config_hash(other) == config_hash(*c));
+  // The scripted policy's echo (and so every hash of earlier runs) holds none of the server settings.
+  auto scripted = parse_config("[policy]\nurl = \"http://unused:1\"\n", "b.toml");
+  REQUIRE(scripted);
+  CHECK_THAT(to_toml(*scripted), !Catch::Contains("unused"));
 }
 
 TEST_CASE("the config echo never shows credentials of a URL, and they do not change the hash", "[eval][config]") {

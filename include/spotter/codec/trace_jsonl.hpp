@@ -22,11 +22,12 @@ inline std::string to_json(const TraceEvent& e, std::string_view episode_id = {}
       "\"kind\":\"{}\",\"t0_s\":{:.6f},\"t1_s\":{:.6f},\"wall0_s\":{:.6f},\"wall1_s\":{:.6f},\"chunks\":[{},{}],"
       "\"steps\":{},\"lead\":{},\"in_repair\":{},\"attempt\":{},\"risk\":{},\"http_status\":{},\"failed\":{},"
       "\"tokens\":{{\"in\":{},\"out\":{},"
-      "\"cached\":{}}},"
-      "\"detail\":",
+      "\"cached\":{}}}",
       to_string(e.kind), to_seconds(e.start), to_seconds(e.end), to_seconds(e.wall_start), to_seconds(e.wall_end),
       e.chunk_first, e.chunk_last, e.steps, e.lead, e.in_repair, e.attempt, e.risk, e.http_status, e.failed,
       e.usage.input_tokens, e.usage.output_tokens, e.usage.cached_tokens);
+  if (e.server_s >= 0) line += fmt::format(",\"server_s\":{:.6f}", e.server_s);  // inference by a policy server
+  line += ",\"detail\":";
   append_json_string(line, e.detail);
   line += '}';
   return line;

@@ -3,12 +3,16 @@
 #include <Eigen/Core>
 #include <algorithm>
 #include <cstdint>
+#include <optional>
+
+#include "spotter/core/time.hpp"
 
 namespace spotter {
 
 struct ActionChunk {
-  Eigen::MatrixXd actions;  // H x D, one row per control step
-  int execute_steps = 0;    // n <= H: the part that is executed (the "chunk")
+  Eigen::MatrixXd actions;                // H x D, one row per control step
+  int execute_steps = 0;                  // n <= H: the part that is executed (the "chunk")
+  std::optional<duration> server_time{};  // a remote policy server's own inference time, when it reports one
 
   int horizon() const noexcept { return static_cast<int>(actions.rows()); }
   /// The executed length after the episode budget is applied.

@@ -70,6 +70,7 @@ struct TraceEvent {
   int http_status = 0;     // http_attempt: the status (0: a transport error)
   bool failed = false;     // http_attempt: the attempt failed (status, transport, or an unreadable reply)
   bool open = false;       // a span not ended yet
+  double server_s = -1;    // inference: the policy server's own time for it (-1: not reported)
   Usage usage;
   std::string detail;
 

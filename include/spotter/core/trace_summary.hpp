@@ -31,7 +31,11 @@ struct TraceSummary {
   int http_failures = 0;  // of which failed
   std::int64_t stale_steps_total = 0;  // steps executed beyond the judged window when verdicts arrived
   std::int64_t stale_steps_max = 0;
-  int max_lead = 0;  // largest i - j when a chunk started
+  int max_lead = 0;               // largest i - j when a chunk started
+  int inferences = 0;             // policy inferences (repairs' act steps included)
+  double inference_s = 0;         // their time: round trips for a policy server
+  int server_timed = 0;           // inferences whose server reported its own time
+  double inference_server_s = 0;  // that time, summed
 };
 
 inline TraceSummary summarize(const Trace& trace) {
@@ -50,6 +54,12 @@ inline TraceSummary summarize(const Trace& trace) {
     if (e.kind != EventKind::http_attempt) call_tokens += e.usage;
     switch (e.kind) {
       case EventKind::inference:
+        ++s.inferences;
+        s.inference_s += to_seconds(e.length());
+        if (e.server_s >= 0) {
+          ++s.server_timed;
+          s.inference_server_s += e.server_s;
+        }
         if (!e.in_repair) {
           busy += e.length();
           s.max_lead = std::max(s.max_lead, e.lead);

@@ -28,11 +28,25 @@ struct WorldSettings {
 };
 
 struct PolicySettings {
-  std::string kind = "scripted";  // the embedded world's stand-in VLA
+  std::string kind = "scripted";  // "scripted" (the embedded world's stand-in VLA), "http-npz" (the Cosmos Policy and
+                                  // π0.5 servers of the paper) or "openpi" (openpi's serve_policy.py)
   double missed_grasp = 0.30;     // failure rates of the scripted policy
   double premature_release = 0.06;
   double wrong_object = 0.04;
   double retry_by_chance = 0.25;
+  // A policy server (kinds http-npz and openpi).
+  std::string url;                   // http://host:port (http-npz) or ws://host:port (openpi)
+  double timeout_s = 30;             // one inference, its retries and reconnects included
+  int num_queries = 1;               // http-npz: K candidates, the server selects one by value
+  int image_px = 224;                // the server's image size (the world's cameras are resized to it)
+  int action_dims = 7;               // the server's D: 7 (Cosmos, LIBERO), 12 (π0.5), 8 (DROID), 14 (ALOHA)
+  int keep_dims = 7;                 // leading action columns the world takes (dpos3, drot3, gripper)
+  std::optional<int> execute_steps;  // of each chunk; absent: the episode preset's (16 cosmos, 25 pi05)
+  std::string layout = "libero";     // openpi: libero, droid, aloha or robotwin
+  std::vector<std::string> cameras;  // the world's cameras for the server's images, in the server's order; empty:
+                                     // left, right, wrist (http-npz primary, secondary, wrist)
+  std::string key_env;               // openpi: an environment variable holding the API key
+  bool compress = true;              // http-npz: deflate the request (the protocol's); false: stored, ~10 ms faster
 };
 
 struct VlmSettings {

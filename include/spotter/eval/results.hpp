@@ -34,15 +34,18 @@ struct ResultLine {
   int http_attempts = 0;         // HTTP attempts to model servers, retries and failovers included
   int http_failures = 0;         // of which failed (a status other than 2xx, no response, an unreadable reply)
   int screened_windows = 0;
-  double model_s = 0;            // time in judge calls (decisions, verifications, reviews)
-  double screen_s = 0;           // time in screener calls
-  std::int64_t stale_steps = 0;  // steps run beyond what the judge saw, summed over verdicts
-  int stale_ivs = 0;             // interventions whose verdict came with stale steps
-  Usage tokens;                  // as the servers counted them, over every attempt (failed and retried ones included)
-  int unchecked_chunks = 0;      // chunks the episode ended before checking
-  std::string trace;             // the trace file (relative to the results directory), if written
-  std::string spotter;           // spotter's version
-  std::string config;            // the config hash
+  double model_s = 0;             // time in judge calls (decisions, verifications, reviews)
+  double screen_s = 0;            // time in screener calls
+  std::int64_t stale_steps = 0;   // steps run beyond what the judge saw, summed over verdicts
+  int stale_ivs = 0;              // interventions whose verdict came with stale steps
+  Usage tokens;                   // as the servers counted them, over every attempt (failed and retried ones included)
+  int unchecked_chunks = 0;       // chunks the episode ended before checking
+  int inferences = 0;             // policy inferences (repairs' act steps included)
+  double inference_s = 0;         // their time on the episode's clock: round trips for a policy server
+  double inference_server_s = 0;  // of which the server reported as its own (0 when it reports none)
+  std::string trace;              // the trace file (relative to the results directory), if written
+  std::string spotter;            // spotter's version
+  std::string config;             // the config hash
 
   EpisodeId id() const { return {task, seed, episode}; }
 };

@@ -30,6 +30,9 @@ struct ArmFigures {
   double sync_equivalent_s_all = 0;                                 // the estimate, labelled so
   double judge_calls = 0, repairs = 0;                              // per episode
   double tokens = 0;                                                // in + out, per episode
+  int inferences = 0;                                               // policy inferences, all episodes
+  double inference_ms = 0;                                          // mean per inference (a policy server's round trip)
+  double inference_server_ms = 0;  // mean per inference of the server's own time (0: none reported)
 };
 
 struct Summary {

@@ -38,6 +38,7 @@ inline task<result<ChunkPtr>> run_chunk(EpisodeState& s, int lead) {
   }
   const duration inferred = s.now();
   s.end_at(inferred, inference);
+  if (chunk && chunk->server_time) s.trace[inference].server_s = to_seconds(*chunk->server_time);
   if (chunk && (chunk->execute_steps < 1 || chunk->execute_steps > chunk->horizon()))
     chunk = fail(errc::invalid_reply, fmt::format("the policy returned execute_steps = {} for a horizon of {}",
                                                   chunk->execute_steps, chunk->horizon()));

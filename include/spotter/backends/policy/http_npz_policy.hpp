@@ -1,0 +1,241 @@
+#pragma once
+// The `Policy` adapter of the paper's HTTP + NPZ policy servers (Cosmos Policy, and the authors' π0.5 LeRobot
+// server): `GET {base}/health`, `POST {base}/v1/infer` with an NPZ body (media type
+// application/vnd.cosmos-policy.rpc+npz, JSON metadata in a uint8 array `__metadata__`, protocol version 2).
+// Each call has a fresh request_id and seeds seed..seed+K-1; the server returns K candidates and the one it selected
+// by value. A reply is checked before any action reaches the robot (its request_id, shapes, dtypes, finiteness), and
+// one that arrives after the call's deadline is never executed. One retry on 429/502/503/504 or a refused
+// connection, within the same deadline and with the same request_id (the server treats it as the same request).
+#include <fmt/format.h>
+
+#include <Eigen/Core>
+#include <charconv>
+#include <cstdint>
+#include <optional>
+#include <random>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "spotter/backends/policy/layout.hpp"
+#include "spotter/backends/policy/policy_calls.hpp"
+#include "spotter/backends/vlm/http.hpp"
+#include "spotter/backends/vlm/url.hpp"
+#include "spotter/codec/utf8.hpp"
+#include "spotter/core/task.hpp"
+#include "spotter/runtime/offload.hpp"
+
+namespace spotter::policy {
+
+inline constexpr int npz_protocol_version = 2;
+inline constexpr std::string_view npz_media_type = "application/vnd.cosmos-policy.rpc+npz";
+
+struct HttpNpzOptions {
+  std::string base_url;                         // e.g. http://127.0.0.1:8777
+  duration timeout = std::chrono::seconds(30);  // one inference, its retry included
+  int num_queries = 1;                          // K candidates (1..32)
+  int denoising_steps = 5;                      // num_denoising_steps_action
+  std::uint64_t seed = 0;                       // call n sends seeds seed + n*K .. seed + n*K + K-1
+  int image_px = 224;                           // the server's image size
+  int action_dims = 7;                          // 7 (Cosmos: dpos3 drot3 gripper) or 12 (π0.5 with base and mode)
+  int keep_dims = 7;                            // leading action columns the environment takes
+  int execute_steps = 16;                       // of each chunk (Cosmos 16 of 32, π0.5 25 of 50)
+  std::string primary_camera = "left";          // -> primary_image
+  std::string secondary_camera = "right";       // -> secondary_image
+  std::string wrist_camera = "wrist";           // -> wrist_image
+  std::string session = "spotter";              // request ids start with it
+  bool deflate_request = true;  // the protocol's compressed NPZ; false sends it stored (np.load reads both), which
+                                // saves the deflate (~12 ms for three 224 px images here: bench/policy_codec_bench)
+};
+
+/// What one request carries (built from an Observation by the client).
+struct NpzInferRequest {
+  std::string request_id;
+  std::string task_description;
+  std::uint64_t seed = 0;
+  int num_queries = 1;
+  int denoising_steps = 5;
+  Image primary, secondary, wrist;
+  std::vector<double> proprio;  // robosuite order, 9 values
+};
+result<std::string> encode_infer_request(const NpzInferRequest& request, bool deflate = true);
+
+/// A decoded, checked reply: the selected candidate's H x D actions.
+struct NpzInferReply {
+  Eigen::MatrixXd actions;
+  int selected_index = 0;
+  std::vector<double> values;
+  std::vector<std::int64_t> seeds;
+  std::optional<double> elapsed_s;
+};
+struct NpzReplyCheck {
+  std::string request_id;  // the reply's metadata must carry this one, if it carries any
+  int num_queries = 1;
+  int action_dims = 7;
+  std::string server;  // for messages (a redacted URL)
+};
+result<NpzInferReply> decode_infer_reply(std::string_view body, const NpzReplyCheck& check);
+
+template <class Clock>
+class HttpNpzPolicy {
+ public:
+  /// `encoder`: a pool that resizes and compresses the images, off the io_context thread (other lanes' coroutines
+  /// run there); null: on the calling thread.
+  HttpNpzPolicy(vlm::HttpClient& http, Clock& clock, HttpNpzOptions options, asio::thread_pool* encoder = nullptr)
+      : http_(http), clock_(clock), options_(std::move(options)), encoder_(encoder), ids_(std::random_device{}()) {
+    while (!options_.base_url.empty() && options_.base_url.back() == '/') options_.base_url.pop_back();
+  }
+
+  /// GET /health: ok on a 200.
+  task<result<void>> health() {
+    vlm::HttpRequest request;
+    request.method = "GET";
+    request.url = options_.base_url + "/health";
+    request.timeout = options_.timeout;
+    auto response = co_await http_.send(std::move(request));
+    if (!response) co_return unexpected{response.error_value()};
+    if (response->status != 200)
+      co_return fail(errc::unavailable, fmt::format("{}/health answered HTTP {}", server(), response->status));
+    co_return result<void>{};
+  }
+
+  task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction) {
+    ++counters_.calls;
+    auto chunk = co_await call(observation, instruction);
+    if (!chunk) ++counters_.failures;
+    co_return chunk;
+  }
+
+  void observe_attempts(PolicyAttemptObserver observer) { observer_ = std::move(observer); }
+  const PolicyCounters& counters() const noexcept { return counters_; }
+  const HttpNpzOptions& options() const noexcept { return options_; }
+
+ private:
+  std::string server() const { return vlm::redact_url(options_.base_url); }
+
+  result<std::string> request_body(const Observation& observation, std::string_view instruction,
+                                   std::string& request_id) {
+    NpzInferRequest r;
+    // Unique across clients and runs (the server answers 409 to an id it saw with another payload); the seeds, not
+    // the id, make a call reproducible.
+    request_id = fmt::format("{}-{}-{:016x}", options_.session, calls_made_, ids_());
+    r.request_id = request_id;
+    r.task_description = std::string(instruction);
+    r.seed = options_.seed + calls_made_ * static_cast<std::uint64_t>(options_.num_queries);
+    ++calls_made_;
+    r.num_queries = options_.num_queries;
+    r.denoising_steps = options_.denoising_steps;
+    auto primary = camera_image(observation, options_.primary_camera, options_.image_px);
+    auto secondary = camera_image(observation, options_.secondary_camera, options_.image_px);
+    auto wrist = camera_image(observation, options_.wrist_camera, options_.image_px);
+    auto proprio = robosuite_proprio(observation);
+    if (!primary) return unexpected{primary.error_value()};
+    if (!secondary) return unexpected{secondary.error_value()};
+    if (!wrist) return unexpected{wrist.error_value()};
+    if (!proprio) return unexpected{proprio.error_value()};
+    r.primary = *primary;
+    r.secondary = *secondary;
+    r.wrist = *wrist;
+    r.proprio = std::move(*proprio);
+    return encode_infer_request(r, options_.deflate_request);
+  }
+
+  static bool retryable(long status) { return status == 429 || status == 502 || status == 503 || status == 504; }
+
+  void report(PolicyAttempt attempt) {
+    ++counters_.attempts;
+    if (observer_) observer_(attempt);
+  }
+
+  task<result<ActionChunk>> call(const Observation& observation, std::string_view instruction) {
+    const duration deadline = clock_.now() + options_.timeout;
+    std::string request_id;
+    result<std::string> body = fail(errc::adapter_failure, "not encoded");
+    if (encoder_ != nullptr)
+      body = co_await offload(*encoder_, clock_, [&] { return request_body(observation, instruction, request_id); });
+    else
+      body = request_body(observation, instruction, request_id);
+    if (!body) co_return unexpected{body.error_value()};
+    for (int attempt = 0;; ++attempt) {
+      const bool last = attempt >= 1;
+      const duration left = deadline - clock_.now();
+      if (left <= duration::zero())
+        co_return fail(errc::timeout,
+                       fmt::format("{}: the inference's deadline passed before attempt {}", server(), attempt + 1));
+      vlm::HttpRequest request;
+      request.url = options_.base_url + "/v1/infer";
+      request.headers.emplace_back("content-type", std::string(npz_media_type));
+      request.headers.emplace_back("accept", std::string(npz_media_type));
+      request.body = *body;
+      request.timeout = left;
+      const duration sent = clock_.now();
+      auto response = co_await http_.send(std::move(request));
+      PolicyAttempt record;
+      record.url = server() + "/v1/infer";
+      record.round_trip = clock_.now() - sent;
+      if (!response) {
+        record.error = response.error_value().describe();
+        record.retried = !last && response.error_value().code == errc::unavailable;
+        report(record);
+        if (record.retried) continue;
+        co_return unexpected{response.error_value()};
+      }
+      record.status = response->status;
+      if (response->status != 200) {
+        record.error = fmt::format("HTTP {}: {}", response->status, printable_excerpt(response->body, 200));
+        record.retried = !last && retryable(response->status);
+        report(record);
+        if (record.retried) {
+          co_await clock_.sleep_for(std::min(retry_after(*response), deadline - clock_.now()));
+          continue;
+        }
+        co_return fail(response->status >= 500 || response->status == 429 ? errc::unavailable : errc::invalid_reply,
+                       fmt::format("{}/v1/infer answered {}", server(), record.error));
+      }
+      // Late is never executed: the robot has moved on since the observation this reply answers.
+      if (clock_.now() > deadline) {
+        ++counters_.refused;
+        record.error = "the reply arrived after the call's deadline; not executed";
+        report(record);
+        co_return fail(errc::timeout, fmt::format("{}: {}", server(), record.error));
+      }
+      NpzReplyCheck check{request_id, options_.num_queries, options_.action_dims, server()};
+      auto reply = decode_infer_reply(response->body, check);
+      result<ActionChunk> chunk = reply ? checked_chunk(reply->actions, options_.action_dims, options_.execute_steps,
+                                                        options_.keep_dims, server())
+                                        : result<ActionChunk>(unexpected{reply.error_value()});
+      if (!chunk) {
+        ++counters_.refused;
+        record.error = chunk.error_value().message;
+        report(record);
+        co_return chunk;
+      }
+      if (reply->elapsed_s) {
+        record.server_time = from_seconds(*reply->elapsed_s);
+        chunk->server_time = record.server_time;
+      }
+      report(record);
+      co_return chunk;
+    }
+  }
+
+  static duration retry_after(const vlm::HttpResponse& response) {
+    if (const auto s = response.header("retry-after")) {
+      double v = 0;
+      const auto [end, ec] = std::from_chars(s->data(), s->data() + s->size(), v);
+      if (ec == std::errc{} && end == s->data() + s->size() && v >= 0 && v <= 10) return from_seconds(v);
+    }
+    return std::chrono::milliseconds(200);
+  }
+
+  vlm::HttpClient& http_;
+  Clock& clock_;
+  HttpNpzOptions options_;
+  asio::thread_pool* encoder_;
+  std::mt19937_64 ids_;
+  std::uint64_t calls_made_ = 0;
+  PolicyCounters counters_;
+  PolicyAttemptObserver observer_;
+};
+
+}  // namespace spotter::policy

@@ -1,0 +1,138 @@
+// The evaluation driving the embedded world with a policy server: the fixture servers of tests/policy (numpy's
+// HTTP + NPZ server, an openpi server from websockets and msgpack), started here on 127.0.0.1. The world's cameras
+// and proprioception go to the server; its actions come back and are executed; each call's round trip and the
+// server's own time land in the trace and the result line.
+#include <unistd.h>
+
+#include <catch2/catch.hpp>
+#include <filesystem>
+#include <fstream>
+
+#include "policy/python_server.hpp"
+#include "spotter/eval/run.hpp"
+
+using namespace spotter;
+using namespace spotter::eval;
+
+namespace {
+
+std::string fresh_dir(const std::string& name) {
+  const auto dir =
+      (std::filesystem::temp_directory_path() / ("spotter_policy_run_" + name + "_" + std::to_string(::getpid())))
+          .string();
+  std::filesystem::remove_all(dir);
+  return dir;
+}
+
+int policy_attempts_in(const std::string& trace_path, std::string_view words) {
+  std::ifstream trace(trace_path);
+  int n = 0;
+  for (std::string line; std::getline(trace, line);)
+    if (line.find(R"("kind":"http_attempt")") != std::string::npos && line.find("policy ") != std::string::npos &&
+        line.find(words) != std::string::npos)
+      ++n;
+  return n;
+}
+
+}  // namespace
+
+TEST_CASE("episodes driven by an HTTP + NPZ policy server record every call and the server's own time",
+          "[eval][policy]") {
+  test::PythonServer server("npz_policy_server.py");
+  const std::string dir = fresh_dir("npz");
+  EvalConfig c;
+  c.run.arms = {Arm::alone, Arm::spotter};
+  c.run.out = dir;
+  c.policy.kind = "http-npz";
+  c.policy.url = server.http("/timed");  // the server reports its own measured time
+  c.policy.num_queries = 2;
+  c.episode.budget_factor = 0.2;  // 60 steps: in real time, paced at 20 Hz like the robot
+  REQUIRE(preflight(c));
+  auto report = run_evaluation(c, grid_set({"PickLimeToPlate"}, 500, 1), RunOptions{});
+  REQUIRE(report);
+  if (report->failure) FAIL(report->failure->message);
+  auto file = read_results(report->results_path);
+  REQUIRE(file);
+  REQUIRE(file->lines.size() == 2);
+  for (const auto& l : file->lines) {
+    CAPTURE(to_string(l.arm), l.end, l.end_detail);
+    CHECK(l.end != "policy_failure");
+    CHECK(l.steps > 0);
+    REQUIRE(l.inferences > 0);
+    CHECK(l.inference_server_s > 0);
+    CHECK(l.inference_s > l.inference_server_s);  // round trips include the server's time
+    CHECK(policy_attempts_in(dir + "/" + l.trace, "HTTP 200") == l.inferences);
+    CHECK(policy_attempts_in(dir + "/" + l.trace, "ms, server ") == l.inferences);
+  }
+  std::filesystem::remove_all(dir);
+}
+
+TEST_CASE("episodes driven by an openpi server through the LIBERO layout", "[eval][policy]") {
+  test::PythonServer server("openpi_server.py");
+  const std::string dir = fresh_dir("openpi");
+  EvalConfig c;
+  c.run.arms = {Arm::alone};
+  c.run.out = dir;
+  c.policy.kind = "openpi";
+  c.policy.url = server.ws("/libero/ok");
+  c.policy.layout = "libero";
+  c.policy.cameras = {"left", "wrist"};
+  c.policy.execute_steps = 5;
+  c.episode.budget_factor = 0.2;  // 52 steps
+  REQUIRE(preflight(c));
+  auto report = run_evaluation(c, grid_set({"OpenDrawer"}, 500, 1), RunOptions{});
+  REQUIRE(report);
+  if (report->failure) FAIL(report->failure->message);
+  auto file = read_results(report->results_path);
+  REQUIRE(file);
+  REQUIRE(file->lines.size() == 1);
+  const ResultLine& l = file->lines.front();
+  CAPTURE(l.end, l.end_detail);
+  CHECK(l.end != "policy_failure");
+  REQUIRE(l.inferences > 0);
+  // 5 of each 10-step chunk executed, the last one cut by the budget.
+  CHECK(l.steps > 5 * static_cast<std::int64_t>(l.inferences - 1));
+  CHECK(l.steps <= 5 * static_cast<std::int64_t>(l.inferences));
+  CHECK(l.inference_server_s == Approx(0.01725 * l.inferences).margin(1e-4));  // 17.25 ms a call, as reported
+  CHECK(policy_attempts_in(dir + "/" + l.trace, "server 17.2 ms") == l.inferences);
+  std::filesystem::remove_all(dir);
+}
+
+TEST_CASE(
+    "a policy server that fails ends its episodes with policy_failure and the run goes on and an absent one is "
+    "named before any episode",
+    "[eval][policy]") {
+  test::PythonServer server("npz_policy_server.py");
+  const std::string dir = fresh_dir("failing");
+  EvalConfig c;
+  c.run.arms = {Arm::alone};
+  c.run.out = dir;
+  c.policy.kind = "http-npz";
+  c.policy.url = server.http("/unavailable");  // healthy, but every inference answers 503
+  REQUIRE(preflight(c));
+  auto report = run_evaluation(c, grid_set({"PickLimeToPlate", "OpenDrawer"}, 500, 1), RunOptions{});
+  REQUIRE(report);
+  CHECK_FALSE(report->failure.has_value());
+  auto file = read_results(report->results_path);
+  REQUIRE(file);
+  REQUIRE(file->lines.size() == 2);
+  for (const auto& l : file->lines) {
+    CHECK(l.end == "policy_failure");
+    CHECK_THAT(l.end_detail, Catch::Contains("HTTP 503"));
+    CHECK_FALSE(l.success);
+    CHECK(l.http_attempts == 2);  // the one retry
+    CHECK(l.http_failures == 2);
+  }
+  std::filesystem::remove_all(dir);
+
+  c.policy.url = "http://127.0.0.1:1";  // nothing listens on port 1
+  auto absent = preflight(c);
+  REQUIRE_FALSE(absent);
+  CHECK_THAT(absent.error_value().message, Catch::Contains("the policy server does not answer"));
+  CHECK_THAT(absent.error_value().message, Catch::Contains("http://127.0.0.1:1"));
+  c.policy.kind = "openpi";
+  c.policy.url = "ws://127.0.0.1:1/";
+  auto absent_ws = preflight(c);
+  REQUIRE_FALSE(absent_ws);
+  CHECK_THAT(absent_ws.error_value().message, Catch::Contains("ws://127.0.0.1:1"));
+}

@@ -1,0 +1,186 @@
+// The HTTP + NPZ policy client against a fixture server that speaks the protocol with numpy (started by the test).
+#include <catch2/catch.hpp>
+
+#include "co_test.hpp"
+#include "policy/python_server.hpp"
+#include "spotter/backends/policy/http_npz_policy.hpp"
+
+using namespace spotter;
+using namespace spotter::policy;
+
+namespace {
+
+Image constant_image(int side, std::uint8_t value) {
+  auto rgb = std::make_shared<std::uint8_t[]>(static_cast<std::size_t>(side * side * 3));
+  std::fill(rgb.get(), rgb.get() + side * side * 3, value);
+  return Image{side, side, std::move(rgb)};
+}
+
+/// Three 128 px cameras of constant brightness 51, 102 and 204 (means 0.2, 0.4, 0.8 of 255 at any size) and one arm.
+Observation observation() {
+  Observation o;
+  o.images.push_back({"left", constant_image(128, 51)});
+  o.images.push_back({"right", constant_image(128, 102)});
+  o.images.push_back({"wrist", constant_image(128, 204)});
+  ArmState arm;
+  arm.ee_pose.translation() = Eigen::Vector3d(0.1, -0.2, 0.3);
+  arm.aperture_mm = 40;
+  o.arms.push_back(arm);
+  return o;
+}
+
+test::PythonServer& server() {
+  static test::PythonServer s("npz_policy_server.py");
+  return s;
+}
+
+HttpNpzOptions options(const std::string& mode) {
+  HttpNpzOptions o;
+  o.base_url = server().http("/" + mode);
+  o.num_queries = 3;
+  o.seed = 1000;
+  o.timeout = std::chrono::seconds(10);
+  return o;
+}
+
+}  // namespace
+
+CO_TEST_CASE("an inference round trip sends the observation as the server reads it and executes its selection",
+             "[policy][npz]") {
+  vlm::HttpClient http(co.context.get_executor());
+  for (const char* mode : {"ok", "meta"}) {
+    CAPTURE(mode);
+    HttpNpzPolicy<RealClock> policy(http, co.clock, options(mode));
+    std::vector<PolicyAttempt> attempts;
+    policy.observe_attempts([&](const PolicyAttempt& a) { attempts.push_back(a); });
+    const Observation o = observation();
+    for (int call = 0; call < 2; ++call) {
+      auto chunk = co_await policy.infer(o, "pick the lime and place it on the plate");
+      REQUIRE(chunk.has_value());
+      REQUIRE(chunk->horizon() == 32);
+      CHECK(chunk->execute_steps == 16);
+      REQUIRE(chunk->actions.cols() == 7);
+      // Row 0 echoes what the server read: the three images' brightness, the eef position, the selected seed.
+      CHECK(chunk->actions(0, 0) == Approx(0.2));
+      CHECK(chunk->actions(0, 1) == Approx(0.4));
+      CHECK(chunk->actions(0, 2) == Approx(0.8));
+      CHECK(chunk->actions(0, 3) == Approx(0.1));
+      CHECK(chunk->actions(0, 4) == Approx(-0.2));
+      CHECK(chunk->actions(0, 5) == Approx(0.3));
+      CHECK(chunk->actions(0, 6) == 1000 + 3 * call + 1);  // candidate 1 (the middle one has the highest value)
+      CHECK(chunk->actions(5, 2) == Approx(0.001 * 7 + 0.1));
+      REQUIRE(chunk->server_time.has_value());
+      CHECK(to_seconds(*chunk->server_time) == Approx(0.0421));
+    }
+    REQUIRE(attempts.size() == 2);
+    CHECK(attempts[0].status == 200);
+    CHECK(attempts[0].error.empty());
+    CHECK(policy.counters().calls == 2);
+    CHECK(policy.counters().failures == 0);
+  }
+  HttpNpzPolicy<RealClock> health(http, co.clock, options("ok"));
+  CHECK((co_await health.health()).has_value());
+}
+
+CO_TEST_CASE("a 12-D pi0.5 reply keeps the arm's 7 dimensions for a one-arm world", "[policy][npz]") {
+  vlm::HttpClient http(co.context.get_executor());
+  HttpNpzOptions o = options("dims12");
+  o.action_dims = 12;
+  o.keep_dims = 7;
+  o.execute_steps = 25;
+  HttpNpzPolicy<RealClock> policy(http, co.clock, o);
+  auto chunk = co_await policy.infer(observation(), "open the drawer");
+  REQUIRE(chunk.has_value());
+  CHECK(chunk->actions.cols() == 7);
+  CHECK(chunk->execute_steps == 25);
+  o.action_dims = 7;  // a server that sends 12-D where 7-D are expected is refused
+  HttpNpzPolicy<RealClock> wrong(http, co.clock, o);
+  auto refused = co_await wrong.infer(observation(), "open the drawer");
+  REQUIRE_FALSE(refused.has_value());
+  CHECK_THAT(refused.error_value().message, Catch::Contains("'actions' are 12-D; 7-D were expected"));
+}
+
+CO_TEST_CASE(
+    "429 is retried once with the same request id and a server that stays unavailable fails after two attempts",
+    "[policy][npz]") {
+  vlm::HttpClient http(co.context.get_executor());
+  HttpNpzPolicy<RealClock> busy(http, co.clock, options("busy"));
+  std::vector<long> statuses;
+  busy.observe_attempts([&](const PolicyAttempt& a) { statuses.push_back(a.status); });
+  auto chunk = co_await busy.infer(observation(), "pick the lime");
+  REQUIRE(chunk.has_value());
+  CHECK(statuses == std::vector<long>{429, 200});  // the server counted the retry under the same request_id
+
+  HttpNpzPolicy<RealClock> down(http, co.clock, options("unavailable"));
+  auto failed = co_await down.infer(observation(), "pick the lime");
+  REQUIRE_FALSE(failed.has_value());
+  CHECK(failed.error_value().code == errc::unavailable);
+  CHECK_THAT(failed.error_value().message, Catch::Contains("HTTP 503"));
+  CHECK(down.counters().attempts == 2);
+  CHECK(down.counters().failures == 1);
+
+  HttpNpzPolicy<RealClock> bad(http, co.clock, options("bad_request"));
+  auto refused = co_await bad.infer(observation(), "pick the lime");
+  REQUIRE_FALSE(refused.has_value());
+  CHECK(refused.error_value().code == errc::invalid_reply);
+  CHECK_THAT(refused.error_value().message, Catch::Contains("num_queries out of range"));
+  CHECK(bad.counters().attempts == 1);  // a 400 is not retried
+}
+
+CO_TEST_CASE("a reply slower than the call's deadline is never executed", "[policy][npz]") {
+  vlm::HttpClient http(co.context.get_executor());
+  HttpNpzOptions o = options("slow");
+  o.timeout = std::chrono::milliseconds(300);  // the fixture answers after 2 s
+  HttpNpzPolicy<RealClock> policy(http, co.clock, o);
+  auto chunk = co_await policy.infer(observation(), "pick the lime");
+  REQUIRE_FALSE(chunk.has_value());
+  CHECK(chunk.error_value().code == errc::timeout);
+  CHECK(policy.counters().failures == 1);
+}
+
+CO_TEST_CASE("replies with wrong shapes, NaN, another request's id or a malicious archive are refused",
+             "[policy][npz]") {
+  vlm::HttpClient http(co.context.get_executor());
+  const std::vector<std::pair<std::string, std::string>> cases{
+      {"nan", "non-finite action (step 3, dimension 2)"},
+      {"wrong_dims", "'actions' are 6-D; 7-D were expected"},
+      {"wrong_rank", "'actions' has 2 dimensions"},
+      {"other_request", "answers request 'someone-else'"},
+      {"bad_version", "protocol version 1"},
+      {"not_npz", "not a valid NPZ archive"},
+      {"bomb", "inflates to more than"},
+      {"object", "object arrays are refused"},
+      {"fortran", "Fortran-order arrays are refused"},
+      {"truncated", "not a valid NPZ archive"},
+  };
+  for (const auto& [mode, words] : cases) {
+    CAPTURE(mode);
+    HttpNpzPolicy<RealClock> policy(http, co.clock, options(mode));
+    auto chunk = co_await policy.infer(observation(), "pick the lime");
+    REQUIRE_FALSE(chunk.has_value());
+    CHECK(chunk.error_value().code == errc::invalid_reply);
+    CHECK_THAT(chunk.error_value().message, Catch::Contains(words));
+    CHECK(policy.counters().refused == 1);
+    CHECK(policy.counters().attempts == 1);
+  }
+}
+
+CO_TEST_CASE("an observation without a configured camera or arm fails before anything is sent", "[policy][npz]") {
+  vlm::HttpClient http(co.context.get_executor());
+  HttpNpzOptions o = options("ok");
+  o.wrist_camera = "gripper";
+  HttpNpzPolicy<RealClock> policy(http, co.clock, o);
+  std::vector<PolicyAttempt> attempts;
+  policy.observe_attempts([&](const PolicyAttempt& a) { attempts.push_back(a); });
+  auto chunk = co_await policy.infer(observation(), "pick the lime");
+  REQUIRE_FALSE(chunk.has_value());
+  CHECK(chunk.error_value().code == errc::invalid_input);
+  CHECK_THAT(chunk.error_value().message, Catch::Contains("no image from camera 'gripper'"));
+  Observation armless = observation();
+  armless.arms.clear();
+  HttpNpzPolicy<RealClock> second(http, co.clock, options("ok"));
+  auto no_arm = co_await second.infer(armless, "pick the lime");
+  REQUIRE_FALSE(no_arm.has_value());
+  CHECK_THAT(no_arm.error_value().message, Catch::Contains("no arm 0"));
+  CHECK(attempts.empty());
+}
