@@ -51,9 +51,9 @@ if(TARGET spotter_mujoco AND TARGET spotter_policy)
     set_tests_properties(example_policy_server_npz PROPERTIES PASS_REGULAR_EXPRESSION
       "policy server: [0-9]+ inferences, round trip [0-9.]+ ms, server [0-9.]+ ms")
     add_test(NAME example_policy_server_openpi COMMAND ${_fixtures}/with_server.sh openpi_server.py --
-             $<TARGET_FILE:spotter_policy_server> --openpi ws://127.0.0.1:@PORT@/libero/ok --cameras left,wrist --no-pace
+             $<TARGET_FILE:spotter_policy_server> --openpi ws://127.0.0.1:@PORT@/libero/timed --cameras left,wrist --no-pace
              --trace ${CMAKE_CURRENT_BINARY_DIR}/policy_openpi_trace.jsonl)
     set_tests_properties(example_policy_server_openpi PROPERTIES PASS_REGULAR_EXPRESSION
-      "openpi server metadata: .*spotter openpi fixture.*policy server: [0-9]+ inferences, round trip [0-9.]+ ms, server 17.2 ms")
+      "openpi server metadata: .*spotter openpi fixture.*policy server: [0-9]+ inferences, round trip [0-9.]+ ms, server [0-9.]+ ms")
   endif()
 endif()

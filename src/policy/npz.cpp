@@ -77,6 +77,12 @@ result<DType> parse_descr(std::string_view text, bool* big_endian) {
   return dtype;
 }
 
+void swap_bytes(std::string& bytes, DType dtype) noexcept {
+  const std::size_t item = item_size(dtype);
+  for (std::size_t i = 0; i + item <= bytes.size(); i += item)
+    std::reverse(bytes.begin() + static_cast<std::ptrdiff_t>(i), bytes.begin() + static_cast<std::ptrdiff_t>(i + item));
+}
+
 std::int64_t Array::elements() const noexcept {
   std::int64_t n = 1;
   for (const std::int64_t d : shape) n *= d;
@@ -188,7 +194,8 @@ struct HeaderParser {
   }
 };
 
-result<Array> parse_header(std::string_view header, const NpzLimits& limits) {
+/// The array the header describes (no data yet); `big_endian` tells whether its data must be swapped.
+result<Array> parse_header(std::string_view header, const NpzLimits& limits, bool& big_endian) {
   HeaderParser p{header};
   std::optional<std::string_view> descr_text;
   std::optional<bool> fortran;
@@ -227,19 +234,12 @@ result<Array> parse_header(std::string_view header, const NpzLimits& limits) {
   if (!descr_text || !fortran || !shape)
     return fail(errc::invalid_input, "the .npy header lacks descr, fortran_order or shape");
   if (*fortran) return fail(errc::invalid_input, "Fortran-order arrays are refused (write them C-contiguous)");
-  bool big = false;
-  auto dtype = parse_descr(*descr_text, &big);
+  auto dtype = parse_descr(*descr_text, &big_endian);
   if (!dtype) return unexpected{dtype.error_value()};
   Array a;
   a.dtype = *dtype;
   a.shape = std::move(*shape);
-  a.bytes.assign(big ? "big" : "", big ? 3 : 0);  // a note for the caller: swap (replaced by the data)
   return a;
-}
-
-void swap_bytes(std::string& bytes, std::size_t item) {
-  for (std::size_t i = 0; i + item <= bytes.size(); i += item)
-    std::reverse(bytes.begin() + i, bytes.begin() + i + item);
 }
 
 }  // namespace
@@ -264,9 +264,9 @@ result<Array> parse_npy(std::string_view file, const NpzLimits& limits) {
     return fail(errc::invalid_input,
                 fmt::format("the .npy header is {} bytes (the limit is {})", header_len, limits.max_header_bytes));
   if (file.size() < offset + header_len) return fail(errc::invalid_input, "truncated .npy header");
-  auto array = parse_header(file.substr(offset, header_len), limits);
+  bool big = false;
+  auto array = parse_header(file.substr(offset, header_len), limits, big);
   if (!array) return array;
-  const bool big = !array->bytes.empty();
   // The size the shape implies, without overflow.
   std::uint64_t count = 1;
   for (const std::int64_t d : array->shape) {
@@ -282,7 +282,7 @@ result<Array> parse_npy(std::string_view file, const NpzLimits& limits) {
     return fail(errc::invalid_input,
                 fmt::format("the .npy data is {} bytes; its shape and dtype need {}", data.size(), count * item));
   array->bytes.assign(data);
-  if (big) swap_bytes(array->bytes, item);
+  if (big) swap_bytes(array->bytes, array->dtype);
   return array;
 }
 

@@ -133,7 +133,8 @@ result<Array> unpack_ndarray(const msgpack::object& o, std::string_view what) {
   if (flag == nullptr || data == nullptr || dtype == nullptr || shape == nullptr || data->type != msgpack::type::BIN ||
       shape->type != msgpack::type::ARRAY)
     return fail(errc::invalid_reply, fmt::format("'{}' is not a numpy array as openpi encodes one", what));
-  auto type = parse_descr(string_of(*dtype));
+  bool big = false;
+  auto type = parse_descr(string_of(*dtype), &big);
   if (!type) return fail(errc::invalid_reply, fmt::format("'{}': {}", what, type.error_value().message));
   Array a;
   a.dtype = *type;
@@ -150,12 +151,7 @@ result<Array> unpack_ndarray(const msgpack::object& o, std::string_view what) {
     return fail(errc::invalid_reply, fmt::format("'{}' holds {} bytes; its shape and dtype need {}", what,
                                                  data->via.bin.size, count * item_size(a.dtype)));
   a.bytes.assign(data->via.bin.ptr, data->via.bin.size);
-  bool big = false;
-  (void)parse_descr(string_of(*dtype), &big);
-  if (big)
-    for (std::size_t i = 0; i + item_size(a.dtype) <= a.bytes.size(); i += item_size(a.dtype))
-      std::reverse(a.bytes.begin() + static_cast<std::ptrdiff_t>(i),
-                   a.bytes.begin() + static_cast<std::ptrdiff_t>(i + item_size(a.dtype)));
+  if (big) swap_bytes(a.bytes, a.dtype);
   return a;
 }
 

@@ -10,6 +10,7 @@
 
 #include "policy/python_server.hpp"
 #include "spotter/eval/run.hpp"
+#include "spotter/eval/summary.hpp"
 
 using namespace spotter;
 using namespace spotter::eval;
@@ -64,6 +65,9 @@ TEST_CASE("episodes driven by an HTTP + NPZ policy server record every call and 
     CHECK(policy_attempts_in(dir + "/" + l.trace, "HTTP 200") == l.inferences);
     CHECK(policy_attempts_in(dir + "/" + l.trace, "ms, server ") == l.inferences);
   }
+  const std::string table = render(summarize_results(file->lines, task_family, task_families()));
+  CHECK_THAT(table, Catch::Contains("Policy server"));
+  CHECK_THAT(table, Catch::Contains("client+net (ms)"));
   std::filesystem::remove_all(dir);
 }
 

@@ -119,6 +119,14 @@ CO_TEST_CASE(
   CHECK(down.counters().attempts == 2);
   CHECK(down.counters().failures == 1);
 
+  HttpNpzOptions absent = options("ok");
+  absent.base_url = "http://127.0.0.1:1";  // nothing listens on port 1: refused, retried once
+  HttpNpzPolicy<RealClock> nobody(http, co.clock, absent);
+  auto refused_connection = co_await nobody.infer(observation(), "pick the lime");
+  REQUIRE_FALSE(refused_connection.has_value());
+  CHECK(refused_connection.error_value().code == errc::unavailable);
+  CHECK(nobody.counters().attempts == 2);
+
   HttpNpzPolicy<RealClock> bad(http, co.clock, options("bad_request"));
   auto refused = co_await bad.infer(observation(), "pick the lime");
   REQUIRE_FALSE(refused.has_value());

@@ -24,6 +24,9 @@ std::string_view descr(DType dtype) noexcept;
 /// structured, string or other type is an error naming it.
 result<DType> parse_descr(std::string_view descr, bool* big_endian = nullptr);
 
+/// Reverses the bytes of each element (big-endian data to the host's little-endian order).
+void swap_bytes(std::string& bytes, DType dtype) noexcept;
+
 /// An n-d array in C order, its bytes little-endian (a big-endian input is swapped on reading).
 struct Array {
   DType dtype = DType::f8;
