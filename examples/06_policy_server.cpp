@@ -148,7 +148,7 @@ int main(int argc, char** argv) {
     o.execute_steps = execute.value_or(5);
     o.timeout = from_seconds(timeout_s);
     if (const char* key = std::getenv("OPENPI_API_KEY")) o.api_key = key;
-    openpi.emplace(context.get_executor(), o);
+    openpi.emplace(clock, o);
     openpi->observe_attempts(tally);
     auto connected = run_to_completion(clock, openpi->connect());
     if (!connected || !*connected)

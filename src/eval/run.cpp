@@ -332,7 +332,7 @@ task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, 
       o.keep_dims = p.keep_dims;
       o.execute_steps = execute;
       o.timeout = from_seconds(p.timeout_s);
-      openpi_policy.emplace(clock.context().get_executor(), std::move(o));
+      openpi_policy.emplace(clock, std::move(o), &vlm_shared->encoder);
       openpi_policy->observe_attempts(policy_attempts_into(record.trace, clock));
       chosen = std::make_unique<PolicyRef<policy::OpenpiPolicy>>(*openpi_policy);
     }
@@ -639,7 +639,7 @@ result<void> policy_preflight(const EvalConfig& c) {
     o.url = c.policy.url;
     o.api_key = *key;
     o.connect_timeout = std::chrono::seconds(30);
-    policy::OpenpiPolicy client(context.get_executor(), o);
+    policy::OpenpiPolicy client(clock, o);
     auto connect = [&]() -> task<result<void>> {
       auto connected = co_await client.connect();
       co_await client.close();

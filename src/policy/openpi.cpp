@@ -18,6 +18,7 @@
 #include "spotter/backends/policy/layout.hpp"
 #include "spotter/backends/policy/npz.hpp"
 #include "spotter/codec/utf8.hpp"
+#include "spotter/runtime/offload.hpp"
 
 // g++ 12's false -Wmismatched-new-delete on coroutine frames (see src/policy/websocket.cpp).
 #if defined(__GNUC__) && !defined(__clang__) && __GNUC__ < 13
@@ -335,8 +336,8 @@ result<std::string> describe_openpi_metadata(std::string_view message) {
 
 // ---- the client -------------------------------------------------------------------------------------------
 
-OpenpiPolicy::OpenpiPolicy(asio::any_io_executor executor, OpenpiOptions options)
-    : executor_(std::move(executor)), options_(std::move(options)) {}
+OpenpiPolicy::OpenpiPolicy(RealClock& clock, OpenpiOptions options, asio::thread_pool* encoder)
+    : clock_(clock), executor_(clock.context().get_executor()), options_(std::move(options)), encoder_(encoder) {}
 OpenpiPolicy::~OpenpiPolicy() = default;
 
 task<result<void>> OpenpiPolicy::connect_once(std::chrono::steady_clock::time_point until) {
@@ -380,7 +381,13 @@ task<result<ActionChunk>> OpenpiPolicy::call(const Observation& observation, std
   using steady = std::chrono::steady_clock;
   const auto until = steady::now() + options_.timeout;
   // The observation of this call: a resend after a reconnect sends these bytes, never an older observation's.
-  auto request = encode_openpi_observation(observation, instruction, options_, first_call_);
+  result<std::string> request = fail(errc::adapter_failure, "not encoded");
+  const bool first = first_call_;
+  if (encoder_ != nullptr)
+    request = co_await offload(*encoder_, clock_,
+                               [&] { return encode_openpi_observation(observation, instruction, options_, first); });
+  else
+    request = encode_openpi_observation(observation, instruction, options_, first);
   if (!request) co_return unexpected{request.error_value()};
   first_call_ = false;
   duration backoff = options_.backoff_initial;

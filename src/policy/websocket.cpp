@@ -14,6 +14,7 @@
 #include <asio/use_awaitable.hpp>
 #include <asio/write.hpp>
 #include <charconv>
+#include <functional>
 #include <random>
 
 #include "spotter/codec/base64.hpp"
@@ -86,19 +87,22 @@ struct WebSocket::State {
 
 namespace {
 
-/// Aborts the socket when the deadline passes during one operation.
+/// Aborts the socket (and whatever `also` cancels, e.g. a name lookup) when the deadline passes during one
+/// operation.
 class Watchdog {
  public:
-  Watchdog(const std::shared_ptr<WebSocket::State>& s, WebSocket::deadline until) : state_(s) {
+  Watchdog(const std::shared_ptr<WebSocket::State>& s, WebSocket::deadline until, std::function<void()> also = {})
+      : state_(s) {
     const std::uint64_t op = ++s->operation;
     s->timed_out = false;
     s->timer.expires_at(until);
-    s->timer.async_wait([weak = std::weak_ptr(s), op](const asio::error_code& ec) {
+    s->timer.async_wait([weak = std::weak_ptr(s), op, also = std::move(also)](const asio::error_code& ec) {
       const auto state = weak.lock();
-      if (ec || !state || state->operation != op) return;
+      if (ec || !state || state->operation != op) return;  // the operation ended: `also` may name a dead object
       state->timed_out = true;
       asio::error_code ignored;
       state->socket.close(ignored);
+      if (also) also();
     });
   }
   ~Watchdog() {
@@ -189,12 +193,13 @@ task<result<std::unique_ptr<WebSocket>>> WebSocket::connect(asio::any_io_executo
   auto state = std::make_shared<State>(executor);
   state->options = std::move(options);
   state->peer = fmt::format("ws://{}:{}", parsed->host, parsed->port);
-  Watchdog watchdog(state, until);
   asio::ip::tcp::resolver resolver(executor);
+  auto cancel_lookup = [&resolver] { resolver.cancel(); };  // a hanging name lookup ends at the deadline too
+  Watchdog watchdog(state, until, cancel_lookup);
   asio::error_code ec;
   const auto endpoints =
       co_await resolver.async_resolve(parsed->host, parsed->port, asio::redirect_error(asio::use_awaitable, ec));
-  if (ec) co_return fail(errc::unavailable, fmt::format("{}: cannot resolve the host: {}", state->peer, ec.message()));
+  if (ec) co_return unexpected{io_error(*state, "resolving the host", ec)};
   co_await asio::async_connect(state->socket, endpoints, asio::redirect_error(asio::use_awaitable, ec));
   if (ec) co_return unexpected{io_error(*state, "connecting", ec)};
   state->socket.set_option(asio::ip::tcp::no_delay(true), ec);

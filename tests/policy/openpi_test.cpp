@@ -303,13 +303,14 @@ CO_TEST_CASE("openpi: every layout round trips through the fixture server with i
       {OpenpiLayout::aloha, 2, 6, 14, {"left", "right", "wrist", "wrist_right"}, 0.2, 0.5},
       {OpenpiLayout::robotwin, 2, 7, 14, {"wrist", "right", "left"}, 0.6, 0.5},
   };
+  asio::thread_pool encoder(1);
   for (const auto& c : cases) {
     CAPTURE(to_string(c.layout));
     OpenpiOptions o = openpi("/" + std::string(to_string(c.layout)) + "/ok", c.layout);
     o.cameras = c.cameras;
     o.action_dims = c.dims;
     o.keep_dims = 7;
-    OpenpiPolicy policy(co.context.get_executor(), o);
+    OpenpiPolicy policy(co.clock, o, &encoder);  // observations packed on the pool, as the evaluation does
     std::vector<PolicyAttempt> attempts;
     policy.observe_attempts([&](const PolicyAttempt& a) { attempts.push_back(a); });
     const Observation obs = observation(c.arms, c.joints);
@@ -359,7 +360,7 @@ CO_TEST_CASE("openpi: what a layout needs from the observation is checked before
 
 CO_TEST_CASE("openpi: a server exception (text frame, close 1011) is the call's error with the traceback",
              "[policy][openpi]") {
-  OpenpiPolicy policy(co.context.get_executor(), openpi("/libero/exception"));
+  OpenpiPolicy policy(co.clock, openpi("/libero/exception"));
   auto chunk = co_await policy.infer(observation(1, 7), "pick the lime");
   REQUIRE_FALSE(chunk.has_value());
   CHECK(chunk.error_value().code == errc::adapter_failure);
@@ -370,7 +371,7 @@ CO_TEST_CASE("openpi: a server exception (text frame, close 1011) is the call's 
 
 CO_TEST_CASE("openpi: a connection dropped mid-episode is reopened and this call's observation sent again",
              "[policy][openpi]") {
-  OpenpiPolicy policy(co.context.get_executor(), openpi("/libero/drop/" + std::to_string(::getpid())));
+  OpenpiPolicy policy(co.clock, openpi("/libero/drop/" + std::to_string(::getpid())));
   std::vector<PolicyAttempt> attempts;
   policy.observe_attempts([&](const PolicyAttempt& a) { attempts.push_back(a); });
   REQUIRE((co_await policy.connect()).has_value());
@@ -390,7 +391,7 @@ CO_TEST_CASE("openpi: a connection dropped mid-episode is reopened and this call
 CO_TEST_CASE("openpi: slow replies, NaN and wrong shapes are never executed", "[policy][openpi]") {
   OpenpiOptions slow = openpi("/libero/slow");
   slow.timeout = std::chrono::milliseconds(300);  // the fixture answers after 2 s
-  OpenpiPolicy late(co.context.get_executor(), slow);
+  OpenpiPolicy late(co.clock, slow);
   auto timed_out = co_await late.infer(observation(1, 7), "pick the lime");
   REQUIRE_FALSE(timed_out.has_value());
   CHECK(timed_out.error_value().code == errc::timeout);
@@ -398,7 +399,7 @@ CO_TEST_CASE("openpi: slow replies, NaN and wrong shapes are never executed", "[
        std::vector<std::pair<std::string, std::string>>{{"nan", "non-finite action (step 2, dimension 1)"},
                                                         {"wrong_shape", "sent 3-D actions; 7-D were expected"}}) {
     CAPTURE(mode);
-    OpenpiPolicy policy(co.context.get_executor(), openpi("/libero/" + mode));
+    OpenpiPolicy policy(co.clock, openpi("/libero/" + mode));
     auto chunk = co_await policy.infer(observation(1, 7), "pick the lime");
     REQUIRE_FALSE(chunk.has_value());
     CHECK(chunk.error_value().code == errc::invalid_reply);
@@ -410,20 +411,22 @@ CO_TEST_CASE("openpi: slow replies, NaN and wrong shapes are never executed", "[
 CO_TEST_CASE("openpi: pings, fragmented replies, float64 actions and the API key header", "[policy][openpi]") {
   for (const char* mode : {"ping", "fragmented", "f8"}) {
     CAPTURE(mode);
-    OpenpiPolicy policy(co.context.get_executor(), openpi(std::string("/libero/") + mode));
+    OpenpiOptions o = openpi(std::string("/libero/") + mode);
+    o.url = "ws://localhost:" + std::to_string(openpi_server().port()) + "/libero/" + mode;  // a name to resolve
+    OpenpiPolicy policy(co.clock, o);
     auto chunk = co_await policy.infer(observation(1, 7), "pick the lime");
     REQUIRE(chunk.has_value());
     CHECK(chunk->actions(0, 1) == Approx(0.25));
   }
   OpenpiOptions no_key = openpi("/libero/auth");
   no_key.timeout = std::chrono::milliseconds(500);
-  OpenpiPolicy refused(co.context.get_executor(), no_key);
+  OpenpiPolicy refused(co.clock, no_key);
   auto denied = co_await refused.infer(observation(1, 7), "pick the lime");
   REQUIRE_FALSE(denied.has_value());
   CHECK_THAT(denied.error_value().message, Catch::Contains("1008"));
   OpenpiOptions with_key = openpi("/libero/auth");
   with_key.api_key = "secret";
-  OpenpiPolicy allowed(co.context.get_executor(), with_key);
+  OpenpiPolicy allowed(co.clock, with_key);
   CHECK((co_await allowed.infer(observation(1, 7), "pick the lime")).has_value());
 }
 
@@ -433,7 +436,7 @@ CO_TEST_CASE("openpi: a server that is not there fails within the call's deadlin
   o.url = "ws://127.0.0.1:1/";  // nothing listens on port 1
   o.timeout = std::chrono::milliseconds(400);
   o.backoff_initial = std::chrono::milliseconds(50);
-  OpenpiPolicy policy(co.context.get_executor(), o);
+  OpenpiPolicy policy(co.clock, o);
   const auto start = std::chrono::steady_clock::now();
   auto chunk = co_await policy.infer(observation(1, 7), "pick the lime");
   REQUIRE_FALSE(chunk.has_value());

@@ -18,6 +18,7 @@
 //   robotwin "input_rgb_arr": [head, right, left] uint8 [224,224,3]; "input_state" float32[14] (as aloha);
 //            "instruction"; "reset" (true on an episode's first call)
 #include <asio/any_io_executor.hpp>
+#include <asio/thread_pool.hpp>
 #include <memory>
 #include <string>
 #include <string_view>
@@ -28,6 +29,7 @@
 #include "spotter/backends/policy/websocket.hpp"
 #include "spotter/core/action_chunk.hpp"
 #include "spotter/core/observation.hpp"
+#include "spotter/runtime/clock.hpp"
 
 namespace spotter::policy {
 
@@ -69,7 +71,9 @@ result<std::string> describe_openpi_metadata(std::string_view message);
 
 class OpenpiPolicy {
  public:
-  OpenpiPolicy(asio::any_io_executor executor, OpenpiOptions options);
+  /// On `clock`'s io_context. `encoder`: a pool that resizes and packs the images, off the io_context thread
+  /// (other lanes' coroutines run there); null: on the calling thread.
+  OpenpiPolicy(RealClock& clock, OpenpiOptions options, asio::thread_pool* encoder = nullptr);
   ~OpenpiPolicy();
   OpenpiPolicy(const OpenpiPolicy&) = delete;
   OpenpiPolicy& operator=(const OpenpiPolicy&) = delete;
@@ -88,8 +92,10 @@ class OpenpiPolicy {
   task<result<void>> connect_once(std::chrono::steady_clock::time_point until);
   task<result<ActionChunk>> call(const Observation& observation, std::string_view instruction);
 
+  RealClock& clock_;
   asio::any_io_executor executor_;
   OpenpiOptions options_;
+  asio::thread_pool* encoder_;
   std::unique_ptr<WebSocket> socket_;
   std::string metadata_;
   bool connected_before_ = false;
