@@ -121,8 +121,9 @@ int main(int argc, char** argv) {
               result->summary.wall_s, result->summary.judge_calls, result->summary.repairs,
               static_cast<long long>(result->summary.tokens.total()));
   for (const auto& r : replicas->stats(clock.now()))
-    std::printf("  replica %s: %lld requests, %lld failures\n", r.base_url.c_str(), static_cast<long long>(r.requests),
-                static_cast<long long>(r.failures));
+    std::printf("  replica %s: %lld requests, %lld failures (%lld client errors)\n", r.base_url.c_str(),
+                static_cast<long long>(r.requests), static_cast<long long>(r.failures),
+                static_cast<long long>(r.client_errors));
   std::ofstream out(trace_path);
   write_jsonl(out, trace, judge_options.session);
   std::printf("trace: %s\n", trace_path.c_str());

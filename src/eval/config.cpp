@@ -7,6 +7,7 @@
 #include <cmath>
 
 #include "spotter/backends/latency/latency.hpp"
+#include "spotter/backends/policy/websocket.hpp"
 #include "spotter/backends/vlm/url.hpp"
 #include "spotter/codec/fnv1a.hpp"
 #include "spotter/io/read_file.hpp"
@@ -239,9 +240,15 @@ result<EvalConfig> parse_config(std::string_view text, const std::string& source
     if (c.policy.url.rfind(scheme, 0) != 0)
       errors.push_back(fmt::format("{}: policy.kind = \"{}\" needs policy.url = \"{}host:port\"", source, c.policy.kind,
                                    openpi ? "ws://" : "http://"));
-    else if (!openpi)
-      if (auto url = vlm::check_base_url(c.policy.url); !url)
-        errors.push_back(fmt::format("{}: policy.url: {}", source, url.error_value().message));
+    else {
+      std::string problem;  // the URL as each client will read it
+      if (openpi) {
+        if (auto url = policy::parse_ws_url(c.policy.url); !url) problem = url.error_value().message;
+      } else if (auto url = vlm::check_base_url(c.policy.url); !url) {
+        problem = url.error_value().message;
+      }
+      if (!problem.empty()) errors.push_back(fmt::format("{}: policy.url: {}", source, problem));
+    }
     if (c.policy.keep_dims > c.policy.action_dims)
       errors.push_back(fmt::format("{}: policy.keep_dims ({}) is more than policy.action_dims ({})", source,
                                    c.policy.keep_dims, c.policy.action_dims));

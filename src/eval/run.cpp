@@ -123,7 +123,7 @@ latency::Profile latency_profile(const EvalConfig& c) {
 
 /// What a run in real time (VLM servers, a policy server) shares between its lanes: one HTTP client, and for VLM
 /// servers one replica pool.
-struct VlmShared {
+struct RemoteShared {
   vlm::HttpClient& http;
   vlm::ReplicaPool* replicas;  // null without VLM servers
   std::string key;
@@ -265,7 +265,7 @@ vlm::AttemptObserver attempts_into(Trace& trace, Clock& clock, std::string role)
 template <class Clock>
 task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, const std::string& hash,
                                              const EpisodeId& id, Arm arm, asio::thread_pool& physics,
-                                             VlmShared* vlm_shared, std::string stream_path = {}) {
+                                             RemoteShared* remote, std::string stream_path = {}) {
   auto spec = sim::find_task(id.task);
   if (!spec) co_return unexpected{spec.error_value()};
   const std::uint64_t env_seed = sim::environment_seed(id.seed, id.episode);
@@ -311,28 +311,26 @@ task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, 
       o.action_dims = p.action_dims;
       o.keep_dims = p.keep_dims;
       o.execute_steps = execute;
-      if (!cameras.empty()) o.primary_camera = cameras[0];
+      o.primary_camera = cameras.at(0);
       if (cameras.size() > 1) o.secondary_camera = cameras[1];
       if (cameras.size() > 2) o.wrist_camera = cameras[2];
       o.session = fmt::format("{}-{}", id.name(), to_string(arm));
       o.deflate_request = p.compress;
-      npz_policy.emplace(vlm_shared->http, clock, std::move(o), &vlm_shared->encoder);
+      npz_policy.emplace(remote->http, clock, std::move(o), &remote->encoder);
       npz_policy->observe_attempts(policy_attempts_into(record.trace, clock));
       chosen = std::make_unique<PolicyRef<policy::HttpNpzPolicy<Clock>>>(*npz_policy);
     } else if (p.kind == "openpi") {
       policy::OpenpiOptions o;
       o.url = p.url;
-      o.api_key = vlm_shared->policy_key;
+      o.api_key = remote->policy_key;
       o.layout = *policy::parse_openpi_layout(p.layout);  // checked with the config
-      o.cameras = p.cameras;
-      if (o.cameras.empty())
-        for (const auto& camera : cameras) o.cameras.push_back(camera);
+      o.cameras = cameras;
       o.image_px = p.image_px;
       o.action_dims = p.action_dims;
       o.keep_dims = p.keep_dims;
       o.execute_steps = execute;
       o.timeout = from_seconds(p.timeout_s);
-      openpi_policy.emplace(clock, std::move(o), &vlm_shared->encoder);
+      openpi_policy.emplace(clock, std::move(o), &remote->encoder);
       openpi_policy->observe_attempts(policy_attempts_into(record.trace, clock));
       chosen = std::make_unique<PolicyRef<policy::OpenpiPolicy>>(*openpi_policy);
     }
@@ -369,21 +367,19 @@ task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, 
                                               ? vlm::ThinkingOff::reasoning_effort_none
                                           : v.thinking == "none" ? vlm::ThinkingOff::not_sent
                                                                  : vlm::ThinkingOff::chat_template_kwargs;
-        vlm::ChatEndpoint judge_endpoint{"",          v.model, vlm_shared->key, thinking, from_seconds(v.timeout_s),
-                                         v.max_images};
+        vlm::ChatEndpoint judge_endpoint{"", v.model, remote->key, thinking, from_seconds(v.timeout_s), v.max_images};
         vlm::ChatEndpoint screener_endpoint = judge_endpoint;
         if (!v.screener_model.empty()) screener_endpoint.model = v.screener_model;
-        judge_chat.emplace(vlm_shared->http, clock, judge_endpoint, vlm::RetryOptions{}, env_seed + 11,
-                           vlm_shared->replicas);
-        screener_chat.emplace(vlm_shared->http, clock, screener_endpoint, vlm::RetryOptions{}, env_seed + 12,
-                              vlm_shared->replicas);
+        judge_chat.emplace(remote->http, clock, judge_endpoint, vlm::RetryOptions{}, env_seed + 11, remote->replicas);
+        screener_chat.emplace(remote->http, clock, screener_endpoint, vlm::RetryOptions{}, env_seed + 12,
+                              remote->replicas);
         judge_chat->observe_attempts(attempts_into(record.trace, clock, "judge"));
         screener_chat->observe_attempts(attempts_into(record.trace, clock, "screener"));
         vlm::ScreenerOptions screener_options;
         screener_options.context = config.context;
         screener_options.deadline = from_seconds(v.screening_deadline_s);
         screener_options.layout = sim::vlm_montage_layout(world);
-        vlm_screener.emplace(*screener_chat, clock, vlm_shared->encoder, screener_options);
+        vlm_screener.emplace(*screener_chat, clock, remote->encoder, screener_options);
         vlm::JudgeOptions judge_options;
         judge_options.context = config.context;
         judge_options.session = id.name() + " " + std::string(to_string(arm));
@@ -394,16 +390,16 @@ task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, 
         judge_options.rules.workspace = sim::executor_limits(*spec).workspace;
         if (v.api == "responses") {
           vlm::ResponsesEndpoint endpoint{
-              v.urls.front(), v.model,    vlm_shared->key, v.reasoning_effort, from_seconds(v.timeout_s),
+              v.urls.front(), v.model,    remote->key, v.reasoning_effort, from_seconds(v.timeout_s),
               v.max_images,   v.stateless};
-          responses_conversation.emplace(vlm_shared->http, clock, endpoint, vlm::judge_briefing(judge_options),
+          responses_conversation.emplace(remote->http, clock, endpoint, vlm::judge_briefing(judge_options),
                                          vlm::RetryOptions{}, env_seed + 13, config.context.restart_tokens);
           responses_conversation->observe_attempts(attempts_into(record.trace, clock, "judge"));
-          responses_judge.emplace(*responses_conversation, clock, vlm_shared->encoder, judge_options);
+          responses_judge.emplace(*responses_conversation, clock, remote->encoder, judge_options);
           judge = std::make_unique<JudgeRef<vlm::VlmJudge<Clock, vlm::ResponsesConversation<Clock>>>>(*responses_judge);
         } else {
           chat_conversation.emplace(*judge_chat, vlm::judge_briefing(judge_options), judge_options);
-          chat_judge.emplace(*chat_conversation, clock, vlm_shared->encoder, judge_options);
+          chat_judge.emplace(*chat_conversation, clock, remote->encoder, judge_options);
           judge = std::make_unique<JudgeRef<vlm::VlmJudge<Clock, vlm::ChatConversation<Clock>>>>(*chat_judge);
         }
         screener = std::make_unique<ScreenerRef<vlm::VlmScreener<Clock>>>(*vlm_screener);
@@ -548,7 +544,7 @@ result<void> run_real(const EvalConfig& c, const std::string& hash, const std::v
   http_options.stall_after = from_seconds(c.supervisor.vlm.stall_s);
   vlm::HttpClient http(context.get_executor(), http_options);
   asio::thread_pool encoder(2);
-  VlmShared shared{http, replicas ? &*replicas : nullptr, key, encoder, *policy_key};
+  RemoteShared shared{http, replicas ? &*replicas : nullptr, key, encoder, *policy_key};
   std::size_t next = 0;
   std::optional<error> failure;
   const int n = std::max(1, std::min<int>(c.run.lanes, static_cast<int>(work.size())));

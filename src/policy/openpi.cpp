@@ -156,6 +156,13 @@ result<Array> unpack_ndarray(const msgpack::object& o, std::string_view what) {
   return a;
 }
 
+/// The backoff between reconnections (real time: a network server).
+task<void> pause(asio::any_io_executor executor, duration d) {
+  asio::steady_timer timer(executor, d);
+  asio::error_code ignored;
+  co_await timer.async_wait(asio::redirect_error(asio::use_awaitable, ignored));
+}
+
 result<msgpack::object_handle> unpack(std::string_view message, std::size_t max_bin) {
   try {
     const msgpack::unpack_limit limits(1u << 16, 1024, 1u << 20, max_bin, 0, 16);
@@ -347,6 +354,8 @@ task<result<void>> OpenpiPolicy::connect_once(std::chrono::steady_clock::time_po
   auto socket = co_await WebSocket::connect(executor_, options_.url, std::move(ws), until);
   if (!socket) co_return unexpected{socket.error_value()};
   auto first = co_await (*socket)->receive(until);
+  if (!first && (*socket)->close_code() == 1008)  // policy violation (openpi: a wrong API key): trying again won't help
+    co_return fail(errc::invalid_input, "the server refused the connection: " + first.error_value().message);
   if (!first) co_return fail(first.error_value().code, "reading the metadata frame: " + first.error_value().message);
   if (first->text)
     co_return fail(errc::unavailable, fmt::format("{}: the server sent an error instead of its metadata: {}",
@@ -410,9 +419,7 @@ task<result<ActionChunk>> OpenpiPolicy::call(const Observation& observation, std
         a.retried = steady::now() + backoff < until && connected.error_value().code != errc::invalid_input;
         report(a);
         if (!a.retried) co_return unexpected{connected.error_value()};
-        asio::steady_timer timer(executor_, backoff);
-        asio::error_code ignored;
-        co_await timer.async_wait(asio::redirect_error(asio::use_awaitable, ignored));
+        co_await pause(executor_, backoff);
         backoff = std::min(backoff * 2, options_.backoff_max);
         continue;
       }
@@ -442,9 +449,7 @@ task<result<ActionChunk>> OpenpiPolicy::call(const Observation& observation, std
       report(a);
       socket_->abort();
       if (!a.retried) co_return unexpected{reply.error_value()};
-      asio::steady_timer timer(executor_, backoff);
-      asio::error_code ignored;
-      co_await timer.async_wait(asio::redirect_error(asio::use_awaitable, ignored));
+      co_await pause(executor_, backoff);
       backoff = std::min(backoff * 2, options_.backoff_max);
       continue;  // reconnect, then send this call's observation again
     }

@@ -45,6 +45,8 @@ TEST_CASE("a bad config names the file, the line and the key", "[eval][config]")
        "configs/x.toml: policy.url: the base URL \"http://gpu:8777/?***\" has a query string"},
       {"[policy]\nkind = \"http-npz\"\nurl = \"http://gpu:8777\"\naction_dims = 7\nkeep_dims = 12\n",
        "configs/x.toml: policy.keep_dims (12) is more than policy.action_dims (7)"},
+      {"[policy]\nkind = \"openpi\"\nurl = \"ws://gpu:99999\"\n",
+       "configs/x.toml: policy.url: \"ws://gpu:99999\" has no valid host and port"},
       {"[policy]\nlayout = \"bridge\"\n",
        "configs/x.toml:2: policy.layout must be \"libero\", \"droid\", \"aloha\" or \"robotwin\""},
       {"[policy]\nnum_queries = 33\n", "configs/x.toml:2: policy.num_queries must be in 1..32 (got 33)"},

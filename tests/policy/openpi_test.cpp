@@ -419,11 +419,12 @@ CO_TEST_CASE("openpi: pings, fragmented replies, float64 actions and the API key
     CHECK(chunk->actions(0, 1) == Approx(0.25));
   }
   OpenpiOptions no_key = openpi("/libero/auth");
-  no_key.timeout = std::chrono::milliseconds(500);
   OpenpiPolicy refused(co.clock, no_key);
   auto denied = co_await refused.infer(observation(1, 7), "pick the lime");
   REQUIRE_FALSE(denied.has_value());
-  CHECK_THAT(denied.error_value().message, Catch::Contains("1008"));
+  CHECK_THAT(denied.error_value().message, Catch::Contains("refused the connection"));
+  CHECK_THAT(denied.error_value().message, Catch::Contains("code 1008: bad api key"));
+  CHECK(refused.counters().attempts == 1);  // a refused key is not tried again
   OpenpiOptions with_key = openpi("/libero/auth");
   with_key.api_key = "secret";
   OpenpiPolicy allowed(co.clock, with_key);

@@ -488,7 +488,48 @@ TEST_CASE(
   const auto stats = pool->stats(clock.now());
   CHECK(stats.at(0).requests == served);
   CHECK(stats.at(0).failures == 4);
-  CHECK_FALSE(stats.at(0).healthy);  // the last attempt (a 400) failed
+  CHECK(stats.at(0).client_errors == 1);  // the 400
+  CHECK_FALSE(stats.at(0).healthy);       // down since the unreadable 200 (a 400 does not mark it down)
+}
+
+TEST_CASE("a client error counts against a replica but does not send its sessions elsewhere", "[vlm][serving]") {
+  std::atomic<int> first{0}, second{0};
+  LoopbackServer a([&](const ServerRequest&) {
+    ++first;
+    ServerReply r;
+    r.status = 400;
+    r.body = R"({"object":"error","message":"This model's maximum context length is 32768 tokens.","code":400})";
+    return r;
+  });
+  LoopbackServer b([&](const ServerRequest&) {
+    ++second;
+    ServerReply r;
+    r.body = chat_body("RISK: 1\nWHY: fine", "stop", 10, 2);
+    return r;
+  });
+  asio::io_context io;
+  spotter::testing::ManualClockDouble clock{io};
+  HttpClient http(io.get_executor());
+  auto pool = ReplicaPool::parse(a.url() + "," + b.url());
+  REQUIRE(pool);
+  ChatClient<spotter::testing::ManualClockDouble> chat(
+      http, clock, ChatEndpoint{"", "m", "", ThinkingOff::chat_template_kwargs}, RetryOptions{}, 1, &*pool);
+  // A session whose home is the replica that refuses the prompt.
+  std::string session;
+  for (int i = 0; session.empty(); ++i)
+    if (pool->route("episode-" + std::to_string(i), clock.now()).front() == 0) session = "episode-" + std::to_string(i);
+  for (int call = 0; call < 3; ++call) {
+    auto reply = run_to_completion(clock, chat.complete(ChatRequest{}, session));
+    REQUIRE(reply);
+    REQUIRE_FALSE(*reply);  // the request's fault: no failover, the error is the caller's
+    CHECK_THAT(reply->error_value().message, Catch::Contains("maximum context length"));
+  }
+  CHECK(first.load() == 3);  // every call went home: a 400 did not mark the replica down
+  CHECK(second.load() == 0);
+  const auto stats = pool->stats(clock.now());
+  CHECK(stats.at(0).failures == 3);
+  CHECK(stats.at(0).client_errors == 3);
+  CHECK(stats.at(0).healthy);
 }
 
 TEST_CASE("a call's deadline bounds its retries: a server that always asks to retry later is given up in time",

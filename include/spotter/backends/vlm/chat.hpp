@@ -399,7 +399,8 @@ class ChatClient {
       http.url = replicas_->base_url(order[k]) + "/v1/chat/completions";
       const auto on_attempt = [&](const result<HttpResponse>& outcome, duration retry_in) {
         auto record = detail::count_attempt(counters_, observer_, http.url, outcome, retry_in, unreadable(outcome));
-        replicas_->report(order[k], record.error.empty(), clock_.now(), k > 0);
+        replicas_->report(order[k], record.error.empty(), clock_.now(), k > 0,
+                          ReplicaPool::client_error(record.status));
       };
       auto response =
           co_await send_with_retries(http_, http, clock_, retry_, rng_, &last_attempts_, deadline, on_attempt);

@@ -20,8 +20,9 @@ namespace spotter::vlm {
 struct ReplicaStats {
   std::string base_url;  // redacted (fit to print)
   std::int64_t requests = 0;
-  std::int64_t failures = 0;
-  std::int64_t failovers_to = 0;  // attempts it took over from a failed replica
+  std::int64_t failures = 0;       // failed attempts: server faults and client errors
+  std::int64_t client_errors = 0;  // of which the request's fault (a 4xx other than 408 and 429): not a down replica
+  std::int64_t failovers_to = 0;   // attempts it took over from a failed replica
   bool healthy = true;
 };
 
@@ -62,13 +63,23 @@ class ReplicaPool {
   const std::string& base_url(std::size_t i) const { return replicas_.at(i).url; }
   /// The URL fit to print.
   const std::string& display_url(std::size_t i) const { return replicas_.at(i).stats.base_url; }
-  /// One attempt's outcome: every failed attempt counts, and marks the replica down for the cool-down.
-  void report(std::size_t i, bool ok, duration now, bool took_over) {
+  /// One attempt's outcome: every failed attempt counts; a server fault marks the replica down for the cool-down,
+  /// a client error (the request's fault, e.g. a prompt over the model's limit) does not: every replica would
+  /// refuse it alike, and the session's prefix cache stays where it is.
+  void report(std::size_t i, bool ok, duration now, bool took_over, bool client_error = false) {
     Replica& r = replicas_.at(i);
     ++r.stats.requests;
     if (took_over) ++r.stats.failovers_to;
     if (!ok) ++r.stats.failures;
+    if (!ok && client_error) {
+      ++r.stats.client_errors;
+      return;
+    }
     r.down_until = ok ? duration::min() : now + cooldown_;
+  }
+  /// Whether an HTTP status is the request's fault rather than the server's.
+  static bool client_error(long status) noexcept {
+    return status >= 400 && status < 500 && status != 408 && status != 429;
   }
   /// Counters, and whether each replica is healthy at `now` (not failed within the cool-down).
   std::vector<ReplicaStats> stats(duration now) const {
