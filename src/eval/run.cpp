@@ -87,24 +87,19 @@ class OracleDetector {
   asio::thread_pool& physics_;
 };
 
-/// The API key: from the key file, or the environment variable the config names (which must then be set).
-result<std::string> api_key(const VlmSettings& v) {
-  if (v.key_file.empty() && !v.key_env.empty()) {
-    const char* value = std::getenv(v.key_env.c_str());
+/// An API key a config section names: from its key file, or the environment variable it names (which must then be
+/// set); none when it names neither.
+result<std::string> configured_key(std::string_view section, const std::string& env, const std::string& file) {
+  if (file.empty() && !env.empty()) {
+    const char* value = std::getenv(env.c_str());
     if (value == nullptr || *value == '\0')
-      return fail(errc::invalid_input, fmt::format("supervisor.key_env names {}, which is not set", v.key_env));
+      return fail(errc::invalid_input, fmt::format("{}.key_env names {}, which is not set", section, env));
   }
-  return vlm::load_api_key(v.key_env, v.key_file);
+  return vlm::load_api_key(env, file);
 }
-
-/// openpi's API key: from the variable the config names (which must then be set), or none.
-result<std::string> policy_api_key(const PolicySettings& p) {
-  if (p.key_env.empty()) return std::string();
-  const char* value = std::getenv(p.key_env.c_str());
-  if (value == nullptr || *value == '\0')
-    return fail(errc::invalid_input, fmt::format("policy.key_env names {}, which is not set", p.key_env));
-  return std::string(value);
-}
+result<std::string> api_key(const VlmSettings& v) { return configured_key("supervisor", v.key_env, v.key_file); }
+/// openpi's API key (a variable only: openpi's clients take it from the environment).
+result<std::string> policy_api_key(const PolicySettings& p) { return configured_key("policy", p.key_env, ""); }
 
 // ---- one episode ------------------------------------------------------------------------------------------
 

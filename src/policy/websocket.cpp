@@ -140,6 +140,12 @@ task<result<void>> fill(WebSocket::State& s, std::size_t n, std::string_view doi
   co_return result<void>{};
 }
 
+/// A close frame's payload: the status code, big-endian (no reason text).
+std::string close_payload(int code) {
+  const char bytes[2] = {static_cast<char>((code >> 8) & 0xff), static_cast<char>(code & 0xff)};
+  return std::string(bytes, 2);
+}
+
 std::string_view take(WebSocket::State& s, std::size_t n) {
   const std::string_view out(s.inbox.data() + s.consumed, n);
   s.consumed += n;
@@ -277,10 +283,7 @@ task<result<WsMessage>> WebSocket::receive(deadline until) {
   const auto protocol_error = [&](int code, std::string what) -> task<result<WsMessage>> {
     if (!s.close_sent) {
       s.close_sent = true;
-      std::string payload;
-      payload += static_cast<char>(code >> 8);
-      payload += static_cast<char>(code & 0xff);
-      (void)co_await write_frame(s, close_frame, payload);
+      (void)co_await write_frame(s, close_frame, close_payload(code));
     }
     abort();
     co_return fail(errc::invalid_reply, fmt::format("{}: {} (closed with {})", s.peer, what, code));
@@ -356,10 +359,7 @@ task<void> WebSocket::close(int code, deadline until) {
   if (state->socket.is_open() && !state->close_sent) {
     state->close_sent = true;
     Watchdog watchdog(state, until);
-    std::string payload;
-    payload += static_cast<char>(code >> 8);
-    payload += static_cast<char>(code & 0xff);
-    (void)co_await write_frame(*state, close_frame, payload);
+    (void)co_await write_frame(*state, close_frame, close_payload(code));
   }
   abort();
 }

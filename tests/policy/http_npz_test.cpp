@@ -2,6 +2,7 @@
 #include <catch2/catch.hpp>
 
 #include "co_test.hpp"
+#include "policy/constant_image.hpp"
 #include "policy/python_server.hpp"
 #include "spotter/backends/policy/http_npz_policy.hpp"
 
@@ -10,11 +11,7 @@ using namespace spotter::policy;
 
 namespace {
 
-Image constant_image(int side, std::uint8_t value) {
-  auto rgb = std::make_shared<std::uint8_t[]>(static_cast<std::size_t>(side * side * 3));
-  std::fill(rgb.get(), rgb.get() + side * side * 3, value);
-  return Image{side, side, std::move(rgb)};
-}
+using test::constant_image;
 
 /// Three 128 px cameras of constant brightness 51, 102 and 204 (means 0.2, 0.4, 0.8 of 255 at any size) and one arm.
 Observation observation() {

@@ -10,6 +10,7 @@
 #include <thread>
 
 #include "co_test.hpp"
+#include "policy/constant_image.hpp"
 #include "policy/python_server.hpp"
 #include "spotter/backends/policy/openpi_policy.hpp"
 
@@ -132,11 +133,7 @@ auto soon() { return std::chrono::steady_clock::now() + std::chrono::seconds(10)
 
 // ---- observations ------------------------------------------------------------------------------------------
 
-Image constant_image(int side, std::uint8_t value) {
-  auto rgb = std::make_shared<std::uint8_t[]>(static_cast<std::size_t>(side * side * 3));
-  std::fill(rgb.get(), rgb.get() + side * side * 3, value);
-  return Image{side, side, std::move(rgb)};
-}
+using test::constant_image;
 
 Observation observation(int arms, int joints) {
   Observation o;

@@ -9,7 +9,6 @@
 #include <fmt/format.h>
 
 #include <Eigen/Core>
-#include <charconv>
 #include <cstdint>
 #include <optional>
 #include <random>
@@ -20,6 +19,7 @@
 #include "spotter/backends/policy/layout.hpp"
 #include "spotter/backends/policy/policy_calls.hpp"
 #include "spotter/backends/vlm/http.hpp"
+#include "spotter/backends/vlm/retry.hpp"
 #include "spotter/backends/vlm/url.hpp"
 #include "spotter/codec/utf8.hpp"
 #include "spotter/core/task.hpp"
@@ -140,6 +140,12 @@ class HttpNpzPolicy {
     return encode_infer_request(r, options_.deflate_request);
   }
 
+  static vlm::RetryOptions retry_rules() {
+    vlm::RetryOptions o;
+    o.max_server_delay = std::chrono::seconds(10);
+    o.initial_backoff = std::chrono::milliseconds(200);
+    return o;
+  }
   static bool retryable(long status) { return status == 429 || status == 502 || status == 503 || status == 504; }
 
   void report(PolicyAttempt attempt) {
@@ -186,7 +192,9 @@ class HttpNpzPolicy {
         record.retried = !last && retryable(response->status);
         report(record);
         if (record.retried) {
-          co_await clock_.sleep_for(std::min(retry_after(*response), deadline - clock_.now()));
+          // The server's retry-after(-ms) up to 10 s, else 200 ms (vlm's rule, with the policy's bounds).
+          const duration wait = vlm::retry_delay(&*response, 0, retry_rules(), 0.0);
+          co_await clock_.sleep_for(std::min(wait, deadline - clock_.now()));
           continue;
         }
         co_return fail(response->status >= 500 || response->status == 429 ? errc::unavailable : errc::invalid_reply,
@@ -217,15 +225,6 @@ class HttpNpzPolicy {
       report(record);
       co_return chunk;
     }
-  }
-
-  static duration retry_after(const vlm::HttpResponse& response) {
-    if (const auto s = response.header("retry-after")) {
-      double v = 0;
-      const auto [end, ec] = std::from_chars(s->data(), s->data() + s->size(), v);
-      if (ec == std::errc{} && end == s->data() + s->size() && v >= 0 && v <= 10) return from_seconds(v);
-    }
-    return std::chrono::milliseconds(200);
   }
 
   vlm::HttpClient& http_;
