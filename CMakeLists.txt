@@ -129,15 +129,29 @@ if(SPOTTER_BUILD_POLICY AND TARGET spotter_vlm)
   set_target_properties(spotter_policy PROPERTIES EXPORT_NAME policy)
 endif()
 
+# spotter::simservice — the simulator-service protocol: the RemoteEnv client (any simulator behind the protocol) and
+# the server of the embedded world (`spotter serve-world`; compiled: cpp-httplib stays out of users' headers).
+option(SPOTTER_BUILD_SIMSERVICE "Build spotter::simservice, the simulator-service protocol (needs spotter::mujoco, spotter::policy, cpp-httplib)"
+       ${SPOTTER_IS_TOP_LEVEL})
+if(SPOTTER_BUILD_SIMSERVICE AND TARGET spotter_mujoco AND TARGET spotter_policy)
+  find_package(PkgConfig REQUIRED)
+  pkg_check_modules(SPOTTER_HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)
+  add_library(spotter_simservice STATIC src/simservice/protocol.cpp src/simservice/world_server.cpp)
+  add_library(spotter::simservice ALIAS spotter_simservice)
+  target_link_libraries(spotter_simservice PUBLIC spotter::mujoco spotter::policy PRIVATE PkgConfig::SPOTTER_HTTPLIB)
+  spotter_component(spotter_simservice)
+  set_target_properties(spotter_simservice PROPERTIES EXPORT_NAME simservice)
+endif()
+
 # spotter::eval — the evaluation as a library: configs (TOML), episode sets, the arms, lanes, durable result lines,
 # resume, shards and the paper's paired statistics (compiled: toml++ stays out of users' headers).
-option(SPOTTER_BUILD_EVAL "Build spotter::eval and the spotter command (needs spotter::mujoco, spotter::vlm, spotter::policy, toml++)"
+option(SPOTTER_BUILD_EVAL "Build spotter::eval and the spotter command (needs spotter::mujoco, spotter::vlm, spotter::policy, spotter::simservice, toml++)"
        ${SPOTTER_IS_TOP_LEVEL})
-if(SPOTTER_BUILD_EVAL AND TARGET spotter_mujoco AND TARGET spotter_vlm AND TARGET spotter_policy)
+if(SPOTTER_BUILD_EVAL AND TARGET spotter_mujoco AND TARGET spotter_vlm AND TARGET spotter_policy AND TARGET spotter_simservice)
   find_package(tomlplusplus 3 REQUIRED)
   add_library(spotter_eval STATIC src/eval/config.cpp src/eval/results.cpp src/eval/run.cpp src/eval/summary.cpp)
   add_library(spotter::eval ALIAS spotter_eval)
-  target_link_libraries(spotter_eval PUBLIC spotter::mujoco spotter::vlm spotter::policy PRIVATE tomlplusplus::tomlplusplus)
+  target_link_libraries(spotter_eval PUBLIC spotter::mujoco spotter::vlm spotter::policy spotter::simservice PRIVATE tomlplusplus::tomlplusplus)
   spotter_component(spotter_eval)
   set_target_properties(spotter_eval PROPERTIES EXPORT_NAME eval)
 endif()
@@ -169,8 +183,8 @@ if(SPOTTER_INSTALL)
     install(TARGETS spotter_policy EXPORT spotterPolicyTargets)
     install(EXPORT spotterPolicyTargets NAMESPACE spotter:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/spotter)
   endif()
-  if(TARGET spotter_eval)  # spotter::mujoco and spotter::eval, with the world and the evaluation
-    install(TARGETS spotter_mujoco spotter_eval EXPORT spotterEvalTargets)
+  if(TARGET spotter_eval)  # spotter::mujoco, spotter::simservice and spotter::eval
+    install(TARGETS spotter_mujoco spotter_simservice spotter_eval EXPORT spotterEvalTargets)
     install(EXPORT spotterEvalTargets NAMESPACE spotter:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/spotter)
   endif()
   configure_package_config_file(cmake/spotterConfig.cmake.in

@@ -30,6 +30,16 @@ if(TARGET spotter_policy)
   endif()
 endif()
 
+# The simulator-service protocol: a chunk and an RGB-D observation in-process and through serve-world's server on
+# loopback; the codec alone, NPZ against base64 JSON.
+if(TARGET spotter_simservice)
+  add_executable(spotter_bench_simservice simservice_bench.cpp)
+  target_link_libraries(spotter_bench_simservice PRIVATE spotter::simservice benchmark::benchmark spotter_warnings)
+  if(SPOTTER_BUILD_TESTS)
+    add_test(NAME bench_smoke_simservice COMMAND spotter_bench_simservice --benchmark_min_time=0.01)
+  endif()
+endif()
+
 # Lanes as coroutines against a loopback VLM server that answers in 1 s (scripts/bench.sh runs it).
 if(TARGET spotter_eval)
   add_executable(spotter_eval_lanes_bench eval_lanes_bench.cpp)

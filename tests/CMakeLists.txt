@@ -53,13 +53,24 @@ if(TARGET spotter_policy)
   target_compile_definitions(spotter_policy_tests PRIVATE SPOTTER_POLICY_FIXTURES="${CMAKE_CURRENT_SOURCE_DIR}/policy/fixtures")
 endif()
 
+# The simulator-service protocol: the served embedded world against the in-process one, and the Python server
+# (python/spotter_sim_server.py) with its FakeEnv test double.
+if(TARGET spotter_simservice)
+  spotter_test(spotter_simservice_tests simservice/world_service_test.cpp simservice/python_service_test.cpp)
+  target_link_libraries(spotter_simservice_tests PRIVATE spotter::simservice)
+  target_compile_definitions(spotter_simservice_tests PRIVATE
+    SPOTTER_POLICY_FIXTURES="${CMAKE_CURRENT_SOURCE_DIR}/policy/fixtures"
+    SPOTTER_SIM_SERVER="${PROJECT_SOURCE_DIR}/python/spotter_sim_server.py")
+endif()
+
 # The evaluation: configs, sets, results, resume, shards, lanes (on the embedded world), and the CLI killed at
 # random points.
 if(TARGET spotter_eval)
   spotter_test(spotter_eval_tests eval/config_test.cpp eval/results_test.cpp eval/run_test.cpp eval/kill_test.cpp
-    eval/vlm_run_test.cpp eval/policy_run_test.cpp)
+    eval/vlm_run_test.cpp eval/policy_run_test.cpp eval/remote_run_test.cpp)
   target_link_libraries(spotter_eval_tests PRIVATE spotter::eval)
-  target_compile_definitions(spotter_eval_tests PRIVATE SPOTTER_POLICY_FIXTURES="${CMAKE_CURRENT_SOURCE_DIR}/policy/fixtures")
+  target_compile_definitions(spotter_eval_tests PRIVATE SPOTTER_POLICY_FIXTURES="${CMAKE_CURRENT_SOURCE_DIR}/policy/fixtures"
+    SPOTTER_SIM_SERVER="${PROJECT_SOURCE_DIR}/python/spotter_sim_server.py")
   target_compile_definitions(spotter_eval_tests PRIVATE SPOTTER_CLI="$<TARGET_FILE:spotter_cli>")
   add_dependencies(spotter_eval_tests spotter_cli)
 endif()

@@ -58,6 +58,15 @@ if(SPOTTER_BUILD_TESTS)
                      run --config ${PROJECT_SOURCE_DIR}/configs/policy-npz.toml --print-config)
   spotter_cli_expect(cli_config_policy_openpi 0 "url = .ws://127.0.0.1:8000..*layout = .libero..*execute_steps = 5"
                      run --config ${PROJECT_SOURCE_DIR}/configs/policy-openpi.toml --print-config)
+  spotter_cli_expect(cli_config_remote 0 "kind = .remote..*url = .http://127.0.0.1:8100..*oracle_url = .http://127.0.0.1:8101."
+                     run --config ${PROJECT_SOURCE_DIR}/configs/remote.toml --print-config)
+  spotter_cli_expect(cli_world_absent 2 "the simulator service does not answer:.*http://127.0.0.1:1"
+                     run --config ${data}/config_world_absent.toml --set ${data}/set_tiny.txt --no-traces)
+  spotter_cli_expect(cli_world_no_url 2 "world.kind = \"remote\" needs world.url = \"http://host:port\""
+                     run --config ${data}/config_world_no_url.toml --print-config)
+  spotter_cli_expect(cli_serve_world_image_px 2 "--image-px: 64 not in \\{128,256\\}" serve-world --image-px 64)
+  add_test(NAME cli_serve_world COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/serve_world_test.sh $<TARGET_FILE:spotter_cli>)
+  set_tests_properties(cli_serve_world PROPERTIES PASS_REGULAR_EXPRESSION "info ok: 6 tasks.*stopping \\([0-9]+ requests served, 0 sessions open\\)")
   spotter_cli_expect(cli_policy_absent 2 "the policy server does not answer:.*http://127.0.0.1:1"
                      run --config ${data}/config_policy_absent.toml --set ${data}/set_tiny.txt --no-traces)
   add_test(NAME cli_slurm_out_of_range COMMAND ${CMAKE_COMMAND} -E env SLURM_ARRAY_TASK_ID=3 SLURM_ARRAY_TASK_COUNT=2

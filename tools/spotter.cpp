@@ -11,6 +11,7 @@
 // Exit codes: 0 ok, 1 the run failed (or was interrupted, or a plan was rejected), 2 bad usage, config or set.
 #include <fmt/format.h>
 #include <fmt/ranges.h>
+#include <pthread.h>
 #include <signal.h>
 #include <unistd.h>
 #include <CLI/CLI.hpp>
@@ -26,6 +27,8 @@
 #include <string>
 #include <vector>
 
+#include "spotter/backends/simservice/protocol.hpp"
+#include "spotter/backends/simservice/world_server.hpp"
 #include "spotter/eval/run.hpp"
 #include "spotter/eval/summary.hpp"
 #include "spotter/io/read_file.hpp"
@@ -396,6 +399,25 @@ int plan_check(const PlanFlags& flags) {
 
 }  // namespace
 
+/// `spotter serve-world`: the embedded world behind the simulator-service protocol until SIGINT or SIGTERM.
+int serve_world(const simservice::WorldServerOptions& options) {
+  sigset_t signals;
+  sigemptyset(&signals);
+  sigaddset(&signals, SIGINT);
+  sigaddset(&signals, SIGTERM);
+  pthread_sigmask(SIG_BLOCK, &signals, nullptr);  // before the server's threads start: they inherit the mask
+  auto server = simservice::WorldServer::start(options);
+  if (!server) return complain(server.error_value().message, exit_usage);
+  std::printf("serving the embedded world (protocol %s %d) on %s, oracle port %s\n",
+              std::string(simservice::protocol_name).c_str(), simservice::protocol_version, (*server)->url().c_str(),
+              (*server)->oracle_url().c_str());
+  std::fflush(stdout);
+  int received = 0;
+  sigwait(&signals, &received);
+  std::printf("stopping (%zu requests served, %zu sessions open)\n", (*server)->requests(), (*server)->sessions());
+  return exit_ok;
+}
+
 int main(int argc, char** argv) {
   CLI::App app{"spotter " + std::string(version_string) +
                ": the policy leads, vision-language models supervise it in parallel and repair what went wrong"};
@@ -408,6 +430,7 @@ int main(int argc, char** argv) {
       "  spotter run --config my.toml --shard 3/8                   shard 3 of 8 into OUT/shard-3-of-8\n"
       "  spotter summary out/                                       merge every results.jsonl under out/\n"
       "  spotter plan check reply.txt                               validate a judge reply\n"
+      "  spotter serve-world --port 8100 --oracle-port 8101         the embedded world over HTTP\n"
       "Exit codes: 0 ok, 1 the run failed or was interrupted (or a plan was rejected), 2 bad usage, config or set.");
 
   RunFlags run;
@@ -451,6 +474,21 @@ int main(int argc, char** argv) {
 
   auto* arms_cmd = app.add_subcommand("arms", "List the arms, one line each");
 
+  simservice::WorldServerOptions serve;
+  auto* serve_cmd = app.add_subcommand(
+      "serve-world",
+      "Serve the embedded MuJoCo world over the simulator-service protocol (docs/simulator-protocol.md)");
+  serve_cmd->add_option("--host", serve.host, "address to listen on (default 127.0.0.1)");
+  serve_cmd->add_option("--port", serve.port, "the protocol's port (0: any free port)")->check(CLI::Range(0, 65535));
+  serve_cmd
+      ->add_option("--oracle-port", serve.oracle_port,
+                   "the success predicate's port, for the evaluation harness only (0: any free port)")
+      ->check(CLI::Range(0, 65535));
+  serve_cmd->add_option("--image-px", serve.image_px, "square camera images, 128 or 256")
+      ->check(CLI::IsMember({128, 256}));
+  serve_cmd->add_option("--max-sessions", serve.max_sessions, "worlds open at once")->check(CLI::Range(1, 256));
+  serve_cmd->add_flag("--log", serve.log_requests, "one line per request on stderr");
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::CallForHelp& e) {
@@ -462,6 +500,7 @@ int main(int argc, char** argv) {
     return exit_usage;
   }
   if (*run_cmd) return run_command(run);
+  if (*serve_cmd) return serve_world(serve);
   if (*summary_cmd) {
     auto files = results_files(summary_paths);
     if (!files) return complain(files.error_value().message, exit_usage);

@@ -212,9 +212,20 @@ result<EvalConfig> parse_config(std::string_view text, const std::string& source
   run.finish();
 
   Section world = root.table("world");
-  world.string("kind", c.world.kind, {"tabletop"});
+  world.string("kind", c.world.kind, {"tabletop", "remote"});
   world.integer("image_px", c.world.image_px, 64, 512);
+  world.string("url", c.world.url);
+  world.string("oracle_url", c.world.oracle_url);
+  world.number("timeout_s", c.world.timeout_s, 0.01, 3600);
   world.finish();
+  if (c.world.kind == "remote")
+    for (const auto& [field, url] : {std::pair{"url", &c.world.url}, std::pair{"oracle_url", &c.world.oracle_url}}) {
+      if (url->empty())
+        errors.push_back(
+            fmt::format("{}: world.kind = \"remote\" needs world.{} = \"http://host:port\"", source, field));
+      else if (auto checked = vlm::check_base_url(*url); !checked)
+        errors.push_back(fmt::format("{}: world.{}: {}", source, field, checked.error_value().message));
+    }
 
   Section policy = root.table("policy");
   policy.string("kind", c.policy.kind, {"scripted", "http-npz", "openpi"});
@@ -314,7 +325,11 @@ std::string to_toml(const EvalConfig& c) {
   std::string out;
   out += fmt::format("[run]\nset = {}\narms = [{}]\nlanes = {}\nout = {}\n\n", quoted(c.run.set), arms, c.run.lanes,
                      quoted(c.run.out));
-  out += fmt::format("[world]\nkind = {}\nimage_px = {}\n\n", quoted(c.world.kind), c.world.image_px);
+  out += fmt::format("[world]\nkind = {}\nimage_px = {}\n", quoted(c.world.kind), c.world.image_px);
+  if (c.world.kind == "remote")  // the service's settings only where they mean something (and in the hash)
+    out += fmt::format("url = {}\noracle_url = {}\ntimeout_s = {}\n", quoted(vlm::redact_url(c.world.url)),
+                       quoted(vlm::redact_url(c.world.oracle_url)), c.world.timeout_s);
+  out += "\n";
   out += fmt::format(
       "[policy]\nkind = {}\nmissed_grasp = {}\npremature_release = {}\nwrong_object = {}\nretry_by_chance = {}\n",
       quoted(c.policy.kind), c.policy.missed_grasp, c.policy.premature_release, c.policy.wrong_object,

@@ -24,6 +24,7 @@
 #include "spotter/backends/policy/openpi_policy.hpp"
 #include "spotter/backends/policy/scripted_tabletop_policy.hpp"
 #include "spotter/backends/sim/tabletop_env.hpp"
+#include "spotter/backends/simservice/remote_env.hpp"
 #include "spotter/backends/vlm/url.hpp"
 #include "spotter/backends/vlm/vlm_judge.hpp"
 #include "spotter/backends/vlm/vlm_screener.hpp"
@@ -64,17 +65,17 @@ struct FixedRetryJudge {
 };
 
 /// PRIVILEGED (oracle-retry only): flags a window when the simulator's state says the grasp failed — the gripper
-/// closed without the task's object in it. It reads the world on the world's own thread.
-template <class Clock>
+/// closed without the task's object in it. It reads the simulator's state (on the world's own thread in-process,
+/// on the oracle port of a simulator service).
 class OracleDetector {
  public:
-  OracleDetector(const sim::TabletopWorld& world, Clock& clock, asio::thread_pool& physics)
-      : world_(world), clock_(clock), physics_(physics) {}
+  OracleDetector(const sim::TaskSpec& task, sim::ScriptedTabletopPolicy::TruthSource truth)
+      : task_(task), truth_(std::move(truth)) {}
   task<result<Screening>> screen(const Window&, const EpisodeView&) {
-    const bool failed = co_await offload(physics_, clock_, [this] {
-      const auto& task = world_.task();
-      return task.kind == sim::TaskKind::pick_place && world_.gripper_command() > 0 && !world_.object_held(task.object);
-    });
+    result<sim::TabletopTruth> truth = co_await truth_();
+    if (!truth) co_return unexpected{truth.error_value()};
+    const bool failed =
+        task_.kind == sim::TaskKind::pick_place && truth->gripper_command > 0 && !truth->holds(task_.object);
     Screening s;
     s.risk = failed ? 9 : 0;
     s.reason = failed ? "ground truth: the gripper closed without the object" : "ground truth: no failure";
@@ -82,9 +83,8 @@ class OracleDetector {
   }
 
  private:
-  const sim::TabletopWorld& world_;
-  Clock& clock_;
-  asio::thread_pool& physics_;
+  const sim::TaskSpec& task_;
+  sim::ScriptedTabletopPolicy::TruthSource truth_;
 };
 
 /// An API key a config section names: from its key file, or the environment variable it names (which must then be
@@ -256,36 +256,33 @@ vlm::AttemptObserver attempts_into(Trace& trace, Clock& clock, std::string role)
   };
 }
 
-/// One episode of one arm on the tabletop world, on `clock` (a VirtualClock, or a RealClock with VLM servers).
-template <class Clock>
-task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, const std::string& hash,
-                                             const EpisodeId& id, Arm arm, asio::thread_pool& physics,
-                                             RemoteShared* remote, std::string stream_path = {}) {
-  auto spec = sim::find_task(id.task);
-  if (!spec) co_return unexpected{spec.error_value()};
-  const std::uint64_t env_seed = sim::environment_seed(id.seed, id.episode);
-  sim::WorldOptions world_options;
-  world_options.image_px = c.world.image_px;
-  world_options.render = supervised(arm) || c.policy.kind != "scripted";  // a policy server sees the cameras
-  auto created =
-      co_await offload(physics, clock, [&] { return sim::TabletopWorld::create(*spec, env_seed, world_options); });
-  if (!created) co_return unexpected{created.error_value()};
-  sim::TabletopWorld& world = **created;
+/// What an episode needs of its world besides the Environment: the harness's success predicate, the scripted
+/// stand-in's privileged reads and the camera models a VLM's montage is cropped with.
+struct WorldHooks {
+  sim::ScriptedTabletopPolicy::TruthSource policy_truth;    // what the scripted stand-in reads each chunk
+  sim::ScriptedTabletopPolicy::TruthSource detector_truth;  // what the oracle-retry arm's detector reads
+  std::function<bool()> succeeded;                          // the termination predicate, between steps
+  std::function<task<result<bool>>()> final_success;        // the score, once the episode has ended
+  ExecutorLimits limits;                                    // where repairs may move, the empty-grasp threshold
+  std::vector<CameraInfo> cameras;                          // what a VLM judge is told it sees
+};
 
-  sim::EnvOptions env_options;
-  env_options.record_frames = supervised(arm) || c.policy.kind != "scripted";
-  sim::TabletopEnv<Clock> env(world, clock, physics, env_options);
+/// One episode of one arm on `env`, on `clock` (a VirtualClock, or a RealClock with VLM or policy servers).
+template <class Clock, class Env>
+task<result<EpisodeRecord>> episode_on(Clock& clock, const EvalConfig& c, const std::string& hash, const EpisodeId& id,
+                                       Arm arm, const sim::TaskSpec& spec_ref, std::uint64_t env_seed, Env& env,
+                                       WorldHooks& hooks, RemoteShared* remote, const std::string& stream_path) {
+  const sim::TaskSpec* spec = &spec_ref;
   sim::FailureRates rates;
   rates.missed_grasp = c.policy.missed_grasp;
   rates.premature_release = c.policy.premature_release;
   rates.wrong_object = c.policy.wrong_object;
   rates.retry_by_chance = c.policy.retry_by_chance;
   const bool pi05 = c.episode.policy == "pi05";
-  sim::ScriptedTabletopPolicy scripted(world, env_seed + 7, pi05 ? 50 : 32, pi05 ? 25 : 16, rates);
+  sim::ScriptedTabletopPolicy scripted(*spec, hooks.policy_truth, env_seed + 7, pi05 ? 50 : 32, pi05 ? 25 : 16, rates);
   const latency::Profile profile = latency_profile(c);
-  sim::TabletopOracle oracle(world);
   const EpisodeConfig config = episode_config(c, arm, spec->id, spec->instruction, spec->official_steps);
-  auto done = [&] { return oracle.task_succeeded(); };
+  auto done = [&] { return hooks.succeeded(); };
 
   EpisodeRecord record;
   // The policy: the scripted stand-in, or a client of a policy server (real time only).
@@ -345,7 +342,7 @@ task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, 
     heuristic::TelemetryScreener telemetry;
     heuristic::VisionJudge vision;
     FixedRetryJudge fixed_retry;
-    OracleDetector<Clock> oracle_detector(world, clock, physics);
+    OracleDetector oracle_detector(*spec, hooks.detector_truth);
     std::unique_ptr<AnyScreener> screener;
     std::unique_ptr<AnyJudge> judge;
     // VLM backends (supervisor.kind = "vlm").
@@ -373,16 +370,15 @@ task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, 
         vlm::ScreenerOptions screener_options;
         screener_options.context = config.context;
         screener_options.deadline = from_seconds(v.screening_deadline_s);
-        screener_options.layout = sim::vlm_montage_layout(world);
+        screener_options.layout = sim::vlm_montage_layout(env);
         vlm_screener.emplace(*screener_chat, clock, remote->encoder, screener_options);
         vlm::JudgeOptions judge_options;
         judge_options.context = config.context;
         judge_options.session = id.name() + " " + std::string(to_string(arm));
         judge_options.decision_deadline = from_seconds(v.decision_deadline_s);
         judge_options.layout = screener_options.layout;
-        for (const char* camera : sim::TabletopWorld::cameras)
-          judge_options.rules.cameras.push_back(CameraInfo{camera, c.world.image_px, c.world.image_px});
-        judge_options.rules.workspace = sim::executor_limits(*spec).workspace;
+        judge_options.rules.cameras = hooks.cameras;
+        judge_options.rules.workspace = hooks.limits.workspace;
         if (v.api == "responses") {
           vlm::ResponsesEndpoint endpoint{
               v.urls.front(), v.model,    remote->key, v.reasoning_effort, from_seconds(v.timeout_s),
@@ -405,10 +401,10 @@ task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, 
     }
     if (arm == Arm::screener_retry || arm == Arm::oracle_retry)
       judge = std::make_unique<JudgeRef<FixedRetryJudge>>(fixed_retry);
-    if (arm == Arm::oracle_retry) screener = std::make_unique<ScreenerRef<OracleDetector<Clock>>>(oracle_detector);
+    if (arm == Arm::oracle_retry) screener = std::make_unique<ScreenerRef<OracleDetector>>(oracle_detector);
     latency::DelayedScreener delayed_screener(*screener, clock, profile.screener, env_seed + 2);
     latency::DelayedJudge delayed_judge(*judge, clock, profile.judge, profile.review, env_seed + 3);
-    PrimitiveExecutor<sim::TabletopEnv<Clock>> executor(env, sim::executor_limits(*spec));
+    PrimitiveExecutor<Env> executor(env, hooks.limits);
     outcome = co_await run_episode(clock, robot, Supervision{delayed_screener, delayed_judge, executor}, done, config,
                                    record.trace);
   }
@@ -418,8 +414,139 @@ task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, 
     record.trace.on_record(nullptr);  // the stream ends with this frame; the record outlives it
   }
   if (!outcome) co_return unexpected{outcome.error_value()};
-  const bool success = co_await offload(physics, clock, [&] { return oracle.task_succeeded(); });
-  record.line = line_of(id, arm, success, *outcome, record.trace, hash);
+  result<bool> success = co_await hooks.final_success();
+  if (!success) co_return unexpected{success.error_value()};
+  record.line = line_of(id, arm, *success, *outcome, record.trace, hash);
+  co_return record;
+}
+
+/// The harness's view of a remote world: the environment, with the oracle port asked after every chunk and servo
+/// step (what the termination predicate then reads). The supervisor's executor gets this type; it has no success.
+template <class Clock>
+class OracleRefreshingEnv {
+ public:
+  OracleRefreshingEnv(simservice::RemoteEnv<Clock>& env, simservice::RemoteOracle<Clock>& oracle)
+      : env_(env), oracle_(oracle) {}
+  task<result<Observation>> observe() { co_return co_await env_.observe(); }
+  task<result<ChunkRecord>> execute(const ActionChunk& chunk) {
+    auto record = co_await env_.execute(chunk);
+    if (!record) co_return record;
+    if (auto ok = co_await oracle_.refresh(); !ok) co_return unexpected{ok.error_value()};
+    co_return record;
+  }
+  task<result<std::vector<ArmState>>> servo(const ServoCommand& command) {
+    auto arms = co_await env_.servo(command);
+    if (!arms) co_return arms;
+    if (auto ok = co_await oracle_.refresh(); !ok) co_return unexpected{ok.error_value()};
+    co_return arms;
+  }
+  task<result<DepthImage>> depth(std::string_view camera) { co_return co_await env_.depth(camera); }
+  result<CameraModel> camera_model(std::string_view camera) { return env_.camera_model(camera); }
+
+ private:
+  simservice::RemoteEnv<Clock>& env_;
+  simservice::RemoteOracle<Clock>& oracle_;
+};
+
+/// The task of a remote world: a built-in one (the embedded world served), or what the service lists.
+result<sim::TaskSpec> remote_task(const simservice::WorldInfo& info, const std::string& id) {
+  if (auto spec = sim::find_task(id); spec && info.truth) return spec;
+  for (const auto& t : info.tasks)
+    if (t.id == id) {
+      sim::TaskSpec spec;
+      spec.id = t.id;
+      spec.instruction = t.instruction;
+      spec.official_steps = t.official_steps;
+      return spec;
+    }
+  return fail(errc::invalid_input, fmt::format("the simulator service at {} has no task \"{}\"", info.simulator, id));
+}
+
+/// A line for an episode whose world could not be set up: it ends with env_failure, unscored; the run goes on.
+ResultLine env_failure_line(const EpisodeId& id, Arm arm, const error& e, const std::string& hash) {
+  EpisodeResult r;
+  r.end_reason = EndReason::env_failure;
+  r.end_detail = e.describe();
+  return line_of(id, arm, false, r, Trace{}, hash);
+}
+
+/// One episode of one arm on a simulator service (world.kind = "remote").
+template <class Clock>
+task<result<EpisodeRecord>> remote_episode(Clock& clock, const EvalConfig& c, const std::string& hash,
+                                           const EpisodeId& id, Arm arm, RemoteShared* remote,
+                                           const std::string& stream_path) {
+  std::optional<vlm::HttpClient> own_http;  // a virtual-clock lane's own: its io_context is the episode's
+  vlm::HttpClient& http = remote != nullptr ? remote->http : own_http.emplace(clock.context().get_executor());
+  const duration timeout = from_seconds(c.world.timeout_s);
+  auto info = co_await simservice::fetch_info(http, clock, c.world.url, timeout);
+  if (!info) co_return EpisodeRecord{env_failure_line(id, arm, info.error_value(), hash), Trace{}};
+  auto spec = remote_task(*info, id.task);
+  if (!spec) co_return unexpected{spec.error_value()};
+  const std::uint64_t env_seed = sim::environment_seed(id.seed, id.episode);
+  simservice::RemoteOptions options;
+  options.url = c.world.url;
+  options.timeout = timeout;
+  options.record_frames = supervised(arm) || c.policy.kind != "scripted";
+  simservice::RemoteEnv<Clock> env(http, clock, options, *info);
+  simservice::RemoteOracle<Clock> oracle(http, clock, c.world.oracle_url, env.session(), timeout);
+  if (auto opened = co_await env.open(id.task, id.seed, id.episode, options.record_frames); !opened)
+    co_return EpisodeRecord{env_failure_line(id, arm, opened.error_value(), hash), Trace{}};
+  if (auto ok = co_await oracle.refresh(); !ok) {
+    co_await env.close();
+    co_return EpisodeRecord{env_failure_line(id, arm, ok.error_value(), hash), Trace{}};
+  }
+  OracleRefreshingEnv<Clock> harness_env(env, oracle);
+  WorldHooks hooks;
+  const auto truth = [&oracle]() -> task<result<sim::TabletopTruth>> { co_return co_await oracle.truth(); };
+  hooks.policy_truth = truth;
+  hooks.detector_truth = truth;
+  hooks.succeeded = [&oracle] { return oracle.task_succeeded(); };
+  hooks.final_success = [&oracle]() -> task<result<bool>> {
+    auto success = co_await oracle.refresh();
+    co_return success ? *success : false;  // a service gone by now scores the episode as failed (its line says why)
+  };
+  hooks.limits = sim::executor_limits(*spec);
+  hooks.limits.workspace = info->workspace;
+  for (const auto& camera : info->cameras)
+    hooks.cameras.push_back(CameraInfo{camera.name, camera.width, camera.height});
+  auto record = co_await episode_on(clock, c, hash, id, arm, *spec, env_seed, harness_env, hooks, remote, stream_path);
+  co_await env.close();  // best effort: a dead service has no session to close
+  co_return record;
+}
+
+/// One episode of one arm on the in-process tabletop world.
+template <class Clock>
+task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, const std::string& hash,
+                                             const EpisodeId& id, Arm arm, asio::thread_pool& physics,
+                                             RemoteShared* remote, std::string stream_path = {}) {
+  if (c.world.kind == "remote") co_return co_await remote_episode(clock, c, hash, id, arm, remote, stream_path);
+  auto spec = sim::find_task(id.task);
+  if (!spec) co_return unexpected{spec.error_value()};
+  const std::uint64_t env_seed = sim::environment_seed(id.seed, id.episode);
+  sim::WorldOptions world_options;
+  world_options.image_px = c.world.image_px;
+  world_options.render = supervised(arm) || c.policy.kind != "scripted";  // a policy server sees the cameras
+  auto created =
+      co_await offload(physics, clock, [&] { return sim::TabletopWorld::create(*spec, env_seed, world_options); });
+  if (!created) co_return unexpected{created.error_value()};
+  sim::TabletopWorld& world = **created;
+  sim::EnvOptions env_options;
+  env_options.record_frames = supervised(arm) || c.policy.kind != "scripted";
+  sim::TabletopEnv<Clock> env(world, clock, physics, env_options);
+  sim::TabletopOracle oracle(world);
+  WorldHooks hooks;
+  hooks.policy_truth = [&world]() -> task<result<sim::TabletopTruth>> { co_return sim::truth_of(world); };
+  hooks.detector_truth = [&world, &clock, &physics]() -> task<result<sim::TabletopTruth>> {
+    co_return co_await offload(physics, clock, [&world] { return sim::truth_of(world); });
+  };
+  hooks.succeeded = [&oracle] { return oracle.task_succeeded(); };
+  hooks.final_success = [&oracle, &clock, &physics]() -> task<result<bool>> {
+    co_return co_await offload(physics, clock, [&oracle] { return oracle.task_succeeded(); });
+  };
+  hooks.limits = sim::executor_limits(*spec);
+  for (const char* camera : sim::TabletopWorld::cameras)
+    hooks.cameras.push_back(CameraInfo{camera, c.world.image_px, c.world.image_px});
+  auto record = co_await episode_on(clock, c, hash, id, arm, *spec, env_seed, env, hooks, remote, stream_path);
   // The world (its GL context) goes away on its own thread.
   co_await offload(physics, clock, [&] { created->reset(); });
   co_return record;
@@ -585,9 +712,71 @@ const std::vector<std::string>& task_families() {
   return order;
 }
 
-result<void> check_tasks(const EvalConfig&, const std::vector<EpisodeId>& set) {
+/// A simulator service's /v1/info, fetched before any episode.
+result<simservice::WorldInfo> service_info(const EvalConfig& c) {
+  asio::io_context context;
+  RealClock clock(context);
+  vlm::HttpClient http(context.get_executor());
+  auto info = run_to_completion(clock, simservice::fetch_info(http, clock, c.world.url, std::chrono::seconds(30)));
+  if (!info || !*info)
+    return fail(
+        errc::unavailable,
+        fmt::format("the simulator service does not answer:\n  {}: {}", vlm::redact_url(c.world.url),
+                    printable_excerpt(!info ? info.error_value().message : (*info).error_value().message, 300)));
+  return std::move(*info);
+}
+
+result<void> check_tasks(const EvalConfig& c, const std::vector<EpisodeId>& set) {
+  if (c.world.kind != "remote") {
+    for (const auto& id : set)
+      if (auto spec = sim::find_task(id.task); !spec) return unexpected{spec.error_value()};
+    return {};
+  }
+  auto info = service_info(c);
+  if (!info) return unexpected{info.error_value()};
   for (const auto& id : set)
-    if (auto spec = sim::find_task(id.task); !spec) return unexpected{spec.error_value()};
+    if (std::none_of(info->tasks.begin(), info->tasks.end(), [&](const auto& t) { return t.id == id.task; }))
+      return fail(errc::invalid_input,
+                  fmt::format("the simulator service ({}) has no task \"{}\"", info->simulator, id.task));
+  if (c.policy.kind == "scripted") {  // the stand-in reads the embedded world's privileged state
+    if (!info->truth)
+      return fail(errc::invalid_input,
+                  fmt::format("policy.kind = \"scripted\" needs the embedded world's privileged state, which the "
+                              "simulator service ({}) does not serve: use `spotter serve-world`, or a policy server",
+                              info->simulator));
+    for (const auto& id : set)
+      if (auto spec = sim::find_task(id.task); !spec) return unexpected{spec.error_value()};
+  }
+  if (info->truth)
+    for (const auto& camera : info->cameras)
+      if (camera.width != c.world.image_px || camera.height != c.world.image_px)
+        return fail(errc::invalid_input,
+                    fmt::format("the served world renders {} at {}x{} px, world.image_px is {}: "
+                                "start `spotter serve-world --image-px {}`",
+                                camera.name, camera.width, camera.height, c.world.image_px, c.world.image_px));
+  return {};
+}
+
+/// The simulator service answers on both ports: /v1/info, and the oracle port with a JSON error for no session.
+result<void> world_preflight(const EvalConfig& c) {
+  if (c.world.kind != "remote") return {};
+  if (auto info = service_info(c); !info) return unexpected{info.error_value()};
+  asio::io_context context;
+  RealClock clock(context);
+  vlm::HttpClient http(context.get_executor());
+  vlm::HttpRequest request;
+  request.method = "GET";
+  request.url = c.world.oracle_url + "/v1/sessions/preflight/success";
+  request.timeout = std::chrono::seconds(30);
+  auto response = run_to_completion(clock, http.send(request));
+  std::string problem;
+  if (!response || !*response)
+    problem = !response ? response.error_value().message : (*response).error_value().message;
+  else if ((**response).status != 404 || (**response).body.find("unknown_session") == std::string::npos)
+    problem = fmt::format("HTTP {} where the oracle port answers 404 unknown_session", (**response).status);
+  if (!problem.empty())
+    return fail(errc::unavailable, fmt::format("the simulator service's oracle port does not answer:\n  {}: {}",
+                                               vlm::redact_url(c.world.oracle_url), printable_excerpt(problem, 300)));
   return {};
 }
 
@@ -603,7 +792,9 @@ result<std::vector<EpisodeId>> load_set(const EvalConfig& config, const std::str
   auto text = io::read_text(name, 16u << 20);
   if (!text) return unexpected{text.error_value()};
   (void)config;
-  return parse_episode_set(*text, name, [](std::string_view task) -> result<void> {
+  const bool remote = config.world.kind == "remote";  // the service's tasks are checked against its /v1/info
+  return parse_episode_set(*text, name, [remote](std::string_view task) -> result<void> {
+    if (remote) return {};
     if (auto spec = sim::find_task(task); !spec) return unexpected{spec.error_value()};
     return {};
   });
@@ -648,6 +839,7 @@ result<void> policy_preflight(const EvalConfig& c) {
 
 result<void> preflight(const EvalConfig& c, std::vector<std::string>* warnings) {
   if (auto ok = policy_preflight(c); !ok) return ok;
+  if (auto ok = world_preflight(c); !ok) return ok;
   if (c.supervisor.kind != "vlm") return {};
   const auto& v = c.supervisor.vlm;
   auto key = api_key(v);

@@ -22,39 +22,41 @@ namespace spotter::test {
 inline constexpr const char* python = "/usr/bin/python3";
 inline std::string fixture(const std::string& name) { return std::string(SPOTTER_POLICY_FIXTURES) + "/" + name; }
 
-class PythonServer {
+/// A Python program started by a test: `/usr/bin/python3 -u PATH ARGS...`, its first line of output read; killed
+/// (SIGKILL) and reaped when this goes.
+class PythonProcess {
  public:
-  explicit PythonServer(const std::string& script) {
+  PythonProcess(const std::string& path, const std::vector<std::string>& args) {
     int out[2];
     if (::pipe2(out, O_CLOEXEC) != 0) throw std::runtime_error("pipe");
+    std::vector<std::string> argv_strings{python, "-u", path};
+    argv_strings.insert(argv_strings.end(), args.begin(), args.end());
+    std::vector<char*> argv;
+    for (auto& a : argv_strings) argv.push_back(a.data());
+    argv.push_back(nullptr);
     pid_ = ::fork();
     if (pid_ < 0) throw std::runtime_error("fork");
     if (pid_ == 0) {
       ::dup2(out[1], STDOUT_FILENO);
-      const std::string path = fixture(script);
-      ::execl(python, python, "-u", path.c_str(), static_cast<char*>(nullptr));
+      ::execv(python, argv.data());
       ::_exit(127);
     }
     ::close(out[1]);
-    std::string line;
     char c = 0;
-    while (::read(out[0], &c, 1) == 1 && c != '\n') line += c;
+    while (::read(out[0], &c, 1) == 1 && c != '\n') first_line_ += c;
     ::close(out[0]);
-    if (line.rfind("PORT ", 0) != 0) {
-      stop();
-      throw std::runtime_error(script + " did not start (printed \"" + line + "\")");
-    }
-    port_ = std::stoi(line.substr(5));
   }
-  ~PythonServer() { stop(); }
-  PythonServer(const PythonServer&) = delete;
-  PythonServer& operator=(const PythonServer&) = delete;
+  ~PythonProcess() { stop(); }
+  PythonProcess(const PythonProcess&) = delete;
+  PythonProcess& operator=(const PythonProcess&) = delete;
 
-  int port() const noexcept { return port_; }
-  std::string http(const std::string& path = "") const { return "http://127.0.0.1:" + std::to_string(port_) + path; }
-  std::string ws(const std::string& path = "") const { return "ws://127.0.0.1:" + std::to_string(port_) + path; }
-
- private:
+  const std::string& first_line() const noexcept { return first_line_; }
+  /// Waits until the process has exited (a test that made it exit) and returns its wait status.
+  int wait() {
+    int status = 0;
+    if (pid_ > 0 && ::waitpid(pid_, &status, 0) == pid_) pid_ = -1;
+    return status;
+  }
   void stop() {
     if (pid_ > 0) {
       ::kill(pid_, SIGKILL);
@@ -62,7 +64,30 @@ class PythonServer {
       pid_ = -1;
     }
   }
+
+ private:
   pid_t pid_ = -1;
+  std::string first_line_;
+};
+
+/// A fixture server of tests/policy/fixtures: its first line is "PORT <n>".
+class PythonServer {
+ public:
+  explicit PythonServer(const std::string& script) : process_(fixture(script), {}) {
+    const std::string& line = process_.first_line();
+    if (line.rfind("PORT ", 0) != 0) {
+      process_.stop();
+      throw std::runtime_error(script + " did not start (printed \"" + line + "\")");
+    }
+    port_ = std::stoi(line.substr(5));
+  }
+
+  int port() const noexcept { return port_; }
+  std::string http(const std::string& path = "") const { return "http://127.0.0.1:" + std::to_string(port_) + path; }
+  std::string ws(const std::string& path = "") const { return "ws://127.0.0.1:" + std::to_string(port_) + path; }
+
+ private:
+  PythonProcess process_;
   int port_ = 0;
 };
 

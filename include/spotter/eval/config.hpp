@@ -23,8 +23,12 @@ struct RunSettings {
 };
 
 struct WorldSettings {
-  std::string kind = "tabletop";  // the embedded MuJoCo world
+  std::string kind = "tabletop";  // "tabletop" (the embedded MuJoCo world) or "remote" (a simulator service)
   int image_px = 128;             // camera images (128 or 256)
+  // A simulator service (kind remote, docs/simulator-protocol.md): its protocol port and its oracle port.
+  std::string url;         // e.g. "http://127.0.0.1:8100"
+  std::string oracle_url;  // e.g. "http://127.0.0.1:8101" (the success predicate; only the harness reads it)
+  double timeout_s = 30;   // per request
 };
 
 struct PolicySettings {

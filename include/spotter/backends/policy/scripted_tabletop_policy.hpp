@@ -7,6 +7,7 @@
 // it carries on from there.
 #include <Eigen/Core>
 #include <cmath>
+#include <functional>
 #include <random>
 #include <string>
 #include <string_view>
@@ -26,9 +27,23 @@ struct FailureRates {
 
 class ScriptedTabletopPolicy {
  public:
+  /// Where it reads the simulator's state at each chunk boundary: the in-process world, or a simulator
+  /// service's oracle port (the stand-in is privileged; a real VLA reads only the observation).
+  using TruthSource = std::function<task<result<TabletopTruth>>()>;
+
+  /// Reads the in-process world.
   ScriptedTabletopPolicy(const TabletopWorld& world, std::uint64_t seed, int horizon_steps = 32, int execute_steps = 16,
                          FailureRates rates = {})
-      : world_(world), rng_(seed), horizon_(horizon_steps), execute_(execute_steps), rates_(rates) {
+      : ScriptedTabletopPolicy(world.task(), in_process(world), seed, horizon_steps, execute_steps, rates) {}
+
+  ScriptedTabletopPolicy(TaskSpec task, TruthSource truth, std::uint64_t seed, int horizon_steps = 32,
+                         int execute_steps = 16, FailureRates rates = {})
+      : task_(std::move(task)),
+        truth_(std::move(truth)),
+        rng_(seed),
+        horizon_(horizon_steps),
+        execute_(execute_steps),
+        rates_(rates) {
     std::uniform_real_distribution<double> u(0, 1);
     const double draw = u(rng_);
     if (draw < rates_.missed_grasp)
@@ -46,12 +61,14 @@ class ScriptedTabletopPolicy {
   Failure failure() const noexcept { return failure_; }
 
   task<result<ActionChunk>> infer(const Observation&, std::string_view) {
+    result<TabletopTruth> truth = co_await truth_();
+    if (!truth) co_return unexpected{truth.error_value()};
     ActionChunk chunk;
     chunk.actions = Eigen::MatrixXd::Zero(horizon_, 7);
     chunk.execute_steps = execute_;
-    const Plan plan = plan_chunk();
+    const Plan plan = plan_chunk(*truth);
     // Follow the plan's waypoints open-loop, as a chunked policy does, with a little seeded noise.
-    Eigen::Vector3d ee = world_.arm().ee_pose.translation();
+    Eigen::Vector3d ee = truth->arm.ee_pose.translation();
     std::normal_distribution<double> noise(0, 0.02);
     std::size_t next = 0;
     for (int i = 0; i < horizon_; ++i) {
@@ -75,22 +92,26 @@ class ScriptedTabletopPolicy {
   };
   static double grasp_height(std::string_view object) { return object == "can" ? 0.045 : 0.035; }
 
+  static TruthSource in_process(const TabletopWorld& world) {
+    return [&world]() -> task<result<TabletopTruth>> { co_return truth_of(world); };
+  }
+
   std::string target_object() const {
-    const auto& task = world_.task();
+    const auto& task = task_;
     if (failure_ != Failure::wrong_object) return task.object;
     return task.object == "lime" ? "cube" : "lime";
   }
 
   // Decided once per chunk from the state now (privileged) and the policy's own progress.
-  Plan plan_chunk() {
-    const auto& task = world_.task();
-    if (task.kind != TaskKind::pick_place) return drawer_plan();
+  Plan plan_chunk(const TabletopTruth& world) {
+    const auto& task = task_;
+    if (task.kind != TaskKind::pick_place) return drawer_plan(world);
     const std::string object = target_object();
-    const Eigen::Vector3d ee = world_.arm().ee_pose.translation();
-    const Eigen::Vector3d plate = world_.plate_position();
-    const bool closed = world_.gripper_command() > 0;
+    const Eigen::Vector3d ee = world.arm.ee_pose.translation();
+    const Eigen::Vector3d plate = world.plate;
+    const bool closed = world.gripper_command > 0;
     const Eigen::Vector3d over_plate(plate.x(), plate.y(), 0.15), place(plate.x(), plate.y(), 0.075);
-    if (closed && world_.object_held(object)) {  // carry, lower, release
+    if (closed && world.holds(object)) {  // carry, lower, release
       attempted_ = true;
       if (failure_ == Failure::premature_release && !released_ && ++carried_chunks_ >= 2) {
         released_ = true;  // it lets go once, in transport
@@ -98,7 +119,7 @@ class ScriptedTabletopPolicy {
       }
       return {{Eigen::Vector3d(ee.x(), ee.y(), std::max(ee.z(), 0.15)), over_plate, place}, 1.0, -1.0};
     }
-    if (closed && world_.arm().aperture_mm > 15) return {{ee}, 1.0, 1.0};  // the fingers are still settling
+    if (closed && world.arm.aperture_mm > 15) return {{ee}, 1.0, 1.0};  // the fingers are still settling
     if (closed) {  // closed on nothing: the shape of success goes on, with nothing in the hand
       if (!replayed_) {
         replayed_ = true;
@@ -106,7 +127,7 @@ class ScriptedTabletopPolicy {
       }
       return {{Eigen::Vector3d(ee.x(), ee.y(), std::max(ee.z(), 0.15))}, -1.0, -1.0};
     }
-    const Eigen::Vector3d at = world_.object_position(object);
+    const Eigen::Vector3d at = world.object(object);
     if ((at.head<2>() - plate.head<2>()).norm() < 0.06) return {{Eigen::Vector3d(ee.x(), ee.y(), 0.2)}, -1.0, -1.0};
     if (attempted_ && !retrying_) {
       // It recovers only by chance: one draw per failed attempt, not one per chunk.
@@ -127,16 +148,16 @@ class ScriptedTabletopPolicy {
             1.0};
   }
 
-  Plan drawer_plan() {
-    const bool open_task = world_.task().kind == TaskKind::open_drawer;
-    const Eigen::Vector3d ee = world_.arm().ee_pose.translation();
-    const Eigen::Vector3d handle = world_.handle_position();
+  Plan drawer_plan(const TabletopTruth& world) {
+    const bool open_task = task_.kind == TaskKind::open_drawer;
+    const Eigen::Vector3d ee = world.arm.ee_pose.translation();
+    const Eigen::Vector3d handle = world.handle;
     const Eigen::Vector3d offset = failure_ == Failure::missed_grasp
                                        ? Eigen::Vector3d(0, miss_offset_.y() > 0 ? 0.07 : -0.07, 0)
                                        : Eigen::Vector3d::Zero();
     if (open_task) {
       const Eigen::Vector3d grip_at = handle + offset + Eigen::Vector3d(0, 0, 0.005);
-      if (world_.gripper_command() > 0)  // pull
+      if (world.gripper_command > 0)  // pull
         return {{Eigen::Vector3d(ee.x() - 0.08, ee.y(), ee.z())}, 1.0, 1.0};
       return {{Eigen::Vector3d(grip_at.x(), grip_at.y(), 0.15), grip_at}, -1.0, 1.0};
     }
@@ -148,7 +169,8 @@ class ScriptedTabletopPolicy {
     return {{Eigen::Vector3d(push_from.x(), push_from.y(), 0.15), push_from}, -1.0, -1.0};
   }
 
-  const TabletopWorld& world_;
+  TaskSpec task_;
+  TruthSource truth_;
   std::mt19937_64 rng_;
   int horizon_;
   int execute_;

@@ -9,6 +9,7 @@
 #include <string>
 #include <vector>
 
+#include "spotter/backends/sim/chunk_recorder.hpp"
 #include "spotter/backends/sim/tabletop_world.hpp"
 #include "spotter/codec/montage.hpp"
 #include "spotter/concepts.hpp"
@@ -40,7 +41,9 @@ inline Eigen::AlignedBox3d manipulation_region() {
 /// whole). 528 px tiles are what it takes for every object to be >= 24 px across (measured in
 /// tests/sim/tabletop_world_test.cpp: 24-42 px); the cameras are far (#13 frames them closer), so at 128 px
 /// renders this is nearest-neighbour enlargement, at 256 px it carries detail.
-inline MontageLayout vlm_montage_layout(const TabletopWorld& world, int tile_px = 528) {
+/// `cameras` is the world, or anything with its camera_model(name) (a RemoteEnv).
+template <class Cameras>
+MontageLayout vlm_montage_layout(Cameras& cameras, int tile_px = 528) {
   MontageLayout layout;
   layout.max_columns = 4;
   layout.tile_width = layout.tile_height = tile_px;
@@ -48,7 +51,7 @@ inline MontageLayout vlm_montage_layout(const TabletopWorld& world, int tile_px 
   layout.separator_px = 3;
   const Eigen::AlignedBox3d region = manipulation_region();
   for (const auto& camera : layout.cameras) {
-    auto model = world.camera_model(camera);
+    auto model = cameras.camera_model(camera);
     CropBox crop;
     if (model && camera != "wrist") {
       double r0 = 1e9, r1 = -1e9, c0 = 1e9, c1 = -1e9;
@@ -66,6 +69,11 @@ inline MontageLayout vlm_montage_layout(const TabletopWorld& world, int tile_px 
     layout.crops.push_back(crop);
   }
   return layout;
+}
+
+/// The embedded world's action convention.
+inline ActionScales action_scales() {
+  return ActionScales{TabletopWorld::translation_scale_m, TabletopWorld::rotation_scale_rad, 8};
 }
 
 struct EnvOptions {
@@ -132,68 +140,26 @@ class TabletopEnv {
     return images;
   }
 
-  void sample_frame(ChunkRecord& record) {
+  // Runs on the pool thread.
+  ChunkRecord run_chunk(const ActionChunk& chunk) {
+    ChunkRecorder recorder(world_.arm(), world_.gripper_command(), world_.steps(), action_scales());
+    const std::vector<int> frames = ChunkRecorder::frame_steps(chunk.execute_steps);
+    for (int i = 0; i < chunk.execute_steps; ++i) {
+      const Eigen::Matrix<double, 7, 1> a = chunk.actions.row(i).head<7>().transpose();
+      world_.step(a);
+      recorder.stepped(a, world_.arm(), world_.gripper_command(), world_.steps());
+      if (options_.record_frames && frames.size() > 1 && i + 1 == frames.front()) recorder.add_frame(frame_now());
+    }
+    if (options_.record_frames) recorder.add_frame(frame_now());
+    return std::move(recorder).finish(world_.arm(), world_.gripper_command(), world_.steps());
+  }
+
+  Frame frame_now() {
     Frame frame;
     frame.step = world_.steps();
     frame.images = render_cameras();
-    record.frames.push_back(std::move(frame));
+    return frame;
   }
-
-  // Runs on the pool thread.
-  ChunkRecord run_chunk(const ActionChunk& chunk) {
-    ChunkRecord record;
-    ArmTelemetry t;
-    const ArmState start = world_.arm();
-    record.start_pose.push_back(start.ee_pose);
-    t.aperture_start_mm = start.aperture_mm;
-    record.first_step = world_.steps();
-    Eigen::Vector3d previous = start.ee_pose.translation();
-    double command = world_.gripper_command();
-    std::optional<GripperEvent> pending;  // a transition whose fingers are still moving
-    std::int64_t settle_at = 0;
-    for (int i = 0; i < chunk.execute_steps; ++i) {
-      Eigen::Matrix<double, 7, 1> a = chunk.actions.row(i).head<7>().transpose();
-      world_.step(a);
-      const ArmState now = world_.arm();
-      t.commanded_translation_m += a.head<3>().cwiseMax(-1).cwiseMin(1) * TabletopWorld::translation_scale_m;
-      t.commanded_rotation_rad += std::abs(std::clamp(a[5], -1.0, 1.0)) * TabletopWorld::rotation_scale_rad;
-      t.achieved_travel_m += (now.ee_pose.translation() - previous).norm();
-      t.max_contact_force_n = std::max(t.max_contact_force_n, now.contact_force_n);
-      previous = now.ee_pose.translation();
-      if (world_.gripper_command() != command) {
-        command = world_.gripper_command();
-        if (pending) record.gripper_events.push_back(unsettled(*pending, now));  // overtaken by the next command
-        pending = GripperEvent{world_.steps(), command > 0 ? GripperEventKind::closed : GripperEventKind::opened, 0.0,
-                               0, now.ee_pose.translation()};
-        settle_at = world_.steps() + settle_steps;
-      }
-      if (pending && world_.steps() >= settle_at) {
-        pending->aperture_mm = now.aperture_mm;
-        record.gripper_events.push_back(*pending);
-        pending.reset();
-      }
-      if (options_.record_frames && i + 1 == chunk.execute_steps / 2) sample_frame(record);
-    }
-    const ArmState end = world_.arm();
-    // An event belongs to the chunk in which it happened: one still settling is reported here, marked so.
-    if (pending) record.gripper_events.push_back(unsettled(*pending, end));
-    t.gripper_command = world_.gripper_command();
-    t.aperture_mm = end.aperture_mm;
-    t.ee_pose_end = end.ee_pose;
-    record.arms.push_back(t);
-    record.end_pose.push_back(end.ee_pose);
-    record.end_step = world_.steps();
-    if (options_.record_frames) sample_frame(record);
-    return record;
-  }
-
-  static GripperEvent unsettled(GripperEvent event, const ArmState& now) {
-    event.aperture_mm = now.aperture_mm;
-    event.settled = false;
-    return event;
-  }
-
-  static constexpr std::int64_t settle_steps = 8;  // the fingers come to rest within this many steps [steps]
 
   TabletopWorld& world_;
   C& clock_;

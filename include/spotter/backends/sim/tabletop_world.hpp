@@ -8,6 +8,7 @@
 // to the calling thread). The privileged accessors (object poses, the success predicate) exist for the
 // oracle and the scripted policy; the supervisor never gets this type.
 #include <Eigen/Geometry>
+#include <array>
 #include <cstdint>
 #include <memory>
 #include <string>
@@ -101,6 +102,38 @@ class TabletopWorld {
   explicit TabletopWorld(std::unique_ptr<Impl> impl);
   std::unique_ptr<Impl> impl_;
 };
+
+/// What the scripted stand-in policy reads of the simulator at a chunk boundary (privileged: the policy is a
+/// stand-in for a VLA, never the supervisor). A simulator service sends it on its oracle port only.
+struct TabletopTruth {
+  ArmState arm;
+  double gripper_command = -1.0;  // the latched command: -1 open, +1 closed
+  Eigen::Vector3d plate = Eigen::Vector3d::Zero();
+  Eigen::Vector3d handle = Eigen::Vector3d::Zero();
+  static constexpr std::array<std::string_view, 3> object_names{"lime", "cube", "can"};
+  std::array<Eigen::Vector3d, 3> objects{};  // in object_names' order [m]
+  std::array<bool, 3> held{};
+  Eigen::Vector3d object(std::string_view name) const { return objects[index(name)]; }
+  bool holds(std::string_view name) const { return held[index(name)]; }
+  static std::size_t index(std::string_view name) {
+    for (std::size_t i = 0; i < object_names.size(); ++i)
+      if (object_names[i] == name) return i;
+    return 0;
+  }
+};
+
+inline TabletopTruth truth_of(const TabletopWorld& world) {
+  TabletopTruth t;
+  t.arm = world.arm();
+  t.gripper_command = world.gripper_command();
+  t.plate = world.plate_position();
+  t.handle = world.handle_position();
+  for (std::size_t i = 0; i < t.object_names.size(); ++i) {
+    t.objects[i] = world.object_position(t.object_names[i]);
+    t.held[i] = world.object_held(t.object_names[i]);
+  }
+  return t;
+}
 
 /// The success predicate as a separate type, held by the evaluation harness only.
 class TabletopOracle {

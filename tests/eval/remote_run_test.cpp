@@ -1,0 +1,169 @@
+// The evaluation through the simulator-service protocol (world.kind = "remote") against the embedded world served
+// on 127.0.0.1 by `spotter serve-world`'s server: the same result lines as in-process for the same episodes, a
+// service gone mid-run ends episodes with env_failure and the run goes on, and an absent service or oracle port is
+// named before the first episode.
+#include <unistd.h>
+
+#include <catch2/catch.hpp>
+#include <filesystem>
+#include <regex>
+
+#include "simservice/fake_service.hpp"
+#include "spotter/backends/sim/tabletop_world.hpp"
+#include "spotter/backends/simservice/world_server.hpp"
+#include "spotter/eval/run.hpp"
+
+using namespace spotter;
+using namespace spotter::eval;
+
+namespace {
+
+std::string fresh_dir(const std::string& name) {
+  const auto dir =
+      (std::filesystem::temp_directory_path() / ("spotter_remote_run_" + name + "_" + std::to_string(::getpid())))
+          .string();
+  std::filesystem::remove_all(dir);
+  return dir;
+}
+
+std::unique_ptr<simservice::WorldServer> serve() {
+  simservice::WorldServerOptions o;
+  o.max_sessions = 4;
+  auto server = simservice::WorldServer::start(o);
+  REQUIRE(server.has_value());
+  return std::move(*server);
+}
+
+EvalConfig remote_config(const simservice::WorldServer& server, const std::string& out) {
+  EvalConfig c;
+  c.run.out = out;
+  c.world.kind = "remote";
+  c.world.url = server.url();
+  c.world.oracle_url = server.oracle_url();
+  return c;
+}
+
+/// A line as JSON without what names the run (the config's hash, the trace file).
+std::string comparable(ResultLine l) {
+  l.config.clear();
+  l.trace.clear();
+  return to_json(l);
+}
+
+std::vector<ResultLine> run_lines(const EvalConfig& c, const std::vector<EpisodeId>& set, const RunOptions& o = {}) {
+  auto report = run_evaluation(c, set, o);
+  REQUIRE(report.has_value());
+  if (report->failure) FAIL(report->failure->message);
+  auto file = read_results(report->results_path);
+  REQUIRE(file.has_value());
+  auto lines = file->lines;
+  std::sort(lines.begin(), lines.end(), [](const ResultLine& a, const ResultLine& b) {
+    return std::tie(a.task, a.episode, a.arm) < std::tie(b.task, b.episode, b.arm);
+  });
+  return lines;
+}
+
+}  // namespace
+
+TEST_CASE("an evaluation through the protocol writes the same result lines as the in-process world", "[eval][remote]") {
+  auto server = serve();
+  std::vector<std::string> tasks;
+  for (const auto& t : sim::builtin_tasks()) tasks.push_back(t.id);
+  const auto set = grid_set(tasks, 500, 1);
+  EvalConfig local;
+  local.run.arms = {Arm::alone, Arm::spotter, Arm::oracle_retry, Arm::sync};
+  local.run.out = fresh_dir("local");
+  local.run.lanes = 2;
+  EvalConfig remote = remote_config(*server, fresh_dir("remote"));
+  remote.run.arms = local.run.arms;
+  remote.run.lanes = 2;
+  REQUIRE(preflight(remote, nullptr));
+  const auto a = run_lines(local, set);
+  const auto b = run_lines(remote, set);
+  REQUIRE(a.size() == set.size() * local.run.arms.size());
+  REQUIRE(b.size() == a.size());
+  int repaired = 0;
+  for (std::size_t i = 0; i < a.size(); ++i) {
+    CAPTURE(a[i].task, a[i].episode, to_string(a[i].arm));
+    CHECK(comparable(b[i]) == comparable(a[i]));  // every field: success, end, steps, times, judge calls, ...
+    repaired += a[i].interventions;
+  }
+  CHECK(repaired > 0);             // the comparison covers repairs (servo, depth, camera models), not only the policy
+  CHECK(server->sessions() == 0);  // every session was closed
+  std::filesystem::remove_all(local.run.out);
+  std::filesystem::remove_all(remote.run.out);
+}
+
+namespace {
+/// Stops the service once the first line is written: the later episodes find it gone.
+struct StopAfterFirstLine : Progress {
+  std::unique_ptr<simservice::WorldServer>* server;
+  void started(std::size_t, const std::vector<Arm>&, const std::vector<ResultLine>&) override {}
+  void finished(const ResultLine&) override { server->reset(); }
+  void stopping() override {}
+};
+}  // namespace
+
+TEST_CASE("a simulator service gone mid-run ends its episodes with env_failure and the run goes on", "[eval][remote]") {
+  auto server = serve();
+  EvalConfig c = remote_config(*server, fresh_dir("gone"));
+  c.run.arms = {Arm::alone};
+  c.run.lanes = 1;
+  c.world.timeout_s = 5;
+  StopAfterFirstLine stop;
+  stop.server = &server;
+  RunOptions o;
+  o.progress = &stop;
+  auto report = run_evaluation(c, grid_set({"OpenDrawer"}, 500, 3), o);
+  REQUIRE(report.has_value());
+  CHECK_FALSE(report->failure.has_value());
+  auto file = read_results(report->results_path);
+  REQUIRE(file.has_value());
+  REQUIRE(file->lines.size() == 3);
+  CHECK(file->lines[0].end != "env_failure");
+  for (std::size_t i = 1; i < 3; ++i) {
+    CAPTURE(i, file->lines[i].end_detail);
+    CHECK(file->lines[i].end == "env_failure");
+    CHECK_FALSE(file->lines[i].success);
+    CHECK_THAT(file->lines[i].end_detail, Catch::Contains("simulator service") && Catch::Contains("127.0.0.1"));
+  }
+  std::filesystem::remove_all(c.run.out);
+}
+
+TEST_CASE("an absent simulator service, or an oracle URL that is not its oracle port, is named before any episode",
+          "[eval][remote]") {
+  auto server = serve();
+  EvalConfig c = remote_config(*server, fresh_dir("absent"));
+  c.world.url = "http://127.0.0.1:1";
+  auto absent = preflight(c, nullptr);
+  REQUIRE_FALSE(absent.has_value());
+  CHECK_THAT(absent.error_value().message,
+             Catch::Contains("the simulator service does not answer") && Catch::Contains("http://127.0.0.1:1"));
+  c.world.url = server->url();
+  c.world.oracle_url = server->url();  // the protocol's port, not the oracle's
+  auto wrong = preflight(c, nullptr);
+  REQUIRE_FALSE(wrong.has_value());
+  CHECK_THAT(wrong.error_value().message, Catch::Contains("oracle port does not answer"));
+  c.world.oracle_url = server->oracle_url();
+  CHECK(preflight(c, nullptr).has_value());
+  c.world.image_px = 256;  // the server renders 128 px
+  auto size = check_tasks(c, grid_set({"OpenDrawer"}, 1, 1));
+  REQUIRE_FALSE(size.has_value());
+  CHECK_THAT(size.error_value().message, Catch::Contains("serve-world --image-px 256"));
+}
+
+TEST_CASE("the scripted stand-in needs the embedded world's privileged state, which a robosuite-like service lacks",
+          "[eval][remote]") {
+  test::FakeService service;  // python/spotter_sim_server.py --env fake
+  EvalConfig c;
+  c.world.kind = "remote";
+  c.world.url = service.url;
+  c.world.oracle_url = service.oracle_url;
+  REQUIRE(preflight(c, nullptr).has_value());
+  auto unknown = check_tasks(c, grid_set({"PickLimeToPlate"}, 1, 1));
+  REQUIRE_FALSE(unknown.has_value());
+  CHECK_THAT(unknown.error_value().message, Catch::Contains("has no task \"PickLimeToPlate\""));
+  auto scripted = check_tasks(c, grid_set({"FakeLift"}, 1, 1));
+  REQUIRE_FALSE(scripted.has_value());
+  CHECK_THAT(scripted.error_value().message, Catch::Contains("use `spotter serve-world`, or a policy server"));
+}
