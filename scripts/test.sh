@@ -16,7 +16,7 @@ if [[ "${1:-}" == "--sanitize" ]]; then
     spotter_policy_tests spotter_sim_tests spotter_simservice_tests spotter_eval_tests spotter_cli
   export ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
   export LSAN_OPTIONS="suppressions=$root/tests/sanitizers/lsan.supp:print_suppressions=0"
-  export TSAN_OPTIONS=halt_on_error=1:second_deadlock_stack=1
+  export TSAN_OPTIONS="halt_on_error=1:second_deadlock_stack=1:suppressions=$root/tests/sanitizers/tsan.supp"
   export LP_NUM_THREADS=0  # llvmpipe renders on the calling thread: no uninstrumented Mesa threads
   "$build/tests/spotter_core_tests"
   "$build/tests/spotter_runtime_tests"
