@@ -57,3 +57,16 @@ if(TARGET spotter_mujoco AND TARGET spotter_policy)
       "openpi server metadata: .*spotter openpi fixture.*policy server: [0-9]+ inferences, round trip [0-9.]+ ms, server [0-9.]+ ms")
   endif()
 endif()
+
+# A Franka Research 3 over a ZeroMQ bridge (examples/franka), tested against the bridge's loopback fake.
+find_package(cppzmq QUIET)
+if(cppzmq_FOUND)
+  add_executable(spotter_franka 07_franka_robot.cpp)
+  target_include_directories(spotter_franka PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+  target_link_libraries(spotter_franka PRIVATE spotter::spotter cppzmq spotter_warnings)
+  if(SPOTTER_BUILD_TESTS)
+    add_test(NAME example_franka_fake COMMAND spotter_franka --fake --chunks 2)
+    set_tests_properties(example_franka_fake PROPERTIES PASS_REGULAR_EXPRESSION
+      "budget_spent .*40 steps in [0-9.]+ s.*safety: 0 steps speed-capped, 0 clamped to the workspace, emergency stop: no")
+  endif()
+endif()

@@ -2,7 +2,7 @@
 # Installs what is missing, builds everything, and runs every test; exits non-zero on any failure.
 #   scripts/test.sh                       the full suite (warnings are errors)
 #   scripts/test.sh --sanitize LIST       every component's tests (core, runtime, transport, policy clients, world,
-#                                         simulator service, evaluation) under -fsanitize=LIST (e.g. address,undefined)
+#                                         simulator service, robot example, evaluation) under -fsanitize=LIST
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 "$root/scripts/install-deps.sh"
@@ -13,7 +13,7 @@ if [[ "${1:-}" == "--sanitize" ]]; then
   cmake -S "$root" -B "$build" -DCMAKE_BUILD_TYPE=Debug -DSPOTTER_WARNINGS_AS_ERRORS=ON \
     -DSPOTTER_SANITIZE="$sanitizers" -DSPOTTER_BUILD_EXAMPLES=ON -DSPOTTER_INSTALL=OFF >/dev/null
   cmake --build "$build" -j"$jobs" --target spotter_core_tests spotter_runtime_tests spotter_vlm_tests \
-    spotter_policy_tests spotter_sim_tests spotter_simservice_tests spotter_eval_tests spotter_cli
+    spotter_policy_tests spotter_sim_tests spotter_simservice_tests spotter_robot_tests spotter_eval_tests spotter_cli
   export ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
   export LSAN_OPTIONS="suppressions=$root/tests/sanitizers/lsan.supp:print_suppressions=0"
   export TSAN_OPTIONS="halt_on_error=1:second_deadlock_stack=1:suppressions=$root/tests/sanitizers/tsan.supp"
@@ -24,6 +24,7 @@ if [[ "${1:-}" == "--sanitize" ]]; then
   "$build/tests/spotter_policy_tests"  # the NPZ codec, WebSocket framing and both policy clients
   "$build/tests/spotter_sim_tests"
   "$build/tests/spotter_simservice_tests"  # the simulator-service protocol: served world, Python server, client
+  "$build/tests/spotter_robot_tests"  # the Franka example adapter against its ZeroMQ bridge's loopback fake
   # The evaluation: lanes as threads (each its own world, GL context and io_context) and as coroutines against a
   # loopback VLM server; the spotter program killed and interrupted at random points, instrumented too.
   "$build/tests/spotter_eval_tests"

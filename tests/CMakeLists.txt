@@ -63,6 +63,14 @@ if(TARGET spotter_simservice)
     SPOTTER_SIM_SERVER="${PROJECT_SOURCE_DIR}/python/spotter_sim_server.py")
 endif()
 
+# The Franka example adapter (examples/franka) against its ZeroMQ bridge's loopback fake.
+find_package(cppzmq QUIET)
+if(cppzmq_FOUND)
+  spotter_test(spotter_robot_tests robot/franka_test.cpp)
+  target_include_directories(spotter_robot_tests PRIVATE ${PROJECT_SOURCE_DIR}/examples)
+  target_link_libraries(spotter_robot_tests PRIVATE cppzmq)
+endif()
+
 # The evaluation: configs, sets, results, resume, shards, lanes (on the embedded world), and the CLI killed at
 # random points.
 if(TARGET spotter_eval)

@@ -385,6 +385,8 @@ std::string config_hash(const EvalConfig& c) {
   what.supervisor.vlm.key_env.clear();
   what.supervisor.vlm.key_file.clear();
   what.policy.key_env.clear();
+  what.world.url.clear();  // a simulator service restarted on another port is the same experiment (resume works)
+  what.world.oracle_url.clear();
   return fmt::format("{:016x}", fnv1a(to_toml(what)));
 }
 

@@ -462,14 +462,6 @@ result<sim::TaskSpec> remote_task(const simservice::WorldInfo& info, const std::
   return fail(errc::invalid_input, fmt::format("the simulator service at {} has no task \"{}\"", info.simulator, id));
 }
 
-/// A line for an episode whose world could not be set up: it ends with env_failure, unscored; the run goes on.
-ResultLine env_failure_line(const EpisodeId& id, Arm arm, const error& e, const std::string& hash) {
-  EpisodeResult r;
-  r.end_reason = EndReason::env_failure;
-  r.end_detail = e.describe();
-  return line_of(id, arm, false, r, Trace{}, hash);
-}
-
 /// One episode of one arm on a simulator service (world.kind = "remote").
 template <class Clock>
 task<result<EpisodeRecord>> remote_episode(Clock& clock, const EvalConfig& c, const std::string& hash,
@@ -478,8 +470,10 @@ task<result<EpisodeRecord>> remote_episode(Clock& clock, const EvalConfig& c, co
   std::optional<vlm::HttpClient> own_http;  // a virtual-clock lane's own: its io_context is the episode's
   vlm::HttpClient& http = remote != nullptr ? remote->http : own_http.emplace(clock.context().get_executor());
   const duration timeout = from_seconds(c.world.timeout_s);
+  // A service that cannot be reached before the episode starts stops the run (no line: resume runs it later); one
+  // that fails during the episode ends that episode with env_failure.
   auto info = co_await simservice::fetch_info(http, clock, c.world.url, timeout);
-  if (!info) co_return EpisodeRecord{env_failure_line(id, arm, info.error_value(), hash), Trace{}};
+  if (!info) co_return unexpected{info.error_value()};
   auto spec = remote_task(*info, id.task);
   if (!spec) co_return unexpected{spec.error_value()};
   const std::uint64_t env_seed = sim::environment_seed(id.seed, id.episode);
@@ -490,10 +484,10 @@ task<result<EpisodeRecord>> remote_episode(Clock& clock, const EvalConfig& c, co
   simservice::RemoteEnv<Clock> env(http, clock, options, *info);
   simservice::RemoteOracle<Clock> oracle(http, clock, c.world.oracle_url, env.session(), timeout);
   if (auto opened = co_await env.open(id.task, id.seed, id.episode, options.record_frames); !opened)
-    co_return EpisodeRecord{env_failure_line(id, arm, opened.error_value(), hash), Trace{}};
+    co_return unexpected{opened.error_value()};
   if (auto ok = co_await oracle.refresh(); !ok) {
     co_await env.close();
-    co_return EpisodeRecord{env_failure_line(id, arm, ok.error_value(), hash), Trace{}};
+    co_return unexpected{ok.error_value()};
   }
   OracleRefreshingEnv<Clock> harness_env(env, oracle);
   WorldHooks hooks;

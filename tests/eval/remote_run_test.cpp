@@ -95,7 +95,7 @@ TEST_CASE("an evaluation through the protocol writes the same result lines as th
 }
 
 namespace {
-/// Stops the service once the first line is written: the later episodes find it gone.
+/// Stops the service once the first line is written: the next episode finds it gone.
 struct StopAfterFirstLine : Progress {
   std::unique_ptr<simservice::WorldServer>* server;
   void started(std::size_t, const std::vector<Arm>&, const std::vector<ResultLine>&) override {}
@@ -104,29 +104,68 @@ struct StopAfterFirstLine : Progress {
 };
 }  // namespace
 
-TEST_CASE("a simulator service gone mid-run ends its episodes with env_failure and the run goes on", "[eval][remote]") {
+TEST_CASE("a simulator service gone between episodes stops the run, and the run resumes once it is back",
+          "[eval][remote]") {
   auto server = serve();
   EvalConfig c = remote_config(*server, fresh_dir("gone"));
   c.run.arms = {Arm::alone};
   c.run.lanes = 1;
-  c.world.timeout_s = 5;
+  const auto set = grid_set({"OpenDrawer"}, 500, 3);
   StopAfterFirstLine stop;
   stop.server = &server;
   RunOptions o;
   o.progress = &stop;
-  auto report = run_evaluation(c, grid_set({"OpenDrawer"}, 500, 3), o);
+  auto report = run_evaluation(c, set, o);
   REQUIRE(report.has_value());
-  CHECK_FALSE(report->failure.has_value());
-  auto file = read_results(report->results_path);
+  REQUIRE(report->failure.has_value());
+  CHECK_THAT(report->failure->message, Catch::Contains("simulator service") && Catch::Contains(c.world.url));
+  CHECK(report->ran == 1);
+  // Another service, on other ports: the same experiment (the URLs are not in the config's hash), resumed.
+  auto again = serve();
+  c.world.url = again->url();
+  c.world.oracle_url = again->oracle_url();
+  auto resumed = run_evaluation(c, set, RunOptions{});
+  REQUIRE(resumed.has_value());
+  CHECK_FALSE(resumed->failure.has_value());
+  CHECK(resumed->skipped == 1);
+  CHECK(resumed->ran == 2);
+  auto file = read_results(resumed->results_path);
   REQUIRE(file.has_value());
   REQUIRE(file->lines.size() == 3);
-  CHECK(file->lines[0].end != "env_failure");
-  for (std::size_t i = 1; i < 3; ++i) {
-    CAPTURE(i, file->lines[i].end_detail);
-    CHECK(file->lines[i].end == "env_failure");
-    CHECK_FALSE(file->lines[i].success);
-    CHECK_THAT(file->lines[i].end_detail, Catch::Contains("simulator service") && Catch::Contains("127.0.0.1"));
-  }
+  for (const auto& l : file->lines) CHECK(l.end != "env_failure");
+  std::filesystem::remove_all(c.run.out);
+}
+
+TEST_CASE("a simulator service that dies mid-episode ends that episode with env_failure, its line says why",
+          "[eval][remote][policy]") {
+  test::FakeService service({"--fake-exit-after", "20"});    // python/spotter_sim_server.py --env fake
+  test::PythonServer policy_server("npz_policy_server.py");  // FakeEnv has no stand-in policy: a policy server
+  EvalConfig c;
+  c.run.out = fresh_dir("dies");
+  c.run.arms = {Arm::alone};
+  c.run.lanes = 1;
+  c.world.kind = "remote";
+  c.world.url = service.url;
+  c.world.oracle_url = service.oracle_url;
+  c.world.timeout_s = 5;
+  c.policy.kind = "http-npz";
+  c.policy.url = policy_server.http("/ok");
+  c.policy.cameras = {"front", "front", "wrist"};
+  REQUIRE(preflight(c, nullptr).has_value());
+  const auto set = grid_set({"FakeLift"}, 0, 2);
+  REQUIRE(check_tasks(c, set).has_value());
+  auto report = run_evaluation(c, set, RunOptions{});
+  REQUIRE(report.has_value());
+  REQUIRE(report->failure.has_value());  // the second episode finds no service: the run stops, resumable
+  auto file = read_results(report->results_path);
+  REQUIRE(file.has_value());
+  REQUIRE(file->lines.size() == 1);
+  const ResultLine& l = file->lines[0];
+  CHECK(l.end == "env_failure");
+  CHECK_FALSE(l.success);
+  CHECK(l.steps == 16);  // the first chunk ran; the second died on its 5th step
+  CHECK_THAT(l.end_detail, Catch::Contains("execute() failed") && Catch::Contains("step") &&
+                               Catch::Contains("has the service stopped?"));
   std::filesystem::remove_all(c.run.out);
 }
 
