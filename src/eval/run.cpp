@@ -270,18 +270,17 @@ struct WorldHooks {
 /// One episode of one arm on `env`, on `clock` (a VirtualClock, or a RealClock with VLM or policy servers).
 template <class Clock, class Env>
 task<result<EpisodeRecord>> episode_on(Clock& clock, const EvalConfig& c, const std::string& hash, const EpisodeId& id,
-                                       Arm arm, const sim::TaskSpec& spec_ref, std::uint64_t env_seed, Env& env,
+                                       Arm arm, const sim::TaskSpec& spec, std::uint64_t env_seed, Env& env,
                                        WorldHooks& hooks, RemoteShared* remote, const std::string& stream_path) {
-  const sim::TaskSpec* spec = &spec_ref;
   sim::FailureRates rates;
   rates.missed_grasp = c.policy.missed_grasp;
   rates.premature_release = c.policy.premature_release;
   rates.wrong_object = c.policy.wrong_object;
   rates.retry_by_chance = c.policy.retry_by_chance;
   const bool pi05 = c.episode.policy == "pi05";
-  sim::ScriptedTabletopPolicy scripted(*spec, hooks.policy_truth, env_seed + 7, pi05 ? 50 : 32, pi05 ? 25 : 16, rates);
+  sim::ScriptedTabletopPolicy scripted(spec, hooks.policy_truth, env_seed + 7, pi05 ? 50 : 32, pi05 ? 25 : 16, rates);
   const latency::Profile profile = latency_profile(c);
-  const EpisodeConfig config = episode_config(c, arm, spec->id, spec->instruction, spec->official_steps);
+  const EpisodeConfig config = episode_config(c, arm, spec.id, spec.instruction, spec.official_steps);
   auto done = [&] { return hooks.succeeded(); };
 
   EpisodeRecord record;
@@ -342,7 +341,7 @@ task<result<EpisodeRecord>> episode_on(Clock& clock, const EvalConfig& c, const 
     heuristic::TelemetryScreener telemetry;
     heuristic::VisionJudge vision;
     FixedRetryJudge fixed_retry;
-    OracleDetector oracle_detector(*spec, hooks.detector_truth);
+    OracleDetector oracle_detector(spec, hooks.detector_truth);
     std::unique_ptr<AnyScreener> screener;
     std::unique_ptr<AnyJudge> judge;
     // VLM backends (supervisor.kind = "vlm").

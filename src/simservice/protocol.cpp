@@ -384,7 +384,8 @@ result<sim::TabletopTruth> get_truth(const Message& m) {
   const auto n = static_cast<std::int64_t>(t.objects.size());
   auto plate = doubles(m, "truth/plate", 3, method);
   auto handle = doubles(m, "truth/handle", 3, method);
-  // A body a scene lacks is NaN in the world; on the wire it would be refused, so the server sends what it has.
+  // Object positions are not checked for finiteness: a body a scene lacks is NaN in the world, and the stand-in
+  // never reads it.
   const Array* objects = m.find("truth/objects");
   auto held = doubles(m, "truth/held", n, method);
   if (!plate || !handle || !held)

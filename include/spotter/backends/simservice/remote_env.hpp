@@ -83,6 +83,10 @@ task<result<Message>> exchange(vlm::HttpClient& http, Clock& clock, vlm::HttpReq
       if (!parsed || !parsed->is_object())
         co_return fail(errc::invalid_reply,
                        fmt::format("simulator service, {}: the reply is not a JSON object", method));
+      if (const json::Value* v = parsed->find("version");
+          v != nullptr && (!v->is_number() || v->number() != protocol_version))
+        co_return fail(errc::invalid_reply,
+                       fmt::format("simulator service, {}: the reply is not of version {}", method, protocol_version));
       m.meta = std::move(*parsed);
       co_return m;
     }
