@@ -60,7 +60,8 @@ if(TARGET spotter_simservice)
   target_link_libraries(spotter_simservice_tests PRIVATE spotter::simservice)
   target_compile_definitions(spotter_simservice_tests PRIVATE
     SPOTTER_POLICY_FIXTURES="${CMAKE_CURRENT_SOURCE_DIR}/policy/fixtures"
-    SPOTTER_SIM_SERVER="${PROJECT_SOURCE_DIR}/python/spotter_sim_server.py")
+    SPOTTER_SIM_SERVER="${PROJECT_SOURCE_DIR}/python/spotter_sim_server.py"
+    SPOTTER_FAKE_ROBOSUITE="${CMAKE_CURRENT_SOURCE_DIR}/simservice/fake_robosuite")
 endif()
 
 # The Franka example adapter (examples/franka) against its ZeroMQ bridge's loopback fake.

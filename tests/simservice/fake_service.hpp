@@ -13,9 +13,11 @@
 
 namespace spotter::test {
 
-/// The Python server with FakeEnv; its first line names both ports.
+/// The Python server with FakeEnv (or `--env robosuite` over the robosuite test double of
+/// tests/simservice/fake_robosuite); its first line names both ports.
 struct FakeService {
-  explicit FakeService(std::vector<std::string> extra = {}) : process(SPOTTER_SIM_SERVER, args(std::move(extra))) {
+  explicit FakeService(std::vector<std::string> extra = {}, const std::string& env = "fake")
+      : process(SPOTTER_SIM_SERVER, args(std::move(extra), env)) {
     std::smatch m;
     const std::regex ports(R"(on (http://127\.0\.0\.1:\d+), oracle port (http://127\.0\.0\.1:\d+))");
     if (!std::regex_search(process.first_line(), m, ports))
@@ -23,8 +25,8 @@ struct FakeService {
     url = m[1];
     oracle_url = m[2];
   }
-  static std::vector<std::string> args(std::vector<std::string> extra) {
-    std::vector<std::string> a{"--env", "fake", "--max-sessions", "2"};
+  static std::vector<std::string> args(std::vector<std::string> extra, const std::string& env) {
+    std::vector<std::string> a{"--env", env, "--max-sessions", "2"};
     a.insert(a.end(), extra.begin(), extra.end());
     return a;
   }

@@ -1,6 +1,7 @@
 // The protocol layer of python/spotter_sim_server.py (the robosuite / RoboCasa server), tested with its FakeEnv
 // test double on 127.0.0.1: the C++ client against the Python server, round trips and error paths, and the
 // service dying mid-episode.
+#include <stdlib.h>
 #include <unistd.h>
 
 #include <catch2/catch.hpp>
@@ -234,4 +235,71 @@ CO_TEST_CASE("a simulator that fails mid-chunk, or a service that dies, is an er
   CHECK_THAT(died.error_value().message,
              Catch::Contains("step") && Catch::Contains(dying.url) && Catch::Contains("has the service stopped?"));
   CHECK(WEXITSTATUS(dying.process.wait()) == 3);
+}
+
+CO_TEST_CASE("the robosuite adapter keeps robosuite's conventions: flipped images, linear depth, OpenCV camera pose",
+             "[simservice][python]") {
+  // tests/simservice/fake_robosuite: a TEST DOUBLE of robosuite that renders in OpenGL row order with MuJoCo depth.
+  ::setenv("PYTHONPATH", SPOTTER_FAKE_ROBOSUITE, 1);
+  FakeService service({"--robosuite-env", "Lift", "--cameras", "agentview,eye", "--image-px", "16", "--steps", "200"},
+                      "robosuite");
+  vlm::HttpClient http(co.context.get_executor());
+  auto info = co_await fetch_info(http, co.clock, service.url, std::chrono::seconds(10));
+  REQUIRE(info.has_value());
+  CHECK(info->simulator == "RobosuiteEnv");
+  REQUIRE(info->cameras.size() == 2);
+  CHECK(info->cameras[1].name == "eye");
+  REQUIRE(info->tasks.size() == 1);
+  CHECK(info->tasks[0].official_steps == 200);
+  RemoteEnv<RealClock> env(http, co.clock, options(service), *info);
+  auto opened = co_await env.open("Lift", 3, 1);
+  REQUIRE(opened.has_value());
+  auto o = co_await env.observe();
+  REQUIRE(o.has_value());
+  const Image& image = o->images.at(0).image;
+  CHECK(image.rgb[0] == 255);  // robosuite's last row is the picture's top: row 0 after the flip
+  CHECK(image.rgb[15 * 16 * 3] == 0);
+  const ArmState& arm = o->arms.at(0);
+  CHECK(arm.ee_pose.translation().isApprox(Eigen::Vector3d(0.1, 0, 1.0)));
+  CHECK(arm.ee_pose.linear().isApprox(Eigen::AngleAxisd(M_PI / 2, Eigen::Vector3d::UnitZ()).toRotationMatrix()));
+  CHECK(arm.aperture_mm == Approx(40.0));     // 1000 (q0 - q1)
+  CHECK(arm.contact_force_n == Approx(5.0));  // |ee_force|
+  auto camera = env.camera_model("agentview");
+  REQUIRE(camera.has_value());
+  CHECK(camera->intrinsics(0, 0) == Approx(8.0 / std::tan(M_PI / 8)));
+  CHECK(camera->world_from_camera.linear().isApprox(Eigen::Vector3d(1, -1, -1).asDiagonal().toDenseMatrix()));
+  CHECK(camera->far_m == Approx(100.0));  // zfar x extent
+  auto depth = co_await env.depth("agentview");
+  REQUIRE(depth.has_value());
+  const double near = 0.02, far = 100.0;
+  CHECK(depth->at(0, 0) == Approx(near / (1 - 0.25 * (1 - near / far))));  // flipped and made linear
+  CHECK(depth->at(15, 0) == Approx(near / (1 - 0.5 * (1 - near / far))));
+  ActionChunk close;
+  close.actions = Eigen::MatrixXd::Zero(4, 7);
+  close.actions.col(0).setConstant(1.0);
+  close.actions.col(6).setConstant(1.0);
+  close.execute_steps = 4;
+  auto record = co_await env.execute(close);
+  REQUIRE(record.has_value());
+  CHECK(record->end_pose.at(0).translation().x() == Approx(0.3));  // OSC_POSE: 4 x 5 cm
+  REQUIRE(record->gripper_events.size() == 1);
+  CHECK(record->gripper_events[0].kind == GripperEventKind::closed);
+  CHECK(record->arms.at(0).aperture_mm == 0.0);
+  ServoCommand up;
+  up.arms.push_back(ArmCommand{0, Eigen::Vector3d(0, 0, 0.01), Eigen::Vector3d::Zero(), 1.0});
+  auto snap = co_await env.snapshot();
+  REQUIRE(snap.has_value());
+  auto arms = co_await env.servo(up);
+  REQUIRE(arms.has_value());
+  CHECK(arms->at(0).ee_pose.translation().z() == Approx(1.01));
+  auto restored = co_await env.restore(*snap);
+  REQUIRE(restored.has_value());
+  auto back = co_await env.observe();
+  REQUIRE(back.has_value());
+  CHECK(back->arms.at(0).ee_pose.translation().z() == Approx(1.0));
+  RemoteOracle<RealClock> oracle(http, co.clock, service.oracle_url, env.session());
+  auto success = co_await oracle.refresh();
+  REQUIRE(success.has_value());
+  CHECK_FALSE(*success);
+  ::unsetenv("PYTHONPATH");
 }
