@@ -35,10 +35,18 @@
 #include "spotter/codec/json.hpp"
 #include "spotter/codec/json_escape.hpp"
 #include "spotter/core/error.hpp"
+#include "spotter/core/names.hpp"
 
 namespace spotter::franka {
 
 enum class BridgeMode { idle, tracking, holding, stopped };
+}  // namespace spotter::franka
+template <>
+struct spotter::enum_names<spotter::franka::BridgeMode> {
+  static constexpr std::array<std::string_view, 4> names{"idle", "tracking", "holding", "stopped"};
+};
+static_assert(spotter::names_every_enumerator(spotter::franka::BridgeMode::stopped));
+namespace spotter::franka {
 
 struct BridgeState {
   bool ok = true;
@@ -51,11 +59,6 @@ struct BridgeState {
   double time_s = 0;
   std::string stop_reason;
 };
-
-inline std::string_view mode_name(BridgeMode m) {
-  constexpr std::array<std::string_view, 4> names{"idle", "tracking", "holding", "stopped"};
-  return names[static_cast<std::size_t>(m)];
-}
 
 inline std::string pose_json(const Eigen::Isometry3d& pose) {
   std::string out = "[";
@@ -79,7 +82,7 @@ inline result<Eigen::Isometry3d> pose_of_json(const json::Value* v) {
 inline std::string state_json(const BridgeState& s) {
   std::string out =
       fmt::format(R"({{"ok":{},"mode":"{}","seq":{},"pose":{},"gripper_width_m":{},)", s.ok ? "true" : "false",
-                  mode_name(s.mode), s.seq, pose_json(s.pose), s.gripper_width_m);
+                  to_string(s.mode), s.seq, pose_json(s.pose), s.gripper_width_m);
   out += fmt::format(R"("external_force_n":[{},{},{}],"time_s":{},"error":)", s.external_force_n.x(),
                      s.external_force_n.y(), s.external_force_n.z(), s.time_s);
   append_json_string(out, s.error);
@@ -97,11 +100,7 @@ inline result<BridgeState> parse_state(std::string_view text) {
   if (ok == nullptr || !ok->is_bool() || mode == nullptr || !mode->is_string())
     return fail(errc::invalid_reply, "the bridge's reply has no 'ok' or 'mode'");
   s.ok = ok->boolean();
-  const std::string& m = mode->string();
-  s.mode = m == "tracking"  ? BridgeMode::tracking
-           : m == "holding" ? BridgeMode::holding
-           : m == "stopped" ? BridgeMode::stopped
-                            : BridgeMode::idle;
+  s.mode = from_string<BridgeMode>(mode->string()).value_or(BridgeMode::idle);
   auto pose = pose_of_json(v->find("pose"));
   if (!pose) return unexpected{pose.error_value()};
   s.pose = *pose;

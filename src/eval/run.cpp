@@ -528,7 +528,7 @@ task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, 
   sim::TabletopEnv<Clock> env(world, clock, physics, env_options);
   sim::TabletopOracle oracle(world);
   WorldHooks hooks;
-  hooks.policy_truth = [&world]() -> task<result<sim::TabletopTruth>> { co_return sim::truth_of(world); };
+  hooks.policy_truth = sim::ScriptedTabletopPolicy::in_process(world);
   hooks.detector_truth = [&world, &clock, &physics]() -> task<result<sim::TabletopTruth>> {
     co_return co_await offload(physics, clock, [&world] { return sim::truth_of(world); });
   };

@@ -31,6 +31,11 @@ class ScriptedTabletopPolicy {
   /// service's oracle port (the stand-in is privileged; a real VLA reads only the observation).
   using TruthSource = std::function<task<result<TabletopTruth>>()>;
 
+  /// The in-process world's state, read on the caller's thread.
+  static TruthSource in_process(const TabletopWorld& world) {
+    return [&world]() -> task<result<TabletopTruth>> { co_return truth_of(world); };
+  }
+
   /// Reads the in-process world.
   ScriptedTabletopPolicy(const TabletopWorld& world, std::uint64_t seed, int horizon_steps = 32, int execute_steps = 16,
                          FailureRates rates = {})
@@ -91,10 +96,6 @@ class ScriptedTabletopPolicy {
     double gripper_at_end = -1.0;
   };
   static double grasp_height(std::string_view object) { return object == "can" ? 0.045 : 0.035; }
-
-  static TruthSource in_process(const TabletopWorld& world) {
-    return [&world]() -> task<result<TabletopTruth>> { co_return truth_of(world); };
-  }
 
   std::string target_object() const {
     const auto& task = task_;
