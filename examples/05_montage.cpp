@@ -1,7 +1,7 @@
 // What a VLM sees: one window of the embedded world (4 frames while the arm moves toward the object) as the montage
 // the screener and the judge are sent, written as JPEG files: the plain grid (128 px tiles) and the VLM layout
 // (labelled tiles, separators, left and right cameras cropped to the table, objects >= 24 px).
-//   spotter_montage OUT_DIR [--task PickLimeToPlate] [--image-px 128] [--png]
+//   spotter_montage OUT_DIR [--task PickLimeToPlate] [--episode 0] [--image-px 128] [--png]
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
@@ -15,22 +15,25 @@
 using namespace spotter;
 
 int main(int argc, char** argv) {
-  if (argc < 2) return std::fprintf(stderr, "usage: %s OUT_DIR [--task NAME] [--image-px N] [--png]\n", argv[0]), 2;
+  if (argc < 2)
+    return std::fprintf(stderr, "usage: %s OUT_DIR [--task NAME] [--episode N] [--image-px N] [--png]\n", argv[0]), 2;
   const std::string out = argv[1];
   std::string task_name = "PickLimeToPlate";
   int image_px = 128;
+  std::uint64_t episode = 0;  // of seed 500: each episode its own layout, lighting, table and distractors
   bool png = false;
   for (int i = 2; i < argc; ++i) {
     const std::string flag = argv[i];
     if (flag == "--png") png = true;
     if (flag == "--task" && i + 1 < argc) task_name = argv[++i];
     if (flag == "--image-px" && i + 1 < argc) image_px = std::atoi(argv[++i]);
+    if (flag == "--episode" && i + 1 < argc) episode = std::strtoull(argv[++i], nullptr, 10);
   }
   auto task = sim::find_task(task_name);
   if (!task) return std::fprintf(stderr, "%s\n", task.error_value().message.c_str()), 2;
   sim::WorldOptions options;
   options.image_px = image_px;
-  auto world = sim::TabletopWorld::create(*task, sim::environment_seed(500, 0), options);
+  auto world = sim::TabletopWorld::create(*task, sim::environment_seed(500, episode), options);
   if (!world) return std::fprintf(stderr, "%s\n", world.error_value().message.c_str()), 1;
   // Four frames, 8 control steps apart, while the hand moves toward the object (privileged: a demo, not a policy).
   auto chunk = std::make_shared<ChunkRecord>();

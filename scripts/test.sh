@@ -22,7 +22,9 @@ if [[ "${1:-}" == "--sanitize" ]]; then
   "$build/tests/spotter_runtime_tests"
   "$build/tests/spotter_vlm_tests"
   "$build/tests/spotter_policy_tests"  # the NPZ codec, WebSocket framing and both policy clients
-  "$build/tests/spotter_sim_tests"
+  # The counted repair and perception surveys (~60 rendered episodes) run in the full suite; their code (policy,
+  # perception, judge, executor) runs here in the other supervised episodes.
+  "$build/tests/spotter_sim_tests" "~[repair]~[perception]"
   "$build/tests/spotter_simservice_tests"  # the simulator-service protocol: served world, Python server, client
   "$build/tests/spotter_robot_tests"  # the Franka example adapter against its ZeroMQ bridge's loopback fake
   # The evaluation: lanes as threads (each its own world, GL context and io_context) and as coroutines against a

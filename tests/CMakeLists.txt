@@ -34,7 +34,7 @@ spotter_test(spotter_runtime_tests
 
 # The embedded MuJoCo world.
 if(TARGET spotter_mujoco)
-  spotter_test(spotter_sim_tests sim/tabletop_world_test.cpp sim/supervised_episode_test.cpp)
+  spotter_test(spotter_sim_tests sim/tabletop_world_test.cpp sim/supervised_episode_test.cpp sim/perception_test.cpp)
   target_link_libraries(spotter_sim_tests PRIVATE spotter::mujoco)
 endif()
 

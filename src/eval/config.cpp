@@ -232,6 +232,7 @@ result<EvalConfig> parse_config(std::string_view text, const std::string& source
   policy.number("missed_grasp", c.policy.missed_grasp, 0, 1);
   policy.number("premature_release", c.policy.premature_release, 0, 1);
   policy.number("wrong_object", c.policy.wrong_object, 0, 1);
+  policy.number("stops_early", c.policy.stops_early, 0, 1);
   policy.number("retry_by_chance", c.policy.retry_by_chance, 0, 1);
   policy.string("url", c.policy.url);
   policy.number("timeout_s", c.policy.timeout_s, 0.01, 3600);
@@ -331,9 +332,10 @@ std::string to_toml(const EvalConfig& c) {
                        quoted(vlm::redact_url(c.world.oracle_url)), c.world.timeout_s);
   out += "\n";
   out += fmt::format(
-      "[policy]\nkind = {}\nmissed_grasp = {}\npremature_release = {}\nwrong_object = {}\nretry_by_chance = {}\n",
+      "[policy]\nkind = {}\nmissed_grasp = {}\npremature_release = {}\nwrong_object = {}\nstops_early = {}\n"
+      "retry_by_chance = {}\n",
       quoted(c.policy.kind), c.policy.missed_grasp, c.policy.premature_release, c.policy.wrong_object,
-      c.policy.retry_by_chance);
+      c.policy.stops_early, c.policy.retry_by_chance);
   if (c.policy.kind != "scripted") {  // the server's settings only where they mean something (and in the hash)
     std::string cameras;
     for (const auto& camera : c.policy.cameras) cameras += (cameras.empty() ? "" : ", ") + quoted(camera);

@@ -276,6 +276,7 @@ task<result<EpisodeRecord>> episode_on(Clock& clock, const EvalConfig& c, const 
   rates.missed_grasp = c.policy.missed_grasp;
   rates.premature_release = c.policy.premature_release;
   rates.wrong_object = c.policy.wrong_object;
+  rates.stops_early = c.policy.stops_early;
   rates.retry_by_chance = c.policy.retry_by_chance;
   const bool pi05 = c.episode.policy == "pi05";
   sim::ScriptedTabletopPolicy scripted(spec, hooks.policy_truth, env_seed + 7, pi05 ? 50 : 32, pi05 ? 25 : 16, rates);

@@ -16,13 +16,16 @@ namespace spotter::sim {
 
 const std::vector<TaskSpec>& builtin_tasks() {
   static const std::vector<TaskSpec> tasks = {
-      {"PickLimeToPlate", "pick up the lime and place it on the plate", TaskKind::pick_place, "lime", false, 300},
-      {"PickCubeToPlate", "pick up the red cube and place it on the plate", TaskKind::pick_place, "cube", false, 300},
-      {"PickCanToPlate", "pick up the can and place it on the plate", TaskKind::pick_place, "can", false, 300},
-      {"PickLimeFromBowlToPlate", "take the lime out of the bowl and place it on the plate", TaskKind::pick_place,
-       "lime", true, 320},
-      {"OpenDrawer", "open the drawer", TaskKind::open_drawer, "", false, 260},
-      {"CloseDrawer", "close the drawer", TaskKind::close_drawer, "", false, 260},
+      {"PickLimeToPlate", "pick up the green lime and place it on the white plate", TaskKind::pick_place, "lime", false,
+       300},
+      {"PickCubeToPlate", "pick up the red cube and place it on the white plate", TaskKind::pick_place, "cube", false,
+       300},
+      {"PickCanToPlate", "pick up the blue can and place it on the white plate", TaskKind::pick_place, "can", false,
+       300},
+      {"PickLimeFromBowlToPlate", "take the green lime out of the bowl and place it on the white plate",
+       TaskKind::pick_place, "lime", true, 320},
+      {"OpenDrawer", "open the drawer by its yellow handle", TaskKind::open_drawer, "", false, 260},
+      {"CloseDrawer", "push the drawer closed", TaskKind::close_drawer, "", false, 260},
   };
   return tasks;
 }
@@ -52,11 +55,39 @@ std::mutex& gl_lock() {
   return lock;
 }
 
+// A small object that is not part of the task: a colour near one the instruction names (so colour perception can
+// confuse it), a flat mat or a low block, placed clear of the task's objects.
+struct Distractor {
+  Eigen::Vector3d position;
+  Eigen::Vector3d half_size;
+  std::array<double, 3> rgb;
+};
+
 struct Layout {
   Eigen::Vector3d lime, cube, can, plate;
   double drawer_open = 0;
   std::array<double, 3> table_rgb{0.62, 0.5, 0.38};
+  double table_contrast = 0.9;  // the checker's second tone, relative to the first
+  int table_repeat = 8;
+  Eigen::Vector3d light_dir{0, 0, -1};
+  double light_diffuse = 0.8, light_ambient = 0.2;
+  std::vector<Distractor> distractors;
 };
+
+std::array<double, 3> rgb_from_hsv(double hue_deg, double s, double v) {
+  const double h = std::fmod(std::fmod(hue_deg, 360.0) + 360.0, 360.0) / 60.0;
+  const double c = v * s, x = c * (1 - std::abs(std::fmod(h, 2.0) - 1)), m = v - c;
+  const int sector = static_cast<int>(h) % 6;
+  const std::array<std::array<double, 3>, 6> rgb{{{c, x, 0}, {x, c, 0}, {0, c, x}, {0, x, c}, {x, 0, c}, {c, 0, x}}};
+  const auto& p = rgb[static_cast<std::size_t>(sector)];
+  return {p[0] + m, p[1] + m, p[2] + m};
+}
+
+// The hue of what the task is about (the object, or the drawer's handle) [deg], for distractors near it.
+double task_hue_deg(const TaskSpec& task) {
+  if (task.kind != TaskKind::pick_place) return 49;  // the handle's yellow
+  return task.object == "lime" ? 103 : task.object == "cube" ? 1.5 : 228;
+}
 
 Layout make_layout(const TaskSpec& task, std::uint64_t seed) {
   std::mt19937_64 rng(seed);
@@ -79,7 +110,36 @@ Layout make_layout(const TaskSpec& task, std::uint64_t seed) {
   }
   if (task.kind != TaskKind::pick_place) l.lime = main_spot;
   l.drawer_open = task.kind == TaskKind::close_drawer ? 0.13 + 0.05 * u(rng) : 0.0;
-  for (auto& c : l.table_rgb) c += 0.06 * (u(rng) - 0.5);  // small appearance changes
+  // Appearance, drawn from a second stream so that the layout above stays what it was for a seed.
+  std::mt19937_64 look(seed ^ 0x5eed'a11e'0f'7ab1eULL);
+  l.table_rgb = rgb_from_hsv(20 + 20 * u(look), 0.25 + 0.2 * u(look), 0.5 + 0.2 * u(look));
+  l.table_contrast = 0.82 + 0.12 * u(look);
+  l.table_repeat = 4 + static_cast<int>(8 * u(look));
+  l.light_dir = Eigen::Vector3d(0.8 * (u(look) - 0.5), 0.8 * (u(look) - 0.5), -1).normalized();
+  l.light_diffuse = 0.55 + 0.4 * u(look);
+  l.light_ambient = 0.15 + 0.2 * u(look);
+  const std::vector<Eigen::Vector3d> keep_clear = {l.lime, l.cube, l.can, l.plate};
+  for (int d = 0; d < 2; ++d) {
+    // In half the scenes one distractor near the task's hue (either side, 15-50 deg away); the others any hue.
+    const bool near_hue = d == 0 && u(look) < 0.5;
+    const double side = u(look) < 0.5 ? -1 : 1, offset = 15 + 35 * u(look), any = 360 * u(look);
+    const double hue = near_hue ? task_hue_deg(task) + side * offset : any;
+    Distractor x;
+    x.rgb = rgb_from_hsv(hue, 0.5 + 0.4 * u(look), 0.6 + 0.35 * u(look));
+    x.half_size = u(look) < 0.5 ? Eigen::Vector3d(0.02 + 0.015 * u(look), 0.02 + 0.015 * u(look), 0.003)
+                                : Eigen::Vector3d::Constant(0.014 + 0.008 * u(look));
+    for (int attempt = 0; attempt < 50; ++attempt) {
+      const Eigen::Vector3d at(0.34 + 0.36 * u(look), -0.28 + 0.5 * u(look), 0);
+      bool clear = !(at.x() > 0.6 && at.y() > 0.14);  // not in front of the drawer
+      for (const auto& other : keep_clear) clear = clear && (at - other).head<2>().norm() > 0.11;
+      for (const auto& other : l.distractors) clear = clear && (at - other.position).head<2>().norm() > 0.08;
+      if (clear) {
+        x.position = at;
+        l.distractors.push_back(x);
+        break;
+      }
+    }
+  }
   return l;
 }
 
@@ -109,14 +169,33 @@ std::string scene_xml(const TaskSpec& task, const Layout& l, int image_px) {
     </body>)",
                        b.x(), b.y());
   }
-  return fmt::format(R"(<mujoco model="spotter-tabletop">
+  // Framed on the table area like robosuite's agentview cameras: the objects 15-25 px across in a 128 px image.
+  const Eigen::Vector3d left_eye(0.3, -0.42, 0.56), left_target(0.56, 0.02, 0.0);
+  const Eigen::Vector3d right_eye(0.3, 0.42, 0.56), right_target(0.56, -0.02, 0.0);
+  std::string distractors;
+  for (std::size_t i = 0; i < l.distractors.size(); ++i) {
+    const Distractor& d = l.distractors[i];
+    distractors += fmt::format(
+        R"(<body name="distractor{0}" pos="{1} {2} {3}"><freejoint/><geom type="box" size="{4} {5} {6}" mass="0.05" )"
+        R"(rgba="{7} {8} {9} 1"/></body>)",
+        i, d.position.x(), d.position.y(), d.half_size.z() + 0.001, d.half_size.x(), d.half_size.y(), d.half_size.z(),
+        d.rgb[0], d.rgb[1], d.rgb[2]);
+  }
+  return fmt::format(
+      R"(<mujoco model="spotter-tabletop">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="0.002" cone="elliptic" impratio="10"/>
-  <visual><global offwidth="{px}" offheight="{px}"/><quality shadowsize="0" offsamples="0"/><map znear="0.01" zfar="5"/></visual>
+  <visual><global offwidth="{px}" offheight="{px}"/><quality shadowsize="1024" offsamples="0"/><map znear="0.01" zfar="5"/>
+    <headlight ambient="{amb} {amb} {amb}" diffuse="0.15 0.15 0.15" specular="0 0 0"/></visual>
+  <asset>
+    <texture name="table" type="2d" builtin="checker" width="64" height="64" rgb1="{tr} {tg} {tb}" rgb2="{tr2} {tg2} {tb2}"/>
+    <material name="table" texture="table" texrepeat="{rep} {rep}"/>
+  </asset>
   <default><geom friction="1.2 0.02 0.001" solref="0.01 1" solimp="0.95 0.99 0.001"/></default>
   <worldbody>
-    <light pos="0.5 0 2.0" dir="0 0 -1" directional="true" diffuse="0.8 0.8 0.8"/>
-    <geom name="table" type="plane" size="1.2 1.2 0.05" rgba="{tr} {tg} {tb} 1"/>
+    <light pos="0.5 0 2.0" dir="{ldx} {ldy} {ldz}" directional="true" diffuse="{ld} {ld} {ld}"/>
+    <geom name="table" type="plane" size="1.2 1.2 0.05" material="table"/>
+    {distractors}
     <geom name="plate" type="cylinder" pos="{plx} {ply} 0.004" size="{plr} 0.004" rgba="0.96 0.96 0.96 1"/>
     {bowl}
     <body name="lime" pos="{lx} {ly} {lz}"><freejoint/>
@@ -151,8 +230,8 @@ std::string scene_xml(const TaskSpec& task, const Layout& l, int image_px) {
       </body>
       <camera name="wrist" pos="0.03 0 -0.005" xyaxes="0 -1 0 1 0 0" fovy="75"/>
     </body>
-    <camera name="left" pos="0.12 -0.55 0.7" xyaxes="{left_axes}" fovy="55"/>
-    <camera name="right" pos="0.12 0.55 0.7" xyaxes="{right_axes}" fovy="55"/>
+    <camera name="left" pos="{left_pos}" xyaxes="{left_axes}" fovy="50"/>
+    <camera name="right" pos="{right_pos}" xyaxes="{right_axes}" fovy="50"/>
   </worldbody>
   <actuator>
     <position name="ax" joint="x" kp="3000"/>
@@ -164,16 +243,22 @@ std::string scene_xml(const TaskSpec& task, const Layout& l, int image_px) {
   </actuator>
 </mujoco>
 )",
-                     fmt::arg("px", image_px), fmt::arg("tr", l.table_rgb[0]), fmt::arg("tg", l.table_rgb[1]),
-                     fmt::arg("tb", l.table_rgb[2]), fmt::arg("plx", l.plate.x()), fmt::arg("ply", l.plate.y()),
-                     fmt::arg("plr", plate_radius_m), fmt::arg("bowl", bowl), fmt::arg("lx", l.lime.x()),
-                     fmt::arg("ly", l.lime.y()), fmt::arg("lz", obj_z("lime", 0.025)), fmt::arg("cx", l.cube.x()),
-                     fmt::arg("cy", l.cube.y()), fmt::arg("cz", obj_z("cube", 0.02)), fmt::arg("nx", l.can.x()),
-                     fmt::arg("ny", l.can.y()), fmt::arg("nz", obj_z("can", 0.04)), fmt::arg("dt", drawer_travel_m),
-                     fmt::arg("hx", hand_home[0]), fmt::arg("hy", hand_home[1]), fmt::arg("hz", hand_home[2]),
-                     fmt::arg("drop", finger_drop_m), fmt::arg("travel", finger_travel_m),
-                     fmt::arg("left_axes", look_at_axes({0.12, -0.55, 0.7}, {0.55, 0.02, 0.0})),
-                     fmt::arg("right_axes", look_at_axes({0.12, 0.55, 0.7}, {0.55, -0.02, 0.0})));
+      fmt::arg("px", image_px), fmt::arg("tr", l.table_rgb[0]), fmt::arg("tg", l.table_rgb[1]),
+      fmt::arg("tb", l.table_rgb[2]), fmt::arg("tr2", l.table_contrast * l.table_rgb[0]),
+      fmt::arg("tg2", l.table_contrast * l.table_rgb[1]), fmt::arg("tb2", l.table_contrast * l.table_rgb[2]),
+      fmt::arg("rep", l.table_repeat), fmt::arg("amb", l.light_ambient), fmt::arg("ld", l.light_diffuse),
+      fmt::arg("ldx", l.light_dir.x()), fmt::arg("ldy", l.light_dir.y()), fmt::arg("ldz", l.light_dir.z()),
+      fmt::arg("distractors", distractors), fmt::arg("plx", l.plate.x()), fmt::arg("ply", l.plate.y()),
+      fmt::arg("plr", plate_radius_m), fmt::arg("bowl", bowl), fmt::arg("lx", l.lime.x()), fmt::arg("ly", l.lime.y()),
+      fmt::arg("lz", obj_z("lime", 0.025)), fmt::arg("cx", l.cube.x()), fmt::arg("cy", l.cube.y()),
+      fmt::arg("cz", obj_z("cube", 0.02)), fmt::arg("nx", l.can.x()), fmt::arg("ny", l.can.y()),
+      fmt::arg("nz", obj_z("can", 0.04)), fmt::arg("dt", drawer_travel_m), fmt::arg("hx", hand_home[0]),
+      fmt::arg("hy", hand_home[1]), fmt::arg("hz", hand_home[2]), fmt::arg("drop", finger_drop_m),
+      fmt::arg("travel", finger_travel_m),
+      fmt::arg("left_pos", fmt::format("{} {} {}", left_eye.x(), left_eye.y(), left_eye.z())),
+      fmt::arg("right_pos", fmt::format("{} {} {}", right_eye.x(), right_eye.y(), right_eye.z())),
+      fmt::arg("left_axes", look_at_axes(left_eye, left_target)),
+      fmt::arg("right_axes", look_at_axes(right_eye, right_target)));
 }
 
 }  // namespace

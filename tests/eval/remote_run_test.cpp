@@ -69,7 +69,7 @@ TEST_CASE("an evaluation through the protocol writes the same result lines as th
   auto server = serve();
   std::vector<std::string> tasks;
   for (const auto& t : sim::builtin_tasks()) tasks.push_back(t.id);
-  const auto set = grid_set(tasks, 500, 1);
+  const auto set = grid_set(tasks, 507, 1);  // PickCubeToPlate:507:0 has a repair
   EvalConfig local;
   local.run.arms = {Arm::alone, Arm::spotter, Arm::oracle_retry, Arm::sync};
   local.run.out = fresh_dir("local");

@@ -59,7 +59,7 @@ TEST_CASE("the telemetry screener scores an empty closure, a stall and routine m
 TEST_CASE("the vision judge repairs a missed grasp toward the object's pixel, and only then", "[heuristic]") {
   heuristic::VisionJudge judge;
   JudgeInput in;
-  in.episode.instruction = "pick up the lime and place it on the plate";
+  in.episode.instruction = "pick up the green lime and place it on the white plate";
   auto missed = std::const_pointer_cast<ChunkRecord>(
       chunk_with({GripperEvent{12, GripperEventKind::closed, 0.0, 0, Eigen::Vector3d::Zero()}}, 0.0, 1, 0.02));
   missed->frames.push_back(frame_with_lime());
@@ -83,6 +83,7 @@ TEST_CASE("the vision judge repairs a missed grasp toward the object's pixel, an
   ExecutedStep moved;
   moved.step = 3;
   moved.op = "move_to";
+  moved.requested_m = moved.after_m = Eigen::Vector3d(0.5, 0.0, 0.09);  // depth put the top 4 cm below: 5 cm
   reached.steps.push_back(moved);
   ReviewInput look;
   look.report = &reached;
@@ -91,9 +92,13 @@ TEST_CASE("the vision judge repairs a missed grasp toward the object's pixel, an
   auto grasp = run(judge.review(look));
   REQUIRE(grasp);
   CHECK(grasp->verdict == ReviewVerdict::continue_repair);
-  REQUIRE(grasp->next.steps.size() == 3);
-  CHECK(std::holds_alternative<MoveBy>(grasp->next.steps[0].op));
-  CHECK(std::holds_alternative<Lift>(grasp->next.steps[2].op));
+  // From 9 cm down to the grasp height the 5 cm top gives (half of it, no lower than 3.5 cm): 4.5 cm, then 1 cm.
+  REQUIRE(grasp->next.steps.size() == 4);
+  const auto* down = std::get_if<MoveBy>(&grasp->next.steps[0].op);
+  REQUIRE(down != nullptr);
+  CHECK(down->offset_m.z() == Approx(-0.045));
+  CHECK(std::get<MoveBy>(grasp->next.steps[1].op).offset_m.z() == Approx(-0.01));
+  CHECK(std::holds_alternative<Lift>(grasp->next.steps[3].op));
   // The grasp segment ran to completion: fixed, hand back.
   SegmentReport grasped;
   grasped.stop = StopReason::plan_complete;
@@ -108,6 +113,10 @@ TEST_CASE("the vision judge repairs a missed grasp toward the object's pixel, an
   moved.after_m = Eigen::Vector3d(0.3, 0.0, 0.1);
   clipped.steps.push_back(moved);
   look.report = &clipped;
+  look.primitives_left = 4;  // too few for 3 hops, the move and a grasp: it gives up rather than stop half-way
+  CHECK(run(judge.review(look))->verdict == ReviewVerdict::giveup);
+  REQUIRE(run(judge.decide(in)));
+  look.primitives_left = 8;  // room for the hops, the move, and the grasp after a look
   auto hops = run(judge.review(look));
   REQUIRE(hops);
   REQUIRE(hops->verdict == ReviewVerdict::continue_repair);
@@ -118,24 +127,103 @@ TEST_CASE("the vision judge repairs a missed grasp toward the object's pixel, an
     CHECK(hop->offset_m.norm() < 0.05);
   }
   CHECK(hops->next.steps.back().checkpoint);
-  // After a failed expectation: a different kind of repair (the grasp turned), aimed with the right camera; here
-  // the right camera cannot see the lime.
+  // After a failed expectation: a different kind of repair (the grasp turned), aimed with the left camera again.
   in.failed_repair_kind = repair_kind(d->plan);
-  CHECK(run(judge.decide(in))->verdict == Verdict::giveup);
-  Frame both = frame_with_lime();
-  both.images.push_back(NamedImage{"right", both.images.front().image});
-  missed->frames = {both};
   auto other = run(judge.decide(in));
   REQUIRE(other);
   REQUIRE(other->verdict == Verdict::intervene);
   CHECK(rules::check_repair_kind(repair_kind(other->plan), in.failed_repair_kind));  // a different kind: accepted
-  CHECK(std::get<PixelTarget>(std::get<MoveTo>(other->plan.steps.back().op).target).camera == "right");
-  missed->frames = {frame_with_lime()};
-  // No empty grasp: nothing to do. A drawer task: not something it repairs.
+  CHECK(std::any_of(other->plan.steps.begin(), other->plan.steps.end(),
+                    [](const Step& s) { return std::holds_alternative<RotateWrist>(s.op); }));
+  // No green in the camera: it gives up rather than guess.
+  missed->frames.front().images.front().image =
+      Image{32, 32, std::shared_ptr<std::uint8_t[]>(new std::uint8_t[32 * 32 * 3]())};
   in.failed_repair_kind = {};
+  CHECK(run(judge.decide(in))->verdict == Verdict::giveup);
+  missed->frames = {frame_with_lime()};
+  // No empty grasp: nothing to do. An instruction without a colour word: nothing it can look for.
   in.window.chunks = {chunk_with({}, 44.0, 1, 0.1)};
   CHECK(run(judge.decide(in))->verdict == Verdict::ok);
-  in.episode.instruction = "open the drawer";
+  in.episode.instruction = "push the drawer closed";
   in.window.chunks = {missed};
   CHECK(run(judge.decide(in))->verdict == Verdict::ok);
+}
+
+namespace {
+// A 32 px left-camera frame: a white plate at rows 20..27, cols 4..15, and a green blob at (row0.., col0..).
+Frame frame_with_plate_and_lime(int row0, int col0) {
+  auto pixels = std::shared_ptr<std::uint8_t[]>(new std::uint8_t[32 * 32 * 3]());
+  const auto paint = [&](int y, int x, std::uint8_t r, std::uint8_t g, std::uint8_t b) {
+    const auto i = static_cast<std::size_t>((y * 32 + x) * 3);
+    pixels[i] = r, pixels[i + 1] = g, pixels[i + 2] = b;
+  };
+  for (int y = 20; y < 28; ++y)
+    for (int x = 4; x < 16; ++x) paint(y, x, 240, 240, 240);
+  for (int y = row0; y < row0 + 4; ++y)
+    for (int x = col0; x < col0 + 4; ++x) paint(y, x, 90, 220, 30);
+  Frame f;
+  f.images.push_back(NamedImage{"left", Image{32, 32, pixels}});
+  return f;
+}
+}  // namespace
+
+TEST_CASE("a drop in the air is flagged twice and repaired, unless the object lies on the place", "[heuristic]") {
+  // The gripper opened 15 cm above the table with 40 mm in it (a drop), then the hand stays open.
+  auto drop = std::const_pointer_cast<ChunkRecord>(chunk_with(
+      {GripperEvent{40, GripperEventKind::opened, 70.0, 0, Eigen::Vector3d(0.5, 0.0, 0.15)}}, 40.0, -1, 0.05));
+  std::const_pointer_cast<ChunkRecord>(drop)->arms[0].aperture_mm = 70;
+  auto after = std::const_pointer_cast<ChunkRecord>(chunk_with({}, 70.0, -1, 0.02));
+  after->index = 2;
+  heuristic::TelemetryScreener screener;
+  const std::vector<ChunkPtr> history{drop, after};
+  EpisodeView view;
+  view.history = history;
+  auto first = run(screener.screen(Window{{drop}}, view));
+  REQUIRE(first);
+  CHECK(first->risk == 7);
+  CHECK(first->reason == "the gripper let go of something 15 cm above the table at step 40");
+  auto second = run(screener.screen(Window{{after}}, view));  // the next check flags again: the judge's two flags
+  REQUIRE(second);
+  CHECK(second->risk == 7);
+  // A placement (opened 7 cm above the table) is routine.
+  auto place = chunk_with({GripperEvent{40, GripperEventKind::opened, 70.0, 0, Eigen::Vector3d(0.5, 0.0, 0.07)}}, 40.0,
+                          -1, 0.05);
+  CHECK(run(screener.screen(Window{{place}}, EpisodeView{}))->risk == 1);
+
+  heuristic::VisionJudge judge;
+  JudgeInput in;
+  in.episode.instruction = "pick up the green lime and place it on the white plate";
+  in.episode.history = history;
+  after->frames = {frame_with_plate_and_lime(4, 24)};  // the lime lies far from the plate
+  in.window.chunks = {after};
+  auto d = run(judge.decide(in));
+  REQUIRE(d);
+  CHECK(d->verdict == Verdict::intervene);
+  CHECK(d->diagnosis.find("premature release") != std::string::npos);
+  CHECK(std::holds_alternative<PixelTarget>(std::get<MoveTo>(d->plan.steps.back().op).target));
+  after->frames = {frame_with_plate_and_lime(19, 8)};  // its bottom edge on the plate: it was placed after all
+  auto placed = run(judge.decide(in));
+  REQUIRE(placed);
+  CHECK(placed->verdict == Verdict::ok);
+}
+
+TEST_CASE("colour words map to hue ranges, and segmentation takes the largest region", "[heuristic]") {
+  const auto words = heuristic::colours_in("take the green lime out of the bowl and place it on the white plate");
+  REQUIRE(words.size() == 2);
+  CHECK(words[0].word == "green");
+  CHECK(words[1].word == "white");
+  CHECK(heuristic::colours_in("push the drawer closed").empty());
+  CHECK(heuristic::colours_in("the reddish box").empty());                                       // whole words only
+  CHECK(heuristic::matches(heuristic::colour_words[0], heuristic::to_hsv(230, 30, 25)));         // red
+  CHECK(heuristic::matches(heuristic::colour_words[0], heuristic::to_hsv(230, 25, 60)));         // red past 345 deg
+  CHECK_FALSE(heuristic::matches(heuristic::colour_words[0], heuristic::to_hsv(230, 120, 30)));  // orange
+  CHECK_FALSE(heuristic::matches(heuristic::colour_words[0], heuristic::to_hsv(158, 128, 97)));  // a wooden table
+  const Frame f = frame_with_plate_and_lime(4, 24);
+  const auto green = heuristic::segment(f.images[0].image, words[0]);
+  REQUIRE(green.size() == 1);
+  CHECK(green[0].pixels == 16);
+  CHECK(green[0].row == Approx(5.5));
+  const auto white = heuristic::segment(f.images[0].image, words[1]);
+  REQUIRE(white.size() == 1);
+  CHECK(white[0].pixels == 96);
 }

@@ -74,22 +74,31 @@ struct Run {
   EpisodeResult result;
   Trace trace;
   std::vector<Intervention> interventions;
+  std::vector<sim::ScriptedTabletopPolicy::Failure> failures;  // what the policy drew, in order
+  std::string verdicts;                                        // the judge's intervene verdicts, joined
 };
 
-Run run(std::string_view task_id, std::uint64_t env_seed, bool supervise) {
+sim::FailureRates always_misses() {
+  sim::FailureRates rates;
+  rates.missed_grasp = 1.0;
+  rates.retry_by_chance = 0.0;
+  return rates;
+}
+
+Run run(std::string_view task_id, std::uint64_t env_seed, bool supervise, sim::FailureRates rates = always_misses()) {
   auto task = sim::find_task(task_id);
   REQUIRE(task);
-  auto world = sim::TabletopWorld::create(*task, env_seed);
+  sim::WorldOptions world_options;
+  world_options.render = supervise;  // the policy alone needs no images
+  auto world = sim::TabletopWorld::create(*task, env_seed, world_options);
   REQUIRE(world);
   asio::io_context context;
   VirtualClock clock(context);
   asio::thread_pool pool(1);
-  sim::TabletopEnv<VirtualClock> env(**world, clock, pool);
-  sim::FailureRates always_misses;
-  always_misses.missed_grasp = 1.0;
-  always_misses.retry_by_chance = 0.0;
-  sim::ScriptedTabletopPolicy policy(**world, env_seed + 7, 32, 16, always_misses);
-  REQUIRE(policy.failure() == sim::ScriptedTabletopPolicy::Failure::missed_grasp);
+  sim::EnvOptions env_options;
+  env_options.record_frames = supervise;
+  sim::TabletopEnv<VirtualClock> env(**world, clock, pool, env_options);
+  sim::ScriptedTabletopPolicy policy(**world, env_seed + 7, 32, 16, rates);
   heuristic::TelemetryScreener screener;
   heuristic::VisionJudge vision;
   Run out;
@@ -105,6 +114,9 @@ Run run(std::string_view task_id, std::uint64_t env_seed, bool supervise) {
       clock, supervise ? run_episode(clock, robot, Supervision{screener, judge, executor}, done, config, out.trace)
                        : run_episode(clock, robot, done, config, out.trace));
   out.success = oracle.task_succeeded();
+  out.failures = policy.failures();
+  for (const auto& e : out.trace.events())
+    if (e.kind == EventKind::verdict && e.detail.starts_with("intervene")) out.verdicts += e.detail + "\n";
   return out;
 }
 
@@ -122,6 +134,7 @@ TEST_CASE("over 8 always-miss episodes, every repair whose target the judge saw 
     const std::uint64_t env_seed = sim::environment_seed(500, episode);
     INFO("PickCubeToPlate:500:" << episode);
     const Run supervised = run("PickCubeToPlate", env_seed, true);
+    REQUIRE(supervised.failures.front() == sim::ScriptedTabletopPolicy::Failure::missed_grasp);
     for (const auto& e : supervised.trace.events())
       if (e.kind == EventKind::judge_trigger) CHECK(!e.detail.empty());
     for (const auto& intervention : supervised.interventions) {
@@ -161,6 +174,64 @@ TEST_CASE("the policy alone fails an always-miss episode on its budget", "[sim]"
   CHECK_FALSE(alone.success);
   CHECK(alone.result.end_reason == EndReason::budget_spent);
   CHECK(alone.result.summary.screen_calls == 0);
+}
+
+TEST_CASE("each staged failure is detected from sensor data and repaired, at a rate the test counts", "[sim][repair]") {
+  // Over 6 fixed seeds per failure kind, the policy staged to fail that way on its first attempt and never to
+  // retry by chance: how many episodes the judge diagnosed as that failure, and how many more the supervised arm
+  // won than the policy alone (paired: same scene, same draws). The bounds sit below the counts when the test was
+  // written (missed grasp 6 diagnosed, +1; drop 3, +2; missed handle 6, +3): they hold the mechanism, not a run.
+  struct Staged {
+    const char* task;
+    const char* diagnosis;  // what the judge must say
+    sim::FailureRates rates;
+    int min_diagnosed, min_gain;
+  };
+  sim::FailureRates drops;
+  drops.missed_grasp = 0, drops.premature_release = 1.0, drops.retry_by_chance = 0;
+  sim::FailureRates misses_handle;
+  misses_handle.missed_grasp = 1.0, misses_handle.stops_early = 0, misses_handle.premature_release = 0;
+  misses_handle.retry_by_chance = 0;
+  // A drop over the plate is harmless (the policy alone wins those): fewer drops need a diagnosis.
+  for (const Staged& staged : {Staged{"PickLimeToPlate", "missed grasp", always_misses(), 5, 1},
+                               Staged{"PickCubeToPlate", "premature release", drops, 2, 1},
+                               Staged{"OpenDrawer", "missed handle", misses_handle, 5, 2}}) {
+    int diagnosed = 0, alone_won = 0, supervised_won = 0;
+    for (std::uint64_t episode = 0; episode < 6; ++episode) {
+      const std::uint64_t env_seed = sim::environment_seed(600, episode);
+      INFO(staged.task << ":600:" << episode);
+      const Run alone = run(staged.task, env_seed, false, staged.rates);
+      const Run supervised = run(staged.task, env_seed, true, staged.rates);
+      diagnosed += supervised.verdicts.find(staged.diagnosis) != std::string::npos ? 1 : 0;
+      alone_won += alone.success ? 1 : 0;
+      supervised_won += supervised.success ? 1 : 0;
+    }
+    WARN(staged.task << " staged \"" << staged.diagnosis << "\": diagnosed in " << diagnosed << " of 6, won "
+                     << alone_won << " alone and " << supervised_won << " supervised");
+    CHECK(diagnosed >= staged.min_diagnosed);
+    CHECK(supervised_won - alone_won >= staged.min_gain);
+  }
+}
+
+TEST_CASE("the two arms of an episode make the same draws until the first repair", "[sim][pairing]") {
+  // Default rates, every task: the failures the policy drew alone and supervised agree up to the first
+  // intervention (when there is none, entirely): draws are keyed by (episode, phase, attempt), not by a stream.
+  int compared = 0;
+  for (const auto& task : sim::builtin_tasks())
+    for (std::uint64_t episode = 0; episode < 1; ++episode) {
+      INFO(task.id << ":610:" << episode);
+      const std::uint64_t env_seed = sim::environment_seed(610, episode);
+      const Run alone = run(task.id, env_seed, false, sim::FailureRates{});
+      const Run supervised = run(task.id, env_seed, true, sim::FailureRates{});
+      REQUIRE(!alone.failures.empty());
+      CHECK(alone.failures.front() == supervised.failures.front());
+      if (supervised.result.summary.repairs == 0) {
+        CHECK(alone.failures == supervised.failures);
+        CHECK(alone.success == supervised.success);
+        ++compared;
+      }
+    }
+  CHECK(compared >= 3);
 }
 
 TEST_CASE("a gripper event belongs to the chunk where it happened, even when a repair runs before the next",

@@ -182,8 +182,7 @@ TEST_CASE("the VLM montage shows every object at least 24 px across in the left 
         for (std::size_t row = 0; row < 2; ++row) {  // left, right (the wrist camera's view changes as it moves)
           auto model = (*world)->camera_model(layout.cameras[row]);
           REQUIRE(model);
-          const CropBox crop = layout.crops.at(row);
-          CHECK_FALSE(crop.whole());
+          const CropBox crop = layout.crops.at(row);  // the whole image once the region fills it
           const double scale = layout.tile_width / ((crop.x1 - crop.x0) * model->width);
           for (const auto& [name, size_m] : objects) {
             const auto p = project(*model, (*world)->object_position(name));

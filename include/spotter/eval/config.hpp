@@ -37,6 +37,7 @@ struct PolicySettings {
   double missed_grasp = 0.30;     // failure rates of the scripted policy
   double premature_release = 0.06;
   double wrong_object = 0.04;
+  double stops_early = 0.10;  // the drawer: stops half-way
   double retry_by_chance = 0.25;
   // A policy server (kinds http-npz and openpi).
   std::string url;                   // http://host:port (http-npz) or ws://host:port (openpi)

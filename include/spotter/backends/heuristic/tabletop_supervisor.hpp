@@ -1,12 +1,13 @@
 #pragma once
 // A no-network supervisor for the embedded world: a screener that scores risk from telemetry and gripper
-// events, and a judge that confirms a missed grasp from sensor evidence only (telemetry and camera images; it
-// never reads simulator state or the oracle) and repairs it with primitives in up to three segments: back off
-// (retreat to a recorded hover pose, or lift), open, move above the object's pixel found by colour (the executor
-// back-projects it with depth) and stop for a look; hop on when the 5 cm cap clipped the approach; aim with the
-// wrist camera, descend, close, lift, hand back. It states an expectation and checks it in the verification
-// window; after a failed expectation it tries a different kind of repair (the other camera). On tasks it does
-// not understand (the drawer) it says ok.
+// events, and a judge that confirms a missed grasp, a missed handle or a drop from sensor evidence only
+// (telemetry and camera images; it never reads simulator state or the oracle) and repairs it with primitives in
+// up to three segments: back off (retreat to a recorded hover pose, or lift), open, move above the pixel of the
+// instruction's colour (the executor back-projects it with depth) and stop for a look; hop on when the 5 cm cap
+// clipped the approach; aim with the wrist camera, descend to a height taken from that depth, close, lift (an
+// object) or hold (a handle), hand back. It states an expectation and checks it in the verification window;
+// after a failed expectation it tries a different kind of repair (the other camera). On a task whose
+// instruction names no colour (closing the drawer) it says ok.
 #include <fmt/format.h>
 
 #include <algorithm>
@@ -16,6 +17,7 @@
 #include <string>
 #include <string_view>
 
+#include "spotter/backends/heuristic/colour_perception.hpp"
 #include "spotter/concepts.hpp"
 #include "spotter/rules/screening_rules.hpp"
 
@@ -25,6 +27,8 @@ struct ScreenerThresholds {
   double empty_mm = default_empty_grasp_mm;  // closed below this: nothing in the hand
   double stall_travel_m = 0.005;             // moved less than this ...
   double stall_command_m = 0.02;             // ... while commanded more than this
+  double open_mm = 62.0;                     // wider than this is open, not holding (fully open is 70 mm)
+  double drop_height_m = 0.10;               // letting go above this (the table is z = 0) is a drop, not a placement
 };
 
 /// Screener from telemetry: closed on nothing, carrying nothing, a stall, repeated opening and closing.
@@ -51,6 +55,10 @@ class TelemetryScreener {
           raise(s, 8, fmt::format("the gripper closed on nothing ({:.0f} mm) at step {}", e.aperture_mm, e.step));
         if (e.kind == GripperEventKind::opened && arm != nullptr && arm->aperture_start_mm < t_.empty_mm)
           raise(s, 6, fmt::format("the gripper opened at step {} with nothing in it", e.step));
+        if (drop(*chunk, e))
+          raise(s, 7,
+                fmt::format("the gripper let go of something {:.0f} cm above the table at step {}",
+                            100 * e.ee_position_m.z(), e.step));
       }
       if (arm == nullptr) continue;
       const auto& a = *arm;
@@ -60,6 +68,15 @@ class TelemetryScreener {
         raise(s, 4, "commanded motion but the arm did not move");
     }
     if (transitions >= 3) raise(s, 4, "the gripper opened and closed repeatedly");
+    // A drop just before this window, and the hand still open: still a risk (the judge needs two flags).
+    if (!window.empty() && !window.chunks.back()->arms.empty() &&
+        window.chunks.back()->arms.front().gripper_command < 0)
+      for (const auto& chunk : episode.history)
+        if (chunk->index < window.first_index() && chunk->index >= window.first_index() - 4)
+          for (const auto& e : chunk->gripper_events)
+            if (drop(*chunk, e))
+              raise(s, 7,
+                    fmt::format("the hand is still empty since it let go of something in the air at step {}", e.step));
     co_return s;
   }
 
@@ -71,6 +88,12 @@ class TelemetryScreener {
       if (episode.history[i] == window.chunks.front()) return episode.history[i - 1].get();
     return nullptr;
   }
+  // The gripper opened with something in it, high above the table.
+  bool drop(const ChunkRecord& chunk, const GripperEvent& e) const {
+    if (e.kind != GripperEventKind::opened || chunk.arms.empty()) return false;
+    const double before = chunk.arms.front().aperture_start_mm;
+    return before >= t_.empty_mm && before < t_.open_mm && e.ee_position_m.z() > t_.drop_height_m;
+  }
   static void raise(Screening& s, int risk, std::string why) {
     if (risk > s.risk) {
       s.risk = risk;
@@ -80,66 +103,86 @@ class TelemetryScreener {
   ScreenerThresholds t_;
 };
 
-struct ColourTarget {
-  std::string name;  // as the instruction says it
-  std::uint8_t r_min, r_max, g_min, g_max, b_min, b_max;
-  double top_m;    // height of its top above the table [m] (its size, not its pose)
-  double grasp_m;  // end-effector height for a grasp [m]
+/// What a repair goes for: the region of the instruction's colour word; a handle is grasped and held, not lifted.
+struct RepairTarget {
+  ColourWord colour;
+  bool handle = false;
 };
 
-/// The judge of the embedded world: sensor evidence only.
+/// The judge of the embedded world: sensor evidence only. It reads the instruction's colour words ("the green
+/// lime", "the white plate", "its yellow handle"), finds their regions in the camera images, and takes heights
+/// from depth (the executor back-projects its pixels; the height of the point it reached is the object's top).
+/// What it knows besides the sensors is the robot: the table plane is z = 0 of the robot frame and the fingers
+/// reach 3 cm below the end-effector point.
 class VisionJudge {
  public:
   double empty_mm = default_empty_grasp_mm;
-  double held_mm = 20.0;    // the expectation: the gripper holds something wider than this after the lift
-  double open_mm = 62.0;    // closed but this wide: the fingers are blocked, not holding (fully open is 70 mm)
-  double descent_m = 0.05;  // the approach stops this far above the grasp height (one relaxed move down)
-  double hop_m = 0.045;     // a short move, under the 5 cm cap
-  double reach_m = 0.075;   // a target this close to a visited position is within the relaxed cap (8 cm)
-  int recent_chunks = 4;    // telemetry before the window that still counts as evidence
-  double turn_rad = 0.3;    // the other kind of grasp: the fingers turned by this much (under the 0.35 rad cap)
+  double held_mm = 20.0;           // the expectation: the gripper holds something wider than this after the lift
+  double handle_held_mm = 12.0;    // ... or, on a handle, wider than this
+  double open_mm = 62.0;           // closed but this wide: the fingers are blocked, not holding (fully open is 70 mm)
+  double above_top_m = 0.04;       // the approach point: this far above the top the side camera saw
+  double min_grasp_m = 0.035;      // the lowest grasp: the fingertips (3 cm below the end effector) clear the table
+  double hop_m = 0.045;            // a short move, under the 5 cm cap
+  double reach_m = 0.075;          // a target this close to a visited position is within the relaxed cap (8 cm)
+  double release_height_m = 0.10;  // opening with something in the hand above this is a drop, not a placement
+  int recent_chunks = 4;           // telemetry before the window that still counts as evidence
+  double turn_rad = 0.3;           // the other kind of grasp: the fingers turned by this much (under the 0.35 rad cap)
 
   task<result<Decision>> decide(const JudgeInput& in) {
     Decision d;
     if (in.mode == JudgeMode::verification) {
       d.expectation_check = verify(in.window);
-      d.diagnosis =
-          fmt::format("verification: {}",
-                      *d.expectation_check == ExpectationOutcome::held ? "the object is held" : "the hand is empty");
+      d.diagnosis = fmt::format("verification: {}",
+                                *d.expectation_check == ExpectationOutcome::held ? "it is held" : "the hand is empty");
       co_return d;
     }
-    const auto colour = colour_for(in.episode.instruction);
-    if (!colour) {
-      d.diagnosis = "not a pick-and-place task I can repair; nothing to do";
+    const auto target = target_for(in.episode.instruction);
+    if (!target) {
+      d.diagnosis = "no colour I can look for in the instruction (a task I cannot repair); nothing to do";
       co_return d;
     }
-    if (!empty_grasp(in.window, in.episode)) {
-      d.diagnosis = "no evidence of a missed grasp";
+    // The evidence: a grasp that closed on nothing, or (pick and place) a drop away from the place.
+    std::string what;
+    if (!target->handle && dropped(in.window, in.episode)) {  // the more recent evidence first
+      const auto place = place_colour(in.episode.instruction);
+      if (place && on_place(in.window, target->colour, *place)) {
+        d.diagnosis = fmt::format("the gripper let go above the table, but the {} object lies on the {} one",
+                                  target->colour.word, place->word);
+        co_return d;
+      }
+      what = "premature release: the gripper let go of it in the air, short of the place";
+    } else if (empty_grasp(in.window, in.episode)) {
+      what = target->handle ? "missed handle: the fingers closed on nothing"
+                            : "missed grasp: the fingers closed on nothing";
+    } else {
+      d.diagnosis = "no evidence of a missed grasp or a drop";
       co_return d;
     }
-    // The first kind of repair approaches straight from above, seen by the left camera. After a failed
-    // expectation it tries another kind: the grasp turned about the approach axis (a new angle of the fingers,
-    // not a new offset), aimed with the right camera.
+    // The first kind of repair approaches straight from above, seen by the left camera (the one that sees the
+    // table's front half best). After a failed expectation it tries another kind: the grasp turned about the
+    // approach axis (a new angle of the fingers, not a new offset).
     const bool other_kind = !in.failed_repair_kind.empty();
-    const std::string camera = other_kind ? "right" : "left";
-    const auto pixel = find_latest(in.window, camera, *colour);
+    const std::string camera = "left";
+    const auto pixel = find_latest(in.window, camera, target->colour);
     if (!pixel) {
       d.verdict = Verdict::giveup;
-      d.diagnosis =
-          fmt::format("the gripper closed on nothing, but I cannot see the {} in the {} camera", colour->name, camera);
+      d.diagnosis = fmt::format("{}, but I cannot see anything {} in the {} camera", what, target->colour.word, camera);
       co_return d;
     }
     d.verdict = Verdict::intervene;
-    d.diagnosis =
-        fmt::format("missed grasp: the fingers closed on nothing; the {} is at pixel ({}, {}) of the {} camera",
-                    colour->name, pixel->first, pixel->second, camera);
-    d.expectation =
-        fmt::format("the gripper holds the {} (aperture above {:.0f} mm) after the lift", colour->name, held_mm);
+    d.diagnosis = fmt::format("{}; the {} region is at pixel ({}, {}) of the {} camera", what, target->colour.word,
+                              pixel->first, pixel->second, camera);
+    d.expectation = target->handle
+                        ? fmt::format("the gripper holds the {} handle (aperture above {:.0f} mm)", target->colour.word,
+                                      handle_held_mm)
+                        : fmt::format("the gripper holds the {} object (aperture above {:.0f} mm) after the lift",
+                                      target->colour.word, held_mm);
     // Segment 1, the approach: back up to the recorded hover pose nearest the failed grasp (a recorded pose may
-    // be reached from anywhere) unless the hand is already high, open, and move above the object's pixel; then
+    // be reached from anywhere) unless the hand is already high, open, and move above the region's pixel; then
     // stop for a look with the wrist camera. (No braced lists in this coroutine: g++ 12 miscompiles them.)
-    colour_ = *colour;
+    target_ = *target;
     stage_ = Stage::approach;
+    approach_point_.reset();
     d.plan.steps.clear();
     if (const auto hover = hover_chunk(in))
       d.plan.steps.push_back(Step{Retreat{RetreatTarget::chunk_pose, *hover}});
@@ -147,7 +190,7 @@ class VisionJudge {
       d.plan.steps.push_back(Step{Lift{0.045}});  // within the 5 cm cap
     d.plan.steps.push_back(Step{SetGripper{GripperCommand::open}});
     if (other_kind) d.plan.steps.push_back(Step{RotateWrist{turn_rad}});
-    Step approach{MoveTo{PixelTarget{camera, pixel->first, pixel->second, approach_dz()}}};
+    Step approach{MoveTo{PixelTarget{camera, pixel->first, pixel->second, above_top_m}}};
     approach.checkpoint = true;
     d.plan.steps.push_back(std::move(approach));
     co_return d;
@@ -164,14 +207,19 @@ class VisionJudge {
       if (complete || report.stop == StopReason::hand_back) r.verdict = ReviewVerdict::fixed;
       co_return r;
     }
-    const bool look = in.segments_left >= 2;  // room for a look with the wrist camera before the grasp
+    // The approach point the executor lifted from the pixel: depth put the seen top above_top_m below it.
+    for (const auto& step : report.steps)
+      if (!approach_point_ && step.op == "move_to") approach_point_ = step.requested_m;
     if (report.stop == StopReason::target_clipped && !report.steps.empty() && report.steps.back().op == "move_to") {
       // Still on the way: the cap let it go part of the way. Short hops (never clipped) bring the approach
       // point within reach of a visited position, then the move goes all the way.
       const ExecutedStep& last = report.steps.back();
       const Eigen::Vector3d to_go = last.requested_m - last.after_m;
       const int hops = static_cast<int>(std::ceil(std::max(0.0, to_go.norm() - reach_m) / hop_m));
-      if (in.primitives_left < hops + 1 + (look ? 0 : 3)) co_return r;
+      const int grasp_steps = target_.handle ? 3 : 4;  // down (twice at most), close, lift
+      // Room for a look with the wrist camera before the grasp: a segment, and the primitives of the grasp after.
+      const bool look = in.segments_left >= 2 && in.primitives_left >= hops + 1 + grasp_steps;
+      if (in.primitives_left < hops + 1 + (look ? 0 : grasp_steps)) co_return r;
       r.verdict = ReviewVerdict::continue_repair;
       for (int h = 0; h < hops; ++h) r.next.steps.push_back(Step{MoveBy{to_go * (hop_m / to_go.norm())}});
       Step approach{MoveTo{last.requested_m}};
@@ -182,39 +230,68 @@ class VisionJudge {
         co_return r;
       }
       stage_ = Stage::grasp;
-      append_grasp(r.next, std::nullopt);
+      append_grasp(r.next, std::nullopt, last.requested_m.z());
       r.note += "; on to the approach point and down (no segment left for a look)";
       co_return r;
     }
     if (!complete || in.primitives_left < 3) co_return r;
     // Above the object: aim with the wrist camera, which looks straight down at its top; without it, go
-    // straight down. Then close and lift.
+    // straight down. Then close (and lift an object).
     stage_ = Stage::grasp;
     r.verdict = ReviewVerdict::continue_repair;
     const Image* wrist = in.checkpoint.image("wrist");
-    const auto pixel = wrist == nullptr ? std::nullopt : find(*wrist, colour_, false);
-    append_grasp(r.next, pixel);
-    r.note += pixel ? "; aiming with the wrist camera" : "; the wrist camera does not see it, going straight down";
+    const auto pixel = wrist == nullptr ? std::nullopt : locate(*wrist, target_.colour, false);
+    const double hand_z = report.steps.empty() ? 0.0 : report.steps.back().after_m.z();
+    append_grasp(r.next, pixel, hand_z);
+    r.note += fmt::format(
+        "{}; the top seen at {:.3f} m, grasping at {:.3f} m",
+        pixel ? "; aiming with the wrist camera" : "; the wrist camera does not see it, going straight down",
+        seen_top(), grasp_height());
     co_return r;
+  }
+
+  /// The target of an instruction: its first colour word; a handle when it speaks of a drawer's handle.
+  static std::optional<RepairTarget> target_for(std::string_view instruction) {
+    const auto colours = colours_in(instruction);
+    if (colours.empty()) return std::nullopt;
+    const bool handle = instruction.find("handle") != std::string_view::npos;
+    return RepairTarget{colours.front(), handle};
   }
 
  private:
   enum class Stage { approach, grasp };
   Stage stage_ = Stage::approach;
-  ColourTarget colour_{};
+  RepairTarget target_{};
+  std::optional<Eigen::Vector3d> approach_point_;  // what the approach's pixel was lifted to [m]
 
-  // The approach point above the pixel's surface point: descent_m above the grasp height.
-  double approach_dz() const { return colour_.grasp_m + descent_m - colour_.top_m; }
+  // The top of the target as depth saw it (the table is z = 0) [m].
+  double seen_top() const { return approach_point_ ? approach_point_->z() - above_top_m : min_grasp_m; }
+  // Where the end effector closes: a handle at the height seen, an object at half its height (no lower than the
+  // fingertips allow).
+  double grasp_height() const {
+    return target_.handle ? std::max(0.01, seen_top()) : std::max(min_grasp_m, 0.5 * seen_top() + 0.005);
+  }
 
-  // Down to the grasp (at the wrist camera's pixel of the object, or straight down), close, lift.
-  void append_grasp(Segment& segment, const std::optional<std::pair<int, int>>& wrist_pixel) const {
+  // Down to the grasp (at the wrist camera's pixel of the top, then straight down the rest, each under the cap),
+  // close, and lift an object (a handle stays held for the policy to pull).
+  void append_grasp(Segment& segment, const std::optional<std::pair<int, int>>& wrist_pixel, double hand_z) const {
+    const double grasp = grasp_height();
+    const double first = std::max(grasp, hand_z - hop_m);  // the wrist-aimed move goes this far down
     if (wrist_pixel)
       segment.steps.push_back(
-          Step{MoveTo{PixelTarget{"wrist", wrist_pixel->first, wrist_pixel->second, colour_.grasp_m - colour_.top_m}}});
+          Step{MoveTo{PixelTarget{"wrist", wrist_pixel->first, wrist_pixel->second, first - seen_top()}}});
     else
-      segment.steps.push_back(Step{MoveBy{Eigen::Vector3d(0, 0, -descent_m)}});
+      segment.steps.push_back(Step{MoveBy{Eigen::Vector3d(0, 0, first - hand_z)}});
+    if (first - grasp > 0.002) segment.steps.push_back(Step{MoveBy{Eigen::Vector3d(0, 0, grasp - first)}});
     segment.steps.push_back(Step{SetGripper{GripperCommand::close}});
-    segment.steps.push_back(Step{Lift{0.12}});
+    if (!target_.handle) segment.steps.push_back(Step{Lift{0.12}});
+  }
+
+  // The instruction's second colour word: where the object goes ("the white plate").
+  static std::optional<ColourWord> place_colour(std::string_view instruction) {
+    const auto colours = colours_in(instruction);
+    if (colours.size() < 2) return std::nullopt;
+    return colours[1];
   }
 
   // The hand's height at the latest chunk boundary [m].
@@ -244,71 +321,76 @@ class VisionJudge {
     return best;
   }
 
-  static std::optional<ColourTarget> colour_for(std::string_view instruction) {
-    if (instruction.find("lime") != std::string_view::npos)
-      return ColourTarget{"lime", 40, 150, 150, 255, 0, 90, 0.05, 0.035};
-    if (instruction.find("cube") != std::string_view::npos)
-      return ColourTarget{"cube", 150, 255, 0, 70, 0, 70, 0.04, 0.035};
-    if (instruction.find("can") != std::string_view::npos)
-      return ColourTarget{"can", 0, 90, 30, 120, 140, 255, 0.08, 0.045};
-    return std::nullopt;
+  // The chunks that count as evidence: the window's and the few just before it.
+  template <class Test>
+  bool in_evidence(const Window& w, const EpisodeView& episode, Test&& test) const {
+    for (const auto& chunk : w.chunks)
+      if (test(*chunk)) return true;
+    const int first = w.chunks.front()->index - recent_chunks;
+    for (const auto& chunk : episode.history)
+      if (chunk->index >= first && chunk->index < w.chunks.front()->index && test(*chunk)) return true;
+    return false;
   }
-  /// Evidence of a missed grasp in the window or the telemetry of the chunks just before it: a closure that
-  /// settled on nothing, or telemetry closed on nothing — unless the hand holds something now.
-  bool empty_grasp(const Window& w, const EpisodeView& episode) const {
-    if (w.empty() || w.chunks.back()->arms.empty()) return false;
+  bool holds_now(const Window& w) const {
     const auto& now = w.chunks.back()->arms.front();
     const auto held = [&](double mm) { return mm >= empty_mm && mm < open_mm; };
-    if (now.gripper_command > 0 && held(now.aperture_start_mm) && held(now.aperture_mm)) return false;
-    const auto missed = [&](const ChunkRecord& chunk) {
+    return now.gripper_command > 0 && held(now.aperture_start_mm) && held(now.aperture_mm);
+  }
+  /// Evidence of a missed grasp: a closure that settled on nothing, or telemetry closed on nothing — unless the
+  /// hand holds something now.
+  bool empty_grasp(const Window& w, const EpisodeView& episode) const {
+    if (w.empty() || w.chunks.back()->arms.empty() || holds_now(w)) return false;
+    return in_evidence(w, episode, [&](const ChunkRecord& chunk) {
       for (const auto& e : chunk.gripper_events)
         if (e.kind == GripperEventKind::closed && e.aperture_mm < empty_mm) return true;
       return !chunk.arms.empty() && chunk.arms.front().gripper_command > 0 && chunk.arms.front().aperture_mm < empty_mm;
-    };
-    for (const auto& chunk : w.chunks)
-      if (missed(*chunk)) return true;
-    const int first = w.chunks.front()->index - recent_chunks;
-    for (const auto& chunk : episode.history)
-      if (chunk->index >= first && chunk->index < w.chunks.front()->index && missed(*chunk)) return true;
-    return false;
+    });
+  }
+  /// Evidence of a drop: the gripper opened with something in it, high above the table, and is open now.
+  bool dropped(const Window& w, const EpisodeView& episode) const {
+    if (w.empty() || w.chunks.back()->arms.empty() || w.chunks.back()->arms.front().gripper_command > 0) return false;
+    return in_evidence(w, episode, [&](const ChunkRecord& chunk) {
+      if (chunk.arms.empty()) return false;
+      const double before = chunk.arms.front().aperture_start_mm;
+      for (const auto& e : chunk.gripper_events)
+        if (e.kind == GripperEventKind::opened && before >= empty_mm && before < open_mm &&
+            e.ee_position_m.z() > release_height_m)
+          return true;
+      return false;
+    });
+  }
+  /// Whether the object's region lies on the place's region in the latest left-camera frame.
+  bool on_place(const Window& w, const ColourWord& object, const ColourWord& place) const {
+    const Image* left = latest(w, "left");
+    if (left == nullptr) return false;
+    const auto objects = segment(*left, object), places = segment(*left, place);
+    if (objects.empty() || places.empty()) return false;
+    const Blob& o = objects.front();
+    const Blob& p = places.front();
+    const double margin = 2;  // px: the object's bottom edge sits on the place's far rim
+    return o.col >= p.left - margin && o.col <= p.right + margin && o.bottom >= p.top - margin &&
+           o.bottom <= p.bottom + margin;
   }
   ExpectationOutcome verify(const Window& w) const {
     if (w.empty() || w.chunks.back()->arms.empty()) return ExpectationOutcome::cannot_tell;
     // Right after the hand-back: closed on something is between the expectation and fully open (70 mm).
     const double aperture = w.chunks.front()->arms.front().aperture_start_mm;
-    return aperture > held_mm && aperture < open_mm ? ExpectationOutcome::held : ExpectationOutcome::failed;
+    const double at_least = target_.handle ? handle_held_mm : held_mm;
+    return aperture > at_least && aperture < open_mm ? ExpectationOutcome::held : ExpectationOutcome::failed;
   }
-  /// The colour's pixel in the latest frame of a camera in the window, as (row, col).
-  static std::optional<std::pair<int, int>> find_latest(const Window& w, const std::string& camera,
-                                                        const ColourTarget& c) {
+  static const Image* latest(const Window& w, const std::string& camera) {
     for (auto chunk = w.chunks.rbegin(); chunk != w.chunks.rend(); ++chunk)
       for (auto frame = (*chunk)->frames.rbegin(); frame != (*chunk)->frames.rend(); ++frame)
         for (const auto& named : frame->images)
-          if (named.camera == camera && !named.image.empty()) return find(named.image, c, true);
-    return std::nullopt;
+          if (named.camera == camera && !named.image.empty()) return &named.image;
+    return nullptr;
   }
-  /// The centroid of the colour's pixels, as (row, col). From a side view (near_top), aim just below the top
-  /// edge of the blob instead: that ray meets the object near its top, while the centroid's ray would meet the
-  /// side facing the camera.
-  static std::optional<std::pair<int, int>> find(const Image& im, const ColourTarget& c, bool near_top) {
-    long long rows = 0, cols = 0, count = 0;
-    int top = im.height;
-    for (int y = 0; y < im.height; ++y)
-      for (int x = 0; x < im.width; ++x) {
-        const std::uint8_t* p =
-            im.rgb.get() +
-            (static_cast<std::size_t>(y) * static_cast<std::size_t>(im.width) + static_cast<std::size_t>(x)) * 3;
-        if (p[0] >= c.r_min && p[0] <= c.r_max && p[1] >= c.g_min && p[1] <= c.g_max && p[2] >= c.b_min &&
-            p[2] <= c.b_max) {
-          rows += y;
-          cols += x;
-          ++count;
-          top = std::min(top, y);
-        }
-      }
-    if (count < 4) return std::nullopt;
-    const int centre = static_cast<int>(rows / count);
-    return std::pair<int, int>{near_top ? std::min(top + 2, centre) : centre, static_cast<int>(cols / count)};
+  /// The colour's aim pixel in the latest frame of a camera in the window, as (row, col).
+  static std::optional<std::pair<int, int>> find_latest(const Window& w, const std::string& camera,
+                                                        const ColourWord& c) {
+    const Image* image = latest(w, camera);
+    if (image == nullptr) return std::nullopt;
+    return locate(*image, c, true);
   }
 };
 

@@ -1,12 +1,16 @@
 #pragma once
 // A scripted stand-in for a VLA on the tabletop world, chunked like Cosmos Policy (plans 32 steps, executes 16)
 // or pi0.5 (50 / 25). It reads simulator state (it is the policy, not the supervisor), adds seeded noise, and
-// fails the way real policies do: a missed grasp (lateral offset 3.5-12 cm), a premature release in transport,
-// the wrong object, a missed drawer handle. After a failure it replays the shape of a successful trajectory
-// (carries nothing to the plate) and recovers only by chance; when a repair has put the object in its hand,
-// it carries on from there.
+// fails the way real policies do, at seeded rates, every time it starts a phase: a grasp approach misses (lateral
+// offset 3.5-12 cm) or goes for the wrong object; a carry lets go in transport; on the drawer it misses the handle
+// (closes in front of it, or pushes beside the drawer), slips off while pulling at an angle, or stops half-way.
+// After a failure it replays the shape of a successful trajectory and recovers only by chance. A repair does not
+// change it: a grasp a repair handed back is carried with the same chance of a drop, and its next approach can
+// miss again. Its draws are keyed by (episode seed, phase, attempt), so two arms of one episode make the same
+// draws until their histories differ (the first repair).
 #include <Eigen/Core>
 #include <cmath>
+#include <cstdint>
 #include <functional>
 #include <random>
 #include <string>
@@ -19,11 +23,23 @@
 namespace spotter::sim {
 
 struct FailureRates {
-  double missed_grasp = 0.30;
-  double premature_release = 0.06;
-  double wrong_object = 0.04;
-  double retry_by_chance = 0.25;  // after a failed grasp, chance that it tries again properly
+  double missed_grasp = 0.30;       // per approach: misses the object, or the drawer's handle
+  double premature_release = 0.06;  // per carry: lets go in transport; per pull: slips off the handle
+  double wrong_object = 0.04;       // per approach: goes for another object
+  double stops_early = 0.10;        // per pull or push of the drawer: stops half-way
+  double retry_by_chance = 0.25;    // after a failed attempt, chance that it tries again properly
 };
+
+/// A uniform draw in [0, 1) keyed by (seed, phase, attempt): splitmix64 of the three.
+inline double keyed_draw(std::uint64_t seed, std::uint64_t phase, std::uint64_t attempt) {
+  auto mix = [](std::uint64_t z) {
+    z += 0x9e3779b97f4a7c15ULL;
+    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
+    z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
+    return z ^ (z >> 31);
+  };
+  return static_cast<double>(mix(mix(mix(seed) ^ phase) ^ attempt) >> 11) * 0x1.0p-53;
+}
 
 class ScriptedTabletopPolicy {
  public:
@@ -45,48 +61,24 @@ class ScriptedTabletopPolicy {
                          int execute_steps = 16, FailureRates rates = {})
       : task_(std::move(task)),
         truth_(std::move(truth)),
-        rng_(seed),
+        seed_(seed),
         horizon_(horizon_steps),
         execute_(execute_steps),
         rates_(rates) {
-    std::uniform_real_distribution<double> u(0, 1);
-    const double draw = u(rng_);
-    if (draw < rates_.missed_grasp)
-      failure_ = Failure::missed_grasp;
-    else if (draw < rates_.missed_grasp + rates_.premature_release)
-      failure_ = Failure::premature_release;
-    else if (draw < rates_.missed_grasp + rates_.premature_release + rates_.wrong_object)
-      failure_ = Failure::wrong_object;
-    const double angle = std::uniform_real_distribution<double>(0, 2 * M_PI)(rng_);
-    const double distance = std::uniform_real_distribution<double>(0.035, 0.12)(rng_);
-    miss_offset_ = Eigen::Vector3d(distance * std::cos(angle), distance * std::sin(angle), 0);
+    begin_approach();
   }
 
-  enum class Failure { none, missed_grasp, premature_release, wrong_object };
-  Failure failure() const noexcept { return failure_; }
+  enum class Failure { none, missed_grasp, premature_release, wrong_object, stops_early };
+  /// The failure drawn for the first attempt of its first phase (what the arms share).
+  Failure failure() const noexcept { return first_failure_; }
+  /// Every failure it has drawn so far, in order (approaches, carries, pulls and pushes).
+  const std::vector<Failure>& failures() const noexcept { return failures_; }
+  int approaches() const noexcept { return approach_; }
 
   task<result<ActionChunk>> infer(const Observation&, std::string_view) {
     result<TabletopTruth> truth = co_await truth_();
     if (!truth) co_return unexpected{truth.error_value()};
-    ActionChunk chunk;
-    chunk.actions = Eigen::MatrixXd::Zero(horizon_, 7);
-    chunk.execute_steps = execute_;
-    const Plan plan = plan_chunk(*truth);
-    // Follow the plan's waypoints open-loop, as a chunked policy does, with a little seeded noise.
-    Eigen::Vector3d ee = truth->arm.ee_pose.translation();
-    std::normal_distribution<double> noise(0, 0.02);
-    std::size_t next = 0;
-    for (int i = 0; i < horizon_; ++i) {
-      while (next + 1 < plan.waypoints.size() && (plan.waypoints[next] - ee).norm() < 0.008) ++next;
-      const bool at_last = next + 1 == plan.waypoints.size() && (plan.waypoints[next] - ee).norm() < 0.008;
-      Eigen::Vector3d step = Eigen::Vector3d::Zero();
-      if (!plan.waypoints.empty())
-        step = ((plan.waypoints[next] - ee) / TabletopWorld::translation_scale_m).cwiseMax(-0.45).cwiseMin(0.45);
-      for (int k = 0; k < 3; ++k) chunk.actions(i, k) = step[k] + noise(rng_);
-      ee += step * TabletopWorld::translation_scale_m * 0.9;  // what it expects to move
-      chunk.actions(i, 6) = (at_last || plan.waypoints.empty()) ? plan.gripper_at_end : plan.gripper_on_the_way;
-    }
-    co_return chunk;
+    co_return chunk_for(*truth);
   }
 
  private:
@@ -95,76 +87,194 @@ class ScriptedTabletopPolicy {
     double gripper_on_the_way = -1.0;  // -1 open, +1 closed
     double gripper_at_end = -1.0;
   };
-  static double grasp_height(std::string_view object) { return object == "can" ? 0.045 : 0.035; }
+  // Follows the plan's waypoints open-loop, as a chunked policy does, with a little seeded noise (keyed by the
+  // chunk's number, so the arms share it too). Not a coroutine: the generator would live in the frame.
+  ActionChunk chunk_for(const TabletopTruth& truth) {
+    ActionChunk chunk;
+    chunk.actions = Eigen::MatrixXd::Zero(horizon_, 7);
+    chunk.execute_steps = execute_;
+    const Plan plan = plan_chunk(truth);
+    std::mt19937_64 rng(static_cast<std::uint64_t>(keyed_draw(seed_, phase_noise, chunks_++) * 0x1.0p53));
+    Eigen::Vector3d ee = truth.arm.ee_pose.translation();
+    std::normal_distribution<double> noise(0, 0.02);
+    std::size_t next = 0;
+    for (int i = 0; i < horizon_; ++i) {
+      while (next + 1 < plan.waypoints.size() && (plan.waypoints[next] - ee).norm() < 0.008) ++next;
+      const bool at_last = next + 1 == plan.waypoints.size() && (plan.waypoints[next] - ee).norm() < 0.008;
+      Eigen::Vector3d step = Eigen::Vector3d::Zero();
+      if (!plan.waypoints.empty())
+        step = ((plan.waypoints[next] - ee) / TabletopWorld::translation_scale_m).cwiseMax(-0.45).cwiseMin(0.45);
+      for (int k = 0; k < 3; ++k) chunk.actions(i, k) = step[k] + noise(rng);
+      ee += step * TabletopWorld::translation_scale_m;  // what it expects to move (the arm tracks its command)
+      chunk.actions(i, 6) = (at_last || plan.waypoints.empty()) ? plan.gripper_at_end : plan.gripper_on_the_way;
+    }
+    return chunk;
+  }
+
+  // The phases whose starts draw (keys of keyed_draw).
+  static constexpr std::uint64_t phase_approach = 1, phase_carry = 2, phase_pull = 3, phase_retry = 4, phase_offset = 5,
+                                 phase_noise = 6, phase_distance = 7;
+
+  // 4 cm: its chunk noise (2 cm per action) must not press the fingertips into the table (they reach 3 cm down).
+  static double grasp_height(std::string_view object) { return object == "can" ? 0.045 : 0.04; }
+
+  void note(Failure f) {
+    if (failures_.empty()) first_failure_ = f;
+    failures_.push_back(f);
+  }
+
+  // A new grasp approach (or handle approach): its failure and its miss offset.
+  void begin_approach() {
+    const auto n = static_cast<std::uint64_t>(approach_);
+    const double u = keyed_draw(seed_, phase_approach, n);
+    approach_failure_ = u < rates_.missed_grasp ? Failure::missed_grasp
+                        : (task_.kind == TaskKind::pick_place && u < rates_.missed_grasp + rates_.wrong_object)
+                            ? Failure::wrong_object
+                            : Failure::none;
+    const double angle = 2 * M_PI * keyed_draw(seed_, phase_offset, 2 * n);
+    const double distance = 0.035 + 0.085 * keyed_draw(seed_, phase_offset, 2 * n + 1);
+    miss_offset_ = Eigen::Vector3d(distance * std::cos(angle), distance * std::sin(angle), 0);
+    approaching_ = true;
+    replayed_ = false;
+    settling_ = 0;
+    note(approach_failure_);
+  }
+  // A new carry, pull or push: whether it lets go early (a drop, a slip) or stops half-way, and where.
+  void begin_transport(double ee_x) {
+    const auto m = static_cast<std::uint64_t>(transport_++);
+    const double u = keyed_draw(seed_, phase_carry, m);
+    const bool mechanism = task_.kind != TaskKind::pick_place;
+    const double slips = task_.kind == TaskKind::close_drawer ? 0.0 : rates_.premature_release;  // a push cannot
+    transport_failure_ = u < slips                                       ? Failure::premature_release
+                         : (mechanism && u < slips + rates_.stops_early) ? Failure::stops_early
+                                                                         : Failure::none;
+    stop_after_m_ = 0.04 + 0.05 * keyed_draw(seed_, phase_distance, m);
+    transport_start_x_ = ee_x;
+    transport_chunks_ = 0;
+    transporting_ = true;
+    note(transport_failure_);
+  }
+  // After a failed attempt: one draw decides whether it tries again properly.
+  bool retry_drawn() {
+    return keyed_draw(seed_, phase_retry, static_cast<std::uint64_t>(retries_++)) < rates_.retry_by_chance;
+  }
 
   std::string target_object() const {
-    const auto& task = task_;
-    if (failure_ != Failure::wrong_object) return task.object;
-    return task.object == "lime" ? "cube" : "lime";
+    if (approach_failure_ != Failure::wrong_object) return task_.object;
+    return task_.object == "lime" ? "cube" : "lime";
   }
 
   // Decided once per chunk from the state now (privileged) and the policy's own progress.
   Plan plan_chunk(const TabletopTruth& world) {
-    const auto& task = task_;
-    if (task.kind != TaskKind::pick_place) return drawer_plan(world);
-    const std::string object = target_object();
+    if (task_.kind != TaskKind::pick_place) return drawer_plan(world);
     const Eigen::Vector3d ee = world.arm.ee_pose.translation();
     const Eigen::Vector3d plate = world.plate;
     const bool closed = world.gripper_command > 0;
-    const Eigen::Vector3d over_plate(plate.x(), plate.y(), 0.15), place(plate.x(), plate.y(), 0.075);
-    if (closed && world.holds(object)) {  // carry, lower, release
-      attempted_ = true;
-      if (failure_ == Failure::premature_release && !released_ && ++carried_chunks_ >= 2) {
-        released_ = true;  // it lets go once, in transport
+    const Eigen::Vector3d over_plate(plate.x(), plate.y(), 0.15);
+    // Lowered until the object is ~1 cm above the plate (held where it was grasped).
+    const Eigen::Vector3d place(plate.x(), plate.y(), grasp_height(task_.object) + 0.02);
+    const Eigen::Vector3d hover(ee.x(), ee.y(), std::max(ee.z(), 0.15));
+    bool holding = false;
+    for (const auto name : TabletopTruth::object_names) holding = holding || (closed && world.holds(name));
+    if (holding) {  // carry, lower, release (whatever is in the hand, and however it got there)
+      approaching_ = false;
+      if (!transporting_) begin_transport(ee.x());
+      if (transport_failure_ == Failure::premature_release && ++transport_chunks_ >= 2) {
+        transporting_ = false;  // it lets go in transport
         return {{ee}, -1.0, -1.0};
       }
       return {{Eigen::Vector3d(ee.x(), ee.y(), std::max(ee.z(), 0.15)), over_plate, place}, 1.0, -1.0};
     }
-    if (closed && world.arm.aperture_mm > 15) return {{ee}, 1.0, 1.0};  // the fingers are still settling
+    if (transporting_) {  // it let go over the plate: as far as it knows, done
+      transporting_ = false;
+      done_ = (ee.head<2>() - plate.head<2>()).norm() < 0.06;
+    }
+    // The fingers are still settling (one chunk; blocked fingers after that count as a miss).
+    if (closed && world.arm.aperture_mm > 15 && settling_++ < 1) return {{ee}, 1.0, 1.0};
     if (closed) {  // closed on nothing: the shape of success goes on, with nothing in the hand
+      approaching_ = false;
       if (!replayed_) {
         replayed_ = true;
         return {{Eigen::Vector3d(ee.x(), ee.y(), 0.15), over_plate, place}, 1.0, -1.0};
       }
-      return {{Eigen::Vector3d(ee.x(), ee.y(), std::max(ee.z(), 0.15))}, -1.0, -1.0};
+      return {{hover}, -1.0, -1.0};
     }
+    if (done_ || given_up_) return {{Eigen::Vector3d(ee.x(), ee.y(), 0.2)}, -1.0, -1.0};
+    if (!approaching_) {  // after a miss or a drop: it tries again only by chance
+      if (!retry_drawn()) {
+        given_up_ = true;
+        return {{hover}, -1.0, -1.0};
+      }
+      ++approach_;
+      begin_approach();
+    }
+    const std::string object = target_object();
     const Eigen::Vector3d at = world.object(object);
     if ((at.head<2>() - plate.head<2>()).norm() < 0.06) return {{Eigen::Vector3d(ee.x(), ee.y(), 0.2)}, -1.0, -1.0};
-    if (attempted_ && !retrying_) {
-      // It recovers only by chance: one draw per failed attempt, not one per chunk.
-      if (!retry_drawn_) {
-        retry_drawn_ = true;
-        retrying_ = std::uniform_real_distribution<double>(0, 1)(rng_) < rates_.retry_by_chance;
-      }
-      if (!retrying_) return {{Eigen::Vector3d(ee.x(), ee.y(), std::max(ee.z(), 0.15))}, -1.0, -1.0};
-    }
-    const Eigen::Vector3d offset =
-        (failure_ == Failure::missed_grasp && !retrying_) ? miss_offset_ : Eigen::Vector3d::Zero();
+    const Eigen::Vector3d offset = approach_failure_ == Failure::missed_grasp ? miss_offset_ : Eigen::Vector3d::Zero();
     const Eigen::Vector3d spot = at + offset;
     const double z = grasp_height(object);
-    attempted_ = attempted_ || (ee - Eigen::Vector3d(spot.x(), spot.y(), z)).norm() < 0.03;
     return {{Eigen::Vector3d(spot.x(), spot.y(), std::max(0.14, ee.z() > 0.1 ? 0.14 : ee.z())),
              Eigen::Vector3d(spot.x(), spot.y(), z)},
             -1.0,
             1.0};
   }
 
+  // The drawer: approach the handle, then pull it (open) or push the front (close). After it lets go it believes
+  // the job done, except after a slip, which it notices (and retries only by chance); a repair that hands back
+  // the handle in a closed hand gets pulled again.
   Plan drawer_plan(const TabletopTruth& world) {
     const bool open_task = task_.kind == TaskKind::open_drawer;
     const Eigen::Vector3d ee = world.arm.ee_pose.translation();
     const Eigen::Vector3d handle = world.handle;
-    const Eigen::Vector3d offset = failure_ == Failure::missed_grasp
-                                       ? Eigen::Vector3d(0, miss_offset_.y() > 0 ? 0.07 : -0.07, 0)
-                                       : Eigen::Vector3d::Zero();
-    if (open_task) {
-      const Eigen::Vector3d grip_at = handle + offset + Eigen::Vector3d(0, 0, 0.005);
-      if (world.gripper_command > 0)  // pull
-        return {{Eigen::Vector3d(ee.x() - 0.08, ee.y(), ee.z())}, 1.0, 1.0};
+    const Eigen::Vector3d up(ee.x() - 0.03, ee.y(), 0.18);
+    if (open_task && world.gripper_command > 0) {  // pull
+      if (!transporting_) {
+        approaching_ = false;
+        begin_transport(ee.x());
+      }
+      const double pulled = transport_start_x_ - ee.x();
+      if ((transport_failure_ != Failure::none && pulled >= stop_after_m_) || pulled >= 0.18) return {{ee}, -1.0, -1.0};
+      const double sideways = transport_failure_ == Failure::premature_release ? 0.04 : 0.0;  // a slip: at an angle
+      return {{Eigen::Vector3d(ee.x() - 0.08, ee.y() + sideways, ee.z())}, 1.0, 1.0};
+    }
+    if (open_task && transporting_) {  // it let go
+      transporting_ = false;
+      done_ = transport_failure_ != Failure::premature_release;
+      return {{up}, -1.0, -1.0};
+    }
+    if (done_ || given_up_) return {{up}, -1.0, -1.0};
+    if (!approaching_ && !transporting_) {  // after a slip: it tries again only by chance
+      if (!retry_drawn()) {
+        given_up_ = true;
+        return {{up}, -1.0, -1.0};
+      }
+      ++approach_;
+      begin_approach();
+    }
+    const bool missed = approach_failure_ == Failure::missed_grasp;
+    if (open_task) {  // a miss closes in front of the handle, 3-5 cm short of it
+      const double short_m = missed ? 0.03 + 0.02 * keyed_draw(seed_, phase_distance, 1000 + approach_) : 0.0;
+      const Eigen::Vector3d grip_at = handle + Eigen::Vector3d(-short_m, 0, 0.005);
       return {{Eigen::Vector3d(grip_at.x(), grip_at.y(), 0.15), grip_at}, -1.0, 1.0};
     }
+    // Close: push the drawer's front by the handle; a miss pushes beside the drawer.
+    const Eigen::Vector3d offset(0, missed ? -0.15 - 0.02 * keyed_draw(seed_, phase_distance, 1000 + approach_) : 0, 0);
     const Eigen::Vector3d push_from = handle + offset + Eigen::Vector3d(-0.04, 0, 0);
-    if ((ee - push_from).norm() < 0.02 || pushing_) {
-      pushing_ = true;
+    if (approaching_ && (ee - push_from).norm() < 0.02) {
+      approaching_ = false;
+      begin_transport(ee.x());
+      last_x_ = ee.x();
+    }
+    if (transporting_) {
+      const double pushed = ee.x() - transport_start_x_;
+      const bool stuck = ++transport_chunks_ > 1 && std::abs(ee.x() - last_x_) < 0.005;  // against its stop
+      last_x_ = ee.x();
+      if ((transport_failure_ == Failure::stops_early && pushed >= stop_after_m_) || stuck || pushed >= 0.22) {
+        transporting_ = false;
+        done_ = true;  // as far as it knows (a slip does not happen on a push)
+        return {{up}, -1.0, -1.0};
+      }
       return {{Eigen::Vector3d(ee.x() + 0.1, push_from.y(), push_from.z())}, -1.0, -1.0};
     }
     return {{Eigen::Vector3d(push_from.x(), push_from.y(), 0.15), push_from}, -1.0, -1.0};
@@ -172,27 +282,38 @@ class ScriptedTabletopPolicy {
 
   TaskSpec task_;
   TruthSource truth_;
-  std::mt19937_64 rng_;
+  std::uint64_t seed_;
   int horizon_;
   int execute_;
   FailureRates rates_;
-  Failure failure_ = Failure::none;
+  std::uint64_t chunks_ = 0;
+  Failure first_failure_ = Failure::none;
+  std::vector<Failure> failures_;
+  int approach_ = 0;   // approaches started, less one
+  int transport_ = 0;  // carries, pulls and pushes started
+  int retries_ = 0;
+  Failure approach_failure_ = Failure::none;
+  Failure transport_failure_ = Failure::none;
   Eigen::Vector3d miss_offset_ = Eigen::Vector3d::Zero();
-  bool attempted_ = false;  // it has been at the object with the gripper open
-  bool replayed_ = false;   // the empty-handed carry after a miss is done
-  bool retrying_ = false;
-  bool retry_drawn_ = false;
-  int carried_chunks_ = 0;
-  bool released_ = false;
-  bool pushing_ = false;
+  double stop_after_m_ = 0.0;
+  double transport_start_x_ = 0.0;
+  double last_x_ = 0.0;
+  int transport_chunks_ = 0;
+  bool approaching_ = false;
+  bool transporting_ = false;
+  bool replayed_ = false;  // the empty-handed carry after a miss is done
+  int settling_ = 0;       // chunks it waited for the fingers to settle
+  bool done_ = false;      // it believes the task is done
+  bool given_up_ = false;  // it did not draw a retry
 };
 
 }  // namespace spotter::sim
 template <>
 struct spotter::enum_names<spotter::sim::ScriptedTabletopPolicy::Failure> {
-  static constexpr std::array<std::string_view, 4> names{"none", "missed_grasp", "premature_release", "wrong_object"};
+  static constexpr std::array<std::string_view, 5> names{"none", "missed_grasp", "premature_release", "wrong_object",
+                                                         "stops_early"};
 };
-static_assert(spotter::names_every_enumerator(spotter::sim::ScriptedTabletopPolicy::Failure::wrong_object));
+static_assert(spotter::names_every_enumerator(spotter::sim::ScriptedTabletopPolicy::Failure::stops_early));
 namespace spotter::sim {
 static_assert(Policy<ScriptedTabletopPolicy>);
 
