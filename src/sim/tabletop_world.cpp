@@ -170,7 +170,7 @@ std::string scene_xml(const TaskSpec& task, const Layout& l, int image_px) {
                        b.x(), b.y());
   }
   // Framed on the table area like robosuite's agentview cameras: the objects 15-25 px across in a 128 px image.
-  const Eigen::Vector3d left_eye(0.3, -0.42, 0.56), left_target(0.56, 0.02, 0.0);
+  const Eigen::Vector3d left_eye(0.3, -0.42, 0.56), left_target(0.58, 0.06, 0.0);
   const Eigen::Vector3d right_eye(0.3, 0.42, 0.56), right_target(0.56, -0.02, 0.0);
   std::string distractors;
   for (std::size_t i = 0; i < l.distractors.size(); ++i) {
@@ -209,9 +209,9 @@ std::string scene_xml(const TaskSpec& task, const Layout& l, int image_px) {
       <body name="drawer" pos="-0.09 0 0.06">
         <joint name="drawer" type="slide" axis="-1 0 0" range="0 {dt}" damping="8" frictionloss="1"/>
         <geom type="box" pos="0.08 0 0" size="0.08 0.1 0.035" rgba="0.7 0.6 0.45 1" mass="0.6"/>
-        <geom type="box" pos="-0.012 0.035 0" size="0.012 0.006 0.006" rgba="0.2 0.2 0.2 1"/>
-        <geom type="box" pos="-0.012 -0.035 0" size="0.012 0.006 0.006" rgba="0.2 0.2 0.2 1"/>
-        <geom name="handle" type="capsule" pos="-0.024 0 0" zaxis="0 1 0" size="0.007 0.04" rgba="0.9 0.75 0.1 1" mass="0.05"/>
+        <geom type="box" pos="-0.012 0 0.022" size="0.012 0.006 0.005" rgba="0.2 0.2 0.2 1"/>
+        <geom type="box" pos="-0.012 0 -0.022" size="0.012 0.006 0.005" rgba="0.2 0.2 0.2 1"/>
+        <geom name="handle" type="capsule" pos="-0.03 0 0" size="0.007 0.025" rgba="0.9 0.75 0.1 1" mass="0.05"/>
       </body>
     </body>
     <body name="hand" pos="{hx} {hy} {hz}">
@@ -230,7 +230,7 @@ std::string scene_xml(const TaskSpec& task, const Layout& l, int image_px) {
       </body>
       <camera name="wrist" pos="0.03 0 -0.005" xyaxes="0 -1 0 1 0 0" fovy="75"/>
     </body>
-    <camera name="left" pos="{left_pos}" xyaxes="{left_axes}" fovy="50"/>
+    <camera name="left" pos="{left_pos}" xyaxes="{left_axes}" fovy="54"/>
     <camera name="right" pos="{right_pos}" xyaxes="{right_axes}" fovy="50"/>
   </worldbody>
   <actuator>

@@ -83,7 +83,7 @@ TEST_CASE("the vision judge repairs a missed grasp toward the object's pixel, an
   ExecutedStep moved;
   moved.step = 3;
   moved.op = "move_to";
-  moved.requested_m = moved.after_m = Eigen::Vector3d(0.5, 0.0, 0.09);  // depth put the top 4 cm below: 5 cm
+  moved.requested_m = moved.after_m = Eigen::Vector3d(0.5, 0.0, 0.09);  // depth put the top 3 cm below it
   reached.steps.push_back(moved);
   ReviewInput look;
   look.report = &reached;
@@ -92,19 +92,20 @@ TEST_CASE("the vision judge repairs a missed grasp toward the object's pixel, an
   auto grasp = run(judge.review(look));
   REQUIRE(grasp);
   CHECK(grasp->verdict == ReviewVerdict::continue_repair);
-  // From 9 cm down to the grasp height the 5 cm top gives (half of it, no lower than 3.5 cm): 4.5 cm, then 1 cm.
-  REQUIRE(grasp->next.steps.size() == 4);
+  // From 9 cm down to the grasp height the 6 cm top gives (half of it, no lower than 3.5 cm): one 5.5 cm move
+  // (within the relaxed 8 cm radius of where the hand is), close, lift.
+  REQUIRE(grasp->next.steps.size() == 3);
   const auto* down = std::get_if<MoveBy>(&grasp->next.steps[0].op);
   REQUIRE(down != nullptr);
-  CHECK(down->offset_m.z() == Approx(-0.045));
-  CHECK(std::get<MoveBy>(grasp->next.steps[1].op).offset_m.z() == Approx(-0.01));
-  CHECK(std::holds_alternative<Lift>(grasp->next.steps[3].op));
+  CHECK(down->offset_m.z() == Approx(-0.055));
+  CHECK(std::holds_alternative<SetGripper>(grasp->next.steps[1].op));
+  CHECK(std::holds_alternative<Lift>(grasp->next.steps[2].op));
   // The grasp segment ran to completion: fixed, hand back.
   SegmentReport grasped;
   grasped.stop = StopReason::plan_complete;
   look.report = &grasped;
   CHECK(run(judge.review(look))->verdict == ReviewVerdict::fixed);
-  // A clipped approach 20 cm short: hops under the 5 cm cap, then the approach point itself.
+  // A clipped approach 20 cm short: hops within the relaxed radius, then the approach point itself.
   auto again = run(judge.decide(in));
   REQUIRE(again);
   SegmentReport clipped;
@@ -120,12 +121,15 @@ TEST_CASE("the vision judge repairs a missed grasp toward the object's pixel, an
   auto hops = run(judge.review(look));
   REQUIRE(hops);
   REQUIRE(hops->verdict == ReviewVerdict::continue_repair);
-  REQUIRE(hops->next.steps.size() == 4);  // ceil((0.20 - 0.075) / 0.045) = 3 hops, then the move
-  for (int h = 0; h < 3; ++h) {
-    const auto* hop = std::get_if<MoveBy>(&hops->next.steps[static_cast<std::size_t>(h)].op);
-    REQUIRE(hop != nullptr);
-    CHECK(hop->offset_m.norm() < 0.05);
+  // No recorded position nearer: ceil((0.20 - 0.065) / 0.058) = 3 hops of 5.8 cm, then the approach point.
+  REQUIRE(hops->next.steps.size() == 4);
+  Eigen::Vector3d from = moved.after_m;
+  for (const auto& step : hops->next.steps) {
+    const auto& to = std::get<Eigen::Vector3d>(std::get<MoveTo>(step.op).target);
+    CHECK((to - from).norm() < 0.068);  // within the relaxed radius, even from 1.2 cm short of the last target
+    from = to;
   }
+  CHECK(from == moved.requested_m);
   CHECK(hops->next.steps.back().checkpoint);
   // After a failed expectation: a different kind of repair (the grasp turned), aimed with the left camera again.
   in.failed_repair_kind = repair_kind(d->plan);

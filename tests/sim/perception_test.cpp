@@ -74,7 +74,7 @@ TEST_CASE("the judge's colour perception over 16 seeds per task: the error distr
                 << " within 2 cm, " << l.unseen << " unseen");
       if (std::string_view(camera) == "left") {  // the camera the judge aims with
         CHECK(quantile(l.errors_m, 0.5) < 0.02);
-        CHECK(within(0.02) >= 10);  // of 16: distractors of similar colour take the rest (measured: 11-16)
+        CHECK(within(0.02) >= 10);  // of 16: distractors of similar colour take the rest (measured: 12-16)
       }
     }
   }

@@ -76,6 +76,7 @@ struct Run {
   std::vector<Intervention> interventions;
   std::vector<sim::ScriptedTabletopPolicy::Failure> failures;  // what the policy drew, in order
   std::string verdicts;                                        // the judge's intervene verdicts, joined
+  int expectations_held = 0;                                   // verifications that found the repair's expectation
 };
 
 sim::FailureRates always_misses() {
@@ -116,7 +117,10 @@ Run run(std::string_view task_id, std::uint64_t env_seed, bool supervise, sim::F
   out.success = oracle.task_succeeded();
   out.failures = policy.failures();
   for (const auto& e : out.trace.events())
-    if (e.kind == EventKind::verdict && e.detail.starts_with("intervene")) out.verdicts += e.detail + "\n";
+    if (e.kind == EventKind::verdict && e.detail.starts_with("intervene"))
+      out.verdicts += e.detail + "\n";
+    else if (e.kind == EventKind::expectation && e.detail.starts_with("held"))
+      ++out.expectations_held;
   return out;
 }
 
@@ -180,36 +184,46 @@ TEST_CASE("each staged failure is detected from sensor data and repaired, at a r
   // Over 6 fixed seeds per failure kind, the policy staged to fail that way on its first attempt and never to
   // retry by chance: how many episodes the judge diagnosed as that failure, and how many more the supervised arm
   // won than the policy alone (paired: same scene, same draws). The bounds sit below the counts when the test was
-  // written (missed grasp 6 diagnosed, +1; drop 3, +2; missed handle 6, +3): they hold the mechanism, not a run.
+  // written (missed grasp 6 diagnosed, +4; drop 3, +3; wrong object 3, held 2, +0; missed handle 6, +5): they hold
+  // the mechanism, not a run.
   struct Staged {
     const char* task;
     const char* diagnosis;  // what the judge must say
     sim::FailureRates rates;
-    int min_diagnosed, min_gain;
+    int min_diagnosed, min_held, min_gain;
   };
   sim::FailureRates drops;
   drops.missed_grasp = 0, drops.premature_release = 1.0, drops.retry_by_chance = 0;
   sim::FailureRates misses_handle;
   misses_handle.missed_grasp = 1.0, misses_handle.stops_early = 0, misses_handle.premature_release = 0;
   misses_handle.retry_by_chance = 0;
+  sim::FailureRates wrong;
+  wrong.missed_grasp = 0, wrong.wrong_object = 1.0, wrong.premature_release = 0, wrong.retry_by_chance = 0;
   // A drop over the plate is harmless (the policy alone wins those): fewer drops need a diagnosis.
-  for (const Staged& staged : {Staged{"PickLimeToPlate", "missed grasp", always_misses(), 5, 1},
-                               Staged{"PickCubeToPlate", "premature release", drops, 2, 1},
-                               Staged{"OpenDrawer", "missed handle", misses_handle, 5, 2}}) {
-    int diagnosed = 0, alone_won = 0, supervised_won = 0;
+  // A wrong object the policy has already set down on the plate stays there: the right one, handed back, often
+  // lands on it and falls (held, not won).
+  // (An episode won during the repair ends before its verification: "held" counts the ones that went on.)
+  for (const Staged& staged : {Staged{"PickLimeToPlate", "missed grasp", always_misses(), 5, 0, 2},
+                               Staged{"PickCubeToPlate", "premature release", drops, 2, 0, 1},
+                               Staged{"PickCanToPlate", "wrong object", wrong, 2, 1, 0},
+                               Staged{"OpenDrawer", "missed handle", misses_handle, 4, 0, 3}}) {
+    int diagnosed = 0, held = 0, alone_won = 0, supervised_won = 0;
     for (std::uint64_t episode = 0; episode < 6; ++episode) {
       const std::uint64_t env_seed = sim::environment_seed(600, episode);
       INFO(staged.task << ":600:" << episode);
       const Run alone = run(staged.task, env_seed, false, staged.rates);
       const Run supervised = run(staged.task, env_seed, true, staged.rates);
       diagnosed += supervised.verdicts.find(staged.diagnosis) != std::string::npos ? 1 : 0;
+      held += supervised.expectations_held;
       alone_won += alone.success ? 1 : 0;
       supervised_won += supervised.success ? 1 : 0;
     }
-    WARN(staged.task << " staged \"" << staged.diagnosis << "\": diagnosed in " << diagnosed << " of 6, won "
-                     << alone_won << " alone and " << supervised_won << " supervised");
+    WARN(staged.task << " staged \"" << staged.diagnosis << "\": diagnosed in " << diagnosed
+                     << " of 6, expectation held " << held << " times, won " << alone_won << " alone and "
+                     << supervised_won << " supervised");
     CHECK(diagnosed >= staged.min_diagnosed);
-    CHECK(supervised_won - alone_won >= staged.min_gain);
+    if (staged.min_held > 0) CHECK(held >= staged.min_held);
+    if (staged.min_gain > 0) CHECK(supervised_won - alone_won >= staged.min_gain);
   }
 }
 

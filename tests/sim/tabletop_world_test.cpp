@@ -22,12 +22,12 @@ std::unique_ptr<TabletopWorld> make(std::string_view task, std::uint64_t seed = 
 }
 
 // Servo the end effector to a point with the gripper held, like a scripted controller would.
-void move_to(TabletopWorld& w, const Eigen::Vector3d& target, double gripper, int max_steps = 80) {
+void move_to(TabletopWorld& w, const Eigen::Vector3d& target, double gripper, int max_steps = 80, double speed = 0.4) {
   for (int i = 0; i < max_steps; ++i) {
     const Eigen::Vector3d error = target - w.arm().ee_pose.translation();
     if (error.norm() < 0.004) break;
     Action a = Action::Zero();
-    a.head<3>() = (error / TabletopWorld::translation_scale_m).cwiseMax(-0.4).cwiseMin(0.4);
+    a.head<3>() = (error / TabletopWorld::translation_scale_m).cwiseMax(-speed).cwiseMin(speed);
     a[6] = gripper;
     w.step(a);
   }
@@ -102,7 +102,8 @@ TEST_CASE("the drawer opens and closes past its thresholds when pulled by the ha
   move_to(*world, Eigen::Vector3d(handle.x(), handle.y(), 0.2), -1);
   move_to(*world, Eigen::Vector3d(handle.x(), handle.y(), handle.z() + 0.005), -1);
   hold(*world, 1, 12);
-  move_to(*world, Eigen::Vector3d(handle.x() - 0.18, handle.y(), handle.z() + 0.005), 1, 120);
+  // 1 cm per step: the fingers hold the bar by friction (at 2 cm per step it slips, as the policy's slips do).
+  move_to(*world, Eigen::Vector3d(handle.x() - 0.18, handle.y(), handle.z() + 0.005), 1, 120, 0.2);
   CHECK(world->drawer_opening_m() > 0.12);
   CHECK(TabletopOracle(*world).task_succeeded());
 

@@ -70,17 +70,18 @@ class PrimitiveExecutor {
   const ExecutorLimits& limits() const noexcept { return limits_; }
 
   task<result<SegmentReport>> execute(const Segment& segment, RepairContext& context) {
-    if (context.intervention_index() != intervention_) {
-      intervention_ = context.intervention_index();
-      act_chunks_used_ = 0;
-      visited_.clear();
-    }
     SegmentReport report;
     auto observation = co_await env_.observe();
     if (!observation) co_return unexpected{observation.error_value()};
     arms_ = observation->arms;
     if (arms_.empty()) co_return fail(errc::invalid_input, "the environment reports no arm state");
-    init_gripper_commands(context);
+    // The gripper commands carry over from one segment to the next: a hand the last segment opened stays open.
+    if (context.intervention_index() != intervention_ || gripper_.size() != arms_.size()) {
+      intervention_ = context.intervention_index();
+      act_chunks_used_ = 0;
+      visited_.clear();
+      init_gripper_commands(context);
+    }
 
     int number = 0;
     for (const Step& step : segment.steps) {
@@ -426,6 +427,8 @@ class PrimitiveExecutor {
       ++act_chunks_used_;
       run.entry.control_steps += (*chunk)->steps();  // the runtime counted them against T already
       report.act_chunks.push_back(*chunk);
+      for (std::size_t a = 0; a < gripper_.size() && a < (*chunk)->arms.size(); ++a)
+        gripper_[a] = (*chunk)->arms[a].gripper_command;  // the policy's chunk left the gripper so
       if (context.episode_should_end()) {
         run.episode_done = true;
         break;

@@ -14,6 +14,7 @@
 #include <cmath>
 #include <cstdint>
 #include <optional>
+#include <span>
 #include <string>
 #include <string_view>
 
@@ -22,6 +23,38 @@
 #include "spotter/rules/screening_rules.hpp"
 
 namespace spotter::heuristic {
+
+/// What a repair goes for: the region of the instruction's colour word; a handle is grasped and held, not lifted.
+struct RepairTarget {
+  ColourWord colour;
+  bool handle = false;
+};
+
+/// The target of an instruction: its first colour word; a handle when it speaks of a drawer's handle.
+inline std::optional<RepairTarget> target_of(std::string_view instruction) {
+  const auto colours = colours_in(instruction);
+  if (colours.empty()) return std::nullopt;
+  return RepairTarget{colours.front(), instruction.find("handle") != std::string_view::npos};
+}
+
+/// The chunk ended with the hand closed on something (between empty and blocked-open) and lifted (above 10 cm:
+/// the held object hangs in the wrist camera's view, between the fingers), and that view is dominated by another
+/// colour word than the target's: that word.
+inline std::optional<std::string> holds_other(const ChunkRecord& chunk, const ColourWord& target, double empty_mm,
+                                              double open_mm) {
+  if (chunk.arms.empty() || chunk.frames.empty()) return std::nullopt;
+  const auto& arm = chunk.arms.front();
+  if (arm.gripper_command <= 0 || arm.aperture_mm < empty_mm || arm.aperture_mm >= open_mm ||
+      arm.ee_pose_end.translation().z() < 0.10)
+    return std::nullopt;
+  for (const auto& named : chunk.frames.back().images)
+    if (named.camera == "wrist" && !named.image.empty()) {
+      const HeldLook look = held_look(named.image, target);
+      if (look.target_share >= 0.2 || !look.looks || look.looks->word == target.word) return std::nullopt;
+      return std::string(look.looks->word);
+    }
+  return std::nullopt;
+}
 
 struct ScreenerThresholds {
   double empty_mm = default_empty_grasp_mm;  // closed below this: nothing in the hand
@@ -68,6 +101,15 @@ class TelemetryScreener {
         raise(s, 4, "commanded motion but the arm did not move");
     }
     if (transitions >= 3) raise(s, 4, "the gripper opened and closed repeatedly");
+    // Holding something of another colour than the instruction's object, now or in the last few chunks (the
+    // judge needs two flags; by the second the policy may have put it down).
+    if (const auto target = target_of(episode.instruction); target && !target->handle && !window.empty())
+      for (const auto& chunk : episode.history.empty() ? std::span<const ChunkPtr>(window.chunks) : episode.history)
+        if (chunk->index <= window.last_index() && chunk->index >= window.first_index() - 4)
+          if (const auto other = holds_other(*chunk, target->colour, t_.empty_mm, t_.open_mm))
+            raise(s, 7,
+                  fmt::format("the hand held something {} in chunk {}, not the {} object", *other, chunk->index,
+                              target->colour.word));
     // A drop just before this window, and the hand still open: still a risk (the judge needs two flags).
     if (!window.empty() && !window.chunks.back()->arms.empty() &&
         window.chunks.back()->arms.front().gripper_command < 0)
@@ -103,12 +145,6 @@ class TelemetryScreener {
   ScreenerThresholds t_;
 };
 
-/// What a repair goes for: the region of the instruction's colour word; a handle is grasped and held, not lifted.
-struct RepairTarget {
-  ColourWord colour;
-  bool handle = false;
-};
-
 /// The judge of the embedded world: sensor evidence only. It reads the instruction's colour words ("the green
 /// lime", "the white plate", "its yellow handle"), finds their regions in the camera images, and takes heights
 /// from depth (the executor back-projects its pixels; the height of the point it reached is the object's top).
@@ -117,16 +153,21 @@ struct RepairTarget {
 class VisionJudge {
  public:
   double empty_mm = default_empty_grasp_mm;
-  double held_mm = 20.0;           // the expectation: the gripper holds something wider than this after the lift
-  double handle_held_mm = 12.0;    // ... or, on a handle, wider than this
-  double open_mm = 62.0;           // closed but this wide: the fingers are blocked, not holding (fully open is 70 mm)
-  double above_top_m = 0.04;       // the approach point: this far above the top the side camera saw
-  double min_grasp_m = 0.035;      // the lowest grasp: the fingertips (3 cm below the end effector) clear the table
-  double hop_m = 0.045;            // a short move, under the 5 cm cap
-  double reach_m = 0.075;          // a target this close to a visited position is within the relaxed cap (8 cm)
-  double release_height_m = 0.10;  // opening with something in the hand above this is a drop, not a placement
-  int recent_chunks = 4;           // telemetry before the window that still counts as evidence
-  double turn_rad = 0.3;           // the other kind of grasp: the fingers turned by this much (under the 0.35 rad cap)
+  double held_mm = 20.0;         // the expectation: the gripper holds something wider than this after the lift
+  double handle_held_mm = 12.0;  // ... or, on a handle, wider than this
+  double open_mm = 62.0;         // closed but this wide: the fingers are blocked, not holding (fully open is 70 mm)
+  double above_top_m = 0.03;     // the approach point: this far above the top the side camera saw
+  double min_grasp_m = 0.035;    // the lowest grasp: the fingertips (3 cm below the end effector) clear the table
+  // A target within 8 cm of a visited position is under the relaxed cap; a move stops up to 1.2 cm short of its
+  // target (the servo tolerance): so a final move of 6.5 cm, and hops that advance 5.8 cm, are never clipped.
+  double reach_m = 0.065;
+  double hop_m = 0.07;
+  double hop_advance_m = 0.058;
+  double descent_m = 0.075;                // the longest move down onto an object from the approach point
+  double handle_grip_below_top_m = 0.025;  // a handle bar is gripped this far below the top it shows
+  double release_height_m = 0.10;          // opening with something in the hand above this is a drop, not a placement
+  int recent_chunks = 4;                   // telemetry before the window that still counts as evidence
+  double turn_rad = 0.3;  // the other kind of grasp: the fingers turned by this much (under the 0.35 rad cap)
 
   task<result<Decision>> decide(const JudgeInput& in) {
     Decision d;
@@ -136,14 +177,17 @@ class VisionJudge {
                                 *d.expectation_check == ExpectationOutcome::held ? "it is held" : "the hand is empty");
       co_return d;
     }
-    const auto target = target_for(in.episode.instruction);
+    const auto target = target_of(in.episode.instruction);
     if (!target) {
       d.diagnosis = "no colour I can look for in the instruction (a task I cannot repair); nothing to do";
       co_return d;
     }
     // The evidence: a grasp that closed on nothing, or (pick and place) a drop away from the place.
     std::string what;
-    if (!target->handle && dropped(in.window, in.episode)) {  // the more recent evidence first
+    const bool holding = holds_now(in.window);
+    if (const auto other = target->handle ? std::nullopt : held_other(in.window, in.episode, target->colour)) {
+      what = fmt::format("wrong object: the hand took something {}, not the {} object", *other, target->colour.word);
+    } else if (!target->handle && dropped(in.window, in.episode)) {  // the more recent evidence first
       const auto place = place_colour(in.episode.instruction);
       if (place && on_place(in.window, target->colour, *place)) {
         d.diagnosis = fmt::format("the gripper let go above the table, but the {} object lies on the {} one",
@@ -172,11 +216,12 @@ class VisionJudge {
     d.verdict = Verdict::intervene;
     d.diagnosis = fmt::format("{}; the {} region is at pixel ({}, {}) of the {} camera", what, target->colour.word,
                               pixel->first, pixel->second, camera);
-    d.expectation = target->handle
-                        ? fmt::format("the gripper holds the {} handle (aperture above {:.0f} mm)", target->colour.word,
-                                      handle_held_mm)
-                        : fmt::format("the gripper holds the {} object (aperture above {:.0f} mm) after the lift",
-                                      target->colour.word, held_mm);
+    d.expectation = target->handle ? fmt::format("the gripper holds the {} handle (aperture above {:.0f} mm)",
+                                                 target->colour.word, handle_held_mm)
+                                   : fmt::format(
+                                         "the gripper holds the {0} object after the lift (aperture above {1:.0f} mm, "
+                                         "{0} between the fingers in the wrist camera)",
+                                         target->colour.word, held_mm);
     // Segment 1, the approach: back up to the recorded hover pose nearest the failed grasp (a recorded pose may
     // be reached from anywhere) unless the hand is already high, open, and move above the region's pixel; then
     // stop for a look with the wrist camera. (No braced lists in this coroutine: g++ 12 miscompiles them.)
@@ -184,11 +229,15 @@ class VisionJudge {
     stage_ = Stage::approach;
     approach_point_.reset();
     d.plan.steps.clear();
-    if (const auto hover = hover_chunk(in))
+    const double hand_z = hand_height(in.episode);
+    if (holding) {  // put the wrong object down (from lower than the carry height), then go for the right one
+      if (hand_z > 0.10) d.plan.steps.push_back(Step{MoveBy{Eigen::Vector3d(0, 0, -std::min(hop_m, hand_z - 0.08))}});
+    } else if (const auto hover = hover_chunk(in)) {
       d.plan.steps.push_back(Step{Retreat{RetreatTarget::chunk_pose, *hover}});
-    else if (hand_height(in.episode) < 0.10)
+    } else if (hand_z < 0.10) {
       d.plan.steps.push_back(Step{Lift{0.045}});  // within the 5 cm cap
-    d.plan.steps.push_back(Step{SetGripper{GripperCommand::open}});
+    }
+    if (gripper_closed(in.window)) d.plan.steps.push_back(Step{SetGripper{GripperCommand::open}});
     if (other_kind) d.plan.steps.push_back(Step{RotateWrist{turn_rad}});
     Step approach{MoveTo{PixelTarget{camera, pixel->first, pixel->second, above_top_m}}};
     approach.checkpoint = true;
@@ -211,26 +260,24 @@ class VisionJudge {
     for (const auto& step : report.steps)
       if (!approach_point_ && step.op == "move_to") approach_point_ = step.requested_m;
     if (report.stop == StopReason::target_clipped && !report.steps.empty() && report.steps.back().op == "move_to") {
-      // Still on the way: the cap let it go part of the way. Short hops (never clipped) bring the approach
-      // point within reach of a visited position, then the move goes all the way.
+      // Still on the way: the cap let it go part of the way. A route of moves each within the relaxed radius of a
+      // recorded or visited position goes the rest (route()).
       const ExecutedStep& last = report.steps.back();
-      const Eigen::Vector3d to_go = last.requested_m - last.after_m;
-      const int hops = static_cast<int>(std::ceil(std::max(0.0, to_go.norm() - reach_m) / hop_m));
-      const int grasp_steps = target_.handle ? 3 : 4;  // down (twice at most), close, lift
+      const std::vector<Eigen::Vector3d> legs = route(in.episode, last.after_m, last.requested_m);
+      const int moves = static_cast<int>(legs.size());
+      const int grasp_steps = target_.handle ? 2 : 3;  // down, close, lift
       // Room for a look with the wrist camera before the grasp: a segment, and the primitives of the grasp after.
-      const bool look = in.segments_left >= 2 && in.primitives_left >= hops + 1 + grasp_steps;
-      if (in.primitives_left < hops + 1 + (look ? 0 : grasp_steps)) co_return r;
+      const bool look = in.segments_left >= 2 && in.primitives_left >= moves + grasp_steps;
+      if (in.primitives_left < moves + (look ? 0 : grasp_steps)) co_return r;
       r.verdict = ReviewVerdict::continue_repair;
-      for (int h = 0; h < hops; ++h) r.next.steps.push_back(Step{MoveBy{to_go * (hop_m / to_go.norm())}});
-      Step approach{MoveTo{last.requested_m}};
-      approach.checkpoint = look;
-      r.next.steps.push_back(std::move(approach));
+      for (const auto& leg : legs) r.next.steps.push_back(Step{MoveTo{leg}});
+      r.next.steps.back().checkpoint = look;
       if (look) {
         r.note += "; on to the approach point";
         co_return r;
       }
       stage_ = Stage::grasp;
-      append_grasp(r.next, std::nullopt, last.requested_m.z());
+      append_grasp(r.next, std::nullopt, last.requested_m.z(), in.primitives_left - moves);
       r.note += "; on to the approach point and down (no segment left for a look)";
       co_return r;
     }
@@ -242,7 +289,7 @@ class VisionJudge {
     const Image* wrist = in.checkpoint.image("wrist");
     const auto pixel = wrist == nullptr ? std::nullopt : locate(*wrist, target_.colour, false);
     const double hand_z = report.steps.empty() ? 0.0 : report.steps.back().after_m.z();
-    append_grasp(r.next, pixel, hand_z);
+    append_grasp(r.next, pixel, hand_z, in.primitives_left);
     r.note += fmt::format(
         "{}; the top seen at {:.3f} m, grasping at {:.3f} m",
         pixel ? "; aiming with the wrist camera" : "; the wrist camera does not see it, going straight down",
@@ -250,13 +297,8 @@ class VisionJudge {
     co_return r;
   }
 
-  /// The target of an instruction: its first colour word; a handle when it speaks of a drawer's handle.
-  static std::optional<RepairTarget> target_for(std::string_view instruction) {
-    const auto colours = colours_in(instruction);
-    if (colours.empty()) return std::nullopt;
-    const bool handle = instruction.find("handle") != std::string_view::npos;
-    return RepairTarget{colours.front(), handle};
-  }
+  /// The target of an instruction (target_of), for tests.
+  static std::optional<RepairTarget> target_for(std::string_view instruction) { return target_of(instruction); }
 
  private:
   enum class Stage { approach, grasp };
@@ -266,23 +308,28 @@ class VisionJudge {
 
   // The top of the target as depth saw it (the table is z = 0) [m].
   double seen_top() const { return approach_point_ ? approach_point_->z() - above_top_m : min_grasp_m; }
-  // Where the end effector closes: a handle at the height seen, an object at half its height (no lower than the
-  // fingertips allow).
+  // Where the end effector closes: a handle bar a little below its top, an object at half its height (no lower
+  // than the fingertips allow).
   double grasp_height() const {
-    return target_.handle ? std::max(0.01, seen_top()) : std::max(min_grasp_m, 0.5 * seen_top() + 0.005);
+    return target_.handle ? std::max(min_grasp_m, seen_top() - handle_grip_below_top_m)
+                          : std::max(min_grasp_m, 0.5 * seen_top() + 0.005);
   }
 
   // Down to the grasp (at the wrist camera's pixel of the top, then straight down the rest, each under the cap),
   // close, and lift an object (a handle stays held for the policy to pull).
-  void append_grasp(Segment& segment, const std::optional<std::pair<int, int>>& wrist_pixel, double hand_z) const {
+  void append_grasp(Segment& segment, const std::optional<std::pair<int, int>>& wrist_pixel, double hand_z,
+                    int primitives_left) const {
     const double grasp = grasp_height();
-    const double first = std::max(grasp, hand_z - hop_m);  // the wrist-aimed move goes this far down
+    // The wrist-aimed move stays within the relaxed 8 cm radius of where the hand is (a little aim sideways too).
+    const double first = std::max(grasp, hand_z - descent_m);
     if (wrist_pixel)
       segment.steps.push_back(
           Step{MoveTo{PixelTarget{"wrist", wrist_pixel->first, wrist_pixel->second, first - seen_top()}}});
     else
       segment.steps.push_back(Step{MoveBy{Eigen::Vector3d(0, 0, first - hand_z)}});
-    if (first - grasp > 0.002) segment.steps.push_back(Step{MoveBy{Eigen::Vector3d(0, 0, grasp - first)}});
+    const int tail = target_.handle ? 1 : 2;                   // close, and lift an object
+    if (first - grasp > 0.002 && primitives_left >= 2 + tail)  // the rest of the way down, when there is room
+      segment.steps.push_back(Step{MoveBy{Eigen::Vector3d(0, 0, grasp - first)}});
     segment.steps.push_back(Step{SetGripper{GripperCommand::close}});
     if (!target_.handle) segment.steps.push_back(Step{Lift{0.12}});
   }
@@ -298,6 +345,41 @@ class VisionJudge {
   static double hand_height(const EpisodeView& episode) {
     if (episode.history.empty() || episode.history.back()->end_pose.empty()) return 0.0;
     return episode.history.back()->end_pose.front().translation().z();
+  }
+
+  /// Waypoints from `from` to `to`, each within reach of a position the executor counts as visited (so none is
+  /// clipped by the 5 cm cap): via the recorded position nearest `to` (a chunk boundary pose or a gripper event),
+  /// first to a point within reach of it and no lower than `to`; then hops of hop_m along the way; then `to`.
+  std::vector<Eigen::Vector3d> route(const EpisodeView& episode, const Eigen::Vector3d& from,
+                                     const Eigen::Vector3d& to) const {
+    Eigen::Vector3d anchor = from;
+    const auto consider = [&](const Eigen::Vector3d& p) {
+      if ((p - to).norm() < (anchor - to).norm()) anchor = p;
+    };
+    for (const auto& chunk : episode.history) {
+      for (const auto& pose : chunk->start_pose) consider(pose.translation());
+      for (const auto& pose : chunk->end_pose) consider(pose.translation());
+      for (const auto& e : chunk->gripper_events) consider(e.ee_position_m);
+    }
+    std::vector<Eigen::Vector3d> legs;
+    Eigen::Vector3d at = from;
+    if (anchor != from && (to - anchor).norm() > reach_m) {
+      // Toward `to` from the anchor, as far as the relaxed radius allows at `to`'s height (or the anchor's).
+      const double z = std::max(to.z(), anchor.z()), dz = z - anchor.z();
+      const Eigen::Vector2d across = (to - anchor).head<2>();
+      if (dz < reach_m && across.norm() > 0) {
+        const double t = std::min(1.0, std::sqrt(reach_m * reach_m - dz * dz) / across.norm());
+        at = Eigen::Vector3d(anchor.x() + t * across.x(), anchor.y() + t * across.y(), z);
+        legs.push_back(at);
+      }
+    } else if (anchor != from) {
+      at = anchor;  // `to` itself is within reach of a recorded position
+    }
+    const Eigen::Vector3d to_go = to - at;
+    const int hops = static_cast<int>(std::ceil(std::max(0.0, to_go.norm() - reach_m) / hop_advance_m));
+    for (int h = 1; h <= hops; ++h) legs.push_back(at + to_go * (h * hop_advance_m / to_go.norm()));
+    legs.push_back(to);
+    return legs;
   }
 
   /// The chunk whose recorded start pose hovers (above 10 cm) closest above the latest closure of the gripper,
@@ -331,7 +413,22 @@ class VisionJudge {
       if (chunk->index >= first && chunk->index < w.chunks.front()->index && test(*chunk)) return true;
     return false;
   }
+  static bool gripper_closed(const Window& w) {
+    return !w.empty() && !w.chunks.back()->arms.empty() && w.chunks.back()->arms.front().gripper_command > 0;
+  }
+  /// Evidence of a wrong object: the wrist camera showed the hand holding something of another colour, in the
+  /// window or just before it.
+  std::optional<std::string> held_other(const Window& w, const EpisodeView& episode, const ColourWord& colour) const {
+    if (w.empty()) return std::nullopt;
+    std::optional<std::string> seen;
+    in_evidence(w, episode, [&](const ChunkRecord& chunk) {
+      seen = holds_other(chunk, colour, empty_mm, open_mm);
+      return seen.has_value();
+    });
+    return seen;
+  }
   bool holds_now(const Window& w) const {
+    if (w.empty() || w.chunks.back()->arms.empty()) return false;
     const auto& now = w.chunks.back()->arms.front();
     const auto held = [&](double mm) { return mm >= empty_mm && mm < open_mm; };
     return now.gripper_command > 0 && held(now.aperture_start_mm) && held(now.aperture_mm);
@@ -376,7 +473,13 @@ class VisionJudge {
     // Right after the hand-back: closed on something is between the expectation and fully open (70 mm).
     const double aperture = w.chunks.front()->arms.front().aperture_start_mm;
     const double at_least = target_.handle ? handle_held_mm : held_mm;
-    return aperture > at_least && aperture < open_mm ? ExpectationOutcome::held : ExpectationOutcome::failed;
+    if (aperture <= at_least || aperture >= open_mm) return ExpectationOutcome::failed;
+    // An object: the wrist camera's first look shows its colour between the fingers.
+    if (!target_.handle && !w.chunks.front()->frames.empty())
+      for (const auto& named : w.chunks.front()->frames.front().images)
+        if (named.camera == "wrist" && held_look(named.image, target_.colour).target_share < 0.2)
+          return ExpectationOutcome::failed;
+    return ExpectationOutcome::held;
   }
   static const Image* latest(const Window& w, const std::string& camera) {
     for (auto chunk = w.chunks.rbegin(); chunk != w.chunks.rend(); ++chunk)

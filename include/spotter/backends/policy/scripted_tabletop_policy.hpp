@@ -86,6 +86,7 @@ class ScriptedTabletopPolicy {
     std::vector<Eigen::Vector3d> waypoints;
     double gripper_on_the_way = -1.0;  // -1 open, +1 closed
     double gripper_at_end = -1.0;
+    double max_step = 0.45;  // largest action per axis (x 5 cm per step)
   };
   // Follows the plan's waypoints open-loop, as a chunked policy does, with a little seeded noise (keyed by the
   // chunk's number, so the arms share it too). Not a coroutine: the generator would live in the frame.
@@ -103,7 +104,9 @@ class ScriptedTabletopPolicy {
       const bool at_last = next + 1 == plan.waypoints.size() && (plan.waypoints[next] - ee).norm() < 0.008;
       Eigen::Vector3d step = Eigen::Vector3d::Zero();
       if (!plan.waypoints.empty())
-        step = ((plan.waypoints[next] - ee) / TabletopWorld::translation_scale_m).cwiseMax(-0.45).cwiseMin(0.45);
+        step = ((plan.waypoints[next] - ee) / TabletopWorld::translation_scale_m)
+                   .cwiseMax(-plan.max_step)
+                   .cwiseMin(plan.max_step);
       for (int k = 0; k < 3; ++k) chunk.actions(i, k) = step[k] + noise(rng);
       ee += step * TabletopWorld::translation_scale_m;  // what it expects to move (the arm tracks its command)
       chunk.actions(i, 6) = (at_last || plan.waypoints.empty()) ? plan.gripper_at_end : plan.gripper_on_the_way;
@@ -236,7 +239,8 @@ class ScriptedTabletopPolicy {
       const double pulled = transport_start_x_ - ee.x();
       if ((transport_failure_ != Failure::none && pulled >= stop_after_m_) || pulled >= 0.18) return {{ee}, -1.0, -1.0};
       const double sideways = transport_failure_ == Failure::premature_release ? 0.04 : 0.0;  // a slip: at an angle
-      return {{Eigen::Vector3d(ee.x() - 0.08, ee.y() + sideways, ee.z())}, 1.0, 1.0};
+      // Slowly (1 cm per step): the fingers hold the bar by friction.
+      return {{Eigen::Vector3d(ee.x() - 0.08, ee.y() + sideways, ee.z())}, 1.0, 1.0, 0.2};
     }
     if (open_task && transporting_) {  // it let go
       transporting_ = false;

@@ -37,10 +37,9 @@ inline Eigen::AlignedBox3d manipulation_region() {
 }
 
 /// The montage a VLM reads on this world: labelled tiles with separators, at most 4 columns (a window of W = 2
-/// chunks); the left and right cameras cropped to a square around the manipulation region (the wrist camera
-/// whole). 528 px tiles are what it takes for every object to be >= 24 px across (measured in
-/// tests/sim/tabletop_world_test.cpp: 24-42 px); the cameras are far (#13 frames them closer), so at 128 px
-/// renders this is nearest-neighbour enlargement, at 256 px it carries detail.
+/// chunks); the left and right cameras cropped to a square around the manipulation region (the whole image
+/// when the region fills it, as it does since the cameras are framed on the table; the wrist camera whole).
+/// 528 px tiles make every object >= 24 px across (measured in tests/sim/tabletop_world_test.cpp: 25-46 px).
 /// `cameras` is the world, or anything with its camera_model(name) (a RemoteEnv).
 template <class Cameras>
 MontageLayout vlm_montage_layout(Cameras& cameras, int tile_px = 528) {
