@@ -23,7 +23,7 @@ struct Localisation {
 Localisation localise(std::string_view task_id, std::string_view camera, int episodes) {
   auto task = sim::find_task(task_id);
   REQUIRE(task);
-  const auto target = heuristic::VisionJudge::target_for(task->instruction);
+  const auto target = heuristic::target_of(task->instruction);
   REQUIRE(target);
   Localisation out;
   for (int e = 0; e < episodes; ++e) {

@@ -161,7 +161,6 @@ class VisionJudge {
   // A target within 8 cm of a visited position is under the relaxed cap; a move stops up to 1.2 cm short of its
   // target (the servo tolerance): so a final move of 6.5 cm, and hops that advance 5.8 cm, are never clipped.
   double reach_m = 0.065;
-  double hop_m = 0.07;
   double hop_advance_m = 0.058;
   double descent_m = 0.075;                // the longest move down onto an object from the approach point
   double handle_grip_below_top_m = 0.025;  // a handle bar is gripped this far below the top it shows
@@ -182,12 +181,13 @@ class VisionJudge {
       d.diagnosis = "no colour I can look for in the instruction (a task I cannot repair); nothing to do";
       co_return d;
     }
-    // The evidence: a grasp that closed on nothing, or (pick and place) a drop away from the place.
+    // The evidence, most specific first: (pick and place) a held object of another colour, a drop short of the
+    // place; a grasp that closed on nothing.
     std::string what;
     const bool holding = holds_now(in.window);
     if (const auto other = target->handle ? std::nullopt : held_other(in.window, in.episode, target->colour)) {
       what = fmt::format("wrong object: the hand took something {}, not the {} object", *other, target->colour.word);
-    } else if (!target->handle && dropped(in.window, in.episode)) {  // the more recent evidence first
+    } else if (!target->handle && dropped(in.window, in.episode)) {
       const auto place = place_colour(in.episode.instruction);
       if (place && on_place(in.window, target->colour, *place)) {
         d.diagnosis = fmt::format("the gripper let go above the table, but the {} object lies on the {} one",
@@ -231,7 +231,7 @@ class VisionJudge {
     d.plan.steps.clear();
     const double hand_z = hand_height(in.episode);
     if (holding) {  // put the wrong object down (from lower than the carry height), then go for the right one
-      if (hand_z > 0.10) d.plan.steps.push_back(Step{MoveBy{Eigen::Vector3d(0, 0, -std::min(hop_m, hand_z - 0.08))}});
+      if (hand_z > 0.10) d.plan.steps.push_back(Step{MoveBy{Eigen::Vector3d(0, 0, -std::min(reach_m, hand_z - 0.08))}});
     } else if (const auto hover = hover_chunk(in)) {
       d.plan.steps.push_back(Step{Retreat{RetreatTarget::chunk_pose, *hover}});
     } else if (hand_z < 0.10) {
@@ -297,9 +297,6 @@ class VisionJudge {
     co_return r;
   }
 
-  /// The target of an instruction (target_of), for tests.
-  static std::optional<RepairTarget> target_for(std::string_view instruction) { return target_of(instruction); }
-
  private:
   enum class Stage { approach, grasp };
   Stage stage_ = Stage::approach;
@@ -349,7 +346,7 @@ class VisionJudge {
 
   /// Waypoints from `from` to `to`, each within reach of a position the executor counts as visited (so none is
   /// clipped by the 5 cm cap): via the recorded position nearest `to` (a chunk boundary pose or a gripper event),
-  /// first to a point within reach of it and no lower than `to`; then hops of hop_m along the way; then `to`.
+  /// first to a point within reach of it and no lower than `to`; then hops of hop_advance_m; then `to`.
   std::vector<Eigen::Vector3d> route(const EpisodeView& episode, const Eigen::Vector3d& from,
                                      const Eigen::Vector3d& to) const {
     Eigen::Vector3d anchor = from;
