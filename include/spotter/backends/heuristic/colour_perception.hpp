@@ -136,37 +136,34 @@ inline std::optional<std::pair<int, int>> locate(const Image& im, const ColourWo
   return std::pair<int, int>{near_top ? std::min(b.top + 2, centre) : centre, static_cast<int>(b.col)};
 }
 
-/// The share of a box of the image (fractions of its height and width) whose pixels are of a colour.
-inline double share_in(const Image& im, const ColourWord& colour, double row0, double row1, double col0, double col1) {
-  if (im.empty()) return 0;
-  const int r0 = static_cast<int>(row0 * im.height), r1 = static_cast<int>(row1 * im.height);
-  const int c0 = static_cast<int>(col0 * im.width), c1 = static_cast<int>(col1 * im.width);
-  int hits = 0, all = 0;
-  for (int y = std::max(0, r0); y < std::min(im.height, r1); ++y)
-    for (int x = std::max(0, c0); x < std::min(im.width, c1); ++x) {
-      const std::size_t i =
-          (static_cast<std::size_t>(y) * static_cast<std::size_t>(im.width) + static_cast<std::size_t>(x)) * 3;
-      hits += matches(colour, to_hsv(im.rgb[i], im.rgb[i + 1], im.rgb[i + 2])) ? 1 : 0;
-      ++all;
-    }
-  return all == 0 ? 0 : static_cast<double>(hits) / all;
-}
-
 /// What a wrist camera that looks down between the fingers sees of the held object: the bottom middle of its
-/// image. The colour word covering most of it, if any covers a fifth.
+/// image. The share of it of the colour asked about, and the colour word covering most of it, if any covers a fifth.
 struct HeldLook {
   double target_share = 0;          // of the colour asked about
   std::optional<ColourWord> looks;  // the dominant colour there
 };
 inline HeldLook held_look(const Image& wrist, const ColourWord& target) {
-  constexpr double r0 = 0.6, r1 = 1.0, c0 = 0.35, c1 = 0.65;
   HeldLook out;
-  out.target_share = share_in(wrist, target, r0, r1, c0, c1);
+  if (wrist.empty()) return out;
+  const int r0 = static_cast<int>(0.6 * wrist.height), c0 = static_cast<int>(0.35 * wrist.width),
+            c1 = static_cast<int>(0.65 * wrist.width);
+  std::array<int, colour_words.size()> hits{};
+  int target_hits = 0, all = 0;
+  for (int y = r0; y < wrist.height; ++y)  // one HSV conversion per pixel, every word counted from it
+    for (int x = c0; x < c1; ++x) {
+      const std::size_t i =
+          (static_cast<std::size_t>(y) * static_cast<std::size_t>(wrist.width) + static_cast<std::size_t>(x)) * 3;
+      const Hsv p = to_hsv(wrist.rgb[i], wrist.rgb[i + 1], wrist.rgb[i + 2]);
+      target_hits += matches(target, p) ? 1 : 0;
+      for (std::size_t w = 0; w < colour_words.size(); ++w) hits[w] += matches(colour_words[w], p) ? 1 : 0;
+      ++all;
+    }
+  if (all == 0) return out;
+  out.target_share = static_cast<double>(target_hits) / all;
   double best = 0.2;
-  for (const auto& c : colour_words) {
-    const double share = share_in(wrist, c, r0, r1, c0, c1);
-    if (share > best) best = share, out.looks = c;
-  }
+  for (std::size_t w = 0; w < colour_words.size(); ++w)
+    if (static_cast<double>(hits[w]) / all > best)
+      best = static_cast<double>(hits[w]) / all, out.looks = colour_words[w];
   return out;
 }
 

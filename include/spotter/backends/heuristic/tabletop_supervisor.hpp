@@ -1,13 +1,15 @@
 #pragma once
-// A no-network supervisor for the embedded world: a screener that scores risk from telemetry and gripper
-// events, and a judge that confirms a missed grasp, a missed handle or a drop from sensor evidence only
+// A no-network supervisor for the embedded world: a screener that scores risk from telemetry, gripper events and
+// the wrist camera, and a judge that confirms a missed grasp, a missed handle, a drop or a wrong object from
+// sensor evidence only
 // (telemetry and camera images; it never reads simulator state or the oracle) and repairs it with primitives in
-// up to three segments: back off (retreat to a recorded hover pose, or lift), open, move above the pixel of the
-// instruction's colour (the executor back-projects it with depth) and stop for a look; hop on when the 5 cm cap
-// clipped the approach; aim with the wrist camera, descend to a height taken from that depth, close, lift (an
-// object) or hold (a handle), hand back. It states an expectation and checks it in the verification window;
-// after a failed expectation it tries a different kind of repair (the other camera). On a task whose
-// instruction names no colour (closing the drawer) it says ok.
+// up to three segments: put a wrong object down or back off (retreat to a recorded hover pose, or lift), open,
+// move above the pixel of the instruction's colour (the executor back-projects it with depth) and stop for a look;
+// when the 5 cm cap clipped the approach, go on through moves within reach of recorded or visited positions; aim
+// with the wrist camera, descend to a height taken from that depth, close, lift (an object) or hold (a handle),
+// hand back. It states an expectation and checks it in the verification window; after a failed expectation it
+// tries a different kind of repair (the grasp turned). On a task whose instruction names no colour (closing the
+// drawer) it says ok.
 #include <fmt/format.h>
 
 #include <algorithm>
@@ -54,6 +56,15 @@ inline std::optional<std::string> holds_other(const ChunkRecord& chunk, const Co
       return std::string(look.looks->word);
     }
   return std::nullopt;
+}
+
+/// The gripper opened with something in it (between empty and blocked-open when the chunk began) above a height:
+/// a drop, not a placement (the table is z = 0).
+inline bool let_go_in_air(const ChunkRecord& chunk, const GripperEvent& e, double empty_mm, double open_mm,
+                          double height_m) {
+  if (e.kind != GripperEventKind::opened || chunk.arms.empty()) return false;
+  const double before = chunk.arms.front().aperture_start_mm;
+  return before >= empty_mm && before < open_mm && e.ee_position_m.z() > height_m;
 }
 
 struct ScreenerThresholds {
@@ -130,11 +141,8 @@ class TelemetryScreener {
       if (episode.history[i] == window.chunks.front()) return episode.history[i - 1].get();
     return nullptr;
   }
-  // The gripper opened with something in it, high above the table.
   bool drop(const ChunkRecord& chunk, const GripperEvent& e) const {
-    if (e.kind != GripperEventKind::opened || chunk.arms.empty()) return false;
-    const double before = chunk.arms.front().aperture_start_mm;
-    return before >= t_.empty_mm && before < t_.open_mm && e.ee_position_m.z() > t_.drop_height_m;
+    return let_go_in_air(chunk, e, t_.empty_mm, t_.open_mm, t_.drop_height_m);
   }
   static void raise(Screening& s, int risk, std::string why) {
     if (risk > s.risk) {
@@ -442,14 +450,10 @@ class VisionJudge {
   }
   /// Evidence of a drop: the gripper opened with something in it, high above the table, and is open now.
   bool dropped(const Window& w, const EpisodeView& episode) const {
-    if (w.empty() || w.chunks.back()->arms.empty() || w.chunks.back()->arms.front().gripper_command > 0) return false;
+    if (w.empty() || w.chunks.back()->arms.empty() || gripper_closed(w)) return false;
     return in_evidence(w, episode, [&](const ChunkRecord& chunk) {
-      if (chunk.arms.empty()) return false;
-      const double before = chunk.arms.front().aperture_start_mm;
       for (const auto& e : chunk.gripper_events)
-        if (e.kind == GripperEventKind::opened && before >= empty_mm && before < open_mm &&
-            e.ee_position_m.z() > release_height_m)
-          return true;
+        if (let_go_in_air(chunk, e, empty_mm, open_mm, release_height_m)) return true;
       return false;
     });
   }

@@ -69,11 +69,10 @@ class ScriptedTabletopPolicy {
   }
 
   enum class Failure { none, missed_grasp, premature_release, wrong_object, stops_early };
-  /// The failure drawn for the first attempt of its first phase (what the arms share).
-  Failure failure() const noexcept { return first_failure_; }
-  /// Every failure it has drawn so far, in order (approaches, carries, pulls and pushes).
+  /// Every failure it has drawn so far, in order (approaches, carries, pulls and pushes); never empty.
   const std::vector<Failure>& failures() const noexcept { return failures_; }
-  int approaches() const noexcept { return approach_; }
+  /// The failure drawn for its first approach (what the arms share).
+  Failure failure() const noexcept { return failures_.front(); }
 
   task<result<ActionChunk>> infer(const Observation&, std::string_view) {
     result<TabletopTruth> truth = co_await truth_();
@@ -115,16 +114,11 @@ class ScriptedTabletopPolicy {
   }
 
   // The phases whose starts draw (keys of keyed_draw).
-  static constexpr std::uint64_t phase_approach = 1, phase_carry = 2, phase_pull = 3, phase_retry = 4, phase_offset = 5,
+  static constexpr std::uint64_t phase_approach = 1, phase_carry = 2, phase_retry = 4, phase_offset = 5,
                                  phase_noise = 6, phase_distance = 7;
 
   // 4 cm: its chunk noise (2 cm per action) must not press the fingertips into the table (they reach 3 cm down).
   static double grasp_height(std::string_view object) { return object == "can" ? 0.045 : 0.04; }
-
-  void note(Failure f) {
-    if (failures_.empty()) first_failure_ = f;
-    failures_.push_back(f);
-  }
 
   // A new grasp approach (or handle approach): its failure and its miss offset.
   void begin_approach() {
@@ -140,7 +134,7 @@ class ScriptedTabletopPolicy {
     approaching_ = true;
     replayed_ = false;
     settling_ = 0;
-    note(approach_failure_);
+    failures_.push_back(approach_failure_);
   }
   // A new carry, pull or push: whether it lets go early (a drop, a slip) or stops half-way, and where.
   void begin_transport(double ee_x) {
@@ -155,7 +149,7 @@ class ScriptedTabletopPolicy {
     transport_start_x_ = ee_x;
     transport_chunks_ = 0;
     transporting_ = true;
-    note(transport_failure_);
+    failures_.push_back(transport_failure_);
   }
   // After a failed attempt: one draw decides whether it tries again properly.
   bool retry_drawn() {
@@ -186,7 +180,7 @@ class ScriptedTabletopPolicy {
         transporting_ = false;  // it lets go in transport
         return {{ee}, -1.0, -1.0};
       }
-      return {{Eigen::Vector3d(ee.x(), ee.y(), std::max(ee.z(), 0.15)), over_plate, place}, 1.0, -1.0};
+      return {{hover, over_plate, place}, 1.0, -1.0};
     }
     if (transporting_) {  // it let go over the plate: as far as it knows, done
       transporting_ = false;
@@ -257,13 +251,14 @@ class ScriptedTabletopPolicy {
       begin_approach();
     }
     const bool missed = approach_failure_ == Failure::missed_grasp;
+    const double miss_draw = keyed_draw(seed_, phase_distance, 1000 + static_cast<std::uint64_t>(approach_));
     if (open_task) {  // a miss closes in front of the handle, 3-5 cm short of it
-      const double short_m = missed ? 0.03 + 0.02 * keyed_draw(seed_, phase_distance, 1000 + approach_) : 0.0;
+      const double short_m = missed ? 0.03 + 0.02 * miss_draw : 0.0;
       const Eigen::Vector3d grip_at = handle + Eigen::Vector3d(-short_m, 0, 0.005);
       return {{Eigen::Vector3d(grip_at.x(), grip_at.y(), 0.15), grip_at}, -1.0, 1.0};
     }
     // Close: push the drawer's front by the handle; a miss pushes beside the drawer.
-    const Eigen::Vector3d offset(0, missed ? -0.15 - 0.02 * keyed_draw(seed_, phase_distance, 1000 + approach_) : 0, 0);
+    const Eigen::Vector3d offset(0, missed ? -0.15 - 0.02 * miss_draw : 0, 0);
     const Eigen::Vector3d push_from = handle + offset + Eigen::Vector3d(-0.04, 0, 0);
     if (approaching_ && (ee - push_from).norm() < 0.02) {
       approaching_ = false;
@@ -291,7 +286,6 @@ class ScriptedTabletopPolicy {
   int execute_;
   FailureRates rates_;
   std::uint64_t chunks_ = 0;
-  Failure first_failure_ = Failure::none;
   std::vector<Failure> failures_;
   int approach_ = 0;   // approaches started, less one
   int transport_ = 0;  // carries, pulls and pushes started
