@@ -18,7 +18,7 @@ if(TARGET spotter_eval)
     add_test(NAME example_tabletop_eval COMMAND spotter_tabletop_eval ${CMAKE_CURRENT_BINARY_DIR}/tabletop_eval)
     set_tests_properties(example_tabletop_eval_clean PROPERTIES FIXTURES_SETUP example_eval_clean)
     set_tests_properties(example_tabletop_eval PROPERTIES FIXTURES_REQUIRED example_eval_clean
-      PASS_REGULAR_EXPRESSION "95% bootstrap interval.*36 \\(episode, arm\\) pairs ran now, 0 were already")
+      PASS_REGULAR_EXPRESSION "95% bootstrap interval.*42 \\(episode, arm\\) pairs ran now, 0 were already")
   endif()
 endif()
 

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Installs what is missing, builds the spotter command, and runs the main demo: the embedded MuJoCo evaluation
-# (configs/tabletop.toml: 96 episodes on identical scenes for the policy alone at 1.0x and 1.8x and Spotter at
+# (configs/tabletop.toml: 112 episodes on identical scenes for the policy alone at 1.0x and 1.8x and Spotter at
 # 1.8x) into out/tabletop, then prints the paper's tables. A rerun resumes (nothing is run twice); extra arguments
 # go to `spotter run`, e.g. --arms alone,spotter,sync or --config configs/tabletop-paper-time.toml.
 set -euo pipefail

@@ -698,11 +698,12 @@ using namespace detail;
 
 std::string task_family(const std::string& task) {
   auto spec = sim::find_task(task);
+  if (spec && spec->arms == 2) return "bimanual";
   return spec && spec->kind == sim::TaskKind::pick_place ? "pick-and-place" : "mechanism";
 }
 
 const std::vector<std::string>& task_families() {
-  static const std::vector<std::string> order{"pick-and-place", "mechanism"};
+  static const std::vector<std::string> order{"pick-and-place", "mechanism", "bimanual"};
   return order;
 }
 

@@ -26,6 +26,9 @@ const std::vector<TaskSpec>& builtin_tasks() {
        TaskKind::pick_place, "lime", true, 320},
       {"OpenDrawer", "open the drawer by its yellow handle", TaskKind::open_drawer, "", false, 260},
       {"CloseDrawer", "push the drawer closed", TaskKind::close_drawer, "", false, 260},
+      {"PutCubeInDrawer",
+       "hold the drawer open by its yellow handle with the left arm and put the red cube in it with the right arm",
+       TaskKind::pick_place, "cube", false, 360, 2},
   };
   return tasks;
 }
@@ -40,13 +43,20 @@ result<TaskSpec> find_task(std::string_view id) {
 
 namespace {
 
-constexpr double hand_home[3] = {0.5, 0.0, 0.25};  // hand body origin at zero joint offsets [m]
-constexpr double finger_drop_m = 0.045;            // the end-effector point lies this far below the hand origin
-constexpr double finger_travel_m = 0.035;          // fully closed: the inner faces touch
-constexpr double finger_gap_m = 0.035;             // inner face to the centre line when open [m]
-constexpr int substeps = 25;                       // 2 ms physics steps per 50 ms control step
+// Hand body origins at zero joint offsets [m]: one arm; or the left arm by the drawer and the right one.
+constexpr double hand_home[3] = {0.5, 0.0, 0.25};
+constexpr double bimanual_home[2][3] = {{0.55, 0.22, 0.25}, {0.5, -0.15, 0.25}};
+constexpr double finger_drop_m = 0.045;    // the end-effector point lies this far below the hand origin
+constexpr double finger_travel_m = 0.035;  // fully closed: the inner faces touch
+constexpr double finger_gap_m = 0.035;     // inner face to the centre line when open [m]
+constexpr int substeps = 25;               // 2 ms physics steps per 50 ms control step
 constexpr double drawer_travel_m = 0.2;
 constexpr double plate_radius_m = 0.07;
+constexpr double drawer_spring_n_per_m = 12;  // bimanual: the drawer closes by itself (to ~2.5 cm) unless held
+constexpr int joints_per_arm = 6;             // x, y, z, yaw, left finger, right finger (and as many actuators)
+
+// An arm's joint, body or geom name: arm 0's as they always were, another arm's with its number appended.
+std::string arm_name(const char* base, int arm) { return arm == 0 ? base : fmt::format("{}{}", base, arm); }
 
 // OSMesa (llvmpipe) crashes when two threads create, bind or free contexts at once: all GL work is serialised
 // (physics is not).
@@ -150,6 +160,78 @@ std::string look_at_axes(const Eigen::Vector3d& eye, const Eigen::Vector3d& targ
   return fmt::format("{:.6f} {:.6f} {:.6f} {:.6f} {:.6f} {:.6f}", x.x(), x.y(), x.z(), y.x(), y.y(), y.z());
 }
 
+// One arm: a hand on x, y, z and yaw slides with two fingers and a wrist camera ("wrist", "wrist1").
+std::string hand_xml(int arm, const double home[3]) {
+  const std::string s = arm == 0 ? "" : std::to_string(arm);
+  return fmt::format(
+      R"(<body name="hand{s}" pos="{hx} {hy} {hz}">
+      <joint name="x{s}" type="slide" axis="1 0 0" damping="50" range="-0.35 0.45"/>
+      <joint name="y{s}" type="slide" axis="0 1 0" damping="50" range="-0.45 0.5"/>
+      <joint name="z{s}" type="slide" axis="0 0 1" damping="50" range="-0.25 0.3"/>
+      <joint name="yaw{s}" type="hinge" axis="0 0 1" damping="5" range="-3 3"/>
+      <geom name="palm{s}" type="box" size="0.015 0.05 0.01" mass="0.5" rgba="0.2 0.2 0.22 1"/>
+      <body name="left_finger{s}" pos="0 0.04 -{drop}">
+        <joint name="left{s}" type="slide" axis="0 -1 0" range="0 {travel}" damping="5"/>
+        <geom name="left_finger{s}" type="box" size="0.012 0.005 0.03" mass="0.05" rgba="0.3 0.3 0.32 1" condim="6" friction="1.5 0.05 0.001"/>
+      </body>
+      <body name="right_finger{s}" pos="0 -0.04 -{drop}">
+        <joint name="right{s}" type="slide" axis="0 1 0" range="0 {travel}" damping="5"/>
+        <geom name="right_finger{s}" type="box" size="0.012 0.005 0.03" mass="0.05" rgba="0.3 0.3 0.32 1" condim="6" friction="1.5 0.05 0.001"/>
+      </body>
+      {camera}
+    </body>
+)",
+      fmt::arg("s", s), fmt::arg("hx", home[0]), fmt::arg("hy", home[1]), fmt::arg("hz", home[2]),
+      fmt::arg("drop", finger_drop_m), fmt::arg("travel", finger_travel_m),
+      fmt::arg("camera",
+               fmt::format(R"(<camera name="wrist{}" pos="0.03 0 -0.005" xyaxes="0 -1 0 1 0 0" fovy="75"/>)", s)));
+}
+
+std::string actuators_xml(int arm) {
+  const std::string s = arm == 0 ? "" : std::to_string(arm);
+  return fmt::format(R"(
+    <position name="ax{s}" joint="x{s}" kp="3000"/>
+    <position name="ay{s}" joint="y{s}" kp="3000"/>
+    <position name="az{s}" joint="z{s}" kp="3000"/>
+    <position name="ayaw{s}" joint="yaw{s}" kp="40"/>
+    <position name="grip_left{s}" joint="left{s}" kp="300" forcerange="-15 15" ctrlrange="0 {travel}"/>
+    <position name="grip_right{s}" joint="right{s}" kp="300" forcerange="-15 15" ctrlrange="0 {travel}"/>)",
+                     fmt::arg("s", s), fmt::arg("travel", finger_travel_m));
+}
+
+// The drawer: a solid box; on a bimanual task a tray (floor and four walls) on a spring, under a cabinet whose
+// top is solid (nothing goes in unless the drawer is held open).
+std::string drawer_xml(const TaskSpec& task) {
+  const bool tray = task.arms == 2;
+  const std::string box =
+      tray ? R"(<geom type="box" pos="0.08 0 -0.03" size="0.08 0.1 0.005" rgba="0.7 0.6 0.45 1" mass="0.3"/>
+        <geom type="box" pos="0.003 0 0" size="0.003 0.1 0.035" rgba="0.7 0.6 0.45 1" mass="0.1"/>
+        <geom type="box" pos="0.157 0 0" size="0.003 0.1 0.035" rgba="0.7 0.6 0.45 1" mass="0.1"/>
+        <geom type="box" pos="0.08 0.097 0" size="0.08 0.003 0.035" rgba="0.7 0.6 0.45 1" mass="0.05"/>
+        <geom type="box" pos="0.08 -0.097 0" size="0.08 0.003 0.035" rgba="0.7 0.6 0.45 1" mass="0.05"/>)"
+           : R"(<geom type="box" pos="0.08 0 0" size="0.08 0.1 0.035" rgba="0.7 0.6 0.45 1" mass="0.6"/>)";
+  return fmt::format(
+      R"(<body name="cabinet" pos="0.86 0.34 0">
+      <geom type="box" pos="0 0 0.1" size="0.09 0.11 0.1" rgba="0.45 0.35 0.3 1" contype="0" conaffinity="0"/>
+      {top}
+      <body name="drawer" pos="-0.09 0 0.06">
+        <joint name="drawer" type="slide" axis="-1 0 0" range="0 {dt}" {resistance}/>
+        {box}
+        <!-- the bar's supports: thinner than the bar, so the fingers close on the bar, not on them -->
+        <geom type="box" pos="-0.012 0 0.022" size="0.012 0.003 0.005" rgba="0.2 0.2 0.2 1"/>
+        <geom type="box" pos="-0.012 0 -0.022" size="0.012 0.003 0.005" rgba="0.2 0.2 0.2 1"/>
+        <geom name="handle" type="capsule" pos="-0.03 0 0" size="0.007 0.025" rgba="0.9 0.75 0.1 1" mass="0.05"/>
+      </body>
+    </body>)",
+      fmt::arg("top", tray ? R"(<geom type="box" pos="0 0 0.15" size="0.09 0.11 0.05" rgba="0.45 0.35 0.3 1"/>)" : ""),
+      fmt::arg("dt", drawer_travel_m),
+      // The spring drawer runs lighter, so that the fingers' friction (about 6 N on the bar) holds it open.
+      fmt::arg("resistance", tray ? fmt::format(R"(damping="4" frictionloss="0.3" stiffness="{}" springref="0")",
+                                                drawer_spring_n_per_m)
+                                  : R"(damping="8" frictionloss="1")"),
+      fmt::arg("box", box));
+}
+
 std::string scene_xml(const TaskSpec& task, const Layout& l, int image_px) {
   const double bowl_floor = task.from_bowl ? 0.006 : 0.0;
   auto obj_z = [&](const char* name, double half_height) {
@@ -172,6 +254,11 @@ std::string scene_xml(const TaskSpec& task, const Layout& l, int image_px) {
   // Framed on the table area like robosuite's agentview cameras: the objects 15-25 px across in a 128 px image.
   const Eigen::Vector3d left_eye(0.3, -0.42, 0.56), left_target(0.58, 0.06, 0.0);
   const Eigen::Vector3d right_eye(0.3, 0.42, 0.56), right_target(0.56, -0.02, 0.0);
+  std::string hands, actuators;
+  for (int arm = 0; arm < task.arms; ++arm) {
+    hands += hand_xml(arm, task.arms == 2 ? bimanual_home[arm] : hand_home);
+    actuators += actuators_xml(arm);
+  }
   std::string distractors;
   for (std::size_t i = 0; i < l.distractors.size(); ++i) {
     const Distractor& d = l.distractors[i];
@@ -204,42 +291,12 @@ std::string scene_xml(const TaskSpec& task, const Layout& l, int image_px) {
       <geom name="cube" type="box" size="0.02 0.02 0.02" mass="0.05" rgba="0.9 0.12 0.1 1" condim="6"/></body>
     <body name="can" pos="{nx} {ny} {nz}"><freejoint/>
       <geom name="can" type="cylinder" size="0.022 0.04" mass="0.07" rgba="0.15 0.3 0.9 1" condim="6"/></body>
-    <body name="cabinet" pos="0.86 0.34 0">
-      <geom type="box" pos="0 0 0.1" size="0.09 0.11 0.1" rgba="0.45 0.35 0.3 1" contype="0" conaffinity="0"/>
-      <body name="drawer" pos="-0.09 0 0.06">
-        <joint name="drawer" type="slide" axis="-1 0 0" range="0 {dt}" damping="8" frictionloss="1"/>
-        <geom type="box" pos="0.08 0 0" size="0.08 0.1 0.035" rgba="0.7 0.6 0.45 1" mass="0.6"/>
-        <geom type="box" pos="-0.012 0 0.022" size="0.012 0.006 0.005" rgba="0.2 0.2 0.2 1"/>
-        <geom type="box" pos="-0.012 0 -0.022" size="0.012 0.006 0.005" rgba="0.2 0.2 0.2 1"/>
-        <geom name="handle" type="capsule" pos="-0.03 0 0" size="0.007 0.025" rgba="0.9 0.75 0.1 1" mass="0.05"/>
-      </body>
-    </body>
-    <body name="hand" pos="{hx} {hy} {hz}">
-      <joint name="x" type="slide" axis="1 0 0" damping="50" range="-0.35 0.45"/>
-      <joint name="y" type="slide" axis="0 1 0" damping="50" range="-0.45 0.5"/>
-      <joint name="z" type="slide" axis="0 0 1" damping="50" range="-0.25 0.3"/>
-      <joint name="yaw" type="hinge" axis="0 0 1" damping="5" range="-3 3"/>
-      <geom name="palm" type="box" size="0.015 0.05 0.01" mass="0.5" rgba="0.2 0.2 0.22 1"/>
-      <body name="left_finger" pos="0 0.04 -{drop}">
-        <joint name="left" type="slide" axis="0 -1 0" range="0 {travel}" damping="5"/>
-        <geom name="left_finger" type="box" size="0.012 0.005 0.03" mass="0.05" rgba="0.3 0.3 0.32 1" condim="6" friction="1.5 0.05 0.001"/>
-      </body>
-      <body name="right_finger" pos="0 -0.04 -{drop}">
-        <joint name="right" type="slide" axis="0 1 0" range="0 {travel}" damping="5"/>
-        <geom name="right_finger" type="box" size="0.012 0.005 0.03" mass="0.05" rgba="0.3 0.3 0.32 1" condim="6" friction="1.5 0.05 0.001"/>
-      </body>
-      <camera name="wrist" pos="0.03 0 -0.005" xyaxes="0 -1 0 1 0 0" fovy="75"/>
-    </body>
+    {drawer}
+    {hands}
     <camera name="left" pos="{left_pos}" xyaxes="{left_axes}" fovy="54"/>
     <camera name="right" pos="{right_pos}" xyaxes="{right_axes}" fovy="50"/>
   </worldbody>
-  <actuator>
-    <position name="ax" joint="x" kp="3000"/>
-    <position name="ay" joint="y" kp="3000"/>
-    <position name="az" joint="z" kp="3000"/>
-    <position name="ayaw" joint="yaw" kp="40"/>
-    <position name="grip_left" joint="left" kp="300" forcerange="-15 15" ctrlrange="0 {travel}"/>
-    <position name="grip_right" joint="right" kp="300" forcerange="-15 15" ctrlrange="0 {travel}"/>
+  <actuator>{actuators}
   </actuator>
 </mujoco>
 )",
@@ -252,9 +309,8 @@ std::string scene_xml(const TaskSpec& task, const Layout& l, int image_px) {
       fmt::arg("plr", plate_radius_m), fmt::arg("bowl", bowl), fmt::arg("lx", l.lime.x()), fmt::arg("ly", l.lime.y()),
       fmt::arg("lz", obj_z("lime", 0.025)), fmt::arg("cx", l.cube.x()), fmt::arg("cy", l.cube.y()),
       fmt::arg("cz", obj_z("cube", 0.02)), fmt::arg("nx", l.can.x()), fmt::arg("ny", l.can.y()),
-      fmt::arg("nz", obj_z("can", 0.04)), fmt::arg("dt", drawer_travel_m), fmt::arg("hx", hand_home[0]),
-      fmt::arg("hy", hand_home[1]), fmt::arg("hz", hand_home[2]), fmt::arg("drop", finger_drop_m),
-      fmt::arg("travel", finger_travel_m),
+      fmt::arg("nz", obj_z("can", 0.04)), fmt::arg("drawer", drawer_xml(task)), fmt::arg("hands", hands),
+      fmt::arg("actuators", actuators),
       fmt::arg("left_pos", fmt::format("{} {} {}", left_eye.x(), left_eye.y(), left_eye.z())),
       fmt::arg("right_pos", fmt::format("{} {} {}", right_eye.x(), right_eye.y(), right_eye.z())),
       fmt::arg("left_axes", look_at_axes(left_eye, left_target)),
@@ -269,8 +325,9 @@ struct TabletopWorld::Impl {
   mjModel* model = nullptr;
   mjData* data = nullptr;
   std::int64_t steps = 0;
-  std::array<double, 4> target{0, 0, 0, 0};  // x, y, z offsets [m] and yaw [rad] the actuators hold
-  double gripper = -1.0;
+  int arms = 1;
+  std::array<std::array<double, 4>, 2> target{};  // per arm: x, y, z offsets [m] and yaw [rad] the actuators hold
+  std::array<double, 2> gripper{-1.0, -1.0};      // per arm: the latched command
   // Rendering, created on first use.
   OSMesaContext gl = nullptr;
   std::vector<unsigned char> gl_buffer;
@@ -279,9 +336,9 @@ struct TabletopWorld::Impl {
   mjrContext context{};
   mjvOption visual{};
 
-  int joint(const char* name) const { return model->jnt_qposadr[mj_name2id(model, mjOBJ_JOINT, name)]; }
+  int joint(const std::string& name) const { return model->jnt_qposadr[mj_name2id(model, mjOBJ_JOINT, name.c_str())]; }
   int body(std::string_view name) const { return mj_name2id(model, mjOBJ_BODY, std::string(name).c_str()); }
-  int geom(const char* name) const { return mj_name2id(model, mjOBJ_GEOM, name); }
+  int geom(const std::string& name) const { return mj_name2id(model, mjOBJ_GEOM, name.c_str()); }
 
   ~Impl() {
     if (gl != nullptr) {
@@ -326,8 +383,12 @@ result<std::unique_ptr<TabletopWorld>> TabletopWorld::create(const TaskSpec& tas
                                                              const WorldOptions& options) {
   if (options.image_px < 16 || options.image_px > 1024)
     return fail(errc::invalid_input, fmt::format("image_px must be in 16..1024 (got {})", options.image_px));
+  if (task.arms < 1 || task.arms > 2)
+    return fail(errc::invalid_input,
+                fmt::format("task {} has {} arms (this world has one or two)", task.id, task.arms));
   auto impl = std::make_unique<Impl>();
   impl->task = task;
+  impl->arms = task.arms;
   impl->options = options;
   const Layout layout = make_layout(task, env_seed);
   const std::string xml = scene_xml(task, layout, options.image_px);
@@ -356,23 +417,28 @@ result<std::unique_ptr<TabletopWorld>> TabletopWorld::create(const TaskSpec& tas
   return world;
 }
 
-void TabletopWorld::step(const Eigen::Matrix<double, 7, 1>& raw) {
+void TabletopWorld::step(const Eigen::Matrix<double, 7, 1>& action) { step_arms(action); }
+
+void TabletopWorld::step_arms(const Eigen::VectorXd& raw) {
   Impl& w = *impl_;
-  Eigen::Matrix<double, 7, 1> a = raw.cwiseMax(-1.0).cwiseMin(1.0);
-  if (!a.allFinite()) a.setZero();
   static constexpr double low[3] = {-0.35, -0.45, -0.245}, high[3] = {0.45, 0.5, 0.3};
-  for (int i = 0; i < 3; ++i) w.target[i] = std::clamp(w.target[i] + translation_scale_m * a[i], low[i], high[i]);
-  w.target[3] = std::clamp(w.target[3] + rotation_scale_rad * a[5], -3.0, 3.0);
-  w.gripper = a[6] > 0 ? 1.0 : -1.0;
-  const double finger = w.gripper > 0 ? finger_travel_m : 0.0;
+  for (int arm = 0; arm < w.arms && raw.size() >= 7 * (arm + 1); ++arm) {
+    Eigen::Matrix<double, 7, 1> a = raw.segment<7>(7 * arm).cwiseMax(-1.0).cwiseMin(1.0);
+    if (!a.allFinite()) a.setZero();
+    auto& target = w.target[static_cast<std::size_t>(arm)];
+    for (int i = 0; i < 3; ++i) target[i] = std::clamp(target[i] + translation_scale_m * a[i], low[i], high[i]);
+    target[3] = std::clamp(target[3] + rotation_scale_rad * a[5], -3.0, 3.0);
+    w.gripper[static_cast<std::size_t>(arm)] = a[6] > 0 ? 1.0 : -1.0;
+  }
   for (int k = 0; k < substeps; ++k) {
-    // The commanded point moves smoothly within the control step, as a Cartesian controller would.
-    for (int i = 0; i < 4; ++i) {
-      const double current = w.data->ctrl[i];
-      w.data->ctrl[i] = current + (w.target[static_cast<std::size_t>(i)] - current) / static_cast<double>(substeps - k);
+    for (int arm = 0; arm < w.arms; ++arm) {
+      const auto a = static_cast<std::size_t>(arm);
+      double* ctrl = w.data->ctrl + joints_per_arm * arm;
+      // The commanded point moves smoothly within the control step, as a Cartesian controller would.
+      for (int i = 0; i < 4; ++i)
+        ctrl[i] += (w.target[a][static_cast<std::size_t>(i)] - ctrl[i]) / static_cast<double>(substeps - k);
+      ctrl[4] = ctrl[5] = w.gripper[a] > 0 ? finger_travel_m : 0.0;
     }
-    w.data->ctrl[4] = finger;
-    w.data->ctrl[5] = finger;
     mj_step(w.model, w.data);
   }
   mj_forward(w.model, w.data);  // positions, cameras and contacts consistent with the state
@@ -380,12 +446,21 @@ void TabletopWorld::step(const Eigen::Matrix<double, 7, 1>& raw) {
 }
 
 std::int64_t TabletopWorld::steps() const noexcept { return impl_->steps; }
-double TabletopWorld::gripper_command() const noexcept { return impl_->gripper; }
+int TabletopWorld::arm_count() const noexcept { return impl_->arms; }
+std::vector<std::string> TabletopWorld::camera_names() const {
+  std::vector<std::string> names(std::begin(cameras), std::end(cameras));
+  for (int arm = 1; arm < impl_->arms; ++arm) names.push_back(arm_name("wrist", arm));
+  return names;
+}
+double TabletopWorld::gripper_command(int index) const noexcept {
+  return impl_->gripper[static_cast<std::size_t>(std::clamp(index, 0, impl_->arms - 1))];
+}
 const TaskSpec& TabletopWorld::task() const noexcept { return impl_->task; }
 
-ArmState TabletopWorld::arm() const {
+ArmState TabletopWorld::arm(int index) const {
   const Impl& w = *impl_;
-  const int hand = w.body("hand");
+  const int a = std::clamp(index, 0, w.arms - 1);
+  const int hand = w.body(arm_name("hand", a));
   ArmState s;
   Eigen::Matrix3d r;
   for (int i = 0; i < 3; ++i)
@@ -394,12 +469,12 @@ ArmState TabletopWorld::arm() const {
   s.ee_pose.translation() =
       Eigen::Vector3d(w.data->xpos[3 * hand], w.data->xpos[3 * hand + 1], w.data->xpos[3 * hand + 2]) -
       r * Eigen::Vector3d(0, 0, finger_drop_m);
-  const double left = w.data->qpos[w.joint("left")], right = w.data->qpos[w.joint("right")];
+  const double left = w.data->qpos[w.joint(arm_name("left", a))], right = w.data->qpos[w.joint(arm_name("right", a))];
   s.aperture_mm = std::max(0.0, 1000.0 * (2 * finger_gap_m - left - right));
   s.joints = Eigen::VectorXd(6);
-  s.joints << w.data->qpos[w.joint("x")], w.data->qpos[w.joint("y")], w.data->qpos[w.joint("z")],
-      w.data->qpos[w.joint("yaw")], left, right;
-  const int fingers[2] = {w.geom("left_finger"), w.geom("right_finger")};
+  s.joints << w.data->qpos[w.joint(arm_name("x", a))], w.data->qpos[w.joint(arm_name("y", a))],
+      w.data->qpos[w.joint(arm_name("z", a))], w.data->qpos[w.joint(arm_name("yaw", a))], left, right;
+  const int fingers[2] = {w.geom(arm_name("left_finger", a)), w.geom(arm_name("right_finger", a))};
   for (int i = 0; i < w.data->ncon; ++i) {
     const mjContact& c = w.data->contact[i];
     if (c.geom1 != fingers[0] && c.geom1 != fingers[1] && c.geom2 != fingers[0] && c.geom2 != fingers[1]) continue;
@@ -481,15 +556,17 @@ Eigen::Vector3d TabletopWorld::handle_position() const {
 }
 double TabletopWorld::drawer_opening_m() const { return impl_->data->qpos[impl_->joint("drawer")]; }
 
-bool TabletopWorld::object_held(std::string_view name) const {
+bool TabletopWorld::object_held(std::string_view name, int arm) const {
   const Impl& w = *impl_;
-  const int object = w.geom(std::string(name).c_str());
+  if (arm < 0 || arm >= w.arms) return false;
+  const int object = w.geom(std::string(name));
+  const int left_finger = w.geom(arm_name("left_finger", arm)), right_finger = w.geom(arm_name("right_finger", arm));
   bool left = false, right = false;
   for (int i = 0; i < w.data->ncon; ++i) {
     const mjContact& c = w.data->contact[i];
     const int other = c.geom1 == object ? c.geom2 : c.geom2 == object ? c.geom1 : -1;
-    left = left || other == w.geom("left_finger");
-    right = right || other == w.geom("right_finger");
+    left = left || other == left_finger;
+    right = right || other == right_finger;
   }
   return left && right;
 }
@@ -499,12 +576,19 @@ bool TabletopWorld::task_succeeded() const {
   if (t.kind == TaskKind::open_drawer) return drawer_opening_m() > 0.12;
   if (t.kind == TaskKind::close_drawer) return drawer_opening_m() < 0.02;
   const Eigen::Vector3d p = object_position(t.object);
-  const Eigen::Vector3d plate = plate_position();
-  const double horizontal = (p.head<2>() - plate.head<2>()).norm();
   const int b = impl_->body(t.object);
   const Eigen::Vector3d v(impl_->data->cvel[6 * b + 3], impl_->data->cvel[6 * b + 4], impl_->data->cvel[6 * b + 5]);
+  if (t.arms == 2) {  // resting inside the drawer's tray (in the drawer's frame), let go by the placing arm
+    const int drawer = impl_->body("drawer");
+    const Eigen::Vector3d in(p.x() - impl_->data->xpos[3 * drawer] - 0.08, p.y() - impl_->data->xpos[3 * drawer + 1],
+                             p.z() - impl_->data->xpos[3 * drawer + 2]);
+    return std::abs(in.x()) < 0.075 && std::abs(in.y()) < 0.095 && in.z() > -0.025 && in.z() < 0.035 &&
+           !object_held(t.object, 1) && impl_->gripper[1] < 0 && v.norm() < 0.05;
+  }
+  const Eigen::Vector3d plate = plate_position();
+  const double horizontal = (p.head<2>() - plate.head<2>()).norm();
   return horizontal < plate_radius_m && p.z() > plate.z() && p.z() < plate.z() + 0.05 && !object_held(t.object) &&
-         impl_->gripper < 0 && v.norm() < 0.05;
+         impl_->gripper[0] < 0 && v.norm() < 0.05;
 }
 
 std::vector<double> TabletopWorld::snapshot() const {
@@ -513,8 +597,10 @@ std::vector<double> TabletopWorld::snapshot() const {
   s.insert(s.end(), w.data->qpos, w.data->qpos + w.model->nq);
   s.insert(s.end(), w.data->qvel, w.data->qvel + w.model->nv);
   s.insert(s.end(), w.data->ctrl, w.data->ctrl + w.model->nu);
-  s.insert(s.end(), w.target.begin(), w.target.end());
-  s.push_back(w.gripper);
+  for (int a = 0; a < w.arms; ++a) {
+    s.insert(s.end(), w.target[static_cast<std::size_t>(a)].begin(), w.target[static_cast<std::size_t>(a)].end());
+    s.push_back(w.gripper[static_cast<std::size_t>(a)]);
+  }
   s.push_back(static_cast<double>(w.steps));
   s.push_back(w.data->time);
   return s;
@@ -524,14 +610,18 @@ void TabletopWorld::restore(const std::vector<double>& s) {
   Impl& w = *impl_;
   const std::size_t nq = static_cast<std::size_t>(w.model->nq), nv = static_cast<std::size_t>(w.model->nv),
                     nu = static_cast<std::size_t>(w.model->nu);
-  if (s.size() != nq + nv + nu + 7) return;
+  const auto arms = static_cast<std::size_t>(w.arms);
+  if (s.size() != nq + nv + nu + 5 * arms + 2) return;
   std::copy_n(s.begin(), nq, w.data->qpos);
   std::copy_n(s.begin() + static_cast<std::ptrdiff_t>(nq), nv, w.data->qvel);
   std::copy_n(s.begin() + static_cast<std::ptrdiff_t>(nq + nv), nu, w.data->ctrl);
-  std::copy_n(s.begin() + static_cast<std::ptrdiff_t>(nq + nv + nu), 4, w.target.begin());
-  w.gripper = s[nq + nv + nu + 4];
-  w.steps = static_cast<std::int64_t>(s[nq + nv + nu + 5]);
-  w.data->time = s[nq + nv + nu + 6];
+  std::size_t at = nq + nv + nu;
+  for (std::size_t a = 0; a < arms; ++a, at += 5) {
+    std::copy_n(s.begin() + static_cast<std::ptrdiff_t>(at), 4, w.target[a].begin());
+    w.gripper[a] = s[at + 4];
+  }
+  w.steps = static_cast<std::int64_t>(s[at]);
+  w.data->time = s[at + 1];
   mj_forward(w.model, w.data);
 }
 

@@ -144,7 +144,8 @@ struct WorldServer::Impl {
         info.cameras.push_back(CameraSpec{camera, options.image_px, options.image_px});
       info.control_rate_hz = sim::TabletopWorld::control_rate_hz;
       info.scales = sim::action_scales();
-      for (const auto& t : sim::builtin_tasks()) info.tasks.push_back(TaskInfo{t.id, t.instruction, t.official_steps});
+      for (const auto& t : sim::builtin_tasks())  // one-arm tasks: the protocol's per-step rows carry arm 0
+        if (t.arms == 1) info.tasks.push_back(TaskInfo{t.id, t.instruction, t.official_steps});
       if (!sim::builtin_tasks().empty()) info.workspace = sim::executor_limits(sim::builtin_tasks().front()).workspace;
       info.max_sessions = options.max_sessions;
       info.truth = true;
@@ -165,6 +166,12 @@ struct WorldServer::Impl {
         return reply_error(res, method, Refusal{400, "invalid_input", "'seed' and 'episode' must be integers >= 0"});
       auto spec = sim::find_task(task->string());
       if (!spec) return reply_error(res, method, Refusal{400, "unknown_task", spec.error_value().message});
+      if (spec->arms != 1)
+        return reply_error(res, method,
+                           Refusal{400, "unknown_task",
+                                   fmt::format("task {} has {} arms; this server serves one-arm tasks (its /v1/info "
+                                               "lists them); run it in-process",
+                                               spec->id, spec->arms)});
       {
         std::lock_guard lock(sessions_mutex);
         const auto now = steady::now();

@@ -68,7 +68,8 @@ std::vector<ResultLine> run_lines(const EvalConfig& c, const std::vector<Episode
 TEST_CASE("an evaluation through the protocol writes the same result lines as the in-process world", "[eval][remote]") {
   auto server = serve();
   std::vector<std::string> tasks;
-  for (const auto& t : sim::builtin_tasks()) tasks.push_back(t.id);
+  for (const auto& t : sim::builtin_tasks())
+    if (t.arms == 1) tasks.push_back(t.id);  // the server serves one-arm tasks
   const auto set = grid_set(tasks, 507, 1);  // PickCubeToPlate:507:0 has a repair
   EvalConfig local;
   local.run.arms = {Arm::alone, Arm::spotter, Arm::oracle_retry, Arm::sync};

@@ -231,3 +231,72 @@ TEST_CASE("colour words map to hue ranges, and segmentation takes the largest re
   REQUIRE(white.size() == 1);
   CHECK(white[0].pixels == 96);
 }
+
+TEST_CASE("a bimanual instruction gives each arm its clause's target, and the judge repairs the arm that missed",
+          "[heuristic]") {
+  const std::string instruction =
+      "hold the drawer open by its yellow handle with the left arm and put the red cube in it with the right arm";
+  const auto targets = heuristic::arm_targets(instruction);
+  REQUIRE(targets.size() == 2);
+  REQUIRE(targets[0]);
+  CHECK(targets[0]->colour.word == "yellow");
+  CHECK(targets[0]->handle);
+  REQUIRE(targets[1]);
+  CHECK(targets[1]->colour.word == "red");
+  CHECK_FALSE(targets[1]->handle);
+  const auto one = heuristic::arm_targets("take the green lime out of the bowl and place it on the white plate");
+  REQUIRE(one.size() == 1);  // no arm named: one target, arm 0's (its first colour word)
+  CHECK(one[0]->colour.word == "green");
+
+  // The left arm holds the handle (14 mm); the right arm closed on nothing: the right arm is repaired.
+  auto c = std::make_shared<ChunkRecord>();
+  c->index = 1;
+  ArmTelemetry left, right;
+  left.gripper_command = right.gripper_command = 1;
+  left.aperture_mm = left.aperture_start_mm = 14;
+  right.aperture_mm = 0, right.aperture_start_mm = 70;
+  c->arms = {left, right};
+  c->start_pose = c->end_pose = {Eigen::Isometry3d::Identity(), Eigen::Isometry3d::Identity()};
+  c->gripper_events = {GripperEvent{12, GripperEventKind::closed, 0.0, 1, Eigen::Vector3d(0.5, -0.1, 0.04)}};
+  Frame f;  // a red region in the left camera
+  auto pixels = std::shared_ptr<std::uint8_t[]>(new std::uint8_t[32 * 32 * 3]());
+  for (int y = 20; y < 24; ++y)
+    for (int x = 8; x < 12; ++x) pixels[static_cast<std::size_t>((y * 32 + x) * 3)] = 220;
+  f.images.push_back(NamedImage{"left", Image{32, 32, pixels}});
+  c->frames.push_back(f);
+
+  heuristic::TelemetryScreener screener;
+  EpisodeView view;
+  view.instruction = instruction;
+  auto s = run(screener.screen(Window{{c}}, view));
+  REQUIRE(s);
+  CHECK(s->risk == 8);
+  CHECK(s->reason == "the gripper of arm 1 closed on nothing (0 mm) at step 12");
+
+  heuristic::VisionJudge judge;
+  JudgeInput in;
+  in.episode.instruction = instruction;
+  in.window.chunks = {c};
+  auto d = run(judge.decide(in));
+  REQUIRE(d);
+  REQUIRE(d->verdict == Verdict::intervene);
+  CHECK_THAT(d->diagnosis,
+             Catch::Contains("missed grasp") && Catch::Contains("(arm 1, the right)") && Catch::Contains("red region"));
+  REQUIRE_FALSE(d->plan.steps.empty());
+  for (const auto& step : d->plan.steps) CHECK(step.arm == 1);  // every primitive moves the right arm
+
+  // The same chunk with the left arm's closure on nothing too: the left arm (arm 0) comes first, its handle.
+  c->arms[0].aperture_mm = 0;
+  c->gripper_events.push_back(GripperEvent{10, GripperEventKind::closed, 0.0, 0, Eigen::Vector3d(0.7, 0.34, 0.06)});
+  for (int y = 2; y < 5; ++y)  // a yellow region
+    for (int x = 24; x < 28; ++x) {
+      pixels[static_cast<std::size_t>((y * 32 + x) * 3)] = 230;
+      pixels[static_cast<std::size_t>((y * 32 + x) * 3 + 1)] = 200;
+    }
+  heuristic::VisionJudge judge_again;
+  auto both = run(judge_again.decide(in));
+  REQUIRE(both);
+  REQUIRE(both->verdict == Verdict::intervene);
+  CHECK_THAT(both->diagnosis, Catch::Contains("missed handle") && Catch::Contains("(arm 0, the left)"));
+  for (const auto& step : both->plan.steps) CHECK(step.arm == 0);
+}

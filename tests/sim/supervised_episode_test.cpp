@@ -74,9 +74,10 @@ struct Run {
   EpisodeResult result;
   Trace trace;
   std::vector<Intervention> interventions;
-  std::vector<sim::ScriptedTabletopPolicy::Failure> failures;  // what the policy drew, in order
-  std::string verdicts;                                        // the judge's intervene verdicts, joined
-  int expectations_held = 0;                                   // verifications that found the repair's expectation
+  std::vector<sim::ScriptedTabletopPolicy::Failure> failures;        // what the policy drew, in order
+  std::vector<sim::ScriptedTabletopPolicy::Failure> right_failures;  // ... for the right arm of a bimanual task
+  std::string verdicts;                                              // the judge's intervene verdicts, joined
+  int expectations_held = 0;  // verifications that found the repair's expectation
 };
 
 sim::FailureRates always_misses() {
@@ -86,7 +87,8 @@ sim::FailureRates always_misses() {
   return rates;
 }
 
-Run run(std::string_view task_id, std::uint64_t env_seed, bool supervise, sim::FailureRates rates = always_misses()) {
+Run run(std::string_view task_id, std::uint64_t env_seed, bool supervise, sim::FailureRates rates = always_misses(),
+        std::optional<sim::FailureRates> right_arm_rates = std::nullopt) {
   auto task = sim::find_task(task_id);
   REQUIRE(task);
   sim::WorldOptions world_options;
@@ -99,7 +101,7 @@ Run run(std::string_view task_id, std::uint64_t env_seed, bool supervise, sim::F
   sim::EnvOptions env_options;
   env_options.record_frames = supervise;
   sim::TabletopEnv<VirtualClock> env(**world, clock, pool, env_options);
-  sim::ScriptedTabletopPolicy policy(**world, env_seed + 7, 32, 16, rates);
+  sim::ScriptedTabletopPolicy policy(**world, env_seed + 7, 32, 16, rates, right_arm_rates);
   heuristic::TelemetryScreener screener;
   heuristic::VisionJudge vision;
   Run out;
@@ -116,6 +118,7 @@ Run run(std::string_view task_id, std::uint64_t env_seed, bool supervise, sim::F
                        : run_episode(clock, robot, done, config, out.trace));
   out.success = oracle.task_succeeded();
   out.failures = policy.failures();
+  out.right_failures = policy.failures(1);
   for (const auto& e : out.trace.events())
     if (e.kind == EventKind::verdict && e.detail.starts_with("intervene"))
       out.verdicts += e.detail + "\n";
@@ -184,14 +187,18 @@ TEST_CASE("each staged failure is detected from sensor data and repaired, at a r
   // Over 6 fixed seeds per failure kind, the policy staged to fail that way on its first attempt and never to
   // retry by chance: how many episodes the judge diagnosed as that failure, and how many more the supervised arm
   // won than the policy alone (paired: same scene, same draws). The bounds sit below the counts when the test was
-  // written (missed grasp 6 diagnosed, +4; drop 3, +3; wrong object 3, held 2, +0; missed handle 6, +5): they hold
-  // the mechanism, not a run.
+  // written (missed grasp 6 diagnosed, +4; drop 3, +3; wrong object 3, held 2, +0; missed handle 6, +5; bimanual:
+  // the left arm's missed handle 6, held 5, +5, the right arm's missed grasp 4, held 1, +3): they hold the
+  // mechanism, not a run. (The right arm's misses that land on another object and lift it are not diagnosed as
+  // missed grasps; a handle held for long can creep out of the fingers.)
   struct Staged {
     const char* task;
     const char* diagnosis;  // what the judge must say
     sim::FailureRates rates;
     int min_diagnosed, min_held, min_gain;
+    std::optional<sim::FailureRates> right_arm_rates = std::nullopt;  // bimanual: the right arm's, when different
   };
+  const sim::FailureRates never_fails{0, 0, 0, 0, 0};
   sim::FailureRates drops;
   drops.missed_grasp = 0, drops.premature_release = 1.0, drops.retry_by_chance = 0;
   sim::FailureRates misses_handle;
@@ -206,13 +213,18 @@ TEST_CASE("each staged failure is detected from sensor data and repaired, at a r
   for (const Staged& staged : {Staged{"PickLimeToPlate", "missed grasp", always_misses(), 5, 0, 2},
                                Staged{"PickCubeToPlate", "premature release", drops, 2, 0, 1},
                                Staged{"PickCanToPlate", "wrong object", wrong, 2, 1, 0},
-                               Staged{"OpenDrawer", "missed handle", misses_handle, 4, 0, 3}}) {
+                               Staged{"OpenDrawer", "missed handle", misses_handle, 4, 0, 3},
+                               // Bimanual: the left arm misses the handle, or the right arm misses the cube.
+                               Staged{"PutCubeInDrawer", "missed handle: the fingers closed on nothing (arm 0",
+                                      misses_handle, 4, 3, 3, never_fails},
+                               Staged{"PutCubeInDrawer", "missed grasp: the fingers closed on nothing (arm 1",
+                                      never_fails, 3, 0, 2, always_misses()}}) {
     int diagnosed = 0, held = 0, alone_won = 0, supervised_won = 0;
     for (std::uint64_t episode = 0; episode < 6; ++episode) {
       const std::uint64_t env_seed = sim::environment_seed(600, episode);
       INFO(staged.task << ":600:" << episode);
-      const Run alone = run(staged.task, env_seed, false, staged.rates);
-      const Run supervised = run(staged.task, env_seed, true, staged.rates);
+      const Run alone = run(staged.task, env_seed, false, staged.rates, staged.right_arm_rates);
+      const Run supervised = run(staged.task, env_seed, true, staged.rates, staged.right_arm_rates);
       diagnosed += supervised.verdicts.find(staged.diagnosis) != std::string::npos ? 1 : 0;
       held += supervised.expectations_held;
       alone_won += alone.success ? 1 : 0;

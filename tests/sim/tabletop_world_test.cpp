@@ -4,6 +4,7 @@
 
 #include "spotter/backends/sim/tabletop_env.hpp"
 #include "spotter/primitives/back_projection.hpp"
+#include "spotter/runtime/run.hpp"
 
 using namespace spotter;
 using namespace spotter::sim;
@@ -202,4 +203,167 @@ TEST_CASE("the VLM montage shows every object at least 24 px across in the left 
     }
   WARN("objects in the VLM montage's left/right tiles: " << smallest << " to " << largest << " px across");
   CHECK(smallest >= 24);
+}
+
+namespace {
+// Servo one arm of a bimanual world to a point; the other arm holds its pose and its gripper command.
+void move_arm(TabletopWorld& w, int arm, const Eigen::Vector3d& target, double gripper, int max_steps = 80,
+              double speed = 0.4) {
+  for (int i = 0; i < max_steps; ++i) {
+    const Eigen::Vector3d error = target - w.arm(arm).ee_pose.translation();
+    if (error.norm() < 0.004) break;
+    Eigen::VectorXd a = Eigen::VectorXd::Zero(7 * w.arm_count());
+    for (int k = 0; k < w.arm_count(); ++k) a[7 * k + 6] = w.gripper_command(k);
+    a.segment<3>(7 * arm) = (error / TabletopWorld::translation_scale_m).cwiseMax(-speed).cwiseMin(speed);
+    a[7 * arm + 6] = gripper;
+    w.step_arms(a);
+  }
+}
+// One arm's gripper set, every arm held still, for `steps` steps.
+void grip(TabletopWorld& w, int arm, double gripper, int steps) {
+  Eigen::VectorXd a = Eigen::VectorXd::Zero(7 * w.arm_count());
+  for (int k = 0; k < w.arm_count(); ++k) a[7 * k + 6] = k == arm ? gripper : w.gripper_command(k);
+  for (int i = 0; i < steps; ++i) w.step_arms(a);
+}
+void hold_arms(TabletopWorld& w, int steps) {
+  Eigen::VectorXd a = Eigen::VectorXd::Zero(7 * w.arm_count());
+  for (int k = 0; k < w.arm_count(); ++k) a[7 * k + 6] = w.gripper_command(k);
+  for (int i = 0; i < steps; ++i) w.step_arms(a);
+}
+
+/// RepairContext test double for the executor on the world: a budget, a history, no act chunks.
+class WorldRepairContextDouble final : public RepairContext {
+ public:
+  std::int64_t counted = 0;
+  std::vector<ChunkPtr> chunks;
+  std::int64_t remaining_steps() const override { return 500 - counted; }
+  void count_steps(std::int64_t steps) override { counted += steps; }
+  bool episode_should_end() override { return counted >= 500; }
+  task<result<ChunkPtr>> act_chunk() override { co_return fail(errc::invalid_input, "no act chunks here"); }
+  int intervention_index() const override { return 1; }
+  std::span<const Eigen::Isometry3d> takeover_pose() const override { return {}; }
+  std::span<const ChunkPtr> history() const override { return chunks; }
+};
+}  // namespace
+
+TEST_CASE("the bimanual world: each arm on its own columns, the drawer held open takes the cube, released it shuts",
+          "[sim][bimanual]") {
+  auto world = make("PutCubeInDrawer");
+  TabletopWorld& w = *world;
+  REQUIRE(w.arm_count() == 2);
+  const Eigen::Vector3d left0 = w.arm(0).ee_pose.translation(), right0 = w.arm(1).ee_pose.translation();
+  CHECK(left0.y() > right0.y() + 0.2);  // arm 0 is the left arm (+y), by the drawer
+
+  // A 7-D action drives arm 0 only; 14 columns drive both.
+  Action a = Action::Zero();
+  a[0] = 0.4;
+  a[6] = -1;
+  for (int i = 0; i < 5; ++i) w.step(a);
+  CHECK(w.arm(0).ee_pose.translation().x() - left0.x() > 0.08);
+  CHECK((w.arm(1).ee_pose.translation() - right0).norm() < 0.002);
+  move_arm(w, 1, right0 + Eigen::Vector3d(0, 0, -0.05), -1);
+  CHECK((w.arm(1).ee_pose.translation() - right0 - Eigen::Vector3d(0, 0, -0.05)).norm() < 0.006);
+  CHECK(w.arm(0).ee_pose.translation().x() - left0.x() > 0.08);  // arm 0 held where it was
+
+  // The left arm grasps the handle and pulls the drawer open (1 cm per step), then holds it.
+  const Eigen::Vector3d handle = w.handle_position();
+  move_arm(w, 0, Eigen::Vector3d(handle.x(), handle.y(), 0.15), -1);
+  move_arm(w, 0, Eigen::Vector3d(handle.x(), handle.y(), handle.z() + 0.005), -1);
+  grip(w, 0, 1, 12);
+  move_arm(w, 0, Eigen::Vector3d(handle.x() - 0.18, handle.y(), handle.z() + 0.005), 1, 120, 0.2);
+  hold_arms(w, 20);
+  CHECK(w.drawer_opening_m() > 0.15);  // held against its spring
+  CHECK(w.arm(0).aperture_mm > 12);
+
+  // The right arm puts the cube in the drawer; it counts once it rests inside, let go.
+  const Eigen::Vector3d cube = w.object_position("cube");
+  move_arm(w, 1, Eigen::Vector3d(cube.x(), cube.y(), 0.15), -1);
+  move_arm(w, 1, Eigen::Vector3d(cube.x(), cube.y(), 0.035), -1);
+  grip(w, 1, 1, 12);
+  CHECK(w.object_held("cube", 1));
+  CHECK_FALSE(w.object_held("cube", 0));
+  const Eigen::Vector3d spot((w.handle_position().x() + 0.036 + 0.77) / 2, w.handle_position().y(), 0.0);
+  move_arm(w, 1, Eigen::Vector3d(cube.x(), cube.y(), 0.2), 1);
+  move_arm(w, 1, Eigen::Vector3d(spot.x(), spot.y(), 0.2), 1, 120);
+  move_arm(w, 1, Eigen::Vector3d(spot.x(), spot.y(), 0.095), 1);
+  CHECK_FALSE(TabletopOracle(w).task_succeeded());  // still held
+  grip(w, 1, -1, 15);
+  move_arm(w, 1, Eigen::Vector3d(spot.x(), spot.y(), 0.2), -1);
+  hold_arms(w, 10);
+  CHECK(TabletopOracle(w).task_succeeded());
+
+  // Let go of the handle: the spring shuts the drawer, with the cube inside.
+  grip(w, 0, -1, 10);
+  move_arm(w, 0, w.arm(0).ee_pose.translation() + Eigen::Vector3d(0, 0, 0.1), -1);
+  hold_arms(w, 40);
+  CHECK(w.drawer_opening_m() < 0.04);
+  CHECK(TabletopOracle(w).task_succeeded());
+}
+
+TEST_CASE(
+    "the bimanual world through the env: 14-column chunks, a telemetry row and events per arm, and "
+    "move_both_arms executed with its caps",
+    "[sim][bimanual]") {
+  auto world = make("PutCubeInDrawer");
+  asio::io_context context;
+  VirtualClock clock(context);
+  asio::thread_pool pool(1);
+  TabletopEnv<VirtualClock> env(*world, clock, pool, EnvOptions{false, true});
+
+  // A 7-column chunk is refused on two arms; a 14-column one closes the right gripper only.
+  ActionChunk narrow{Eigen::MatrixXd::Zero(16, 7), 16};
+  auto refused = run_to_completion(clock, env.execute(narrow));
+  REQUIRE(refused);
+  REQUIRE_FALSE(*refused);
+  CHECK_THAT(refused->error_value().message, Catch::Contains("14-D"));
+  ActionChunk chunk{Eigen::MatrixXd::Zero(16, 14), 16};
+  chunk.actions.col(6).setConstant(-1);
+  chunk.actions.col(13).setConstant(1);
+  chunk.actions.col(0).setConstant(0.2);  // arm 0 moves +x 1 cm per step
+  auto record = run_to_completion(clock, env.execute(chunk));
+  REQUIRE(record);
+  REQUIRE(*record);
+  const ChunkRecord& r = **record;
+  REQUIRE(r.arms.size() == 2);
+  REQUIRE(r.start_pose.size() == 2);
+  REQUIRE(r.end_pose.size() == 2);
+  CHECK(r.arms[0].achieved_travel_m > 0.12);
+  CHECK(r.arms[1].achieved_travel_m < 0.005);
+  CHECK(r.arms[1].gripper_command > 0);
+  REQUIRE(r.gripper_events.size() == 1);  // the right gripper closed (on nothing)
+  CHECK(r.gripper_events[0].arm == 1);
+  CHECK(r.gripper_events[0].kind == GripperEventKind::closed);
+  CHECK(r.gripper_events[0].aperture_mm < 12);
+
+  // move_both_arms: both arms in the same control steps; the left arm's 10 cm clipped to the 5 cm cap.
+  PrimitiveExecutor<TabletopEnv<VirtualClock>> executor(env, executor_limits(world->task()));
+  WorldRepairContextDouble repair;
+  repair.chunks.push_back(std::make_shared<const ChunkRecord>(r));  // the gripper commands the repair starts from
+  const Eigen::Vector3d left = world->arm(0).ee_pose.translation(), right = world->arm(1).ee_pose.translation();
+  Segment both;
+  both.steps.push_back(Step{
+      MoveBothArms{ArmMotion{MoveBy{Eigen::Vector3d(0, 0.10, 0)}}, ArmMotion{MoveBy{Eigen::Vector3d(0, 0, 0.03)}}}});
+  auto report = run_to_completion(clock, executor.execute(both, repair));
+  REQUIRE(report);
+  REQUIRE(*report);
+  CHECK((*report)->stop == StopReason::target_clipped);
+  const Eigen::Vector3d left_moved = world->arm(0).ee_pose.translation() - left;
+  const Eigen::Vector3d right_moved = world->arm(1).ee_pose.translation() - right;
+  CHECK(left_moved.y() > 0.035);
+  CHECK(left_moved.y() < 0.052);  // the cap, not the 10 cm asked
+  CHECK(right_moved.z() > 0.018);
+  CHECK(right_moved.z() < 0.032);
+  CHECK(world->gripper_command(1) > 0);  // the right hand kept its closed command while it moved
+  CHECK(repair.counted == world->steps() - 16);
+
+  // A target outside the workspace for either arm: refused before any motion.
+  const auto steps_before = world->steps();
+  Segment outside;
+  outside.steps.push_back(
+      Step{MoveBothArms{ArmMotion{MoveBy{Eigen::Vector3d(0, 0, 0.02)}}, ArmMotion{Eigen::Vector3d(0.5, -0.9, 0.2)}}});
+  auto refusal = run_to_completion(clock, executor.execute(outside, repair));
+  REQUIRE(refusal);
+  REQUIRE(*refusal);
+  CHECK((*refusal)->stop == StopReason::refused);
+  CHECK(world->steps() == steps_before);
 }

@@ -3,6 +3,8 @@
 // refusal is a structured error that names the method.
 #include <catch2/catch.hpp>
 
+#include <algorithm>
+
 #include "co_test.hpp"
 #include "spotter/backends/sim/tabletop_env.hpp"
 #include "spotter/backends/simservice/remote_env.hpp"
@@ -92,7 +94,9 @@ CO_TEST_CASE("the served world gives what the in-process world gives: observatio
   REQUIRE(info.has_value());
   CHECK(info->simulator == "spotter-tabletop");
   REQUIRE(info->cameras.size() == 3);
-  CHECK(info->tasks.size() == sim::builtin_tasks().size());
+  const auto one_arm = std::count_if(sim::builtin_tasks().begin(), sim::builtin_tasks().end(),
+                                     [](const sim::TaskSpec& t) { return t.arms == 1; });
+  CHECK(static_cast<std::ptrdiff_t>(info->tasks.size()) == one_arm);  // the bimanual task is served in-process only
   CHECK(info->truth);
 
   // The same scene in-process.
@@ -198,6 +202,9 @@ CO_TEST_CASE("the served world refuses bad requests with errors that name the me
   auto unknown = co_await env.open("PickUnicornToPlate", 1, 0);
   REQUIRE_FALSE(unknown.has_value());
   CHECK_THAT(unknown.error_value().message, Catch::Contains("reset") && Catch::Contains("unknown_task"));
+  auto two_arms = co_await env.open("PutCubeInDrawer", 1, 0);
+  REQUIRE_FALSE(two_arms.has_value());
+  CHECK_THAT(two_arms.error_value().message, Catch::Contains("2 arms") && Catch::Contains("in-process"));
 
   auto done5 = co_await env.open("OpenDrawer", 1, 0);
   REQUIRE(done5.has_value());

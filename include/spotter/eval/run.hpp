@@ -46,7 +46,7 @@ struct RunReport {
 result<void> check_tasks(const EvalConfig& config, const std::vector<EpisodeId>& set);
 /// A built-in set ("builtin:tabletop-quick", "builtin:tabletop-full") or a file of TASK:SEED:EPISODE lines.
 result<std::vector<EpisodeId>> load_set(const EvalConfig& config, const std::string& name);
-/// The task family for the summary ("pick-and-place", "mechanism"), and the table's order of them.
+/// The task family for the summary ("pick-and-place", "mechanism", "bimanual"), and the table's order of them.
 std::string task_family(const std::string& task);
 const std::vector<std::string>& task_families();
 

@@ -39,18 +39,42 @@ inline std::optional<RepairTarget> target_of(std::string_view instruction) {
   return RepairTarget{colours.front(), instruction.find("handle") != std::string_view::npos};
 }
 
-/// The chunk ended with the hand closed on something (between empty and blocked-open) and lifted (above 10 cm:
-/// the held object hangs in the wrist camera's view, between the fingers), and that view is dominated by another
-/// colour word than the target's: that word.
+/// What each arm goes for. A bimanual instruction gives each arm a clause ("hold the drawer open by its yellow
+/// handle with the left arm and put the red cube in it with the right arm"; arm 0 is the left); any other
+/// instruction is arm 0's.
+inline std::vector<std::optional<RepairTarget>> arm_targets(std::string_view instruction) {
+  constexpr std::string_view arm_words[2] = {"left arm", "right arm"};
+  if (instruction.find(arm_words[0]) == std::string_view::npos &&
+      instruction.find(arm_words[1]) == std::string_view::npos)
+    return {target_of(instruction)};
+  std::vector<std::optional<RepairTarget>> targets(2);
+  for (std::size_t from = 0; from <= instruction.size();) {
+    const std::size_t end = std::min(instruction.find(" and ", from), instruction.size());
+    const std::string_view clause = instruction.substr(from, end - from);
+    for (std::size_t arm = 0; arm < 2; ++arm)
+      if (clause.find(arm_words[arm]) != std::string_view::npos) targets[arm] = target_of(clause);
+    from = end + 5;
+  }
+  return targets;
+}
+
+/// An arm's wrist camera: "wrist" on arm 0, "wrist1" on arm 1.
+inline std::string wrist_camera(int arm) { return arm == 0 ? "wrist" : fmt::format("wrist{}", arm); }
+
+/// The chunk ended with the arm's hand closed on something (between empty and blocked-open) and lifted (above
+/// 10 cm: the held object hangs in its wrist camera's view, between the fingers), and that view is dominated by
+/// another colour word than the target's: that word.
 inline std::optional<std::string> holds_other(const ChunkRecord& chunk, const ColourWord& target, double empty_mm,
-                                              double open_mm) {
-  if (chunk.arms.empty() || chunk.frames.empty()) return std::nullopt;
-  const auto& arm = chunk.arms.front();
+                                              double open_mm, int arm_index = 0) {
+  const auto a = static_cast<std::size_t>(arm_index);
+  if (arm_index < 0 || a >= chunk.arms.size() || chunk.frames.empty()) return std::nullopt;
+  const auto& arm = chunk.arms[a];
   if (arm.gripper_command <= 0 || arm.aperture_mm < empty_mm || arm.aperture_mm >= open_mm ||
       arm.ee_pose_end.translation().z() < 0.10)
     return std::nullopt;
+  const std::string camera = wrist_camera(arm_index);
   for (const auto& named : chunk.frames.back().images)
-    if (named.camera == "wrist" && !named.image.empty()) {
+    if (named.camera == camera && !named.image.empty()) {
       const HeldLook look = held_look(named.image, target);
       if (look.target_share >= 0.2 || !look.looks || look.looks->word == target.word) return std::nullopt;
       return std::string(look.looks->word);
@@ -58,12 +82,13 @@ inline std::optional<std::string> holds_other(const ChunkRecord& chunk, const Co
   return std::nullopt;
 }
 
-/// The gripper opened with something in it (between empty and blocked-open when the chunk began) above a height:
-/// a drop, not a placement (the table is z = 0).
+/// The gripper of the event's arm opened with something in it (between empty and blocked-open when the chunk
+/// began) above a height: a drop, not a placement (the table is z = 0).
 inline bool let_go_in_air(const ChunkRecord& chunk, const GripperEvent& e, double empty_mm, double open_mm,
                           double height_m) {
-  if (e.kind != GripperEventKind::opened || chunk.arms.empty()) return false;
-  const double before = chunk.arms.front().aperture_start_mm;
+  const auto arm = static_cast<std::size_t>(e.arm);
+  if (e.kind != GripperEventKind::opened || e.arm < 0 || arm >= chunk.arms.size()) return false;
+  const double before = chunk.arms[arm].aperture_start_mm;
   return before >= empty_mm && before < open_mm && e.ee_position_m.z() > height_m;
 }
 
@@ -93,41 +118,51 @@ class TelemetryScreener {
                           chunk->index));
       before = chunk.get();
       transitions += static_cast<int>(chunk->gripper_events.size());
-      const ArmTelemetry* arm = chunk->arms.empty() ? nullptr : &chunk->arms.front();
       for (const auto& e : chunk->gripper_events) {
+        const auto arm = static_cast<std::size_t>(e.arm);
         if (e.kind == GripperEventKind::closed && e.aperture_mm < t_.empty_mm)
-          raise(s, 8, fmt::format("the gripper closed on nothing ({:.0f} mm) at step {}", e.aperture_mm, e.step));
-        if (e.kind == GripperEventKind::opened && arm != nullptr && arm->aperture_start_mm < t_.empty_mm)
-          raise(s, 6, fmt::format("the gripper opened at step {} with nothing in it", e.step));
+          raise(s, 8,
+                fmt::format("the gripper{} closed on nothing ({:.0f} mm) at step {}", of_arm(e.arm), e.aperture_mm,
+                            e.step));
+        if (e.kind == GripperEventKind::opened && arm < chunk->arms.size() &&
+            chunk->arms[arm].aperture_start_mm < t_.empty_mm)
+          raise(s, 6, fmt::format("the gripper{} opened at step {} with nothing in it", of_arm(e.arm), e.step));
         if (drop(*chunk, e))
           raise(s, 7,
                 fmt::format("the gripper let go of something {:.0f} cm above the table at step {}",
                             100 * e.ee_position_m.z(), e.step));
       }
-      if (arm == nullptr) continue;
-      const auto& a = *arm;
-      if (a.gripper_command > 0 && a.aperture_mm < t_.empty_mm && a.achieved_travel_m > 0.03)
-        raise(s, 6, "moving with the gripper closed on nothing");
-      if (a.commanded_translation_m.norm() > t_.stall_command_m && a.achieved_travel_m < t_.stall_travel_m)
-        raise(s, 4, "commanded motion but the arm did not move");
+      for (std::size_t i = 0; i < chunk->arms.size(); ++i) {
+        const auto& a = chunk->arms[i];
+        if (a.gripper_command > 0 && a.aperture_mm < t_.empty_mm && a.achieved_travel_m > 0.03)
+          raise(s, 6, fmt::format("moving with the gripper{} closed on nothing", of_arm(static_cast<int>(i))));
+        if (a.commanded_translation_m.norm() > t_.stall_command_m && a.achieved_travel_m < t_.stall_travel_m)
+          raise(s, 4, fmt::format("commanded motion but the arm{} did not move", of_arm(static_cast<int>(i))));
+      }
     }
     if (transitions >= 3) raise(s, 4, "the gripper opened and closed repeatedly");
     // Holding something of another colour than the instruction's object, now or in the last few chunks (the
     // judge needs two flags; by the second the policy may have put it down).
-    if (const auto target = target_of(episode.instruction); target && !target->handle && !window.empty())
-      for (const auto& chunk : episode.history.empty() ? std::span<const ChunkPtr>(window.chunks) : episode.history)
-        if (chunk->index <= window.last_index() && chunk->index >= window.first_index() - 4)
-          if (const auto other = holds_other(*chunk, target->colour, t_.empty_mm, t_.open_mm))
-            raise(s, 7,
-                  fmt::format("the hand held something {} in chunk {}, not the {} object", *other, chunk->index,
-                              target->colour.word));
-    // A drop just before this window, and the hand still open: still a risk (the judge needs two flags).
-    if (!window.empty() && !window.chunks.back()->arms.empty() &&
-        window.chunks.back()->arms.front().gripper_command < 0)
+    const auto targets = arm_targets(episode.instruction);
+    for (std::size_t arm = 0; arm < targets.size() && !window.empty(); ++arm)
+      if (const auto& target = targets[arm]; target && !target->handle)
+        for (const auto& chunk : episode.history.empty() ? std::span<const ChunkPtr>(window.chunks) : episode.history)
+          if (chunk->index <= window.last_index() && chunk->index >= window.first_index() - 4)
+            if (const auto other = holds_other(*chunk, target->colour, t_.empty_mm, t_.open_mm, static_cast<int>(arm)))
+              raise(s, 7,
+                    fmt::format("the hand{} held something {} in chunk {}, not the {} object",
+                                of_arm(static_cast<int>(arm)), *other, chunk->index, target->colour.word));
+    // A drop just before this window, and that hand still open: still a risk (the judge needs two flags).
+    const auto still_open = [&](int arm) {
+      const auto& arms = window.chunks.back()->arms;
+      return arm >= 0 && static_cast<std::size_t>(arm) < arms.size() &&
+             arms[static_cast<std::size_t>(arm)].gripper_command < 0;
+    };
+    if (!window.empty())
       for (const auto& chunk : episode.history)
         if (chunk->index < window.first_index() && chunk->index >= window.first_index() - 4)
           for (const auto& e : chunk->gripper_events)
-            if (drop(*chunk, e))
+            if (drop(*chunk, e) && still_open(e.arm))
               raise(s, 7,
                     fmt::format("the hand is still empty since it let go of something in the air at step {}", e.step));
     co_return s;
@@ -144,6 +179,8 @@ class TelemetryScreener {
   bool drop(const ChunkRecord& chunk, const GripperEvent& e) const {
     return let_go_in_air(chunk, e, t_.empty_mm, t_.open_mm, t_.drop_height_m);
   }
+  // " of arm N" after the first arm (a one-arm robot's messages stay as they were).
+  static std::string of_arm(int arm) { return arm == 0 ? "" : fmt::format(" of arm {}", arm); }
   static void raise(Screening& s, int risk, std::string why) {
     if (risk > s.risk) {
       s.risk = risk;
@@ -184,41 +221,61 @@ class VisionJudge {
                                 *d.expectation_check == ExpectationOutcome::held ? "it is held" : "the hand is empty");
       co_return d;
     }
-    const auto target = target_of(in.episode.instruction);
-    if (!target) {
+    const auto targets = arm_targets(in.episode.instruction);
+    // The evidence, arm by arm (arm 0 first), most specific first: (an object) a held object of another colour
+    // (seen by that arm's wrist camera), a drop short of the place; a grasp that closed on nothing.
+    std::string what;
+    std::optional<RepairTarget> target;
+    bool seen_colour = false;
+    for (std::size_t a = 0; a < targets.size() && what.empty(); ++a) {
+      if (!targets[a]) continue;
+      seen_colour = true;
+      const RepairTarget& t = *targets[a];
+      const int arm = static_cast<int>(a);
+      const auto other = t.handle ? std::nullopt : held_other(in.window, in.episode, t.colour, arm);
+      if (other) {
+        what = fmt::format("wrong object: the hand took something {}, not the {} object", *other, t.colour.word);
+      } else if (!t.handle && dropped(in.window, in.episode, arm)) {
+        const auto place = targets.size() == 1 ? place_colour(in.episode.instruction) : std::nullopt;
+        if (place && on_place(in.window, t.colour, *place)) {
+          d.diagnosis = fmt::format("the gripper let go above the table, but the {} object lies on the {} one",
+                                    t.colour.word, place->word);
+          co_return d;
+        }
+        what = "premature release: the gripper let go of it in the air, short of the place";
+      } else if (empty_grasp(in.window, in.episode, arm)) {
+        what =
+            t.handle ? "missed handle: the fingers closed on nothing" : "missed grasp: the fingers closed on nothing";
+      }
+      if (!what.empty()) {
+        target = t;
+        arm_ = arm;
+        if (targets.size() > 1) what += fmt::format(" (arm {}, the {})", arm, arm == 0 ? "left" : "right");
+      }
+    }
+    if (!seen_colour) {
       d.diagnosis = "no colour I can look for in the instruction (a task I cannot repair); nothing to do";
       co_return d;
     }
-    // The evidence, most specific first: (pick and place) a held object of another colour, a drop short of the
-    // place; a grasp that closed on nothing.
-    std::string what;
-    const bool holding = holds_now(in.window);
-    if (const auto other = target->handle ? std::nullopt : held_other(in.window, in.episode, target->colour)) {
-      what = fmt::format("wrong object: the hand took something {}, not the {} object", *other, target->colour.word);
-    } else if (!target->handle && dropped(in.window, in.episode)) {
-      const auto place = place_colour(in.episode.instruction);
-      if (place && on_place(in.window, target->colour, *place)) {
-        d.diagnosis = fmt::format("the gripper let go above the table, but the {} object lies on the {} one",
-                                  target->colour.word, place->word);
-        co_return d;
-      }
-      what = "premature release: the gripper let go of it in the air, short of the place";
-    } else if (empty_grasp(in.window, in.episode)) {
-      what = target->handle ? "missed handle: the fingers closed on nothing"
-                            : "missed grasp: the fingers closed on nothing";
-    } else {
+    if (what.empty()) {
       d.diagnosis = "no evidence of a missed grasp or a drop";
       co_return d;
     }
     // The first kind of repair approaches straight from above, seen by the left camera (the one that sees the
     // table's front half best). After a failed expectation it tries another kind: the grasp turned about the
     // approach axis (a new angle of the fingers, not a new offset).
+    // When the left camera does not see it (the other hand in front of it), the right one.
     const bool other_kind = !in.failed_repair_kind.empty();
-    const std::string camera = "left";
-    const auto pixel = find_latest(in.window, camera, target->colour);
+    std::string camera = "left";
+    auto pixel = find_latest(in.window, camera, target->colour);
+    if (!pixel) {
+      camera = "right";
+      pixel = find_latest(in.window, camera, target->colour);
+    }
     if (!pixel) {
       d.verdict = Verdict::giveup;
-      d.diagnosis = fmt::format("{}, but I cannot see anything {} in the {} camera", what, target->colour.word, camera);
+      d.diagnosis =
+          fmt::format("{}, but I cannot see anything {} in the left or the right camera", what, target->colour.word);
       co_return d;
     }
     d.verdict = Verdict::intervene;
@@ -237,17 +294,18 @@ class VisionJudge {
     stage_ = Stage::approach;
     approach_point_.reset();
     d.plan.steps.clear();
-    const double hand_z = hand_height(in.episode);
-    if (holding) {  // put the wrong object down (from lower than the carry height), then go for the right one
-      if (hand_z > 0.10) d.plan.steps.push_back(Step{MoveBy{Eigen::Vector3d(0, 0, -std::min(reach_m, hand_z - 0.08))}});
+    const double hand_z = hand_height(in.episode, arm_);
+    if (holds_now(in.window, arm_)) {  // put the wrong object down (lower than the carry height), then the right one
+      if (hand_z > 0.10)
+        d.plan.steps.push_back(on_arm(MoveBy{Eigen::Vector3d(0, 0, -std::min(reach_m, hand_z - 0.08))}));
     } else if (const auto hover = hover_chunk(in)) {
-      d.plan.steps.push_back(Step{Retreat{RetreatTarget::chunk_pose, *hover}});
+      d.plan.steps.push_back(on_arm(Retreat{RetreatTarget::chunk_pose, *hover}));
     } else if (hand_z < 0.10) {
-      d.plan.steps.push_back(Step{Lift{0.045}});  // within the 5 cm cap
+      d.plan.steps.push_back(on_arm(Lift{0.045}));  // within the 5 cm cap
     }
-    if (gripper_closed(in.window)) d.plan.steps.push_back(Step{SetGripper{GripperCommand::open}});
-    if (other_kind) d.plan.steps.push_back(Step{RotateWrist{turn_rad}});
-    Step approach{MoveTo{PixelTarget{camera, pixel->first, pixel->second, above_top_m}}};
+    if (gripper_closed(in.window, arm_)) d.plan.steps.push_back(on_arm(SetGripper{GripperCommand::open}));
+    if (other_kind) d.plan.steps.push_back(on_arm(RotateWrist{turn_rad}));
+    Step approach = on_arm(MoveTo{PixelTarget{camera, pixel->first, pixel->second, above_top_m}});
     approach.checkpoint = true;
     d.plan.steps.push_back(std::move(approach));
     co_return d;
@@ -278,7 +336,7 @@ class VisionJudge {
       const bool look = in.segments_left >= 2 && in.primitives_left >= moves + grasp_steps;
       if (in.primitives_left < moves + (look ? 0 : grasp_steps)) co_return r;
       r.verdict = ReviewVerdict::continue_repair;
-      for (const auto& leg : legs) r.next.steps.push_back(Step{MoveTo{leg}});
+      for (const auto& leg : legs) r.next.steps.push_back(on_arm(MoveTo{leg}));
       r.next.steps.back().checkpoint = look;
       if (look) {
         r.note += "; on to the approach point";
@@ -294,7 +352,7 @@ class VisionJudge {
     // straight down. Then close (and lift an object).
     stage_ = Stage::grasp;
     r.verdict = ReviewVerdict::continue_repair;
-    const Image* wrist = in.checkpoint.image("wrist");
+    const Image* wrist = in.checkpoint.image(wrist_camera(arm_));
     const auto pixel = wrist == nullptr ? std::nullopt : locate(*wrist, target_.colour, false);
     const double hand_z = report.steps.empty() ? 0.0 : report.steps.back().after_m.z();
     append_grasp(r.next, pixel, hand_z, in.primitives_left);
@@ -309,6 +367,14 @@ class VisionJudge {
   enum class Stage { approach, grasp };
   Stage stage_ = Stage::approach;
   RepairTarget target_{};
+  int arm_ = 0;  // the arm being repaired
+
+  // A step of the arm being repaired.
+  Step on_arm(Primitive op) const {
+    Step step{std::move(op)};
+    step.arm = arm_;
+    return step;
+  }
   std::optional<Eigen::Vector3d> approach_point_;  // what the approach's pixel was lifted to [m]
 
   // The top of the target as depth saw it (the table is z = 0) [m].
@@ -329,14 +395,14 @@ class VisionJudge {
     const double first = std::max(grasp, hand_z - descent_m);
     if (wrist_pixel)
       segment.steps.push_back(
-          Step{MoveTo{PixelTarget{"wrist", wrist_pixel->first, wrist_pixel->second, first - seen_top()}}});
+          on_arm(MoveTo{PixelTarget{wrist_camera(arm_), wrist_pixel->first, wrist_pixel->second, first - seen_top()}}));
     else
-      segment.steps.push_back(Step{MoveBy{Eigen::Vector3d(0, 0, first - hand_z)}});
+      segment.steps.push_back(on_arm(MoveBy{Eigen::Vector3d(0, 0, first - hand_z)}));
     const int tail = target_.handle ? 1 : 2;                   // close, and lift an object
     if (first - grasp > 0.002 && primitives_left >= 2 + tail)  // the rest of the way down, when there is room
-      segment.steps.push_back(Step{MoveBy{Eigen::Vector3d(0, 0, grasp - first)}});
-    segment.steps.push_back(Step{SetGripper{GripperCommand::close}});
-    if (!target_.handle) segment.steps.push_back(Step{Lift{0.12}});
+      segment.steps.push_back(on_arm(MoveBy{Eigen::Vector3d(0, 0, grasp - first)}));
+    segment.steps.push_back(on_arm(SetGripper{GripperCommand::close}));
+    if (!target_.handle) segment.steps.push_back(on_arm(Lift{0.12}));
   }
 
   // The instruction's second colour word: where the object goes ("the white plate").
@@ -346,10 +412,16 @@ class VisionJudge {
     return colours[1];
   }
 
-  // The hand's height at the latest chunk boundary [m].
-  static double hand_height(const EpisodeView& episode) {
-    if (episode.history.empty() || episode.history.back()->end_pose.empty()) return 0.0;
-    return episode.history.back()->end_pose.front().translation().z();
+  // An arm's hand height at the latest chunk boundary [m].
+  static double hand_height(const EpisodeView& episode, int arm) {
+    const auto a = static_cast<std::size_t>(arm);
+    if (episode.history.empty() || episode.history.back()->end_pose.size() <= a) return 0.0;
+    return episode.history.back()->end_pose[a].translation().z();
+  }
+  // An arm's telemetry row in a chunk, if it has one.
+  static const ArmTelemetry* row(const ChunkRecord& chunk, int arm) {
+    const auto a = static_cast<std::size_t>(arm);
+    return arm >= 0 && a < chunk.arms.size() ? &chunk.arms[a] : nullptr;
   }
 
   /// Waypoints from `from` to `to`, each within reach of a position the executor counts as visited (so none is
@@ -387,19 +459,20 @@ class VisionJudge {
     return legs;
   }
 
-  /// The chunk whose recorded start pose hovers (above 10 cm) closest above the latest closure of the gripper,
-  /// if one hovers within 8 cm of it (a pose farther away would only lengthen the approach).
+  /// The chunk whose recorded start pose of the repaired arm hovers (above 10 cm) closest above that arm's latest
+  /// closure of the gripper, if one hovers within 8 cm of it (a pose farther away would only lengthen the approach).
   std::optional<int> hover_chunk(const JudgeInput& in) const {
+    const auto a = static_cast<std::size_t>(arm_);
     std::optional<Eigen::Vector3d> closure;
     for (const auto& chunk : in.episode.history)
       for (const auto& e : chunk->gripper_events)
-        if (e.kind == GripperEventKind::closed) closure = e.ee_position_m;
+        if (e.kind == GripperEventKind::closed && e.arm == arm_) closure = e.ee_position_m;
     if (!closure) return std::nullopt;
     std::optional<int> best;
     double best_distance = 0.08;
     for (const auto& chunk : in.episode.history) {
-      if (chunk->start_pose.empty() || chunk->start_pose.front().translation().z() < 0.10) continue;
-      const double d = (chunk->start_pose.front().translation() - *closure).head<2>().norm();
+      if (chunk->start_pose.size() <= a || chunk->start_pose[a].translation().z() < 0.10) continue;
+      const double d = (chunk->start_pose[a].translation() - *closure).head<2>().norm();
       if (d < best_distance) {
         best_distance = d;
         best = chunk->index;
@@ -418,42 +491,44 @@ class VisionJudge {
       if (chunk->index >= first && chunk->index < w.chunks.front()->index && test(*chunk)) return true;
     return false;
   }
-  static bool gripper_closed(const Window& w) {
-    return !w.empty() && !w.chunks.back()->arms.empty() && w.chunks.back()->arms.front().gripper_command > 0;
+  static bool gripper_closed(const Window& w, int arm) {
+    const ArmTelemetry* now = w.empty() ? nullptr : row(*w.chunks.back(), arm);
+    return now != nullptr && now->gripper_command > 0;
   }
   /// Evidence of a wrong object: the wrist camera showed the hand holding something of another colour, in the
   /// window or just before it.
-  std::optional<std::string> held_other(const Window& w, const EpisodeView& episode, const ColourWord& colour) const {
+  std::optional<std::string> held_other(const Window& w, const EpisodeView& episode, const ColourWord& colour,
+                                        int arm) const {
     if (w.empty()) return std::nullopt;
     std::optional<std::string> seen;
     in_evidence(w, episode, [&](const ChunkRecord& chunk) {
-      seen = holds_other(chunk, colour, empty_mm, open_mm);
+      seen = holds_other(chunk, colour, empty_mm, open_mm, arm);
       return seen.has_value();
     });
     return seen;
   }
-  bool holds_now(const Window& w) const {
-    if (w.empty() || w.chunks.back()->arms.empty()) return false;
-    const auto& now = w.chunks.back()->arms.front();
+  bool holds_now(const Window& w, int arm) const {
+    const ArmTelemetry* now = w.empty() ? nullptr : row(*w.chunks.back(), arm);
     const auto held = [&](double mm) { return mm >= empty_mm && mm < open_mm; };
-    return now.gripper_command > 0 && held(now.aperture_start_mm) && held(now.aperture_mm);
+    return now != nullptr && now->gripper_command > 0 && held(now->aperture_start_mm) && held(now->aperture_mm);
   }
-  /// Evidence of a missed grasp: a closure that settled on nothing, or telemetry closed on nothing — unless the
-  /// hand holds something now.
-  bool empty_grasp(const Window& w, const EpisodeView& episode) const {
-    if (w.empty() || w.chunks.back()->arms.empty() || holds_now(w)) return false;
+  /// Evidence of a missed grasp by an arm: a closure that settled on nothing, or telemetry closed on nothing —
+  /// unless that hand holds something now.
+  bool empty_grasp(const Window& w, const EpisodeView& episode, int arm) const {
+    if (w.empty() || row(*w.chunks.back(), arm) == nullptr || holds_now(w, arm)) return false;
     return in_evidence(w, episode, [&](const ChunkRecord& chunk) {
       for (const auto& e : chunk.gripper_events)
-        if (e.kind == GripperEventKind::closed && e.aperture_mm < empty_mm) return true;
-      return !chunk.arms.empty() && chunk.arms.front().gripper_command > 0 && chunk.arms.front().aperture_mm < empty_mm;
+        if (e.arm == arm && e.kind == GripperEventKind::closed && e.aperture_mm < empty_mm) return true;
+      const ArmTelemetry* t = row(chunk, arm);
+      return t != nullptr && t->gripper_command > 0 && t->aperture_mm < empty_mm;
     });
   }
-  /// Evidence of a drop: the gripper opened with something in it, high above the table, and is open now.
-  bool dropped(const Window& w, const EpisodeView& episode) const {
-    if (w.empty() || w.chunks.back()->arms.empty() || gripper_closed(w)) return false;
+  /// Evidence of a drop by an arm: its gripper opened with something in it, high above the table, and is open now.
+  bool dropped(const Window& w, const EpisodeView& episode, int arm) const {
+    if (w.empty() || row(*w.chunks.back(), arm) == nullptr || gripper_closed(w, arm)) return false;
     return in_evidence(w, episode, [&](const ChunkRecord& chunk) {
       for (const auto& e : chunk.gripper_events)
-        if (let_go_in_air(chunk, e, empty_mm, open_mm, release_height_m)) return true;
+        if (e.arm == arm && let_go_in_air(chunk, e, empty_mm, open_mm, release_height_m)) return true;
       return false;
     });
   }
@@ -470,15 +545,15 @@ class VisionJudge {
            o.bottom <= p.bottom + margin;
   }
   ExpectationOutcome verify(const Window& w) const {
-    if (w.empty() || w.chunks.back()->arms.empty()) return ExpectationOutcome::cannot_tell;
+    if (w.empty() || row(*w.chunks.front(), arm_) == nullptr) return ExpectationOutcome::cannot_tell;
     // Right after the hand-back: closed on something is between the expectation and fully open (70 mm).
-    const double aperture = w.chunks.front()->arms.front().aperture_start_mm;
+    const double aperture = row(*w.chunks.front(), arm_)->aperture_start_mm;
     const double at_least = target_.handle ? handle_held_mm : held_mm;
     if (aperture <= at_least || aperture >= open_mm) return ExpectationOutcome::failed;
-    // An object: the wrist camera's first look shows its colour between the fingers.
+    // An object: that arm's wrist camera's first look shows its colour between the fingers.
     if (!target_.handle && !w.chunks.front()->frames.empty())
       for (const auto& named : w.chunks.front()->frames.front().images)
-        if (named.camera == "wrist" && held_look(named.image, target_.colour).target_share < 0.2)
+        if (named.camera == wrist_camera(arm_) && held_look(named.image, target_.colour).target_share < 0.2)
           return ExpectationOutcome::failed;
     return ExpectationOutcome::held;
   }

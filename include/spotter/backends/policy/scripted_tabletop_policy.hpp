@@ -7,11 +7,17 @@
 // After a failure it replays the shape of a successful trajectory and recovers only by chance. A repair does not
 // change it: a grasp a repair handed back is carried with the same chance of a drop, and its next approach can
 // miss again. Its draws are keyed by (episode seed, phase, attempt), so two arms of one episode make the same
-// draws until their histories differ (the first repair).
+// draws until their histories differ (the first repair). On the bimanual task it runs one script per robot arm:
+// the left arm opens the drawer and holds it (it can miss the handle, slip or stop half-way, and then lets go), the
+// right arm picks the object and puts it in the drawer once the drawer is open (it can miss, drop, take the wrong
+// object), each with its own draws.
 #include <Eigen/Core>
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <functional>
+#include <memory>
+#include <optional>
 #include <random>
 #include <string>
 #include <string_view>
@@ -54,38 +60,82 @@ class ScriptedTabletopPolicy {
 
   /// Reads the in-process world.
   ScriptedTabletopPolicy(const TabletopWorld& world, std::uint64_t seed, int horizon_steps = 32, int execute_steps = 16,
-                         FailureRates rates = {})
-      : ScriptedTabletopPolicy(world.task(), in_process(world), seed, horizon_steps, execute_steps, rates) {}
+                         FailureRates rates = {}, std::optional<FailureRates> right_arm_rates = std::nullopt)
+      : ScriptedTabletopPolicy(world.task(), in_process(world), seed, horizon_steps, execute_steps, rates,
+                               right_arm_rates) {}
 
+  /// `right_arm_rates`: on the bimanual task, the right arm's rates when they differ from the left arm's.
   ScriptedTabletopPolicy(TaskSpec task, TruthSource truth, std::uint64_t seed, int horizon_steps = 32,
-                         int execute_steps = 16, FailureRates rates = {})
-      : task_(std::move(task)),
-        truth_(std::move(truth)),
-        seed_(seed),
-        horizon_(horizon_steps),
-        execute_(execute_steps),
-        rates_(rates) {
-    begin_approach();
+                         int execute_steps = 16, FailureRates rates = {},
+                         std::optional<FailureRates> right_arm_rates = std::nullopt)
+      : ScriptedTabletopPolicy(task.arms == 2 ? drawer_role(task) : task, std::move(truth), seed, horizon_steps,
+                               execute_steps, rates, 0) {
+    if (task.arms == 2) {
+      hold_open_ = true;
+      TaskSpec place = task;
+      place.arms = 1;
+      // The right arm's script draws from its own stream of the episode's seed.
+      right_ = std::unique_ptr<ScriptedTabletopPolicy>(
+          new ScriptedTabletopPolicy(place, truth_, keyed_draw_bits(seed, phase_right_arm), horizon_steps,
+                                     execute_steps, right_arm_rates.value_or(rates), 1));
+      right_->into_drawer_ = true;
+    }
   }
 
   enum class Failure { none, missed_grasp, premature_release, wrong_object, stops_early };
-  /// Every failure it has drawn so far, in order (approaches, carries, pulls and pushes); never empty.
-  const std::vector<Failure>& failures() const noexcept { return failures_; }
+  /// Every failure it has drawn so far, in order (approaches, carries, pulls and pushes); never empty. On the
+  /// bimanual task: the left arm's (`arm` 0) or the right arm's (1).
+  const std::vector<Failure>& failures(int arm = 0) const noexcept {
+    return arm == 1 && right_ ? right_->failures_ : failures_;
+  }
   /// The failure drawn for its first approach (what the arms share).
   Failure failure() const noexcept { return failures_.front(); }
 
   task<result<ActionChunk>> infer(const Observation&, std::string_view) {
     result<TabletopTruth> truth = co_await truth_();
     if (!truth) co_return unexpected{truth.error_value()};
-    co_return chunk_for(*truth);
+    co_return both_arms(*truth);
   }
 
  private:
+  ScriptedTabletopPolicy(TaskSpec task, TruthSource truth, std::uint64_t seed, int horizon_steps, int execute_steps,
+                         FailureRates rates, int arm)
+      : task_(std::move(task)),
+        truth_(std::move(truth)),
+        seed_(seed),
+        horizon_(horizon_steps),
+        execute_(execute_steps),
+        rates_(rates),
+        arm_(arm) {
+    begin_approach();
+  }
+  // The left arm's part of a bimanual task: open the drawer (and hold it).
+  static TaskSpec drawer_role(TaskSpec task) {
+    task.kind = TaskKind::open_drawer;
+    task.object.clear();
+    task.arms = 1;
+    return task;
+  }
+  static std::uint64_t keyed_draw_bits(std::uint64_t seed, std::uint64_t phase) {
+    return static_cast<std::uint64_t>(keyed_draw(seed, phase, 0) * 0x1.0p53);
+  }
+  // 7 columns per arm, arm 0 first.
+  ActionChunk both_arms(const TabletopTruth& truth) {
+    ActionChunk chunk = chunk_for(truth.seen_by(arm_));
+    if (!right_) return chunk;
+    const ActionChunk right = right_->chunk_for(truth.seen_by(right_->arm_));
+    Eigen::MatrixXd actions(horizon_, 14);
+    actions << chunk.actions, right.actions;
+    chunk.actions = std::move(actions);
+    return chunk;
+  }
+
   struct Plan {
     std::vector<Eigen::Vector3d> waypoints;
     double gripper_on_the_way = -1.0;  // -1 open, +1 closed
     double gripper_at_end = -1.0;
     double max_step = 0.45;  // largest action per axis (x 5 cm per step)
+    double noise = 0.02;     // its action noise per axis (x 5 cm per step)
   };
   // Follows the plan's waypoints open-loop, as a chunked policy does, with a little seeded noise (keyed by the
   // chunk's number, so the arms share it too). Not a coroutine: the generator would live in the frame.
@@ -96,7 +146,7 @@ class ScriptedTabletopPolicy {
     const Plan plan = plan_chunk(truth);
     std::mt19937_64 rng(static_cast<std::uint64_t>(keyed_draw(seed_, phase_noise, chunks_++) * 0x1.0p53));
     Eigen::Vector3d ee = truth.arm.ee_pose.translation();
-    std::normal_distribution<double> noise(0, 0.02);
+    std::normal_distribution<double> noise(0, plan.noise);
     std::size_t next = 0;
     for (int i = 0; i < horizon_; ++i) {
       while (next + 1 < plan.waypoints.size() && (plan.waypoints[next] - ee).norm() < 0.008) ++next;
@@ -115,7 +165,7 @@ class ScriptedTabletopPolicy {
 
   // The phases whose starts draw (keys of keyed_draw).
   static constexpr std::uint64_t phase_approach = 1, phase_carry = 2, phase_retry = 4, phase_offset = 5,
-                                 phase_noise = 6, phase_distance = 7;
+                                 phase_noise = 6, phase_distance = 7, phase_right_arm = 8;
 
   // 4 cm: its chunk noise (2 cm per action) must not press the fingertips into the table (they reach 3 cm down).
   static double grasp_height(std::string_view object) { return object == "can" ? 0.045 : 0.04; }
@@ -165,12 +215,15 @@ class ScriptedTabletopPolicy {
   Plan plan_chunk(const TabletopTruth& world) {
     if (task_.kind != TaskKind::pick_place) return drawer_plan(world);
     const Eigen::Vector3d ee = world.arm.ee_pose.translation();
-    const Eigen::Vector3d plate = world.plate;
+    const Eigen::Vector3d plate = into_drawer_ ? drawer_spot(world) : world.plate;
     const bool closed = world.gripper_command > 0;
-    const Eigen::Vector3d over_plate(plate.x(), plate.y(), 0.15);
-    // Lowered until the object is ~1 cm above the plate (held where it was grasped).
-    const Eigen::Vector3d place(plate.x(), plate.y(), grasp_height(task_.object) + 0.02);
-    const Eigen::Vector3d hover(ee.x(), ee.y(), std::max(ee.z(), 0.15));
+    // Into the drawer it carries higher: over the other hand, which holds the drawer open.
+    const double carry_z = into_drawer_ ? 0.2 : 0.15;
+    const Eigen::Vector3d over_plate(plate.x(), plate.y(), carry_z);
+    // Lowered until the object is ~1 cm above the plate (held where it was grasped), or 2 cm above the tray's floor.
+    const double floor_z = into_drawer_ ? plate.z() : 0.0;
+    const Eigen::Vector3d place(plate.x(), plate.y(), floor_z + grasp_height(task_.object) + 0.02);
+    const Eigen::Vector3d hover(ee.x(), ee.y(), std::max(ee.z(), carry_z));
     bool holding = false;
     for (const auto name : TabletopTruth::object_names) holding = holding || (closed && world.holds(name));
     if (holding) {  // carry, lower, release (whatever is in the hand, and however it got there)
@@ -180,6 +233,8 @@ class ScriptedTabletopPolicy {
         transporting_ = false;  // it lets go in transport
         return {{ee}, -1.0, -1.0};
       }
+      // Into the drawer only once it is open; until then it waits in front of the cabinet.
+      if (into_drawer_ && drawer_opening(world) < 0.12) return {{hover, waiting_spot}, 1.0, 1.0};
       return {{hover, over_plate, place}, 1.0, -1.0};
     }
     if (transporting_) {  // it let go over the plate: as far as it knows, done
@@ -217,6 +272,16 @@ class ScriptedTabletopPolicy {
             1.0};
   }
 
+  // The drawer's opening from where its handle is (privileged: the handle rests at x = 0.74 m closed) [m].
+  static double drawer_opening(const TabletopTruth& world) { return 0.74 - world.handle.x(); }
+  // Bimanual: where the object goes, the middle of the tray's open part (in front of the cabinet at x = 0.77 m),
+  // on its floor (z = 0.035 m).
+  static Eigen::Vector3d drawer_spot(const TabletopTruth& world) {
+    return {(world.handle.x() + 0.036 + 0.77) / 2, world.handle.y(), 0.035};
+  }
+  // Clear of the cabinet, of the other hand and of the left camera's line of sight to the handle.
+  static inline const Eigen::Vector3d waiting_spot{0.45, 0.2, 0.2};
+
   // The drawer: approach the handle, then pull it (open) or push the front (close). After it lets go it believes
   // the job done, except after a slip, which it notices (and retries only by chance); a repair that hands back
   // the handle in a closed hand gets pulled again.
@@ -226,15 +291,26 @@ class ScriptedTabletopPolicy {
     const Eigen::Vector3d handle = world.handle;
     const Eigen::Vector3d up(ee.x() - 0.03, ee.y(), 0.18);
     if (open_task && world.gripper_command > 0) {  // pull
-      if (!transporting_) {
+      // A new pull when it starts, or when the hand is far from where its last pull left it (a repair moved it
+      // and handed back a new grasp: that pull gets its own draw).
+      if (!transporting_ || std::abs(ee.x() - pull_to_x_) > 0.05) {
         approaching_ = false;
         begin_transport(ee.x());
       }
       const double pulled = transport_start_x_ - ee.x();
-      if ((transport_failure_ != Failure::none && pulled >= stop_after_m_) || pulled >= 0.18) return {{ee}, -1.0, -1.0};
+      if (transport_failure_ != Failure::none && pulled >= stop_after_m_) return {{ee}, -1.0, -1.0};
+      if (pulled >= 0.18) {  // done; held open (where the pull ended, so that its noise does not add up)
+        if (std::abs(hold_at_.x() - ee.x()) > 0.03) hold_at_ = ee;
+        pull_to_x_ = hold_at_.x();
+        // Holding still it jitters a quarter as much as moving (at full noise the bar creeps out of the fingers
+        // within ten chunks).
+        return {{hold_at_}, hold_open_ ? 1.0 : -1.0, hold_open_ ? 1.0 : -1.0, 0.45, 0.005};
+      }
       const double sideways = transport_failure_ == Failure::premature_release ? 0.04 : 0.0;  // a slip: at an angle
-      // Slowly (1 cm per step): the fingers hold the bar by friction.
-      return {{Eigen::Vector3d(ee.x() - 0.08, ee.y() + sideways, ee.z())}, 1.0, 1.0, 0.2};
+      // Slowly (1 cm per step): the fingers hold the bar by friction. No farther than its full pull (the
+      // drawer's stop is 2 cm beyond).
+      pull_to_x_ = std::max(ee.x() - 0.08, transport_start_x_ - 0.18);
+      return {{Eigen::Vector3d(pull_to_x_, ee.y() + sideways, ee.z())}, 1.0, 1.0, 0.2};
     }
     if (open_task && transporting_) {  // it let go
       transporting_ = false;
@@ -295,6 +371,8 @@ class ScriptedTabletopPolicy {
   Eigen::Vector3d miss_offset_ = Eigen::Vector3d::Zero();
   double stop_after_m_ = 0.0;
   double transport_start_x_ = 0.0;
+  double pull_to_x_ = 0.0;                             // where its last pull chunk was to leave the hand [m]
+  Eigen::Vector3d hold_at_ = Eigen::Vector3d::Zero();  // where it holds the drawer open [m]
   double last_x_ = 0.0;
   int transport_chunks_ = 0;
   bool approaching_ = false;
@@ -303,6 +381,12 @@ class ScriptedTabletopPolicy {
   int settling_ = 0;       // chunks it waited for the fingers to settle
   bool done_ = false;      // it believes the task is done
   bool given_up_ = false;  // it did not draw a retry
+  // Bimanual: which robot arm this script drives, whether it holds the drawer open once pulled (the left arm),
+  // whether it puts the object in the drawer instead of on the plate (the right arm), and the right arm's script.
+  int arm_ = 0;
+  bool hold_open_ = false;
+  bool into_drawer_ = false;
+  std::unique_ptr<ScriptedTabletopPolicy> right_;
 };
 
 }  // namespace spotter::sim

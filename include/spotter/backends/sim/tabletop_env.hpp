@@ -2,6 +2,8 @@
 // The tabletop world as a spotter Environment (with CartesianControl, DepthSensing). Physics and rendering run
 // on a single-thread pool (the GL context stays on one thread) and are awaited, so supervision overlaps
 // execution; a chunk then lasts its steps / 20 Hz on the episode's clock.
+#include <fmt/format.h>
+
 #include <algorithm>
 #include <asio/thread_pool.hpp>
 #include <cmath>
@@ -92,14 +94,16 @@ class TabletopEnv {
     co_return co_await offload(pool_, clock_, [&] {
       Observation o;
       o.step = world_.steps();
-      o.arms.push_back(world_.arm());
+      o.arms = arms();
       if (options_.record_frames) o.images = render_cameras();
       return o;
     });
   }
 
   task<result<ChunkRecord>> execute(const ActionChunk& chunk) {
-    if (chunk.actions.cols() < 7) co_return fail(errc::invalid_input, "tabletop actions are 7-D");
+    if (chunk.actions.cols() < 7 * world_.arm_count())
+      co_return fail(errc::invalid_input, fmt::format("this task's actions are {}-D (7 per arm), the chunk's {}-D",
+                                                      7 * world_.arm_count(), chunk.actions.cols()));
     auto record = co_await offload(pool_, clock_, [&] { return run_chunk(chunk); });
     if (options_.pace_robot_time)
       co_await clock_.sleep_for(steps_to_duration(record.steps(), TabletopWorld::control_rate_hz));
@@ -107,19 +111,21 @@ class TabletopEnv {
   }
 
   task<result<std::vector<ArmState>>> servo(const ServoCommand& command) {
-    Eigen::Matrix<double, 7, 1> action = Eigen::Matrix<double, 7, 1>::Zero();
+    // An arm the command leaves out holds its pose and its gripper command.
+    Eigen::VectorXd action = Eigen::VectorXd::Zero(7 * world_.arm_count());
+    for (int a = 0; a < world_.arm_count(); ++a) action[7 * a + 6] = world_.gripper_command(a);
     for (const auto& arm : command.arms) {
-      if (arm.arm != 0) continue;
-      action.head<3>() = arm.delta_position_m / TabletopWorld::translation_scale_m;
-      action[5] = arm.delta_rotation_rad.z() / TabletopWorld::rotation_scale_rad;
-      action[6] = arm.gripper;
+      if (arm.arm < 0 || arm.arm >= world_.arm_count()) continue;
+      action.segment<3>(7 * arm.arm) = arm.delta_position_m / TabletopWorld::translation_scale_m;
+      action[7 * arm.arm + 5] = arm.delta_rotation_rad.z() / TabletopWorld::rotation_scale_rad;
+      action[7 * arm.arm + 6] = arm.gripper;
     }
     auto state = co_await offload(pool_, clock_, [&] {
-      world_.step(action);
-      return world_.arm();
+      world_.step_arms(action);
+      return arms();
     });
     if (options_.pace_robot_time) co_await clock_.sleep_for(steps_to_duration(1, TabletopWorld::control_rate_hz));
-    co_return std::vector<ArmState>{state};
+    co_return state;
   }
 
   task<result<DepthImage>> depth(std::string_view camera) {
@@ -131,26 +137,38 @@ class TabletopEnv {
   result<CameraModel> camera_model(std::string_view camera) { return world_.camera_model(camera); }
 
  private:
-  // The three cameras' RGB now (on the pool thread, which holds the GL context).
+  std::vector<ArmState> arms() const {
+    std::vector<ArmState> states;
+    for (int a = 0; a < world_.arm_count(); ++a) states.push_back(world_.arm(a));
+    return states;
+  }
+  std::vector<double> gripper_commands() const {
+    std::vector<double> commands;
+    for (int a = 0; a < world_.arm_count(); ++a) commands.push_back(world_.gripper_command(a));
+    return commands;
+  }
+
+  // Every camera's RGB now (three; four with two arms) (on the pool thread, which holds the GL context).
   std::vector<NamedImage> render_cameras() {
     std::vector<NamedImage> images;
-    for (const char* camera : TabletopWorld::cameras)
+    for (const std::string& camera : world_.camera_names())
       if (auto view = world_.render(camera)) images.push_back(NamedImage{camera, view->rgb});
     return images;
   }
 
   // Runs on the pool thread.
   ChunkRecord run_chunk(const ActionChunk& chunk) {
-    ChunkRecorder recorder(world_.arm(), world_.gripper_command(), world_.steps(), action_scales());
+    ChunkRecorder recorder(arms(), gripper_commands(), world_.steps(), action_scales());
     const std::vector<int> frames = ChunkRecorder::frame_steps(chunk.execute_steps);
+    const Eigen::Index columns = 7 * world_.arm_count();
     for (int i = 0; i < chunk.execute_steps; ++i) {
-      const Eigen::Matrix<double, 7, 1> a = chunk.actions.row(i).head<7>().transpose();
-      world_.step(a);
-      recorder.stepped(a, world_.arm(), world_.gripper_command(), world_.steps());
+      const Eigen::VectorXd a = chunk.actions.row(i).head(columns).transpose();
+      world_.step_arms(a);
+      recorder.stepped(a, arms(), gripper_commands(), world_.steps());
       if (options_.record_frames && frames.size() > 1 && i + 1 == frames.front()) recorder.add_frame(frame_now());
     }
     if (options_.record_frames) recorder.add_frame(frame_now());
-    return std::move(recorder).finish(world_.arm(), world_.gripper_command(), world_.steps());
+    return std::move(recorder).finish(arms(), gripper_commands(), world_.steps());
   }
 
   Frame frame_now() {

@@ -1,8 +1,9 @@
 #pragma once
 // The embedded tabletop world (MuJoCo 2.2, offscreen rendering with OSMesa): a table, a plate, a bowl, three
 // graspable objects (a green sphere "lime", a red cube, a blue cylinder "can") and a drawer with a handle; a
-// Cartesian arm with a parallel two-finger gripper that grasps by friction. Delta end-effector actions at 20 Hz
-// in the robosuite convention: [dx, dy, dz] x 5 cm, [rx, ry, rz] x 0.5 rad (yaw only), gripper -1 open / +1 close.
+// Cartesian arm with a parallel two-finger gripper that grasps by friction (two arms on a bimanual task: arm 0 the
+// left, arm 1 the right, as in RoboTwin's action layout). Delta end-effector actions at 20 Hz in the robosuite
+// convention, 7 columns per arm: [dx, dy, dz] x 5 cm, [rx, ry, rz] x 0.5 rad (yaw only), gripper -1 open / +1 close.
 //
 // This class is synchronous and not thread-safe; one thread uses it at a time (rendering binds a GL context
 // to the calling thread). The privileged accessors (object poses, the success predicate) exist for the
@@ -39,9 +40,10 @@ struct TaskSpec {
   std::string object;        // "lime", "cube", "can" (pick and place)
   bool from_bowl = false;    // the object starts in the bowl
   int official_steps = 300;  // the task's step limit at 1.0x
+  int arms = 1;              // 2: bimanual (the left arm holds the drawer open, the right one puts the object in it)
 };
 
-/// The built-in tasks: four pick-and-place, two mechanisms.
+/// The built-in tasks: four pick-and-place, two mechanisms, one bimanual (a spring closes its drawer unless held).
 const std::vector<TaskSpec>& builtin_tasks();
 result<TaskSpec> find_task(std::string_view id);
 
@@ -63,7 +65,7 @@ class TabletopWorld {
   static constexpr double control_rate_hz = 20.0;
   static constexpr double translation_scale_m = 0.05;  // per unit action per step
   static constexpr double rotation_scale_rad = 0.5;
-  static constexpr const char* cameras[] = {"left", "right", "wrist"};
+  static constexpr const char* cameras[] = {"left", "right", "wrist"};  // of every task (arm 0's wrist)
 
   /// Builds the scene of a task for an environment seed (object poses and small appearance changes).
   static result<std::unique_ptr<TabletopWorld>> create(const TaskSpec& task, std::uint64_t env_seed,
@@ -72,13 +74,19 @@ class TabletopWorld {
   TabletopWorld(const TabletopWorld&) = delete;
   TabletopWorld& operator=(const TabletopWorld&) = delete;
 
-  /// One 20 Hz control step of a 7-D action [dx, dy, dz, rx, ry, rz, gripper], each clipped to [-1, 1].
+  /// One 20 Hz control step of a 7-D action [dx, dy, dz, rx, ry, rz, gripper] for arm 0, each clipped to
+  /// [-1, 1]; another arm holds its pose and its gripper command.
   void step(const Eigen::Matrix<double, 7, 1>& action);
+  /// One step of all arms: 7 columns per arm (arm 0 first); an arm whose columns are missing holds still.
+  void step_arms(const Eigen::VectorXd& action);
   std::int64_t steps() const noexcept;
 
-  ArmState arm() const;  // end effector = the point between the fingertips
-  double gripper_command() const noexcept;
-  /// Renders one camera ("left", "right", "wrist").
+  int arm_count() const noexcept;
+  ArmState arm(int index = 0) const;  // end effector = the point between the fingertips
+  double gripper_command(int index = 0) const noexcept;
+  /// The cameras: left, right, and each arm's wrist camera ("wrist", then "wrist1" on a bimanual task).
+  std::vector<std::string> camera_names() const;
+  /// Renders one camera ("left", "right", "wrist", "wrist1").
   result<RenderedView> render(std::string_view camera);
   result<CameraModel> camera_model(std::string_view camera) const;
 
@@ -88,9 +96,9 @@ class TabletopWorld {
   Eigen::Vector3d plate_position() const;
   Eigen::Vector3d handle_position() const;
   double drawer_opening_m() const;  // 0 closed ... 0.2 fully open
-  bool object_held(std::string_view name) const;
+  bool object_held(std::string_view name, int arm = 0) const;
   /// Pick and place: the object rests on the plate and the gripper has let go. Drawer: opened past 0.12 m
-  /// (open task) or closed below 0.02 m (close task).
+  /// (open task) or closed below 0.02 m (close task). Bimanual: the object rests inside the drawer, let go.
   bool task_succeeded() const;
 
   /// Whole-state snapshot and restore (learning and experiments only; the method never resets the scene).
@@ -112,7 +120,21 @@ struct TabletopTruth {
   Eigen::Vector3d handle = Eigen::Vector3d::Zero();
   static constexpr std::array<std::string_view, 3> object_names{"lime", "cube", "can"};
   std::array<Eigen::Vector3d, 3> objects{};  // in object_names' order [m]
-  std::array<bool, 3> held{};
+  std::array<bool, 3> held{};                // between arm 0's fingers
+  // Arms after the first (a bimanual task), with their latched commands and what each holds.
+  std::vector<ArmState> other_arms;
+  std::vector<double> other_gripper_commands;
+  std::vector<std::array<bool, 3>> other_held;
+  /// The same state with arm `k` in the place of arm 0 (what a script for that arm reads).
+  TabletopTruth seen_by(int k) const {
+    if (k <= 0 || static_cast<std::size_t>(k) > other_arms.size()) return *this;
+    TabletopTruth t = *this;
+    const auto i = static_cast<std::size_t>(k - 1);
+    t.arm = other_arms[i];
+    t.gripper_command = other_gripper_commands[i];
+    t.held = other_held[i];
+    return t;
+  }
   Eigen::Vector3d object(std::string_view name) const { return objects[index(name)]; }
   bool holds(std::string_view name) const { return held[index(name)]; }
   static std::size_t index(std::string_view name) {
@@ -131,6 +153,13 @@ inline TabletopTruth truth_of(const TabletopWorld& world) {
   for (std::size_t i = 0; i < t.object_names.size(); ++i) {
     t.objects[i] = world.object_position(t.object_names[i]);
     t.held[i] = world.object_held(t.object_names[i]);
+  }
+  for (int k = 1; k < world.arm_count(); ++k) {
+    t.other_arms.push_back(world.arm(k));
+    t.other_gripper_commands.push_back(world.gripper_command(k));
+    std::array<bool, 3> held{};
+    for (std::size_t i = 0; i < t.object_names.size(); ++i) held[i] = world.object_held(t.object_names[i], k);
+    t.other_held.push_back(held);
   }
   return t;
 }
