@@ -65,8 +65,8 @@ struct FixedRetryJudge {
 };
 
 /// PRIVILEGED (oracle-retry only): flags a window when the simulator's state says the grasp failed — the gripper
-/// closed without the task's object in it. It reads the simulator's state (on the world's own thread in-process,
-/// on the oracle port of a simulator service).
+/// of the arm that carries the task's object closed without it. It reads the simulator's state (on the world's own
+/// thread in-process, on the oracle port of a simulator service).
 class OracleDetector {
  public:
   OracleDetector(const sim::TaskSpec& task, sim::ScriptedTabletopPolicy::TruthSource truth)
@@ -74,8 +74,10 @@ class OracleDetector {
   task<result<Screening>> screen(const Window&, const EpisodeView&) {
     result<sim::TabletopTruth> truth = co_await truth_();
     if (!truth) co_return unexpected{truth.error_value()};
+    // The arm that carries the task's object: the right one (arm 1) on the bimanual task.
+    const sim::TabletopTruth carrier = truth->seen_by(task_.arms == 2 ? 1 : 0);
     const bool failed =
-        task_.kind == sim::TaskKind::pick_place && truth->gripper_command > 0 && !truth->holds(task_.object);
+        task_.kind == sim::TaskKind::pick_place && carrier.gripper_command > 0 && !carrier.holds(task_.object);
     Screening s;
     s.risk = failed ? 9 : 0;
     s.reason = failed ? "ground truth: the gripper closed without the object" : "ground truth: no failure";

@@ -300,3 +300,75 @@ TEST_CASE("a bimanual instruction gives each arm its clause's target, and the ju
   CHECK_THAT(both->diagnosis, Catch::Contains("missed handle") && Catch::Contains("(arm 0, the left)"));
   for (const auto& step : both->plan.steps) CHECK(step.arm == 0);
 }
+
+TEST_CASE("letting go of the handle a few cm into the pull is flagged twice and repaired, a full pull is not",
+          "[heuristic]") {
+  const std::string instruction = "open the drawer by its yellow handle";
+  // Chunk 1 closes on the handle at x = 0.74 m (14 mm: the bar); chunk 2 opens the hand at `opened_x`.
+  const auto pull = [&](double opened_x) {
+    auto grasp = std::make_shared<ChunkRecord>();
+    grasp->index = 1;
+    ArmTelemetry closed;
+    closed.gripper_command = 1, closed.aperture_start_mm = 70, closed.aperture_mm = 14;
+    grasp->arms = {closed};
+    grasp->gripper_events = {GripperEvent{10, GripperEventKind::closed, 14.0, 0, Eigen::Vector3d(0.74, 0.34, 0.065)}};
+    auto let_go = std::make_shared<ChunkRecord>();
+    let_go->index = 2;
+    ArmTelemetry opened;
+    opened.gripper_command = -1, opened.aperture_start_mm = 14, opened.aperture_mm = 70;
+    let_go->arms = {opened};
+    let_go->gripper_events = {
+        GripperEvent{40, GripperEventKind::opened, 70.0, 0, Eigen::Vector3d(opened_x, 0.34, 0.065)}};
+    auto after = std::make_shared<ChunkRecord>();
+    after->index = 3;
+    after->arms = {opened};
+    after->arms[0].aperture_start_mm = 70;
+    Frame f;  // the handle, yellow, in the left camera
+    auto pixels = std::shared_ptr<std::uint8_t[]>(new std::uint8_t[32 * 32 * 3]());
+    for (int y = 4; y < 12; ++y)
+      for (int x = 20; x < 22; ++x) {
+        pixels[static_cast<std::size_t>((y * 32 + x) * 3)] = 230;
+        pixels[static_cast<std::size_t>((y * 32 + x) * 3 + 1)] = 190;
+      }
+    f.images.push_back(NamedImage{"left", Image{32, 32, pixels}});
+    after->frames.push_back(f);
+    return std::vector<ChunkPtr>{grasp, let_go, after};
+  };
+  heuristic::TelemetryScreener screener;
+  heuristic::VisionJudge judge;
+  {
+    const auto history = pull(0.68);  // 6 cm
+    EpisodeView view;
+    view.instruction = instruction;
+    view.history = history;
+    auto first = run(screener.screen(Window{{history[1]}}, view));
+    REQUIRE(first);
+    CHECK(first->risk == 7);
+    CHECK(first->reason == "the gripper let go of the handle 6 cm into the pull at step 40");
+    auto second = run(screener.screen(Window{{history[2]}}, view));
+    REQUIRE(second);
+    CHECK(second->risk == 7);
+    CHECK(second->reason == "the hand is still open since it let go of the handle 6 cm into the pull");
+    JudgeInput in;
+    in.episode = view;
+    in.window.chunks = {history[2]};
+    auto d = run(judge.decide(in));
+    REQUIRE(d);
+    CHECK(d->verdict == Verdict::intervene);
+    CHECK_THAT(d->diagnosis, Catch::StartsWith("stopped short: the hand let go of the handle 6 cm into the pull"));
+    CHECK_THAT(d->expectation, Catch::Contains("holds the yellow handle"));
+  }
+  {
+    const auto history = pull(0.56);  // 18 cm: a full pull
+    EpisodeView view;
+    view.instruction = instruction;
+    view.history = history;
+    CHECK(run(screener.screen(Window{{history[1]}}, view))->risk == 1);
+    JudgeInput in;
+    in.episode = view;
+    in.window.chunks = {history[2]};
+    auto d = run(judge.decide(in));
+    REQUIRE(d);
+    CHECK(d->verdict == Verdict::ok);
+  }
+}

@@ -187,7 +187,8 @@ TEST_CASE("each staged failure is detected from sensor data and repaired, at a r
   // Over 6 fixed seeds per failure kind, the policy staged to fail that way on its first attempt and never to
   // retry by chance: how many episodes the judge diagnosed as that failure, and how many more the supervised arm
   // won than the policy alone (paired: same scene, same draws). The bounds sit below the counts when the test was
-  // written (missed grasp 6 diagnosed, +4; drop 3, +3; wrong object 3, held 2, +0; missed handle 6, +5; bimanual:
+  // written (missed grasp 6 diagnosed, +4; drop 3, +3; wrong object 3, held 2, +0; missed handle 6, +5; a pull
+  // stopped half-way 3 (the other three pulls went through), +3; bimanual:
   // the left arm's missed handle 6, held 5, +5, the right arm's missed grasp 4, held 1, +3): they hold the
   // mechanism, not a run. (The right arm's misses that land on another object and lift it are not diagnosed as
   // missed grasps; a handle held for long can creep out of the fingers.)
@@ -199,6 +200,8 @@ TEST_CASE("each staged failure is detected from sensor data and repaired, at a r
     std::optional<sim::FailureRates> right_arm_rates = std::nullopt;  // bimanual: the right arm's, when different
   };
   const sim::FailureRates never_fails{0, 0, 0, 0, 0};
+  // Half the pulls stop half-way (every pull would be a task no repair can win: the next pull stops too).
+  const sim::FailureRates stops_half{0, 0, 0, 0.5, 0};
   sim::FailureRates drops;
   drops.missed_grasp = 0, drops.premature_release = 1.0, drops.retry_by_chance = 0;
   sim::FailureRates misses_handle;
@@ -214,6 +217,7 @@ TEST_CASE("each staged failure is detected from sensor data and repaired, at a r
                                Staged{"PickCubeToPlate", "premature release", drops, 2, 0, 1},
                                Staged{"PickCanToPlate", "wrong object", wrong, 2, 1, 0},
                                Staged{"OpenDrawer", "missed handle", misses_handle, 4, 0, 3},
+                               Staged{"OpenDrawer", "stopped short", stops_half, 2, 0, 2},
                                // Bimanual: the left arm misses the handle, or the right arm misses the cube.
                                Staged{"PutCubeInDrawer", "missed handle: the fingers closed on nothing (arm 0",
                                       misses_handle, 4, 3, 3, never_fails},

@@ -1,15 +1,15 @@
 #pragma once
 // A no-network supervisor for the embedded world: a screener that scores risk from telemetry, gripper events and
-// the wrist camera, and a judge that confirms a missed grasp, a missed handle, a drop or a wrong object from
-// sensor evidence only
-// (telemetry and camera images; it never reads simulator state or the oracle) and repairs it with primitives in
-// up to three segments: put a wrong object down or back off (retreat to a recorded hover pose, or lift), open,
-// move above the pixel of the instruction's colour (the executor back-projects it with depth) and stop for a look;
-// when the 5 cm cap clipped the approach, go on through moves within reach of recorded or visited positions; aim
-// with the wrist camera, descend to a height taken from that depth, close, lift (an object) or hold (a handle),
-// hand back. It states an expectation and checks it in the verification window; after a failed expectation it
-// tries a different kind of repair (the grasp turned). On a task whose instruction names no colour (closing the
-// drawer) it says ok.
+// the wrist cameras, and a judge that confirms a missed grasp, a missed handle, a pull let go of short, a drop or a
+// wrong object from sensor evidence only (telemetry and camera images; it never reads simulator state or the
+// oracle), on each arm (the instruction's clause per arm gives its target), and repairs it with primitives of that
+// arm in up to three segments: put a wrong object down or back off (retreat to a recorded hover pose, or lift),
+// open, move above the pixel of the target's colour (the executor back-projects it with depth) and stop for a
+// look; when the 5 cm cap clipped the approach, go on through moves within reach of recorded or visited
+// positions; aim with the arm's wrist camera, descend to a height taken from that depth, close, lift (an object)
+// or hold (a handle), hand back. It states an expectation and checks it in the verification window; after a
+// failed expectation it tries a different kind of repair (the grasp turned). On a task whose instruction names no
+// colour (closing the drawer) it says ok.
 #include <fmt/format.h>
 
 #include <algorithm>
@@ -19,6 +19,7 @@
 #include <span>
 #include <string>
 #include <string_view>
+#include <vector>
 
 #include "spotter/backends/heuristic/colour_perception.hpp"
 #include "spotter/concepts.hpp"
@@ -92,12 +93,47 @@ inline bool let_go_in_air(const ChunkRecord& chunk, const GripperEvent& e, doubl
   return before >= empty_mm && before < open_mm && e.ee_position_m.z() > height_m;
 }
 
+/// A hand that let go of what it held close to where it had closed on it: on a handle, a pull that stopped short.
+struct ShortPull {
+  int chunk = 0;  // the chunk of the opening
+  std::int64_t step = 0;
+  int arm = 0;
+  double pulled_m = 0.0;  // from where it closed to where it opened, across the table [m]
+};
+
+/// Every opening in `chunks` (in order) of a hand that held something (between empty and blocked-open when the
+/// chunk began) less than `min_pull_m` from where that hand last closed. A closure by a repair is not in the
+/// records: the pull after it is measured from the policy's last closure (so it looks longer, never shorter).
+inline std::vector<ShortPull> short_pulls(std::span<const ChunkPtr> chunks, double empty_mm, double open_mm,
+                                          double min_pull_m) {
+  std::vector<ShortPull> found;
+  std::vector<std::optional<Eigen::Vector3d>> closed_at;
+  for (const auto& chunk : chunks)
+    for (const auto& e : chunk->gripper_events) {
+      const auto a = static_cast<std::size_t>(e.arm);
+      if (e.arm < 0 || a >= chunk->arms.size()) continue;
+      if (closed_at.size() <= a) closed_at.resize(a + 1);
+      if (e.kind == GripperEventKind::closed) {
+        closed_at[a] = e.ee_position_m;
+        continue;
+      }
+      const double before = chunk->arms[a].aperture_start_mm;
+      if (closed_at[a] && before >= empty_mm && before < open_mm) {
+        const double pulled = (e.ee_position_m - *closed_at[a]).head<2>().norm();
+        if (pulled < min_pull_m) found.push_back(ShortPull{chunk->index, e.step, e.arm, pulled});
+      }
+      closed_at[a].reset();
+    }
+  return found;
+}
+
 struct ScreenerThresholds {
   double empty_mm = default_empty_grasp_mm;  // closed below this: nothing in the hand
   double stall_travel_m = 0.005;             // moved less than this ...
   double stall_command_m = 0.02;             // ... while commanded more than this
   double open_mm = 62.0;                     // wider than this is open, not holding (fully open is 70 mm)
   double drop_height_m = 0.10;               // letting go above this (the table is z = 0) is a drop, not a placement
+  double min_pull_m = 0.10;  // a drawer opens at least this far: letting go of its handle sooner is stopping short
 };
 
 /// Screener from telemetry: closed on nothing, carrying nothing, a stall, repeated opening and closing.
@@ -165,6 +201,22 @@ class TelemetryScreener {
             if (drop(*chunk, e) && still_open(e.arm))
               raise(s, 7,
                     fmt::format("the hand is still empty since it let go of something in the air at step {}", e.step));
+    // A handle let go of before the drawer came far (and, just before the window, the hand still open).
+    for (std::size_t arm = 0; arm < targets.size() && !window.empty(); ++arm) {
+      if (!targets[arm] || !targets[arm]->handle) continue;
+      const auto chunks = episode.history.empty() ? std::span<const ChunkPtr>(window.chunks) : episode.history;
+      for (const ShortPull& p : short_pulls(chunks, t_.empty_mm, t_.open_mm, t_.min_pull_m)) {
+        if (p.arm != static_cast<int>(arm)) continue;
+        if (p.chunk >= window.first_index() && p.chunk <= window.last_index())
+          raise(s, 7,
+                fmt::format("the gripper{} let go of the handle {:.0f} cm into the pull at step {}", of_arm(p.arm),
+                            100 * p.pulled_m, p.step));
+        else if (p.chunk < window.first_index() && p.chunk >= window.first_index() - 4 && still_open(p.arm))
+          raise(s, 7,
+                fmt::format("the hand{} is still open since it let go of the handle {:.0f} cm into the pull",
+                            of_arm(p.arm), 100 * p.pulled_m));
+      }
+    }
     co_return s;
   }
 
@@ -210,8 +262,9 @@ class VisionJudge {
   double descent_m = 0.075;                // the longest move down onto an object from the approach point
   double handle_grip_below_top_m = 0.025;  // a handle bar is gripped this far below the top it shows
   double release_height_m = 0.10;          // opening with something in the hand above this is a drop, not a placement
-  int recent_chunks = 4;                   // telemetry before the window that still counts as evidence
-  double turn_rad = 0.3;  // the other kind of grasp: the fingers turned by this much (under the 0.35 rad cap)
+  double min_pull_m = 0.10;  // a drawer opens at least this far: letting go of its handle sooner is stopping short
+  int recent_chunks = 4;     // telemetry before the window that still counts as evidence
+  double turn_rad = 0.3;     // the other kind of grasp: the fingers turned by this much (under the 0.35 rad cap)
 
   task<result<Decision>> decide(const JudgeInput& in) {
     Decision d;
@@ -246,6 +299,9 @@ class VisionJudge {
       } else if (empty_grasp(in.window, in.episode, arm)) {
         what =
             t.handle ? "missed handle: the fingers closed on nothing" : "missed grasp: the fingers closed on nothing";
+      } else if (const auto pull = t.handle ? stopped_short(in.window, in.episode, arm) : std::nullopt) {
+        what =
+            fmt::format("stopped short: the hand let go of the handle {:.0f} cm into the pull", 100 * pull->pulled_m);
       }
       if (!what.empty()) {
         target = t;
@@ -531,6 +587,16 @@ class VisionJudge {
         if (e.arm == arm && let_go_in_air(chunk, e, empty_mm, open_mm, release_height_m)) return true;
       return false;
     });
+  }
+  /// Evidence of a pull that stopped short: the arm let go of the handle less than min_pull_m from where it closed
+  /// on it, in the window or just before it, and the hand is open now.
+  std::optional<ShortPull> stopped_short(const Window& w, const EpisodeView& episode, int arm) const {
+    if (w.empty() || row(*w.chunks.back(), arm) == nullptr || gripper_closed(w, arm)) return std::nullopt;
+    const auto chunks = episode.history.empty() ? std::span<const ChunkPtr>(w.chunks) : episode.history;
+    std::optional<ShortPull> latest;
+    for (const ShortPull& p : short_pulls(chunks, empty_mm, open_mm, min_pull_m))
+      if (p.arm == arm && p.chunk >= w.first_index() - recent_chunks && p.chunk <= w.last_index()) latest = p;
+    return latest;
   }
   /// Whether the object's region lies on the place's region in the latest left-camera frame.
   bool on_place(const Window& w, const ColourWord& object, const ColourWord& place) const {
