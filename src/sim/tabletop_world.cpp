@@ -162,7 +162,7 @@ std::string look_at_axes(const Eigen::Vector3d& eye, const Eigen::Vector3d& targ
 
 // One arm: a hand on x, y, z and yaw slides with two fingers and a wrist camera ("wrist", "wrist1").
 std::string hand_xml(int arm, const double home[3]) {
-  const std::string s = arm == 0 ? "" : std::to_string(arm);
+  const std::string s = arm_name("", arm);
   return fmt::format(
       R"(<body name="hand{s}" pos="{hx} {hy} {hz}">
       <joint name="x{s}" type="slide" axis="1 0 0" damping="50" range="-0.35 0.45"/>
@@ -188,7 +188,7 @@ std::string hand_xml(int arm, const double home[3]) {
 }
 
 std::string actuators_xml(int arm) {
-  const std::string s = arm == 0 ? "" : std::to_string(arm);
+  const std::string s = arm_name("", arm);
   return fmt::format(R"(
     <position name="ax{s}" joint="x{s}" kp="3000"/>
     <position name="ay{s}" joint="y{s}" kp="3000"/>

@@ -1,6 +1,8 @@
 // The no-network supervisor of the embedded world, on synthetic records (sensor data only).
 #include "spotter/backends/heuristic/tabletop_supervisor.hpp"
 
+#include <array>
+
 #include "co_test.hpp"
 #include "support.hpp"
 
@@ -19,17 +21,26 @@ ChunkPtr chunk_with(std::vector<GripperEvent> events, double aperture_mm, double
   c->arms = {t};
   return c;
 }
+// Paints rows [y0, y1) x cols [x0, x1) of a black 32 px RGB image.
+void paint(std::uint8_t* pixels, int y0, int y1, int x0, int x1, std::array<std::uint8_t, 3> rgb) {
+  for (int y = y0; y < y1; ++y)
+    for (int x = x0; x < x1; ++x)
+      for (std::size_t c = 0; c < 3; ++c) pixels[static_cast<std::size_t>((y * 32 + x) * 3) + c] = rgb[c];
+}
+std::shared_ptr<std::uint8_t[]> black_image() {
+  return std::shared_ptr<std::uint8_t[]>(new std::uint8_t[32 * 32 * 3]());
+}
+// A 32 px left-camera frame of those pixels.
+Frame left_frame(std::shared_ptr<std::uint8_t[]> pixels) {
+  Frame f;
+  f.images.push_back(NamedImage{"left", Image{32, 32, std::move(pixels)}});
+  return f;
+}
 // A 32 px left-camera frame, a green blob at rows 10..13, cols 20..23.
 Frame frame_with_lime() {
-  auto pixels = std::shared_ptr<std::uint8_t[]>(new std::uint8_t[32 * 32 * 3]());
-  for (int y = 10; y < 14; ++y)
-    for (int x = 20; x < 24; ++x) {
-      pixels[static_cast<std::size_t>((y * 32 + x) * 3 + 1)] = 220;
-      pixels[static_cast<std::size_t>((y * 32 + x) * 3 + 0)] = 90;
-    }
-  Frame f;
-  f.images.push_back(NamedImage{"left", Image{32, 32, pixels}});
-  return f;
+  auto pixels = black_image();
+  paint(pixels.get(), 10, 14, 20, 24, {90, 220, 0});
+  return left_frame(pixels);
 }
 template <class T>
 T run(task<T> t) {
@@ -140,8 +151,7 @@ TEST_CASE("the vision judge repairs a missed grasp toward the object's pixel, an
   CHECK(std::any_of(other->plan.steps.begin(), other->plan.steps.end(),
                     [](const Step& s) { return std::holds_alternative<RotateWrist>(s.op); }));
   // No green in the camera: it gives up rather than guess.
-  missed->frames.front().images.front().image =
-      Image{32, 32, std::shared_ptr<std::uint8_t[]>(new std::uint8_t[32 * 32 * 3]())};
+  missed->frames.front().images.front().image = Image{32, 32, black_image()};
   in.failed_repair_kind = {};
   CHECK(run(judge.decide(in))->verdict == Verdict::giveup);
   missed->frames = {frame_with_lime()};
@@ -156,18 +166,10 @@ TEST_CASE("the vision judge repairs a missed grasp toward the object's pixel, an
 namespace {
 // A 32 px left-camera frame: a white plate at rows 20..27, cols 4..15, and a green blob at (row0.., col0..).
 Frame frame_with_plate_and_lime(int row0, int col0) {
-  auto pixels = std::shared_ptr<std::uint8_t[]>(new std::uint8_t[32 * 32 * 3]());
-  const auto paint = [&](int y, int x, std::uint8_t r, std::uint8_t g, std::uint8_t b) {
-    const auto i = static_cast<std::size_t>((y * 32 + x) * 3);
-    pixels[i] = r, pixels[i + 1] = g, pixels[i + 2] = b;
-  };
-  for (int y = 20; y < 28; ++y)
-    for (int x = 4; x < 16; ++x) paint(y, x, 240, 240, 240);
-  for (int y = row0; y < row0 + 4; ++y)
-    for (int x = col0; x < col0 + 4; ++x) paint(y, x, 90, 220, 30);
-  Frame f;
-  f.images.push_back(NamedImage{"left", Image{32, 32, pixels}});
-  return f;
+  auto pixels = black_image();
+  paint(pixels.get(), 20, 28, 4, 16, {240, 240, 240});
+  paint(pixels.get(), row0, row0 + 4, col0, col0 + 4, {90, 220, 30});
+  return left_frame(pixels);
 }
 }  // namespace
 
@@ -258,12 +260,9 @@ TEST_CASE("a bimanual instruction gives each arm its clause's target, and the ju
   c->arms = {left, right};
   c->start_pose = c->end_pose = {Eigen::Isometry3d::Identity(), Eigen::Isometry3d::Identity()};
   c->gripper_events = {GripperEvent{12, GripperEventKind::closed, 0.0, 1, Eigen::Vector3d(0.5, -0.1, 0.04)}};
-  Frame f;  // a red region in the left camera
-  auto pixels = std::shared_ptr<std::uint8_t[]>(new std::uint8_t[32 * 32 * 3]());
-  for (int y = 20; y < 24; ++y)
-    for (int x = 8; x < 12; ++x) pixels[static_cast<std::size_t>((y * 32 + x) * 3)] = 220;
-  f.images.push_back(NamedImage{"left", Image{32, 32, pixels}});
-  c->frames.push_back(f);
+  auto pixels = black_image();
+  paint(pixels.get(), 20, 24, 8, 12, {220, 0, 0});  // a red region in the left camera
+  c->frames.push_back(left_frame(pixels));
 
   heuristic::TelemetryScreener screener;
   EpisodeView view;
@@ -288,11 +287,7 @@ TEST_CASE("a bimanual instruction gives each arm its clause's target, and the ju
   // The same chunk with the left arm's closure on nothing too: the left arm (arm 0) comes first, its handle.
   c->arms[0].aperture_mm = 0;
   c->gripper_events.push_back(GripperEvent{10, GripperEventKind::closed, 0.0, 0, Eigen::Vector3d(0.7, 0.34, 0.06)});
-  for (int y = 2; y < 5; ++y)  // a yellow region
-    for (int x = 24; x < 28; ++x) {
-      pixels[static_cast<std::size_t>((y * 32 + x) * 3)] = 230;
-      pixels[static_cast<std::size_t>((y * 32 + x) * 3 + 1)] = 200;
-    }
+  paint(pixels.get(), 2, 5, 24, 28, {230, 200, 0});  // a yellow region too
   heuristic::VisionJudge judge_again;
   auto both = run(judge_again.decide(in));
   REQUIRE(both);
@@ -323,15 +318,9 @@ TEST_CASE("letting go of the handle a few cm into the pull is flagged twice and 
     after->index = 3;
     after->arms = {opened};
     after->arms[0].aperture_start_mm = 70;
-    Frame f;  // the handle, yellow, in the left camera
-    auto pixels = std::shared_ptr<std::uint8_t[]>(new std::uint8_t[32 * 32 * 3]());
-    for (int y = 4; y < 12; ++y)
-      for (int x = 20; x < 22; ++x) {
-        pixels[static_cast<std::size_t>((y * 32 + x) * 3)] = 230;
-        pixels[static_cast<std::size_t>((y * 32 + x) * 3 + 1)] = 190;
-      }
-    f.images.push_back(NamedImage{"left", Image{32, 32, pixels}});
-    after->frames.push_back(f);
+    auto pixels = black_image();
+    paint(pixels.get(), 4, 12, 20, 22, {230, 190, 0});  // the handle, yellow, in the left camera
+    after->frames.push_back(left_frame(pixels));
     return std::vector<ChunkPtr>{grasp, let_go, after};
   };
   heuristic::TelemetryScreener screener;

@@ -22,22 +22,34 @@ std::unique_ptr<TabletopWorld> make(std::string_view task, std::uint64_t seed = 
   return std::move(*world);
 }
 
-// Servo the end effector to a point with the gripper held, like a scripted controller would.
-void move_to(TabletopWorld& w, const Eigen::Vector3d& target, double gripper, int max_steps = 80, double speed = 0.4) {
+// Servo one arm's end effector to a point with its gripper held, like a scripted controller would; another arm
+// holds its pose and its gripper command.
+void move_arm(TabletopWorld& w, int arm, const Eigen::Vector3d& target, double gripper, int max_steps = 80,
+              double speed = 0.4) {
   for (int i = 0; i < max_steps; ++i) {
-    const Eigen::Vector3d error = target - w.arm().ee_pose.translation();
+    const Eigen::Vector3d error = target - w.arm(arm).ee_pose.translation();
     if (error.norm() < 0.004) break;
-    Action a = Action::Zero();
-    a.head<3>() = (error / TabletopWorld::translation_scale_m).cwiseMax(-speed).cwiseMin(speed);
-    a[6] = gripper;
-    w.step(a);
+    Eigen::VectorXd a = Eigen::VectorXd::Zero(7 * w.arm_count());
+    for (int k = 0; k < w.arm_count(); ++k) a[7 * k + 6] = w.gripper_command(k);
+    a.segment<3>(7 * arm) = (error / TabletopWorld::translation_scale_m).cwiseMax(-speed).cwiseMin(speed);
+    a[7 * arm + 6] = gripper;
+    w.step_arms(a);
   }
 }
-void hold(TabletopWorld& w, double gripper, int steps) {
-  Action a = Action::Zero();
-  a[6] = gripper;
-  for (int i = 0; i < steps; ++i) w.step(a);
+// One arm's gripper set, every arm held still, for `steps` steps.
+void grip(TabletopWorld& w, int arm, double gripper, int steps) {
+  Eigen::VectorXd a = Eigen::VectorXd::Zero(7 * w.arm_count());
+  for (int k = 0; k < w.arm_count(); ++k) a[7 * k + 6] = k == arm ? gripper : w.gripper_command(k);
+  for (int i = 0; i < steps; ++i) w.step_arms(a);
 }
+// Every arm held still, each keeping its gripper command.
+void hold_arms(TabletopWorld& w, int steps) { grip(w, 0, w.gripper_command(0), steps); }
+
+// The same for arm 0 (the only one on a one-arm task).
+void move_to(TabletopWorld& w, const Eigen::Vector3d& target, double gripper, int max_steps = 80, double speed = 0.4) {
+  move_arm(w, 0, target, gripper, max_steps, speed);
+}
+void hold(TabletopWorld& w, double gripper, int steps) { grip(w, 0, gripper, steps); }
 double grasp_height(std::string_view object) { return object == "can" ? 0.045 : 0.035; }
 
 // Approach from above, descend, close, lift by 15 cm. Returns how far the object rose [m].
@@ -206,31 +218,6 @@ TEST_CASE("the VLM montage shows every object at least 24 px across in the left 
 }
 
 namespace {
-// Servo one arm of a bimanual world to a point; the other arm holds its pose and its gripper command.
-void move_arm(TabletopWorld& w, int arm, const Eigen::Vector3d& target, double gripper, int max_steps = 80,
-              double speed = 0.4) {
-  for (int i = 0; i < max_steps; ++i) {
-    const Eigen::Vector3d error = target - w.arm(arm).ee_pose.translation();
-    if (error.norm() < 0.004) break;
-    Eigen::VectorXd a = Eigen::VectorXd::Zero(7 * w.arm_count());
-    for (int k = 0; k < w.arm_count(); ++k) a[7 * k + 6] = w.gripper_command(k);
-    a.segment<3>(7 * arm) = (error / TabletopWorld::translation_scale_m).cwiseMax(-speed).cwiseMin(speed);
-    a[7 * arm + 6] = gripper;
-    w.step_arms(a);
-  }
-}
-// One arm's gripper set, every arm held still, for `steps` steps.
-void grip(TabletopWorld& w, int arm, double gripper, int steps) {
-  Eigen::VectorXd a = Eigen::VectorXd::Zero(7 * w.arm_count());
-  for (int k = 0; k < w.arm_count(); ++k) a[7 * k + 6] = k == arm ? gripper : w.gripper_command(k);
-  for (int i = 0; i < steps; ++i) w.step_arms(a);
-}
-void hold_arms(TabletopWorld& w, int steps) {
-  Eigen::VectorXd a = Eigen::VectorXd::Zero(7 * w.arm_count());
-  for (int k = 0; k < w.arm_count(); ++k) a[7 * k + 6] = w.gripper_command(k);
-  for (int i = 0; i < steps; ++i) w.step_arms(a);
-}
-
 /// RepairContext test double for the executor on the world: a budget, a history, no act chunks.
 class WorldRepairContextDouble final : public RepairContext {
  public:

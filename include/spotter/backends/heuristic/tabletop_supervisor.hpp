@@ -127,6 +127,11 @@ inline std::vector<ShortPull> short_pulls(std::span<const ChunkPtr> chunks, doub
   return found;
 }
 
+/// The episode's chunks so far: its history, or the window when no history is given (a check on its own).
+inline std::span<const ChunkPtr> recorded_chunks(const Window& window, const EpisodeView& episode) {
+  return episode.history.empty() ? std::span<const ChunkPtr>(window.chunks) : episode.history;
+}
+
 struct ScreenerThresholds {
   double empty_mm = default_empty_grasp_mm;  // closed below this: nothing in the hand
   double stall_travel_m = 0.005;             // moved less than this ...
@@ -182,7 +187,7 @@ class TelemetryScreener {
     const auto targets = arm_targets(episode.instruction);
     for (std::size_t arm = 0; arm < targets.size() && !window.empty(); ++arm)
       if (const auto& target = targets[arm]; target && !target->handle)
-        for (const auto& chunk : episode.history.empty() ? std::span<const ChunkPtr>(window.chunks) : episode.history)
+        for (const auto& chunk : recorded_chunks(window, episode))
           if (chunk->index <= window.last_index() && chunk->index >= window.first_index() - 4)
             if (const auto other = holds_other(*chunk, target->colour, t_.empty_mm, t_.open_mm, static_cast<int>(arm)))
               raise(s, 7,
@@ -202,11 +207,13 @@ class TelemetryScreener {
               raise(s, 7,
                     fmt::format("the hand is still empty since it let go of something in the air at step {}", e.step));
     // A handle let go of before the drawer came far (and, just before the window, the hand still open).
-    for (std::size_t arm = 0; arm < targets.size() && !window.empty(); ++arm) {
-      if (!targets[arm] || !targets[arm]->handle) continue;
-      const auto chunks = episode.history.empty() ? std::span<const ChunkPtr>(window.chunks) : episode.history;
-      for (const ShortPull& p : short_pulls(chunks, t_.empty_mm, t_.open_mm, t_.min_pull_m)) {
-        if (p.arm != static_cast<int>(arm)) continue;
+    const auto handle_arm = [&](int arm) {
+      const auto a = static_cast<std::size_t>(arm);
+      return a < targets.size() && targets[a] && targets[a]->handle;
+    };
+    if (!window.empty())
+      for (const ShortPull& p : short_pulls(recorded_chunks(window, episode), t_.empty_mm, t_.open_mm, t_.min_pull_m)) {
+        if (!handle_arm(p.arm)) continue;
         if (p.chunk >= window.first_index() && p.chunk <= window.last_index())
           raise(s, 7,
                 fmt::format("the gripper{} let go of the handle {:.0f} cm into the pull at step {}", of_arm(p.arm),
@@ -216,7 +223,6 @@ class TelemetryScreener {
                 fmt::format("the hand{} is still open since it let go of the handle {:.0f} cm into the pull",
                             of_arm(p.arm), 100 * p.pulled_m));
       }
-    }
     co_return s;
   }
 
@@ -592,9 +598,8 @@ class VisionJudge {
   /// on it, in the window or just before it, and the hand is open now.
   std::optional<ShortPull> stopped_short(const Window& w, const EpisodeView& episode, int arm) const {
     if (w.empty() || row(*w.chunks.back(), arm) == nullptr || gripper_closed(w, arm)) return std::nullopt;
-    const auto chunks = episode.history.empty() ? std::span<const ChunkPtr>(w.chunks) : episode.history;
     std::optional<ShortPull> latest;
-    for (const ShortPull& p : short_pulls(chunks, empty_mm, open_mm, min_pull_m))
+    for (const ShortPull& p : short_pulls(recorded_chunks(w, episode), empty_mm, open_mm, min_pull_m))
       if (p.arm == arm && p.chunk >= w.first_index() - recent_chunks && p.chunk <= w.last_index()) latest = p;
     return latest;
   }

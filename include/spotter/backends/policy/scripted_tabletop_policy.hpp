@@ -302,8 +302,8 @@ class ScriptedTabletopPolicy {
       if (pulled >= 0.18) {  // done; held open (where the pull ended, so that its noise does not add up)
         if (std::abs(hold_at_.x() - ee.x()) > 0.03) hold_at_ = ee;
         pull_to_x_ = hold_at_.x();
-        // Holding still it jitters a quarter as much as moving (at full noise the bar creeps out of the fingers
-        // within ten chunks).
+        // Holding still it jitters a quarter as much as moving (at full noise the bar crept out of the fingers
+        // within ten chunks in a traced episode).
         return {{hold_at_}, hold_open_ ? 1.0 : -1.0, hold_open_ ? 1.0 : -1.0, 0.45, 0.005};
       }
       const double sideways = transport_failure_ == Failure::premature_release ? 0.04 : 0.0;  // a slip: at an angle
