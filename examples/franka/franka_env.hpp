@@ -59,6 +59,7 @@ struct FrankaOptions {
 struct SafetyReport {
   int speed_limited_steps = 0;
   int workspace_clamped_steps = 0;
+  int holds = 0;  // hold() calls (a cancelled episode's soft stop)
   bool emergency_stopped = false;
   std::string stop_reason;
 };
@@ -141,6 +142,20 @@ class FrankaEnv {
       if (!s) co_return unexpected{s.error_value()};
     }
     co_return std::vector<ArmState>{arm_state(*state_)};
+  }
+
+  /// After a cancellation (spotter::Holds): one zero-motion target through the safety layer, the gripper as
+  /// commanded; the bridge's watchdog then holds the arm when no newer target comes. A soft stop: unlike
+  /// emergency_stop(), the bridge takes targets again at once.
+  task<result<void>> hold() {
+    if (!state_) {
+      auto first = co_await exchange(R"({"op":"state"})");
+      if (!first) co_return unexpected{first.error_value()};
+    }
+    ++report_.holds;
+    auto s = co_await step(Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero(), command_);
+    if (!s) co_return unexpected{s.error_value()};
+    co_return result<void>{};
   }
 
   /// The software emergency stop: the bridge stops the arm and refuses targets until the operator resumes it.

@@ -46,6 +46,17 @@ template <class E>
 concept ExecutesChunks = requires(E& e, const ActionChunk& chunk) {
   { e.execute(chunk) } -> std::same_as<task<result<ChunkRecord>>>;
 };
+/// `e.hold()` returns task<result<void>> — OPTIONAL: stop the robot where it is and keep it there (servo-hold the
+/// arms at their pose, grippers as commanded), as on an emergency stop. run_episode() calls it exactly once when
+/// the episode is cancelled, after every other call on the environment has returned; it is not itself
+/// cancellable, so it must return promptly. An environment without it is named in the trace at the cancellation
+/// ("environment has no hold(): its own safety layer must stop the robot"); a hold() of another signature is an
+/// error (diagnose::environment), never silently skipped. Make execute() honour the cancellation slot too (a
+/// robot streaming a chunk stops streaming), so that the hold comes at once.
+template <class E>
+concept Holds = requires(E& e) {
+  { e.hold() } -> std::same_as<task<result<void>>>;
+};
 /// `e.servo(command)` with a const ServoCommand& runs ONE control step and returns
 /// task<result<std::vector<ArmState>>>, the state of every arm after it.
 template <class E>
@@ -121,7 +132,7 @@ concept DrivesContext = requires(C& c) {
 template <class O>
 concept Oracle = ReadsSuccess<O>;
 
-/// Environment — a robot or simulator the policy acts in: Observes and ExecutesChunks.
+/// Environment — a robot or simulator the policy acts in: Observes and ExecutesChunks (and, optionally, Holds).
 template <class E>
 concept Environment = Observes<E> && ExecutesChunks<E>;
 
@@ -171,6 +182,10 @@ constexpr bool environment() {
   static_assert(ExecutesChunks<E>,
                 "spotter: your environment does not model spotter::Environment: did you implement "
                 "`spotter::task<spotter::result<spotter::ChunkRecord>> execute(const spotter::ActionChunk&)`?");
+  if constexpr (requires { &E::hold; })  // a hold() of the wrong signature would be skipped on a cancellation
+    static_assert(Holds<E>,
+                  "spotter: your environment's hold() is not `spotter::task<spotter::result<void>> hold()`: "
+                  "run_episode() could not tell it to hold when the episode is cancelled");
   return true;
 }
 template <class P>

@@ -11,4 +11,5 @@
 #include "spotter/runtime/episode_config.hpp"
 #include "spotter/runtime/run.hpp"
 #include "spotter/runtime/run_episode.hpp"
+#include "spotter/runtime/run_until.hpp"
 #include "spotter/version.hpp"

@@ -29,12 +29,31 @@ void VirtualClock::run() {
       if (context_.run_one() == 0 && jobs_in_flight_ > 0) return;  // a job lost its completion: give up
       continue;
     }
+    // A cancelled sleep has completed already: it is dropped without moving time.
+    while (!waiters_.empty() && !waiters_.top().wakeup->pending()) waiters_.pop();
     if (waiters_.empty()) return;
     Waiter next = std::move(const_cast<Waiter&>(waiters_.top()));
     waiters_.pop();
     now_ = next.at;
-    next.wakeup->post();
+    next.wakeup->fire(asio::error_code{});
   }
+}
+
+std::size_t VirtualClock::run_one() {
+  context_.restart();
+  if (context_.poll_one() > 0) return 1;
+  if (jobs_in_flight_ > 0) {
+    context_.restart();
+    return context_.run_one();  // (0: a job lost its completion, as in run())
+  }
+  while (!waiters_.empty() && !waiters_.top().wakeup->pending()) waiters_.pop();
+  if (waiters_.empty()) return 0;
+  Waiter next = std::move(const_cast<Waiter&>(waiters_.top()));
+  waiters_.pop();
+  now_ = next.at;
+  next.wakeup->fire(asio::error_code{});
+  context_.restart();
+  return context_.poll_one();
 }
 
 result<EpisodeResult> run_to_completion(VirtualClock& clock, task<EpisodeResult> work) {

@@ -6,6 +6,8 @@ namespace spotter::testing {
 ScriptedEnvironment::ScriptedEnvironment(HeldClock clock, double control_rate_hz)
     : gripper_events([](int) { return std::vector<GripperEvent>{}; }),
       fail_execute([](int) { return false; }),
+      hold_reply([](int) { return result<void>{}; }),
+      on_motion([] {}),
       clock_(std::move(clock)),
       rate_hz_(control_rate_hz) {}
 
@@ -35,7 +37,10 @@ ScriptedJudge::ScriptedJudge(HeldClock clock)
       clock_(std::move(clock)) {}
 
 ScriptedRepairExecutor::ScriptedRepairExecutor(HeldClock clock, int steps_per_primitive, double control_rate_hz)
-    : clock_(std::move(clock)), steps_per_primitive_(steps_per_primitive), rate_hz_(control_rate_hz) {}
+    : on_motion([] {}),
+      clock_(std::move(clock)),
+      steps_per_primitive_(steps_per_primitive),
+      rate_hz_(control_rate_hz) {}
 
 task<result<Observation>> ScriptedEnvironment::observe() {
   Observation observation;
@@ -46,6 +51,7 @@ task<result<Observation>> ScriptedEnvironment::observe() {
 
 task<result<ChunkRecord>> ScriptedEnvironment::execute(const ActionChunk& chunk) {
   const int call = ++execute_calls_;
+  on_motion();
   if (fail_execute(call)) co_return fail(errc::adapter_failure, "scripted environment failure");
   ChunkRecord record;
   record.start_pose.push_back(pose());
@@ -63,10 +69,13 @@ task<result<ChunkRecord>> ScriptedEnvironment::execute(const ActionChunk& chunk)
 }
 
 task<result<std::vector<ArmState>>> ScriptedEnvironment::servo(const ServoCommand&) {
+  on_motion();
   co_await clock_->sleep_for(steps_to_duration(1, rate_hz_));
   ++steps_;
   co_return std::vector<ArmState>{arm_state()};
 }
+
+task<result<void>> ScriptedEnvironment::hold() { co_return hold_reply(++hold_calls_); }
 
 Eigen::Isometry3d ScriptedEnvironment::pose() const {
   Eigen::Isometry3d p = Eigen::Isometry3d::Identity();
@@ -93,8 +102,8 @@ task<result<ActionChunk>> ScriptedPolicy::infer(const Observation&, std::string_
 
 task<result<Screening>> ScriptedScreener::screen(const Window& window, const EpisodeView&) {
   const int call = ++calls_;
-  windows.push_back(window);
   if (auto d = latency(call); d > duration::zero()) co_await clock_->sleep_for(d);
+  windows.push_back(window);
   if (fail_call(call)) co_return fail(errc::unavailable, "scripted screener failure");
   Screening s;
   s.risk = risk(window);
@@ -144,9 +153,11 @@ task<result<SegmentReport>> ScriptedRepairExecutor::execute(const Segment& segme
           report.stop = StopReason::episode_done;
           co_return report;
         }
+        on_motion();
         co_await clock_->sleep_for(steps_to_duration(1, rate_hz_));
         context.count_steps(1);
         ++report.control_steps;
+        ++control_steps;
       }
     }
     ++report.primitives_executed;

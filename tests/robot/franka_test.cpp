@@ -7,6 +7,7 @@
 #include "franka/franka_env.hpp"
 #include "spotter/runtime/run.hpp"
 #include "spotter/runtime/run_episode.hpp"
+#include "spotter/runtime/run_until.hpp"
 
 using namespace spotter;
 using namespace spotter::franka;
@@ -195,4 +196,30 @@ TEST_CASE("a bridge that does not answer is a timeout naming it, the adapter rec
   auto back = run(clock, env.observe());
   REQUIRE(back.has_value());
   CHECK(back->arms.at(0).ee_pose.translation().z() == Approx(0.30));
+}
+
+TEST_CASE("a cancelled episode holds the arm once through the safety layer, without an emergency stop",
+          "[robot][franka][cancel]") {
+  FakeBridge bridge;
+  asio::io_context context;
+  VirtualClock clock(context);
+  FrankaEnv<VirtualClock> env(clock, options(bridge));
+  ConstantPolicy policy{(Eigen::Matrix<double, 1, 7>() << 0.2, 0, 0, 0, 0, 0, 1).finished()};
+  Trace trace;
+  auto episode = run_episode(
+      clock, Robot{env, policy}, [] { return false; }, config(480), trace);
+  auto watchdog = [&]() -> task<int> {  // the stack's watchdog: 1 s of robot time
+    co_await clock.sleep_for(std::chrono::seconds(1));
+    co_return 0;
+  };
+  auto outcome = run_to_completion(clock, run_until(std::move(episode), watchdog()));
+  REQUIRE(outcome.has_value());
+  CHECK(outcome->end_reason == EndReason::cancelled);
+  CHECK(env.safety().holds == 1);
+  CHECK_FALSE(env.safety().emergency_stopped);  // a soft stop: the bridge takes targets again
+  // Every step went through the safety layer as a target: the episode's, those of the chunk the cancellation cut
+  // (not in steps_used: no record came back) and the hold's one zero-motion target.
+  CHECK(bridge.targets_received() == env.steps());
+  CHECK(env.steps() > outcome->steps_used);
+  CHECK(bridge.state().gripper_width_m == Approx(0.0));  // the hand stays closed, as commanded
 }

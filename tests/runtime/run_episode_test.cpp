@@ -449,7 +449,8 @@ TEST_CASE("no-screener mode sends every window to the judge", "[run_episode]") {
   CHECK(result.summary.judge_calls == 12);
 }
 
-TEST_CASE("a verdict that arrives after the episode ended does not move the arm", "[run_episode][repair]") {
+TEST_CASE("a judge call in flight when the episode ends is cancelled, and no verdict moves the arm",
+          "[run_episode][repair]") {
   Rig rig;
   rig.config.trigger = rules::TriggerMode::one_flag;
   rig.config.step_budget = 96;  // ends at 4.8 s, while the judge deliberates on C3-C4 (3.2 s to 33.2 s)
@@ -457,9 +458,35 @@ TEST_CASE("a verdict that arrives after the episode ended does not move the arm"
   rig.judge.latency = [](int) { return seconds(30); };
   rig.judge.decide_fn = [](const JudgeInput&) { return intervene_with(testing::lift_and_hand_back()); };
   const auto result = rig.run();
+  CHECK(result.end_reason == EndReason::budget_spent);
   CHECK(result.interventions == 0);
   CHECK(rig.repairer.segments == 0);
-  CHECK(rig.trace.count(EventKind::repair_abandoned) == 1);
+  CHECK(rig.trace.count(EventKind::verdict) == 0);
+  const auto calls = rig.events(EventKind::judge_call);
+  REQUIRE(calls.size() == 1);
+  CHECK(calls[0]->cancelled);
+  CHECK(calls[0]->end == milliseconds(4800));  // its cost so far: 1.6 s, not 30
+  CHECK(calls[0]->detail == "cancelled: the episode ended");
+  CHECK(result.summary.cancelled_calls == 1);
+  CHECK(result.summary.wall_s == 4.8);
+  CHECK(rig.clock.now() == milliseconds(4800));  // nothing waited for the 30 s reply
+  CHECK(rig.trace.events().back().kind == EventKind::episode_end);
+  CHECK(rig.env.hold_calls() == 0);  // not cancelled: no hold
+}
+
+TEST_CASE("a verdict that arrives as the episode ends does not move the arm", "[run_episode][repair]") {
+  Rig rig;
+  rig.config.trigger = rules::TriggerMode::one_flag;
+  rig.config.step_budget = 96;  // ends at 4.8 s; the verdict on C3-C4 comes at 4.8 s too, after the last chunk
+  rig.screener.risk = risky({3});
+  rig.judge.latency = [](int) { return milliseconds(1600); };
+  rig.judge.decide_fn = [](const JudgeInput&) { return intervene_with(testing::lift_and_hand_back()); };
+  const auto result = rig.run();
+  CHECK(result.interventions == 0);
+  CHECK(rig.repairer.segments == 0);
+  CHECK(rig.trace.count(EventKind::verdict) == 1);           // it came (its wake-up was due first) ...
+  CHECK(rig.trace.count(EventKind::repair_abandoned) == 1);  // ... and the episode ended at the next boundary
+  CHECK(rig.trace.count(EventKind::repair_pause) == 0);
   CHECK(result.summary.wall_s == 4.8);
 }
 
@@ -559,7 +586,8 @@ TEST_CASE("chunks the episode ended before checking are listed in the result", "
   const auto result = rig.run();
   REQUIRE(!result.unchecked_chunks.empty());
   CHECK(result.unchecked_chunks.back() == 25);  // the last of the 25 chunks
-  for (const auto& w : rig.screener.windows)
+  CHECK(result.summary.cancelled_calls == 1);   // the screening in flight at the end: its chunks are unchecked
+  for (const auto& w : rig.screener.windows)    // (the windows whose call returned)
     for (const auto& c : w.chunks)
       CHECK(std::find(result.unchecked_chunks.begin(), result.unchecked_chunks.end(), c->index) ==
             result.unchecked_chunks.end());

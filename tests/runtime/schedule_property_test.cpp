@@ -121,6 +121,10 @@ void check_schedule(const Schedule& s) {
     }
   }
   CHECK(pauses == result.interventions);
+  // Closed: every span ended, nothing after episode_end (the supervisor's calls in flight were cancelled).
+  REQUIRE(rig.trace.events().back().kind == EventKind::episode_end);
+  REQUIRE(rig.trace.count(EventKind::episode_end) == 1);
+  for (const TraceEvent& e : rig.trace.events()) REQUIRE(!e.open);
   CHECK(result.summary.max_lead <= s.lead_limit);
 
   // Exactly once: every policy chunk that ran is in one window_checked range, and (with a screener) in one
@@ -141,7 +145,9 @@ void check_schedule(const Schedule& s) {
   for (int c : policy_chunks) {
     INFO("chunk " << c);
     const bool listed = std::count(unchecked.begin(), unchecked.end(), c) == 1;
-    if (screener_mode) REQUIRE(screened[c] + (listed ? 1 : 0) == 1);
+    REQUIRE(screened[c] <= 1);
+    // Listed and screened: its screening returned, but the judge call its check needed was cut by the end.
+    if (screener_mode && !listed) REQUIRE(screened[c] == 1);
     REQUIRE(checked[c] <= 1);
     if (!listed) REQUIRE(checked[c] == 1);
   }

@@ -27,6 +27,7 @@ enum class EventKind {
   judge_call,      // supervisor: one decision or verification call (one attempt)
   review_call,     // supervisor: one segment review call (one attempt)
   repair_segment,  // supervisor: one plan segment executed by the repair executor
+  hold,            // the environment's hold() after a cancellation (an instant when it has none: detail says so)
   // instants
   window_checked,     // chunks [chunk_first, chunk_last] are checked: j = chunk_last
   flag,               // a check was flagged (detail says why)
@@ -41,16 +42,21 @@ enum class EventKind {
   policy_failure,     // ends the episode
   env_failure,        // ends the episode
   http_attempt,       // one HTTP attempt to a model server (status, error, retry delay in detail; its tokens)
-  episode_end,        // detail: the end reason
+  cancellation,       // the awaiting coroutine cancelled the episode (detail: terminal or partial, and what it did)
+  episode_end,        // the last event. detail: the end reason; start: when the episode ended, end: when
+                      // run_episode() returned (the supervisor's calls in flight cancelled and awaited)
 };
 
 template <>
 struct enum_names<EventKind> {
-  static constexpr std::array<std::string_view, 22> names{
-      "inference",      "execution",        "lead_pause",     "repair_pause",  "screening",         "judge_call",
-      "review_call",    "repair_segment",   "window_checked", "flag",          "judge_trigger",     "verdict",
-      "expectation",    "screener_failure", "judge_failure",  "plan_rejected", "repair_suppressed", "repair_abandoned",
-      "policy_failure", "env_failure",      "http_attempt",   "episode_end"};
+  static constexpr std::array<std::string_view, 24> names{"inference",        "execution",      "lead_pause",
+                                                          "repair_pause",     "screening",      "judge_call",
+                                                          "review_call",      "repair_segment", "hold",
+                                                          "window_checked",   "flag",           "judge_trigger",
+                                                          "verdict",          "expectation",    "screener_failure",
+                                                          "judge_failure",    "plan_rejected",  "repair_suppressed",
+                                                          "repair_abandoned", "policy_failure", "env_failure",
+                                                          "http_attempt",     "cancellation",   "episode_end"};
 };
 static_assert(names_every_enumerator(EventKind::episode_end));
 
@@ -68,8 +74,10 @@ struct TraceEvent {
   int attempt = 0;         // judge_call / review_call: 1-based attempt
   int risk = -1;           // screening: the screener's score (-1: none, e.g. the call failed)
   int http_status = 0;     // http_attempt: the status (0: a transport error)
-  bool failed = false;     // http_attempt: the attempt failed (status, transport, or an unreadable reply)
+  bool failed = false;     // http_attempt: the attempt failed (status, transport, or an unreadable reply);
+                           // inference: the call gave no chunk (its deadline, a refused reply)
   bool open = false;       // a span not ended yet
+  bool cancelled = false;  // a span cut short by a cancellation or by the episode's end (detail says so too)
   double server_s = -1;    // inference: the policy server's own time for it (-1: not reported)
   Usage usage;
   std::string detail;

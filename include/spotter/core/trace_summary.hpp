@@ -26,9 +26,11 @@ struct TraceSummary {
   int screener_failures = 0;
   int judge_failures = 0;
   int plans_rejected = 0;
-  Usage tokens;           // every HTTP attempt's when the trace has them (failed and retried ones), else the calls'
-  int http_attempts = 0;  // attempts to model servers (when the backends record them)
-  int http_failures = 0;  // of which failed
+  int cancelled_calls = 0;  // screener and judge calls cancelled in flight (the episode ended or was cancelled);
+                            // their time so far is counted above, like any call's
+  Usage tokens;             // every HTTP attempt's when the trace has them (failed and retried ones), else the calls'
+  int http_attempts = 0;    // attempts to model servers (when the backends record them)
+  int http_failures = 0;    // of which failed
   std::int64_t stale_steps_total = 0;  // steps executed beyond the judged window when verdicts arrived
   std::int64_t stale_steps_max = 0;
   int max_lead = 0;               // largest i - j when a chunk started
@@ -82,15 +84,18 @@ inline TraceSummary summarize(const Trace& trace) {
         break;
       case EventKind::screening:
         ++s.screen_calls;
+        s.cancelled_calls += e.cancelled ? 1 : 0;
         if (!e.in_repair) supervision += e.length();
         break;
       case EventKind::judge_call:
         ++s.judge_attempts;
+        s.cancelled_calls += e.cancelled ? 1 : 0;
         s.judge_calls += e.attempt == 1 ? 1 : 0;
         if (!e.in_repair) supervision += e.length();
         break;
       case EventKind::review_call:
         s.review_calls += e.attempt == 1 ? 1 : 0;
+        s.cancelled_calls += e.cancelled ? 1 : 0;
         break;
       case EventKind::flag:
         ++s.flags;

@@ -30,6 +30,9 @@ class AnyEnvironment {
   virtual ~AnyEnvironment() = default;
   virtual task<result<Observation>> observe() = 0;
   virtual task<result<ChunkRecord>> execute(const ActionChunk& chunk) = 0;
+  /// Holds the robot (the optional Holds); an environment without it says so with can_hold() == false.
+  virtual bool can_hold() const { return false; }
+  virtual task<result<void>> hold();  // (default: an error saying there is none; src/runtime/run_episode.cpp)
 };
 
 class AnyPolicy {
@@ -57,8 +60,8 @@ class AnyRepairExecutor {
   virtual task<result<SegmentReport>> execute(const Segment& segment, RepairContext& context) = 0;
 };
 
-static_assert(Environment<AnyEnvironment> && Policy<AnyPolicy> && Screener<AnyScreener> && Judge<AnyJudge> &&
-              RepairExecutor<AnyRepairExecutor> && TellsTime<AnyClock>);
+static_assert(Environment<AnyEnvironment> && Holds<AnyEnvironment> && Policy<AnyPolicy> && Screener<AnyScreener> &&
+              Judge<AnyJudge> && RepairExecutor<AnyRepairExecutor> && TellsTime<AnyClock>);
 
 /// Erases a clock. (The scheduler needs only now(), sleep_for() and the io_context; run() stays with you.)
 template <class C>
@@ -85,6 +88,13 @@ class EnvironmentRef final : public AnyEnvironment {
   explicit EnvironmentRef(E& env) : env_(env) {}
   task<result<Observation>> observe() override { return env_.observe(); }
   task<result<ChunkRecord>> execute(const ActionChunk& chunk) override { return env_.execute(chunk); }
+  bool can_hold() const override { return Holds<E>; }
+  task<result<void>> hold() override {
+    if constexpr (Holds<E>)
+      return env_.hold();
+    else
+      return AnyEnvironment::hold();
+  }
 
  private:
   E& env_;

@@ -7,11 +7,17 @@
 // such a job is in flight. Schedules with seconds of modelled latency run in microseconds, and the same
 // program always produces the same interleaving. Real sockets are not modelled: use RealClock for them.
 //
+// Both sleeps honour Asio's per-operation cancellation (the awaiting coroutine's cancellation slot): a cancelled
+// sleep completes at once with asio::error::operation_aborted (thrown by use_awaitable), and a cancelled virtual
+// sleep is no longer a wake-up the clock jumps to.
+//
 // Construct a clock after its io_context and destroy it before (pending sleeps die with the clock). Their
 // non-template members are compiled in spotter::spotter (src/runtime/clock.cpp).
 #include <algorithm>
+#include <asio/associated_cancellation_slot.hpp>
 #include <asio/associated_executor.hpp>
 #include <asio/async_result.hpp>
+#include <asio/error.hpp>
 #include <asio/io_context.hpp>
 #include <asio/post.hpp>
 #include <asio/use_awaitable.hpp>
@@ -55,14 +61,25 @@ class VirtualClock {
 
   duration now() const noexcept { return now_; }
 
-  /// Completes once virtual time has advanced by `d` (at once, but after a yield, for d <= 0).
+  /// Completes once virtual time has advanced by `d` (at once, but after a yield, for d <= 0), with an error_code:
+  /// operation_aborted if the operation's cancellation slot fired first (any cancellation type: nothing happened).
   template <class CompletionToken>
   auto async_sleep(duration d, CompletionToken&& token) {
-    return asio::async_initiate<CompletionToken, void()>(
+    return asio::async_initiate<CompletionToken, void(asio::error_code)>(
         [this, d](auto handler) {
           using handler_type = decltype(handler);
-          waiters_.push(Waiter{now_ + std::max(d, duration::zero()), next_sequence_++,
-                               std::make_unique<Wakeup<handler_type>>(std::move(handler), context_)});
+          auto slot = asio::get_associated_cancellation_slot(handler);
+          auto wakeup = std::make_shared<Wakeup<handler_type>>(std::move(handler), context_, live_sleeps_);
+          if (slot.is_connected()) {
+            wakeup->slot = slot;
+            // A weak reference: the wake-up may be gone (woken, or the clock destroyed) when a signal comes.
+            slot.assign([w = std::weak_ptr<WakeupBase>(wakeup)](asio::cancellation_type type) {
+              if (auto live = w.lock(); live && type != asio::cancellation_type::none)
+                live->fire(asio::error::operation_aborted);
+            });
+          }
+          ++live_sleeps_;
+          waiters_.push(Waiter{now_ + std::max(d, duration::zero()), next_sequence_++, std::move(wakeup)});
         },
         token);
   }
@@ -71,31 +88,51 @@ class VirtualClock {
   /// A job was offloaded (call on the io_context thread) / its completion was delivered back.
   void job_started() noexcept { ++jobs_in_flight_; }
   void job_finished() noexcept { --jobs_in_flight_; }
-  std::size_t pending_sleeps() const noexcept { return waiters_.size(); }
+  /// Sleeps not yet woken or cancelled.
+  std::size_t pending_sleeps() const noexcept { return live_sleeps_; }
 
   /// Runs the context: everything runnable first, then the earliest wake-up, until nothing is left.
   void run();
+  /// One step of run(): one handler, after jumping to the earliest wake-up if nothing is runnable. 0 when nothing
+  /// is left (a test that interrupts a schedule after every step drives it with this).
+  std::size_t run_one();
   asio::io_context& context() noexcept { return context_; }
 
  private:
   struct WakeupBase {
     virtual ~WakeupBase() = default;
-    virtual void post() = 0;
+    /// Posts the completion (a wake-up, or its cancellation) unless it was posted already.
+    virtual void fire(asio::error_code ec) = 0;
+    bool pending() const noexcept { return !fired; }
+    bool fired = false;
   };
   template <class Handler>
   struct Wakeup final : WakeupBase {
-    Wakeup(Handler h, asio::io_context& context) : handler(std::move(h)), context_ref(context) {}
-    void post() override {
+    Wakeup(Handler h, asio::io_context& context, std::size_t& live)
+        : handler(std::move(h)), context_ref(context), live_sleeps(live) {}
+    ~Wakeup() override {
+      if (!fired && slot.is_connected()) slot.clear();  // a sleep that dies with the clock
+    }
+    void fire(asio::error_code ec) override {
+      if (fired) return;
+      fired = true;
+      --live_sleeps;
       auto executor = asio::get_associated_executor(handler, context_ref.get_executor());
-      asio::post(executor, std::move(handler));
+      // The slot is cleared by the completion, not here: fire() may run inside the slot's own handler.
+      asio::post(executor, [h = std::move(handler), ec, s = slot]() mutable {
+        if (s.is_connected()) s.clear();
+        std::move(h)(ec);
+      });
     }
     Handler handler;
     asio::io_context& context_ref;
+    std::size_t& live_sleeps;
+    asio::cancellation_slot slot;
   };
   struct Waiter {
     duration at;
     std::uint64_t sequence;  // FIFO among equal wake-up times: deterministic order
-    std::unique_ptr<WakeupBase> wakeup;
+    std::shared_ptr<WakeupBase> wakeup;
   };
   struct Later {
     bool operator()(const Waiter& a, const Waiter& b) const noexcept {
@@ -107,6 +144,7 @@ class VirtualClock {
   duration now_{};
   std::uint64_t next_sequence_ = 0;
   std::size_t jobs_in_flight_ = 0;
+  std::size_t live_sleeps_ = 0;
   std::priority_queue<Waiter, std::vector<Waiter>, Later> waiters_;
 };
 

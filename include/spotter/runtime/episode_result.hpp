@@ -17,14 +17,16 @@ enum class EndReason {
   policy_failure,  // the policy failed (or returned an invalid chunk); detail says how
   env_failure,     // the environment failed; detail says how
   invalid_config,  // the episode config was rejected before anything ran
+  cancelled,       // the coroutine awaiting run_episode() was cancelled (an e-stop, a watchdog): the robot was told
+                   // to hold; detail says which cancellation
 };
 
 template <>
 struct enum_names<EndReason> {
-  static constexpr std::array<std::string_view, 5> names{"terminated", "budget_spent", "policy_failure", "env_failure",
-                                                         "invalid_config"};
+  static constexpr std::array<std::string_view, 6> names{"terminated",  "budget_spent",   "policy_failure",
+                                                         "env_failure", "invalid_config", "cancelled"};
 };
-static_assert(names_every_enumerator(EndReason::invalid_config));
+static_assert(names_every_enumerator(EndReason::cancelled));
 
 struct EpisodeResult {
   EndReason end_reason = EndReason::budget_spent;

@@ -1,14 +1,21 @@
 #pragma once
 // The one explicit state of an episode, shared by the scheduler's coroutines (policy_loop.hpp, supervisor.hpp,
 // judge_calls.hpp, repair_session.hpp), which all run on one io_context thread: the adapters, the two channels
-// that carry the lead limit and the chunk records, the episode's progress, and what the supervisor knows.
+// that carry the lead limit and the chunk records, the episode's progress, what the supervisor knows, and the
+// cancellation (docs/cancellation.md): each of the two coroutines has its own cancellation signal, which the
+// runtime emits itself, and every await in them either honours it or is followed by a check of the state.
 #include <fmt/format.h>
 
+#include <asio/cancellation_signal.hpp>
+#include <asio/cancellation_type.hpp>
+#include <asio/experimental/as_tuple.hpp>
 #include <asio/experimental/channel.hpp>
+#include <asio/use_awaitable.hpp>
 #include <exception>
 #include <optional>
 #include <span>
 #include <string>
+#include <string_view>
 #include <utility>
 #include <vector>
 
@@ -32,10 +39,27 @@ inline unexpected caught(const char* what) {
   }
 }
 
+/// The token of the scheduler's own channel awaits: a cancelled wait is an error code, not an exception.
+inline constexpr auto no_throw = asio::experimental::as_tuple(asio::use_awaitable);
+
+/// One of the episode's two coroutines (the policy loop, the supervisor), as the cancellation sees it.
+struct EpisodePart {
+  asio::cancellation_signal signal;  // bound to the coroutine's own cancellation slot when it is spawned
+  bool running = false;
+  bool interruptible = true;  // false while the policy loop stops: its hold() is never cancelled
+  int env_calls = 0;          // environment calls in flight: a partial cancellation lets them finish
+
+  /// Cancels the await in flight (terminal): it completes with operation_aborted, or, if it does not honour the
+  /// slot, the coroutine finds the episode stopping when it returns.
+  void interrupt() {
+    if (running && interruptible) signal.emit(asio::cancellation_type::terminal);
+  }
+};
+
 class EpisodeState {
  public:
   using Permits = asio::experimental::channel<void(asio::error_code, int)>;
-  using Records = asio::experimental::channel<void(asio::error_code, ChunkPtr)>;  // nullptr: end of stream
+  using Records = asio::experimental::channel<void(asio::error_code, ChunkPtr)>;
   using Signal = asio::experimental::channel<void(asio::error_code, int)>;
 
   EpisodeState(Adapters adapters, const EpisodeConfig& episode_config, Trace& episode_trace)
@@ -45,7 +69,8 @@ class EpisodeState {
         permits(adapters.clock.context(), static_cast<std::size_t>(episode_config.lead_limit_chunks)),
         records(adapters.clock.context(), static_cast<std::size_t>(episode_config.lead_limit_chunks) + 2),
         parked(adapters.clock.context(), 1),
-        resume(adapters.clock.context(), 1) {
+        resume(adapters.clock.context(), 1),
+        env_released(adapters.clock.context(), 1) {
     // About five events a chunk without repairs, a dozen with; reserving keeps recording free of reallocation.
     trace.reserve(
         trace.events().size() +
@@ -64,8 +89,10 @@ class EpisodeState {
   // The lead limit: the policy loop sends a permit before each policy chunk (capacity K); the supervisor takes
   // one back for every policy chunk it has checked.
   Permits permits;
+  // The supervisor stops on its cancellation signal, never on a message: a stream ended by one could not be
+  // told apart from a channel blocked by a cancelled receive (Asio 1.22).
   Records records;  // capacity K + 2: completed records never wait for room
-  Signal parked;    // policy loop -> supervisor: 1 parked at a chunk boundary, 0 the episode ended
+  Signal parked;    // policy loop -> supervisor: parked at a chunk boundary
   Signal resume;    // supervisor -> policy loop: the repair is over
 
   // The episode's progress.
@@ -93,8 +120,20 @@ class EpisodeState {
   RepairKind failed_repair_kind;
   std::span<const Eigen::Isometry3d> takeover_pose;  // the boundary pose of the last record (records are immutable)
   RecordPool records_pool;                           // where the policy loop's records live
-  Window before_repair;        // completed between the verdict and the takeover: screened with the verification
-  std::vector<int> unchecked;  // policy chunks never screened (without a screener: never judged); the episode ended
+  Window before_repair;            // completed between the verdict and the takeover: screened with the verification
+  std::vector<int> unchecked;      // policy chunks never screened (without a screener: never judged); the episode ended
+  std::vector<int> policy_chunks;  // every completed policy chunk, in order
+  std::vector<bool> checked_chunks;  // by chunk index: its check completed
+
+  // Cancellation and the end.
+  EpisodePart policy_part, supervisor_part;
+  std::optional<asio::cancellation_type> cancellation;  // the strongest one requested (terminal or partial)
+  bool supervision_over = false;     // no supervisor call starts from now on (the episode ended or was cancelled)
+  bool hold_done = false;            // hold() was called (or the trace says there is none): exactly once
+  bool hold_waiting = false;         // the hold waits for the environment calls in flight
+  Signal env_released;               // -> the hold: the last environment call in flight returned
+  std::optional<duration> ended_at;  // when the policy loop stopped (episode_end's time)
+  bool finished = false;             // episode_end is recorded: nothing may follow it
 
   bool uses_screener() const noexcept { return config.trigger != rules::TriggerMode::every_window; }
   duration now() const { return parts.clock.now(); }
@@ -134,6 +173,79 @@ class EpisodeState {
     end_detail = std::move(detail);
   }
 
+  bool cancel_requested() const noexcept { return cancellation.has_value(); }
+  bool terminal_cancel() const noexcept { return cancellation == asio::cancellation_type::terminal; }
+
+  /// The awaiting coroutine was cancelled (called from its cancellation slot). Terminal: every await in flight is
+  /// cancelled. Partial: the environment's calls in flight finish (a chunk, a repair's motion up to its next
+  /// control step), everything else is cancelled, and the episode stops at that boundary. Either way the episode
+  /// ends `cancelled` (unless it had ended already), no new call starts, and the environment is told to hold.
+  /// A type with neither (total alone) is refused: an episode that has started cannot be undone.
+  void cancel(asio::cancellation_type type) {
+    using asio::cancellation_type;
+    if (finished) return;
+    const bool terminal = (type & cancellation_type::terminal) != cancellation_type::none;
+    if (!terminal && (type & cancellation_type::partial) == cancellation_type::none) return;
+    const bool first = !cancellation;
+    const bool escalates = terminal && cancellation == cancellation_type::partial;
+    if (first || escalates) cancellation = terminal ? cancellation_type::terminal : cancellation_type::partial;
+    std::string detail = terminal ? "terminal" : "partial";
+    if (!first)
+      detail += escalates ? ", after a partial one: the environment's calls in flight are cancelled too"
+                          : ", again: the episode is stopping already";
+    else if (end_reason)
+      detail += fmt::format(" after the episode ended ({}): the environment is told to hold", to_string(*end_reason));
+    else
+      detail += terminal ? ": every call in flight is cancelled, then the environment is told to hold"
+                         : ": the environment's calls in flight finish, the rest is cancelled, then it holds";
+    instant(EventKind::cancellation, std::move(detail));
+    end_with(EndReason::cancelled,
+             std::string(terminal ? "terminal" : "partial") + " cancellation of the coroutine awaiting run_episode()");
+    supervision_over = true;
+    for (EpisodePart* part : {&policy_part, &supervisor_part})
+      if (terminal_cancel() || part->env_calls == 0) part->interrupt();
+  }
+
+  /// The policy loop stopped (any end): the supervisor's calls in flight are cancelled; it returns once they have.
+  void stop_supervision() {
+    supervision_over = true;
+    if (terminal_cancel() || supervisor_part.env_calls == 0) supervisor_part.interrupt();  // (partial: see cancel())
+  }
+
+  /// Why a supervisor call was cut short (a span's detail).
+  std::string stop_note() const {
+    return cancel_requested() ? "cancelled: the episode was cancelled" : "cancelled: the episode ended";
+  }
+  /// Marks a span cut short by the end or a cancellation.
+  void mark_cancelled(TraceEvent& e, std::string_view what = {}) const {
+    e.cancelled = true;
+    e.detail = stop_note();
+    if (!what.empty()) e.detail += fmt::format(" ({})", what);
+  }
+
+  /// A completed policy chunk (the result lists those whose check never completed).
+  void note_policy_chunk(const ChunkRecord& record) {
+    if (record.source == ChunkSource::policy) policy_chunks.push_back(record.index);
+  }
+  /// These chunks' check completed: screened (or, without a screener, judged) and decided upon.
+  void note_checked(std::span<const ChunkPtr> chunks) {
+    for (const auto& chunk : chunks) {
+      const auto i = static_cast<std::size_t>(std::max(chunk->index, 0));
+      if (checked_chunks.size() <= i) checked_chunks.resize(i + 1, false);
+      checked_chunks[i] = true;
+    }
+  }
+  /// The result's unchecked chunks: completed policy chunks whose check never completed, in order (none when the
+  /// policy ran alone: nothing was to check them).
+  void list_unchecked() {
+    unchecked.clear();
+    if (!parts.supervised()) return;
+    for (int index : policy_chunks) {
+      const auto i = static_cast<std::size_t>(index);
+      if (i >= checked_chunks.size() || !checked_chunks[i]) unchecked.push_back(index);
+    }
+  }
+
   EpisodeView view() const {
     EpisodeView v;
     v.task_id = config.task_id;
@@ -154,19 +266,13 @@ class EpisodeState {
     return nullptr;
   }
 
-  /// Takes the records already buffered, without waiting. False once the end of the stream is seen.
-  bool drain(std::vector<ChunkPtr>& into) {
-    bool open = true;
-    while (open && records.try_receive([&](asio::error_code, ChunkPtr record) {
-      if (!record) {
-        open = false;
-        return;
-      }
+  /// Takes the records already buffered, without waiting.
+  void drain(std::vector<ChunkPtr>& into) {
+    while (records.try_receive([&](asio::error_code, ChunkPtr record) {
       history.push_back(record);
       into.push_back(std::move(record));
     })) {
     }
-    return open;
   }
 
   /// j advances to the last of `chunks`; one permit comes back per policy chunk among them — or is held back
@@ -186,12 +292,22 @@ class EpisodeState {
   void release_permits() {
     for (; held_permits > 0; --held_permits) permits.try_receive([](asio::error_code, int) {});
   }
+};
 
-  /// The episode ended with these chunks completed and never checked: the result lists them.
-  void note_unchecked(std::span<const ChunkPtr> chunks) {
-    for (const auto& chunk : chunks)
-      if (chunk->source == ChunkSource::policy) unchecked.push_back(chunk->index);
+/// An environment call in flight on one of the episode's coroutines (an RAII mark): a partial cancellation lets it
+/// finish, and the hold waits for it (an adapter never sees hold() beside another of its calls).
+class EnvCall {
+ public:
+  EnvCall(EpisodeState& s, EpisodePart& part) : s_(s), part_(part) { ++part_.env_calls; }
+  ~EnvCall() {
+    if (--part_.env_calls == 0 && s_.hold_waiting) s_.env_released.try_send(asio::error_code{}, 0);
   }
+  EnvCall(const EnvCall&) = delete;
+  EnvCall& operator=(const EnvCall&) = delete;
+
+ private:
+  EpisodeState& s_;
+  EpisodePart& part_;
 };
 
 }  // namespace spotter::runtime

@@ -1,9 +1,12 @@
 #pragma once
 // Calls to the judge with retries: each attempt is a span in the trace; a failed attempt is retried after a
 // backoff on the episode's clock (0.5 s, 1 s, ... up to 8 s); when every attempt failed, the failure is recorded
-// (judge_failure) and the caller treats it as no intervention — never as "ok" in disguise.
+// (judge_failure) and the caller treats it as no intervention — never as "ok" in disguise. No attempt starts once
+// supervision is over (the episode ended or was cancelled): an attempt in flight is cancelled (its span marked
+// so; a reply that had arrived is used), the backoff is cut, and nullopt comes back without a judge_failure.
 #include <fmt/format.h>
 
+#include <asio/system_error.hpp>
 #include <optional>
 #include <string>
 
@@ -17,6 +20,7 @@ task<std::optional<Reply>> with_retries(EpisodeState& s, EventKind kind, const I
                                         const char* what, Call call) {
   std::string last_error;
   for (int attempt = 1; attempt <= s.config.judge_retry.max_attempts; ++attempt) {
+    if (s.supervision_over) co_return std::nullopt;
     const auto id = s.begin(kind, first, last);
     s.trace[id].attempt = attempt;
     result<Reply> reply;  // assigned below, or the adapter's exception
@@ -30,10 +34,19 @@ task<std::optional<Reply>> with_retries(EpisodeState& s, EventKind kind, const I
       e.usage = reply->usage;
       co_return std::move(*reply);
     }
+    if (s.supervision_over) {
+      s.mark_cancelled(e);
+      co_return std::nullopt;
+    }
     last_error = reply.error_value().describe();
     e.detail = "failed: " + last_error;
-    if (attempt < s.config.judge_retry.max_attempts)
-      co_await s.parts.clock.sleep_for(s.config.judge_retry.backoff(attempt));
+    if (attempt < s.config.judge_retry.max_attempts) {
+      try {
+        co_await s.parts.clock.sleep_for(s.config.judge_retry.backoff(attempt));
+      } catch (const asio::system_error&) {  // the backoff was cancelled: the episode is over
+      }
+      if (s.supervision_over) co_return std::nullopt;
+    }
   }
   s.instant(EventKind::judge_failure,
             fmt::format("{} failed {} times; treated as no intervention: {}", to_string(kind),
@@ -43,7 +56,7 @@ task<std::optional<Reply>> with_retries(EpisodeState& s, EventKind kind, const I
 }
 }  // namespace detail
 
-/// A decision or verification call. nullopt: every attempt failed (recorded).
+/// A decision or verification call. nullopt: every attempt failed (recorded), or supervision is over.
 inline task<std::optional<Decision>> decide(EpisodeState& s, const JudgeInput& input) {
   AnyJudge& judge = *s.parts.judge;
   return detail::with_retries<Decision>(s, EventKind::judge_call, input, input.window.first_index(),
@@ -51,7 +64,8 @@ inline task<std::optional<Decision>> decide(EpisodeState& s, const JudgeInput& i
                                         [&judge](const JudgeInput& in) { return judge.decide(in); });
 }
 
-/// A review of the segment just executed. nullopt: every attempt failed (recorded); the repair hands back.
+/// A review of the segment just executed. nullopt: every attempt failed (recorded), or supervision is over; the
+/// repair hands back.
 inline task<std::optional<Review>> review(EpisodeState& s, const ReviewInput& input) {
   AnyJudge& judge = *s.parts.judge;
   return detail::with_retries<Review>(s, EventKind::review_call, input, 0, 0, "judge review()",

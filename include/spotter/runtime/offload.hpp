@@ -1,10 +1,18 @@
 #pragma once
 // Runs CPU-heavy adapter work (physics, rendering, encoding) on a thread pool and resumes the awaiting
 // coroutine on its own executor. The clock is told, so a virtual clock never jumps while the job runs.
+//
+// Cancellation (the awaiting coroutine's cancellation slot, any type): a job that has not started when the pool
+// reaches it is skipped; a job already running cannot be interrupted, so it completes and its result is dropped.
+// Either way the awaiting coroutine resumes only once the pool is done with the job (the job may refer to the
+// coroutine's frame), and then sees asio::error::operation_aborted (thrown).
+#include <asio/associated_cancellation_slot.hpp>
 #include <asio/associated_executor.hpp>
 #include <asio/async_result.hpp>
+#include <asio/error.hpp>
 #include <asio/executor_work_guard.hpp>
 #include <asio/post.hpp>
+#include <asio/system_error.hpp>
 #include <asio/thread_pool.hpp>
 #include <asio/use_awaitable.hpp>
 #include <atomic>
@@ -41,18 +49,27 @@ task<std::invoke_result_t<F&>> offload(asio::thread_pool& pool, Clock& clock, F 
       co_await asio::async_initiate<decltype(asio::use_awaitable), void(std::exception_ptr, std::optional<V>)>(
           [&pool, &fn](auto handler) {
             auto work = asio::make_work_guard(asio::get_associated_executor(handler));
-            asio::post(pool, [handler = std::move(handler), work = std::move(work), &fn]() mutable {
+            // Set on the io_context thread by a cancellation, read by the pool thread.
+            auto abandoned = std::make_shared<std::atomic<bool>>(false);
+            auto slot = asio::get_associated_cancellation_slot(handler);
+            if (slot.is_connected())
+              slot.assign([abandoned](asio::cancellation_type type) {
+                if (type != asio::cancellation_type::none) abandoned->store(true);
+              });
+            asio::post(pool, [handler = std::move(handler), work = std::move(work), &fn, abandoned, slot]() mutable {
               std::exception_ptr failure;
               std::optional<V> value;
-              try {
-                if constexpr (std::is_void_v<R>) {
-                  std::invoke(fn);
-                  value.emplace();
-                } else {
-                  value.emplace(std::invoke(fn));
+              if (!abandoned->load()) {
+                try {
+                  if constexpr (std::is_void_v<R>) {
+                    std::invoke(fn);
+                    value.emplace();
+                  } else {
+                    value.emplace(std::invoke(fn));
+                  }
+                } catch (...) {
+                  failure = std::current_exception();
                 }
-              } catch (...) {
-                failure = std::current_exception();
               }
               // The completion runs on the awaiting executor, and only once this thread has left post(): the
               // resumed coroutine may end the episode and its io_context be destroyed right after it, so nothing
@@ -60,8 +77,13 @@ task<std::invoke_result_t<F&>> offload(asio::thread_pool& pool, Clock& clock, F 
               auto posted = std::make_shared<std::atomic<bool>>(false);
               auto executor = work.get_executor();
               asio::post(executor, [handler = std::move(handler), work = std::move(work), failure,
-                                    value = std::move(value), posted]() mutable {
+                                    value = std::move(value), posted, abandoned, slot]() mutable {
                 posted->wait(false);
+                if (slot.is_connected()) slot.clear();  // on the io_context thread, where the signal lives
+                if (abandoned->load()) {                // cancelled: whatever the job produced is dropped
+                  failure = std::make_exception_ptr(asio::system_error(asio::error::operation_aborted));
+                  value.reset();
+                }
                 std::move(handler)(failure, std::move(value));
                 work.reset();
               });

@@ -8,6 +8,10 @@
 // stale steps, recorded with it) are taken in at the takeover — j advances, so the lead limit cannot hold the
 // policy after the repair — and screened with the verification window, which shows them to the judge apart from
 // the chunks that ran after the repair. Nothing waits for them: the repair starts at the boundary.
+//
+// A cancellation stops the repair at its next await: a terminal one mid-segment (the executor's motion is
+// cancelled), a partial one at the executor's next control step (episode_should_end() turns true); no review or
+// further segment follows, and the policy loop, which waits for the motion to stop, tells the environment to hold.
 #include <asio/use_awaitable.hpp>
 #include <span>
 #include <string>
@@ -27,18 +31,24 @@ class RepairSession final : public RepairContext {
   explicit RepairSession(EpisodeState& state) : s_(state) {}
 
   std::int64_t remaining_steps() const override { return s_.remaining_steps(); }
-  void count_steps(std::int64_t steps) override { s_.steps_used += std::max<std::int64_t>(steps, 0); }
+  void count_steps(std::int64_t steps) override {
+    s_.steps_used += std::max<std::int64_t>(steps, 0);
+    segment_steps += std::max<std::int64_t>(steps, 0);
+  }
   bool episode_should_end() override { return s_.should_end(); }
   std::span<const Eigen::Isometry3d> takeover_pose() const override { return s_.takeover_pose; }
   int intervention_index() const override { return s_.interventions; }
   std::span<const ChunkPtr> history() const override { return s_.history; }
   task<result<ChunkPtr>> act_chunk() override {
     if (s_.should_end()) co_return fail(errc::budget_exhausted, "the episode has ended; no act chunk was run");
-    auto chunk = co_await run_chunk(s_, 0);
+    auto chunk = co_await run_chunk(s_, 0, s_.supervisor_part);
     if (!chunk) co_return unexpected{chunk.error_value()};
     s_.history.push_back(*chunk);
+    segment_steps += (*chunk)->steps();
     co_return *chunk;
   }
+
+  std::int64_t segment_steps = 0;  // control steps of the segment running (a cancelled one's span shows them)
 
  private:
   EpisodeState& s_;
@@ -65,7 +75,7 @@ inline task<void> repair_session(EpisodeState& s, Decision decision, bool at_gat
     s.end_at(takeover, *s.gate_pause);
     s.gate_pause.reset();
     gate_repair_pause = s.begin_at(takeover, EventKind::repair_pause);  // a span of the policy loop's timeline
-  } else if (co_await s.parked.async_receive(asio::use_awaitable) == 0) {
+  } else if (auto [cancelled, parked] = co_await s.parked.async_receive(no_throw); cancelled || s.supervision_over) {
     s.repair_requested = false;
     s.instant(EventKind::repair_abandoned, "the episode ended before the policy reached a chunk boundary");
     co_return;
@@ -80,20 +90,27 @@ inline task<void> repair_session(EpisodeState& s, Decision decision, bool at_gat
   RepairSession session(s);
   Segment segment = std::move(decision.plan);
   int primitives_used = 0;
-  for (int index = 0;; ++index) {
+  for (int index = 0; !s.supervision_over; ++index) {
     if (auto ok = rules::check_segment(segment, index, primitives_used, s.config.repair); !ok) {
       s.instant(EventKind::plan_rejected, ok.error_value().message);
       break;
     }
     // The segment through the repair executor, as a span (inline: no coroutine frame of its own).
     const auto segment_span = s.begin(EventKind::repair_segment);
+    session.segment_steps = 0;
     result<SegmentReport> report;  // assigned below, or the adapter's exception
     try {
+      EnvCall motion(s, s.supervisor_part);
       report = co_await s.parts.repairer->execute(segment, session);
     } catch (...) {
       report = caught("repair executor execute()");
     }
-    describe_segment(s.end(segment_span), report);
+    TraceEvent& segment_event = s.end(segment_span);
+    describe_segment(segment_event, report);
+    if (!report && s.cancel_requested()) {  // stopped mid-segment
+      s.mark_cancelled(segment_event, "mid-segment");
+      segment_event.steps = session.segment_steps;
+    }
     // The budget counts the primitives that ran; steps after a stop never moved the arm.
     primitives_used += report ? std::min(report->primitives_executed, static_cast<int>(segment.steps.size()))
                               : static_cast<int>(segment.steps.size());
@@ -107,12 +124,15 @@ inline task<void> repair_session(EpisodeState& s, Decision decision, bool at_gat
     }
     if (report->stop == StopReason::hand_back) break;
     if (index + 1 >= s.config.repair.max_segments) break;  // the segment budget is spent: hand back
-    result<Observation> checkpoint;                        // assigned below, or the adapter's exception
+    if (s.supervision_over) break;
+    result<Observation> checkpoint;  // assigned below, or the adapter's exception
     try {
+      EnvCall look(s, s.supervisor_part);
       checkpoint = co_await s.parts.env.observe();
     } catch (...) {
       checkpoint = caught("environment observe()");
     }
+    if (s.supervision_over) break;
     if (!checkpoint) {
       s.end_with(EndReason::env_failure, "observe() failed: " + checkpoint.error_value().describe());
       s.instant(EventKind::env_failure, s.end_detail);
@@ -136,8 +156,9 @@ inline task<void> repair_session(EpisodeState& s, Decision decision, bool at_gat
   s.in_repair = false;
   s.repair_requested = false;
   if (gate_repair_pause) {
-    s.end(*gate_repair_pause);
-    s.release_permits();  // the policy loop resumes from its gate
+    TraceEvent& e = s.end(*gate_repair_pause);
+    if (s.cancel_requested()) s.mark_cancelled(e, "the repair stopped");
+    s.release_permits();  // the policy loop resumes from its gate (a cancelled one has left it already)
   } else {
     s.resume.try_send(asio::error_code{}, 1);
   }

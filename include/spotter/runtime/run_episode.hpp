@@ -10,6 +10,12 @@
 // one gets a message saying what it misses), erased (runtime/adapters.hpp), and handed to the scheduler, which is
 // compiled once in spotter::spotter: two coroutines on the clock's io_context — the policy loop
 // (runtime/policy_loop.hpp) and the supervisor (runtime/supervisor.hpp) — over one EpisodeState.
+//
+// Cancellable (docs/cancellation.md): cancel the coroutine that awaits it — `co_await (run_episode(...) || stop)`
+// with asio::experimental::awaitable_operators, a bound cancellation_signal, or run_until() (runtime/run_until.hpp)
+// — and the episode stops at its next await, cancels and awaits the supervisor's calls, tells the environment to
+// hold (Holds), and returns EndReason::cancelled with its trace closed. At every end the supervisor's calls in
+// flight are cancelled and awaited: nothing the episode started outlives it.
 #include <concepts>
 #include <memory>
 #include <utility>

@@ -4,9 +4,11 @@
 // judge by the rules (rules/judge_trigger.hpp) while the policy keeps running. An accepted "intervene" parks the
 // policy loop at its next chunk boundary and runs the repair (repair_session.hpp); the window after a repair is
 // always judged, observation only. Each policy chunk is checked exactly once; chunks the episode ended before
-// checking are listed in the result.
+// checking are listed in the result. When the episode ends (or is cancelled) the policy loop cancels the call in
+// flight here: a reply that had arrived is still used, no new call starts, and the supervisor returns.
 #include <fmt/format.h>
 
+#include <asio/this_coro.hpp>
 #include <asio/use_awaitable.hpp>
 #include <optional>
 #include <string>
@@ -56,6 +58,8 @@ inline void record_verification(EpisodeState& s, const std::optional<Decision>& 
 /// One check of a window: screen, flag, maybe judge, maybe repair. A verification window is screened together
 /// with the chunks taken in at the takeover (they ran before the repair and were not screened yet).
 inline task<void> check(EpisodeState& s, const Window& window) {
+  // A verification window's screening takes in the chunks of the takeover: its check is theirs too.
+  const std::vector<ChunkPtr> stale = s.verification_pending ? s.before_repair.chunks : std::vector<ChunkPtr>{};
   ScreenOutcome screened;
   if (s.uses_screener()) {
     if (s.verification_pending && !s.before_repair.empty()) {
@@ -65,6 +69,7 @@ inline task<void> check(EpisodeState& s, const Window& window) {
     } else {
       screened = co_await screen(s, window);
     }
+    if (screened.cancelled) co_return;  // the episode is over: these chunks stay unchecked
   }
 
   rules::CheckRecord current{screened.flag.flagged, screened.flag.empty_grasp, false, false};
@@ -79,6 +84,7 @@ inline task<void> check(EpisodeState& s, const Window& window) {
 
   std::optional<Decision> decision;
   if (trigger.call_judge) {
+    if (s.supervision_over) co_return;  // no new call: unchecked
     current.judge_called = true;
     s.instant(EventKind::judge_trigger, std::string(trigger.reason), window.first_index(), window.last_index());
     JudgeInput input;
@@ -103,6 +109,7 @@ inline task<void> check(EpisodeState& s, const Window& window) {
     s.streak = {};  // (moved-from: emptied for the next streak)
     s.streak_screenings.clear();
     decision = co_await decide(s, input);
+    if (!decision && s.supervision_over) co_return;  // cancelled: unchecked
     if (decision)
       s.instant(EventKind::verdict, std::string(to_string(decision->verdict)) + ": " + decision->diagnosis,
                 input.window.first_index(), input.window.last_index())
@@ -121,6 +128,11 @@ inline task<void> check(EpisodeState& s, const Window& window) {
       s.instant(EventKind::plan_rejected, why, window.first_index(), window.last_index());
       repair = false;
     }
+  if (repair && s.supervision_over) {  // the verdict came, the episode did not wait for it
+    s.instant(EventKind::repair_abandoned, "the episode ended before the repair could start", window.first_index(),
+              window.last_index());
+    repair = false;
+  }
   current.intervened = repair;
   s.checks.push_back(current);
   if (repair) s.repair_requested = true;  // before permits return: the policy loop must park, not start a chunk
@@ -131,28 +143,25 @@ inline task<void> check(EpisodeState& s, const Window& window) {
                  : trigger.call_judge ? "screened, judged"
                                       : "screened",
                  at_gate);
+  s.note_checked(window.chunks);
+  s.note_checked(stale);
   if (repair) co_await repair_session(s, std::move(*decision), at_gate);
 }
 
 inline task<void> supervisor(EpisodeState& s) {
+  // Cancellation is handled at each await (its error code, then the state), not by throwing at the next one.
+  co_await asio::this_coro::throw_if_cancelled(false);
   const auto needed = static_cast<std::size_t>(std::min(s.config.screening_period_chunks, s.config.lead_limit_chunks));
   Window pending;
-  for (;;) {
-    bool open = true;
-    while (open && pending.chunks.size() < needed) {
-      ChunkPtr record = co_await s.records.async_receive(asio::use_awaitable);
-      if (!record) {
-        open = false;
-      } else {
-        s.history.push_back(record);
-        pending.chunks.push_back(std::move(record));
-      }
+  while (!s.supervision_over) {
+    while (!s.supervision_over && pending.chunks.size() < needed) {
+      auto [cancelled, record] = co_await s.records.async_receive(no_throw);
+      if (cancelled || s.supervision_over) co_return;  // what is not checked yet is listed
+      s.history.push_back(record);
+      pending.chunks.push_back(std::move(record));
     }
-    if (!open || !s.drain(pending.chunks)) {  // the episode ended: what is not screened yet is listed
-      if (s.verification_pending) s.note_unchecked(s.before_repair.chunks);
-      s.note_unchecked(pending.chunks);
-      co_return;
-    }
+    if (s.supervision_over) co_return;
+    s.drain(pending.chunks);
     co_await check(s, pending);
     pending.chunks.clear();  // the buffer is reused: no allocation per check
   }

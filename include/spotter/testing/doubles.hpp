@@ -29,7 +29,8 @@ class HeldClock {
 };
 
 /// Environment test double: a chunk lasts its steps / control rate on the clock; the script decides the
-/// gripper events of each chunk. The end effector moves 1 mm per step along x, so poses differ per chunk.
+/// gripper events of each chunk. The end effector moves 1 mm per step along x, so poses differ per chunk. A
+/// chunk or servo step whose sleep is cancelled did not run (it throws, and no step is counted). It Holds.
 class ScriptedEnvironment {
  public:
   explicit ScriptedEnvironment(HeldClock clock, double control_rate_hz = 20.0);
@@ -42,9 +43,16 @@ class ScriptedEnvironment {
   task<result<Observation>> observe();
   task<result<ChunkRecord>> execute(const ActionChunk& chunk);
   task<result<std::vector<ArmState>>> servo(const ServoCommand& command);
+  task<result<void>> hold();
+
+  /// What the n-th hold() returns (it may throw); default: success.
+  std::function<result<void>(int call)> hold_reply;
+  /// Called as every execute() and servo() starts (e.g. to check that nothing moves after a cancellation).
+  std::function<void()> on_motion;
 
   std::int64_t steps() const noexcept { return steps_; }
   int execute_calls() const noexcept { return execute_calls_; }
+  int hold_calls() const noexcept { return hold_calls_; }
 
  private:
   Eigen::Isometry3d pose() const;
@@ -53,6 +61,7 @@ class ScriptedEnvironment {
   double rate_hz_;
   std::int64_t steps_ = 0;
   int execute_calls_ = 0;
+  int hold_calls_ = 0;
 };
 
 /// Policy test double: H x 7 zero actions, executes n, after a scripted inference time.
@@ -85,7 +94,7 @@ class ScriptedScreener {
 
   task<result<Screening>> screen(const Window& window, const EpisodeView& episode);
 
-  std::vector<Window> windows;  // every window screened, in order
+  std::vector<Window> windows;  // every window whose call returned (failed ones too, not cancelled ones), in order
   int calls() const noexcept { return calls_; }
 
  private:
@@ -117,14 +126,16 @@ class ScriptedJudge {
 };
 
 /// Repair executor test double: every motion primitive takes `steps_per_primitive` control steps on the clock,
-/// one at a time, checking the end of the episode after each; act steps run policy chunks through the
-/// context; hand_back ends the segment.
+/// one at a time, checking the end of the episode before each; act steps run policy chunks through the
+/// context; hand_back ends the segment. A step whose sleep is cancelled did not run (it throws).
 class ScriptedRepairExecutor {
  public:
   explicit ScriptedRepairExecutor(HeldClock clock, int steps_per_primitive = 10, double control_rate_hz = 20.0);
 
   task<result<SegmentReport>> execute(const Segment& segment, RepairContext& context);
   int segments = 0;
+  std::int64_t control_steps = 0;   // every control step run, over all segments
+  std::function<void()> on_motion;  // called as every control step starts
 
  private:
   HeldClock clock_;
@@ -140,7 +151,7 @@ inline Segment lift_and_hand_back(double height_m = 0.05) {
   return segment;
 }
 
-static_assert(CartesianControl<ScriptedEnvironment> && Policy<ScriptedPolicy> && Screener<ScriptedScreener> &&
-              Judge<ScriptedJudge> && RepairExecutor<ScriptedRepairExecutor>);
+static_assert(CartesianControl<ScriptedEnvironment> && Holds<ScriptedEnvironment> && Policy<ScriptedPolicy> &&
+              Screener<ScriptedScreener> && Judge<ScriptedJudge> && RepairExecutor<ScriptedRepairExecutor>);
 
 }  // namespace spotter::testing

@@ -1,10 +1,12 @@
 #pragma once
-// The tabletop world as a spotter Environment (with CartesianControl, DepthSensing). Physics and rendering run
-// on a single-thread pool (the GL context stays on one thread) and are awaited, so supervision overlaps
-// execution; a chunk then lasts its steps / 20 Hz on the episode's clock.
+// The tabletop world as a spotter Environment (with CartesianControl, DepthSensing, Holds). Physics and rendering
+// run on a single-thread pool (the GL context stays on one thread) and are awaited, so supervision overlaps
+// execution; a chunk then lasts its steps / 20 Hz on the episode's clock. A cancellation while a chunk (or a
+// servo step) is paced keeps its record: the physics has run. hold() servo-holds the arms.
 #include <fmt/format.h>
 
 #include <algorithm>
+#include <asio/system_error.hpp>
 #include <asio/thread_pool.hpp>
 #include <cmath>
 #include <optional>
@@ -105,10 +107,19 @@ class TabletopEnv {
       co_return fail(errc::invalid_input, fmt::format("this task's actions are {}-D (7 per arm), the chunk's {}-D",
                                                       7 * world_.arm_count(), chunk.actions.cols()));
     auto record = co_await offload(pool_, clock_, [&] { return run_chunk(chunk); });
-    if (options_.pace_robot_time)
-      co_await clock_.sleep_for(steps_to_duration(record.steps(), TabletopWorld::control_rate_hz));
+    if (options_.pace_robot_time) co_await paced(steps_to_duration(record.steps(), TabletopWorld::control_rate_hz));
     co_return record;
   }
+
+  /// Servo-holds every arm at its commanded pose with its gripper command kept: one control step of the command
+  /// servo() gives an arm it leaves out. What run_episode() asks when the episode is cancelled.
+  task<result<void>> hold() {
+    ++holds_;
+    auto held = co_await servo(ServoCommand{});
+    if (!held) co_return unexpected{held.error_value()};
+    co_return result<void>{};
+  }
+  int holds() const noexcept { return holds_; }
 
   task<result<std::vector<ArmState>>> servo(const ServoCommand& command) {
     // An arm the command leaves out holds its pose and its gripper command.
@@ -124,7 +135,7 @@ class TabletopEnv {
       world_.step_arms(action);
       return arms();
     });
-    if (options_.pace_robot_time) co_await clock_.sleep_for(steps_to_duration(1, TabletopWorld::control_rate_hz));
+    if (options_.pace_robot_time) co_await paced(steps_to_duration(1, TabletopWorld::control_rate_hz));
     co_return state;
   }
 
@@ -137,6 +148,14 @@ class TabletopEnv {
   result<CameraModel> camera_model(std::string_view camera) { return world_.camera_model(camera); }
 
  private:
+  // Robot time after physics that has run: a cancellation cuts the wait, not the motion (which has happened).
+  task<void> paced(duration d) {
+    try {
+      co_await clock_.sleep_for(d);
+    } catch (const asio::system_error&) {
+    }
+  }
+
   std::vector<ArmState> arms() const {
     std::vector<ArmState> states;
     for (int a = 0; a < world_.arm_count(); ++a) states.push_back(world_.arm(a));
@@ -182,9 +201,11 @@ class TabletopEnv {
   C& clock_;
   asio::thread_pool& pool_;
   EnvOptions options_;
+  int holds_ = 0;
 };
 
-static_assert(CartesianControl<TabletopEnv<VirtualClock>> && DepthSensing<TabletopEnv<VirtualClock>>);
+static_assert(CartesianControl<TabletopEnv<VirtualClock>> && DepthSensing<TabletopEnv<VirtualClock>> &&
+              Holds<TabletopEnv<VirtualClock>>);
 static_assert(RepairExecutor<PrimitiveExecutor<TabletopEnv<VirtualClock>>>);
 
 }  // namespace spotter::sim

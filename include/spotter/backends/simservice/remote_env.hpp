@@ -205,6 +205,7 @@ class RemoteEnv {
     fields += "]";
     std::vector<policy::NamedArray> arrays;
     arrays.push_back({"actions", policy::Array::from_doubles(rows, {n, 7})});
+    if (n > 0) gripper_ = chunk.actions(n - 1, 6);  // what the hand was last told: a hold keeps it
     auto m = co_await post(session_path("step"), method, encode_message(fields, std::move(arrays)), false);
     if (!m) co_return unexpected{m.error_value()};
     auto record = chunk_record(*m, rows, n);
@@ -214,9 +215,22 @@ class RemoteEnv {
     co_return std::move(*record);
   }
 
+  /// After a cancellation: the service's servo-hold, one control step that keeps the arm where it is and the
+  /// gripper as last commanded (an arm the protocol's servo leaves out would get a zero gripper command).
+  task<result<void>> hold() {
+    ServoCommand still;
+    ArmCommand arm;  // zero motion
+    arm.gripper = gripper_;
+    still.arms.push_back(arm);
+    auto held = co_await servo(still);
+    if (!held) co_return unexpected{held.error_value()};
+    co_return result<void>{};
+  }
+
   task<result<std::vector<ArmState>>> servo(const ServoCommand& command) {
     std::vector<policy::NamedArray> arrays;
     for (const auto& arm : command.arms) {
+      if (arm.arm == 0) gripper_ = arm.gripper;
       const std::string p = fmt::format("arm/{}/", arm.arm);
       const Eigen::Vector3d& dp = arm.delta_position_m;
       const Eigen::Vector3d& dr = arm.delta_rotation_rad;
@@ -368,6 +382,7 @@ class RemoteEnv {
   RemoteOptions options_;
   WorldInfo info_;
   std::string session_;
+  double gripper_ = -1;  // arm 0's last gripper command (-1 open, as a session starts)
   std::map<std::string, CameraModel> cameras_;
   ProtocolStats stats_;
 };
