@@ -17,8 +17,9 @@ if(SPOTTER_BUILD_TESTS)
   foreach(scenario handoff lead_gate repair_interrupt)
     add_test(NAME bench_smoke_${scenario} COMMAND spotter_bench_${scenario} --benchmark_filter=framework)
   endforeach()
-  add_test(NAME bench_smoke_schedule COMMAND spotter_schedule_bench --episodes 2)
-  set_tests_properties(bench_smoke_schedule PROPERTIES PASS_REGULAR_EXPRESSION "sweep over the lead limit K")
+  # Exit code and output both (tools/expect.cmake): a benchmark that crashes after printing fails.
+  add_test(NAME bench_smoke_schedule COMMAND ${CMAKE_COMMAND} "-DCOMMAND=$<TARGET_FILE:spotter_schedule_bench>;--episodes;2"
+           -DEXIT=0 "-DREGEX=sweep over the lead limit K" -P ${PROJECT_SOURCE_DIR}/tools/expect.cmake)
 endif()
 
 # One policy-server round trip's client side: encode + decode for both protocols (no network, no server).
@@ -46,7 +47,8 @@ if(TARGET spotter_eval)
   target_link_libraries(spotter_eval_lanes_bench PRIVATE spotter::eval spotter_warnings)
   target_include_directories(spotter_eval_lanes_bench PRIVATE ${PROJECT_SOURCE_DIR}/tests)
   if(SPOTTER_BUILD_TESTS)
-    add_test(NAME bench_smoke_eval_lanes COMMAND spotter_eval_lanes_bench --lanes 2 --answer-ms 0)
-    set_tests_properties(bench_smoke_eval_lanes PROPERTIES PASS_REGULAR_EXPRESSION "ratio makespan / longest alone")
+    add_test(NAME bench_smoke_eval_lanes COMMAND ${CMAKE_COMMAND}
+             "-DCOMMAND=$<TARGET_FILE:spotter_eval_lanes_bench>;--lanes;2;--answer-ms;0" -DEXIT=0
+             "-DREGEX=ratio makespan / longest alone" -P ${PROJECT_SOURCE_DIR}/tools/expect.cmake)
   endif()
 endif()

@@ -4,6 +4,9 @@
 // time is what the fixture servers report (the README puts the two side by side).
 #include <benchmark/benchmark.h>
 
+#include <cstdio>
+#include <cstdlib>
+
 #include <cstring>
 
 #include "spotter/backends/policy/http_npz_policy.hpp"
@@ -64,13 +67,19 @@ void npz_decode(benchmark::State& state) {
   const Eigen::MatrixXd actions = reply_actions();
   std::vector<double> flat(actions.data(), actions.data() + actions.size());  // any order: the values do not matter
   std::vector<NamedArray> arrays;
-  arrays.push_back({"__metadata__", Array::from_text(R"({"protocol_version":2,"request_id":"bench-1"})")});
+  // A reply as the reference server writes it (every metadata field its validator requires).
+  arrays.push_back({"__metadata__", Array::from_text(R"({"kind":"inference_response","protocol_version":2,)"
+                                                     R"("request_id":"bench-1","selected_index":0,)"
+                                                     R"("elapsed_seconds":0.04})")});
   arrays.push_back({"actions", Array::from_doubles(flat, {1, 50, 12})});
   arrays.push_back({"values", Array::from_doubles({0.5}, {1})});
   arrays.push_back({"seeds", Array::from_bytes(DType::i8, {1}, std::string(8, '\0'))});
-  arrays.push_back({"elapsed_seconds", Array::from_doubles({0.04}, {})});
   const std::string body = *write_npz(arrays, true);
   const NpzReplyCheck check{"bench-1", 1, 12, "bench"};
+  if (auto refused = decode_infer_reply(body, check); !refused) {  // a bench of a refusal measures nothing
+    std::fprintf(stderr, "npz_decode: %s\n", refused.error_value().message.c_str());
+    std::exit(1);
+  }
   for (auto _ : state) {
     auto reply = decode_infer_reply(body, check);
     auto chunk = checked_chunk(reply->actions, 12, 25, 7, "bench");

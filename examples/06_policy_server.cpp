@@ -110,13 +110,22 @@ int main(int argc, char** argv) {
   std::optional<policy::HttpNpzPolicy<RealClock>> npz;
   std::optional<policy::OpenpiPolicy> openpi;
   std::unique_ptr<AnyPolicy> policy;
-  int calls = 0;
+  Trace trace;
+  int calls = 0, server_timed = 0;
   double round_trip_s = 0, server_s = 0;
+  auto into_trace = policy::policy_attempts_into(trace, clock);
   auto tally = [&](const policy::PolicyAttempt& a) {
+    into_trace(a);  // every attempt an http_attempt event, as in an evaluation's traces
     if (!a.error.empty()) return std::fprintf(stderr, "  policy attempt failed: %s\n", a.error.c_str()), void();
     ++calls;
-    round_trip_s += to_seconds(a.round_trip);
-    if (a.server_time) server_s += to_seconds(*a.server_time);
+    if (a.server_time && !a.server_time_exceeds()) {  // the client's share only where the server's time fits in
+      ++server_timed;
+      round_trip_s += to_seconds(a.round_trip);
+      server_s += to_seconds(*a.server_time);
+    } else if (a.server_time) {
+      std::fprintf(stderr, "  the server reports %.1f ms, more than the %.1f ms round trip\n",
+                   1e3 * to_seconds(*a.server_time), 1e3 * to_seconds(a.round_trip));
+    }
   };
   if (!npz_url.empty()) {
     policy::HttpNpzOptions o;
@@ -163,7 +172,6 @@ int main(int argc, char** argv) {
   heuristic::VisionJudge judge;
   PrimitiveExecutor<sim::TabletopEnv<RealClock>> executor(environment, sim::executor_limits(*task));
   sim::TabletopOracle oracle(**world);
-  Trace trace;
   auto done = [&] { return oracle.task_succeeded(); };
   std::printf("%s:%llu:%llu driven by %s\n", task->id.c_str(), static_cast<unsigned long long>(seed),
               static_cast<unsigned long long>(episode),
@@ -176,11 +184,17 @@ int main(int argc, char** argv) {
               std::string(to_string(result->end_reason)).c_str(), static_cast<long long>(result->steps_used),
               result->summary.wall_s, result->summary.repairs);
   if (!result->end_detail.empty()) std::printf("  %s\n", result->end_detail.c_str());
-  if (calls > 0)
-    std::printf("policy server: %d inferences, round trip %.1f ms, server %.1f ms, client + network %.1f ms (means)\n",
-                calls, 1e3 * round_trip_s / calls, 1e3 * server_s / calls, 1e3 * (round_trip_s - server_s) / calls);
+  if (server_timed > 0)
+    std::printf(
+        "policy server: %d inferences, round trip %.1f ms, server %.1f ms, client + network %.1f ms (means "
+        "of the %d the server timed)\n",
+        calls, 1e3 * round_trip_s / server_timed, 1e3 * server_s / server_timed,
+        1e3 * (round_trip_s - server_s) / server_timed, server_timed);
   std::ofstream out(trace_path);
   write_jsonl(out, trace, fmt::format("{}:{}:{}", task->id, seed, episode));
-  std::printf("trace: %s\n", trace_path.c_str());
-  return 0;
+  std::size_t http_attempts = 0;
+  for (const TraceEvent& e : trace.events()) http_attempts += e.kind == EventKind::http_attempt ? 1 : 0;
+  std::printf("trace: %s (%zu events, %zu http attempts)\n", trace_path.c_str(), trace.events().size(), http_attempts);
+  // An episode the policy server failed is a failed run: a script or CI that runs this must see it.
+  return result->end_reason == EndReason::policy_failure ? 3 : 0;
 }

@@ -45,16 +45,42 @@ if(TARGET spotter_mujoco AND TARGET spotter_policy)
   if(SPOTTER_BUILD_TESTS)
     # Against the fixture servers of tests/policy (numpy's HTTP + NPZ server, an openpi server from websockets).
     set(_fixtures ${PROJECT_SOURCE_DIR}/tests/policy/fixtures)
-    add_test(NAME example_policy_server_npz COMMAND ${_fixtures}/with_server.sh npz_policy_server.py --
-             $<TARGET_FILE:spotter_policy_server> --npz http://127.0.0.1:@PORT@/timed --queries 2 --no-pace
-             --trace ${CMAKE_CURRENT_BINARY_DIR}/policy_npz_trace.jsonl)
-    set_tests_properties(example_policy_server_npz PROPERTIES PASS_REGULAR_EXPRESSION
-      "policy server: [0-9]+ inferences, round trip [0-9.]+ ms, server [0-9.]+ ms")
-    add_test(NAME example_policy_server_openpi COMMAND ${_fixtures}/with_server.sh openpi_server.py --
-             $<TARGET_FILE:spotter_policy_server> --openpi ws://127.0.0.1:@PORT@/libero/timed --cameras left,wrist --no-pace
-             --trace ${CMAKE_CURRENT_BINARY_DIR}/policy_openpi_trace.jsonl)
-    set_tests_properties(example_policy_server_openpi PROPERTIES PASS_REGULAR_EXPRESSION
-      "openpi server metadata: .*spotter openpi fixture.*policy server: [0-9]+ inferences, round trip [0-9.]+ ms, server [0-9.]+ ms")
+    # Each checks the exit code and the output (tools/expect.cmake): a program that crashes after printing fails.
+    set(_example ${_fixtures}/with_server.sh)
+    add_test(NAME example_policy_server_npz COMMAND ${CMAKE_COMMAND}
+      "-DCOMMAND=${_example};npz_policy_server.py;--;$<TARGET_FILE:spotter_policy_server>;--npz;http://127.0.0.1:@PORT@/timed;--queries;2;--no-pace;--trace;${CMAKE_CURRENT_BINARY_DIR}/policy_npz_trace.jsonl"
+      -DEXIT=0 "-DREGEX=policy server: [0-9]+ inferences, round trip [0-9.]+ ms, server [0-9.]+ ms.*trace: .* [1-9][0-9]* http attempts"
+      -P ${PROJECT_SOURCE_DIR}/tools/expect.cmake)
+    # A server that refuses every request: the episode ends in policy_failure and the program says so by its exit.
+    add_test(NAME example_policy_server_npz_refused COMMAND ${CMAKE_COMMAND}
+      "-DCOMMAND=${_example};npz_policy_server.py;--;$<TARGET_FILE:spotter_policy_server>;--npz;http://127.0.0.1:@PORT@/bad_request;--no-pace;--trace;${CMAKE_CURRENT_BINARY_DIR}/policy_npz_refused_trace.jsonl"
+      -DEXIT=3 "-DREGEX=policy_failure.*trace: .* [1-9][0-9]* http attempts"
+      -P ${PROJECT_SOURCE_DIR}/tools/expect.cmake)
+    add_test(NAME example_policy_server_openpi COMMAND ${CMAKE_COMMAND}
+      "-DCOMMAND=${_example};openpi_server.py;--;$<TARGET_FILE:spotter_policy_server>;--openpi;ws://127.0.0.1:@PORT@/libero/timed;--cameras;left,wrist;--no-pace;--trace;${CMAKE_CURRENT_BINARY_DIR}/policy_openpi_trace.jsonl"
+      -DEXIT=0 "-DREGEX=openpi server metadata: .*spotter openpi fixture.*policy server: [0-9]+ inferences, round trip [0-9.]+ ms, server [0-9.]+ ms.*trace: .* [1-9][0-9]* http attempts"
+      -P ${PROJECT_SOURCE_DIR}/tools/expect.cmake)
+  endif()
+endif()
+
+# An emergency stop: the embedded world's episode raced with `||` against SIGINT and a watchdog timer.
+if(TARGET spotter_mujoco)
+  add_executable(spotter_estop 08_estop.cpp)
+  target_link_libraries(spotter_estop PRIVATE spotter::mujoco spotter_warnings)
+  if(SPOTTER_BUILD_TESTS)
+    # Each checks the exit code and the output (tools/expect.cmake): the watchdog cancels the episode, the arm holds.
+    add_test(NAME example_estop_watchdog COMMAND ${CMAKE_COMMAND}
+      "-DCOMMAND=$<TARGET_FILE:spotter_estop>;--watchdog-s;3;--trace;${CMAKE_CURRENT_BINARY_DIR}/estop_trace.jsonl"
+      -DEXIT=0 "-DREGEX=stopped by the watchdog after 3\\.[0-9]+ s.*episode: cancelled \\(terminal cancellation.*hold: the environment holds \\(hold\\(\\) called once\\).*the last episode_end"
+      -P ${PROJECT_SOURCE_DIR}/tools/expect.cmake)
+    # A real SIGINT (coreutils' timeout sends it after 3 s): the same stop, and the exit status says so.
+    find_program(SPOTTER_TIMEOUT timeout)
+    if(SPOTTER_TIMEOUT)
+      add_test(NAME example_estop_sigint COMMAND ${CMAKE_COMMAND}
+        "-DCOMMAND=${SPOTTER_TIMEOUT};--preserve-status;-s;INT;3;$<TARGET_FILE:spotter_estop>;--watchdog-s;60;--trace;${CMAKE_CURRENT_BINARY_DIR}/estop_sigint_trace.jsonl"
+        -DEXIT=130 "-DREGEX=stopped by SIGINT.*episode: cancelled.*hold: the environment holds \\(hold\\(\\) called once\\)"
+        -P ${PROJECT_SOURCE_DIR}/tools/expect.cmake)
+    endif()
   endif()
 endif()
 

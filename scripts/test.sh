@@ -29,7 +29,8 @@ if [[ "${1:-}" == "--sanitize" ]]; then
   "$build/tests/spotter_robot_tests"  # the Franka example adapter against its ZeroMQ bridge's loopback fake
   # The evaluation: lanes as threads (each its own world, GL context and io_context) and as coroutines against a
   # loopback VLM server; the spotter program killed and interrupted at random points, instrumented too.
-  "$build/tests/spotter_eval_tests"
+  # Every shipped config's one-episode run is in the full suite; the code it runs is in the other cases here.
+  "$build/tests/spotter_eval_tests" "~[configs]"
   echo "sanitizers ($sanitizers): every component clean"
   exit 0
 fi

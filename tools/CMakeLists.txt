@@ -45,6 +45,14 @@ if(SPOTTER_BUILD_TESTS)
   spotter_cli_expect(cli_lanes_octal 2 "--lanes . 2." run ${tiny} "--lanes= 2")
   spotter_cli_expect(cli_unknown_arm 2 "--arms: unknown arm .spoter." run ${tiny} --arms alone,spoter)
   spotter_cli_expect(cli_shard_range 2 "--shard .2/2.: expected i/n with 0 <= i < n" run ${tiny} --shard 2/2)
+  spotter_cli_expect(cli_empty_config 0 "/dev/null sets nothing but defaults: set builtin:tabletop-full, arms alone-1.0x,alone,spotter, out out/eval"
+                     run --config /dev/null --print-config)
+  # An empty value as a shell gives it (`--out "$UNSET"`): CMake drops empty list items, so sh passes it.
+  foreach(flag out lanes shard set)
+    add_test(NAME cli_empty_${flag} COMMAND ${CMAKE_COMMAND}
+             "-DCOMMAND=/bin/sh;-c;exec \"$0\" run --config ${config} --${flag} '';$<TARGET_FILE:spotter_cli>"
+             -DEXIT=2 "-DREGEX=--${flag} \"\": an empty value; leave the option out" -P ${CMAKE_CURRENT_SOURCE_DIR}/expect.cmake)
+  endforeach()
   spotter_cli_expect(cli_shard_empty 2 "shard 2/3 of .* is empty" run ${tiny} --shard 2/3)
   spotter_cli_expect(cli_unknown_set 2 "unknown built-in set .builtin:nope." run --config ${config} --set builtin:nope)
   spotter_cli_expect(cli_bad_set_line 2 "config_bad.toml:2: expected TASK:SEED:EPISODE" run --config ${config} --set ${data}/config_bad.toml)
@@ -65,8 +73,10 @@ if(SPOTTER_BUILD_TESTS)
   spotter_cli_expect(cli_world_no_url 2 "world.kind = \"remote\" needs world.url = \"http://host:port\""
                      run --config ${data}/config_world_no_url.toml --print-config)
   spotter_cli_expect(cli_serve_world_image_px 2 "--image-px: 64 not in \\{128,256\\}" serve-world --image-px 64)
-  add_test(NAME cli_serve_world COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/serve_world_test.sh $<TARGET_FILE:spotter_cli>)
-  set_tests_properties(cli_serve_world PROPERTIES PASS_REGULAR_EXPRESSION "info ok: 6 tasks.*stopping \\([0-9]+ requests served, 0 sessions open\\)")
+  add_test(NAME cli_serve_world COMMAND ${CMAKE_COMMAND}
+           "-DCOMMAND=${CMAKE_CURRENT_SOURCE_DIR}/serve_world_test.sh;$<TARGET_FILE:spotter_cli>" -DEXIT=0
+           "-DREGEX=info ok: 6 tasks.*stopping \\([0-9]+ requests served, 0 sessions open\\)"
+           -P ${CMAKE_CURRENT_SOURCE_DIR}/expect.cmake)
   spotter_cli_expect(cli_policy_absent 2 "the policy server does not answer:.*http://127.0.0.1:1"
                      run --config ${data}/config_policy_absent.toml --set ${data}/set_tiny.txt --no-traces)
   add_test(NAME cli_slurm_out_of_range COMMAND ${CMAKE_COMMAND} -E env SLURM_ARRAY_TASK_ID=3 SLURM_ARRAY_TASK_COUNT=2

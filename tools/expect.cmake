@@ -1,6 +1,10 @@
 # Runs COMMAND (a ;-list) and checks its exit code (EXIT) and that its output (stdout and stderr) matches REGEX:
 #   cmake -DCOMMAND="a;b" -DEXIT=2 -DREGEX="..." -P expect.cmake
-execute_process(COMMAND ${COMMAND} RESULT_VARIABLE rc OUTPUT_VARIABLE out ERROR_VARIABLE err TIMEOUT 60)
+#   (-DTIMEOUT=seconds, 60 by default: a hung program fails instead of holding the suite)
+if(NOT DEFINED TIMEOUT)
+  set(TIMEOUT 60)
+endif()
+execute_process(COMMAND ${COMMAND} RESULT_VARIABLE rc OUTPUT_VARIABLE out ERROR_VARIABLE err TIMEOUT ${TIMEOUT})
 set(all "${out}${err}")
 if(NOT rc STREQUAL "${EXIT}")
   message(FATAL_ERROR "exit code ${rc}, expected ${EXIT}; output:\n${all}")

@@ -303,9 +303,11 @@ struct Converter {
         out.data = std::string(std::string_view(element));
         break;
       case dom::element_type::INT64:
+        out.exact = std::int64_t(element);
         out.data = static_cast<double>(std::int64_t(element));
         break;
       case dom::element_type::UINT64:
+        out.exact = std::uint64_t(element);
         out.data = static_cast<double>(std::uint64_t(element));
         break;
       case dom::element_type::DOUBLE:

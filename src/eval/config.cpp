@@ -10,6 +10,7 @@
 #include "spotter/backends/policy/websocket.hpp"
 #include "spotter/backends/vlm/url.hpp"
 #include "spotter/codec/fnv1a.hpp"
+#include "spotter/codec/utf8.hpp"
 #include "spotter/io/read_file.hpp"
 
 namespace spotter::eval {
@@ -180,11 +181,18 @@ std::string join(const std::vector<std::string>& lines) {
   return out;
 }
 
+/// A TOML basic string: control characters (a terminal's escape sequences among them) as \uXXXX, so that printing
+/// a config never writes them raw and the text reads back as the same value.
 std::string quoted(const std::string& s) {
   std::string out = "\"";
   for (char c : s) {
-    if (c == '"' || c == '\\') out += '\\';
-    out += c;
+    const auto b = static_cast<unsigned char>(c);
+    if (c == '"' || c == '\\')
+      out += fmt::format("\\{}", c);
+    else if (b < 0x20 || b == 0x7f)
+      out += fmt::format("\\u{:04X}", b);
+    else
+      out += c;
   }
   return out + "\"";
 }
@@ -209,6 +217,7 @@ result<EvalConfig> parse_config(std::string_view text, const std::string& source
   run.arms("arms", c.run.arms);
   run.integer("lanes", c.run.lanes, 1, 256);
   run.string("out", c.run.out);
+  run.number("deadline_s", c.run.deadline_s, 0, 1e7);
   run.finish();
 
   Section world = root.table("world");
@@ -269,7 +278,9 @@ result<EvalConfig> parse_config(std::string_view text, const std::string& source
   Section supervisor = root.table("supervisor");
   supervisor.string("kind", c.supervisor.kind, {"heuristic", "vlm"});
   supervisor.string("api", c.supervisor.vlm.api, {"chat", "responses"});
+  const std::size_t errors_before_urls = errors.size();
   supervisor.urls("urls", c.supervisor.vlm.urls);
+  const bool urls_refused = errors.size() > errors_before_urls;
   supervisor.string("model", c.supervisor.vlm.model);
   supervisor.string("screener_model", c.supervisor.vlm.screener_model);
   supervisor.string("thinking", c.supervisor.vlm.thinking, {"chat_template_kwargs", "reasoning_effort_none", "none"});
@@ -282,8 +293,10 @@ result<EvalConfig> parse_config(std::string_view text, const std::string& source
   supervisor.number("decision_deadline_s", c.supervisor.vlm.decision_deadline_s, 1, 7200);
   supervisor.number("screening_deadline_s", c.supervisor.vlm.screening_deadline_s, 1, 3600);
   supervisor.number("stall_s", c.supervisor.vlm.stall_s, 1, 3600);
+  supervisor.boolean("allow_plain_http_key", c.supervisor.vlm.allow_plain_http_key);
   supervisor.finish();
-  if (c.supervisor.kind == "vlm" && (c.supervisor.vlm.urls.empty() || c.supervisor.vlm.model.empty()))
+  // A URL refused above has said what is wrong; "needs supervisor.urls" would be a second, wrong message.
+  if (c.supervisor.kind == "vlm" && !urls_refused && (c.supervisor.vlm.urls.empty() || c.supervisor.vlm.model.empty()))
     errors.push_back(source + ": supervisor.kind = \"vlm\" needs supervisor.urls and supervisor.model");
 
   Section episode = root.table("episode");
@@ -315,7 +328,7 @@ result<EvalConfig> parse_config(std::string_view text, const std::string& source
 result<EvalConfig> load_config(const std::string& path) {
   auto text = io::read_text(path, 1u << 20);
   if (!text) return unexpected{text.error_value()};
-  return parse_config(*text, path);
+  return parse_config(*text, printable_excerpt(path, 300));  // the name every message starts with, escaped
 }
 
 std::string to_toml(const EvalConfig& c) {
@@ -324,8 +337,10 @@ std::string to_toml(const EvalConfig& c) {
   std::string urls;
   for (const auto& u : c.supervisor.vlm.urls) urls += (urls.empty() ? "" : ", ") + quoted(vlm::redact_url(u));
   std::string out;
-  out += fmt::format("[run]\nset = {}\narms = [{}]\nlanes = {}\nout = {}\n\n", quoted(c.run.set), arms, c.run.lanes,
+  out += fmt::format("[run]\nset = {}\narms = [{}]\nlanes = {}\nout = {}\n", quoted(c.run.set), arms, c.run.lanes,
                      quoted(c.run.out));
+  if (c.run.deadline_s > 0) out += fmt::format("deadline_s = {}\n", c.run.deadline_s);
+  out += "\n";
   out += fmt::format("[world]\nkind = {}\nimage_px = {}\n", quoted(c.world.kind), c.world.image_px);
   if (c.world.kind == "remote")  // the service's settings only where they mean something (and in the hash)
     out += fmt::format("url = {}\noracle_url = {}\ntimeout_s = {}\n", quoted(vlm::redact_url(c.world.url)),
@@ -352,10 +367,10 @@ std::string to_toml(const EvalConfig& c) {
   out += fmt::format(
       "[supervisor]\nkind = {}\napi = {}\nurls = [{}]\nmodel = {}\nscreener_model = {}\nthinking = {}\n"
       "reasoning_effort = {}\nkey_env = {}\nkey_file = {}\ntimeout_s = {}\nmax_images = {}\nstateless = {}\n"
-      "decision_deadline_s = {}\nscreening_deadline_s = {}\nstall_s = {}\n\n",
+      "decision_deadline_s = {}\nscreening_deadline_s = {}\nstall_s = {}\nallow_plain_http_key = {}\n\n",
       quoted(c.supervisor.kind), quoted(v.api), urls, quoted(v.model), quoted(v.screener_model), quoted(v.thinking),
       quoted(v.reasoning_effort), quoted(v.key_env), quoted(v.key_file), v.timeout_s, v.max_images, v.stateless,
-      v.decision_deadline_s, v.screening_deadline_s, v.stall_s);
+      v.decision_deadline_s, v.screening_deadline_s, v.stall_s, v.allow_plain_http_key);
   out += fmt::format("[episode]\npolicy = {}\ncontext = \"{}\"\nbudget_factor = {}\n", quoted(c.episode.policy),
                      to_string(c.episode.context), c.episode.budget_factor);
   auto optional = [&](const char* key, const std::optional<int>& value) {
@@ -379,17 +394,40 @@ std::string to_toml(const EvalConfig& c) {
   return out;
 }
 
-std::string config_hash(const EvalConfig& c) {
+namespace {
+/// What a result depends on: the config less what only says where and how fast it runs.
+EvalConfig hashed_part(const EvalConfig& c) {
   EvalConfig what = c;
   what.run.lanes = 0;  // none of these change a result line
   what.run.out.clear();
   what.run.arms.clear();
+  what.run.deadline_s = 0;  // how long this run may take, not what an episode does
   what.supervisor.vlm.key_env.clear();
   what.supervisor.vlm.key_file.clear();
+  what.supervisor.vlm.allow_plain_http_key = false;
   what.policy.key_env.clear();
   what.world.url.clear();  // a simulator service restarted on another port is the same experiment (resume works)
   what.world.oracle_url.clear();
-  return fmt::format("{:016x}", fnv1a(to_toml(what)));
+  return what;
+}
+}  // namespace
+
+std::string config_hash(const EvalConfig& c) { return fmt::format("{:016x}", fnv1a(to_toml(hashed_part(c)))); }
+
+std::vector<std::pair<std::string, std::string>> config_section_hashes(const EvalConfig& c) {
+  std::vector<std::pair<std::string, std::string>> out;
+  const std::string text = to_toml(hashed_part(c));
+  std::size_t at = 0;
+  while ((at = text.find('[', at)) != std::string::npos) {  // every section starts a line with [name]
+    const std::size_t close = text.find(']', at);
+    const std::size_t next = text.find("\n[", close);
+    const std::string_view body =
+        std::string_view(text).substr(at, next == std::string::npos ? std::string::npos : next + 1 - at);
+    out.emplace_back(text.substr(at + 1, close - at - 1), fmt::format("{:016x}", fnv1a(body)));
+    if (next == std::string::npos) break;
+    at = next + 1;
+  }
+  return out;
 }
 
 EpisodeConfig episode_config(const EvalConfig& c, Arm arm, const std::string& task_id, const std::string& instruction,

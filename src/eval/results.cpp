@@ -52,6 +52,16 @@ struct Fields {
     }
     return v->number();
   }
+  /// A whole number read exactly (seeds and episode numbers go beyond a double's 2^53).
+  std::uint64_t whole(const char* key) {
+    const json::Value* v = get(key);
+    if (v == nullptr) return 0;
+    if (!v->uint64()) {
+      if (problem.empty()) problem = fmt::format("\"{}\" must be a whole number written as an integer", key);
+      return 0;
+    }
+    return *v->uint64();
+  }
   bool boolean(const char* key) {
     const json::Value* v = get(key);
     if (v == nullptr) return false;
@@ -90,6 +100,7 @@ std::string to_json(const ResultLine& l) {
   // The reference implementation's names for the same figures: control for the policy alone, treatment otherwise.
   out += supervised(l.arm) ? fmt::format(R"(,"treatment_success":{},"treat_s":{:.3f})", l.success, l.wall_s)
                            : fmt::format(R"(,"control_success":{},"ctrl_s":{:.3f})", l.success, l.wall_s);
+  if (l.infra_failure) out += R"(,"infra_failure":true)";  // absent otherwise: the lines of a clean run are unchanged
   return out + "}";
 }
 
@@ -100,8 +111,8 @@ result<ResultLine> parse_result_line(std::string_view text) {
   Fields f{*value, {}};
   ResultLine l;
   l.task = f.text("task");
-  l.seed = static_cast<std::uint64_t>(f.number("seed"));
-  l.episode = static_cast<std::uint64_t>(f.number("episode"));
+  l.seed = f.whole("seed");
+  l.episode = f.whole("episode");
   const std::string arm = f.text("arm");
   if (auto a = from_string<Arm>(arm))
     l.arm = *a;
@@ -138,6 +149,7 @@ result<ResultLine> parse_result_line(std::string_view text) {
     l.inference_server_s = f.number("inference_server_s");
   }
   l.trace = f.text("trace");
+  if (value->find("infra_failure") != nullptr) l.infra_failure = f.boolean("infra_failure");
   l.spotter = f.text("spotter");
   l.config = f.text("config");
   if (!f.problem.empty()) return fail(errc::invalid_input, f.problem);
@@ -222,8 +234,16 @@ std::string to_json(const Manifest& m) {
   append_json_string(out, m.set);
   out += ",\"set_hash\":";
   append_json_string(out, m.set_hash);
-  out += fmt::format(R"(,"episodes":{},"shard":[{},{}],"arms":[{}],"seeds":[{}]}})", m.episodes, m.shard_index,
+  out += fmt::format(R"(,"episodes":{},"shard":[{},{}],"arms":[{}],"seeds":[{}])", m.episodes, m.shard_index,
                      m.shard_count, arms, fmt::join(m.seeds, ","));
+  out += ",\"sections\":{";
+  for (std::size_t i = 0; i < m.sections.size(); ++i) {
+    if (i > 0) out += ',';
+    append_json_string(out, m.sections[i].first);
+    out += ':';
+    append_json_string(out, m.sections[i].second);
+  }
+  out += "}}";
   return out + "\n";
 }
 
@@ -250,8 +270,15 @@ result<Manifest> parse_manifest(std::string_view text, const std::string& source
     for (const auto& a : arms->array())
       if (auto arm = a.is_string() ? from_string<Arm>(a.string()) : std::nullopt) m.arms.push_back(*arm);
   if (const json::Value* seeds = value->find("seeds"); seeds && seeds->is_array())
-    for (const auto& seed : seeds->array())
-      if (seed.is_number()) m.seeds.push_back(static_cast<std::uint64_t>(seed.number()));
+    for (const auto& seed : seeds->array()) {
+      if (auto exact = seed.uint64())
+        m.seeds.push_back(*exact);
+      else if (f.problem.empty())
+        f.problem = "\"seeds\" must hold whole numbers";
+    }
+  if (const json::Value* sections = value->find("sections"); sections && sections->is_object())  // since 0.5
+    for (const auto& [name, hash] : sections->object())
+      if (hash.is_string()) m.sections.emplace_back(name, hash.string());
   if (!f.problem.empty()) return fail(errc::invalid_input, source + ": " + f.problem);
   return m;
 }
@@ -296,9 +323,22 @@ result<void> claim_directory(const std::string& directory, const Manifest& m) {
     };
     if (earlier->spotter != m.spotter)
       return refuse(fmt::format("spotter {} (this is spotter {})", earlier->spotter, m.spotter));
-    if (earlier->config_hash != m.config_hash)
-      return refuse(fmt::format("another config (hash {} here, {} now)", earlier->config_hash, m.config_hash));
-    if (earlier->set_hash != m.set_hash) return refuse(fmt::format("another episode set ({})", earlier->set));
+    if (earlier->set != m.set || earlier->set_hash != m.set_hash)
+      return refuse(earlier->set != m.set  ? fmt::format("another episode set ({} here, {} now)", earlier->set, m.set)
+                    : earlier->set.empty() ? std::string("another episode set")
+                                           : fmt::format("another episode set ({} holds other episodes now)", m.set));
+    if (earlier->config_hash != m.config_hash) {
+      std::string changed;  // the sections whose settings differ, when the directory recorded them
+      for (const auto& [name, hash] : m.sections) {
+        const auto before = std::find_if(earlier->sections.begin(), earlier->sections.end(),
+                                         [&](const auto& s) { return s.first == name; });
+        if (before == earlier->sections.end() || before->second != hash)
+          changed += (changed.empty() ? "" : ", ") + ("[" + name + "]");
+      }
+      return refuse(fmt::format("another config ({}hash {} here, {} now)",
+                                earlier->sections.empty() || changed.empty() ? "" : changed + " changed; ",
+                                earlier->config_hash, m.config_hash));
+    }
     if (earlier->shard_index != m.shard_index || earlier->shard_count != m.shard_count)
       return refuse(fmt::format("shard {}/{}", earlier->shard_index, earlier->shard_count));
     Manifest merged = *earlier;  // arms may be added to a directory

@@ -7,7 +7,17 @@
 #include <fcntl.h>
 #include <unistd.h>
 
+#include <asio/bind_cancellation_slot.hpp>
+#include <asio/cancellation_signal.hpp>
+#include <asio/co_spawn.hpp>
+#include <asio/detached.hpp>
+#include <asio/post.hpp>
+#include <asio/steady_timer.hpp>
+#include <asio/this_coro.hpp>
+#include <asio/use_awaitable.hpp>
+
 #include <cerrno>
+#include <condition_variable>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -137,22 +147,6 @@ std::vector<std::string> policy_cameras(const EvalConfig& c) {
   return {sim::TabletopWorld::cameras[0], sim::TabletopWorld::cameras[1], sim::TabletopWorld::cameras[2]};
 }
 
-/// Every policy-server attempt into the episode's trace: status, error, round trip and the server's own time.
-template <class Clock>
-policy::PolicyAttemptObserver policy_attempts_into(Trace& trace, Clock& clock) {
-  return [&trace, &clock](const policy::PolicyAttempt& a) {
-    std::string detail = fmt::format("policy {}: {}, round trip {:.1f} ms", a.url,
-                                     a.status != 0 ? fmt::format("HTTP {}", a.status) : std::string("exchange"),
-                                     to_seconds(a.round_trip) * 1e3);
-    if (a.server_time) detail += fmt::format(", server {:.1f} ms", to_seconds(*a.server_time) * 1e3);
-    if (!a.error.empty()) detail += " (" + printable_excerpt(a.error, 300) + ")";
-    if (a.retried) detail += "; retried";
-    TraceEvent& e = trace.instant(EventKind::http_attempt, clock.now(), std::move(detail));
-    e.http_status = static_cast<int>(a.status);
-    e.failed = !a.error.empty();
-  };
-}
-
 struct EpisodeRecord {
   ResultLine line;
   Trace trace;
@@ -192,6 +186,17 @@ ResultLine line_of(const EpisodeId& id, Arm arm, bool success, const EpisodeResu
   l.spotter = version_string;
   l.config = config_hash;
   return l;
+}
+
+/// Whether an episode was cut short by a server's transport (a simulator service or a policy server that went
+/// away or timed out) rather than by the policy or the world. A VLM server's failures never end an episode (a
+/// screening that fails counts as a flag, a judge that fails hands back): they are in the trace's attempts.
+bool infrastructure_failure(const EvalConfig& c, const EpisodeResult& r) {
+  if (r.end_reason != EndReason::policy_failure && r.end_reason != EndReason::env_failure) return false;
+  const bool remote = c.world.kind == "remote" || c.policy.kind != "scripted";
+  const bool transport = r.end_detail.find("failed: unavailable: ") != std::string::npos ||
+                         r.end_detail.find("failed: timeout: ") != std::string::npos;
+  return remote && transport;
 }
 
 /// The trace file of an episode, relative to the results directory.
@@ -258,6 +263,66 @@ vlm::AttemptObserver attempts_into(Trace& trace, Clock& clock, std::string role)
   };
 }
 
+/// The episodes in flight, each cancellable from another thread (the one that sees the second SIGINT or the run's
+/// deadline): a cancellation is posted to the episode's own executor and emitted there.
+class InFlight {
+ public:
+  struct Entry {
+    asio::cancellation_signal signal;
+    bool armed = true;  // read and written on the episode's executor only
+  };
+  void arm(const asio::any_io_executor& executor, const std::shared_ptr<Entry>& entry) {
+    std::lock_guard lock(mutex_);
+    entries_.emplace_back(executor, entry);
+    if (cancelled_) post_cancel(executor, entry);
+  }
+  void disarm(const std::shared_ptr<Entry>& entry) {
+    entry->armed = false;
+    std::lock_guard lock(mutex_);
+    std::erase_if(entries_, [&](const auto& e) { return e.second == entry; });
+  }
+  /// Cancels every episode in flight and every one armed from now on.
+  void cancel_all() {
+    std::lock_guard lock(mutex_);
+    cancelled_ = true;
+    for (const auto& [executor, entry] : entries_) post_cancel(executor, entry);
+  }
+
+ private:
+  static void post_cancel(const asio::any_io_executor& executor, const std::shared_ptr<Entry>& entry) {
+    asio::post(executor, [entry] {
+      if (entry->armed) entry->signal.emit(asio::cancellation_type::terminal);
+    });
+  }
+  std::mutex mutex_;
+  bool cancelled_ = false;
+  std::vector<std::pair<asio::any_io_executor, std::shared_ptr<InFlight::Entry>>> entries_;
+};
+
+/// The episode, armed for cancellation once its coroutine runs (a signal emitted before a spawned coroutine has
+/// started is lost in Asio 1.22, and the spawn never completes).
+task<EpisodeResult> armed_episode(task<EpisodeResult> episode, InFlight& in_flight,
+                                  std::shared_ptr<InFlight::Entry> entry) {
+  in_flight.arm(co_await asio::this_coro::executor, entry);
+  co_return co_await std::move(episode);
+}
+
+/// An episode that the run can cancel (its second SIGINT, its deadline), in a coroutine of its own: only
+/// run_episode sees the cancellation, not the harness around it.
+task<result<EpisodeResult>> cancellable(task<EpisodeResult> episode, InFlight* in_flight) {
+  if (in_flight == nullptr) co_return co_await std::move(episode);
+  auto entry = std::make_shared<InFlight::Entry>();
+  struct Disarm {  // whatever way the episode ends, a later cancellation must not reach a dead executor
+    InFlight& in_flight;
+    std::shared_ptr<InFlight::Entry> entry;
+    ~Disarm() { in_flight.disarm(entry); }
+  } disarm{*in_flight, entry};
+  auto executor = co_await asio::this_coro::executor;
+  auto armed = armed_episode(std::move(episode), *in_flight, entry);
+  co_return co_await asio::co_spawn(executor, std::move(armed),
+                                    asio::bind_cancellation_slot(entry->signal.slot(), asio::use_awaitable));
+}
+
 /// What an episode needs of its world besides the Environment: the harness's success predicate, the scripted
 /// stand-in's privileged reads and the camera models a VLM's montage is cropped with.
 struct WorldHooks {
@@ -273,7 +338,8 @@ struct WorldHooks {
 template <class Clock, class Env>
 task<result<EpisodeRecord>> episode_on(Clock& clock, const EvalConfig& c, const std::string& hash, const EpisodeId& id,
                                        Arm arm, const sim::TaskSpec& spec, std::uint64_t env_seed, Env& env,
-                                       WorldHooks& hooks, RemoteShared* remote, const std::string& stream_path) {
+                                       WorldHooks& hooks, RemoteShared* remote, const std::string& stream_path,
+                                       InFlight* cancel) {
   sim::FailureRates rates;
   rates.missed_grasp = c.policy.missed_grasp;
   rates.premature_release = c.policy.premature_release;
@@ -311,7 +377,7 @@ task<result<EpisodeRecord>> episode_on(Clock& clock, const EvalConfig& c, const 
       o.session = fmt::format("{}-{}", id.name(), to_string(arm));
       o.deflate_request = p.compress;
       npz_policy.emplace(remote->http, clock, std::move(o), &remote->encoder);
-      npz_policy->observe_attempts(policy_attempts_into(record.trace, clock));
+      npz_policy->observe_attempts(policy::policy_attempts_into(record.trace, clock));
       chosen = std::make_unique<PolicyRef<policy::HttpNpzPolicy<Clock>>>(*npz_policy);
     } else if (p.kind == "openpi") {
       policy::OpenpiOptions o;
@@ -325,7 +391,7 @@ task<result<EpisodeRecord>> episode_on(Clock& clock, const EvalConfig& c, const 
       o.execute_steps = execute;
       o.timeout = from_seconds(p.timeout_s);
       openpi_policy.emplace(clock, std::move(o), &remote->encoder);
-      openpi_policy->observe_attempts(policy_attempts_into(record.trace, clock));
+      openpi_policy->observe_attempts(policy::policy_attempts_into(record.trace, clock));
       chosen = std::make_unique<PolicyRef<policy::OpenpiPolicy>>(*openpi_policy);
     }
   }
@@ -338,7 +404,8 @@ task<result<EpisodeRecord>> episode_on(Clock& clock, const EvalConfig& c, const 
   result<EpisodeResult> outcome = fail(errc::adapter_failure, "not run");
   const Robot robot{.env = env, .policy = policy};
   if (!supervised(arm)) {
-    outcome = co_await run_episode(clock, robot, done, config, record.trace);
+    auto episode = run_episode(clock, robot, done, config, record.trace);
+    outcome = co_await cancellable(std::move(episode), cancel);
   } else {
     // The screener and the judge of this arm, erased, then delayed by the latency model.
     heuristic::TelemetryScreener telemetry;
@@ -407,8 +474,9 @@ task<result<EpisodeRecord>> episode_on(Clock& clock, const EvalConfig& c, const 
     latency::DelayedScreener delayed_screener(*screener, clock, profile.screener, env_seed + 2);
     latency::DelayedJudge delayed_judge(*judge, clock, profile.judge, profile.review, env_seed + 3);
     PrimitiveExecutor<Env> executor(env, hooks.limits);
-    outcome = co_await run_episode(clock, robot, Supervision{delayed_screener, delayed_judge, executor}, done, config,
-                                   record.trace);
+    auto episode =
+        run_episode(clock, robot, Supervision{delayed_screener, delayed_judge, executor}, done, config, record.trace);
+    outcome = co_await cancellable(std::move(episode), cancel);
   }
   if (openpi_policy) co_await openpi_policy->close();  // one connection per episode, closed with 1000
   if (stream) {
@@ -416,9 +484,14 @@ task<result<EpisodeRecord>> episode_on(Clock& clock, const EvalConfig& c, const 
     record.trace.on_record(nullptr);  // the stream ends with this frame; the record outlives it
   }
   if (!outcome) co_return unexpected{outcome.error_value()};
-  result<bool> success = co_await hooks.final_success();
+  // A server that went away cannot be asked for the outcome either: the line says so, and the rerun will ask. A
+  // cancelled episode's line is never written (the same command runs it again): nothing to ask.
+  const bool infra = infrastructure_failure(c, *outcome);
+  result<bool> success = false;
+  if (!infra && outcome->end_reason != EndReason::cancelled) success = co_await hooks.final_success();
   if (!success) co_return unexpected{success.error_value()};
   record.line = line_of(id, arm, *success, *outcome, record.trace, hash);
+  record.line.infra_failure = infra;
   co_return record;
 }
 
@@ -468,7 +541,7 @@ result<sim::TaskSpec> remote_task(const simservice::WorldInfo& info, const std::
 template <class Clock>
 task<result<EpisodeRecord>> remote_episode(Clock& clock, const EvalConfig& c, const std::string& hash,
                                            const EpisodeId& id, Arm arm, RemoteShared* remote,
-                                           const std::string& stream_path) {
+                                           const std::string& stream_path, InFlight* cancel) {
   std::optional<vlm::HttpClient> own_http;  // a virtual-clock lane's own: its io_context is the episode's
   vlm::HttpClient& http = remote != nullptr ? remote->http : own_http.emplace(clock.context().get_executor());
   const duration timeout = from_seconds(c.world.timeout_s);
@@ -505,7 +578,8 @@ task<result<EpisodeRecord>> remote_episode(Clock& clock, const EvalConfig& c, co
   hooks.limits.workspace = info->workspace;
   for (const auto& camera : info->cameras)
     hooks.cameras.push_back(CameraInfo{camera.name, camera.width, camera.height});
-  auto record = co_await episode_on(clock, c, hash, id, arm, *spec, env_seed, harness_env, hooks, remote, stream_path);
+  auto record =
+      co_await episode_on(clock, c, hash, id, arm, *spec, env_seed, harness_env, hooks, remote, stream_path, cancel);
   co_await env.close();  // best effort: a dead service has no session to close
   co_return record;
 }
@@ -514,8 +588,8 @@ task<result<EpisodeRecord>> remote_episode(Clock& clock, const EvalConfig& c, co
 template <class Clock>
 task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, const std::string& hash,
                                              const EpisodeId& id, Arm arm, asio::thread_pool& physics,
-                                             RemoteShared* remote, std::string stream_path = {}) {
-  if (c.world.kind == "remote") co_return co_await remote_episode(clock, c, hash, id, arm, remote, stream_path);
+                                             RemoteShared* remote, std::string stream_path, InFlight* cancel) {
+  if (c.world.kind == "remote") co_return co_await remote_episode(clock, c, hash, id, arm, remote, stream_path, cancel);
   auto spec = sim::find_task(id.task);
   if (!spec) co_return unexpected{spec.error_value()};
   const std::uint64_t env_seed = sim::environment_seed(id.seed, id.episode);
@@ -542,7 +616,7 @@ task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, 
   hooks.limits = sim::executor_limits(*spec);
   for (const char* camera : sim::TabletopWorld::cameras)
     hooks.cameras.push_back(CameraInfo{camera, c.world.image_px, c.world.image_px});
-  auto record = co_await episode_on(clock, c, hash, id, arm, *spec, env_seed, env, hooks, remote, stream_path);
+  auto record = co_await episode_on(clock, c, hash, id, arm, *spec, env_seed, env, hooks, remote, stream_path, cancel);
   // The world (its GL context) goes away on its own thread.
   co_await offload(physics, clock, [&] { created->reset(); });
   co_return record;
@@ -576,12 +650,17 @@ class Sink {
     }
     if (auto ok = writer_.append(record.line); !ok) return ok;
     ++written_;
+    if (record.line.infra_failure) ++infra_failures_;
     if (options_.progress != nullptr) options_.progress->finished(record.line);
     return {};
   }
   std::size_t written() const {
     std::lock_guard lock(mutex_);
     return written_;
+  }
+  std::size_t infra_failures() const {
+    std::lock_guard lock(mutex_);
+    return infra_failures_;
   }
 
  private:
@@ -590,6 +669,7 @@ class Sink {
   const RunOptions& options_;
   mutable std::mutex mutex_;
   std::size_t written_ = 0;
+  std::size_t infra_failures_ = 0;
 };
 
 /// Where an episode's trace streams while it runs ("" when traces are not written).
@@ -599,16 +679,52 @@ std::string stream_path(const EvalConfig& c, const RunOptions& o, const WorkItem
 
 bool stop_requested(const RunOptions& o) { return o.stop != nullptr && o.stop->load(); }
 
+/// What ends a run early: the caller's stop (no new episode starts) and, at once, the caller's cancel or the run's
+/// deadline (the episodes in flight are cancelled too, their lines not written).
+class Halt {
+ public:
+  Halt(const RunOptions& options, double deadline_s) : options_(options) {
+    if (deadline_s > 0)
+      deadline_ = std::chrono::steady_clock::now() + std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+                                                         std::chrono::duration<double>(deadline_s));
+  }
+  bool stopping() const { return stop_requested(options_) || cancelled_; }
+  /// Cancels what is in flight (once) when the caller asked for it or the deadline has passed.
+  void check() {
+    if (cancelled_) return;
+    const bool late = deadline_ && std::chrono::steady_clock::now() >= *deadline_;
+    if (!late && !(options_.cancel != nullptr && options_.cancel->load())) return;
+    deadline_passed_ = late;
+    cancelled_ = true;
+    in_flight.cancel_all();
+  }
+  bool cancelled() const { return cancelled_; }
+  bool deadline_passed() const { return deadline_passed_; }
+
+  InFlight in_flight;
+  std::atomic<std::size_t> episodes_cancelled{0};
+
+ private:
+  const RunOptions& options_;
+  std::optional<std::chrono::steady_clock::time_point> deadline_;
+  std::atomic<bool> cancelled_{false}, deadline_passed_{false};
+};
+
+/// A cancelled episode's line is not written: the same command runs it again.
+bool was_cancelled(const EpisodeRecord& record) { return record.line.end == to_string(EndReason::cancelled); }
+
 // Lanes as threads, each episode on its own virtual clock (and io_context).
 result<void> run_virtual(const EvalConfig& c, const std::string& hash, const std::vector<WorkItem>& work, Sink& sink,
-                         const RunOptions& options) {
+                         const RunOptions& options, Halt& halt) {
   std::atomic<std::size_t> next{0};
   std::mutex failure_lock;
   std::optional<error> failure;
+  std::condition_variable lane_done;
+  int running = 0;  // under failure_lock
   auto lane = [&] {
     asio::thread_pool physics(1);  // this lane's world: physics and its GL context on one thread
     for (;;) {
-      if (stop_requested(options)) return;
+      if (halt.stopping()) return;
       {
         std::lock_guard lock(failure_lock);
         if (failure) return;
@@ -618,8 +734,10 @@ result<void> run_virtual(const EvalConfig& c, const std::string& hash, const std
       asio::io_context context;
       VirtualClock clock(context);
       auto record = run_to_completion(clock, tabletop_episode(clock, c, hash, work[i].id, work[i].arm, physics, nullptr,
-                                                              stream_path(c, options, work[i])));
-      result<void> written = record && *record ? sink.write(**record) : result<void>{};
+                                                              stream_path(c, options, work[i]), &halt.in_flight));
+      const bool cancelled = record && *record && was_cancelled(**record);
+      if (cancelled) ++halt.episodes_cancelled;
+      result<void> written = record && *record && !cancelled ? sink.write(**record) : result<void>{};
       const error* problem = !record    ? &record.error_value()
                              : !*record ? &record->error_value()
                              : !written ? &written.error_value()
@@ -635,7 +753,23 @@ result<void> run_virtual(const EvalConfig& c, const std::string& hash, const std
   };
   std::vector<std::thread> lanes;
   const int n = std::max(1, std::min<int>(c.run.lanes, static_cast<int>(work.size())));
-  for (int l = 0; l < n; ++l) lanes.emplace_back(lane);
+  running = n;
+  for (int l = 0; l < n; ++l)
+    lanes.emplace_back([&] {
+      lane();
+      std::lock_guard lock(failure_lock);
+      --running;
+      lane_done.notify_all();
+    });
+  {  // this thread watches for a cancellation and the deadline while the lanes run
+    std::unique_lock lock(failure_lock);
+    while (running > 0) {
+      lock.unlock();
+      halt.check();
+      lock.lock();
+      lane_done.wait_for(lock, std::chrono::milliseconds(20), [&] { return running == 0; });
+    }
+  }
   for (auto& t : lanes) t.join();
   if (failure) return unexpected{*failure};
   return {};
@@ -643,7 +777,7 @@ result<void> run_virtual(const EvalConfig& c, const std::string& hash, const std
 
 // Lanes as coroutines on one io_context in real time, sharing one HTTP client and replica pool (VLM servers).
 result<void> run_real(const EvalConfig& c, const std::string& hash, const std::vector<WorkItem>& work, Sink& sink,
-                      const RunOptions& options) {
+                      const RunOptions& options, Halt& halt) {
   std::optional<vlm::ReplicaPool> replicas;
   std::string key;
   if (c.supervisor.kind == "vlm") {
@@ -671,12 +805,14 @@ result<void> run_real(const EvalConfig& c, const std::string& hash, const std::v
   int running = n;
   for (int l = 0; l < n; ++l) {
     auto lane = [&, l]() -> task<void> {
-      while (!failure && !stop_requested(options) && next < work.size()) {
+      while (!failure && !halt.stopping() && next < work.size()) {
         const WorkItem item = work[next++];
         auto record =
             co_await tabletop_episode(clock, c, hash, item.id, item.arm, *physics[static_cast<std::size_t>(l)], &shared,
-                                      stream_path(c, options, item));
-        result<void> written = record ? sink.write(*record) : result<void>{};
+                                      stream_path(c, options, item), &halt.in_flight);
+        const bool cancelled = record && was_cancelled(*record);
+        if (cancelled) ++halt.episodes_cancelled;
+        result<void> written = record && !cancelled ? sink.write(*record) : result<void>{};
         const error* problem = !record ? &record.error_value() : !written ? &written.error_value() : nullptr;
         if (problem != nullptr && !failure)
           failure =
@@ -688,6 +824,15 @@ result<void> run_real(const EvalConfig& c, const std::string& hash, const std::v
       if (e && !failure) failure = error{errc::adapter_threw, "a lane threw"};
     });
   }
+  auto watch = [&]() -> task<void> {  // a cancellation or the deadline, while lanes run
+    asio::steady_timer timer(context);
+    while (running > 0) {
+      halt.check();
+      timer.expires_after(std::chrono::milliseconds(20));
+      co_await timer.async_wait(asio::use_awaitable);
+    }
+  };
+  asio::co_spawn(context, watch, asio::detached);
   clock.run();
   if (failure) return unexpected{*failure};
   if (running != 0) return fail(errc::deadlock, "the lanes did not finish");
@@ -778,8 +923,17 @@ result<void> world_preflight(const EvalConfig& c) {
 }
 
 result<std::vector<EpisodeId>> load_set(const EvalConfig& config, const std::string& name) {
+  const bool builtin = name == "builtin:tabletop-full" || name == "builtin:tabletop-quick";
   std::vector<std::string> tasks;
-  for (const auto& t : sim::builtin_tasks()) tasks.push_back(t.id);
+  if (builtin && config.world.kind == "remote") {
+    // The built-in sets are every task of the world the config names: a service's own list (`spotter serve-world`
+    // serves the one-arm tasks only), so that a shipped config runs against what it names.
+    auto info = service_info(config);
+    if (!info) return unexpected{info.error_value()};
+    for (const auto& t : info->tasks) tasks.push_back(t.id);
+  } else {
+    for (const auto& t : sim::builtin_tasks()) tasks.push_back(t.id);
+  }
   if (name == "builtin:tabletop-full") return grid_set(tasks, 500, 16);
   if (name == "builtin:tabletop-quick") return grid_set(tasks, 500, 2);
   if (name.rfind("builtin:", 0) == 0)
@@ -841,9 +995,15 @@ result<void> preflight(const EvalConfig& c, std::vector<std::string>* warnings) 
   const auto& v = c.supervisor.vlm;
   auto key = api_key(v);
   if (!key) return unexpected{key.error_value()};
-  if (warnings != nullptr)
-    for (const auto& url : v.urls)
-      if (auto w = vlm::plain_http_key_warning(url, !key->empty())) warnings->push_back(std::move(*w));
+  // Before any request: the preflight below would already send the key.
+  for (const auto& url : v.urls)
+    if (auto w = vlm::plain_http_key_warning(url, !key->empty())) {
+      if (!v.allow_plain_http_key)
+        return fail(errc::invalid_input, fmt::format("the API key would go over plain http to {}: use https, a server "
+                                                     "on this machine, or set supervisor.allow_plain_http_key = true",
+                                                     vlm::redact_url(url)));
+      if (warnings != nullptr) warnings->push_back(std::move(*w));
+    }
   asio::io_context context;
   RealClock clock(context);
   vlm::HttpOptions http_options;
@@ -895,9 +1055,10 @@ result<RunReport> run_evaluation(const EvalConfig& c, const std::vector<EpisodeI
       return fail(errc::invalid_input,
                   fmt::format("{}: arm {}: {}", c.source, to_string(arm), ok.error_value().message));
   const std::string hash = config_hash(c);
-  Manifest manifest{version_string,      hash,       options.set_name,
-                    set_hash(set),       set.size(), options.shard_index,
-                    options.shard_count, c.run.arms, {}};
+  Manifest manifest{version_string,          hash,       options.set_name,
+                    set_hash(set),           set.size(), options.shard_index,
+                    options.shard_count,     c.run.arms, {},
+                    config_section_hashes(c)};
   for (const auto& id : set)
     if (std::find(manifest.seeds.begin(), manifest.seeds.end(), id.seed) == manifest.seeds.end())
       manifest.seeds.push_back(id.seed);
@@ -915,7 +1076,7 @@ result<RunReport> run_evaluation(const EvalConfig& c, const std::vector<EpisodeI
     if (l.config != hash)
       return fail(errc::invalid_input,
                   fmt::format("{} holds a line of config {} (this run: {})", report.results_path, l.config, hash));
-    done.insert(l.id().name() + " " + std::string(to_string(l.arm)));
+    if (!l.infra_failure) done.insert(l.id().name() + " " + std::string(to_string(l.arm)));  // else: run again
   }
   const std::vector<EpisodeId>& selected = options.only ? *options.only : set;
   std::vector<WorkItem> work;
@@ -933,16 +1094,20 @@ result<RunReport> run_evaluation(const EvalConfig& c, const std::vector<EpisodeI
   if (options.progress != nullptr) {
     std::vector<ResultLine> done_here;  // the lines of this run's episodes and arms
     for (const auto& l : existing->lines)
-      if (std::find(c.run.arms.begin(), c.run.arms.end(), l.arm) != c.run.arms.end() &&
+      if (!l.infra_failure && std::find(c.run.arms.begin(), c.run.arms.end(), l.arm) != c.run.arms.end() &&
           std::find(selected.begin(), selected.end(), l.id()) != selected.end())
         done_here.push_back(l);
     options.progress->started(selected.size(), c.run.arms, done_here);
   }
+  Halt halt(options, c.run.deadline_s);
   const result<void> ran = work.empty()      ? result<void>{}
-                           : remote_parts(c) ? run_real(c, hash, work, sink, options)
-                                             : run_virtual(c, hash, work, sink, options);
+                           : remote_parts(c) ? run_real(c, hash, work, sink, options, halt)
+                                             : run_virtual(c, hash, work, sink, options, halt);
   report.ran = sink.written();
-  report.interrupted = stop_requested(options) && report.ran + report.skipped < report.total;
+  report.infra_failures = sink.infra_failures();
+  report.cancelled = halt.episodes_cancelled;
+  report.deadline_passed = halt.deadline_passed();
+  report.interrupted = halt.stopping() && report.ran + report.skipped < report.total;
   if (report.interrupted && options.progress != nullptr) options.progress->stopping();
   if (!ran) report.failure = ran.error_value();
   return report;

@@ -13,7 +13,7 @@ namespace spotter::eval {
 
 result<std::vector<ResultLine>> merge_results(const std::vector<std::string>& paths) {
   std::vector<ResultLine> all;
-  std::map<std::string, std::string> seen;  // "TASK:SEED:EPISODE arm" -> where
+  std::map<std::string, std::pair<std::string, std::size_t>> seen;  // "TASK:SEED:EPISODE arm" -> where, index
   std::string config, config_from;
   for (const auto& path : paths) {
     auto file = read_results(path);
@@ -31,8 +31,15 @@ result<std::vector<ResultLine>> merge_results(const std::vector<std::string>& pa
                                                      where, line.config, config_from, config));
       }
       const std::string key = line.id().name() + " " + std::string(to_string(line.arm));
-      if (auto [it, fresh] = seen.emplace(key, where); !fresh)
-        return fail(errc::invalid_input, fmt::format("{}: {} is also at {}", where, key, it->second));
+      if (auto [it, fresh] = seen.emplace(key, std::pair(where, all.size())); !fresh) {
+        ResultLine& earlier = all[it->second.second];
+        // An infrastructure failure is superseded by the line of its rerun; any other line is there once.
+        if (!earlier.infra_failure)
+          return fail(errc::invalid_input, fmt::format("{}: {} is also at {}", where, key, it->second.first));
+        earlier = std::move(line);
+        it->second.first = where;
+        continue;
+      }
       all.push_back(std::move(line));
     }
   }
@@ -46,6 +53,8 @@ Summary summarize_results(std::vector<ResultLine> lines, const FamilyOf& family,
     return std::tie(a.task, a.seed, a.episode, a.arm) < std::tie(b.task, b.seed, b.episode, b.arm);
   });
   Summary s;
+  // Infrastructure failures say nothing of the policy or the supervisor: counted, never in a rate.
+  s.infra_failures = static_cast<int>(std::erase_if(lines, [](const ResultLine& l) { return l.infra_failure; }));
   std::vector<Arm> arms;
   std::set<std::string> others;
   for (const auto& l : lines) {
@@ -188,6 +197,11 @@ std::string render(const Summary& s) {
       out += fmt::format("{:<28} {:11} {:16.1f} {:12.1f} {:16.1f}\n", label(a.arm), a.inferences, a.inference_ms,
                          a.inference_server_ms, a.inference_ms - a.inference_server_ms);
   }
+  if (s.infra_failures > 0)
+    out += fmt::format(
+        "\n{} episode(s) were cut short by a server (infrastructure failures) and are left out of "
+        "every figure;\nthe same `spotter run` command runs them again.\n",
+        s.infra_failures);
   return out;
 }
 

@@ -17,10 +17,18 @@ Array image_array(const Image& image) {
                            std::string(reinterpret_cast<const char*>(image.rgb.get()), image.size_bytes()));
 }
 
-/// A scalar or one-element integer array.
-std::optional<std::int64_t> integer_of(const Array& a) {
-  if (a.elements() != 1 || a.dtype == DType::f4 || a.dtype == DType::f8) return std::nullopt;
-  return static_cast<std::int64_t>(a.number(0));
+/// A metadata member that must be there, with its name in the error.
+result<const json::Value*> member(const json::Value& meta, std::string_view key) {
+  const json::Value* v = meta.find(key);
+  if (v == nullptr) return fail(errc::invalid_reply, fmt::format("the reply's metadata has no '{}'", key));
+  return v;
+}
+
+/// The first element of an array that is not finite, or -1.
+std::int64_t first_not_finite(const Array& a) {
+  for (std::int64_t i = 0; i < a.elements(); ++i)
+    if (!std::isfinite(a.number(i))) return i;
+  return -1;
 }
 
 }  // namespace
@@ -33,7 +41,21 @@ result<std::string> encode_infer_request(const NpzInferRequest& r, bool deflate)
                 fmt::format("task_description must be 1-4096 characters (is {})", r.task_description.size()));
   if (r.num_queries < 1 || r.num_queries > 32)
     return fail(errc::invalid_input, fmt::format("num_queries must be 1-32 (is {})", r.num_queries));
-  std::string metadata = fmt::format("{{\"protocol_version\":{},\"request_id\":", npz_protocol_version);
+  if (r.denoising_steps < 1 || r.denoising_steps > 100)
+    return fail(errc::invalid_input,
+                fmt::format("num_denoising_steps_action must be 1-100 (is {})", r.denoising_steps));
+  // The server's seeds are seed .. seed + K - 1, each an int64.
+  if (r.seed > std::uint64_t(INT64_MAX) - static_cast<std::uint64_t>(r.num_queries))
+    return fail(errc::invalid_input, fmt::format("seed must be at most 2^63 - 1 - {} for {} queries (is {})",
+                                                 r.num_queries, r.num_queries, r.seed));
+  if (!valid_utf8(r.task_description))
+    return fail(errc::invalid_input,
+                fmt::format("task_description is not valid UTF-8 (byte {})", first_invalid_utf8(r.task_description)));
+  for (std::size_t i = 0; i < r.proprio.size(); ++i)
+    if (!std::isfinite(r.proprio[i]))
+      return fail(errc::invalid_input, fmt::format("proprio[{}] is not finite: the arm's state is unknown", i));
+  std::string metadata =
+      fmt::format(R"({{"kind":"inference_request","protocol_version":{},"request_id":)", npz_protocol_version);
   append_json_string(metadata, r.request_id);
   metadata += ",\"task_description\":";
   append_json_string(metadata, r.task_description);
@@ -51,39 +73,49 @@ result<std::string> encode_infer_request(const NpzInferRequest& r, bool deflate)
 
 result<NpzInferReply> decode_infer_reply(std::string_view body, const NpzReplyCheck& check) {
   const auto bad = [&](std::string what) {
-    return fail(errc::invalid_reply, fmt::format("{}: {}", check.server, what));
+    return fail(errc::invalid_reply, fmt::format("{}: {}; not executed", check.server, what));
   };
-  auto arrays = read_npz(body);
+  // The arrays the client uses are inflated; the rest (the servers' future images) only counted in the limits.
+  static const std::vector<std::string_view> used{"__metadata__", "actions", "values", "seeds"};
+  auto arrays = read_npz(body, {}, &used);
   if (!arrays) return bad("the reply is not a valid NPZ archive: " + arrays.error_value().message);
-  NpzInferReply reply;
-  std::optional<std::int64_t> selected;
-  // Metadata: the protocol version and the request it answers (either may be absent; neither may disagree).
-  if (const Array* m = find(*arrays, "__metadata__")) {
-    if (m->dtype != DType::u1) return bad("__metadata__ is not a uint8 array");
-    if (m->bytes.size() > 64u << 10) return bad("__metadata__ is larger than 64 KB");
-    json::Limits limits;
-    limits.max_bytes = 64u << 10;
-    auto meta = json::parse(m->text(), limits);
-    if (!meta || !meta->is_object()) return bad("__metadata__ is not a JSON object");
-    if (const json::Value* v = meta->find("protocol_version"))
-      if (!v->is_number() || v->number() != npz_protocol_version)
-        return bad(fmt::format("the reply speaks protocol version {}, not {}",
-                               v->is_number() ? fmt::format("{}", v->number()) : std::string("?"),
-                               npz_protocol_version));
-    if (const json::Value* v = meta->find("request_id"))
-      if (!v->is_string() || v->string() != check.request_id)
-        return bad(fmt::format("the reply answers request '{}', not '{}'; not executed",
-                               v->is_string() ? printable_excerpt(v->string(), 130) : std::string("?"),
-                               check.request_id));
-    if (const json::Value* v = meta->find("selected_index"); v != nullptr && v->is_number())
-      selected = static_cast<std::int64_t>(v->number());
-    if (const json::Value* v = meta->find("elapsed_seconds"); v != nullptr && v->is_number())
-      reply.elapsed_s = v->number();
-  }
+  // Metadata, as the reference's validator reads it: every field present and of its type.
+  const Array* m = find(*arrays, "__metadata__");
+  if (m == nullptr) return bad("the reply has no '__metadata__'");
+  if (m->dtype != DType::u1 || m->shape.size() != 1) return bad("'__metadata__' is not a 1-D uint8 array");
+  if (m->bytes.size() > 64u << 10) return bad("'__metadata__' is larger than 64 KB");
+  json::Limits limits;
+  limits.max_bytes = 64u << 10;
+  auto meta = json::parse(m->text(), limits);
+  if (!meta) return bad("'__metadata__' is not JSON: " + meta.error_value().message);
+  if (!meta->is_object()) return bad("'__metadata__' is not a JSON object");
+  auto kind = member(*meta, "kind");
+  auto version = member(*meta, "protocol_version");
+  auto request_id = member(*meta, "request_id");
+  auto selected = member(*meta, "selected_index");
+  auto elapsed = member(*meta, "elapsed_seconds");
+  for (const auto* field : {&kind, &version, &request_id, &selected, &elapsed})
+    if (!*field) return bad(field->error_value().message);
+  if (!(*kind)->is_string() || (*kind)->string() != "inference_response")
+    return bad(fmt::format("the reply's 'kind' is {}, not \"inference_response\"",
+                           (*kind)->is_string() ? '"' + printable_excerpt((*kind)->string(), 60) + '"'
+                                                : std::string(json::type_name(**kind))));
+  if ((*version)->int64() != npz_protocol_version)
+    return bad(fmt::format(
+        "the reply's 'protocol_version' is {}, not {}",
+        (*version)->is_number() ? fmt::format("{}", (*version)->number()) : std::string(json::type_name(**version)),
+        npz_protocol_version));
+  if (!(*request_id)->is_string()) return bad("the reply's 'request_id' is not a string");
+  if ((*request_id)->string() != check.request_id)
+    return bad(fmt::format("the reply answers request '{}', not '{}'", printable_excerpt((*request_id)->string(), 130),
+                           check.request_id));
+  if (!(*selected)->int64()) return bad("the reply's 'selected_index' is not an integer");
+  if (!(*elapsed)->is_number() || !std::isfinite((*elapsed)->number()) || (*elapsed)->number() < 0)
+    return bad("the reply's 'elapsed_seconds' is not a finite number >= 0");
+  // Arrays: float64 actions [N, chunk, D], float64 values [N], int64 seeds [N], all finite.
   const Array* actions = find(*arrays, "actions");
   if (actions == nullptr) return bad("the reply has no 'actions' array");
-  if (actions->dtype != DType::f8 && actions->dtype != DType::f4)
-    return bad(fmt::format("'actions' is {}, not float64", descr(actions->dtype)));
+  if (actions->dtype != DType::f8) return bad(fmt::format("'actions' is {}, not float64 (<f8)", descr(actions->dtype)));
   if (actions->shape.size() != 3)
     return bad(fmt::format("'actions' has {} dimensions; [N, chunk, D] was expected", actions->shape.size()));
   const std::int64_t n = actions->shape[0], horizon = actions->shape[1], dims = actions->shape[2];
@@ -92,33 +124,32 @@ result<NpzInferReply> decode_infer_reply(std::string_view body, const NpzReplyCh
   if (dims != check.action_dims)
     return bad(fmt::format("'actions' are {}-D; {}-D were expected", dims, check.action_dims));
   if (horizon < 1 || horizon > 4096) return bad(fmt::format("'actions' has a chunk of {} steps", horizon));
-  if (const Array* v = find(*arrays, "values")) {
-    if (v->elements() != n || v->shape.size() != 1) return bad("'values' does not hold one value per candidate");
-    for (std::int64_t i = 0; i < n; ++i) reply.values.push_back(v->number(i));
+  if (const std::int64_t i = first_not_finite(*actions); i >= 0)  // any candidate's, as the reference refuses it
+    return bad(fmt::format("non-finite action (candidate {}, step {}, dimension {})", i / (horizon * dims),
+                           i / dims % horizon, i % dims));
+  const Array* values = find(*arrays, "values");
+  if (values == nullptr) return bad("the reply has no 'values' array");
+  if (values->dtype != DType::f8 || values->shape != std::vector<std::int64_t>{n})
+    return bad(fmt::format("'values' is not float64[{}] (one value per candidate)", n));
+  if (const std::int64_t i = first_not_finite(*values); i >= 0)
+    return bad(fmt::format("'values' holds a value that is not finite (candidate {})", i));
+  const Array* seeds = find(*arrays, "seeds");
+  if (seeds == nullptr) return bad("the reply has no 'seeds' array");
+  if (seeds->dtype != DType::i8 || seeds->shape != std::vector<std::int64_t>{n})
+    return bad(fmt::format("'seeds' is not int64[{}] (one seed per candidate)", n));
+  const std::int64_t index = *(*selected)->int64();
+  if (index < 0 || index >= n) return bad(fmt::format("'selected_index' {} is outside the {} candidates", index, n));
+  NpzInferReply reply;
+  reply.selected_index = static_cast<int>(index);
+  reply.elapsed_s = (*elapsed)->number();
+  for (std::int64_t i = 0; i < n; ++i) {
+    reply.values.push_back(values->number(i));
+    std::int64_t seed = 0;
+    std::memcpy(&seed, seeds->bytes.data() + i * 8, 8);  // exact: a double holds 53 bits
+    reply.seeds.push_back(seed);
   }
-  if (const Array* s = find(*arrays, "seeds")) {
-    if (s->elements() != n || s->shape.size() != 1 || (s->dtype != DType::i8 && s->dtype != DType::i4))
-      return bad("'seeds' is not an integer array with one seed per candidate");
-    for (std::int64_t i = 0; i < n; ++i) reply.seeds.push_back(static_cast<std::int64_t>(s->number(i)));
-  }
-  if (const Array* s = find(*arrays, "selected_index")) {
-    selected = integer_of(*s);
-    if (!selected) return bad("'selected_index' is not one integer");
-  }
-  if (const Array* e = find(*arrays, "elapsed_seconds"); e != nullptr && e->elements() == 1)
-    reply.elapsed_s = e->number(0);
-  if (!selected) {
-    // No selection: the candidate of highest value (the server's rule), or the only one.
-    selected = 0;
-    for (std::size_t i = 1; i < reply.values.size(); ++i)
-      if (reply.values[i] > reply.values[static_cast<std::size_t>(*selected)]) selected = static_cast<std::int64_t>(i);
-  }
-  if (*selected < 0 || *selected >= n)
-    return bad(fmt::format("'selected_index' {} is outside the {} candidates", *selected, n));
-  reply.selected_index = static_cast<int>(*selected);
-  if (reply.elapsed_s && (!std::isfinite(*reply.elapsed_s) || *reply.elapsed_s < 0)) reply.elapsed_s.reset();
   reply.actions.resize(horizon, dims);
-  const std::int64_t base = *selected * horizon * dims;
+  const std::int64_t base = index * horizon * dims;
   for (std::int64_t r = 0; r < horizon; ++r)
     for (std::int64_t c = 0; c < dims; ++c) reply.actions(r, c) = actions->number(base + r * dims + c);
   return reply;

@@ -242,9 +242,17 @@ result<Array> parse_header(std::string_view header, const NpzLimits& limits, boo
   return a;
 }
 
+/// parse_npy, taking the data from `owned` (the file's own buffer) instead of copying it when it is given.
+result<Array> parse_npy_from(std::string_view file, const NpzLimits& limits, std::string* owned);
+
 }  // namespace
 
 result<Array> parse_npy(std::string_view file, const NpzLimits& limits) {
+  return parse_npy_from(file, limits, nullptr);
+}
+
+namespace {
+result<Array> parse_npy_from(std::string_view file, const NpzLimits& limits, std::string* owned) {
   if (file.size() < 10 || file.substr(0, 6) != npy_magic)
     return fail(errc::invalid_input, "not a .npy file (no magic)");
   const auto major = static_cast<unsigned char>(file[6]);
@@ -281,10 +289,16 @@ result<Array> parse_npy(std::string_view file, const NpzLimits& limits) {
   if (data.size() != count * item)
     return fail(errc::invalid_input,
                 fmt::format("the .npy data is {} bytes; its shape and dtype need {}", data.size(), count * item));
-  array->bytes.assign(data);
+  if (owned != nullptr) {  // the header moves out of the buffer in place: a large array is never held twice
+    owned->erase(0, offset + header_len);
+    array->bytes = std::move(*owned);
+  } else {
+    array->bytes.assign(data);
+  }
   if (big) swap_bytes(array->bytes, array->dtype);
   return array;
 }
+}  // namespace
 
 std::string format_npy(const Array& array) {
   std::string shape;
@@ -325,7 +339,8 @@ std::string zip_message(zip_error_t* e) {
 
 }  // namespace
 
-result<std::vector<NamedArray>> read_npz(std::string_view archive, const NpzLimits& limits) {
+result<std::vector<NamedArray>> read_npz(std::string_view archive, const NpzLimits& limits,
+                                         const std::vector<std::string_view>* only) {
   if (archive.size() > limits.max_archive_bytes)
     return fail(errc::invalid_input,
                 fmt::format("the archive is {} bytes (the limit is {})", archive.size(), limits.max_archive_bytes));
@@ -367,6 +382,10 @@ result<std::vector<NamedArray>> read_npz(std::string_view archive, const NpzLimi
     name.remove_suffix(4);
     if (find(arrays, name) != nullptr)
       return fail(errc::invalid_input, fmt::format("the archive holds '{}' twice", std::string(name)));
+    if (only != nullptr && std::find(only->begin(), only->end(), name) == only->end()) {
+      arrays.push_back(NamedArray{std::string(name), Array{}, false});  // named, counted, not inflated
+      continue;
+    }
     std::unique_ptr<zip_file_t, FileCloser> file(zip_fopen_index(zip.get(), static_cast<zip_uint64_t>(i), 0));
     if (!file)
       return fail(errc::invalid_input, fmt::format("cannot open '{}': {}", std::string(name), zip_strerror(zip.get())));
@@ -384,7 +403,8 @@ result<std::vector<NamedArray>> read_npz(std::string_view archive, const NpzLimi
       return fail(errc::invalid_input, fmt::format("'{}' holds {} bytes, not the {} its directory entry declares",
                                                    std::string(name), got, st.size));
     bytes.resize(got);
-    auto array = parse_npy(bytes, limits);
+    const std::string_view file_view = bytes;
+    auto array = parse_npy_from(file_view, limits, &bytes);
     if (!array)
       return fail(errc::invalid_input, fmt::format("'{}': {}", std::string(name), array.error_value().message));
     arrays.push_back(NamedArray{std::string(name), std::move(*array)});

@@ -405,11 +405,18 @@ task<result<ActionChunk>> OpenpiPolicy::call(const Observation& observation, std
     ++counters_.attempts;
     if (observer_) observer_(a);
   };
+  bool reconnected = false;  // this call opened a connection: its next attempt says so
   for (;;) {
-    if (steady::now() >= until)
-      co_return fail(errc::timeout, fmt::format("{}: the inference's deadline passed{}", options_.url,
-                                                last_error.empty() ? "" : " (last: " + last_error + ")"));
+    if (steady::now() >= until) {
+      PolicyAttempt a;  // the trace shows a call its deadline ended, not only the episode's failure
+      a.url = options_.url;
+      a.error =
+          fmt::format("the inference's deadline passed{}", last_error.empty() ? "" : " (last: " + last_error + ")");
+      report(a);
+      co_return fail(errc::timeout, fmt::format("{}: {}", options_.url, a.error));
+    }
     if (!socket_ || !socket_->is_open()) {
+      reconnected = connected_before_;
       auto connected = co_await connect_once(std::min(until, steady::now() + options_.connect_timeout));
       if (!connected) {
         last_error = connected.error_value().message;
@@ -424,9 +431,25 @@ task<result<ActionChunk>> OpenpiPolicy::call(const Observation& observation, std
         continue;
       }
     }
+    // Strict alternation is openpi's only pairing: a frame that came while no request was outstanding (a second
+    // reply, a reply to a call that timed out) would be read as this observation's answer and run one
+    // observation late. Drop the connection with it unread and send this observation on a new one.
+    if (socket_->has_unread_input()) {
+      ++counters_.refused;
+      PolicyAttempt a;
+      a.url = options_.url;
+      a.error =
+          "the server sent a frame while no request was outstanding (a second or late reply); not executed, "
+          "reconnecting";
+      a.retried = true;
+      report(a);
+      socket_->abort();
+      continue;
+    }
     const auto sent = steady::now();
     PolicyAttempt a;
     a.url = options_.url;
+    a.reconnected = std::exchange(reconnected, false);
     result<WsMessage> reply = fail(errc::unavailable, "not sent");
     if (auto sent_ok = co_await socket_->send(*request, until); sent_ok)
       reply = co_await socket_->receive(until);
@@ -441,10 +464,11 @@ task<result<ActionChunk>> OpenpiPolicy::call(const Observation& observation, std
       co_return fail(errc::adapter_failure, fmt::format("{}: {}", options_.url, a.error));
     }
     if (!reply) {
-      const std::optional<int> code = socket_->close_code();
       a.error = reply.error_value().describe();
       last_error = reply.error_value().message;
-      const bool dropped = reply.error_value().code == errc::unavailable && code != 1011;
+      // A close without a traceback before it is a dropped connection, 1011 too: websockets' keepalive closes
+      // with 1011 when a pong is late (the traceback case returned above).
+      const bool dropped = reply.error_value().code == errc::unavailable;
       a.retried = dropped && steady::now() + backoff < until;
       report(a);
       socket_->abort();
@@ -468,6 +492,7 @@ task<result<ActionChunk>> OpenpiPolicy::call(const Observation& observation, std
       co_return fail(decoded.error_value().code, fmt::format("{}: {}", options_.url, decoded.error_value().message));
     }
     a.server_time = decoded->server_time;
+    if (a.server_time_exceeds()) decoded->chunk.server_time.reset();  // reported in the trace, never the call's time
     report(a);
     co_return std::move(decoded->chunk);
   }

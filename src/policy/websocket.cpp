@@ -152,6 +152,25 @@ std::string_view take(WebSocket::State& s, std::size_t n) {
   return out;
 }
 
+/// Appends a data frame's `n` payload bytes to `out`: what the inbox holds, then the rest read straight into `out`.
+task<result<void>> read_payload(WebSocket::State& s, std::size_t n, std::string& out) {
+  const std::size_t buffered = std::min(n, s.inbox.size() - s.consumed);
+  const std::size_t old = out.size();
+  if (out.capacity() < old + n)  // doubling, but never past the limit (checked before the frame is read)
+    out.reserve(std::min(std::max(old + n, 2 * out.capacity()), std::max(old + n, s.options.max_message_bytes)));
+  out.append(take(s, buffered));
+  if (buffered == n) co_return result<void>{};
+  out.resize(old + n);
+  asio::error_code ec;
+  co_await asio::async_read(s.socket, asio::buffer(out.data() + old + buffered, n - buffered),
+                            asio::redirect_error(asio::use_awaitable, ec));
+  if (ec) {
+    out.resize(old + buffered);
+    co_return unexpected{io_error(s, "reading a frame", ec)};
+  }
+  co_return result<void>{};
+}
+
 task<result<void>> write_frame(WebSocket::State& s, std::uint8_t op, std::string_view payload) {
   std::string frame;
   frame.reserve(payload.size() + 14);
@@ -190,6 +209,12 @@ std::optional<int> WebSocket::close_code() const noexcept { return state_->close
 void WebSocket::abort() noexcept {
   asio::error_code ignored;
   state_->socket.close(ignored);
+}
+bool WebSocket::has_unread_input() const noexcept {
+  if (state_->inbox.size() > state_->consumed) return true;
+  asio::error_code ec;
+  const std::size_t waiting = state_->socket.is_open() ? state_->socket.available(ec) : 0;
+  return !ec && waiting > 0;
 }
 
 task<result<std::unique_ptr<WebSocket>>> WebSocket::connect(asio::any_io_executor executor, std::string url,
@@ -314,6 +339,24 @@ task<result<WsMessage>> WebSocket::receive(deadline until) {
     if (!control && message.payload.size() + length > s.options.max_message_bytes)
       co_return co_await protocol_error(1009,
                                         fmt::format("a message is longer than {} bytes", s.options.max_message_bytes));
+    if (!control) {
+      // Data goes straight into the message, which never grows past the limit: no second copy of a large frame
+      // in the inbox, and endless continuation frames are refused when they reach the limit.
+      if (op == continuation && !in_message)
+        co_return co_await protocol_error(1002, "a continuation frame starts no message");
+      if (op != continuation && in_message)
+        co_return co_await protocol_error(1002, "a new message began inside a fragmented one");
+      if (op != continuation) {
+        in_message = true;
+        message.text = op == text_frame;
+      }
+      if (auto got = co_await read_payload(s, static_cast<std::size_t>(length), message.payload); !got)
+        co_return unexpected{got.error_value()};
+      if (!fin) continue;
+      if (message.text && !valid_utf8(message.payload))
+        co_return co_await protocol_error(1007, "a text message is not valid UTF-8");
+      co_return message;
+    }
     if (auto got = co_await fill(s, static_cast<std::size_t>(length), "reading a frame"); !got)
       co_return unexpected{got.error_value()};
     const std::string_view payload = take(s, static_cast<std::size_t>(length));
@@ -339,18 +382,7 @@ task<result<WsMessage>> WebSocket::receive(deadline until) {
       co_return fail(errc::unavailable, fmt::format("{}: the server closed the connection with code {}{}", s.peer, code,
                                                     reason.empty() ? "" : ": " + reason));
     }
-    if (op == continuation) {
-      if (!in_message) co_return co_await protocol_error(1002, "a continuation frame starts no message");
-    } else {
-      if (in_message) co_return co_await protocol_error(1002, "a new message began inside a fragmented one");
-      in_message = true;
-      message.text = op == text_frame;
-    }
-    message.payload.append(payload);
-    if (!fin) continue;
-    if (message.text && !valid_utf8(message.payload))
-      co_return co_await protocol_error(1007, "a text message is not valid UTF-8");
-    co_return message;
+    co_return co_await protocol_error(1002, fmt::format("a control frame has the unknown opcode {}", op));
   }
 }
 

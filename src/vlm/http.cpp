@@ -15,6 +15,7 @@
 #include <asio/this_coro.hpp>
 #include <asio/use_awaitable.hpp>
 #include <cctype>
+#include <charconv>
 #include <cstdlib>
 #include <mutex>
 #include <unordered_map>
@@ -54,18 +55,29 @@ std::string no_proxy_list() {
 
 }  // namespace
 
+// A response's header lines: enough for any real server, small beside the body limit.
+constexpr std::size_t max_header_bytes = 256u << 10;
+constexpr std::size_t max_header_lines = 500;
+
 struct HttpClient::Impl : std::enable_shared_from_this<Impl> {
   struct Transfer {
-    explicit Transfer(const asio::any_io_executor& ex) : signal(ex, asio::steady_timer::time_point::max()) {}
+    explicit Transfer(const asio::any_io_executor& ex)
+        : signal(ex, asio::steady_timer::time_point::max()), stall_timer(ex) {}
     CURL* easy = nullptr;
     curl_slist* header_list = nullptr;
     HttpRequest request;
     HttpResponse response;
     std::size_t limit = 0;
-    bool too_large = false;
+    bool too_large = false;          // the body, declared or received, is over the limit
+    std::size_t header_bytes = 0;    // of the response's header lines, all together
+    bool headers_too_large = false;  // over max_header_bytes or max_header_lines
+    std::size_t header_lines = 0;
+    std::chrono::steady_clock::time_point last_byte;  // sent or received: the stall detector's clock
+    curl_off_t seen_down = 0, seen_up = 0;            // the progress callback's last counts
     char error[CURL_ERROR_SIZE] = {};
     std::optional<result<HttpResponse>> outcome;
     asio::steady_timer signal;  // cancelled when the outcome is set
+    asio::steady_timer stall_timer;
   };
   struct Socket {
     explicit Socket(asio::posix::stream_descriptor d) : descriptor(std::move(d)) {}
@@ -102,6 +114,7 @@ struct HttpClient::Impl : std::enable_shared_from_this<Impl> {
     transfers.erase(t->easy);
     release(*t);
     t->outcome = std::move(outcome);
+    t->stall_timer.cancel();
     t->signal.cancel();
   }
 
@@ -138,20 +151,57 @@ struct HttpClient::Impl : std::enable_shared_from_this<Impl> {
   static std::size_t on_body(char* data, std::size_t size, std::size_t count, void* transfer_ptr) {
     auto* t = static_cast<Transfer*>(transfer_ptr);
     const std::size_t n = size * count;
-    if (t->response.body.size() + n > t->limit) {
+    t->last_byte = std::chrono::steady_clock::now();
+    std::string& body = t->response.body;
+    if (body.size() + n > t->limit) {
       t->too_large = true;
       return 0;  // aborts the transfer (CURLE_WRITE_ERROR)
     }
-    t->response.body.append(data, n);
+    // Grow by doubling but never past the limit: a reply at the limit costs the limit, not twice it.
+    if (body.size() + n > body.capacity())
+      body.reserve(std::min(t->limit, std::max(body.size() + n, 2 * body.capacity())));
+    body.append(data, n);
     return n;
   }
   static std::size_t on_header(char* data, std::size_t size, std::size_t count, void* transfer_ptr) {
     auto* t = static_cast<Transfer*>(transfer_ptr);
     const std::string_view line(data, size * count);
-    if (line.rfind("HTTP/", 0) == 0) t->response.headers.clear();  // a new response (after 100 or a redirect)
-    if (const auto colon = line.find(':'); colon != std::string_view::npos)
-      t->response.headers.emplace_back(lower(trim(line.substr(0, colon))), trim(line.substr(colon + 1)));
+    t->last_byte = std::chrono::steady_clock::now();
+    if (line.rfind("HTTP/", 0) == 0) {  // a new response (after 100 or a redirect)
+      t->response.headers.clear();
+      t->header_bytes = t->header_lines = 0;
+    }
+    t->header_bytes += line.size();
+    if (t->header_bytes > max_header_bytes || ++t->header_lines > max_header_lines) {
+      t->headers_too_large = true;
+      return 0;  // aborts the transfer
+    }
+    if (const auto colon = line.find(':'); colon != std::string_view::npos) {
+      auto& [name, value] =
+          t->response.headers.emplace_back(lower(trim(line.substr(0, colon))), trim(line.substr(colon + 1)));
+      // A declared body over the limit is refused now, not after the deadline has run out reading it. A length
+      // that is not a number is left to curl, which refuses it.
+      if (name == "content-length") {
+        std::size_t declared = 0;
+        const auto [end, ec] = std::from_chars(value.data(), value.data() + value.size(), declared);
+        if (ec == std::errc::result_out_of_range || (ec == std::errc{} && declared > t->limit)) {
+          t->too_large = true;
+          return 0;
+        }
+        if (ec == std::errc{} && end == value.data() + value.size()) t->response.body.reserve(declared);
+      }
+    }
     return size * count;
+  }
+  // Any byte moved either way is progress: an upload that takes long is not a stall.
+  static int on_progress(void* transfer_ptr, curl_off_t, curl_off_t down, curl_off_t, curl_off_t up) {
+    auto* t = static_cast<Transfer*>(transfer_ptr);
+    if (down != t->seen_down || up != t->seen_up) {
+      t->seen_down = down;
+      t->seen_up = up;
+      t->last_byte = std::chrono::steady_clock::now();
+    }
+    return 0;
   }
   static int on_sockopt(void* self_ptr, curl_socket_t, curlsocktype purpose) {
     if (purpose == CURLSOCKTYPE_IPCXN) ++static_cast<Impl*>(self_ptr)->opened;
@@ -199,13 +249,14 @@ struct HttpClient::Impl : std::enable_shared_from_this<Impl> {
         continue;
       }
       const std::string where = fmt::format("{} {}", t->request.method, redact_url(t->request.url));
+      // An oversized reply is the server's fault and the same again on a retry: invalid, not unavailable.
       if (t->too_large)
-        finish(t, fail(errc::unavailable, fmt::format("{}: the response is larger than {} bytes", where, t->limit)));
-      else if (code == CURLE_OPERATION_TIMEDOUT &&
-               std::string_view(t->error).find("too slow") != std::string_view::npos)
-        finish(t, fail(errc::timeout,
-                       fmt::format("{}: stalled: no byte arrived for {} s", where,
-                                   std::chrono::duration_cast<std::chrono::seconds>(options.stall_after).count())));
+        finish(t, fail(errc::invalid_reply, fmt::format("{}: the response is larger than {} bytes", where, t->limit)));
+      else if (t->headers_too_large || code == CURLE_OUT_OF_MEMORY)  // curl's own limit: 100 KB a header line
+        finish(t, fail(errc::invalid_reply,
+                       fmt::format("{}: the response's headers are over the limit ({} bytes, {} lines, or curl's "
+                                   "100 KB for one line)",
+                                   where, max_header_bytes, max_header_lines)));
       else if (code == CURLE_OPERATION_TIMEDOUT)
         finish(t, fail(errc::timeout,
                        fmt::format("{}: no complete response within {} ms", where,
@@ -240,12 +291,9 @@ struct HttpClient::Impl : std::enable_shared_from_this<Impl> {
     curl_easy_setopt(
         easy, CURLOPT_CONNECTTIMEOUT_MS,
         static_cast<long>(std::chrono::duration_cast<std::chrono::milliseconds>(options.connect_timeout).count()));
-    if (options.stall_after >= std::chrono::seconds(1)) {  // the stall detector: less than 1 byte/s for that long
-      curl_easy_setopt(easy, CURLOPT_LOW_SPEED_LIMIT, 1L);
-      curl_easy_setopt(
-          easy, CURLOPT_LOW_SPEED_TIME,
-          static_cast<long>(std::chrono::duration_cast<std::chrono::seconds>(options.stall_after).count()));
-    }
+    curl_easy_setopt(easy, CURLOPT_XFERINFOFUNCTION, &Impl::on_progress);
+    curl_easy_setopt(easy, CURLOPT_XFERINFODATA, t.get());
+    curl_easy_setopt(easy, CURLOPT_NOPROGRESS, 0L);
     curl_easy_setopt(easy, CURLOPT_SSL_VERIFYPEER, options.verify_tls ? 1L : 0L);
     curl_easy_setopt(easy, CURLOPT_SSL_VERIFYHOST, options.verify_tls ? 2L : 0L);
     curl_easy_setopt(easy, CURLOPT_NOPROXY, no_proxy.c_str());
@@ -267,7 +315,26 @@ struct HttpClient::Impl : std::enable_shared_from_this<Impl> {
       release(*t);
       return fail(errc::unavailable, "curl_multi_add_handle failed");
     }
+    t->last_byte = std::chrono::steady_clock::now();
+    if (options.stall_after > duration::zero()) watch_stall(t);
     return t;
+  }
+
+  // The stall detector, on the clock: no byte sent or received for stall_after ends the transfer. (curl's
+  // low-speed limit is an average over its window: it aborts a live 1 byte/s reply and fires late on silence.)
+  void watch_stall(const std::shared_ptr<Transfer>& t) {
+    const auto stall = std::chrono::duration_cast<std::chrono::steady_clock::duration>(options.stall_after);
+    t->stall_timer.expires_at(t->last_byte + stall);
+    t->stall_timer.async_wait(
+        [weak = weak_from_this(), weak_t = std::weak_ptr<Transfer>(t), stall](const asio::error_code& ec) {
+          auto me = weak.lock();
+          auto t = weak_t.lock();
+          if (ec || !me || !t || t->outcome) return;
+          if (std::chrono::steady_clock::now() - t->last_byte < stall) return me->watch_stall(t);  // bytes came
+          const std::string where = fmt::format("{} {}", t->request.method, redact_url(t->request.url));
+          me->finish(t, fail(errc::timeout, fmt::format("{}: stalled: no byte arrived for {:g} s", where,
+                                                        std::chrono::duration<double>(stall).count())));
+        });
   }
 
   asio::any_io_executor executor;

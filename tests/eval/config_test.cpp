@@ -192,3 +192,32 @@ TEST_CASE("each arm's episode configuration is its documented schedule", "[eval]
   CHECK(config(Arm::spotter).lead_limit_chunks == 7);
   CHECK(config(Arm::sync).lead_limit_chunks == 1);  // K = W for pi0.5
 }
+
+TEST_CASE("a refused base URL is the one message, not followed by a wrong second one", "[eval][config]") {
+  const std::string message =
+      message_of("[supervisor]\nkind = \"vlm\"\nmodel = \"m\"\nurls = [\"http://gpu-7:8000/?token=x\"]\n");
+  CHECK_THAT(message, Catch::Contains("has a query string or a fragment"));
+  CHECK_THAT(message, !Catch::Contains("needs supervisor.urls"));
+}
+
+TEST_CASE("the config echo writes control characters escaped and reads back to the same values", "[eval][config]") {
+  auto c = parse_config("[run]\nset = \"sets/\\u001b[2Jx.txt\"\nout = \"out/\\u0007bell\"\n", "configs/x.toml");
+  REQUIRE(c);
+  CHECK(c->run.set == "sets/\x1b[2Jx.txt");
+  const std::string echo = to_toml(*c);
+  CHECK(echo.find('\x1b') == std::string::npos);
+  CHECK(echo.find('\x07') == std::string::npos);
+  CHECK_THAT(echo, Catch::Contains(R"(set = "sets/\u001B[2Jx.txt")"));
+  auto back = parse_config(echo, "echo");
+  REQUIRE(back);
+  CHECK(back->run.set == c->run.set);
+  CHECK(back->run.out == c->run.out);
+  CHECK(config_hash(*back) == config_hash(*c));
+}
+
+TEST_CASE("a file name that cannot be read is quoted escaped, never raw to the terminal", "[eval][config]") {
+  auto missing = load_config("/nonexistent/\x1b[2J\xff.toml");
+  REQUIRE_FALSE(missing);
+  CHECK_THAT(missing.error_value().message, Catch::Contains("cannot read /nonexistent/\\u001b[2J\\xff.toml"));
+  CHECK(missing.error_value().message.find('\x1b') == std::string::npos);
+}

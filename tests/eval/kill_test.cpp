@@ -69,8 +69,8 @@ std::size_t complete_lines(const std::string& path) {
 /// Runs `spotter run` until `ready()` holds (checked whenever a file in OUT or OUT/traces changes), then sends
 /// `signal`. Returns false if the run ended by itself first; `status` is its wait status.
 template <class Ready>
-bool run_until(const std::string& config, const std::string& out, Ready ready, int signal, int* status_out,
-               bool traces) {
+bool run_until(const std::string& config, const std::string& out, Ready ready, int signal, int* status_out, bool traces,
+               int then = 0, int* then_status = nullptr) {
   std::filesystem::create_directories(out);
   const int watch = ::inotify_init1(IN_CLOEXEC | IN_NONBLOCK);
   REQUIRE(watch >= 0);
@@ -85,6 +85,7 @@ bool run_until(const std::string& config, const std::string& out, Ready ready, i
       watching_traces = ::inotify_add_watch(watch, (out + "/traces").c_str(), IN_MODIFY | IN_CREATE) >= 0;
     if (ready()) {
       ::kill(pid, signal);
+      if (then != 0) ::kill(pid, then);  // another signal: not merged with the first, even if still pending
       killed = true;
       break;
     }
@@ -100,6 +101,7 @@ bool run_until(const std::string& config, const std::string& out, Ready ready, i
   ::close(watch);
   if (killed && signal == SIGKILL) CHECK((WIFSIGNALED(status) && WTERMSIG(status) == SIGKILL));
   if (status_out != nullptr) *status_out = status;
+  if (then_status != nullptr) *then_status = status;
   return killed;
 }
 
@@ -147,6 +149,32 @@ TEST_CASE("SIGINT and SIGTERM stop a run after the episodes in flight are writte
     CHECK(complete_lines(out + "/results.jsonl") == 12);
     std::filesystem::remove_all(dir);
   }
+}
+
+TEST_CASE("a second signal cancels the episodes in flight at once: their lines are not written, the resume runs them",
+          "[eval][kill][cancel]") {
+  const std::string dir = fresh_directory("twice");
+  const std::string config = write_fixture(dir), out = dir + "/out";
+  const std::string reference = dir + "/reference";
+  REQUIRE(wait_exit(spawn_run(config, reference)) == 0);
+  const std::string results = out + "/results.jsonl";
+  std::size_t at_signal = 0;
+  // SIGINT, then SIGTERM (two SIGINTs could merge into one pending signal): drain, then cancel.
+  const auto ready = [&] {
+    if (complete_lines(results) < 1) return false;
+    at_signal = complete_lines(results);
+    return true;
+  };
+  int status = 0;
+  REQUIRE(run_until(config, out, ready, SIGINT, nullptr, false, SIGTERM, &status));
+  CHECK(WIFEXITED(status));
+  CHECK(WEXITSTATUS(status) == 1);
+  // The lane in the middle of an episode was cancelled, not drained: at most one line came after the signals (an
+  // episode that ended between them).
+  CHECK(complete_lines(results) <= at_signal + 1);
+  REQUIRE(wait_exit(spawn_run(config, out)) == 0);
+  CHECK(sorted_lines(results) == sorted_lines(reference + "/results.jsonl"));
+  std::filesystem::remove_all(dir);
 }
 
 TEST_CASE("a run killed at random points resumes with no line lost or duplicated", "[eval][kill]") {

@@ -126,8 +126,36 @@ TEST_CASE(
     CHECK_FALSE(l.success);
     CHECK(l.http_attempts == 2);  // the one retry
     CHECK(l.http_failures == 2);
+    CHECK(l.infra_failure);  // the server's fault, not the policy's: out of the rates, and run again
   }
+  CHECK(report->infra_failures == 2);
+  auto summary = summarize_results(file->lines, task_family, task_families());
+  CHECK(summary.infra_failures == 2);
+  CHECK(summary.arms.empty());  // no rate from lines that say nothing of the policy
+  CHECK_THAT(render(summary), Catch::Contains("2 episode(s) were cut short by a server"));
   std::filesystem::remove_all(dir);
+
+  // A server that comes back: the same command runs the cut-short episodes again and their lines replace them.
+  const std::string again = fresh_dir("restarted");
+  c.run.out = again;
+  c.policy.url = server.http("/down4");  // two episodes of two attempts each get 503, then it answers
+  auto first = run_evaluation(c, grid_set({"PickLimeToPlate", "OpenDrawer"}, 500, 1), RunOptions{});
+  REQUIRE(first);
+  CHECK(first->infra_failures == 2);
+  auto second = run_evaluation(c, grid_set({"PickLimeToPlate", "OpenDrawer"}, 500, 1), RunOptions{});
+  REQUIRE(second);
+  CHECK(second->skipped == 0);  // an infrastructure failure is not done
+  CHECK(second->ran == 2);
+  CHECK(second->infra_failures == 0);
+  auto merged = merge_results({second->results_path});
+  REQUIRE(merged);
+  REQUIRE(merged->size() == 2);  // four lines in the file, the reruns' two win
+  for (const auto& l : *merged) CHECK_FALSE(l.infra_failure);
+  auto third = run_evaluation(c, grid_set({"PickLimeToPlate", "OpenDrawer"}, 500, 1), RunOptions{});
+  REQUIRE(third);
+  CHECK(third->skipped == 2);
+  CHECK(third->ran == 0);
+  std::filesystem::remove_all(again);
 
   c.policy.url = "http://127.0.0.1:1";  // nothing listens on port 1
   auto absent = preflight(c);

@@ -167,6 +167,7 @@ TEST_CASE("a simulator service that dies mid-episode ends that episode with env_
   CHECK(l.steps == 16);  // the first chunk ran; the second died on its 5th step
   CHECK_THAT(l.end_detail, Catch::Contains("execute() failed") && Catch::Contains("step") &&
                                Catch::Contains("has the service stopped?"));
+  CHECK(l.infra_failure);  // the service's fault: out of the rates, and the same command runs it again
   std::filesystem::remove_all(c.run.out);
 }
 

@@ -64,6 +64,11 @@ TEST_CASE("a bad episode set names the file and the line", "[eval][set]") {
       {"PickLime:500:0\n\nPickLime:500:0\n", "sets/x.txt:3: PickLime:500:0 is listed twice"},
       {"# only comments\n\n", "sets/x.txt: the set has no episodes"},
       {"Nope:1:1\n", "sets/x.txt:1: unknown task Nope"},
+      {"PickLime:9223372036854775807:1\n", "sets/x.txt:1: seed + episode must be at most 2^63 - 1"},
+      {"PickLime:18446744073709551616:0\n", "the seed must be a whole number, got \"18446744073709551616\""},
+      // Terminal escapes and bytes that are not UTF-8 are quoted escaped, never printed raw.
+      {"PickLime:\x1b[2J5:0\n", "the seed must be a whole number, got \"\\u001b[2J5\""},
+      {"Pick\xff\x1b]0;x\n", "expected TASK:SEED:EPISODE, got \"Pick\\xff\\u001b]0;x\""},
   };
   const TaskCheck known = [](std::string_view task) -> result<void> {
     if (task == "Nope") return fail(errc::invalid_input, "unknown task Nope");
@@ -137,6 +142,18 @@ TEST_CASE("a result line reads back field for field, with the reference's names 
   CHECK(to_json(*back) == text);
   CHECK(back->end_detail == l.end_detail);
   CHECK(back->tokens.cached_tokens == 900);
+  // Seeds and episodes are integers end to end: 2^53 + 1 is not read back as 2^53, and a fraction is refused.
+  ResultLine big = line("PickLime", 18446744073709551615ull, Arm::alone, false);
+  big.seed = 9007199254740993ull;
+  auto big_back = parse_result_line(to_json(big));
+  REQUIRE(big_back);
+  CHECK(big_back->seed == 9007199254740993ull);
+  CHECK(big_back->episode == 18446744073709551615ull);
+  std::string fraction = to_json(big);
+  fraction.replace(fraction.find("9007199254740993"), 16, "9007199254740993.0");
+  auto refused = parse_result_line(fraction);
+  REQUIRE_FALSE(refused);
+  CHECK_THAT(refused.error_value().message, Catch::Contains("\"seed\" must be a whole number"));
 }
 
 TEST_CASE("a malformed results file names the line, a torn tail is cut off and rewritten", "[eval][results]") {
@@ -199,7 +216,7 @@ TEST_CASE("a results path that cannot be written is an error, and two writers of
 
 TEST_CASE("a results directory refuses another config, set, shard or version, and takes more arms", "[eval][results]") {
   const std::string dir = fresh_directory("claim");
-  Manifest m{"0.2.0", "aaaa", "builtin:tabletop-quick", "s1", 12, 0, 1, {Arm::alone}, {500}};
+  Manifest m{"0.2.0", "aaaa", "builtin:tabletop-quick", "s1", 12, 0, 1, {Arm::alone}, {500}, {}};
   REQUIRE(claim_directory(dir, m));
   REQUIRE(claim_directory(dir, m));  // the same run resumes
   auto changed = [&](auto edit) {
@@ -212,6 +229,8 @@ TEST_CASE("a results directory refuses another config, set, shard or version, an
   CHECK_THAT(changed([](Manifest& o) { o.config_hash = "bbbb"; }),
              Catch::Contains(dir + " holds results of another config (hash aaaa here, bbbb now)"));
   CHECK_THAT(changed([](Manifest& o) { o.set_hash = "s2"; }), Catch::Contains("another episode set"));
+  CHECK_THAT(changed([](Manifest& o) { o.set = "sets/mine.txt"; }),
+             Catch::Contains("another episode set (builtin:tabletop-quick here, sets/mine.txt now)"));
   CHECK_THAT(changed([](Manifest& o) { o.shard_count = 2; }), Catch::Contains("shard 0/1"));
   CHECK_THAT(changed([](Manifest& o) { o.spotter = "9.9.9"; }),
              Catch::Contains("spotter 0.2.0 (this is spotter 9.9.9)"));
@@ -252,6 +271,19 @@ TEST_CASE("merging refuses duplicate lines and lines of another config", "[eval]
   auto merged = merge_results({dir + "/a.jsonl", dir + "/b.jsonl"});
   REQUIRE(merged);
   CHECK(merged->size() == 2);
+  // An infrastructure failure is superseded by its rerun's line, and the other way round is a duplicate.
+  ResultLine cut = line("PickLime", 2, Arm::alone, false);
+  cut.infra_failure = true;
+  CHECK_THAT(to_json(cut), Catch::EndsWith(R"(,"infra_failure":true})"));
+  CHECK_THAT(to_json(line("PickLime", 2, Arm::alone, false)), !Catch::Contains("infra_failure"));
+  write_text(dir + "/c.jsonl", to_json(cut) + "\n" + to_json(line("PickLime", 2, Arm::alone, true)) + "\n");
+  auto rerun = merge_results({dir + "/c.jsonl"});
+  REQUIRE(rerun);
+  REQUIRE(rerun->size() == 1);
+  CHECK((*rerun)[0].success);
+  CHECK_FALSE((*rerun)[0].infra_failure);
+  write_text(dir + "/c.jsonl", to_json(line("PickLime", 2, Arm::alone, true)) + "\n" + to_json(cut) + "\n");
+  CHECK_FALSE(merge_results({dir + "/c.jsonl"}));
   std::filesystem::remove_all(dir);
 }
 

@@ -160,7 +160,8 @@ TEST_CASE("a directory of another config or set is refused before any episode ru
   other.policy.missed_grasp = 0.5;
   auto refused = run_evaluation(other, small_set(), options);
   REQUIRE_FALSE(refused);
-  CHECK_THAT(refused.error_value().message, Catch::Contains(dir + " holds results of another config"));
+  CHECK_THAT(refused.error_value().message,
+             Catch::Contains(dir + " holds results of another config ([policy] changed;"));
   auto other_set = run_evaluation(c, grid_set({"OpenDrawer"}, 500, 1), {});
   REQUIRE_FALSE(other_set);
   CHECK_THAT(other_set.error_value().message, Catch::Contains("another episode set"));
@@ -168,5 +169,73 @@ TEST_CASE("a directory of another config or set is refused before any episode ru
   REQUIRE_FALSE(unknown);
   CHECK_THAT(unknown.error_value().message, Catch::Contains("PickLemon"));
   CHECK(read_results(dir + "/results.jsonl")->lines.size() == 1);  // nothing was added or lost
+  std::filesystem::remove_all(dir);
+}
+
+TEST_CASE("seeds beyond a double's 2^53 run and resume exactly", "[eval][run]") {
+  const std::string dir = fresh_directory("big_seeds");
+  EvalConfig c = small_config(dir, 1);
+  c.run.arms = {Arm::alone};
+  // 2^53 + 1 reads back as 2^53 through a double; the largest seed the reference accepts with one episode.
+  const std::vector<EpisodeId> set = {{"PickLimeToPlate", 9007199254740993ull, 0},
+                                      {"PickLimeToPlate", 9223372036854775806ull, 1}};
+  const RunReport first = run(c, set);
+  CHECK(first.ran == 2);
+  auto lines = merge_results({first.results_path});
+  REQUIRE(lines);
+  REQUIRE(lines->size() == 2);
+  CHECK((*lines)[0].seed == 9007199254740993ull);
+  CHECK((*lines)[1].seed == 9223372036854775806ull);
+  const RunReport second = run(c, set);  // the resume recognises both: nothing runs again, nothing is appended
+  CHECK(second.ran == 0);
+  CHECK(second.skipped == 2);
+  CHECK(merge_results({second.results_path})->size() == 2);
+  std::filesystem::remove_all(dir);
+}
+
+TEST_CASE("the run's deadline cancels the episodes in flight, writes none of them, and the same run resumes",
+          "[eval][run][cancel]") {
+  const std::string dir = fresh_directory("deadline");
+  EvalConfig c = small_config(dir, 2);
+  c.run.deadline_s = 0.2;  // a fraction of one rendered episode's wall time
+  const RunReport first = run(c, small_set());
+  CHECK(first.deadline_passed);
+  CHECK(first.interrupted);
+  CHECK(first.cancelled >= 1);
+  CHECK(first.ran + first.cancelled <= reference_lines().size());
+  c.run.deadline_s = 0;  // not in the config's hash: the same directory resumes
+  const RunReport second = run(c, small_set());
+  CHECK_FALSE(second.interrupted);
+  CHECK(second.skipped == first.ran);
+  CHECK(sorted_lines({second.results_path}) == reference_lines());  // nothing lost, nothing twice
+  std::filesystem::remove_all(dir);
+}
+
+TEST_CASE("a cancel request cancels the episodes in flight at once, where a stop lets them finish",
+          "[eval][run][cancel]") {
+  const std::string dir = fresh_directory("cancel");
+  const EvalConfig c = small_config(dir, 2);
+  std::atomic<bool> stop{false}, cancel{false};
+  struct CancelAfter final : Progress {  // the second SIGINT, once the first line is written
+    std::atomic<bool>& stop;
+    std::atomic<bool>& cancel;
+    CancelAfter(std::atomic<bool>& s, std::atomic<bool>& c) : stop(s), cancel(c) {}
+    void started(std::size_t, const std::vector<Arm>&, const std::vector<ResultLine>&) override {}
+    void finished(const ResultLine&) override { stop = cancel = true; }
+    void stopping() override {}
+  } progress(stop, cancel);
+  RunOptions options;
+  options.stop = &stop;
+  options.cancel = &cancel;
+  options.progress = &progress;
+  const RunReport first = run(c, small_set(), options);
+  CHECK(first.interrupted);
+  CHECK_FALSE(first.deadline_passed);
+  // The other lane's episode is cancelled, unless it ended in the watch's 20 ms: never both, never neither.
+  CHECK(first.ran + first.cancelled == 2);
+  CHECK(first.ran >= 1);
+  const RunReport second = run(c, small_set());
+  CHECK(second.skipped == first.ran);
+  CHECK(sorted_lines({second.results_path}) == reference_lines());
   std::filesystem::remove_all(dir);
 }

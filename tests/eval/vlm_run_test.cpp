@@ -156,3 +156,31 @@ TEST_CASE("a server that refuses or is absent is named with its URL before any e
              Catch::Contains("supervisor.key_env names SPOTTER_TEST_VLM_KEY_UNSET, which is not set"));
   ::unsetenv("SPOTTER_TEST_VLM_KEY");
 }
+
+TEST_CASE("an API key over plain http to another machine is refused before any request, unless allowed",
+          "[eval][vlm]") {
+  ::setenv("SPOTTER_TEST_VLM_KEY", "sk-secret-123", 1);
+  std::atomic<int> seen{0};
+  LoopbackServer local([&](const ServerRequest&) {
+    ++seen;
+    return reply(200, R"({"choices":[{"message":{"content":"OK"}}]})");
+  });
+  EvalConfig c = vlm_config(local.url(), "unused");
+  c.supervisor.vlm.key_env = "SPOTTER_TEST_VLM_KEY";
+  // 0.0.0.0 is not a loopback name by the rule (so the key counts as leaving), yet Linux connects it to this
+  // machine: the allowed case below stays on loopback.
+  const std::string elsewhere = "http://0.0.0.0:" + local.url().substr(local.url().rfind(':') + 1);
+  c.supervisor.vlm.urls.push_back(elsewhere);
+  auto refused = preflight(c);
+  REQUIRE_FALSE(refused);
+  CHECK_THAT(refused.error_value().message, Catch::Contains("the API key would go over plain http to " + elsewhere));
+  CHECK_THAT(refused.error_value().message, Catch::Contains("supervisor.allow_plain_http_key = true"));
+  CHECK(seen == 0);  // not even the loopback server, listed first, got the key
+  c.supervisor.vlm.allow_plain_http_key = true;
+  std::vector<std::string> warnings;
+  CHECK(preflight(c, &warnings));
+  CHECK(seen > 0);
+  REQUIRE(warnings.size() == 1);
+  CHECK_THAT(warnings[0], Catch::Contains("the API key goes over plain http to " + elsewhere));
+  ::unsetenv("SPOTTER_TEST_VLM_KEY");
+}

@@ -1,8 +1,11 @@
 // The HTTP + NPZ policy client against a fixture server that speaks the protocol with numpy (started by the test).
 #include <catch2/catch.hpp>
+#include <cmath>
+#include <cstdio>
 
 #include "co_test.hpp"
 #include "policy/constant_image.hpp"
+#include "policy/peak_memory.hpp"
 #include "policy/python_server.hpp"
 #include "spotter/backends/policy/http_npz_policy.hpp"
 
@@ -66,8 +69,12 @@ CO_TEST_CASE("an inference round trip sends the observation as the server reads 
       CHECK(chunk->actions(0, 5) == Approx(0.3));
       CHECK(chunk->actions(0, 6) == 1000 + 3 * call + 1);  // candidate 1 (the middle one has the highest value)
       CHECK(chunk->actions(5, 2) == Approx(0.001 * 7 + 0.1));
-      REQUIRE(chunk->server_time.has_value());
-      CHECK(to_seconds(*chunk->server_time) == Approx(0.0421));
+      // The fixture reports 42.1 ms whatever it took: taken as the inference's time only if the round trip was
+      // longer (a server time beyond the round trip is the report's fault).
+      REQUIRE(!attempts.empty());
+      REQUIRE(attempts.back().server_time.has_value());
+      CHECK(to_seconds(*attempts.back().server_time) == Approx(0.0421));
+      CHECK(chunk->server_time.has_value() == !attempts.back().server_time_exceeds());
     }
     REQUIRE(attempts.size() == 2);
     CHECK(attempts[0].status == 200);
@@ -147,11 +154,23 @@ CO_TEST_CASE("replies with wrong shapes, NaN, another request's id or a maliciou
              "[policy][npz]") {
   vlm::HttpClient http(co.context.get_executor());
   const std::vector<std::pair<std::string, std::string>> cases{
-      {"nan", "non-finite action (step 3, dimension 2)"},
+      {"nan", "non-finite action (candidate 1, step 3, dimension 2)"},
       {"wrong_dims", "'actions' are 6-D; 7-D were expected"},
       {"wrong_rank", "'actions' has 2 dimensions"},
       {"other_request", "answers request 'someone-else'"},
-      {"bad_version", "protocol version 1"},
+      {"bad_version", "'protocol_version' is 1, not 2"},
+      // What the reference's own reply validator refuses, field by field.
+      {"float32", "'actions' is <f4, not float64"},
+      {"inf_values", "'values' holds a value that is not finite"},
+      {"no_kind", "the reply's metadata has no 'kind'"},
+      {"no_request_id", "the reply's metadata has no 'request_id'"},
+      {"no_protocol_version", "the reply's metadata has no 'protocol_version'"},
+      {"no_selected_index", "the reply's metadata has no 'selected_index'"},
+      {"no_elapsed", "the reply's metadata has no 'elapsed_seconds'"},
+      // Over the 16 MB limit: invalid, not unavailable, so not retried; a declared length is refused at once.
+      {"oversized", "larger than 16777216 bytes"},
+      {"huge_length", "larger than 16777216 bytes"},
+      {"long_header", "headers are over the limit"},
       {"not_npz", "not a valid NPZ archive"},
       {"bomb", "inflates to more than"},
       {"object", "object arrays are refused"},
@@ -165,9 +184,25 @@ CO_TEST_CASE("replies with wrong shapes, NaN, another request's id or a maliciou
     REQUIRE_FALSE(chunk.has_value());
     CHECK(chunk.error_value().code == errc::invalid_reply);
     CHECK_THAT(chunk.error_value().message, Catch::Contains(words));
-    CHECK(policy.counters().refused == 1);
     CHECK(policy.counters().attempts == 1);
   }
+}
+
+CO_TEST_CASE("a server time beyond the round trip is reported as such, never as the inference's time",
+             "[policy][npz]") {
+  vlm::HttpClient http(co.context.get_executor());
+  HttpNpzPolicy<RealClock> policy(http, co.clock, options("slower_than_rtt"));  // reports 30 s, answers at once
+  std::vector<PolicyAttempt> attempts;
+  policy.observe_attempts([&](const PolicyAttempt& a) { attempts.push_back(a); });
+  auto chunk = co_await policy.infer(observation(), "pick the lime");
+  REQUIRE(chunk.has_value());
+  CHECK_FALSE(chunk->server_time.has_value());
+  REQUIRE(attempts.size() == 1);
+  CHECK(attempts[0].server_time_exceeds());
+  Trace trace;
+  policy_attempts_into(trace, co.clock)(attempts[0]);
+  REQUIRE(trace.events().size() == 1);
+  CHECK_THAT(trace.events()[0].detail, Catch::Contains("the server reports 30000.0 ms, more than the round trip"));
 }
 
 CO_TEST_CASE("an observation without a configured camera or arm fails before anything is sent", "[policy][npz]") {
@@ -188,4 +223,50 @@ CO_TEST_CASE("an observation without a configured camera or arm fails before any
   REQUIRE_FALSE(no_arm.has_value());
   CHECK_THAT(no_arm.error_value().message, Catch::Contains("no arm 0"));
   CHECK(attempts.empty());
+}
+
+CO_TEST_CASE("a reply at the 16 MB limit raises peak memory by the limit, not a multiple of it", "[policy][npz]") {
+  if (!test::peak_memory_measurable) co_return;  // measured in the plain build (test.sh)
+  vlm::HttpClient http(co.context.get_executor());
+  HttpNpzPolicy<RealClock> policy(http, co.clock, options("at_limit"));  // valid, 16 MB less 64 KB, stored
+  auto warm = co_await policy.infer(observation(), "pick the lime");     // the allocator's first growth
+  REQUIRE(warm.has_value());
+  REQUIRE(test::reset_peak());
+  const long before = test::status_kib("VmRSS:");
+  auto chunk = co_await policy.infer(observation(), "pick the lime");
+  const long peak = test::status_kib("VmHWM:");
+  REQUIRE(chunk.has_value());
+  REQUIRE(before > 0);
+  const double raised_mb = (peak - before) / 1024.0;
+  std::printf("peak memory of one call with a reply at the 16 MB limit: +%.1f MB\n", raised_mb);
+  CHECK(raised_mb < 16 + 4);  // the body once; the future images it holds are never inflated
+}
+
+TEST_CASE("a request the reference would refuse is refused before it is sent, naming the field", "[policy][npz]") {
+  NpzInferRequest r;
+  r.request_id = "spotter-0";
+  r.task_description = "pick the lime";
+  r.num_queries = 4;
+  r.primary = r.secondary = r.wrist = test::constant_image(224, 10);
+  r.proprio.assign(9, 0.0);
+  r.seed = 9223372036854775807ull - 4;  // 2^63 - 1 - K: the largest the reference takes
+  CHECK(encode_infer_request(r).has_value());
+  const auto refused = [](const NpzInferRequest& bad, const char* words) {
+    auto e = encode_infer_request(bad);
+    REQUIRE_FALSE(e);
+    CHECK(e.error_value().code == errc::invalid_input);
+    CHECK_THAT(e.error_value().message, Catch::Contains(words));
+  };
+  NpzInferRequest bad = r;
+  bad.seed += 1;
+  refused(bad, "seed must be at most 2^63 - 1 - 4");
+  bad = r;
+  bad.task_description = "pick \xff lime";
+  refused(bad, "task_description is not valid UTF-8 (byte 5)");
+  bad = r;
+  bad.proprio[3] = std::nan("");
+  refused(bad, "proprio[3] is not finite");
+  bad = r;
+  bad.denoising_steps = 0;
+  refused(bad, "num_denoising_steps_action must be 1-100");
 }

@@ -6,11 +6,15 @@
 #include <sys/socket.h>
 #include <unistd.h>
 
+#include <asio/experimental/awaitable_operators.hpp>
+#include <asio/steady_timer.hpp>
 #include <catch2/catch.hpp>
+#include <cstdio>
 #include <thread>
 
 #include "co_test.hpp"
 #include "policy/constant_image.hpp"
+#include "policy/peak_memory.hpp"
 #include "policy/python_server.hpp"
 #include "spotter/backends/policy/openpi_policy.hpp"
 
@@ -383,6 +387,103 @@ CO_TEST_CASE("openpi: a connection dropped mid-episode is reopened and this call
   CHECK(attempts[0].retried);
   CHECK_FALSE(attempts[0].error.empty());
   CHECK(attempts[1].error.empty());
+}
+
+// The fixture's replies say which observation of which connection they answer: actions(0, 4) is the observation's
+// number on its connection, actions(0, 5) the connection's; a reply nobody asked for has 999 in actions(0, 0).
+CO_TEST_CASE("openpi: a second reply to one observation is never executed as the answer to the next",
+             "[policy][openpi]") {
+  OpenpiPolicy policy(co.clock, openpi("/libero/double_reply/" + std::to_string(::getpid())));
+  std::vector<PolicyAttempt> attempts;
+  policy.observe_attempts([&](const PolicyAttempt& a) { attempts.push_back(a); });
+  Observation obs = observation(1, 7);
+  obs.arms[0].ee_pose.translation().x() = 0.5;
+  auto first = co_await policy.infer(obs, "pick the lime");
+  REQUIRE(first.has_value());
+  CHECK(first->actions(0, 0) != 999);
+  CHECK(first->actions(0, 4) == 1);
+  obs.arms[0].ee_pose.translation().x() = 0.75;  // the robot moved: the second call must answer this observation
+  auto second = co_await policy.infer(obs, "pick the lime");
+  REQUIRE(second.has_value());
+  CHECK(second->actions(0, 0) != 999);
+  CHECK(second->actions(0, 1) == Approx(0.75));
+  CHECK(second->actions(0, 4) == 1);  // the first observation of a new connection
+  CHECK(policy.counters().reconnects == 1);
+  CHECK(policy.counters().refused == 1);
+  REQUIRE(attempts.size() == 3);  // the reply, the violation (retried on a new connection), the resent observation
+  CHECK(attempts[1].retried);
+  CHECK_THAT(attempts[1].error, Catch::Contains("while no request was outstanding"));
+  CHECK(attempts[2].reconnected);
+  CHECK(attempts[2].error.empty());
+}
+
+CO_TEST_CASE("openpi: a reply before any request is dropped with its connection, never executed", "[policy][openpi]") {
+  OpenpiPolicy policy(co.clock, openpi("/libero/early_reply/" + std::to_string(::getpid())));
+  Observation obs = observation(1, 7);
+  obs.arms[0].ee_pose.translation().x() = 0.6;
+  auto chunk = co_await policy.infer(obs, "pick the lime");
+  REQUIRE(chunk.has_value());
+  CHECK(chunk->actions(0, 0) != 999);
+  CHECK(chunk->actions(0, 1) == Approx(0.6));
+  CHECK(policy.counters().reconnects == 1);
+  CHECK(policy.counters().refused == 1);
+}
+
+CO_TEST_CASE("openpi: a reply that comes after its call timed out is not read as the next call's", "[policy][openpi]") {
+  OpenpiOptions o = openpi("/libero/late_reply/2/" + std::to_string(::getpid()));  // answered after 2 s, once
+  o.timeout = std::chrono::milliseconds(800);
+  OpenpiPolicy policy(co.clock, o);
+  std::vector<PolicyAttempt> attempts;
+  policy.observe_attempts([&](const PolicyAttempt& a) { attempts.push_back(a); });
+  Observation obs = observation(1, 7);
+  obs.arms[0].ee_pose.translation().x() = 0.5;
+  auto timed_out = co_await policy.infer(obs, "pick the lime");
+  REQUIRE_FALSE(timed_out.has_value());
+  CHECK(timed_out.error_value().code == errc::timeout);
+  REQUIRE_FALSE(attempts.empty());
+  CHECK_FALSE(attempts.back().error.empty());  // the deadline is in the trace, as a failed attempt
+  obs.arms[0].ee_pose.translation().x() = 0.9;
+  auto next = co_await policy.infer(obs, "pick the lime");
+  REQUIRE(next.has_value());
+  CHECK(next->actions(0, 1) == Approx(0.9));  // its own observation's answer, never the late one's (0.5)
+  CHECK(next->actions(0, 4) == 1);
+  CHECK(attempts.back().reconnected);
+}
+
+CO_TEST_CASE("openpi: a call cancelled by its caller is abandoned and its late reply never answers the next call",
+             "[policy][openpi][cancel]") {
+  using namespace asio::experimental::awaitable_operators;
+  OpenpiPolicy policy(co.clock, openpi("/libero/late_reply/2/cancel" + std::to_string(::getpid())));
+  Observation obs = observation(1, 7);
+  obs.arms[0].ee_pose.translation().x() = 0.5;
+  asio::steady_timer estop(co.context, std::chrono::milliseconds(300));  // the reply comes after 2 s
+  auto call = policy.infer(obs, "pick the lime");
+  auto winner = co_await (std::move(call) || estop.async_wait(asio::use_awaitable));
+  CHECK(winner.index() == 1);  // the stop won: the inference was cancelled, nothing was executed
+  obs.arms[0].ee_pose.translation().x() = 0.9;
+  auto next = co_await policy.infer(obs, "pick the lime");
+  REQUIRE(next.has_value());
+  CHECK(next->actions(0, 1) == Approx(0.9));  // its own observation's answer, on a new connection
+  CHECK(next->actions(0, 4) == 1);
+}
+
+CO_TEST_CASE("openpi: endless continuation frames are refused at the message limit", "[policy][openpi]") {
+  OpenpiOptions o = openpi("/libero/endless_fragments");
+  o.max_message_bytes = 8u << 20;
+  OpenpiPolicy policy(co.clock, o);
+  auto chunk = co_await policy.infer(observation(1, 7), "pick the lime");
+  REQUIRE_FALSE(chunk.has_value());
+  CHECK_THAT(chunk.error_value().message, Catch::Contains("a message is longer than 8388608 bytes"));
+  if (!test::peak_memory_measurable) co_return;                          // measured in the plain build (test.sh)
+  OpenpiPolicy at_limit(co.clock, openpi("/libero/endless_fragments"));  // the default limit, 64 MB
+  REQUIRE(test::reset_peak());
+  const long before = test::status_kib("VmRSS:");
+  auto refused = co_await at_limit.infer(observation(1, 7), "pick the lime");
+  const long peak = test::status_kib("VmHWM:");
+  REQUIRE_FALSE(refused.has_value());
+  const double raised_mb = (peak - before) / 1024.0;
+  std::printf("peak memory of endless fragments at the 64 MB message limit: +%.1f MB\n", raised_mb);
+  CHECK(raised_mb < 64 + 8);  // the message up to its limit, never a second copy of it
 }
 
 CO_TEST_CASE("openpi: slow replies, NaN and wrong shapes are never executed", "[policy][openpi]") {

@@ -86,7 +86,7 @@ void check_same_record(const ChunkRecord& remote, const ChunkRecord& local) {
 
 }  // namespace
 
-CO_TEST_CASE("the served world gives what the in-process world gives: observations, chunks, servo, depth, cameras",
+CO_TEST_CASE("the served world gives what the in-process world gives: observations, chunks, servo, hold, depth, cameras",
              "[simservice]") {
   auto server = serve();
   vlm::HttpClient http(co.context.get_executor());
@@ -142,6 +142,16 @@ CO_TEST_CASE("the served world gives what the in-process world gives: observatio
   REQUIRE(s_local.has_value());
   CHECK(s_remote->at(0).ee_pose.matrix() == s_local->at(0).ee_pose.matrix());
   CHECK(s_remote->at(0).aperture_mm == s_local->at(0).aperture_mm);
+  // A cancelled episode's hold: one step that keeps the arm and the gripper as last commanded, on both sides.
+  REQUIRE((co_await remote.hold()).has_value());
+  REQUIRE((co_await local.hold()).has_value());
+  auto h_remote = co_await remote.observe();
+  auto h_local = co_await local.observe();
+  REQUIRE(h_remote.has_value());
+  REQUIRE(h_local.has_value());
+  CHECK(h_remote->step == h_local->step);
+  CHECK(h_remote->arms[0].ee_pose.matrix() == h_local->arms[0].ee_pose.matrix());
+  CHECK(h_remote->arms[0].aperture_mm == h_local->arms[0].aperture_mm);
 
   for (const char* camera : sim::TabletopWorld::cameras) {
     CAPTURE(camera);
@@ -332,3 +342,4 @@ TEST_CASE("the protocol's codec: info round trip, poses checked, errors quoted",
   CHECK(integer_field(*decoded, "step", "observe").value() == 4);
   CHECK_THAT(decode_message("observe", "").error_value().message, Catch::Contains("not a valid NPZ archive"));
 }
+

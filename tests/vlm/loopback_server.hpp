@@ -64,10 +64,11 @@ struct ServerReply {
   std::vector<std::pair<std::string, std::string>> headers{{"content-type", "application/json"}};
   std::string body;
   // Faults.
-  std::shared_ptr<Gate> hold;       // the reply waits until this gate is released
-  std::size_t cut_after_bytes = 0;  // >0: send this much of the body, then close (truncated)
-  bool reset = false;               // close with RST after the head and part of the body
-  bool in_pieces = false;           // send the body in 4 separate writes
+  std::shared_ptr<Gate> hold;                  // the reply waits until this gate is released
+  std::size_t cut_after_bytes = 0;             // >0: send this much of the body, then close (truncated)
+  bool reset = false;                          // close with RST after the head and part of the body
+  bool in_pieces = false;                      // send the body in 4 separate writes
+  std::chrono::milliseconds byte_interval{0};  // >0: the head at once, then the body one byte per interval
 };
 
 class LoopbackServer {
@@ -205,6 +206,14 @@ class LoopbackServer {
         out += reply.body.substr(0, reply.cut_after_bytes);
         send_all(fd, out.data(), out.size());
         return finish(fd);
+      }
+      if (reply.byte_interval.count() > 0) {  // a peer that trickles: the pause is its behaviour, not the test's
+        send_all(fd, out.data(), out.size());
+        for (char c : reply.body) {
+          std::this_thread::sleep_for(reply.byte_interval);
+          if (!send_all(fd, &c, 1)) return finish(fd);
+        }
+        continue;
       }
       if (reply.in_pieces) {
         send_all(fd, out.data(), out.size());

@@ -579,6 +579,41 @@ CO_TEST_CASE("a server that stops sending is named as stalled", "[vlm][serving]"
   CHECK_THAT(r.error_value().message, Catch::Contains(server.url()));
 }
 
+CO_TEST_CASE("the stall rule is time since the last byte: a trickling reply lives, silence ends within stall + 1 s",
+             "[vlm][serving]") {
+  LoopbackServer trickle([](const ServerRequest&) {
+    ServerReply r;
+    r.body = "{\"a\":1}";  // 7 bytes, one per 500 ms: 3.5 s in all, more than three times the stall limit
+    r.byte_interval = std::chrono::milliseconds(500);
+    return r;
+  });
+  HttpOptions options;
+  options.stall_after = std::chrono::seconds(1);
+  HttpClient http(co.context.get_executor(), options);
+  HttpRequest request;
+  request.url = trickle.url("/v1/chat/completions");
+  request.timeout = std::chrono::seconds(30);
+  auto alive = co_await http.send(request);
+  REQUIRE(alive);
+  CHECK(alive->body == "{\"a\":1}");
+
+  auto gate = std::make_shared<spotter::testing::Gate>();
+  LoopbackServer silent([gate](const ServerRequest&) {
+    ServerReply r;
+    r.hold = gate;
+    return r;
+  });
+  request.url = silent.url("/v1/chat/completions");
+  const auto sent = std::chrono::steady_clock::now();
+  auto r = co_await http.send(request);
+  const auto detected = std::chrono::steady_clock::now() - sent;
+  gate->release();
+  REQUIRE_FALSE(r);
+  CHECK_THAT(r.error_value().message, Catch::Contains("stalled: no byte arrived for 1 s"));
+  CHECK(detected >= std::chrono::seconds(1));
+  CHECK(detected < std::chrono::seconds(2));  // the documented rule; curl's average took 11.2 s for a 5 s limit
+}
+
 TEST_CASE("tile labels are drawn in the label strips and nowhere else", "[vlm][serving]") {
   auto chunk = std::make_shared<ChunkRecord>();
   Frame frame;

@@ -3,6 +3,8 @@
 // search for the JSON object in a model's free-text reply.
 #include <cctype>
 #include <cstddef>
+#include <cstdint>
+#include <optional>
 #include <string>
 #include <string_view>
 #include <utility>
@@ -19,6 +21,9 @@ using Object = std::vector<std::pair<std::string, Value>>;  // in document order
 
 struct Value {
   std::variant<std::nullptr_t, bool, double, std::string, Array, Object> data = nullptr;
+  // A number written as an integer (no fraction, no exponent) keeps its exact value too: a double holds integers
+  // exactly only up to 2^53, and seeds go to 2^63.
+  std::variant<std::monostate, std::int64_t, std::uint64_t> exact;
 
   bool is_null() const noexcept { return std::holds_alternative<std::nullptr_t>(data); }
   bool is_bool() const noexcept { return std::holds_alternative<bool>(data); }
@@ -31,6 +36,18 @@ struct Value {
   const std::string& string() const { return std::get<std::string>(data); }
   double number() const { return std::get<double>(data); }
   bool boolean() const { return std::get<bool>(data); }
+  /// The exact value of a number written as an integer that fits; nullopt otherwise (1.0 and 1e3 are not integers).
+  std::optional<std::int64_t> int64() const noexcept {
+    if (const auto* i = std::get_if<std::int64_t>(&exact)) return *i;
+    if (const auto* u = std::get_if<std::uint64_t>(&exact); u && *u <= std::uint64_t(INT64_MAX))
+      return static_cast<std::int64_t>(*u);
+    return std::nullopt;
+  }
+  std::optional<std::uint64_t> uint64() const noexcept {
+    if (const auto* u = std::get_if<std::uint64_t>(&exact)) return *u;
+    if (const auto* i = std::get_if<std::int64_t>(&exact); i && *i >= 0) return static_cast<std::uint64_t>(*i);
+    return std::nullopt;
+  }
 
   /// The member `key` of an object, or nullptr.
   const Value* find(std::string_view key) const {

@@ -20,6 +20,7 @@ struct RunSettings {
   std::vector<Arm> arms{Arm::alone_1x, Arm::alone, Arm::spotter};
   int lanes = 2;                 // episodes in flight at once
   std::string out = "out/eval";  // the results directory
+  double deadline_s = 0;         // the whole run's (wall) time: then the episodes in flight are cancelled (0: none)
 };
 
 struct WorldSettings {
@@ -66,10 +67,11 @@ struct VlmSettings {
   std::string key_file;                           // or a file (its first line)
   double timeout_s = 120;                         // per request
   int max_images = 4;                             // images per prompt the servers take (vLLM's --limit-mm-per-prompt)
-  bool stateless = false;            // Responses API: send the whole conversation every call (no stored state)
-  double decision_deadline_s = 300;  // one judge decision or review, retries and re-asks included
-  double screening_deadline_s = 60;  // one screening, retries included (then it counts as a flag)
-  double stall_s = 60;               // no byte from a server for this long: the request fails, naming the server
+  bool stateless = false;             // Responses API: send the whole conversation every call (no stored state)
+  double decision_deadline_s = 300;   // one judge decision or review, retries and re-asks included
+  double screening_deadline_s = 60;   // one screening, retries included (then it counts as a flag)
+  double stall_s = 60;                // no byte from a server for this long: the request fails, naming the server
+  bool allow_plain_http_key = false;  // an API key over plain http to another machine: refused unless true
 };
 
 struct SupervisorSettings {
@@ -117,6 +119,9 @@ std::string to_toml(const EvalConfig& config);
 /// What a result depends on, as a hash: everything but the run's lanes, output directory and arms (and never an
 /// API key). Results written under one hash are refused under another.
 std::string config_hash(const EvalConfig& config);
+/// The hash of each of the config's sections ("run", "world", "policy", ...), of what the config hash covers: a
+/// refused resume names the sections that changed.
+std::vector<std::pair<std::string, std::string>> config_section_hashes(const EvalConfig& config);
 
 /// The episode configuration of one task for one arm (presets, overrides, the arm's schedule).
 EpisodeConfig episode_config(const EvalConfig& config, Arm arm, const std::string& task_id,

@@ -1,6 +1,7 @@
 #pragma once
 // Episode sets: one TASK:SEED:EPISODE per line, `#` comments and blank lines allowed (the reference treated comment
-// lines as episodes). The environment seed of an episode is 256 · (seed + episode). A set is partitioned into
+// lines as episodes). Seeds and episodes are whole numbers with seed + episode <= 2^63 - 1 (the reference's range
+// for a seed); the environment seed of an episode is 256 · (seed + episode), modulo 2^64. A set is partitioned into
 // shards exactly and deterministically: episode k of the set belongs to shard k mod n.
 #include <algorithm>
 #include <charconv>
@@ -10,6 +11,7 @@
 #include <string_view>
 #include <vector>
 
+#include "spotter/codec/utf8.hpp"
 #include "spotter/core/error.hpp"
 
 namespace spotter::eval {
@@ -56,16 +58,19 @@ inline result<std::vector<EpisodeId>> parse_episode_set(std::string_view text, s
     const auto first = line.find(':');
     const auto second = first == std::string_view::npos ? first : line.find(':', first + 1);
     if (second == std::string_view::npos || line.find(':', second + 1) != std::string_view::npos)
-      return fail(errc::invalid_input, where + "expected TASK:SEED:EPISODE, got \"" + std::string(line) + "\"");
+      return fail(errc::invalid_input,
+                  where + "expected TASK:SEED:EPISODE, got \"" + printable_excerpt(line, 120) + "\"");
     EpisodeId id;
     id.task = std::string(line.substr(0, first));
     if (id.task.empty()) return fail(errc::invalid_input, where + "the task is empty");
     if (!detail::whole_number(line.substr(first + 1, second - first - 1), id.seed))
       return fail(errc::invalid_input, where + "the seed must be a whole number, got \"" +
-                                           std::string(line.substr(first + 1, second - first - 1)) + "\"");
+                                           printable_excerpt(line.substr(first + 1, second - first - 1), 40) + "\"");
     if (!detail::whole_number(line.substr(second + 1), id.episode))
-      return fail(errc::invalid_input,
-                  where + "the episode must be a whole number, got \"" + std::string(line.substr(second + 1)) + "\"");
+      return fail(errc::invalid_input, where + "the episode must be a whole number, got \"" +
+                                           printable_excerpt(line.substr(second + 1), 40) + "\"");
+    if (id.seed > std::uint64_t(INT64_MAX) - id.episode)
+      return fail(errc::invalid_input, where + "seed + episode must be at most 2^63 - 1 (" + id.name() + ")");
     if (known_task)
       if (auto ok = known_task(id.task); !ok) return fail(errc::invalid_input, where + ok.error_value().message);
     for (const auto& earlier : set)

@@ -46,6 +46,9 @@ struct ResultLine {
   std::string trace;              // the trace file (relative to the results directory), if written
   std::string spotter;            // spotter's version
   std::string config;             // the config hash
+  // Cut short by a server's transport (a simulator service, a policy server that went away or timed out), not by
+  // the policy or the world: kept out of every rate, and run again by the same command (the rerun's line wins).
+  bool infra_failure = false;
 
   EpisodeId id() const { return {task, seed, episode}; }
 };
@@ -87,6 +90,7 @@ struct Manifest {
   int shard_index = 0, shard_count = 1;
   std::vector<Arm> arms;
   std::vector<std::uint64_t> seeds;  // the set's distinct seeds, in order (for a reader; the set hash decides)
+  std::vector<std::pair<std::string, std::string>> sections;  // the config's sections' hashes (config_section_hashes)
 };
 std::string to_json(const Manifest& manifest);
 result<Manifest> parse_manifest(std::string_view text, const std::string& source);

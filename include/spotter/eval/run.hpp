@@ -30,13 +30,17 @@ struct RunOptions {
   int shard_index = 0, shard_count = 1;        // the set given is already this shard
   std::string set_name;                        // for the manifest
   std::optional<std::vector<EpisodeId>> only;  // run only these episodes of the set (the manifest keeps the set)
-  const std::atomic<bool>* stop = nullptr;
+  const std::atomic<bool>* stop = nullptr;     // set: no new episode starts; those in flight finish and are written
+  const std::atomic<bool>* cancel = nullptr;   // set: those in flight are cancelled at once and not written (rerun)
   Progress* progress = nullptr;
   bool write_traces = true;  // one JSONL trace per (episode, arm) under traces/
 };
 
 struct RunReport {
   std::size_t ran = 0, skipped = 0, total = 0;  // (episode, arm) pairs: written now, already there, in the selection
+  std::size_t infra_failures = 0;               // of those written now, cut short by a server: the same run reruns them
+  std::size_t cancelled = 0;                    // episodes in flight cancelled (cancel, run.deadline_s): not written
+  bool deadline_passed = false;                 // run.deadline_s ended the run
   bool interrupted = false;                     // stopped by a request before every pair was written
   std::optional<error> failure;                 // an episode or a write failed: the run stopped (lines kept)
   std::string results_path;

@@ -39,9 +39,11 @@ struct Summary {
   std::vector<std::string> families;
   std::vector<ArmFigures> arms;  // in the order of `order`
   std::optional<Arm> reference;
+  int infra_failures = 0;  // lines left out: cut short by a server (the same command reruns them)
 };
 
-/// Every line once per (episode, arm), one config: otherwise an error naming the file and the line.
+/// Every line once per (episode, arm), one config: otherwise an error naming the file and the line. A line marked
+/// infra_failure is replaced by a later line of the same (episode, arm): its rerun.
 result<std::vector<ResultLine>> merge_results(const std::vector<std::string>& paths);
 
 /// The figures, whatever the order of the lines (shards merged in any order give the same figures); families in

@@ -11,6 +11,7 @@
 #include <cstring>
 #include <string>
 
+#include "spotter/codec/utf8.hpp"
 #include "spotter/core/error.hpp"
 
 namespace spotter::io {
@@ -18,14 +19,15 @@ namespace spotter::io {
 /// The whole of `path` ("-": standard input), at most `max_bytes` of it.
 inline result<std::string> read_text(const std::string& path, std::size_t max_bytes = 1u << 20) {
   std::FILE* file = stdin;
+  const std::string name = path == "-" ? "standard input" : printable_excerpt(path, 300);  // never raw to a terminal
   if (path != "-") {
     struct stat info {};
     if (::stat(path.c_str(), &info) != 0)
-      return fail(errc::invalid_input, fmt::format("cannot read {}: {}", path, std::strerror(errno)));
-    if (S_ISDIR(info.st_mode)) return fail(errc::invalid_input, fmt::format("{} is a directory, not a file", path));
+      return fail(errc::invalid_input, fmt::format("cannot read {}: {}", name, std::strerror(errno)));
+    if (S_ISDIR(info.st_mode)) return fail(errc::invalid_input, fmt::format("{} is a directory, not a file", name));
     file = std::fopen(path.c_str(), "rb");
     if (file == nullptr)
-      return fail(errc::invalid_input, fmt::format("cannot read {}: {}", path, std::strerror(errno)));
+      return fail(errc::invalid_input, fmt::format("cannot read {}: {}", name, std::strerror(errno)));
   }
   std::string text;
   char buffer[65536];
@@ -42,7 +44,6 @@ inline result<std::string> read_text(const std::string& path, std::size_t max_by
   }
   const bool failed = std::ferror(file) != 0;
   if (file != stdin) std::fclose(file);
-  const std::string name = path == "-" ? "standard input" : path;
   if (too_large) return fail(errc::invalid_input, fmt::format("{} is larger than {} bytes", name, max_bytes));
   if (failed) return fail(errc::invalid_input, fmt::format("cannot read {}", name));
   return text;

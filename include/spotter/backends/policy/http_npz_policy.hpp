@@ -3,8 +3,10 @@
 // server): `GET {base}/health`, `POST {base}/v1/infer` with an NPZ body (media type
 // application/vnd.cosmos-policy.rpc+npz, JSON metadata in a uint8 array `__metadata__`, protocol version 2).
 // Each call has a fresh request_id and seeds seed..seed+K-1; the server returns K candidates and the one it selected
-// by value. A reply is checked before any action reaches the robot (its request_id, shapes, dtypes, finiteness), and
-// one that arrives after the call's deadline is never executed. One retry on 429/502/503/504 or a refused
+// by value. A reply is checked as strictly as the reference's own validator before any action reaches the robot
+// (kind, version, request_id, selection and time in its metadata; float64 actions and values, int64 seeds, all
+// finite), and one that arrives after the call's deadline is never executed. A reply over the 16 MB limit is an
+// invalid reply (refused when its Content-Length arrives, not retried). One retry on 429/502/503/504 or a refused
 // connection, within the same deadline and with the same request_id (the server treats it as the same request).
 #include <fmt/format.h>
 
@@ -69,7 +71,7 @@ struct NpzInferReply {
   std::optional<double> elapsed_s;
 };
 struct NpzReplyCheck {
-  std::string request_id;  // the reply's metadata must carry this one, if it carries any
+  std::string request_id;  // the reply's metadata must carry this one
   int num_queries = 1;
   int action_dims = 7;
   std::string server;  // for messages (a redacted URL)
@@ -220,7 +222,9 @@ class HttpNpzPolicy {
       }
       if (reply->elapsed_s) {
         record.server_time = from_seconds(*reply->elapsed_s);
-        chunk->server_time = record.server_time;
+        // A server time beyond the round trip is the server's clock or report at fault: reported, never taken
+        // as the inference's own time (it would make the client's share negative).
+        if (*record.server_time <= record.round_trip) chunk->server_time = record.server_time;
       }
       report(record);
       co_return chunk;

@@ -48,6 +48,7 @@ struct Array {
 struct NamedArray {
   std::string name;  // without ".npy"
   Array array;
+  bool read = true;  // false: listed in the archive but left unread (not among read_npz's `only`)
 };
 
 struct NpzLimits {
@@ -63,8 +64,11 @@ result<Array> parse_npy(std::string_view file, const NpzLimits& limits = {});
 /// A `.npy` file of format version 1.0, header padded to 64 bytes as numpy pads it.
 std::string format_npy(const Array& array);
 
-/// The arrays of an `.npz` archive, in archive order. Names must be unique and end in ".npy".
-result<std::vector<NamedArray>> read_npz(std::string_view archive, const NpzLimits& limits = {});
+/// The arrays of an `.npz` archive, in archive order. Names must be unique and end in ".npy". With `only`, the
+/// entries not named there are checked against the limits and listed but not inflated (`read` false): a reply's
+/// large optional arrays cost no memory when they are not used.
+result<std::vector<NamedArray>> read_npz(std::string_view archive, const NpzLimits& limits = {},
+                                         const std::vector<std::string_view>* only = nullptr);
 /// An `.npz` archive: deflated at zlib level 1 (np.load reads it as it reads savez_compressed's) or stored (savez).
 result<std::string> write_npz(const std::vector<NamedArray>& arrays, bool deflate = true);
 

@@ -64,6 +64,8 @@ class WebSocket {
   std::optional<int> close_code() const noexcept;  // the server's, once it closed
   /// Closes the socket at once: a pending operation fails.
   void abort() noexcept;
+  /// Bytes arrived that no receive() has read: with a strictly serial protocol, a frame nobody asked for.
+  bool has_unread_input() const noexcept;
 
  private:
   explicit WebSocket(std::shared_ptr<State> state);

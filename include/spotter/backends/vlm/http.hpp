@@ -38,10 +38,12 @@ struct HttpResponse {
 };
 
 struct HttpOptions {
-  std::size_t max_response_bytes = 16u << 20;  // a larger body fails the request
+  // A larger body fails the request as an invalid reply, when its Content-Length arrives or when the bytes
+  // received pass it; the body's buffer never grows past it. Header lines are bounded too (256 KB, 500 lines).
+  std::size_t max_response_bytes = 16u << 20;
   bool verify_tls = true;
   duration connect_timeout = std::chrono::seconds(10);
-  duration stall_after = std::chrono::seconds(60);  // no byte for this long (whole seconds, >= 1 s): a named stall
+  duration stall_after = std::chrono::seconds(60);  // no byte sent or received for this long: a named stall (0: off)
 };
 
 /// One client per io_context thread; not thread-safe (like the io_context's coroutines that use it).
