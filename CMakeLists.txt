@@ -136,7 +136,7 @@ option(SPOTTER_BUILD_SIMSERVICE "Build spotter::simservice, the simulator-servic
 if(SPOTTER_BUILD_SIMSERVICE AND TARGET spotter_mujoco AND TARGET spotter_policy)
   find_package(PkgConfig REQUIRED)
   pkg_check_modules(SPOTTER_HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)
-  add_library(spotter_simservice STATIC src/simservice/protocol.cpp src/simservice/world_server.cpp)
+  add_library(spotter_simservice STATIC src/simservice/protocol.cpp src/simservice/world_server.cpp src/simservice/http_server.cpp)
   add_library(spotter::simservice ALIAS spotter_simservice)
   target_link_libraries(spotter_simservice PUBLIC spotter::mujoco spotter::policy PRIVATE PkgConfig::SPOTTER_HTTPLIB)
   spotter_component(spotter_simservice)

@@ -30,6 +30,7 @@ spotter_test(spotter_runtime_tests
   runtime/schedule_property_test.cpp
   runtime/latency_test.cpp
   runtime/heuristic_supervisor_test.cpp
+  runtime/cancel_test.cpp
   primitives/executor_test.cpp)
 
 # The embedded MuJoCo world.
@@ -51,12 +52,15 @@ if(TARGET spotter_policy)
   spotter_test(spotter_policy_tests policy/npz_test.cpp policy/http_npz_test.cpp policy/openpi_test.cpp)
   target_link_libraries(spotter_policy_tests PRIVATE spotter::policy PkgConfig::SPOTTER_LIBZIP)
   target_compile_definitions(spotter_policy_tests PRIVATE SPOTTER_POLICY_FIXTURES="${CMAKE_CURRENT_SOURCE_DIR}/policy/fixtures")
+  # The NPZ fixture is as strict as the reference's protocol module: one test per rule, with numpy's own requests.
+  add_test(NAME npz_fixture_rules COMMAND /usr/bin/python3 -m unittest -q test_npz_fixture_rules
+           WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR}/policy/fixtures)
 endif()
 
 # The simulator-service protocol: the served embedded world against the in-process one, and the Python server
 # (python/spotter_sim_server.py) with its FakeEnv test double.
 if(TARGET spotter_simservice)
-  spotter_test(spotter_simservice_tests simservice/world_service_test.cpp simservice/python_service_test.cpp)
+  spotter_test(spotter_simservice_tests simservice/world_service_test.cpp simservice/python_service_test.cpp simservice/hostile_clients_test.cpp)
   target_link_libraries(spotter_simservice_tests PRIVATE spotter::simservice)
   target_compile_definitions(spotter_simservice_tests PRIVATE
     SPOTTER_POLICY_FIXTURES="${CMAKE_CURRENT_SOURCE_DIR}/policy/fixtures"
@@ -76,11 +80,12 @@ endif()
 # random points.
 if(TARGET spotter_eval)
   spotter_test(spotter_eval_tests eval/config_test.cpp eval/results_test.cpp eval/run_test.cpp eval/kill_test.cpp
-    eval/vlm_run_test.cpp eval/policy_run_test.cpp eval/remote_run_test.cpp)
+    eval/vlm_run_test.cpp eval/policy_run_test.cpp eval/remote_run_test.cpp eval/configs_test.cpp)
   target_link_libraries(spotter_eval_tests PRIVATE spotter::eval)
   target_compile_definitions(spotter_eval_tests PRIVATE SPOTTER_POLICY_FIXTURES="${CMAKE_CURRENT_SOURCE_DIR}/policy/fixtures"
     SPOTTER_SIM_SERVER="${PROJECT_SOURCE_DIR}/python/spotter_sim_server.py")
-  target_compile_definitions(spotter_eval_tests PRIVATE SPOTTER_CLI="$<TARGET_FILE:spotter_cli>")
+  target_compile_definitions(spotter_eval_tests PRIVATE SPOTTER_CLI="$<TARGET_FILE:spotter_cli>"
+    SPOTTER_CONFIGS="${PROJECT_SOURCE_DIR}/configs")
   add_dependencies(spotter_eval_tests spotter_cli)
 endif()
 

@@ -40,15 +40,22 @@ using namespace spotter;
 
 constexpr int exit_ok = 0, exit_failed = 1, exit_usage = 2;
 
-std::atomic<bool> stop_requested{false};
-static_assert(std::atomic<bool>::is_always_lock_free);  // set from a signal handler
+std::atomic<bool> stop_requested{false}, cancel_requested{false};
+std::atomic<int> stop_signals{0};
+static_assert(std::atomic<bool>::is_always_lock_free && std::atomic<int>::is_always_lock_free);  // signal handler
 
-extern "C" void on_stop_signal(int) { stop_requested.store(true); }
+// The first SIGINT/SIGTERM drains (the episodes in flight finish and are written), the second cancels them at once
+// (not written: the same command reruns them), a third exits.
+extern "C" void on_stop_signal(int) {
+  const int n = ++stop_signals;
+  if (n == 1) stop_requested.store(true);
+  if (n == 2) cancel_requested.store(true);
+  if (n >= 3) ::_exit(130);
+}
 
 void install_stop_handlers() {
   struct sigaction action {};
   action.sa_handler = on_stop_signal;
-  action.sa_flags = SA_RESETHAND;  // a second signal stops at once
   sigemptyset(&action.sa_mask);
   sigaction(SIGINT, &action, nullptr);
   sigaction(SIGTERM, &action, nullptr);
@@ -161,9 +168,9 @@ result<Shard> shard_from(const std::string& flag) {
   if (!flag.empty()) {
     const auto slash = flag.find('/');
     if (slash == std::string::npos)
-      return fail(errc::invalid_input, "--shard \"" + flag + "\": expected i/n with 0 <= i < n");
+      return fail(errc::invalid_input, "--shard \"" + printable_excerpt(flag, 40) + "\": expected i/n with 0 <= i < n");
     return parse(std::string_view(flag).substr(0, slash), std::string_view(flag).substr(slash + 1),
-                 "--shard \"" + flag + "\": expected i/n with 0 <= i < n");
+                 "--shard \"" + printable_excerpt(flag, 40) + "\": expected i/n with 0 <= i < n");
   }
   auto env = [](const char* name) -> std::string {
     const char* v = std::getenv(name);
@@ -200,10 +207,10 @@ result<std::vector<eval::Arm>> arms_from(const std::string& list) {
   while (std::getline(in, name, ',')) {
     const auto arm = from_string<eval::Arm>(name);
     if (!arm)
-      return fail(errc::invalid_input,
-                  fmt::format("--arms: unknown arm \"{}\" (known: {})", name, choices_text<eval::Arm>()));
+      return fail(errc::invalid_input, fmt::format("--arms: unknown arm \"{}\" (known: {})",
+                                                   printable_excerpt(name, 40), choices_text<eval::Arm>()));
     if (std::find(arms.begin(), arms.end(), *arm) != arms.end())
-      return fail(errc::invalid_input, fmt::format("--arms names {} twice", name));
+      return fail(errc::invalid_input, fmt::format("--arms names {} twice", name));  // a known name: printable
     arms.push_back(*arm);
   }
   if (arms.empty()) return fail(errc::invalid_input, "--arms: name at least one arm");
@@ -222,6 +229,13 @@ int run_command(const RunFlags& flags) {
   auto loaded = eval::load_config(flags.config);
   if (!loaded) return complain(loaded.error_value().message, exit_usage);
   eval::EvalConfig config = std::move(*loaded);
+  if (eval::to_toml(config) == eval::to_toml(eval::EvalConfig{})) {  // an empty file is legal TOML: say what it means
+    std::string arms;
+    for (eval::Arm a : config.run.arms) arms += (arms.empty() ? "" : ",") + std::string(to_string(a));
+    std::fprintf(stderr, "spotter: %s sets nothing but defaults: set %s, arms %s, out %s (see --print-config)\n",
+                 printable_excerpt(flags.config, 200).c_str(), config.run.set.c_str(), arms.c_str(),
+                 config.run.out.c_str());
+  }
   if (!flags.set.empty()) config.run.set = flags.set;
   if (!flags.out.empty()) config.run.out = flags.out;
   if (!flags.arms.empty()) {
@@ -231,10 +245,17 @@ int run_command(const RunFlags& flags) {
   }
   if (!flags.lanes.empty()) {
     const auto lanes = strict_integer(flags.lanes, 1, 256);
-    if (!lanes) return complain("--lanes \"" + flags.lanes + "\": expected a whole number in 1..256", exit_usage);
+    if (!lanes)
+      return complain("--lanes \"" + printable_excerpt(flags.lanes, 40) + "\": expected a whole number in 1..256",
+                      exit_usage);
     config.run.lanes = static_cast<int>(*lanes);
   }
   if (flags.print_config) {
+    // Redaction changes what a URL holds: say so, rather than print a config that reads back as another one.
+    std::fputs(
+        "# the effective config; URLs are shown redacted (credentials and query strings as ***): where one\n"
+        "# had them, this text does not read back as the same config\n",
+        stdout);
     std::fputs(eval::to_toml(config).c_str(), stdout);
     return exit_ok;
   }
@@ -267,6 +288,7 @@ int run_command(const RunFlags& flags) {
   ProgressDisplay progress(isatty(STDERR_FILENO) == 1);
   if (!flags.quiet) options.progress = &progress;
   options.stop = &stop_requested;
+  options.cancel = &cancel_requested;
   install_stop_handlers();
   auto report = eval::run_evaluation(config, *set, options);
   if (!report) return complain(report.error_value().message, exit_usage);  // found before any episode ran
@@ -282,7 +304,24 @@ int run_command(const RunFlags& flags) {
     std::printf("\nresults: %s (%zu ran now, %zu already there, %zu of %zu done)\n", report->results_path.c_str(),
                 report->ran, report->skipped, report->ran + report->skipped, report->total);
   }
-  if (report->interrupted) return complain("interrupted; the same command resumes", exit_failed);
+  if (report->deadline_passed)
+    return complain(
+        fmt::format("run.deadline_s ({} s) passed: {} episode(s) in flight were cancelled; the same command "
+                    "resumes",
+                    config.run.deadline_s, report->cancelled),
+        exit_failed);
+  if (report->interrupted)
+    return complain(report->cancelled > 0
+                        ? fmt::format("interrupted twice: {} episode(s) in flight were cancelled (not "
+                                      "written); the same command resumes",
+                                      report->cancelled)
+                        : std::string("interrupted; the same command resumes"),
+                    exit_failed);
+  if (report->infra_failures > 0)
+    return complain(fmt::format("{} episode(s) were cut short by a server (infrastructure failures, left out of the "
+                                "figures); the same command runs them again",
+                                report->infra_failures),
+                    exit_failed);
   return exit_ok;
 }
 
@@ -487,6 +526,12 @@ int main(int argc, char** argv) {
   serve_cmd->add_option("--image-px", serve.image_px, "square camera images, 128 or 256")
       ->check(CLI::IsMember({128, 256}));
   serve_cmd->add_option("--max-sessions", serve.max_sessions, "worlds open at once")->check(CLI::Range(1, 256));
+  serve_cmd->add_option("--threads", serve.threads, "request threads per port, 1..256 (default 8)")
+      ->check(CLI::Range(1, 256));
+  serve_cmd
+      ->add_option("--max-connections", serve.max_connections,
+                   "connections served at once per port, 1..65536 (default 256; more are answered 503)")
+      ->check(CLI::Range(1, 65536));
   serve_cmd->add_flag("--log", serve.log_requests, "one line per request on stderr");
 
   try {
@@ -499,7 +544,15 @@ int main(int argc, char** argv) {
     app.exit(e);
     return exit_usage;
   }
-  if (*run_cmd) return run_command(run);
+  if (*run_cmd) {
+    // An empty value is a mistake (an unset shell variable), never "not given": the config's value would be taken
+    // without a word.
+    for (const char* name : {"--config", "--set", "--arms", "--out", "--lanes", "--shard", "--only"})
+      if (const CLI::Option* o = run_cmd->get_option(name); o->count() > 0 && o->as<std::string>().empty())
+        return complain(fmt::format("{} \"\": an empty value; leave the option out to take the config's", name),
+                        exit_usage);
+    return run_command(run);
+  }
   if (*serve_cmd) return serve_world(serve);
   if (*summary_cmd) {
     auto files = results_files(summary_paths);

@@ -171,8 +171,9 @@ ResultLine line_of(const EpisodeId& id, Arm arm, bool success, const EpisodeResu
   l.judge_attempts = r.summary.judge_attempts;
   l.http_attempts = r.summary.http_attempts;
   l.http_failures = r.summary.http_failures;
-  l.screened_windows = r.summary.screen_calls;
   for (const auto& e : trace.events()) {
+    // A window counts as screened when its screening came back, not when the episode's end cut it short.
+    if (e.kind == EventKind::screening && !e.cancelled) ++l.screened_windows;
     if (e.kind == EventKind::judge_call || e.kind == EventKind::review_call) l.model_s += to_seconds(e.length());
     if (e.kind == EventKind::screening) l.screen_s += to_seconds(e.length());
     if (e.kind == EventKind::verdict && e.detail.rfind("intervene", 0) == 0 && e.steps > 0) ++l.stale_ivs;

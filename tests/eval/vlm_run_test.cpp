@@ -122,7 +122,11 @@ TEST_CASE("VLM-supervised episodes run as coroutine lanes against the configured
     CHECK(traced_attempts == l.http_attempts);
   }
   CHECK(refused.load() == 0);                   // the image limit of 4 held for every judge call of both episodes
-  CHECK(windows == screener_calls.load() - 1);  // every screening the server answered is counted (less preflight's)
+  // Every screening the server answered (less preflight's) is counted, but for the one an episode's end may cut
+  // short after the server saw it (at most one per episode: its calls in flight are cancelled at the end).
+  const int answered = screener_calls.load() - 1;
+  CHECK(windows <= answered);
+  CHECK(answered <= windows + static_cast<int>(file->lines.size()));
   CHECK(calls <= judge_calls.load());
   CHECK(attempts == server.requests() - preflight_requests);  // every request the server saw is in a line
   CHECK(input_tokens == 120 * attempts);                      // the tokens the server reported, every one
