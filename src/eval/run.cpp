@@ -259,7 +259,8 @@ vlm::AttemptObserver attempts_into(Trace& trace, Clock& clock, std::string role)
     if (a.retry_in > duration::zero()) detail += fmt::format("; retry in {:.2f} s", to_seconds(a.retry_in));
     TraceEvent& e = trace.instant(EventKind::http_attempt, clock.now(), std::move(detail));
     e.http_status = static_cast<int>(a.status);
-    e.failed = !a.error.empty();
+    e.failed = !a.error.empty() && !a.cancelled;  // cut short by the episode's end: its cost, not a failure
+    e.cancelled = a.cancelled;
     e.usage = a.usage;
   };
 }

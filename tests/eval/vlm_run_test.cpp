@@ -99,7 +99,7 @@ TEST_CASE("VLM-supervised episodes run as coroutine lanes against the configured
   auto file = read_results(report->results_path);
   REQUIRE(file);
   REQUIRE(file->lines.size() == 2);
-  int windows = 0, calls = 0, attempts = 0;
+  int windows = 0, calls = 0, attempts = 0, cancelled_attempts = 0;
   std::int64_t input_tokens = 0;
   for (const auto& l : file->lines) {
     windows += l.screened_windows;
@@ -117,19 +117,28 @@ TEST_CASE("VLM-supervised episodes run as coroutine lanes against the configured
     for (std::string line; std::getline(trace, line);)
       if (line.find(R"("kind":"http_attempt")") != std::string::npos) {
         ++traced_attempts;
-        CHECK_THAT(line, Catch::Contains(R"("http_status":200)"));  // no 400 reached the trace
+        // No 400 reached the trace; an attempt the episode's end cut short is there, marked cancelled.
+        if (line.find(R"("cancelled":true)") == std::string::npos)
+          CHECK_THAT(line, Catch::Contains(R"("http_status":200)"));
+        else
+          ++cancelled_attempts;
       }
     CHECK(traced_attempts == l.http_attempts);
   }
-  CHECK(refused.load() == 0);                   // the image limit of 4 held for every judge call of both episodes
+  CHECK(refused.load() == 0);  // the image limit of 4 held for every judge call of both episodes
   // Every screening the server answered (less preflight's) is counted, but for the one an episode's end may cut
   // short after the server saw it (at most one per episode: its calls in flight are cancelled at the end).
   const int answered = screener_calls.load() - 1;
   CHECK(windows <= answered);
   CHECK(answered <= windows + static_cast<int>(file->lines.size()));
-  CHECK(calls <= judge_calls.load());
-  CHECK(attempts == server.requests() - preflight_requests);  // every request the server saw is in a line
-  CHECK(input_tokens == 120 * attempts);                      // the tokens the server reported, every one
+  // A judge call the end cut short may not have reached the server (at most one per episode).
+  CHECK(calls <= judge_calls.load() + static_cast<int>(file->lines.size()));
+  // Every request the server saw is in a line; a cancelled attempt may or may not have reached it, and has no
+  // reply whose tokens could be counted.
+  const int seen = server.requests() - preflight_requests;
+  CHECK(attempts - cancelled_attempts <= seen);
+  CHECK(seen <= attempts);
+  CHECK(input_tokens == 120 * (attempts - cancelled_attempts));  // the tokens the server reported, every one
   std::filesystem::remove_all(dir);
 }
 

@@ -281,11 +281,12 @@ inline result<ChatReply> parse_chat_response(long status, std::string_view body)
 
 /// One HTTP attempt to a model server, as the trace records it.
 struct AttemptRecord {
-  std::string url;      // redacted
-  long status = 0;      // 0: no HTTP status (a transport error)
-  std::string error;    // what went wrong (transport, the server's message, an unreadable body); empty: fine
-  duration retry_in{};  // the delay before the next attempt (zero: none follows)
-  Usage usage;          // the tokens the body reported, also of a reply that was then refused
+  std::string url;         // redacted
+  long status = 0;         // 0: no HTTP status (a transport error)
+  std::string error;       // what went wrong (transport, the server's message, an unreadable body); empty: fine
+  duration retry_in{};     // the delay before the next attempt (zero: none follows)
+  Usage usage;             // the tokens the body reported, also of a reply that was then refused
+  bool cancelled = false;  // abandoned by its caller (the episode ended or was cancelled): not the server's failure
 };
 /// Receives every attempt (e.g. to put it into the episode's trace). Called on the io_context thread.
 using AttemptObserver = std::function<void(const AttemptRecord&)>;
@@ -327,6 +328,7 @@ inline AttemptRecord count_attempt(ClientCounters& counters, const AttemptObserv
   record.retry_in = retry_in;
   if (!outcome) {
     record.error = outcome.error_value().message;
+    record.cancelled = outcome.error_value().code == errc::cancelled;
   } else {
     record.status = outcome->status;
     if (outcome->status < 200 || outcome->status >= 300) {
@@ -337,7 +339,7 @@ inline AttemptRecord count_attempt(ClientCounters& counters, const AttemptObserv
   }
   if (record.error.empty()) record.error = std::move(error);
   ++counters.attempts;
-  if (!record.error.empty()) ++counters.failed_attempts;
+  if (!record.error.empty() && !record.cancelled) ++counters.failed_attempts;
   counters.usage += record.usage;
   if (observer) observer(record);
   return record;
@@ -399,11 +401,13 @@ class ChatClient {
       http.url = replicas_->base_url(order[k]) + "/v1/chat/completions";
       const auto on_attempt = [&](const result<HttpResponse>& outcome, duration retry_in) {
         auto record = detail::count_attempt(counters_, observer_, http.url, outcome, retry_in, unreadable(outcome));
-        replicas_->report(order[k], record.error.empty(), clock_.now(), k > 0,
-                          ReplicaPool::client_error(record.status));
+        if (!record.cancelled)  // abandoned by its caller: says nothing of the replica's health
+          replicas_->report(order[k], record.error.empty(), clock_.now(), k > 0,
+                            ReplicaPool::client_error(record.status));
       };
       auto response =
           co_await send_with_retries(http_, http, clock_, retry_, rng_, &last_attempts_, deadline, on_attempt);
+      if (!response && response.error_value().code == errc::cancelled) co_return unexpected{response.error_value()};
       const bool server_down = !response || response->status >= 500 || response->status == 429;
       if (!server_down) co_return parse_chat_response(response->status, response->body);
       if (!response && response.error_value().code == errc::timeout && deadline != duration::max() &&
