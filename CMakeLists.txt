@@ -68,10 +68,9 @@ function(spotter_component target)
 endfunction()
 
 # spotter::spotter — the core: value types, concepts, rules, the primitive language and the runtime, in headers;
-# compiled once here: the scheduler over type-erased adapters and the JSON reader (simdjson stays out of users'
-# headers). Users' headers need Asio, Eigen and fmt.
-add_library(spotter STATIC src/codec/json.cpp src/runtime/clock.cpp src/runtime/episode_config.cpp src/runtime/run_episode.cpp
-  src/testing/doubles.cpp)
+# compiled once here: the scheduler over type-erased adapters (its internals in src/runtime/, not installed) and
+# the JSON reader (simdjson stays out of users' headers). Users' headers need Asio, Eigen and fmt.
+add_library(spotter STATIC src/codec/json.cpp src/runtime/clock.cpp src/runtime/episode_config.cpp src/runtime/run_episode.cpp)
 add_library(spotter::spotter ALIAS spotter)
 target_compile_features(spotter PUBLIC cxx_std_20)
 target_include_directories(spotter PUBLIC
@@ -82,6 +81,14 @@ if(SPOTTER_ASIO_SEPARATE_COMPILATION)
   target_sources(spotter PRIVATE src/runtime/asio.cpp)
 endif()
 spotter_component(spotter)
+
+# spotter::testing — test doubles for users' unit tests (scripted environment, policy, screener, judge; a
+# kinematic arm). Never linked into spotter::spotter.
+add_library(spotter_testing STATIC src/testing/doubles.cpp)
+add_library(spotter::testing ALIAS spotter_testing)
+target_link_libraries(spotter_testing PUBLIC spotter::spotter)
+spotter_component(spotter_testing)
+set_target_properties(spotter_testing PROPERTIES EXPORT_NAME testing)
 
 # spotter::mujoco — the embedded tabletop world (compiled: MuJoCo and OSMesa stay out of users' headers).
 if(SPOTTER_BUILD_MUJOCO)
@@ -97,64 +104,100 @@ if(SPOTTER_BUILD_MUJOCO)
   set_target_properties(spotter_mujoco PROPERTIES EXPORT_NAME mujoco)
 endif()
 
-# spotter::vlm — HTTP on the io_context (libcurl multi driven by Asio) and the VLM clients (compiled: libcurl
-# stays out of users' headers).
-option(SPOTTER_BUILD_VLM "Build spotter::vlm, the HTTP transport and VLM clients (needs libcurl)" ${SPOTTER_IS_TOP_LEVEL})
-if(SPOTTER_BUILD_VLM)
+option(SPOTTER_BUILD_VLM "Build spotter::vlm, the VLM clients (needs spotter::transport)" ${SPOTTER_IS_TOP_LEVEL})
+option(SPOTTER_BUILD_POLICY "Build spotter::policy, the policy-server clients (needs spotter::transport, msgpack)"
+       ${SPOTTER_IS_TOP_LEVEL})
+option(SPOTTER_BUILD_SIMSERVICE "Build spotter::simservice, the simulator-service client (needs spotter::transport)"
+       ${SPOTTER_IS_TOP_LEVEL})
+
+# spotter::transport — what the VLM, policy and simulator clients share on the wire: HTTP/1.1 on the io_context
+# (libcurl multi driven by Asio) with its retry rules, WebSocket, and the NPZ codec (compiled: libcurl, libzip and
+# OpenSSL stay out of users' headers). Built when a client component is.
+if(SPOTTER_BUILD_VLM OR SPOTTER_BUILD_POLICY OR SPOTTER_BUILD_SIMSERVICE)
   find_package(CURL REQUIRED)
   find_package(PkgConfig REQUIRED)
+  pkg_check_modules(SPOTTER_LIBZIP REQUIRED IMPORTED_TARGET libzip)
+  find_package(OpenSSL REQUIRED)  # SHA-1 of the WebSocket handshake
+  add_library(spotter_transport STATIC src/transport/http.cpp src/transport/websocket.cpp src/codec/npz.cpp)
+  add_library(spotter::transport ALIAS spotter_transport)
+  target_link_libraries(spotter_transport PUBLIC spotter::spotter PRIVATE CURL::libcurl PkgConfig::SPOTTER_LIBZIP OpenSSL::Crypto)
+  spotter_component(spotter_transport)
+  set_target_properties(spotter_transport PROPERTIES EXPORT_NAME transport)
+endif()
+
+# spotter::vlm — the VLM clients: chat completions and the Responses API, replicas, the VLM screener and judge.
+if(SPOTTER_BUILD_VLM)
   pkg_check_modules(SPOTTER_STB_VLM REQUIRED IMPORTED_TARGET stb)  # image encoding for the VLM requests
-  add_library(spotter_vlm STATIC src/vlm/http.cpp src/vlm/montage_labels.cpp)
+  add_library(spotter_vlm STATIC src/vlm/montage_labels.cpp)
   add_library(spotter::vlm ALIAS spotter_vlm)
-  target_link_libraries(spotter_vlm PUBLIC spotter::spotter PkgConfig::SPOTTER_STB_VLM PRIVATE CURL::libcurl)
+  target_link_libraries(spotter_vlm PUBLIC spotter::transport PkgConfig::SPOTTER_STB_VLM)
   spotter_component(spotter_vlm)
   set_target_properties(spotter_vlm PROPERTIES EXPORT_NAME vlm)
 endif()
 
 # spotter::policy — clients of real policy servers: the HTTP + NPZ servers of Cosmos Policy and π0.5, and openpi's
-# WebSocket + msgpack server (compiled: libzip and msgpack stay out of users' headers).
-option(SPOTTER_BUILD_POLICY "Build spotter::policy, the policy-server clients (needs spotter::vlm, libzip, msgpack)"
-       ${SPOTTER_IS_TOP_LEVEL})
-if(SPOTTER_BUILD_POLICY AND TARGET spotter_vlm)
-  find_package(PkgConfig REQUIRED)
-  pkg_check_modules(SPOTTER_LIBZIP REQUIRED IMPORTED_TARGET libzip)
+# WebSocket + msgpack server (compiled: msgpack stays out of users' headers).
+if(SPOTTER_BUILD_POLICY)
   find_package(msgpack REQUIRED)
-  find_package(OpenSSL REQUIRED)  # SHA-1 of the WebSocket handshake
-  add_library(spotter_policy STATIC src/policy/npz.cpp src/policy/layout.cpp src/policy/http_npz.cpp
-    src/policy/websocket.cpp src/policy/openpi.cpp)
+  add_library(spotter_policy STATIC src/policy/layout.cpp src/policy/http_npz.cpp src/policy/openpi.cpp)
   add_library(spotter::policy ALIAS spotter_policy)
-  target_link_libraries(spotter_policy PUBLIC spotter::vlm PRIVATE PkgConfig::SPOTTER_LIBZIP msgpackc-cxx OpenSSL::Crypto)
+  target_link_libraries(spotter_policy PUBLIC spotter::transport PRIVATE msgpackc-cxx)
   target_compile_definitions(spotter_policy PRIVATE MSGPACK_NO_BOOST)
   spotter_component(spotter_policy)
   set_target_properties(spotter_policy PROPERTIES EXPORT_NAME policy)
 endif()
 
-# spotter::simservice — the simulator-service protocol: the RemoteEnv client (any simulator behind the protocol) and
-# the server of the embedded world (`spotter serve-world`; compiled: cpp-httplib stays out of users' headers).
-option(SPOTTER_BUILD_SIMSERVICE "Build spotter::simservice, the simulator-service protocol (needs spotter::mujoco, spotter::policy, cpp-httplib)"
-       ${SPOTTER_IS_TOP_LEVEL})
-if(SPOTTER_BUILD_SIMSERVICE AND TARGET spotter_mujoco AND TARGET spotter_policy)
-  find_package(PkgConfig REQUIRED)
-  pkg_check_modules(SPOTTER_HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)
-  add_library(spotter_simservice STATIC src/simservice/protocol.cpp src/simservice/world_server.cpp src/simservice/http_server.cpp)
+# spotter::simservice — the simulator-service protocol and its RemoteEnv client: any simulator behind the
+# protocol, without MuJoCo.
+if(SPOTTER_BUILD_SIMSERVICE)
+  add_library(spotter_simservice STATIC src/simservice/protocol.cpp)
   add_library(spotter::simservice ALIAS spotter_simservice)
-  target_link_libraries(spotter_simservice PUBLIC spotter::mujoco spotter::policy PRIVATE PkgConfig::SPOTTER_HTTPLIB)
+  target_link_libraries(spotter_simservice PUBLIC spotter::transport)
   spotter_component(spotter_simservice)
   set_target_properties(spotter_simservice PROPERTIES EXPORT_NAME simservice)
 endif()
 
+# spotter::world_service — the embedded world served over the protocol (`spotter serve-world`), on its own
+# HTTP/1.1 server on Asio.
+if(TARGET spotter_simservice AND TARGET spotter_mujoco)
+  add_library(spotter_world_service STATIC src/simservice/world_server.cpp src/simservice/http_server.cpp)
+  add_library(spotter::world_service ALIAS spotter_world_service)
+  target_link_libraries(spotter_world_service PUBLIC spotter::simservice spotter::mujoco)
+  spotter_component(spotter_world_service)
+  set_target_properties(spotter_world_service PROPERTIES EXPORT_NAME world_service)
+endif()
+
 # spotter::eval — the evaluation as a library: configs (TOML), episode sets, the arms, lanes, durable result lines,
 # resume, shards and the paper's paired statistics (compiled: toml++ stays out of users' headers).
-option(SPOTTER_BUILD_EVAL "Build spotter::eval and the spotter command (needs spotter::mujoco, spotter::vlm, spotter::policy, spotter::simservice, toml++)"
+option(SPOTTER_BUILD_EVAL "Build spotter::eval and the spotter command (needs every other component, toml++)"
        ${SPOTTER_IS_TOP_LEVEL})
-if(SPOTTER_BUILD_EVAL AND TARGET spotter_mujoco AND TARGET spotter_vlm AND TARGET spotter_policy AND TARGET spotter_simservice)
+if(SPOTTER_BUILD_EVAL AND TARGET spotter_world_service AND TARGET spotter_vlm AND TARGET spotter_policy)
   find_package(tomlplusplus 3 REQUIRED)
-  add_library(spotter_eval STATIC src/eval/config.cpp src/eval/results.cpp src/eval/run.cpp src/eval/summary.cpp)
+  add_library(spotter_eval STATIC src/eval/config.cpp src/eval/results.cpp src/eval/run.cpp src/eval/summary.cpp
+    src/eval/episode.cpp src/eval/preflight.cpp src/eval/backends/policies.cpp src/eval/backends/supervisors.cpp)
   add_library(spotter::eval ALIAS spotter_eval)
-  target_link_libraries(spotter_eval PUBLIC spotter::mujoco spotter::vlm spotter::policy spotter::simservice PRIVATE tomlplusplus::tomlplusplus)
+  target_link_libraries(spotter_eval PUBLIC spotter::mujoco spotter::vlm spotter::policy spotter::simservice
+    spotter::world_service PRIVATE tomlplusplus::tomlplusplus)
   spotter_component(spotter_eval)
   set_target_properties(spotter_eval PROPERTIES EXPORT_NAME eval)
 endif()
+
+# A test of a program: its exit code is EXIT and its output (stdout and stderr) matches REGEX (tools/expect.cmake),
+# so a program that prints the right line and then crashes fails. COMMAND may hold generator expressions.
+function(spotter_expect_test name exit regex)
+  add_test(NAME ${name} COMMAND ${CMAKE_COMMAND} "-DCOMMAND=${ARGN}" -DEXIT=${exit} "-DREGEX=${regex}"
+           -P ${PROJECT_SOURCE_DIR}/tools/expect.cmake)
+endfunction()
+# Gives every test added so far in this directory without a label the label `label`.
+function(spotter_label_directory_tests label)
+  get_property(tests DIRECTORY PROPERTY TESTS)
+  foreach(test IN LISTS tests)
+    get_test_property(${test} LABELS labels)
+    if(NOT labels)
+      set_tests_properties(${test} PROPERTIES LABELS ${label})
+    endif()
+  endforeach()
+endfunction()
 
 if(SPOTTER_BUILD_TESTS)
   enable_testing()
@@ -172,20 +215,19 @@ endif()
 
 if(SPOTTER_INSTALL)
   include(CMakePackageConfigHelpers)
-  install(TARGETS spotter spotter_asio EXPORT spotterTargets ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR})
+  install(TARGETS spotter spotter_asio spotter_testing EXPORT spotterTargets ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR})
   install(DIRECTORY include/spotter DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
   install(EXPORT spotterTargets NAMESPACE spotter:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/spotter)
-  if(TARGET spotter_vlm)  # spotter::vlm, found by the config when installed
-    install(TARGETS spotter_vlm EXPORT spotterVlmTargets)
-    install(EXPORT spotterVlmTargets NAMESPACE spotter:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/spotter)
-  endif()
-  if(TARGET spotter_policy)  # spotter::policy, the policy-server clients
-    install(TARGETS spotter_policy EXPORT spotterPolicyTargets)
-    install(EXPORT spotterPolicyTargets NAMESPACE spotter:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/spotter)
-  endif()
-  if(TARGET spotter_eval)  # spotter::mujoco, spotter::simservice and spotter::eval
-    install(TARGETS spotter_mujoco spotter_simservice spotter_eval EXPORT spotterEvalTargets)
-    install(EXPORT spotterEvalTargets NAMESPACE spotter:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/spotter)
+  # One export set per component with its own dependencies; the package config finds those it has.
+  foreach(component transport vlm policy simservice)
+    if(TARGET spotter_${component})
+      install(TARGETS spotter_${component} EXPORT spotter_${component}Targets)
+      install(EXPORT spotter_${component}Targets NAMESPACE spotter:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/spotter)
+    endif()
+  endforeach()
+  if(TARGET spotter_eval)  # spotter::mujoco, spotter::world_service and spotter::eval
+    install(TARGETS spotter_mujoco spotter_world_service spotter_eval EXPORT spotter_evalTargets)
+    install(EXPORT spotter_evalTargets NAMESPACE spotter:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/spotter)
   endif()
   configure_package_config_file(cmake/spotterConfig.cmake.in
     ${CMAKE_CURRENT_BINARY_DIR}/spotterConfig.cmake

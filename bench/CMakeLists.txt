@@ -5,12 +5,12 @@ pkg_check_modules(SPOTTER_STB REQUIRED IMPORTED_TARGET stb)
 # One executable per scenario; the baselines (bench/baselines.hpp) run in each.
 foreach(scenario handoff lead_gate repair_interrupt episode_overhead dispatch)
   add_executable(spotter_bench_${scenario} ${scenario}_bench.cpp)
-  target_link_libraries(spotter_bench_${scenario} PRIVATE spotter::spotter benchmark::benchmark spotter_warnings)
+  target_link_libraries(spotter_bench_${scenario} PRIVATE spotter::testing benchmark::benchmark spotter_warnings)
 endforeach()
 target_link_libraries(spotter_bench_dispatch PRIVATE PkgConfig::SPOTTER_STB)
 
 add_executable(spotter_schedule_bench schedule_bench.cpp)
-target_link_libraries(spotter_schedule_bench PRIVATE spotter::spotter spotter_warnings)
+target_link_libraries(spotter_schedule_bench PRIVATE spotter::testing spotter_warnings)
 
 # Smoke runs (they assert that each benchmark runs, never how fast: timing is for scripts/bench.sh).
 if(SPOTTER_BUILD_TESTS)
@@ -33,9 +33,9 @@ endif()
 
 # The simulator-service protocol: a chunk and an RGB-D observation in-process and through serve-world's server on
 # loopback; the codec alone, NPZ against base64 JSON.
-if(TARGET spotter_simservice)
+if(TARGET spotter_world_service)
   add_executable(spotter_bench_simservice simservice_bench.cpp)
-  target_link_libraries(spotter_bench_simservice PRIVATE spotter::simservice benchmark::benchmark spotter_warnings)
+  target_link_libraries(spotter_bench_simservice PRIVATE spotter::world_service benchmark::benchmark spotter_warnings)
   if(SPOTTER_BUILD_TESTS)
     add_test(NAME bench_smoke_simservice COMMAND spotter_bench_simservice --benchmark_min_time=0.01)
   endif()
@@ -51,4 +51,8 @@ if(TARGET spotter_eval)
              "-DCOMMAND=$<TARGET_FILE:spotter_eval_lanes_bench>;--lanes;2;--answer-ms;0" -DEXIT=0
              "-DREGEX=ratio makespan / longest alone" -P ${PROJECT_SOURCE_DIR}/tools/expect.cmake)
   endif()
+endif()
+
+if(SPOTTER_BUILD_TESTS)
+  spotter_label_directory_tests(integration)
 endif()

@@ -9,7 +9,7 @@
 #include "spotter/backends/vlm/image_encoding.hpp"
 #include "spotter/codec/json.hpp"
 #include "spotter/codec/json_escape.hpp"
-#include "spotter/codec/montage.hpp"
+#include "spotter/core/montage.hpp"
 #include "spotter/primitives/plan_parse.hpp"
 
 namespace {

@@ -45,7 +45,7 @@ double run_seconds(EvalConfig c, const std::vector<EpisodeId>& set, const std::s
   auto report = run_evaluation(c, set, options);
   const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   if (!report || report->failure) {
-    std::fprintf(stderr, "the run failed: %s\n", (!report ? report.error_value() : *report->failure).message.c_str());
+    std::fprintf(stderr, "the run failed: %s\n", (!report ? report.error() : *report->failure).message.c_str());
     std::exit(1);
   }
   lines = read_results(report->results_path)->lines;
@@ -71,7 +71,7 @@ int main(int argc, char** argv) {
   EvalConfig c;
   c.run.arms = {Arm::spotter};
   c.run.lanes = lanes;
-  c.supervisor.kind = "vlm";
+  c.supervisor.kind = eval::SupervisorKind::vlm;
   c.supervisor.vlm.urls = {server.url()};
   c.supervisor.vlm.model = "judge-double";
   c.supervisor.vlm.screener_model = "screener-double";

@@ -10,11 +10,12 @@
 #include <cstring>
 
 #include "spotter/backends/policy/http_npz_policy.hpp"
-#include "spotter/backends/policy/npz.hpp"
 #include "spotter/backends/policy/openpi_policy.hpp"
+#include "spotter/codec/npz.hpp"
 
 using namespace spotter;
 using namespace spotter::policy;
+using namespace spotter::npz;
 
 namespace {
 
@@ -77,7 +78,7 @@ void npz_decode(benchmark::State& state) {
   const std::string body = *write_npz(arrays, true);
   const NpzReplyCheck check{"bench-1", 1, 12, "bench"};
   if (auto refused = decode_infer_reply(body, check); !refused) {  // a bench of a refusal measures nothing
-    std::fprintf(stderr, "npz_decode: %s\n", refused.error_value().message.c_str());
+    std::fprintf(stderr, "npz_decode: %s\n", refused.error().message.c_str());
     std::exit(1);
   }
   for (auto _ : state) {
@@ -131,7 +132,7 @@ void openpi_decode(benchmark::State& state) {
   options.execute_steps = 25;
   for (auto _ : state) {
     auto reply = decode_openpi_reply(message, options);
-    if (!reply) state.SkipWithError(reply.error_value().message.c_str());
+    if (!reply) state.SkipWithError(reply.error().message.c_str());
     benchmark::DoNotOptimize(reply);
   }
   state.counters["message_bytes"] = static_cast<double>(message.size());

@@ -102,7 +102,7 @@ Figures run_one(const Schedule& s, const latency::Profile& profile, bool success
       clock, s.supervise ? run_episode(clock, robot, Supervision{screener, judge, repairer}, done, config, trace)
                          : run_episode(clock, robot, done, config, trace));
   if (!result) {
-    std::fprintf(stderr, "%s: %s\n", s.name.c_str(), result.error_value().describe().c_str());
+    std::fprintf(stderr, "%s: %s\n", s.name.c_str(), result.error().describe().c_str());
     std::exit(1);
   }
   const auto& sum = result->summary;

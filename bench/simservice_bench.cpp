@@ -31,7 +31,7 @@ struct Served {
   std::unique_ptr<WorldServer> server;
   asio::io_context context;
   RealClock clock{context};
-  vlm::HttpClient http{context.get_executor()};
+  transport::HttpClient http{context.get_executor()};
   std::unique_ptr<RemoteEnv<RealClock>> env;
 
   explicit Served(int image_px, bool frames, std::vector<std::string> depth = {}) {
@@ -106,8 +106,8 @@ void protocol_observation_rgbd(benchmark::State& state) {
 
 // ---- the codec alone: one 3-camera RGB + depth observation at 256 px ---------------------------------------------
 
-std::vector<policy::NamedArray> observation_arrays(int side) {
-  std::vector<policy::NamedArray> a;
+std::vector<npz::NamedArray> observation_arrays(int side) {
+  std::vector<npz::NamedArray> a;
   std::uint32_t x = 7;
   for (const char* camera : {"left", "right", "wrist"}) {
     std::string rgb(static_cast<std::size_t>(side * side * 3), '\0');
@@ -117,8 +117,8 @@ std::vector<policy::NamedArray> observation_arrays(int side) {
       const float d = 0.5f + static_cast<float>(i % 997) * 1e-3f;
       std::memcpy(depth.data() + 4 * i, &d, 4);
     }
-    a.push_back({std::string("image/") + camera, policy::Array::from_bytes(policy::DType::u1, {side, side, 3}, rgb)});
-    a.push_back({std::string("depth/") + camera, policy::Array::from_bytes(policy::DType::f4, {side, side}, depth)});
+    a.push_back({std::string("image/") + camera, npz::Array::from_bytes(npz::DType::u1, {side, side, 3}, rgb)});
+    a.push_back({std::string("depth/") + camera, npz::Array::from_bytes(npz::DType::f4, {side, side}, depth)});
   }
   return a;
 }
@@ -166,7 +166,7 @@ void codec_base64_json(benchmark::State& state) {
     std::string body = "{";
     for (const auto& a : arrays) {
       body += fmt::format("{}\"{}\":{{\"dtype\":\"{}\",\"shape\":[{}],\"__ndarray__\":\"", body.size() > 1 ? "," : "",
-                          a.name, policy::descr(a.array.dtype), fmt::join(a.array.shape, ","));
+                          a.name, npz::descr(a.array.dtype), fmt::join(a.array.shape, ","));
       append_base64(body, std::span(reinterpret_cast<const std::uint8_t*>(a.array.bytes.data()), a.array.bytes.size()));
       body += "\"}";
     }

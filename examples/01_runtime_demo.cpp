@@ -68,7 +68,7 @@ Outcome run_one(bool supervise, int miss, std::uint32_t seed) {
       clock, supervise ? run_episode(clock, robot, Supervision{screener, judge, repairer}, never, config, out.trace)
                        : run_episode(clock, robot, never, config, out.trace));
   if (!result) {
-    std::fprintf(stderr, "episode failed to run: %s\n", result.error_value().describe().c_str());
+    std::fprintf(stderr, "episode failed to run: %s\n", result.error().describe().c_str());
     std::exit(1);
   }
   out.result = std::move(*result);

@@ -14,16 +14,16 @@ int main(int argc, char** argv) {
   config.run.arms = {Arm::alone_1x, Arm::alone, Arm::spotter};
   config.run.out = argc > 1 ? argv[1] : "out/tabletop-quick";
   auto set = load_set(config, "builtin:tabletop-quick");  // 2 episodes of each task
-  if (!set) return std::fprintf(stderr, "%s\n", set.error_value().message.c_str()), 2;
+  if (!set) return std::fprintf(stderr, "%s\n", set.error().message.c_str()), 2;
 
   RunOptions options;
   options.set_name = "builtin:tabletop-quick";
   auto report = run_evaluation(config, *set, options);
-  if (!report) return std::fprintf(stderr, "%s\n", report.error_value().message.c_str()), 2;
+  if (!report) return std::fprintf(stderr, "%s\n", report.error().message.c_str()), 2;
   if (report->failure) return std::fprintf(stderr, "%s\n", report->failure->message.c_str()), 1;
 
   auto lines = merge_results({report->results_path});
-  if (!lines) return std::fprintf(stderr, "%s\n", lines.error_value().message.c_str()), 1;
+  if (!lines) return std::fprintf(stderr, "%s\n", lines.error().message.c_str()), 1;
   std::fputs(render(summarize_results(*lines, task_family, task_families())).c_str(), stdout);
   std::printf("\n%zu (episode, arm) pairs ran now, %zu were already in %s\n", report->ran, report->skipped,
               report->results_path.c_str());

@@ -30,11 +30,11 @@ int main(int argc, char** argv) {
     if (flag == "--episode" && i + 1 < argc) episode = std::strtoull(argv[++i], nullptr, 10);
   }
   auto task = sim::find_task(task_name);
-  if (!task) return std::fprintf(stderr, "%s\n", task.error_value().message.c_str()), 2;
+  if (!task) return std::fprintf(stderr, "%s\n", task.error().message.c_str()), 2;
   sim::WorldOptions options;
   options.image_px = image_px;
   auto world = sim::TabletopWorld::create(*task, sim::environment_seed(500, episode), options);
-  if (!world) return std::fprintf(stderr, "%s\n", world.error_value().message.c_str()), 1;
+  if (!world) return std::fprintf(stderr, "%s\n", world.error().message.c_str()), 1;
   // Four frames, 8 control steps apart, while the hand moves toward the object (privileged: a demo, not a policy).
   auto chunk = std::make_shared<ChunkRecord>();
   for (int f = 0; f < 4; ++f) {
@@ -50,7 +50,7 @@ int main(int argc, char** argv) {
     frame.step = (*world)->steps();
     for (const char* camera : sim::TabletopWorld::cameras) {
       auto view = (*world)->render(camera);
-      if (!view) return std::fprintf(stderr, "%s\n", view.error_value().message.c_str()), 1;
+      if (!view) return std::fprintf(stderr, "%s\n", view.error().message.c_str()), 1;
       frame.images.push_back(NamedImage{camera, view->rgb});
     }
     chunk->frames.push_back(std::move(frame));

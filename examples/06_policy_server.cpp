@@ -90,11 +90,11 @@ int main(int argc, char** argv) {
   if (npz_url.empty() == openpi_url.empty()) return usage(argv[0], "give one of --npz URL or --openpi URL");
   if (dims < 7 || queries < 1 || queries > 32 || timeout_s <= 0) return usage(argv[0], "--dims >= 7, --queries 1..32");
   auto task = sim::find_task(task_id);
-  if (!task) return usage(argv[0], task.error_value().message);
+  if (!task) return usage(argv[0], task.error().message);
 
   const std::uint64_t env_seed = sim::environment_seed(seed, episode);
   auto world = sim::TabletopWorld::create(*task, env_seed);
-  if (!world) return std::fprintf(stderr, "%s\n", world.error_value().describe().c_str()), 1;
+  if (!world) return std::fprintf(stderr, "%s\n", world.error().describe().c_str()), 1;
   asio::io_context context;
   RealClock clock(context);
   asio::thread_pool physics(1);  // physics and rendering (one GL thread)
@@ -106,7 +106,7 @@ int main(int argc, char** argv) {
                                    .step_budget = static_cast<std::int64_t>(task->official_steps * 1.8)});
 
   // The policy server's client, behind the one Policy interface the runtime sees.
-  vlm::HttpClient http(context.get_executor());
+  transport::HttpClient http(context.get_executor());
   std::optional<policy::HttpNpzPolicy<RealClock>> npz;
   std::optional<policy::OpenpiPolicy> openpi;
   std::unique_ptr<AnyPolicy> policy;
@@ -144,11 +144,11 @@ int main(int argc, char** argv) {
     npz->observe_attempts(tally);
     auto healthy = run_to_completion(clock, npz->health());
     if (!healthy || !*healthy)
-      return std::fprintf(stderr, "%s does not answer /health\n", vlm::redact_url(npz_url).c_str()), 1;
+      return std::fprintf(stderr, "%s does not answer /health\n", transport::redact_url(npz_url).c_str()), 1;
     policy = std::make_unique<PolicyRef<policy::HttpNpzPolicy<RealClock>>>(*npz);
   } else {
     auto parsed = policy::parse_openpi_layout(layout);
-    if (!parsed) return usage(argv[0], parsed.error_value().message);
+    if (!parsed) return usage(argv[0], parsed.error().message);
     policy::OpenpiOptions o;
     o.url = openpi_url;
     o.layout = *parsed;
@@ -162,7 +162,7 @@ int main(int argc, char** argv) {
     auto connected = run_to_completion(clock, openpi->connect());
     if (!connected || !*connected)
       return std::fprintf(stderr, "%s: %s\n", openpi_url.c_str(),
-                          (!connected ? connected.error_value() : connected->error_value()).describe().c_str()),
+                          (!connected ? connected.error() : connected->error()).describe().c_str()),
              1;
     std::printf("openpi server metadata: %s\n", openpi->metadata().c_str());
     policy = std::make_unique<PolicyRef<policy::OpenpiPolicy>>(*openpi);
@@ -175,11 +175,11 @@ int main(int argc, char** argv) {
   auto done = [&] { return oracle.task_succeeded(); };
   std::printf("%s:%llu:%llu driven by %s\n", task->id.c_str(), static_cast<unsigned long long>(seed),
               static_cast<unsigned long long>(episode),
-              vlm::redact_url(npz_url.empty() ? openpi_url : npz_url).c_str());
+              transport::redact_url(npz_url.empty() ? openpi_url : npz_url).c_str());
   auto result = run_to_completion(clock, run_episode(clock, Robot{environment, *policy},
                                                      Supervision{screener, judge, executor}, done, config, trace));
   if (openpi) (void)run_to_completion(clock, openpi->close());
-  if (!result) return std::fprintf(stderr, "the episode did not run: %s\n", result.error_value().describe().c_str()), 1;
+  if (!result) return std::fprintf(stderr, "the episode did not run: %s\n", result.error().describe().c_str()), 1;
   std::printf("success: %s (%s), %lld steps, %.1f s, %d repairs\n", oracle.task_succeeded() ? "yes" : "no",
               std::string(to_string(result->end_reason)).c_str(), static_cast<long long>(result->steps_used),
               result->summary.wall_s, result->summary.repairs);

@@ -84,7 +84,7 @@ int main(int argc, char** argv) {
       run_to_completion(clock, run_episode(
                                    clock, Robot{env, policy}, [] { return interrupted.load(); }, config, trace));
   if (interrupted.load() || !outcome) (void)run_to_completion(clock, env.emergency_stop("operator interrupt"));
-  if (!outcome) return std::fprintf(stderr, "spotter_franka: %s\n", outcome.error_value().describe().c_str()), 1;
+  if (!outcome) return std::fprintf(stderr, "spotter_franka: %s\n", outcome.error().describe().c_str()), 1;
   const auto& s = env.safety();
   std::printf("%s: %s (%s), %lld steps in %.2f s\n", bridge.c_str(),
               std::string(to_string(outcome->end_reason)).c_str(), outcome->end_detail.c_str(),

@@ -53,17 +53,17 @@ int main(int argc, char** argv) {
   asio::io_context context;
   asio::signal_set interrupt(context, SIGINT);  // first: a Ctrl-C while the world loads is queued, not fatal
   auto spec = sim::find_task(task_id);
-  if (!spec) return std::fprintf(stderr, "%s\n", spec.error_value().message.c_str()), 2;
+  if (!spec) return std::fprintf(stderr, "%s\n", spec.error().message.c_str()), 2;
   const std::uint64_t env_seed = sim::environment_seed(seed, episode);
   auto world = sim::TabletopWorld::create(*spec, env_seed);
-  if (!world) return std::fprintf(stderr, "%s\n", world.error_value().describe().c_str()), 1;
+  if (!world) return std::fprintf(stderr, "%s\n", world.error().describe().c_str()), 1;
   RealClock clock(context);
   asio::thread_pool physics(1);                              // physics and rendering (one GL thread)
   sim::TabletopEnv<RealClock> env(**world, clock, physics);  // paced at the robot's 20 Hz
-  sim::FailureRates rates;  // the stand-in misses its grasps: the supervisor repairs, and the episode runs long
+  policy::FailureRates rates;  // the stand-in misses its grasps: the supervisor repairs, and the episode runs long
   rates.missed_grasp = 1.0;
   rates.retry_by_chance = 0.0;
-  sim::ScriptedTabletopPolicy policy(**world, env_seed + 7, 32, 16, rates);
+  policy::ScriptedTabletopPolicy policy(**world, env_seed + 7, 32, 16, rates);
   heuristic::TelemetryScreener screener;
   heuristic::VisionJudge judge;
   PrimitiveExecutor<sim::TabletopEnv<RealClock>> executor(env, sim::executor_limits(*spec));

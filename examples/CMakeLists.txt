@@ -2,11 +2,11 @@
 add_executable(spotter_demo 01_runtime_demo.cpp)
 add_executable(spotter_example_own_adapters 02_own_adapters.cpp)
 foreach(target spotter_demo spotter_example_own_adapters)
-  target_link_libraries(${target} PRIVATE spotter::spotter spotter_warnings)
+  target_link_libraries(${target} PRIVATE spotter::testing spotter_warnings)
 endforeach()
 if(SPOTTER_BUILD_TESTS)
-  add_test(NAME example_demo COMMAND spotter_demo --episodes 3 --trace ${CMAKE_CURRENT_BINARY_DIR}/demo_trace.jsonl)
-  set_tests_properties(example_demo PROPERTIES PASS_REGULAR_EXPRESSION "largest lead i - j +4 \\(limit 4\\)")
+  spotter_expect_test(example_demo 0 "largest lead i - j +4 \\(limit 4\\)"
+    $<TARGET_FILE:spotter_demo> --episodes 3 --trace ${CMAKE_CURRENT_BINARY_DIR}/demo_trace.jsonl)
   add_test(NAME example_own_adapters COMMAND spotter_example_own_adapters)
 endif()
 
@@ -15,27 +15,25 @@ if(TARGET spotter_eval)
   target_link_libraries(spotter_tabletop_eval PRIVATE spotter::eval spotter_warnings)
   if(SPOTTER_BUILD_TESTS)
     add_test(NAME example_tabletop_eval_clean COMMAND ${CMAKE_COMMAND} -E rm -rf ${CMAKE_CURRENT_BINARY_DIR}/tabletop_eval)
-    add_test(NAME example_tabletop_eval COMMAND spotter_tabletop_eval ${CMAKE_CURRENT_BINARY_DIR}/tabletop_eval)
+    spotter_expect_test(example_tabletop_eval 0 "95% bootstrap interval.*42 \\(episode, arm\\) pairs ran now, 0 were already"
+      $<TARGET_FILE:spotter_tabletop_eval> ${CMAKE_CURRENT_BINARY_DIR}/tabletop_eval)
     set_tests_properties(example_tabletop_eval_clean PROPERTIES FIXTURES_SETUP example_eval_clean)
-    set_tests_properties(example_tabletop_eval PROPERTIES FIXTURES_REQUIRED example_eval_clean
-      PASS_REGULAR_EXPRESSION "95% bootstrap interval.*42 \\(episode, arm\\) pairs ran now, 0 were already")
+    set_tests_properties(example_tabletop_eval PROPERTIES FIXTURES_REQUIRED example_eval_clean)
   endif()
 endif()
 
-if(TARGET spotter_mujoco AND TARGET spotter_vlm)
+if(TARGET spotter_eval)
   add_executable(spotter_vlm_supervision 04_vlm_supervision.cpp)
-  target_link_libraries(spotter_vlm_supervision PRIVATE spotter::mujoco spotter::vlm spotter_warnings)
+  target_link_libraries(spotter_vlm_supervision PRIVATE spotter::eval spotter_warnings)
   add_executable(spotter_montage 05_montage.cpp)
   target_link_libraries(spotter_montage PRIVATE spotter::mujoco spotter::vlm spotter_warnings)
   if(SPOTTER_BUILD_TESTS)
     # Without a server configured it must say what is missing (a real server is the user's).
-    add_test(NAME example_vlm_supervision_usage COMMAND ${CMAKE_COMMAND} -E env --unset=SPOTTER_VLM_BASE_URLS
-             $<TARGET_FILE:spotter_vlm_supervision>)
-    set_tests_properties(example_vlm_supervision_usage PROPERTIES WILL_FAIL FALSE
-      PASS_REGULAR_EXPRESSION "SPOTTER_VLM_BASE_URLS and SPOTTER_VLM_MODEL are required")
-    add_test(NAME example_montage COMMAND spotter_montage ${CMAKE_CURRENT_BINARY_DIR})
-    set_tests_properties(example_montage PROPERTIES PASS_REGULAR_EXPRESSION
-      "montage-vlm.jpg: 2121x1692 px; The image is a grid of camera views: rows top to bottom are the left, right and wrist cameras; columns left to right are control steps 8, 16, 24, 32; each tile is labelled")
+    spotter_expect_test(example_vlm_supervision_usage 2 "SPOTTER_VLM_BASE_URLS and SPOTTER_VLM_MODEL are required"
+      ${CMAKE_COMMAND} -E env --unset=SPOTTER_VLM_BASE_URLS --unset=SPOTTER_VLM_MODEL $<TARGET_FILE:spotter_vlm_supervision>)
+    spotter_expect_test(example_montage 0
+      "montage-vlm.jpg: 2121x1692 px; The image is a grid of camera views: rows top to bottom are the left, right and wrist cameras; columns left to right are control steps 8, 16, 24, 32; each tile is labelled"
+      $<TARGET_FILE:spotter_montage> ${CMAKE_CURRENT_BINARY_DIR})
   endif()
 endif()
 
@@ -91,8 +89,12 @@ if(cppzmq_FOUND)
   target_include_directories(spotter_franka PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
   target_link_libraries(spotter_franka PRIVATE spotter::spotter cppzmq spotter_warnings)
   if(SPOTTER_BUILD_TESTS)
-    add_test(NAME example_franka_fake COMMAND spotter_franka --fake --chunks 2)
-    set_tests_properties(example_franka_fake PROPERTIES PASS_REGULAR_EXPRESSION
-      "budget_spent .*40 steps in [0-9.]+ s.*safety: 0 steps speed-capped, 0 clamped to the workspace, emergency stop: no")
+    spotter_expect_test(example_franka_fake 0
+      "budget_spent .*40 steps in [0-9.]+ s.*safety: 0 steps speed-capped, 0 clamped to the workspace, emergency stop: no"
+      $<TARGET_FILE:spotter_franka> --fake --chunks 2)
   endif()
+endif()
+
+if(SPOTTER_BUILD_TESTS)
+  spotter_label_directory_tests(integration)
 endif()

@@ -1,21 +1,35 @@
 find_package(Catch2 2 REQUIRED)
 include(Catch)
 
-# Few test executables, each a handful of TUs; Catch2's main comes prebuilt (Catch2WithMain).
-function(spotter_test name)
+# Few test executables, each a handful of TUs; Catch2's main comes prebuilt (Catch2WithMain). Every test has a
+# label: unit (no process, socket or simulator beyond its own: `scripts/test.sh --quick`), integration (loopback
+# servers, Python fixtures, the MuJoCo world, child processes) or slow (surveys and whole shipped configs).
+function(spotter_test name label)
   add_executable(${name} ${ARGN})
-  target_link_libraries(${name} PRIVATE spotter::spotter Catch2::Catch2WithMain spotter_warnings)
+  spotter_test_target(${name})
+  spotter_discover(${name} ${label})
+endfunction()
+function(spotter_test_target name)
+  target_link_libraries(${name} PRIVATE spotter::testing Catch2::Catch2WithMain spotter_warnings)
   target_include_directories(${name} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
   if(TARGET spotter_sanitizers)
     target_link_libraries(${name} PRIVATE spotter_sanitizers)
   endif()
-  # --warn NoTests: a name ctest cannot hand to Catch intact (a ";" is a CMake list separator) fails instead of
-  # matching nothing and passing.
-  catch_discover_tests(${name} TEST_PREFIX "${name}:" EXTRA_ARGS --warn NoTests)
+endfunction()
+# --warn NoTests: a name ctest cannot hand to Catch intact (a ";" is a CMake list separator) fails instead of
+# matching nothing and passing. SPEC (optional): the cases given this label.
+function(spotter_discover name label)
+  set(spec ${ARGN})
+  if(spec)
+    catch_discover_tests(${name} TEST_SPEC ${spec} TEST_PREFIX "${name}:" EXTRA_ARGS --warn NoTests
+                         PROPERTIES LABELS ${label})
+  else()
+    catch_discover_tests(${name} TEST_PREFIX "${name}:" EXTRA_ARGS --warn NoTests PROPERTIES LABELS ${label})
+  endif()
 endfunction()
 
 # Pure code: value types, concepts, rules (no scheduling).
-spotter_test(spotter_core_tests
+spotter_test(spotter_core_tests unit
   core/headers_test.cpp
   core/concepts_test.cpp
   core/montage_test.cpp
@@ -24,7 +38,7 @@ spotter_test(spotter_core_tests
   primitives/plan_parse_test.cpp)
 
 # The scheduler: clocks, offload, run_episode.
-spotter_test(spotter_runtime_tests
+spotter_test(spotter_runtime_tests unit
   runtime/clock_test.cpp
   runtime/run_episode_test.cpp
   runtime/schedule_property_test.cpp
@@ -35,13 +49,16 @@ spotter_test(spotter_runtime_tests
 
 # The embedded MuJoCo world.
 if(TARGET spotter_mujoco)
-  spotter_test(spotter_sim_tests sim/tabletop_world_test.cpp sim/supervised_episode_test.cpp sim/perception_test.cpp)
+  add_executable(spotter_sim_tests sim/tabletop_world_test.cpp sim/supervised_episode_test.cpp sim/perception_test.cpp)
+  spotter_test_target(spotter_sim_tests)
+  spotter_discover(spotter_sim_tests integration "~[repair]~[perception]")
+  spotter_discover(spotter_sim_tests slow "[repair],[perception]")  # the counted repair and perception surveys
   target_link_libraries(spotter_sim_tests PRIVATE spotter::mujoco)
 endif()
 
 # The HTTP transport and VLM clients, against loopback servers.
 if(TARGET spotter_vlm)
-  spotter_test(spotter_vlm_tests vlm/http_test.cpp vlm/retry_test.cpp vlm/chat_test.cpp vlm/judge_test.cpp vlm/replica_test.cpp vlm/responses_test.cpp
+  spotter_test(spotter_vlm_tests integration vlm/http_test.cpp vlm/retry_test.cpp vlm/chat_test.cpp vlm/judge_test.cpp vlm/replica_test.cpp vlm/responses_test.cpp
     vlm/serving_test.cpp)
   target_link_libraries(spotter_vlm_tests PRIVATE spotter::vlm)
 endif()
@@ -49,19 +66,20 @@ endif()
 # The policy-server clients: the NPZ codec against numpy, the HTTP + NPZ client and the openpi client against
 # fixture servers in Python (numpy, msgpack, websockets), the WebSocket framing against a raw loopback peer.
 if(TARGET spotter_policy)
-  spotter_test(spotter_policy_tests policy/npz_test.cpp policy/http_npz_test.cpp policy/openpi_test.cpp)
+  spotter_test(spotter_policy_tests integration policy/npz_test.cpp policy/http_npz_test.cpp policy/openpi_test.cpp)
   target_link_libraries(spotter_policy_tests PRIVATE spotter::policy PkgConfig::SPOTTER_LIBZIP)
   target_compile_definitions(spotter_policy_tests PRIVATE SPOTTER_POLICY_FIXTURES="${CMAKE_CURRENT_SOURCE_DIR}/policy/fixtures")
   # The NPZ fixture is as strict as the reference's protocol module: one test per rule, with numpy's own requests.
   add_test(NAME npz_fixture_rules COMMAND /usr/bin/python3 -m unittest -q test_npz_fixture_rules
            WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR}/policy/fixtures)
+  set_tests_properties(npz_fixture_rules PROPERTIES LABELS integration)
 endif()
 
 # The simulator-service protocol: the served embedded world against the in-process one, and the Python server
 # (python/spotter_sim_server.py) with its FakeEnv test double.
-if(TARGET spotter_simservice)
-  spotter_test(spotter_simservice_tests simservice/world_service_test.cpp simservice/python_service_test.cpp simservice/hostile_clients_test.cpp)
-  target_link_libraries(spotter_simservice_tests PRIVATE spotter::simservice)
+if(TARGET spotter_world_service)
+  spotter_test(spotter_simservice_tests integration simservice/world_service_test.cpp simservice/python_service_test.cpp simservice/hostile_clients_test.cpp)
+  target_link_libraries(spotter_simservice_tests PRIVATE spotter::world_service)
   target_compile_definitions(spotter_simservice_tests PRIVATE
     SPOTTER_POLICY_FIXTURES="${CMAKE_CURRENT_SOURCE_DIR}/policy/fixtures"
     SPOTTER_SIM_SERVER="${PROJECT_SOURCE_DIR}/python/spotter_sim_server.py"
@@ -71,7 +89,7 @@ endif()
 # The Franka example adapter (examples/franka) against its ZeroMQ bridge's loopback fake.
 find_package(cppzmq QUIET)
 if(cppzmq_FOUND)
-  spotter_test(spotter_robot_tests robot/franka_test.cpp)
+  spotter_test(spotter_robot_tests integration robot/franka_test.cpp)
   target_include_directories(spotter_robot_tests PRIVATE ${PROJECT_SOURCE_DIR}/examples)
   target_link_libraries(spotter_robot_tests PRIVATE cppzmq)
 endif()
@@ -79,8 +97,11 @@ endif()
 # The evaluation: configs, sets, results, resume, shards, lanes (on the embedded world), and the CLI killed at
 # random points.
 if(TARGET spotter_eval)
-  spotter_test(spotter_eval_tests eval/config_test.cpp eval/results_test.cpp eval/run_test.cpp eval/kill_test.cpp
+  add_executable(spotter_eval_tests eval/config_test.cpp eval/results_test.cpp eval/run_test.cpp eval/kill_test.cpp
     eval/vlm_run_test.cpp eval/policy_run_test.cpp eval/remote_run_test.cpp eval/configs_test.cpp)
+  spotter_test_target(spotter_eval_tests)
+  spotter_discover(spotter_eval_tests integration "~[configs]")
+  spotter_discover(spotter_eval_tests slow "[configs]")  # every shipped config's one-episode run
   target_link_libraries(spotter_eval_tests PRIVATE spotter::eval)
   target_compile_definitions(spotter_eval_tests PRIVATE SPOTTER_POLICY_FIXTURES="${CMAKE_CURRENT_SOURCE_DIR}/policy/fixtures"
     SPOTTER_SIM_SERVER="${PROJECT_SOURCE_DIR}/python/spotter_sim_server.py")
@@ -97,7 +118,7 @@ if(SPOTTER_INSTALL)
   add_test(NAME consumer_add_subdirectory
     COMMAND ${CMAKE_COMMAND} -DSPOTTER_SOURCE=${PROJECT_SOURCE_DIR} -DSPOTTER_BUILD=${PROJECT_BINARY_DIR}
             -DWORK=${CMAKE_CURRENT_BINARY_DIR}/consumer -DMODE=add_subdirectory -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/run.cmake)
-  set_tests_properties(consumer_find_package consumer_add_subdirectory PROPERTIES LABELS consumer)
+  set_tests_properties(consumer_find_package consumer_add_subdirectory PROPERTIES LABELS slow)
 endif()
 
 # Every public header compiles on its own (each TU includes exactly one header, first).
@@ -113,6 +134,7 @@ foreach(header IN LISTS spotter_public_headers)
 endforeach()
 add_library(spotter_header_check OBJECT ${spotter_header_tus})
 target_link_libraries(spotter_header_check PRIVATE spotter::spotter spotter_warnings)
+target_compile_options(spotter_header_check PRIVATE -O0 -g0)  # only whether each header compiles alone
 
 # A wrong adapter gets a readable message, not a wall of template errors: one case per concept.
 get_target_property(_eigen_includes Eigen3::Eigen INTERFACE_INCLUDE_DIRECTORIES)
@@ -133,15 +155,20 @@ foreach(case
   else()
     set(define WRONG_${name})
   endif()
-  add_test(NAME diagnostic_${lower}
-    COMMAND ${CMAKE_CXX_COMPILER} -std=c++20 -fsyntax-only -DASIO_STANDALONE -D${define} -I${PROJECT_SOURCE_DIR}/include
-            -I${SPOTTER_ASIO_INCLUDE_DIR} -I${_eigen_includes} ${CMAKE_CURRENT_SOURCE_DIR}/compile_fail/wrong_adapter.cpp)
   string(REPLACE "`" "." pattern "${message}")
   string(REPLACE "<" "." pattern "${pattern}")
   string(REPLACE ">" "." pattern "${pattern}")
   string(REPLACE "&" "." pattern "${pattern}")
-  set_tests_properties(diagnostic_${lower} PROPERTIES PASS_REGULAR_EXPRESSION "${pattern}")
+  # The compiler must fail (exit 1) and say why in the words of the concept's diagnostic.
+  spotter_expect_test(diagnostic_${lower} 1 "${pattern}"
+    ${CMAKE_CXX_COMPILER} -std=c++20 -fsyntax-only -DASIO_STANDALONE -D${define} -I${PROJECT_SOURCE_DIR}/include
+    -I${SPOTTER_ASIO_INCLUDE_DIR} -I${_eigen_includes} ${CMAKE_CURRENT_SOURCE_DIR}/compile_fail/wrong_adapter.cpp)
 endforeach()
 add_test(NAME diagnostic_control_compiles
   COMMAND ${CMAKE_CXX_COMPILER} -std=c++20 -fsyntax-only -DASIO_STANDALONE -I${PROJECT_SOURCE_DIR}/include
           -I${SPOTTER_ASIO_INCLUDE_DIR} -I${_eigen_includes} ${CMAKE_CURRENT_SOURCE_DIR}/compile_fail/wrong_adapter.cpp)
+# Every measured figure in the README and docs/ is a copy of its command's output in docs/figures/.
+add_test(NAME docs_figures COMMAND bash ${PROJECT_SOURCE_DIR}/scripts/figures.sh --check)
+set_tests_properties(docs_figures PROPERTIES LABELS unit)
+spotter_label_directory_tests(integration)  # diagnostics, the NPZ fixture rules
+add_subdirectory(slurm)

@@ -28,7 +28,7 @@ if(SPOTTER_BUILD_TESTS)
   spotter_cli_expect(plan_check_endless_file 2 "/dev/zero is larger than 1048576 bytes" plan check /dev/zero)
   spotter_cli_expect(plan_check_missing_file 2 "cannot read /nonexistent/reply.txt: No such file" plan check /nonexistent/reply.txt)
   spotter_cli_expect(plan_check_control_characters 1 "unknown field \"\\\\u001b\\[31mred\"" plan check ${data}/reply_control_characters.txt)
-  spotter_cli_expect(plan_check_bad_arms 2 "--arms: 1 or 2" plan check --arms 2x ${data}/reply_intervene.txt)
+  spotter_cli_expect(plan_check_bad_arms 2 "--robot-arms: 1 or 2" plan check --robot-arms 2x ${data}/reply_intervene.txt)
   spotter_cli_expect(cli_help 0 "spotter run --config" --help)
   spotter_cli_expect(cli_version 0 "spotter [0-9]+\\.[0-9]+\\.[0-9]+" --version)
   spotter_cli_expect(cli_no_subcommand 2 "A subcommand is required")
@@ -82,6 +82,12 @@ if(SPOTTER_BUILD_TESTS)
   add_test(NAME cli_slurm_out_of_range COMMAND ${CMAKE_COMMAND} -E env SLURM_ARRAY_TASK_ID=3 SLURM_ARRAY_TASK_COUNT=2
            ${CMAKE_COMMAND} "-DCOMMAND=$<TARGET_FILE:spotter_cli>;run;${tiny}" -DEXIT=2
            "-DREGEX=SLURM_ARRAY_TASK_ID=3 of SLURM_ARRAY_TASK_COUNT=2 is not a shard" -P ${CMAKE_CURRENT_SOURCE_DIR}/expect.cmake)
+  # A rerun of one shard (`sbatch --array=7`) is an array of one: refused, not run as the whole set.
+  add_test(NAME cli_slurm_rerun_needs_shard COMMAND ${CMAKE_COMMAND} -E env SLURM_ARRAY_TASK_ID=7
+           SLURM_ARRAY_TASK_MIN=7 SLURM_ARRAY_TASK_COUNT=1
+           ${CMAKE_COMMAND} "-DCOMMAND=$<TARGET_FILE:spotter_cli>;run;${tiny}" -DEXIT=2
+           "-DREGEX=SLURM_ARRAY_TASK_ID=7 is in an array that starts at 7.*pass --shard 7/N"
+           -P ${CMAKE_CURRENT_SOURCE_DIR}/expect.cmake)
   add_test(NAME cli_indexed_job_needs_count COMMAND ${CMAKE_COMMAND} -E env JOB_COMPLETION_INDEX=0
            ${CMAKE_COMMAND} "-DCOMMAND=$<TARGET_FILE:spotter_cli>;run;${tiny}" -DEXIT=2
            "-DREGEX=set SPOTTER_SHARD_COUNT" -P ${CMAKE_CURRENT_SOURCE_DIR}/expect.cmake)
@@ -103,4 +109,8 @@ if(SPOTTER_BUILD_TESTS)
                      summary ${data}/results_tiny.jsonl ${data}/results_other_config.jsonl)
   spotter_cli_expect(cli_summary_duplicates 2 "is also at" summary ${data}/results_tiny.jsonl ${data}/results_tiny.jsonl)
   spotter_cli_expect(cli_summary_missing 2 "/nonexistent: no such file or directory" summary /nonexistent)
+endif()
+
+if(SPOTTER_BUILD_TESTS)
+  spotter_label_directory_tests(integration)
 endif()

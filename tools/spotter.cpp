@@ -3,10 +3,9 @@
 //   spotter run --config FILE.toml [--set FILE] [--arms A,B] [--out DIR] [--lanes L] [--shard i/n] [--only SEL]
 //               [--print-config] [--no-traces] [--quiet]
 //   spotter summary PATH...          results files, or directories holding them (shards included)
-//   spotter plan check [--as decision|verification|review|plan] [--cameras ...] [--arms N] [--workspace ...] FILE|-
-//   spotter plan interface | plan schema
-//   spotter arms                     the arms, one line each
-//   spotter --version
+//   spotter plan check [--as decision|verification|review|plan] [--cameras ...] [--robot-arms N] [--workspace ...]
+//   FILE|- spotter plan interface | plan schema spotter arms                     the arms, one line each spotter
+//   --version
 //
 // Exit codes: 0 ok, 1 the run failed (or was interrupted, or a plan was rejected), 2 bad usage, config or set.
 #include <fmt/format.h>
@@ -156,7 +155,7 @@ struct Shard {
   int index = 0, count = 1;
 };
 
-/// --shard i/n, else SLURM_ARRAY_TASK_ID (less SLURM_ARRAY_TASK_MIN) of SLURM_ARRAY_TASK_COUNT, else
+/// --shard i/n, else SLURM_ARRAY_TASK_ID of SLURM_ARRAY_TASK_COUNT (an array from 0), else
 /// JOB_COMPLETION_INDEX (a Kubernetes Indexed Job) of SPOTTER_SHARD_COUNT.
 result<Shard> shard_from(const std::string& flag) {
   auto parse = [](std::string_view index, std::string_view count, const std::string& what) -> result<Shard> {
@@ -183,7 +182,13 @@ result<Shard> shard_from(const std::string& flag) {
     if (!task || !first || *task < *first)
       return fail(errc::invalid_input,
                   fmt::format("SLURM_ARRAY_TASK_ID={} (SLURM_ARRAY_TASK_MIN={}) is not a shard index", id, min));
-    return parse(std::to_string(*task - *first), count,
+    // `sbatch --array=7` (a rerun of one shard) is an array of one: its count is not the run's shard count.
+    if (*first != 0)
+      return fail(errc::invalid_input,
+                  fmt::format("SLURM_ARRAY_TASK_ID={} is in an array that starts at {}, not 0 (a rerun of some "
+                              "shards?): its SLURM_ARRAY_TASK_COUNT={} is not the run's shard count; pass --shard {}/N",
+                              id, min, count, id));
+    return parse(std::to_string(*task), count,
                  fmt::format("SLURM_ARRAY_TASK_ID={} of SLURM_ARRAY_TASK_COUNT={} is not a shard (use --array=0-N or "
                              "a contiguous range)",
                              id, count));
@@ -219,7 +224,7 @@ result<std::vector<eval::Arm>> arms_from(const std::string& list) {
 
 int print_summary(const std::vector<std::string>& paths) {
   auto lines = eval::merge_results(paths);
-  if (!lines) return complain(lines.error_value().message, exit_usage);
+  if (!lines) return complain(lines.error().message, exit_usage);
   if (lines->empty()) return complain("no result lines in " + fmt::format("{}", fmt::join(paths, ", ")), exit_failed);
   std::fputs(eval::render(eval::summarize_results(*lines, eval::task_family, eval::task_families())).c_str(), stdout);
   return exit_ok;
@@ -227,7 +232,7 @@ int print_summary(const std::vector<std::string>& paths) {
 
 int run_command(const RunFlags& flags) {
   auto loaded = eval::load_config(flags.config);
-  if (!loaded) return complain(loaded.error_value().message, exit_usage);
+  if (!loaded) return complain(loaded.error().message, exit_usage);
   eval::EvalConfig config = std::move(*loaded);
   if (eval::to_toml(config) == eval::to_toml(eval::EvalConfig{})) {  // an empty file is legal TOML: say what it means
     std::string arms;
@@ -240,7 +245,7 @@ int run_command(const RunFlags& flags) {
   if (!flags.out.empty()) config.run.out = flags.out;
   if (!flags.arms.empty()) {
     auto arms = arms_from(flags.arms);
-    if (!arms) return complain(arms.error_value().message, exit_usage);
+    if (!arms) return complain(arms.error().message, exit_usage);
     config.run.arms = *arms;
   }
   if (!flags.lanes.empty()) {
@@ -260,9 +265,9 @@ int run_command(const RunFlags& flags) {
     return exit_ok;
   }
   auto shard = shard_from(flags.shard);
-  if (!shard) return complain(shard.error_value().message, exit_usage);
+  if (!shard) return complain(shard.error().message, exit_usage);
   auto set = eval::load_set(config, config.run.set);
-  if (!set) return complain(set.error_value().message, exit_usage);
+  if (!set) return complain(set.error().message, exit_usage);
   eval::RunOptions options;
   options.set_name = config.run.set;
   options.shard_index = shard->index;
@@ -278,11 +283,11 @@ int run_command(const RunFlags& flags) {
   }
   if (!flags.only.empty()) {
     auto only = eval::select_episodes(*set, flags.only);
-    if (!only) return complain(only.error_value().message, exit_usage);
+    if (!only) return complain(only.error().message, exit_usage);
     options.only = std::move(*only);
   }
   std::vector<std::string> warnings;
-  if (auto ok = eval::preflight(config, &warnings); !ok) return complain(ok.error_value().message, exit_usage);
+  if (auto ok = eval::preflight(config, &warnings); !ok) return complain(ok.error().message, exit_usage);
   for (const auto& w : warnings) std::fprintf(stderr, "spotter: %s\n", w.c_str());
 
   ProgressDisplay progress(isatty(STDERR_FILENO) == 1);
@@ -291,7 +296,7 @@ int run_command(const RunFlags& flags) {
   options.cancel = &cancel_requested;
   install_stop_handlers();
   auto report = eval::run_evaluation(config, *set, options);
-  if (!report) return complain(report.error_value().message, exit_usage);  // found before any episode ran
+  if (!report) return complain(report.error().message, exit_usage);  // found before any episode ran
   if (report->failure) {
     return complain(
         fmt::format("the run failed: {}\n{} of {} (episode, arm) pairs are written in {}; the same command "
@@ -396,7 +401,7 @@ result<PlanRules> rules_from(const PlanFlags& flags) {
     return fail(errc::invalid_input, "--cameras: expected NAME:WxH,...");
   if (!flags.arms.empty()) {
     const auto arms = strict_integer(flags.arms, 1, 2);
-    if (!arms) return fail(errc::invalid_input, "--arms: 1 or 2");
+    if (!arms) return fail(errc::invalid_input, "--robot-arms: 1 or 2");
     rules.arms = static_cast<int>(*arms);
   }
   if (!flags.workspace.empty() && !parse_workspace(flags.workspace, rules))
@@ -406,9 +411,9 @@ result<PlanRules> rules_from(const PlanFlags& flags) {
 
 int plan_check(const PlanFlags& flags) {
   auto rules = rules_from(flags);
-  if (!rules) return complain(rules.error_value().message, exit_usage);
+  if (!rules) return complain(rules.error().message, exit_usage);
   auto read = io::read_text(flags.file, 1u << 20);  // a reply is at most 1 MiB, like the runtime's limit
-  if (!read) return complain(read.error_value().message, exit_usage);
+  if (!read) return complain(read.error().message, exit_usage);
   const std::string& text = *read;
   auto report = [](const error& e) {
     std::printf("REJECTED: %s\n", e.message.c_str());
@@ -416,19 +421,19 @@ int plan_check(const PlanFlags& flags) {
   };
   if (flags.as == "plan") {
     auto value = json::parse(text);
-    if (!value) return report(value.error_value());
+    if (!value) return report(value.error());
     auto plan = parse_plan(*value, *rules);
-    if (!plan) return report(plan.error_value());
+    if (!plan) return report(plan.error());
     std::printf("OK plan %s\n", to_json(*plan).c_str());
   } else if (flags.as == "review") {
     auto review = parse_review(text, *rules);
-    if (!review) return report(review.error_value());
+    if (!review) return report(review.error());
     std::printf("OK review %s plan %s\n", std::string(to_string(review->verdict)).c_str(),
                 to_json(review->next).c_str());
   } else {
     const auto mode = flags.as == "decision" ? JudgeMode::decision : JudgeMode::verification;
     auto decision = parse_decision(text, mode, *rules);
-    if (!decision) return report(decision.error_value());
+    if (!decision) return report(decision.error());
     std::printf("OK %s plan %s\n", std::string(to_string(decision->verdict)).c_str(), to_json(decision->plan).c_str());
     if (!decision->expectation.empty())
       std::printf("expectation: %s\n", printable_excerpt(decision->expectation, 2000).c_str());
@@ -446,7 +451,7 @@ int serve_world(const simservice::WorldServerOptions& options) {
   sigaddset(&signals, SIGTERM);
   pthread_sigmask(SIG_BLOCK, &signals, nullptr);  // before the server's threads start: they inherit the mask
   auto server = simservice::WorldServer::start(options);
-  if (!server) return complain(server.error_value().message, exit_usage);
+  if (!server) return complain(server.error().message, exit_usage);
   std::printf("serving the embedded world (protocol %s %d) on %s, oracle port %s\n",
               std::string(simservice::protocol_name).c_str(), simservice::protocol_version, (*server)->url().c_str(),
               (*server)->oracle_url().c_str());
@@ -505,7 +510,7 @@ int main(int argc, char** argv) {
   check_cmd->add_option("--as", plan.as, "what FILE holds")
       ->check(CLI::IsMember({"decision", "verification", "review", "plan"}));
   check_cmd->add_option("--cameras", plan.cameras, "cameras NAME:WxH,... (default left, right, wrist at 256x256)");
-  check_cmd->add_option("--arms", plan.arms, "arms of the robot, 1 or 2");
+  check_cmd->add_option("--robot-arms", plan.arms, "arms of the robot, 1 or 2");
   check_cmd->add_option("--workspace", plan.workspace, "workspace box x0,y0,z0,x1,y1,z1 [m]");
   check_cmd->add_option("file", plan.file, "the reply or plan, or - for stdin")->required();
   auto* interface_cmd = plan_cmd->add_subcommand("interface", "Print the primitive interface text the judge is given");
@@ -556,7 +561,7 @@ int main(int argc, char** argv) {
   if (*serve_cmd) return serve_world(serve);
   if (*summary_cmd) {
     auto files = results_files(summary_paths);
-    if (!files) return complain(files.error_value().message, exit_usage);
+    if (!files) return complain(files.error().message, exit_usage);
     return print_summary(*files);
   }
   if (*check_cmd) return plan_check(plan);

@@ -102,7 +102,7 @@ inline result<BridgeState> parse_state(std::string_view text) {
   s.ok = ok->boolean();
   s.mode = from_string<BridgeMode>(mode->string()).value_or(BridgeMode::idle);
   auto pose = pose_of_json(v->find("pose"));
-  if (!pose) return unexpected{pose.error_value()};
+  if (!pose) return unexpected{pose.error()};
   s.pose = *pose;
   if (const json::Value* x = v->find("seq"); x != nullptr && x->is_number())
     s.seq = static_cast<std::int64_t>(x->number());

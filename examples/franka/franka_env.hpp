@@ -24,8 +24,8 @@
 #include <zmq.hpp>
 
 #include "franka/franka_bridge.hpp"
-#include "spotter/backends/sim/chunk_recorder.hpp"
 #include "spotter/concepts.hpp"
+#include "spotter/core/chunk_recorder.hpp"
 #include "spotter/runtime/clock.hpp"
 #include "spotter/runtime/offload.hpp"
 
@@ -50,7 +50,7 @@ struct SafetyLimits {
 struct FrankaOptions {
   std::string bridge = "tcp://172.16.0.2:5555";
   double control_rate_hz = 20.0;
-  sim::ActionScales scales{0.05, 0.5, 8};  // OSC_POSE convention: delta xyz x 5 cm, axis-angle x 0.5 rad
+  ActionScales scales{0.05, 0.5, 8};  // OSC_POSE convention: delta xyz x 5 cm, axis-angle x 0.5 rad
   double gripper_open_width_m = 0.08;
   SafetyLimits limits;
 };
@@ -106,7 +106,7 @@ class FrankaEnv {
   /// Reads the arm's state (and checks the bridge answers and is not stopped).
   task<result<Observation>> observe() {
     auto s = co_await exchange(R"({"op":"state"})");
-    if (!s) co_return unexpected{s.error_value()};
+    if (!s) co_return unexpected{s.error()};
     Observation o;
     o.step = steps_;
     o.arms.push_back(arm_state(*s));
@@ -117,15 +117,15 @@ class FrankaEnv {
     if (chunk.actions.cols() < 7) co_return fail(errc::invalid_input, "Franka actions are 7-D");
     if (!state_) {
       auto first = co_await exchange(R"({"op":"state"})");
-      if (!first) co_return unexpected{first.error_value()};
+      if (!first) co_return unexpected{first.error()};
     }
-    sim::ChunkRecorder recorder(arm_state(*state_), command_, steps_, options_.scales);
+    ChunkRecorder recorder(arm_state(*state_), command_, steps_, options_.scales);
     for (int i = 0; i < chunk.execute_steps; ++i) {
       const Eigen::Matrix<double, 7, 1> a = chunk.actions.row(i).head<7>().transpose();
       const Eigen::Vector3d dp = a.head<3>().cwiseMax(-1).cwiseMin(1) * options_.scales.translation_m;
       const Eigen::Vector3d dr = a.segment<3>(3).cwiseMax(-1).cwiseMin(1) * options_.scales.rotation_rad;
       auto s = co_await step(dp, dr, a[6]);
-      if (!s) co_return unexpected{s.error_value()};
+      if (!s) co_return unexpected{s.error()};
       recorder.stepped(a, arm_state(*s), command_, steps_);
     }
     co_return std::move(recorder).finish(arm_state(*state_), command_, steps_);
@@ -134,12 +134,12 @@ class FrankaEnv {
   task<result<std::vector<ArmState>>> servo(const ServoCommand& command) {
     if (!state_) {
       auto first = co_await exchange(R"({"op":"state"})");
-      if (!first) co_return unexpected{first.error_value()};
+      if (!first) co_return unexpected{first.error()};
     }
     for (const auto& arm : command.arms) {
       if (arm.arm != 0) co_return fail(errc::invalid_input, "the Franka has one arm, arm 0");
       auto s = co_await step(arm.delta_position_m, arm.delta_rotation_rad, arm.gripper);
-      if (!s) co_return unexpected{s.error_value()};
+      if (!s) co_return unexpected{s.error()};
     }
     co_return std::vector<ArmState>{arm_state(*state_)};
   }
@@ -150,12 +150,12 @@ class FrankaEnv {
   task<result<void>> hold() {
     if (!state_) {
       auto first = co_await exchange(R"({"op":"state"})");
-      if (!first) co_return unexpected{first.error_value()};
+      if (!first) co_return unexpected{first.error()};
     }
     ++report_.holds;
     auto s = co_await step(Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero(), command_);
-    if (!s) co_return unexpected{s.error_value()};
-    co_return result<void>{};
+    if (!s) co_return unexpected{s.error()};
+    co_return ok();
   }
 
   /// The software emergency stop: the bridge stops the arm and refuses targets until the operator resumes it.
@@ -165,8 +165,8 @@ class FrankaEnv {
     std::string request = R"({"op":"stop","reason":)";
     append_json_string(request, reason);
     auto s = co_await exchange(request + "}");
-    if (!s) co_return unexpected{s.error_value()};
-    co_return result<void>{};
+    if (!s) co_return unexpected{s.error()};
+    co_return ok();
   }
 
   const SafetyReport& safety() const noexcept { return report_; }
@@ -229,9 +229,9 @@ class FrankaEnv {
         return fail(errc::unavailable, fmt::format("the Franka bridge at {}: {}", options_.bridge, e.what()));
       }
     });
-    if (!reply) co_return unexpected{reply.error_value()};
+    if (!reply) co_return unexpected{reply.error()};
     auto s = parse_state(*reply);
-    if (!s) co_return unexpected{error{s.error_value().code, "the Franka bridge: " + s.error_value().message}};
+    if (!s) co_return unexpected{error{s.error().code, "the Franka bridge: " + s.error().message}};
     if (!s->ok) co_return fail(errc::adapter_failure, "the Franka bridge refused: " + s->error);
     state_ = *s;
     if (s->mode == BridgeMode::stopped && !report_.emergency_stopped)

@@ -7,11 +7,11 @@
 #include <cmath>
 
 #include "spotter/backends/latency/latency.hpp"
-#include "spotter/backends/policy/websocket.hpp"
-#include "spotter/backends/vlm/url.hpp"
 #include "spotter/codec/fnv1a.hpp"
 #include "spotter/codec/utf8.hpp"
 #include "spotter/io/read_file.hpp"
+#include "spotter/transport/url.hpp"
+#include "spotter/transport/websocket.hpp"
 
 namespace spotter::eval {
 namespace {
@@ -65,8 +65,8 @@ class Section {
     for (const auto& item : *a) {
       const auto* s = item.as_string();
       if (s == nullptr) return error(item, key, "must be an array of base URLs");
-      auto url = vlm::check_base_url(s->get());
-      if (!url) return error(item, key, url.error_value().message);
+      auto url = transport::check_base_url(s->get());
+      if (!url) return error(item, key, url.error().message);
       values.push_back(std::move(*url));
     }
     out = std::move(values);
@@ -107,6 +107,23 @@ class Section {
       return error(*n, key, fmt::format("must be a number in [{:g}, {:g}]", min, max));
     if (*value < min || *value > max)
       return error(*n, key, fmt::format("must be in [{:g}, {:g}] (got {:g})", min, max, *value));
+    out = *value;
+  }
+  /// One of E's names, refused with the list of them ("must be "a", "b" or "c"").
+  template <NamedEnum E>
+  void choice(const char* key, E& out) {
+    const toml::node* n = take(key);
+    if (n == nullptr) return;
+    const auto* s = n->as_string();
+    if (s == nullptr) return error(*n, key, "must be a string");
+    const auto value = from_string<E>(s->get());
+    if (!value) {
+      std::string listed;
+      const auto& names = enum_names<E>::names;
+      for (std::size_t i = 0; i < names.size(); ++i)
+        listed += fmt::format("{}\"{}\"", i == 0 ? "" : i + 1 == names.size() ? " or " : ", ", names[i]);
+      return error(*n, key, "must be " + listed);
+    }
     out = *value;
   }
   template <NamedEnum E>
@@ -183,7 +200,7 @@ std::string join(const std::vector<std::string>& lines) {
 
 /// A TOML basic string: control characters (a terminal's escape sequences among them) as \uXXXX, so that printing
 /// a config never writes them raw and the text reads back as the same value.
-std::string quoted(const std::string& s) {
+std::string quoted(std::string_view s) {
   std::string out = "\"";
   for (char c : s) {
     const auto b = static_cast<unsigned char>(c);
@@ -221,23 +238,23 @@ result<EvalConfig> parse_config(std::string_view text, const std::string& source
   run.finish();
 
   Section world = root.table("world");
-  world.string("kind", c.world.kind, {"tabletop", "remote"});
+  world.choice("kind", c.world.kind);
   world.integer("image_px", c.world.image_px, 64, 512);
   world.string("url", c.world.url);
   world.string("oracle_url", c.world.oracle_url);
   world.number("timeout_s", c.world.timeout_s, 0.01, 3600);
   world.finish();
-  if (c.world.kind == "remote")
+  if (c.world.kind == WorldKind::remote)
     for (const auto& [field, url] : {std::pair{"url", &c.world.url}, std::pair{"oracle_url", &c.world.oracle_url}}) {
       if (url->empty())
         errors.push_back(
             fmt::format("{}: world.kind = \"remote\" needs world.{} = \"http://host:port\"", source, field));
-      else if (auto checked = vlm::check_base_url(*url); !checked)
-        errors.push_back(fmt::format("{}: world.{}: {}", source, field, checked.error_value().message));
+      else if (auto checked = transport::check_base_url(*url); !checked)
+        errors.push_back(fmt::format("{}: world.{}: {}", source, field, checked.error().message));
     }
 
   Section policy = root.table("policy");
-  policy.string("kind", c.policy.kind, {"scripted", "http-npz", "openpi"});
+  policy.choice("kind", c.policy.kind);
   policy.number("missed_grasp", c.policy.missed_grasp, 0, 1);
   policy.number("premature_release", c.policy.premature_release, 0, 1);
   policy.number("wrong_object", c.policy.wrong_object, 0, 1);
@@ -255,18 +272,18 @@ result<EvalConfig> parse_config(std::string_view text, const std::string& source
   policy.string("key_env", c.policy.key_env);
   policy.boolean("compress", c.policy.compress);
   policy.finish();
-  if (c.policy.kind != "scripted") {
-    const bool openpi = c.policy.kind == "openpi";
+  if (c.policy.kind != PolicyKind::scripted) {
+    const bool openpi = c.policy.kind == PolicyKind::openpi;
     const char* scheme = openpi ? "ws://" : "http";
     if (c.policy.url.rfind(scheme, 0) != 0)
-      errors.push_back(fmt::format("{}: policy.kind = \"{}\" needs policy.url = \"{}host:port\"", source, c.policy.kind,
-                                   openpi ? "ws://" : "http://"));
+      errors.push_back(fmt::format("{}: policy.kind = \"{}\" needs policy.url = \"{}host:port\"", source,
+                                   to_string(c.policy.kind), openpi ? "ws://" : "http://"));
     else {
       std::string problem;  // the URL as each client will read it
       if (openpi) {
-        if (auto url = policy::parse_ws_url(c.policy.url); !url) problem = url.error_value().message;
-      } else if (auto url = vlm::check_base_url(c.policy.url); !url) {
-        problem = url.error_value().message;
+        if (auto url = transport::parse_ws_url(c.policy.url); !url) problem = url.error().message;
+      } else if (auto url = transport::check_base_url(c.policy.url); !url) {
+        problem = url.error().message;
       }
       if (!problem.empty()) errors.push_back(fmt::format("{}: policy.url: {}", source, problem));
     }
@@ -276,14 +293,14 @@ result<EvalConfig> parse_config(std::string_view text, const std::string& source
   }
 
   Section supervisor = root.table("supervisor");
-  supervisor.string("kind", c.supervisor.kind, {"heuristic", "vlm"});
-  supervisor.string("api", c.supervisor.vlm.api, {"chat", "responses"});
+  supervisor.choice("kind", c.supervisor.kind);
+  supervisor.choice("api", c.supervisor.vlm.api);
   const std::size_t errors_before_urls = errors.size();
   supervisor.urls("urls", c.supervisor.vlm.urls);
   const bool urls_refused = errors.size() > errors_before_urls;
   supervisor.string("model", c.supervisor.vlm.model);
   supervisor.string("screener_model", c.supervisor.vlm.screener_model);
-  supervisor.string("thinking", c.supervisor.vlm.thinking, {"chat_template_kwargs", "reasoning_effort_none", "none"});
+  supervisor.choice("thinking", c.supervisor.vlm.thinking);
   supervisor.string("reasoning_effort", c.supervisor.vlm.reasoning_effort, {"", "minimal", "low", "medium", "high"});
   supervisor.string("key_env", c.supervisor.vlm.key_env);
   supervisor.string("key_file", c.supervisor.vlm.key_file);
@@ -296,11 +313,12 @@ result<EvalConfig> parse_config(std::string_view text, const std::string& source
   supervisor.boolean("allow_plain_http_key", c.supervisor.vlm.allow_plain_http_key);
   supervisor.finish();
   // A URL refused above has said what is wrong; "needs supervisor.urls" would be a second, wrong message.
-  if (c.supervisor.kind == "vlm" && !urls_refused && (c.supervisor.vlm.urls.empty() || c.supervisor.vlm.model.empty()))
+  if (c.supervisor.kind == SupervisorKind::vlm && !urls_refused &&
+      (c.supervisor.vlm.urls.empty() || c.supervisor.vlm.model.empty()))
     errors.push_back(source + ": supervisor.kind = \"vlm\" needs supervisor.urls and supervisor.model");
 
   Section episode = root.table("episode");
-  episode.string("policy", c.episode.policy, {"cosmos", "pi05"});
+  episode.choice("policy", c.episode.policy);
   episode.named("context", c.episode.context);
   episode.number("budget_factor", c.episode.budget_factor, 0.1, 10);
   episode.optional_integer("lead_limit", c.episode.lead_limit, 1, 64);
@@ -312,7 +330,7 @@ result<EvalConfig> parse_config(std::string_view text, const std::string& source
   episode.finish();
 
   Section latency = root.table("latency");
-  latency.string("profile", c.latency.profile, {"none", "paper-qwen"});
+  latency.choice("profile", c.latency.profile);
   latency.optional_number("inference_s", c.latency.inference_s, 0, 3600);
   latency.optional_number("screener_s", c.latency.screener_s, 0, 3600);
   latency.optional_number("judge_s", c.latency.judge_s, 0, 3600);
@@ -327,7 +345,7 @@ result<EvalConfig> parse_config(std::string_view text, const std::string& source
 
 result<EvalConfig> load_config(const std::string& path) {
   auto text = io::read_text(path, 1u << 20);
-  if (!text) return unexpected{text.error_value()};
+  if (!text) return unexpected{text.error()};
   return parse_config(*text, printable_excerpt(path, 300));  // the name every message starts with, escaped
 }
 
@@ -335,29 +353,30 @@ std::string to_toml(const EvalConfig& c) {
   std::string arms;
   for (Arm a : c.run.arms) arms += fmt::format("{}\"{}\"", arms.empty() ? "" : ", ", to_string(a));
   std::string urls;
-  for (const auto& u : c.supervisor.vlm.urls) urls += (urls.empty() ? "" : ", ") + quoted(vlm::redact_url(u));
+  for (const auto& u : c.supervisor.vlm.urls) urls += (urls.empty() ? "" : ", ") + quoted(transport::redact_url(u));
   std::string out;
   out += fmt::format("[run]\nset = {}\narms = [{}]\nlanes = {}\nout = {}\n", quoted(c.run.set), arms, c.run.lanes,
                      quoted(c.run.out));
   if (c.run.deadline_s > 0) out += fmt::format("deadline_s = {}\n", c.run.deadline_s);
   out += "\n";
-  out += fmt::format("[world]\nkind = {}\nimage_px = {}\n", quoted(c.world.kind), c.world.image_px);
-  if (c.world.kind == "remote")  // the service's settings only where they mean something (and in the hash)
-    out += fmt::format("url = {}\noracle_url = {}\ntimeout_s = {}\n", quoted(vlm::redact_url(c.world.url)),
-                       quoted(vlm::redact_url(c.world.oracle_url)), c.world.timeout_s);
+  out += fmt::format("[world]\nkind = {}\nimage_px = {}\n", quoted(to_string(c.world.kind)), c.world.image_px);
+  if (c.world.kind == WorldKind::remote)  // the service's settings only where they mean something (and in the hash)
+    out += fmt::format("url = {}\noracle_url = {}\ntimeout_s = {}\n", quoted(transport::redact_url(c.world.url)),
+                       quoted(transport::redact_url(c.world.oracle_url)), c.world.timeout_s);
   out += "\n";
   out += fmt::format(
       "[policy]\nkind = {}\nmissed_grasp = {}\npremature_release = {}\nwrong_object = {}\nstops_early = {}\n"
       "retry_by_chance = {}\n",
-      quoted(c.policy.kind), c.policy.missed_grasp, c.policy.premature_release, c.policy.wrong_object,
+      quoted(to_string(c.policy.kind)), c.policy.missed_grasp, c.policy.premature_release, c.policy.wrong_object,
       c.policy.stops_early, c.policy.retry_by_chance);
-  if (c.policy.kind != "scripted") {  // the server's settings only where they mean something (and in the hash)
+  if (c.policy.kind !=
+      PolicyKind::scripted) {  // the server's settings only where they mean something (and in the hash)
     std::string cameras;
     for (const auto& camera : c.policy.cameras) cameras += (cameras.empty() ? "" : ", ") + quoted(camera);
     out += fmt::format(
         "url = {}\ntimeout_s = {}\nnum_queries = {}\nimage_px = {}\naction_dims = {}\nkeep_dims = {}\nlayout = {}\n"
         "cameras = [{}]\nkey_env = {}\ncompress = {}\n",
-        quoted(vlm::redact_url(c.policy.url)), c.policy.timeout_s, c.policy.num_queries, c.policy.image_px,
+        quoted(transport::redact_url(c.policy.url)), c.policy.timeout_s, c.policy.num_queries, c.policy.image_px,
         c.policy.action_dims, c.policy.keep_dims, quoted(c.policy.layout), cameras, quoted(c.policy.key_env),
         c.policy.compress);
     if (c.policy.execute_steps) out += fmt::format("execute_steps = {}\n", *c.policy.execute_steps);
@@ -368,11 +387,11 @@ std::string to_toml(const EvalConfig& c) {
       "[supervisor]\nkind = {}\napi = {}\nurls = [{}]\nmodel = {}\nscreener_model = {}\nthinking = {}\n"
       "reasoning_effort = {}\nkey_env = {}\nkey_file = {}\ntimeout_s = {}\nmax_images = {}\nstateless = {}\n"
       "decision_deadline_s = {}\nscreening_deadline_s = {}\nstall_s = {}\nallow_plain_http_key = {}\n\n",
-      quoted(c.supervisor.kind), quoted(v.api), urls, quoted(v.model), quoted(v.screener_model), quoted(v.thinking),
-      quoted(v.reasoning_effort), quoted(v.key_env), quoted(v.key_file), v.timeout_s, v.max_images, v.stateless,
-      v.decision_deadline_s, v.screening_deadline_s, v.stall_s, v.allow_plain_http_key);
-  out += fmt::format("[episode]\npolicy = {}\ncontext = \"{}\"\nbudget_factor = {}\n", quoted(c.episode.policy),
-                     to_string(c.episode.context), c.episode.budget_factor);
+      quoted(to_string(c.supervisor.kind)), quoted(to_string(v.api)), urls, quoted(v.model), quoted(v.screener_model),
+      quoted(to_string(v.thinking)), quoted(v.reasoning_effort), quoted(v.key_env), quoted(v.key_file), v.timeout_s,
+      v.max_images, v.stateless, v.decision_deadline_s, v.screening_deadline_s, v.stall_s, v.allow_plain_http_key);
+  out += fmt::format("[episode]\npolicy = {}\ncontext = \"{}\"\nbudget_factor = {}\n",
+                     quoted(to_string(c.episode.policy)), to_string(c.episode.context), c.episode.budget_factor);
   auto optional = [&](const char* key, const std::optional<int>& value) {
     if (value) out += fmt::format("{} = {}\n", key, *value);
   };
@@ -382,7 +401,7 @@ std::string to_toml(const EvalConfig& c) {
   optional("max_interventions", c.episode.max_interventions);
   optional("max_segments", c.episode.max_segments);
   optional("max_primitives", c.episode.max_primitives);
-  out += fmt::format("\n[latency]\nprofile = {}\n", quoted(c.latency.profile));
+  out += fmt::format("\n[latency]\nprofile = {}\n", quoted(to_string(c.latency.profile)));
   auto seconds = [&](const char* key, const std::optional<double>& value) {
     if (value) out += fmt::format("{} = {}\n", key, *value);
   };
@@ -435,7 +454,7 @@ EpisodeConfig episode_config(const EvalConfig& c, Arm arm, const std::string& ta
   EpisodeSpec spec;
   spec.task_id = task_id;
   spec.instruction = instruction;
-  spec.policy = c.episode.policy == "pi05" ? pi05_policy : cosmos_policy;
+  spec.policy = preset_of(c.episode.policy);
   spec.context = arm == Arm::spotter_short      ? ContextPreset::short_context
                  : arm == Arm::spotter_full     ? ContextPreset::full_context
                  : arm == Arm::spotter_one_shot ? ContextPreset::one_shot

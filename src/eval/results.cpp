@@ -106,7 +106,7 @@ std::string to_json(const ResultLine& l) {
 
 result<ResultLine> parse_result_line(std::string_view text) {
   auto value = json::parse(text);
-  if (!value) return unexpected{value.error_value()};
+  if (!value) return unexpected{value.error()};
   if (!value->is_object()) return fail(errc::invalid_input, "a result line must be a JSON object");
   Fields f{*value, {}};
   ResultLine l;
@@ -160,7 +160,7 @@ result<ResultsFile> read_results(const std::string& path) {
   ResultsFile file;
   if (!std::filesystem::exists(path)) return file;
   auto text = io::read_text(path, std::size_t{1} << 31);
-  if (!text) return unexpected{text.error_value()};
+  if (!text) return unexpected{text.error()};
   std::size_t at = 0;
   int number = 0;
   while (at < text->size()) {
@@ -173,8 +173,7 @@ result<ResultsFile> read_results(const std::string& path) {
     const std::string_view line(text->data() + at, newline - at);
     if (!line.empty()) {
       auto parsed = parse_result_line(line);
-      if (!parsed)
-        return fail(errc::invalid_input, fmt::format("{}:{}: {}", path, number, parsed.error_value().message));
+      if (!parsed) return fail(errc::invalid_input, fmt::format("{}:{}: {}", path, number, parsed.error().message));
       file.lines.push_back(std::move(*parsed));
     }
     at = newline + 1;
@@ -220,7 +219,7 @@ result<void> ResultsWriter::append(const ResultLine& line) {
     done += static_cast<std::size_t>(n);
   }
   if (::fsync(fd_) != 0) return fail(errc::invalid_input, fmt::format("cannot write {}: {}", path_, os_error()));
-  return {};
+  return ok();
 }
 
 std::string to_json(const Manifest& m) {
@@ -250,8 +249,8 @@ std::string to_json(const Manifest& m) {
 result<Manifest> parse_manifest(std::string_view text, const std::string& source) {
   auto value = json::parse(text);
   if (!value || !value->is_object())
-    return fail(errc::invalid_input, source + ": not a manifest (" +
-                                         (value ? std::string("not an object") : value.error_value().message) + ")");
+    return fail(errc::invalid_input,
+                source + ": not a manifest (" + (value ? std::string("not an object") : value.error().message) + ")");
   Fields f{*value, {}};
   Manifest m;
   m.spotter = f.text("spotter");
@@ -295,7 +294,7 @@ result<void> claim_directory_write(const std::string& path, const Manifest& m) {
   ::close(fd);
   if (!written || std::rename(temporary.c_str(), path.c_str()) != 0)
     return fail(errc::invalid_input, fmt::format("cannot write {}: {}", path, written ? os_error() : why));
-  return {};
+  return ok();
 }
 }  // namespace
 
@@ -313,9 +312,9 @@ result<void> claim_directory(const std::string& directory, const Manifest& m) {
   const std::string path = directory + "/manifest.json";
   if (std::filesystem::exists(path)) {
     auto text = io::read_text(path, 1u << 20);
-    if (!text) return unexpected{text.error_value()};
+    if (!text) return unexpected{text.error()};
     auto earlier = parse_manifest(*text, path);
-    if (!earlier) return unexpected{earlier.error_value()};
+    if (!earlier) return unexpected{earlier.error()};
     auto refuse = [&](const std::string& what) {
       return fail(errc::invalid_input,
                   fmt::format("{} holds results of {}; use another --out, or the same config and set to resume",
@@ -344,7 +343,7 @@ result<void> claim_directory(const std::string& directory, const Manifest& m) {
     Manifest merged = *earlier;  // arms may be added to a directory
     for (Arm a : m.arms)
       if (std::find(merged.arms.begin(), merged.arms.end(), a) == merged.arms.end()) merged.arms.push_back(a);
-    if (merged.arms.size() == earlier->arms.size()) return {};
+    if (merged.arms.size() == earlier->arms.size()) return ok();
     return claim_directory_write(path, merged);
   }
   return claim_directory_write(path, m);

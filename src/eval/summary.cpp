@@ -17,7 +17,7 @@ result<std::vector<ResultLine>> merge_results(const std::vector<std::string>& pa
   std::string config, config_from;
   for (const auto& path : paths) {
     auto file = read_results(path);
-    if (!file) return unexpected{file.error_value()};
+    if (!file) return unexpected{file.error()};
     int number = 0;
     for (auto& line : file->lines) {
       ++number;

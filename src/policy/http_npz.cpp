@@ -4,17 +4,17 @@
 #include <cstring>
 
 #include "spotter/backends/policy/http_npz_policy.hpp"
-#include "spotter/backends/policy/npz.hpp"
 #include "spotter/codec/json.hpp"
 #include "spotter/codec/json_escape.hpp"
+#include "spotter/codec/npz.hpp"
 
 namespace spotter::policy {
 
 namespace {
 
-Array image_array(const Image& image) {
-  return Array::from_bytes(DType::u1, {image.height, image.width, 3},
-                           std::string(reinterpret_cast<const char*>(image.rgb.get()), image.size_bytes()));
+npz::Array image_array(const Image& image) {
+  return npz::Array::from_bytes(npz::DType::u1, {image.height, image.width, 3},
+                                std::string(reinterpret_cast<const char*>(image.rgb.get()), image.size_bytes()));
 }
 
 /// A metadata member that must be there, with its name in the error.
@@ -25,7 +25,7 @@ result<const json::Value*> member(const json::Value& meta, std::string_view key)
 }
 
 /// The first element of an array that is not finite, or -1.
-std::int64_t first_not_finite(const Array& a) {
+std::int64_t first_not_finite(const npz::Array& a) {
   for (std::int64_t i = 0; i < a.elements(); ++i)
     if (!std::isfinite(a.number(i))) return i;
   return -1;
@@ -62,13 +62,13 @@ result<std::string> encode_infer_request(const NpzInferRequest& r, bool deflate)
   metadata +=
       fmt::format(",\"seed\":{},\"num_queries\":{},\"num_denoising_steps_action\":{},\"return_future_images\":false}}",
                   r.seed, r.num_queries, r.denoising_steps);
-  std::vector<NamedArray> arrays;
-  arrays.push_back({"__metadata__", Array::from_text(metadata)});
+  std::vector<npz::NamedArray> arrays;
+  arrays.push_back({"__metadata__", npz::Array::from_text(metadata)});
   arrays.push_back({"primary_image", image_array(r.primary)});
   arrays.push_back({"secondary_image", image_array(r.secondary)});
   arrays.push_back({"wrist_image", image_array(r.wrist)});
-  arrays.push_back({"proprio", Array::from_doubles(r.proprio, {static_cast<std::int64_t>(r.proprio.size())})});
-  return write_npz(arrays, deflate);
+  arrays.push_back({"proprio", npz::Array::from_doubles(r.proprio, {static_cast<std::int64_t>(r.proprio.size())})});
+  return npz::write_npz(arrays, deflate);
 }
 
 result<NpzInferReply> decode_infer_reply(std::string_view body, const NpzReplyCheck& check) {
@@ -77,17 +77,17 @@ result<NpzInferReply> decode_infer_reply(std::string_view body, const NpzReplyCh
   };
   // The arrays the client uses are inflated; the rest (the servers' future images) only counted in the limits.
   static const std::vector<std::string_view> used{"__metadata__", "actions", "values", "seeds"};
-  auto arrays = read_npz(body, {}, &used);
-  if (!arrays) return bad("the reply is not a valid NPZ archive: " + arrays.error_value().message);
+  auto arrays = npz::read_npz(body, {}, &used);
+  if (!arrays) return bad("the reply is not a valid NPZ archive: " + arrays.error().message);
   // Metadata, as the reference's validator reads it: every field present and of its type.
-  const Array* m = find(*arrays, "__metadata__");
+  const npz::Array* m = find(*arrays, "__metadata__");
   if (m == nullptr) return bad("the reply has no '__metadata__'");
-  if (m->dtype != DType::u1 || m->shape.size() != 1) return bad("'__metadata__' is not a 1-D uint8 array");
+  if (m->dtype != npz::DType::u1 || m->shape.size() != 1) return bad("'__metadata__' is not a 1-D uint8 array");
   if (m->bytes.size() > 64u << 10) return bad("'__metadata__' is larger than 64 KB");
   json::Limits limits;
   limits.max_bytes = 64u << 10;
   auto meta = json::parse(m->text(), limits);
-  if (!meta) return bad("'__metadata__' is not JSON: " + meta.error_value().message);
+  if (!meta) return bad("'__metadata__' is not JSON: " + meta.error().message);
   if (!meta->is_object()) return bad("'__metadata__' is not a JSON object");
   auto kind = member(*meta, "kind");
   auto version = member(*meta, "protocol_version");
@@ -95,7 +95,7 @@ result<NpzInferReply> decode_infer_reply(std::string_view body, const NpzReplyCh
   auto selected = member(*meta, "selected_index");
   auto elapsed = member(*meta, "elapsed_seconds");
   for (const auto* field : {&kind, &version, &request_id, &selected, &elapsed})
-    if (!*field) return bad(field->error_value().message);
+    if (!*field) return bad(field->error().message);
   if (!(*kind)->is_string() || (*kind)->string() != "inference_response")
     return bad(fmt::format("the reply's 'kind' is {}, not \"inference_response\"",
                            (*kind)->is_string() ? '"' + printable_excerpt((*kind)->string(), 60) + '"'
@@ -113,9 +113,10 @@ result<NpzInferReply> decode_infer_reply(std::string_view body, const NpzReplyCh
   if (!(*elapsed)->is_number() || !std::isfinite((*elapsed)->number()) || (*elapsed)->number() < 0)
     return bad("the reply's 'elapsed_seconds' is not a finite number >= 0");
   // Arrays: float64 actions [N, chunk, D], float64 values [N], int64 seeds [N], all finite.
-  const Array* actions = find(*arrays, "actions");
+  const npz::Array* actions = find(*arrays, "actions");
   if (actions == nullptr) return bad("the reply has no 'actions' array");
-  if (actions->dtype != DType::f8) return bad(fmt::format("'actions' is {}, not float64 (<f8)", descr(actions->dtype)));
+  if (actions->dtype != npz::DType::f8)
+    return bad(fmt::format("'actions' is {}, not float64 (<f8)", descr(actions->dtype)));
   if (actions->shape.size() != 3)
     return bad(fmt::format("'actions' has {} dimensions; [N, chunk, D] was expected", actions->shape.size()));
   const std::int64_t n = actions->shape[0], horizon = actions->shape[1], dims = actions->shape[2];
@@ -127,15 +128,15 @@ result<NpzInferReply> decode_infer_reply(std::string_view body, const NpzReplyCh
   if (const std::int64_t i = first_not_finite(*actions); i >= 0)  // any candidate's, as the reference refuses it
     return bad(fmt::format("non-finite action (candidate {}, step {}, dimension {})", i / (horizon * dims),
                            i / dims % horizon, i % dims));
-  const Array* values = find(*arrays, "values");
+  const npz::Array* values = find(*arrays, "values");
   if (values == nullptr) return bad("the reply has no 'values' array");
-  if (values->dtype != DType::f8 || values->shape != std::vector<std::int64_t>{n})
+  if (values->dtype != npz::DType::f8 || values->shape != std::vector<std::int64_t>{n})
     return bad(fmt::format("'values' is not float64[{}] (one value per candidate)", n));
   if (const std::int64_t i = first_not_finite(*values); i >= 0)
     return bad(fmt::format("'values' holds a value that is not finite (candidate {})", i));
-  const Array* seeds = find(*arrays, "seeds");
+  const npz::Array* seeds = find(*arrays, "seeds");
   if (seeds == nullptr) return bad("the reply has no 'seeds' array");
-  if (seeds->dtype != DType::i8 || seeds->shape != std::vector<std::int64_t>{n})
+  if (seeds->dtype != npz::DType::i8 || seeds->shape != std::vector<std::int64_t>{n})
     return bad(fmt::format("'seeds' is not int64[{}] (one seed per candidate)", n));
   const std::int64_t index = *(*selected)->int64();
   if (index < 0 || index >= n) return bad(fmt::format("'selected_index' {} is outside the {} candidates", index, n));

@@ -16,7 +16,7 @@
 #include <sstream>
 
 #include "spotter/backends/policy/layout.hpp"
-#include "spotter/backends/policy/npz.hpp"
+#include "spotter/codec/npz.hpp"
 #include "spotter/codec/utf8.hpp"
 #include "spotter/runtime/offload.hpp"
 
@@ -43,7 +43,7 @@ void pack_str(Packer& p, std::string_view s) {
 }
 
 /// An array as openpi's msgpack_numpy packs it: a map of four bin keys.
-void pack_ndarray(Packer& p, DType dtype, const std::vector<std::int64_t>& shape, std::string_view bytes) {
+void pack_ndarray(Packer& p, npz::DType dtype, const std::vector<std::int64_t>& shape, std::string_view bytes) {
   p.pack_map(4);
   pack_bin_key(p, "__ndarray__");
   p.pack_true();
@@ -60,14 +60,14 @@ void pack_ndarray(Packer& p, DType dtype, const std::vector<std::int64_t>& shape
 void pack_image(Packer& p, const Image& image, bool chw) {
   const std::string_view hwc(reinterpret_cast<const char*>(image.rgb.get()), image.size_bytes());
   if (!chw) {
-    pack_ndarray(p, DType::u1, {image.height, image.width, 3}, hwc);
+    pack_ndarray(p, npz::DType::u1, {image.height, image.width, 3}, hwc);
     return;
   }
   std::string planes(hwc.size(), '\0');
   const std::size_t plane = static_cast<std::size_t>(image.width) * static_cast<std::size_t>(image.height);
   for (std::size_t i = 0; i < plane; ++i)
     for (std::size_t c = 0; c < 3; ++c) planes[c * plane + i] = hwc[i * 3 + c];
-  pack_ndarray(p, DType::u1, {3, image.height, image.width}, planes);
+  pack_ndarray(p, npz::DType::u1, {3, image.height, image.width}, planes);
 }
 
 void pack_floats(Packer& p, const std::vector<double>& values) {
@@ -76,7 +76,7 @@ void pack_floats(Packer& p, const std::vector<double>& values) {
     const auto f = static_cast<float>(values[i]);
     std::memcpy(bytes.data() + i * sizeof f, &f, sizeof f);
   }
-  pack_ndarray(p, DType::f4, {static_cast<std::int64_t>(values.size())}, bytes);
+  pack_ndarray(p, npz::DType::f4, {static_cast<std::int64_t>(values.size())}, bytes);
 }
 
 /// Per arm: 6 joints, then the gripper's opening on a 0 (closed) .. 1 (open) scale, for `arms` arms.
@@ -126,7 +126,7 @@ std::string_view string_of(const msgpack::object& o) {
 }
 
 /// An ndarray map back into an Array (any supported dtype; shape and size checked).
-result<Array> unpack_ndarray(const msgpack::object& o, std::string_view what) {
+result<npz::Array> unpack_ndarray(const msgpack::object& o, std::string_view what) {
   const msgpack::object* flag = member(o, "__ndarray__");
   const msgpack::object* data = member(o, "data");
   const msgpack::object* dtype = member(o, "dtype");
@@ -135,9 +135,9 @@ result<Array> unpack_ndarray(const msgpack::object& o, std::string_view what) {
       shape->type != msgpack::type::ARRAY)
     return fail(errc::invalid_reply, fmt::format("'{}' is not a numpy array as openpi encodes one", what));
   bool big = false;
-  auto type = parse_descr(string_of(*dtype), &big);
-  if (!type) return fail(errc::invalid_reply, fmt::format("'{}': {}", what, type.error_value().message));
-  Array a;
+  auto type = npz::parse_descr(string_of(*dtype), &big);
+  if (!type) return fail(errc::invalid_reply, fmt::format("'{}': {}", what, type.error().message));
+  npz::Array a;
   a.dtype = *type;
   std::uint64_t count = 1;
   for (std::uint32_t i = 0; i < shape->via.array.size; ++i) {
@@ -223,7 +223,7 @@ result<std::string> encode_openpi_observation(const Observation& o, std::string_
       return fail(errc::invalid_input, fmt::format("the {} layout's image '{}' has no camera (the observation has {})",
                                                    to_string(options.layout), roles[i], o.images.size()));
     auto image = camera_image(o, camera, options.image_px);
-    if (!image) return unexpected{image.error_value()};
+    if (!image) return unexpected{image.error()};
     images.push_back(*image);
   }
   msgpack::sbuffer buffer;
@@ -267,7 +267,7 @@ result<std::string> encode_openpi_observation(const Observation& o, std::string_
     }
     case OpenpiLayout::aloha: {
       auto state = bimanual_state(o, "aloha");
-      if (!state) return unexpected{state.error_value()};
+      if (!state) return unexpected{state.error()};
       p.pack_map(3);
       pack_str(p, "images");
       p.pack_map(4);
@@ -283,7 +283,7 @@ result<std::string> encode_openpi_observation(const Observation& o, std::string_
     }
     case OpenpiLayout::robotwin: {
       auto state = bimanual_state(o, "robotwin");
-      if (!state) return unexpected{state.error_value()};
+      if (!state) return unexpected{state.error()};
       p.pack_map(4);
       pack_str(p, "input_rgb_arr");
       p.pack_array(3);
@@ -305,14 +305,14 @@ result<std::string> encode_openpi_observation(const Observation& o, std::string_
 
 result<OpenpiReply> decode_openpi_reply(std::string_view message, const OpenpiOptions& options) {
   auto handle = unpack(message, options.max_message_bytes);
-  if (!handle) return unexpected{handle.error_value()};
+  if (!handle) return unexpected{handle.error()};
   const msgpack::object& root = handle->get();
   if (root.type != msgpack::type::MAP) return fail(errc::invalid_reply, "the reply is not a msgpack map");
   const msgpack::object* actions = member(root, "actions");
   if (actions == nullptr) return fail(errc::invalid_reply, "the reply has no 'actions'");
   auto array = unpack_ndarray(*actions, "actions");
-  if (!array) return unexpected{array.error_value()};
-  if (array->dtype != DType::f4 && array->dtype != DType::f8)
+  if (!array) return unexpected{array.error()};
+  if (array->dtype != npz::DType::f4 && array->dtype != npz::DType::f8)
     return fail(errc::invalid_reply, fmt::format("'actions' is {}, not a float array", descr(array->dtype)));
   if (array->shape.size() != 2)
     return fail(errc::invalid_reply,
@@ -321,7 +321,7 @@ result<OpenpiReply> decode_openpi_reply(std::string_view message, const OpenpiOp
   for (Eigen::Index r = 0; r < m.rows(); ++r)
     for (Eigen::Index c = 0; c < m.cols(); ++c) m(r, c) = array->number(r * m.cols() + c);
   auto chunk = checked_chunk(m, options.action_dims, options.execute_steps, options.keep_dims, "the openpi server");
-  if (!chunk) return unexpected{chunk.error_value()};
+  if (!chunk) return unexpected{chunk.error()};
   OpenpiReply reply{std::move(*chunk), std::nullopt};
   if (const msgpack::object* timing = member(root, "server_timing"))
     if (const msgpack::object* infer = member(*timing, "infer_ms"))
@@ -333,7 +333,7 @@ result<OpenpiReply> decode_openpi_reply(std::string_view message, const OpenpiOp
 
 result<std::string> describe_openpi_metadata(std::string_view message) {
   auto handle = unpack(message, 1u << 20);
-  if (!handle) return unexpected{handle.error_value()};
+  if (!handle) return unexpected{handle.error()};
   if (handle->get().type != msgpack::type::MAP)
     return fail(errc::invalid_reply, "the server's first frame is not a msgpack map of metadata");
   std::ostringstream out;
@@ -348,29 +348,29 @@ OpenpiPolicy::OpenpiPolicy(RealClock& clock, OpenpiOptions options, asio::thread
 OpenpiPolicy::~OpenpiPolicy() = default;
 
 task<result<void>> OpenpiPolicy::connect_once(std::chrono::steady_clock::time_point until) {
-  WsOptions ws;
+  transport::WsOptions ws;
   ws.max_message_bytes = options_.max_message_bytes;
   if (!options_.api_key.empty()) ws.headers.emplace_back("Authorization", "Api-Key " + options_.api_key);
-  auto socket = co_await WebSocket::connect(executor_, options_.url, std::move(ws), until);
-  if (!socket) co_return unexpected{socket.error_value()};
+  auto socket = co_await transport::WebSocket::connect(executor_, options_.url, std::move(ws), until);
+  if (!socket) co_return unexpected{socket.error()};
   auto first = co_await (*socket)->receive(until);
   if (!first && (*socket)->close_code() == 1008)  // policy violation (openpi: a wrong API key): trying again won't help
-    co_return fail(errc::invalid_input, "the server refused the connection: " + first.error_value().message);
-  if (!first) co_return fail(first.error_value().code, "reading the metadata frame: " + first.error_value().message);
+    co_return fail(errc::invalid_input, "the server refused the connection: " + first.error().message);
+  if (!first) co_return fail(first.error().code, "reading the metadata frame: " + first.error().message);
   if (first->text)
     co_return fail(errc::unavailable, fmt::format("{}: the server sent an error instead of its metadata: {}",
                                                   options_.url, printable_excerpt(first->payload, 2000)));
   auto metadata = describe_openpi_metadata(first->payload);
-  if (!metadata) co_return unexpected{metadata.error_value()};
+  if (!metadata) co_return unexpected{metadata.error()};
   metadata_ = std::move(*metadata);
   if (connected_before_) ++counters_.reconnects;
   connected_before_ = true;
   socket_ = std::move(*socket);
-  co_return result<void>{};
+  co_return ok();
 }
 
 task<result<void>> OpenpiPolicy::connect() {
-  if (socket_ && socket_->is_open()) co_return result<void>{};
+  if (socket_ && socket_->is_open()) co_return ok();
   co_return co_await connect_once(std::chrono::steady_clock::now() + options_.connect_timeout);
 }
 
@@ -397,7 +397,7 @@ task<result<ActionChunk>> OpenpiPolicy::call(const Observation& observation, std
                                [&] { return encode_openpi_observation(observation, instruction, options_, first); });
   else
     request = encode_openpi_observation(observation, instruction, options_, first);
-  if (!request) co_return unexpected{request.error_value()};
+  if (!request) co_return unexpected{request.error()};
   first_call_ = false;
   duration backoff = options_.backoff_initial;
   std::string last_error;
@@ -419,13 +419,13 @@ task<result<ActionChunk>> OpenpiPolicy::call(const Observation& observation, std
       reconnected = connected_before_;
       auto connected = co_await connect_once(std::min(until, steady::now() + options_.connect_timeout));
       if (!connected) {
-        last_error = connected.error_value().message;
+        last_error = connected.error().message;
         PolicyAttempt a;
         a.url = options_.url;
-        a.error = connected.error_value().describe();
-        a.retried = steady::now() + backoff < until && connected.error_value().code != errc::invalid_input;
+        a.error = connected.error().describe();
+        a.retried = steady::now() + backoff < until && connected.error().code != errc::invalid_input;
         report(a);
-        if (!a.retried) co_return unexpected{connected.error_value()};
+        if (!a.retried) co_return unexpected{connected.error()};
         co_await pause(executor_, backoff);
         backoff = std::min(backoff * 2, options_.backoff_max);
         continue;
@@ -450,11 +450,11 @@ task<result<ActionChunk>> OpenpiPolicy::call(const Observation& observation, std
     PolicyAttempt a;
     a.url = options_.url;
     a.reconnected = std::exchange(reconnected, false);
-    result<WsMessage> reply = fail(errc::unavailable, "not sent");
+    result<transport::WsMessage> reply = fail(errc::unavailable, "not sent");
     if (auto sent_ok = co_await socket_->send(*request, until); sent_ok)
       reply = co_await socket_->receive(until);
     else
-      reply = fail(sent_ok.error_value().code, sent_ok.error_value().message);
+      reply = fail(sent_ok.error().code, sent_ok.error().message);
     a.round_trip = std::chrono::duration_cast<duration>(steady::now() - sent);
     if (reply && reply->text) {
       // The server's exception: its traceback, then (openpi) close 1011. Sending it again would raise it again.
@@ -464,15 +464,15 @@ task<result<ActionChunk>> OpenpiPolicy::call(const Observation& observation, std
       co_return fail(errc::adapter_failure, fmt::format("{}: {}", options_.url, a.error));
     }
     if (!reply) {
-      a.error = reply.error_value().describe();
-      last_error = reply.error_value().message;
+      a.error = reply.error().describe();
+      last_error = reply.error().message;
       // A close without a traceback before it is a dropped connection, 1011 too: websockets' keepalive closes
       // with 1011 when a pong is late (the traceback case returned above).
-      const bool dropped = reply.error_value().code == errc::unavailable;
+      const bool dropped = reply.error().code == errc::unavailable;
       a.retried = dropped && steady::now() + backoff < until;
       report(a);
       socket_->abort();
-      if (!a.retried) co_return unexpected{reply.error_value()};
+      if (!a.retried) co_return unexpected{reply.error()};
       co_await pause(executor_, backoff);
       backoff = std::min(backoff * 2, options_.backoff_max);
       continue;  // reconnect, then send this call's observation again
@@ -487,9 +487,9 @@ task<result<ActionChunk>> OpenpiPolicy::call(const Observation& observation, std
     auto decoded = decode_openpi_reply(reply->payload, options_);
     if (!decoded) {
       ++counters_.refused;
-      a.error = decoded.error_value().message;
+      a.error = decoded.error().message;
       report(a);
-      co_return fail(decoded.error_value().code, fmt::format("{}: {}", options_.url, decoded.error_value().message));
+      co_return fail(decoded.error().code, fmt::format("{}: {}", options_.url, decoded.error().message));
     }
     a.server_time = decoded->server_time;
     if (a.server_time_exceeds()) decoded->chunk.server_time.reset();  // reported in the trace, never the call's time

@@ -20,7 +20,7 @@ result<void> validate(const EpisodeConfig& c) {
     return bad("repair budgets: max_interventions >= 0, max_segments >= 1 and max_primitives >= 1");
   if (c.judge_retry.max_attempts < 1)
     return bad(fmt::format("judge_retry.max_attempts must be >= 1 (got {})", c.judge_retry.max_attempts));
-  return {};
+  return ok();
 }
 
 }  // namespace spotter

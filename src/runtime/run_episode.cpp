@@ -12,10 +12,10 @@
 #include <asio/co_spawn.hpp>
 #include <asio/this_coro.hpp>
 
+#include "episode_state.hpp"
+#include "policy_loop.hpp"
 #include "spotter/core/trace_summary.hpp"
-#include "spotter/runtime/episode_state.hpp"
-#include "spotter/runtime/policy_loop.hpp"
-#include "spotter/runtime/supervisor.hpp"
+#include "supervisor.hpp"
 
 namespace spotter {
 
@@ -85,7 +85,7 @@ task<EpisodeResult> run_erased(std::unique_ptr<AdapterBundle> bundle, EpisodeCon
   if (auto valid = validate(config); !valid) {
     EpisodeResult rejected;
     rejected.end_reason = EndReason::invalid_config;
-    rejected.end_detail = valid.error_value().message;
+    rejected.end_detail = valid.error().message;
     co_return rejected;
   }
   const Adapters adapters = bundle->adapters();

@@ -372,7 +372,7 @@ struct TabletopWorld::Impl {
       mjv_defaultOption(&visual);
       render_ready = true;
     }
-    return {};
+    return ok();
   }
 };
 
@@ -510,7 +510,7 @@ result<RenderedView> TabletopWorld::render(std::string_view name) {
   const int id = mj_name2id(w.model, mjOBJ_CAMERA, std::string(name).c_str());
   if (id < 0) return fail(errc::invalid_input, fmt::format("unknown camera \"{}\" (known: left, right, wrist)", name));
   std::lock_guard lock(gl_lock());
-  if (auto ok = w.prepare_rendering(); !ok) return unexpected{ok.error_value()};
+  if (auto ok = w.prepare_rendering(); !ok) return unexpected{ok.error()};
   mjvCamera camera;
   mjv_defaultCamera(&camera);
   camera.type = mjCAMERA_FIXED;

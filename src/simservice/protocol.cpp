@@ -13,9 +13,9 @@
 namespace spotter::simservice {
 namespace {
 
-using policy::Array;
-using policy::DType;
-using policy::NamedArray;
+using npz::Array;
+using npz::DType;
+using npz::NamedArray;
 
 error bad(std::string_view method, std::string what) {
   return error{errc::invalid_reply, fmt::format("simulator service, {}: {}", method, what)};
@@ -95,21 +95,21 @@ result<WorldInfo> parse_info(std::string_view body) {
   auto parsed = json::parse(body);
   if (!parsed || !parsed->is_object())
     return fail(errc::invalid_reply, "simulator service, info: the reply is not a JSON object" +
-                                         (parsed ? std::string() : ": " + parsed.error_value().message));
+                                         (parsed ? std::string() : ": " + parsed.error().message));
   const json::Value& v = *parsed;
   auto protocol = string_field(v, "protocol", "the reply");
   if (!protocol || *protocol != protocol_name)
     return fail(errc::invalid_reply,
                 fmt::format("simulator service, info: the server does not speak {}", protocol_name));
   auto version = number_field(v, "version", "the reply");
-  if (!version) return unexpected{version.error_value()};
+  if (!version) return unexpected{version.error()};
   if (*version != protocol_version)
     return fail(errc::invalid_reply,
                 fmt::format("simulator service, info: the server speaks version {}, this client {}", *version,
                             protocol_version));
   WorldInfo info;
   auto simulator = string_field(v, "simulator", "the reply");
-  if (!simulator) return unexpected{simulator.error_value()};
+  if (!simulator) return unexpected{simulator.error()};
   info.simulator = *simulator;
   const json::Value* cameras = v.find("cameras");
   if (cameras == nullptr || !cameras->is_array())
@@ -119,7 +119,7 @@ result<WorldInfo> parse_info(std::string_view body) {
     auto name = string_field(c, "name", "a camera");
     auto w = number_field(c, "width", "a camera");
     auto h = number_field(c, "height", "a camera");
-    if (!name || !w || !h) return unexpected{(!name ? name.error_value() : !w ? w.error_value() : h.error_value())};
+    if (!name || !w || !h) return unexpected{(!name ? name.error() : !w ? w.error() : h.error())};
     if (*w < 1 || *h < 1 || *w > 4096 || *h > 4096)
       return fail(errc::invalid_reply, fmt::format("simulator service, info: camera '{}' is {}x{} px", *name, *w, *h));
     info.cameras.push_back(CameraSpec{*name, static_cast<int>(*w), static_cast<int>(*h)});
@@ -135,7 +135,7 @@ result<WorldInfo> parse_info(std::string_view body) {
                               NumberInto{"rotation_scale_rad", &info.scales.rotation_rad},
                               NumberInto{"gripper_settle_steps", &settle}, NumberInto{"max_sessions", &sessions}}) {
     auto x = number_field(v, n.name, "the reply");
-    if (!x) return unexpected{x.error_value()};
+    if (!x) return unexpected{x.error()};
     *n.target = *x;
   }
   if (arms < 1 || arms > 2 || dims < 7 || dims > 64 || !(info.control_rate_hz > 0) || settle < 0 || sessions < 1)
@@ -151,7 +151,7 @@ result<WorldInfo> parse_info(std::string_view body) {
     return fail(errc::invalid_reply, "simulator service, info: 'workspace' is not [[x0, y0, z0], [x1, y1, z1]]");
   auto lo = vector3(&box->array()[0], "workspace");
   auto hi = vector3(&box->array()[1], "workspace");
-  if (!lo || !hi) return unexpected{!lo ? lo.error_value() : hi.error_value()};
+  if (!lo || !hi) return unexpected{!lo ? lo.error() : hi.error()};
   info.workspace = Eigen::AlignedBox3d(*lo, *hi);
   if (const json::Value* t = v.find("truth"); t != nullptr && t->is_bool()) info.truth = t->boolean();
   const json::Value* tasks = v.find("tasks");
@@ -161,7 +161,7 @@ result<WorldInfo> parse_info(std::string_view body) {
     auto instruction = string_field(t, "instruction", "a task");
     auto steps = number_field(t, "official_steps", "a task");
     if (!id || !instruction || !steps)
-      return unexpected{!id ? id.error_value() : !instruction ? instruction.error_value() : steps.error_value()};
+      return unexpected{!id ? id.error() : !instruction ? instruction.error() : steps.error()};
     info.tasks.push_back(TaskInfo{*id, *instruction, static_cast<int>(*steps)});
   }
   return info;
@@ -174,19 +174,19 @@ std::string encode_message(std::string_view meta_fields, std::vector<NamedArray>
                                  meta_fields.empty() ? "" : ",", meta_fields);
   arrays.insert(arrays.begin(), NamedArray{"__metadata__", Array::from_text(meta)});
   // Stored, not deflated: on loopback bytes are cheap and deflate costs ~3 ms per 128 px image (bench).
-  auto body = policy::write_npz(arrays, /*deflate=*/false);
+  auto body = npz::write_npz(arrays, /*deflate=*/false);
   return body ? std::move(*body) : std::string();  // only an impossible archive fails (names are ours)
 }
 
 result<Message> decode_message(std::string_view method, std::string_view body) {
-  policy::NpzLimits limits;
+  npz::NpzLimits limits;
   limits.max_archive_bytes = max_body_bytes;
   limits.max_uncompressed_bytes = max_body_bytes;
   limits.max_entries = 256;
-  auto arrays = policy::read_npz(body, limits);
-  if (!arrays) return unexpected{bad(method, "the body is not a valid NPZ archive: " + arrays.error_value().message)};
+  auto arrays = npz::read_npz(body, limits);
+  if (!arrays) return unexpected{bad(method, "the body is not a valid NPZ archive: " + arrays.error().message)};
   Message m;
-  const Array* meta = policy::find(*arrays, "__metadata__");
+  const Array* meta = npz::find(*arrays, "__metadata__");
   if (meta == nullptr) return unexpected{bad(method, "the body has no __metadata__")};
   if (meta->dtype != DType::u1 || meta->shape.size() != 1)
     return unexpected{bad(method, "__metadata__ is not a uint8 vector")};
@@ -194,8 +194,8 @@ result<Message> decode_message(std::string_view method, std::string_view body) {
   json_limits.max_bytes = 256u << 10;
   auto parsed = json::parse(meta->text(), json_limits);
   if (!parsed || !parsed->is_object())
-    return unexpected{bad(
-        method, "__metadata__ is not a JSON object" + (parsed ? std::string() : ": " + parsed.error_value().message))};
+    return unexpected{
+        bad(method, "__metadata__ is not a JSON object" + (parsed ? std::string() : ": " + parsed.error().message))};
   const json::Value* protocol = parsed->find("protocol");
   const json::Value* version = parsed->find("version");
   if (protocol == nullptr || !protocol->is_string() || protocol->string() != protocol_name)
@@ -266,14 +266,14 @@ result<ArmReading> get_arm(const Message& m, int arm, std::string_view method) {
   const Array* pose = m.find(p + "ee_pose");
   if (pose == nullptr) return unexpected{bad(method, fmt::format("the reply has no '{}ee_pose'", p))};
   auto ee = pose_of(*pose, p + "ee_pose");
-  if (!ee) return unexpected{bad(method, ee.error_value().message)};
+  if (!ee) return unexpected{bad(method, ee.error().message)};
   ArmReading r;
   r.state.ee_pose = *ee;
   auto aperture = doubles(m, p + "aperture_mm", 1, method);
   auto force = doubles(m, p + "force_n", 1, method);
   auto command = doubles(m, p + "gripper_command", 1, method);
   if (!aperture || !force || !command)
-    return unexpected{!aperture ? aperture.error_value() : !force ? force.error_value() : command.error_value()};
+    return unexpected{!aperture ? aperture.error() : !force ? force.error() : command.error()};
   r.state.aperture_mm = (*aperture)->number(0);
   r.state.contact_force_n = (*force)->number(0);
   r.gripper_command = (*command)->number(0);
@@ -304,13 +304,13 @@ result<CameraModel> get_camera(const Message& m, std::string_view name, std::str
   auto far = doubles(m, p + "far_m", 1, method);
   const Array* pose = m.find(p + "extrinsics");
   const Array* size = m.find(p + "size");
-  if (!k || !far) return unexpected{!k ? k.error_value() : far.error_value()};
+  if (!k || !far) return unexpected{!k ? k.error() : far.error()};
   if (pose == nullptr || size == nullptr)
     return unexpected{bad(method, fmt::format("the reply has no model of camera '{}'", name))};
   for (int r = 0; r < 3; ++r)
     for (int c = 0; c < 3; ++c) model.intrinsics(r, c) = (*k)->number(r * 3 + c);
   auto extrinsics = pose_of(*pose, p + "extrinsics");
-  if (!extrinsics) return unexpected{bad(method, extrinsics.error_value().message)};
+  if (!extrinsics) return unexpected{bad(method, extrinsics.error().message)};
   model.world_from_camera = *extrinsics;
   model.far_m = (*far)->number(0);
   if (size->elements() != 2 || (size->dtype != DType::i8 && size->dtype != DType::i4))
@@ -361,7 +361,7 @@ result<std::int64_t> integer_field(const Message& m, std::string_view name, std:
   return static_cast<std::int64_t>(v->number());
 }
 
-void put_truth(std::vector<NamedArray>& out, const sim::TabletopTruth& t) {
+void put_truth(std::vector<NamedArray>& out, const policy::TabletopTruth& t) {
   put_arm(out, 0, t.arm, t.gripper_command);
   out.push_back({"truth/plate", Array::from_doubles({t.plate.x(), t.plate.y(), t.plate.z()}, {3})});
   out.push_back({"truth/handle", Array::from_doubles({t.handle.x(), t.handle.y(), t.handle.z()}, {3})});
@@ -374,11 +374,11 @@ void put_truth(std::vector<NamedArray>& out, const sim::TabletopTruth& t) {
   out.push_back({"truth/held", Array::from_doubles(held, {static_cast<std::int64_t>(t.held.size())})});
 }
 
-result<sim::TabletopTruth> get_truth(const Message& m) {
+result<policy::TabletopTruth> get_truth(const Message& m) {
   constexpr std::string_view method = "truth";
-  sim::TabletopTruth t;
+  policy::TabletopTruth t;
   auto arm = get_arm(m, 0, method);
-  if (!arm) return unexpected{arm.error_value()};
+  if (!arm) return unexpected{arm.error()};
   t.arm = arm->state;
   t.gripper_command = arm->gripper_command;
   const auto n = static_cast<std::int64_t>(t.objects.size());
@@ -388,8 +388,7 @@ result<sim::TabletopTruth> get_truth(const Message& m) {
   // never reads it.
   const Array* objects = m.find("truth/objects");
   auto held = doubles(m, "truth/held", n, method);
-  if (!plate || !handle || !held)
-    return unexpected{!plate ? plate.error_value() : !handle ? handle.error_value() : held.error_value()};
+  if (!plate || !handle || !held) return unexpected{!plate ? plate.error() : !handle ? handle.error() : held.error()};
   if (objects == nullptr || objects->dtype != DType::f8 || objects->elements() != 3 * n)
     return unexpected{bad(method, "'truth/objects' is not float64 [3, 3]")};
   t.plate = Eigen::Vector3d((*plate)->number(0), (*plate)->number(1), (*plate)->number(2));

@@ -25,9 +25,9 @@
 namespace spotter::simservice {
 namespace {
 
-using policy::Array;
-using policy::DType;
-using policy::NamedArray;
+using npz::Array;
+using npz::DType;
+using npz::NamedArray;
 using steady = std::chrono::steady_clock;
 
 struct Session {
@@ -125,7 +125,7 @@ result<std::vector<NamedArray>> observation(asio::thread_pool& world_thread, Ses
     const bool wants_depth = std::find(depth_cameras.begin(), depth_cameras.end(), camera) != depth_cameras.end();
     if (!(images == nullptr || (images->is_bool() && images->boolean())) && !wants_depth) continue;
     auto view = render_on(world_thread, *s.world, camera);
-    if (!view) return unexpected{view.error_value()};
+    if (!view) return unexpected{view.error()};
     if (images == nullptr || (images->is_bool() && images->boolean()))
       out.push_back({fmt::format("image/{}", camera), image_array(view->rgb)});
     if (wants_depth) out.push_back({fmt::format("depth/{}", camera), depth_array(view->depth)});
@@ -196,7 +196,7 @@ struct WorldServer::Impl {
   // Decodes a request body; a refusal when it is not a valid message.
   static result<Message> request(const http::Request& req, std::string_view method) {
     auto m = decode_message(method, req.body);
-    if (!m) return fail(errc::invalid_input, m.error_value().message);
+    if (!m) return fail(errc::invalid_input, m.error().message);
     return m;
   }
 
@@ -220,7 +220,7 @@ struct WorldServer::Impl {
     ++requests;
     constexpr std::string_view method = "reset";
     auto m = request(req, method);
-    if (!m) return reply_error(res, method, Refusal{400, "invalid_input", m.error_value().message});
+    if (!m) return reply_error(res, method, Refusal{400, "invalid_input", m.error().message});
     const json::Value* task = m->field("task");
     auto seed = integer_field(*m, "seed", method);
     auto episode = integer_field(*m, "episode", method);
@@ -229,7 +229,7 @@ struct WorldServer::Impl {
     if (!seed || !episode || *seed < 0 || *episode < 0)
       return reply_error(res, method, Refusal{400, "invalid_input", "'seed' and 'episode' must be integers >= 0"});
     auto spec = sim::find_task(task->string());
-    if (!spec) return reply_error(res, method, Refusal{400, "unknown_task", spec.error_value().message});
+    if (!spec) return reply_error(res, method, Refusal{400, "unknown_task", spec.error().message});
     if (spec->arms != 1)
       return reply_error(res, method,
                          Refusal{400, "unknown_task",
@@ -270,14 +270,14 @@ struct WorldServer::Impl {
           *spec, sim::environment_seed(static_cast<std::uint64_t>(*seed), static_cast<std::uint64_t>(*episode)),
           world_options);
       if (!world) {
-        refused = Refusal{500, "simulator_error", world.error_value().message};
+        refused = Refusal{500, "simulator_error", world.error().message};
         return;
       }
       session->world = std::move(*world);
       auto observed = observation(world_thread, *session, *m);
       if (!observed) {
         session->world.reset();
-        refused = Refusal{500, "simulator_error", observed.error_value().message};
+        refused = Refusal{500, "simulator_error", observed.error().message};
         return;
       }
       arrays = std::move(*observed);
@@ -313,10 +313,10 @@ struct WorldServer::Impl {
 
   void observe(const http::Request& req, const std::string& id, http::Response& res) {
     auto m = request(req, "observe");
-    if (!m) return reply_error(res, "observe", Refusal{400, "invalid_input", m.error_value().message});
+    if (!m) return reply_error(res, "observe", Refusal{400, "invalid_input", m.error().message});
     with_session(id, res, "observe", [&](Session& s) -> std::optional<Refusal> {
       auto arrays = observation(world_thread, s, *m);
-      if (!arrays) return Refusal{500, "simulator_error", arrays.error_value().message};
+      if (!arrays) return Refusal{500, "simulator_error", arrays.error().message};
       reply_npz(res, fmt::format("\"step\":{}", s.world->steps()), std::move(*arrays));
       return std::nullopt;
     });
@@ -325,7 +325,7 @@ struct WorldServer::Impl {
   void step(const http::Request& req, const std::string& id, http::Response& res) {
     constexpr std::string_view method = "step";
     auto m = request(req, method);
-    if (!m) return reply_error(res, method, Refusal{400, "invalid_input", m.error_value().message});
+    if (!m) return reply_error(res, method, Refusal{400, "invalid_input", m.error().message});
     const Array* actions = m->find("actions");
     if (actions == nullptr || actions->dtype != DType::f8 || actions->shape.size() != 2 || actions->shape[1] != 7 ||
         actions->shape[0] < 0 || actions->shape[0] > 4096)
@@ -370,7 +370,7 @@ struct WorldServer::Impl {
         frames_meta += fmt::format("{}{{\"after\":{},\"step\":{}}}", frames_meta.empty() ? "" : ",", after, step);
         for (const char* camera : sim::TabletopWorld::cameras) {
           auto view = render_on(world_thread, w, camera);
-          if (!view) return Refusal{500, "simulator_error", view.error_value().message};
+          if (!view) return Refusal{500, "simulator_error", view.error().message};
           out.push_back({fmt::format("frame/{}/image/{}", k, camera), image_array(view->rgb)});
         }
         return std::nullopt;
@@ -396,7 +396,7 @@ struct WorldServer::Impl {
   void servo(const http::Request& req, const std::string& id, http::Response& res) {
     constexpr std::string_view method = "servo";
     auto m = request(req, method);
-    if (!m) return reply_error(res, method, Refusal{400, "invalid_input", m.error_value().message});
+    if (!m) return reply_error(res, method, Refusal{400, "invalid_input", m.error().message});
     // The same conversion as the in-process TabletopEnv::servo (one arm; a command for another arm is refused).
     Eigen::Matrix<double, 7, 1> action = Eigen::Matrix<double, 7, 1>::Zero();
     for (const auto& entry : m->arrays) {
@@ -431,14 +431,14 @@ struct WorldServer::Impl {
   void depth(const http::Request& req, const std::string& id, http::Response& res) {
     constexpr std::string_view method = "depth";
     auto m = request(req, method);
-    if (!m) return reply_error(res, method, Refusal{400, "invalid_input", m.error_value().message});
+    if (!m) return reply_error(res, method, Refusal{400, "invalid_input", m.error().message});
     const json::Value* camera = m->field("camera");
     if (camera == nullptr || !camera->is_string())
       return reply_error(res, method, Refusal{400, "invalid_input", "__metadata__ has no string 'camera'"});
     with_session(id, res, method, [&](Session& s) -> std::optional<Refusal> {
       if (!s.render) return Refusal{409, "not_rendering", "the session was opened with render = false"};
       auto view = render_on(world_thread, *s.world, camera->string());
-      if (!view) return Refusal{400, "unknown_camera", view.error_value().message};
+      if (!view) return Refusal{400, "unknown_camera", view.error().message};
       std::vector<NamedArray> out;
       out.push_back({"depth/" + camera->string(), depth_array(view->depth)});
       put_state(out, *s.world);
@@ -459,7 +459,7 @@ struct WorldServer::Impl {
 
   void restore(const http::Request& req, const std::string& id, http::Response& res) {
     auto m = request(req, "restore");
-    if (!m) return reply_error(res, "restore", Refusal{400, "invalid_input", m.error_value().message});
+    if (!m) return reply_error(res, "restore", Refusal{400, "invalid_input", m.error().message});
     const json::Value* snap = m->field("snapshot");
     if (snap == nullptr || !snap->is_string())
       return reply_error(res, "restore", Refusal{400, "invalid_input", "__metadata__ has no string 'snapshot'"});
@@ -579,11 +579,11 @@ result<std::unique_ptr<WorldServer>> WorldServer::start(const WorldServerOptions
   auto port = impl->server->listen(
       options.host, options.port, [raw](const http::Request& q) { return raw->route_main(q); }, options.threads,
       "the protocol's port");
-  if (!port) return unexpected{port.error_value()};
+  if (!port) return unexpected{port.error()};
   auto oracle_port = impl->server->listen(
       options.host, options.oracle_port, [raw](const http::Request& q) { return raw->route_oracle(q); },
       options.threads, "the oracle port");
-  if (!oracle_port) return unexpected{oracle_port.error_value()};
+  if (!oracle_port) return unexpected{oracle_port.error()};
   impl->port = *port;
   impl->oracle_port = *oracle_port;
   impl->server->start();

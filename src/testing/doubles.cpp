@@ -6,7 +6,7 @@ namespace spotter::testing {
 ScriptedEnvironment::ScriptedEnvironment(HeldClock clock, double control_rate_hz)
     : gripper_events([](int) { return std::vector<GripperEvent>{}; }),
       fail_execute([](int) { return false; }),
-      hold_reply([](int) { return result<void>{}; }),
+      hold_reply([](int) { return ok(); }),
       on_motion([] {}),
       clock_(std::move(clock)),
       rate_hz_(control_rate_hz) {}

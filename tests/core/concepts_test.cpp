@@ -1,8 +1,6 @@
 // Archetypes (minimal models) of every concept, and types that miss one requirement each.
 #include "spotter/concepts.hpp"
 
-#include <catch2/catch.hpp>
-
 #include "spotter/runtime/clock.hpp"
 #include "spotter/testing/doubles.hpp"
 
@@ -110,7 +108,6 @@ static_assert(diagnose::judge<archetype::Judge>());
 static_assert(diagnose::repair_executor<archetype::Repairer>());
 static_assert(diagnose::clock<VirtualClock>());
 
-TEST_CASE("concept checks are compile-time, this case pins that the TU was built", "[concepts]") {
-  CHECK(Environment<archetype::Environment>);
-  CHECK_FALSE(Screener<negative::OmniscientScreener>);
-}
+// Every check in this file is a static_assert: it fails the build, not a test run.
+static_assert(Environment<archetype::Environment>);
+static_assert(!Screener<negative::OmniscientScreener>);

@@ -1,6 +1,7 @@
 // Value types: result<T>, JSON escaping, trace JSONL and the trace summary.
 #include <catch2/catch.hpp>
 #include <sstream>
+#include <type_traits>
 
 #include "spotter/codec/json_escape.hpp"
 #include "spotter/codec/trace_jsonl.hpp"
@@ -10,16 +11,22 @@
 using namespace spotter;
 
 TEST_CASE("result<T> holds a value or an error", "[core]") {
-  result<int> ok = 3;
-  REQUIRE(ok);
-  CHECK(*ok == 3);
+  result<int> three = 3;
+  REQUIRE(three);
+  CHECK(*three == 3);
   result<int> bad = fail(errc::invalid_reply, "field 'verdict' missing");
   REQUIRE_FALSE(bad);
-  CHECK(bad.error_value().describe() == "invalid_reply: field 'verdict' missing");
-  result<void> fine;
-  CHECK(fine);
+  CHECK(bad.error().describe() == "invalid_reply: field 'verdict' missing");
+  result<void> fine = ok();
+  CHECK(fine.has_value());
   result<void> broken = fail(errc::timeout, "late");
   CHECK_FALSE(broken);
+  CHECK(broken.error().code == errc::timeout);
+  result<double> passed_on = unexpected{bad.error()};  // std::unexpected's spelling
+  CHECK(passed_on.error().message == "field 'verdict' missing");
+  // A success is always written: a result nobody set does not compile.
+  STATIC_REQUIRE_FALSE(std::is_default_constructible_v<result<int>>);
+  STATIC_REQUIRE_FALSE(std::is_default_constructible_v<result<void>>);
 }
 
 TEST_CASE("JSON strings are escaped per RFC 8259", "[core]") {

@@ -1,4 +1,4 @@
-#include "spotter/codec/montage.hpp"
+#include "spotter/core/montage.hpp"
 
 #include <catch2/catch.hpp>
 

@@ -12,7 +12,7 @@ namespace {
 std::string message_of(std::string_view text) {
   auto c = parse_config(text, "configs/x.toml");
   REQUIRE_FALSE(c);
-  return c.error_value().message;
+  return c.error().message;
 }
 }  // namespace
 
@@ -89,7 +89,7 @@ TEST_CASE("every problem of a config is reported at once, each on its line", "[e
 TEST_CASE("a missing config file is named", "[eval][config]") {
   auto c = load_config("/nonexistent/x.toml");
   REQUIRE_FALSE(c);
-  CHECK_THAT(c.error_value().message, Catch::Contains("/nonexistent/x.toml"));
+  CHECK_THAT(c.error().message, Catch::Contains("/nonexistent/x.toml"));
 }
 
 TEST_CASE("the config echo reads back to the same config and hash", "[eval][config]") {
@@ -163,7 +163,7 @@ TEST_CASE("the hash changes with what a result depends on, not with lanes, outpu
   other.episode.lead_limit = 3;
   CHECK(config_hash(other) != h);
   other = base;
-  other.latency.profile = "paper-qwen";
+  other.latency.profile = eval::LatencyProfileName::paper_qwen;
   CHECK(config_hash(other) != h);
   other = base;
   other.run.set = "builtin:tabletop-quick";
@@ -187,7 +187,7 @@ TEST_CASE("each arm's episode configuration is its documented schedule", "[eval]
   CHECK(config(Arm::vlm_led).trigger == rules::TriggerMode::every_window);
   CHECK(config(Arm::vlm_led).lead_limit_chunks == config(Arm::vlm_led).screening_period_chunks);
   CHECK(config(Arm::screener_retry).trigger == rules::TriggerMode::one_flag);
-  c.episode.policy = "pi05";
+  c.episode.policy = eval::ChunkingPreset::pi05;
   c.episode.lead_limit = 7;
   CHECK(config(Arm::spotter).lead_limit_chunks == 7);
   CHECK(config(Arm::sync).lead_limit_chunks == 1);  // K = W for pi0.5
@@ -218,6 +218,6 @@ TEST_CASE("the config echo writes control characters escaped and reads back to t
 TEST_CASE("a file name that cannot be read is quoted escaped, never raw to the terminal", "[eval][config]") {
   auto missing = load_config("/nonexistent/\x1b[2J\xff.toml");
   REQUIRE_FALSE(missing);
-  CHECK_THAT(missing.error_value().message, Catch::Contains("cannot read /nonexistent/\\u001b[2J\\xff.toml"));
-  CHECK(missing.error_value().message.find('\x1b') == std::string::npos);
+  CHECK_THAT(missing.error().message, Catch::Contains("cannot read /nonexistent/\\u001b[2J\\xff.toml"));
+  CHECK(missing.error().message.find('\x1b') == std::string::npos);
 }

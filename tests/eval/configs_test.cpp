@@ -65,13 +65,13 @@ TEST_CASE("every shipped config runs one episode against what it names", "[eval]
     auto loaded = load_config(entry.path().string());
     REQUIRE(loaded.has_value());
     EvalConfig c = *loaded;
-    if (c.world.kind == "remote") {
+    if (c.world.kind == eval::WorldKind::remote) {
       c.world.url = (*world)->url();
       c.world.oracle_url = (*world)->oracle_url();
     }
-    if (c.policy.kind == "http-npz") c.policy.url = npz.http("/ok");
-    if (c.policy.kind == "openpi") c.policy.url = openpi.ws("/" + c.policy.layout + "/ok");
-    if (c.supervisor.kind == "vlm")
+    if (c.policy.kind == eval::PolicyKind::http_npz) c.policy.url = npz.http("/ok");
+    if (c.policy.kind == eval::PolicyKind::openpi) c.policy.url = openpi.ws("/" + c.policy.layout + "/ok");
+    if (c.supervisor.kind == eval::SupervisorKind::vlm)
       for (auto& url : c.supervisor.vlm.urls) url = vlm.url();
     c.run.out = (std::filesystem::temp_directory_path() / ("spotter_configs_" + std::to_string(::getpid()))).string();
     std::filesystem::remove_all(c.run.out);

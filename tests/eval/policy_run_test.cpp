@@ -44,7 +44,7 @@ TEST_CASE("episodes driven by an HTTP + NPZ policy server record every call and 
   EvalConfig c;
   c.run.arms = {Arm::alone, Arm::spotter};
   c.run.out = dir;
-  c.policy.kind = "http-npz";
+  c.policy.kind = eval::PolicyKind::http_npz;
   c.policy.url = server.http("/timed");  // the server reports its own measured time
   c.policy.num_queries = 2;
   c.episode.budget_factor = 0.2;  // 60 steps: in real time, paced at 20 Hz like the robot
@@ -77,7 +77,7 @@ TEST_CASE("episodes driven by an openpi server through the LIBERO layout", "[eva
   EvalConfig c;
   c.run.arms = {Arm::alone};
   c.run.out = dir;
-  c.policy.kind = "openpi";
+  c.policy.kind = eval::PolicyKind::openpi;
   c.policy.url = server.ws("/libero/ok");
   c.policy.layout = "libero";
   c.policy.cameras = {"left", "wrist"};
@@ -111,7 +111,7 @@ TEST_CASE(
   EvalConfig c;
   c.run.arms = {Arm::alone};
   c.run.out = dir;
-  c.policy.kind = "http-npz";
+  c.policy.kind = eval::PolicyKind::http_npz;
   c.policy.url = server.http("/unavailable");  // healthy, but every inference answers 503
   REQUIRE(preflight(c));
   auto report = run_evaluation(c, grid_set({"PickLimeToPlate", "OpenDrawer"}, 500, 1), RunOptions{});
@@ -160,11 +160,11 @@ TEST_CASE(
   c.policy.url = "http://127.0.0.1:1";  // nothing listens on port 1
   auto absent = preflight(c);
   REQUIRE_FALSE(absent);
-  CHECK_THAT(absent.error_value().message, Catch::Contains("the policy server does not answer"));
-  CHECK_THAT(absent.error_value().message, Catch::Contains("http://127.0.0.1:1"));
-  c.policy.kind = "openpi";
+  CHECK_THAT(absent.error().message, Catch::Contains("the policy server does not answer"));
+  CHECK_THAT(absent.error().message, Catch::Contains("http://127.0.0.1:1"));
+  c.policy.kind = eval::PolicyKind::openpi;
   c.policy.url = "ws://127.0.0.1:1/";
   auto absent_ws = preflight(c);
   REQUIRE_FALSE(absent_ws);
-  CHECK_THAT(absent_ws.error_value().message, Catch::Contains("ws://127.0.0.1:1"));
+  CHECK_THAT(absent_ws.error().message, Catch::Contains("ws://127.0.0.1:1"));
 }

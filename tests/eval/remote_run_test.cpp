@@ -37,7 +37,7 @@ std::unique_ptr<simservice::WorldServer> serve() {
 EvalConfig remote_config(const simservice::WorldServer& server, const std::string& out) {
   EvalConfig c;
   c.run.out = out;
-  c.world.kind = "remote";
+  c.world.kind = eval::WorldKind::remote;
   c.world.url = server.url();
   c.world.oracle_url = server.oracle_url();
   return c;
@@ -145,11 +145,11 @@ TEST_CASE("a simulator service that dies mid-episode ends that episode with env_
   c.run.out = fresh_dir("dies");
   c.run.arms = {Arm::alone};
   c.run.lanes = 1;
-  c.world.kind = "remote";
+  c.world.kind = eval::WorldKind::remote;
   c.world.url = service.url;
   c.world.oracle_url = service.oracle_url;
   c.world.timeout_s = 5;
-  c.policy.kind = "http-npz";
+  c.policy.kind = eval::PolicyKind::http_npz;
   c.policy.url = policy_server.http("/ok");
   c.policy.cameras = {"front", "front", "wrist"};
   REQUIRE(preflight(c, nullptr).has_value());
@@ -178,33 +178,33 @@ TEST_CASE("an absent simulator service, or an oracle URL that is not its oracle 
   c.world.url = "http://127.0.0.1:1";
   auto absent = preflight(c, nullptr);
   REQUIRE_FALSE(absent.has_value());
-  CHECK_THAT(absent.error_value().message,
+  CHECK_THAT(absent.error().message,
              Catch::Contains("the simulator service does not answer") && Catch::Contains("http://127.0.0.1:1"));
   c.world.url = server->url();
   c.world.oracle_url = server->url();  // the protocol's port, not the oracle's
   auto wrong = preflight(c, nullptr);
   REQUIRE_FALSE(wrong.has_value());
-  CHECK_THAT(wrong.error_value().message, Catch::Contains("oracle port does not answer"));
+  CHECK_THAT(wrong.error().message, Catch::Contains("oracle port does not answer"));
   c.world.oracle_url = server->oracle_url();
   CHECK(preflight(c, nullptr).has_value());
   c.world.image_px = 256;  // the server renders 128 px
   auto size = check_tasks(c, grid_set({"OpenDrawer"}, 1, 1));
   REQUIRE_FALSE(size.has_value());
-  CHECK_THAT(size.error_value().message, Catch::Contains("serve-world --image-px 256"));
+  CHECK_THAT(size.error().message, Catch::Contains("serve-world --image-px 256"));
 }
 
 TEST_CASE("the scripted stand-in needs the embedded world's privileged state, which a robosuite-like service lacks",
           "[eval][remote]") {
   test::FakeService service;  // python/spotter_sim_server.py --env fake
   EvalConfig c;
-  c.world.kind = "remote";
+  c.world.kind = eval::WorldKind::remote;
   c.world.url = service.url;
   c.world.oracle_url = service.oracle_url;
   REQUIRE(preflight(c, nullptr).has_value());
   auto unknown = check_tasks(c, grid_set({"PickLimeToPlate"}, 1, 1));
   REQUIRE_FALSE(unknown.has_value());
-  CHECK_THAT(unknown.error_value().message, Catch::Contains("has no task \"PickLimeToPlate\""));
+  CHECK_THAT(unknown.error().message, Catch::Contains("has no task \"PickLimeToPlate\""));
   auto scripted = check_tasks(c, grid_set({"FakeLift"}, 1, 1));
   REQUIRE_FALSE(scripted.has_value());
-  CHECK_THAT(scripted.error_value().message, Catch::Contains("use `spotter serve-world`, or a policy server"));
+  CHECK_THAT(scripted.error().message, Catch::Contains("use `spotter serve-world`, or a policy server"));
 }

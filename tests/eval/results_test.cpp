@@ -72,13 +72,13 @@ TEST_CASE("a bad episode set names the file and the line", "[eval][set]") {
   };
   const TaskCheck known = [](std::string_view task) -> result<void> {
     if (task == "Nope") return fail(errc::invalid_input, "unknown task Nope");
-    return {};
+    return ok();
   };
   for (const auto& c : cases) {
     INFO(c.text);
     auto set = parse_episode_set(c.text, "sets/x.txt", known);
     REQUIRE_FALSE(set);
-    CHECK_THAT(set.error_value().message, Catch::Contains(c.message));
+    CHECK_THAT(set.error().message, Catch::Contains(c.message));
   }
 }
 
@@ -111,14 +111,14 @@ TEST_CASE("a selection that matches nothing says why", "[eval][set]") {
   CHECK(select_episodes(set, "PickLime:500:2")->size() == 1);
   auto unknown = select_episodes(set, "PickLemon");
   REQUIRE_FALSE(unknown);
-  CHECK_THAT(unknown.error_value().message,
+  CHECK_THAT(unknown.error().message,
              Catch::Contains("no episode of task \"PickLemon\" (its tasks: PickLime, OpenDrawer)"));
   auto seed = select_episodes(set, "PickLime:501:0");
   REQUIRE_FALSE(seed);
-  CHECK_THAT(seed.error_value().message, Catch::Contains("seed 501 is not the set's for this task (its seeds: 500)"));
+  CHECK_THAT(seed.error().message, Catch::Contains("seed 501 is not the set's for this task (its seeds: 500)"));
   auto episode = select_episodes(set, "PickLime:500:9");
   REQUIRE_FALSE(episode);
-  CHECK_THAT(episode.error_value().message, Catch::Contains("does not hold this episode"));
+  CHECK_THAT(episode.error().message, Catch::Contains("does not hold this episode"));
   CHECK_FALSE(select_episodes(set, "PickLime:x"));
 }
 
@@ -153,7 +153,7 @@ TEST_CASE("a result line reads back field for field, with the reference's names 
   fraction.replace(fraction.find("9007199254740993"), 16, "9007199254740993.0");
   auto refused = parse_result_line(fraction);
   REQUIRE_FALSE(refused);
-  CHECK_THAT(refused.error_value().message, Catch::Contains("\"seed\" must be a whole number"));
+  CHECK_THAT(refused.error().message, Catch::Contains("\"seed\" must be a whole number"));
 }
 
 TEST_CASE("a malformed results file names the line, a torn tail is cut off and rewritten", "[eval][results]") {
@@ -181,7 +181,7 @@ TEST_CASE("a malformed results file names the line, a torn tail is cut off and r
   write_text(path, first + "{\"task\":\"PickLime\"}\n" + first);
   auto bad = read_results(path);
   REQUIRE_FALSE(bad);
-  CHECK_THAT(bad.error_value().message, Catch::Contains(path + ":2: missing \"seed\""));
+  CHECK_THAT(bad.error().message, Catch::Contains(path + ":2: missing \"seed\""));
   write_text(path, first + "not json\n");
   CHECK_FALSE(read_results(path));
   std::filesystem::remove_all(dir);
@@ -193,8 +193,7 @@ TEST_CASE("a results path that cannot be written is an error, and two writers of
   std::filesystem::create_directories(dir + "/results.jsonl");  // a directory where the file should be
   auto into_directory = ResultsWriter::open(dir + "/results.jsonl", 0);
   REQUIRE_FALSE(into_directory);
-  CHECK_THAT(into_directory.error_value().message,
-             Catch::Contains("cannot write " + dir + "/results.jsonl: Is a directory"));
+  CHECK_THAT(into_directory.error().message, Catch::Contains("cannot write " + dir + "/results.jsonl: Is a directory"));
   CHECK_FALSE(ResultsWriter::open("/proc/x/results.jsonl", 0));
 
   const std::string path = dir + "/other.jsonl";
@@ -202,14 +201,14 @@ TEST_CASE("a results path that cannot be written is an error, and two writers of
   REQUIRE(first);
   auto second = ResultsWriter::open(path, 0);
   REQUIRE_FALSE(second);
-  CHECK_THAT(second.error_value().message, Catch::Contains("is being written by another spotter run"));
+  CHECK_THAT(second.error().message, Catch::Contains("is being written by another spotter run"));
 
   // A full disk: /dev/full takes the open and fails the write; the append says so instead of losing the line.
   auto full = ResultsWriter::open("/dev/full", 0);
   if (full) {
     auto appended = full->append(line("PickLime", 0, Arm::alone, true));
     REQUIRE_FALSE(appended);
-    CHECK_THAT(appended.error_value().message, Catch::Contains("No space left on device"));
+    CHECK_THAT(appended.error().message, Catch::Contains("No space left on device"));
   }
   std::filesystem::remove_all(dir);
 }
@@ -224,7 +223,7 @@ TEST_CASE("a results directory refuses another config, set, shard or version, an
     edit(other);
     auto claimed = claim_directory(dir, other);
     REQUIRE_FALSE(claimed);
-    return claimed.error_value().message;
+    return claimed.error().message;
   };
   CHECK_THAT(changed([](Manifest& o) { o.config_hash = "bbbb"; }),
              Catch::Contains(dir + " holds results of another config (hash aaaa here, bbbb now)"));
@@ -259,14 +258,14 @@ TEST_CASE("merging refuses duplicate lines and lines of another config", "[eval]
   write_text(dir + "/b.jsonl", b + a);
   auto duplicate = merge_results({dir + "/a.jsonl", dir + "/b.jsonl"});
   REQUIRE_FALSE(duplicate);
-  CHECK_THAT(duplicate.error_value().message,
+  CHECK_THAT(duplicate.error().message,
              Catch::Contains(dir + "/b.jsonl:2: PickLime:500:0 alone is also at " + dir + "/a.jsonl:1"));
   ResultLine other = line("PickLime", 1, Arm::alone, true);
   other.config = "0ther";
   write_text(dir + "/b.jsonl", to_json(other) + "\n");
   auto mixed = merge_results({dir + "/a.jsonl", dir + "/b.jsonl"});
   REQUIRE_FALSE(mixed);
-  CHECK_THAT(mixed.error_value().message, Catch::Contains("results of config 0ther"));
+  CHECK_THAT(mixed.error().message, Catch::Contains("results of config 0ther"));
   write_text(dir + "/b.jsonl", b);
   auto merged = merge_results({dir + "/a.jsonl", dir + "/b.jsonl"});
   REQUIRE(merged);

@@ -160,14 +160,13 @@ TEST_CASE("a directory of another config or set is refused before any episode ru
   other.policy.missed_grasp = 0.5;
   auto refused = run_evaluation(other, small_set(), options);
   REQUIRE_FALSE(refused);
-  CHECK_THAT(refused.error_value().message,
-             Catch::Contains(dir + " holds results of another config ([policy] changed;"));
+  CHECK_THAT(refused.error().message, Catch::Contains(dir + " holds results of another config ([policy] changed;"));
   auto other_set = run_evaluation(c, grid_set({"OpenDrawer"}, 500, 1), {});
   REQUIRE_FALSE(other_set);
-  CHECK_THAT(other_set.error_value().message, Catch::Contains("another episode set"));
+  CHECK_THAT(other_set.error().message, Catch::Contains("another episode set"));
   auto unknown = run_evaluation(c, {{"PickLemon", 500, 0}}, {});
   REQUIRE_FALSE(unknown);
-  CHECK_THAT(unknown.error_value().message, Catch::Contains("PickLemon"));
+  CHECK_THAT(unknown.error().message, Catch::Contains("PickLemon"));
   CHECK(read_results(dir + "/results.jsonl")->lines.size() == 1);  // nothing was added or lost
   std::filesystem::remove_all(dir);
 }

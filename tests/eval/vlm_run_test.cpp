@@ -69,7 +69,7 @@ EvalConfig vlm_config(const std::string& url, const std::string& out) {
   c.run.arms = {Arm::spotter};
   c.run.lanes = 2;
   c.run.out = out;
-  c.supervisor.kind = "vlm";
+  c.supervisor.kind = eval::SupervisorKind::vlm;
   c.supervisor.vlm.urls = {url};
   c.supervisor.vlm.model = "judge-double";
   c.supervisor.vlm.screener_model = "screener-double";
@@ -154,7 +154,7 @@ TEST_CASE("a server that refuses or is absent is named with its URL before any e
   c.supervisor.vlm.urls.push_back("http://user:pw@127.0.0.1:1/?token=abc");  // nothing listens on port 1
   auto checked = preflight(c);
   REQUIRE_FALSE(checked);
-  const std::string& m = checked.error_value().message;
+  const std::string& m = checked.error().message;
   CHECK_THAT(m, Catch::Contains(refusing.url() + " (model judge-double): HTTP 401: invalid API key"));
   CHECK_THAT(m, Catch::Contains("http://***@127.0.0.1:1/?*** (model judge-double): "));
   CHECK_THAT(m, !Catch::Contains("sk-secret-123"));
@@ -165,7 +165,7 @@ TEST_CASE("a server that refuses or is absent is named with its URL before any e
   ::unsetenv("SPOTTER_TEST_VLM_KEY_UNSET");
   auto unset = preflight(c);
   REQUIRE_FALSE(unset);
-  CHECK_THAT(unset.error_value().message,
+  CHECK_THAT(unset.error().message,
              Catch::Contains("supervisor.key_env names SPOTTER_TEST_VLM_KEY_UNSET, which is not set"));
   ::unsetenv("SPOTTER_TEST_VLM_KEY");
 }
@@ -186,8 +186,8 @@ TEST_CASE("an API key over plain http to another machine is refused before any r
   c.supervisor.vlm.urls.push_back(elsewhere);
   auto refused = preflight(c);
   REQUIRE_FALSE(refused);
-  CHECK_THAT(refused.error_value().message, Catch::Contains("the API key would go over plain http to " + elsewhere));
-  CHECK_THAT(refused.error_value().message, Catch::Contains("supervisor.allow_plain_http_key = true"));
+  CHECK_THAT(refused.error().message, Catch::Contains("the API key would go over plain http to " + elsewhere));
+  CHECK_THAT(refused.error().message, Catch::Contains("supervisor.allow_plain_http_key = true"));
   CHECK(seen == 0);  // not even the loopback server, listed first, got the key
   c.supervisor.vlm.allow_plain_http_key = true;
   std::vector<std::string> warnings;

@@ -8,9 +8,12 @@
 #include "policy/peak_memory.hpp"
 #include "policy/python_server.hpp"
 #include "spotter/backends/policy/http_npz_policy.hpp"
+#include "spotter/codec/npz.hpp"
 
 using namespace spotter;
 using namespace spotter::policy;
+using namespace spotter::npz;
+using namespace spotter::transport;
 
 namespace {
 
@@ -47,7 +50,7 @@ HttpNpzOptions options(const std::string& mode) {
 
 CO_TEST_CASE("an inference round trip sends the observation as the server reads it and executes its selection",
              "[policy][npz]") {
-  vlm::HttpClient http(co.context.get_executor());
+  transport::HttpClient http(co.context.get_executor());
   for (const char* mode : {"ok", "meta"}) {
     CAPTURE(mode);
     HttpNpzPolicy<RealClock> policy(http, co.clock, options(mode));
@@ -87,7 +90,7 @@ CO_TEST_CASE("an inference round trip sends the observation as the server reads 
 }
 
 CO_TEST_CASE("a 12-D pi0.5 reply keeps the arm's 7 dimensions for a one-arm world", "[policy][npz]") {
-  vlm::HttpClient http(co.context.get_executor());
+  transport::HttpClient http(co.context.get_executor());
   HttpNpzOptions o = options("dims12");
   o.action_dims = 12;
   o.keep_dims = 7;
@@ -101,13 +104,13 @@ CO_TEST_CASE("a 12-D pi0.5 reply keeps the arm's 7 dimensions for a one-arm worl
   HttpNpzPolicy<RealClock> wrong(http, co.clock, o);
   auto refused = co_await wrong.infer(observation(), "open the drawer");
   REQUIRE_FALSE(refused.has_value());
-  CHECK_THAT(refused.error_value().message, Catch::Contains("'actions' are 12-D; 7-D were expected"));
+  CHECK_THAT(refused.error().message, Catch::Contains("'actions' are 12-D; 7-D were expected"));
 }
 
 CO_TEST_CASE(
     "429 is retried once with the same request id and a server that stays unavailable fails after two attempts",
     "[policy][npz]") {
-  vlm::HttpClient http(co.context.get_executor());
+  transport::HttpClient http(co.context.get_executor());
   HttpNpzPolicy<RealClock> busy(http, co.clock, options("busy"));
   std::vector<long> statuses;
   busy.observe_attempts([&](const PolicyAttempt& a) { statuses.push_back(a.status); });
@@ -118,8 +121,8 @@ CO_TEST_CASE(
   HttpNpzPolicy<RealClock> down(http, co.clock, options("unavailable"));
   auto failed = co_await down.infer(observation(), "pick the lime");
   REQUIRE_FALSE(failed.has_value());
-  CHECK(failed.error_value().code == errc::unavailable);
-  CHECK_THAT(failed.error_value().message, Catch::Contains("HTTP 503"));
+  CHECK(failed.error().code == errc::unavailable);
+  CHECK_THAT(failed.error().message, Catch::Contains("HTTP 503"));
   CHECK(down.counters().attempts == 2);
   CHECK(down.counters().failures == 1);
 
@@ -128,31 +131,31 @@ CO_TEST_CASE(
   HttpNpzPolicy<RealClock> nobody(http, co.clock, absent);
   auto refused_connection = co_await nobody.infer(observation(), "pick the lime");
   REQUIRE_FALSE(refused_connection.has_value());
-  CHECK(refused_connection.error_value().code == errc::unavailable);
+  CHECK(refused_connection.error().code == errc::unavailable);
   CHECK(nobody.counters().attempts == 2);
 
   HttpNpzPolicy<RealClock> bad(http, co.clock, options("bad_request"));
   auto refused = co_await bad.infer(observation(), "pick the lime");
   REQUIRE_FALSE(refused.has_value());
-  CHECK(refused.error_value().code == errc::invalid_reply);
-  CHECK_THAT(refused.error_value().message, Catch::Contains("num_queries out of range"));
+  CHECK(refused.error().code == errc::invalid_reply);
+  CHECK_THAT(refused.error().message, Catch::Contains("num_queries out of range"));
   CHECK(bad.counters().attempts == 1);  // a 400 is not retried
 }
 
 CO_TEST_CASE("a reply slower than the call's deadline is never executed", "[policy][npz]") {
-  vlm::HttpClient http(co.context.get_executor());
+  transport::HttpClient http(co.context.get_executor());
   HttpNpzOptions o = options("slow");
   o.timeout = std::chrono::milliseconds(300);  // the fixture answers after 2 s
   HttpNpzPolicy<RealClock> policy(http, co.clock, o);
   auto chunk = co_await policy.infer(observation(), "pick the lime");
   REQUIRE_FALSE(chunk.has_value());
-  CHECK(chunk.error_value().code == errc::timeout);
+  CHECK(chunk.error().code == errc::timeout);
   CHECK(policy.counters().failures == 1);
 }
 
 CO_TEST_CASE("replies with wrong shapes, NaN, another request's id or a malicious archive are refused",
              "[policy][npz]") {
-  vlm::HttpClient http(co.context.get_executor());
+  transport::HttpClient http(co.context.get_executor());
   const std::vector<std::pair<std::string, std::string>> cases{
       {"nan", "non-finite action (candidate 1, step 3, dimension 2)"},
       {"wrong_dims", "'actions' are 6-D; 7-D were expected"},
@@ -182,15 +185,15 @@ CO_TEST_CASE("replies with wrong shapes, NaN, another request's id or a maliciou
     HttpNpzPolicy<RealClock> policy(http, co.clock, options(mode));
     auto chunk = co_await policy.infer(observation(), "pick the lime");
     REQUIRE_FALSE(chunk.has_value());
-    CHECK(chunk.error_value().code == errc::invalid_reply);
-    CHECK_THAT(chunk.error_value().message, Catch::Contains(words));
+    CHECK(chunk.error().code == errc::invalid_reply);
+    CHECK_THAT(chunk.error().message, Catch::Contains(words));
     CHECK(policy.counters().attempts == 1);
   }
 }
 
 CO_TEST_CASE("a server time beyond the round trip is reported as such, never as the inference's time",
              "[policy][npz]") {
-  vlm::HttpClient http(co.context.get_executor());
+  transport::HttpClient http(co.context.get_executor());
   HttpNpzPolicy<RealClock> policy(http, co.clock, options("slower_than_rtt"));  // reports 30 s, answers at once
   std::vector<PolicyAttempt> attempts;
   policy.observe_attempts([&](const PolicyAttempt& a) { attempts.push_back(a); });
@@ -206,7 +209,7 @@ CO_TEST_CASE("a server time beyond the round trip is reported as such, never as 
 }
 
 CO_TEST_CASE("an observation without a configured camera or arm fails before anything is sent", "[policy][npz]") {
-  vlm::HttpClient http(co.context.get_executor());
+  transport::HttpClient http(co.context.get_executor());
   HttpNpzOptions o = options("ok");
   o.wrist_camera = "gripper";
   HttpNpzPolicy<RealClock> policy(http, co.clock, o);
@@ -214,20 +217,20 @@ CO_TEST_CASE("an observation without a configured camera or arm fails before any
   policy.observe_attempts([&](const PolicyAttempt& a) { attempts.push_back(a); });
   auto chunk = co_await policy.infer(observation(), "pick the lime");
   REQUIRE_FALSE(chunk.has_value());
-  CHECK(chunk.error_value().code == errc::invalid_input);
-  CHECK_THAT(chunk.error_value().message, Catch::Contains("no image from camera 'gripper'"));
+  CHECK(chunk.error().code == errc::invalid_input);
+  CHECK_THAT(chunk.error().message, Catch::Contains("no image from camera 'gripper'"));
   Observation armless = observation();
   armless.arms.clear();
   HttpNpzPolicy<RealClock> second(http, co.clock, options("ok"));
   auto no_arm = co_await second.infer(armless, "pick the lime");
   REQUIRE_FALSE(no_arm.has_value());
-  CHECK_THAT(no_arm.error_value().message, Catch::Contains("no arm 0"));
+  CHECK_THAT(no_arm.error().message, Catch::Contains("no arm 0"));
   CHECK(attempts.empty());
 }
 
 CO_TEST_CASE("a reply at the 16 MB limit raises peak memory by the limit, not a multiple of it", "[policy][npz]") {
   if (!test::peak_memory_measurable) co_return;  // measured in the plain build (test.sh)
-  vlm::HttpClient http(co.context.get_executor());
+  transport::HttpClient http(co.context.get_executor());
   HttpNpzPolicy<RealClock> policy(http, co.clock, options("at_limit"));  // valid, 16 MB less 64 KB, stored
   auto warm = co_await policy.infer(observation(), "pick the lime");     // the allocator's first growth
   REQUIRE(warm.has_value());
@@ -254,8 +257,8 @@ TEST_CASE("a request the reference would refuse is refused before it is sent, na
   const auto refused = [](const NpzInferRequest& bad, const char* words) {
     auto e = encode_infer_request(bad);
     REQUIRE_FALSE(e);
-    CHECK(e.error_value().code == errc::invalid_input);
-    CHECK_THAT(e.error_value().message, Catch::Contains(words));
+    CHECK(e.error().code == errc::invalid_input);
+    CHECK_THAT(e.error().message, Catch::Contains(words));
   };
   NpzInferRequest bad = r;
   bad.seed += 1;

@@ -6,12 +6,12 @@
 #include <fstream>
 
 #include "policy/python_server.hpp"
-#include "spotter/backends/policy/npz.hpp"
 #include "spotter/codec/json.hpp"
+#include "spotter/codec/npz.hpp"
 #include "spotter/io/read_file.hpp"
 
 using namespace spotter;
-using namespace spotter::policy;
+using namespace spotter::npz;
 
 namespace {
 
@@ -160,9 +160,9 @@ TEST_CASE("malformed archives and .npy files are refused with errors that say wh
     INFO("expected: " << words);
     auto arrays = read_npz(archive, limits);
     REQUIRE_FALSE(arrays.has_value());
-    CAPTURE(arrays.error_value().message);
-    CHECK(arrays.error_value().code == errc::invalid_input);
-    CHECK_THAT(arrays.error_value().message, Catch::Contains(words));
+    CAPTURE(arrays.error().message);
+    CHECK(arrays.error().code == errc::invalid_input);
+    CHECK_THAT(arrays.error().message, Catch::Contains(words));
   };
   const std::string good_npy = format_npy(Array::from_doubles({1, 2, 3}, {3}));
   auto good = write_npz({{"a", Array::from_doubles({1, 2, 3}, {3})}}, true);

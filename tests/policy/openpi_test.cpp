@@ -17,9 +17,12 @@
 #include "policy/peak_memory.hpp"
 #include "policy/python_server.hpp"
 #include "spotter/backends/policy/openpi_policy.hpp"
+#include "spotter/codec/npz.hpp"
 
 using namespace spotter;
 using namespace spotter::policy;
+using namespace spotter::npz;
+using namespace spotter::transport;
 
 namespace {
 
@@ -245,8 +248,8 @@ CO_TEST_CASE("websocket: protocol violations close with 1002, 1007 or 1009 and n
       REQUIRE(ws.has_value());
       auto message = co_await (*ws)->receive(soon());
       REQUIRE_FALSE(message.has_value());
-      CHECK(message.error_value().code == errc::invalid_reply);
-      CHECK_THAT(message.error_value().message, Catch::Contains(c.words));
+      CHECK(message.error().code == errc::invalid_reply);
+      CHECK_THAT(message.error().message, Catch::Contains(c.words));
       CHECK_FALSE((*ws)->is_open());
     }
     CHECK(code == c.code);
@@ -265,8 +268,8 @@ CO_TEST_CASE("websocket: a server's close code and reason are reported and echoe
     REQUIRE(ws.has_value());
     auto message = co_await (*ws)->receive(soon());
     REQUIRE_FALSE(message.has_value());
-    CHECK(message.error_value().code == errc::unavailable);
-    CHECK_THAT(message.error_value().message, Catch::Contains("code 1011: Internal server error"));
+    CHECK(message.error().code == errc::unavailable);
+    CHECK_THAT(message.error().message, Catch::Contains("code 1011: Internal server error"));
     CHECK((*ws)->close_code() == 1011);
   }
   CHECK(echoed == 1011);
@@ -274,7 +277,7 @@ CO_TEST_CASE("websocket: a server's close code and reason are reported and echoe
     RawPeer peer([](RawPeer&) {}, /*wrong_accept=*/true);
     auto ws = co_await WebSocket::connect(co.context.get_executor(), peer.url(), {}, soon());
     REQUIRE_FALSE(ws.has_value());
-    CHECK_THAT(ws.error_value().message, Catch::Contains("Sec-WebSocket-Accept is wrong"));
+    CHECK_THAT(ws.error().message, Catch::Contains("Sec-WebSocket-Accept is wrong"));
   }
   for (const char* bad :
        {"wss://example.com/", "http://127.0.0.1:1/", "ws://:80/", "ws://host:99999/", "ws://u:p@h/"}) {
@@ -344,16 +347,16 @@ CO_TEST_CASE("openpi: what a layout needs from the observation is checked before
   o.layout = OpenpiLayout::droid;
   auto droid = encode_openpi_observation(observation(1, 6), "x", o, true);
   REQUIRE_FALSE(droid.has_value());
-  CHECK_THAT(droid.error_value().message, Catch::Contains("needs 7 joint positions; the arm reports 6"));
+  CHECK_THAT(droid.error().message, Catch::Contains("needs 7 joint positions; the arm reports 6"));
   o.layout = OpenpiLayout::aloha;
   auto aloha = encode_openpi_observation(observation(1, 6), "x", o, true);
   REQUIRE_FALSE(aloha.has_value());
-  CHECK_THAT(aloha.error_value().message, Catch::Contains("needs two arms; the observation has 1"));
+  CHECK_THAT(aloha.error().message, Catch::Contains("needs two arms; the observation has 1"));
   o.layout = OpenpiLayout::libero;
   o.cameras = {"left", "gripper"};
   auto libero = encode_openpi_observation(observation(1, 7), "x", o, true);
   REQUIRE_FALSE(libero.has_value());
-  CHECK_THAT(libero.error_value().message, Catch::Contains("no image from camera 'gripper'"));
+  CHECK_THAT(libero.error().message, Catch::Contains("no image from camera 'gripper'"));
   CHECK(image_roles(OpenpiLayout::aloha).size() == 4);
   CHECK_FALSE(parse_openpi_layout("bridge").has_value());
   co_return;
@@ -364,9 +367,9 @@ CO_TEST_CASE("openpi: a server exception (text frame, close 1011) is the call's 
   OpenpiPolicy policy(co.clock, openpi("/libero/exception"));
   auto chunk = co_await policy.infer(observation(1, 7), "pick the lime");
   REQUIRE_FALSE(chunk.has_value());
-  CHECK(chunk.error_value().code == errc::adapter_failure);
-  CHECK_THAT(chunk.error_value().message, Catch::Contains("CUDA out of memory (a fixture's exception)"));
-  CHECK_THAT(chunk.error_value().message, Catch::Contains("Traceback"));
+  CHECK(chunk.error().code == errc::adapter_failure);
+  CHECK_THAT(chunk.error().message, Catch::Contains("CUDA out of memory (a fixture's exception)"));
+  CHECK_THAT(chunk.error().message, Catch::Contains("Traceback"));
   CHECK(policy.counters().attempts == 1);  // not sent again: it would raise again
 }
 
@@ -439,7 +442,7 @@ CO_TEST_CASE("openpi: a reply that comes after its call timed out is not read as
   obs.arms[0].ee_pose.translation().x() = 0.5;
   auto timed_out = co_await policy.infer(obs, "pick the lime");
   REQUIRE_FALSE(timed_out.has_value());
-  CHECK(timed_out.error_value().code == errc::timeout);
+  CHECK(timed_out.error().code == errc::timeout);
   REQUIRE_FALSE(attempts.empty());
   CHECK_FALSE(attempts.back().error.empty());  // the deadline is in the trace, as a failed attempt
   obs.arms[0].ee_pose.translation().x() = 0.9;
@@ -473,7 +476,7 @@ CO_TEST_CASE("openpi: endless continuation frames are refused at the message lim
   OpenpiPolicy policy(co.clock, o);
   auto chunk = co_await policy.infer(observation(1, 7), "pick the lime");
   REQUIRE_FALSE(chunk.has_value());
-  CHECK_THAT(chunk.error_value().message, Catch::Contains("a message is longer than 8388608 bytes"));
+  CHECK_THAT(chunk.error().message, Catch::Contains("a message is longer than 8388608 bytes"));
   if (!test::peak_memory_measurable) co_return;                          // measured in the plain build (test.sh)
   OpenpiPolicy at_limit(co.clock, openpi("/libero/endless_fragments"));  // the default limit, 64 MB
   REQUIRE(test::reset_peak());
@@ -492,7 +495,7 @@ CO_TEST_CASE("openpi: slow replies, NaN and wrong shapes are never executed", "[
   OpenpiPolicy late(co.clock, slow);
   auto timed_out = co_await late.infer(observation(1, 7), "pick the lime");
   REQUIRE_FALSE(timed_out.has_value());
-  CHECK(timed_out.error_value().code == errc::timeout);
+  CHECK(timed_out.error().code == errc::timeout);
   for (const auto& [mode, words] :
        std::vector<std::pair<std::string, std::string>>{{"nan", "non-finite action (step 2, dimension 1)"},
                                                         {"wrong_shape", "sent 3-D actions; 7-D were expected"}}) {
@@ -500,8 +503,8 @@ CO_TEST_CASE("openpi: slow replies, NaN and wrong shapes are never executed", "[
     OpenpiPolicy policy(co.clock, openpi("/libero/" + mode));
     auto chunk = co_await policy.infer(observation(1, 7), "pick the lime");
     REQUIRE_FALSE(chunk.has_value());
-    CHECK(chunk.error_value().code == errc::invalid_reply);
-    CHECK_THAT(chunk.error_value().message, Catch::Contains(words));
+    CHECK(chunk.error().code == errc::invalid_reply);
+    CHECK_THAT(chunk.error().message, Catch::Contains(words));
     CHECK(policy.counters().refused == 1);
   }
 }
@@ -520,8 +523,8 @@ CO_TEST_CASE("openpi: pings, fragmented replies, float64 actions and the API key
   OpenpiPolicy refused(co.clock, no_key);
   auto denied = co_await refused.infer(observation(1, 7), "pick the lime");
   REQUIRE_FALSE(denied.has_value());
-  CHECK_THAT(denied.error_value().message, Catch::Contains("refused the connection"));
-  CHECK_THAT(denied.error_value().message, Catch::Contains("code 1008: bad api key"));
+  CHECK_THAT(denied.error().message, Catch::Contains("refused the connection"));
+  CHECK_THAT(denied.error().message, Catch::Contains("code 1008: bad api key"));
   CHECK(refused.counters().attempts == 1);  // a refused key is not tried again
   OpenpiOptions with_key = openpi("/libero/auth");
   with_key.api_key = "secret";
@@ -539,7 +542,7 @@ CO_TEST_CASE("openpi: a server that is not there fails within the call's deadlin
   const auto start = std::chrono::steady_clock::now();
   auto chunk = co_await policy.infer(observation(1, 7), "pick the lime");
   REQUIRE_FALSE(chunk.has_value());
-  CHECK_THAT(chunk.error_value().message, Catch::Contains("127.0.0.1:1"));
+  CHECK_THAT(chunk.error().message, Catch::Contains("127.0.0.1:1"));
   CHECK(policy.counters().attempts >= 2);  // it kept trying, with backoff
   CHECK(std::chrono::steady_clock::now() - start < std::chrono::seconds(5));
 }

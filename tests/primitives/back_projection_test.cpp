@@ -74,21 +74,19 @@ TEST_CASE("back-projection refuses every invalid depth and pixel", "[primitives]
   const CameraModel camera = testing::downward_camera(Eigen::Vector3d(0.5, 0.0, 1.0));
   const double nan = std::numeric_limits<double>::quiet_NaN();
   const double inf = std::numeric_limits<double>::infinity();
-  CHECK(back_project(camera, 10, 10, 0.0).error_value().message == "no depth reading at that pixel (0 m)");
-  CHECK(back_project(camera, 10, 10, -0.5).error_value().message == "no depth reading at that pixel (-0.5 m)");
-  CHECK(back_project(camera, 10, 10, nan).error_value().message == "no depth reading at that pixel (not finite)");
-  CHECK(back_project(camera, 10, 10, inf).error_value().message == "no depth reading at that pixel (not finite)");
-  CHECK(back_project(camera, 10, 10, 7.0).error_value().message ==
+  CHECK(back_project(camera, 10, 10, 0.0).error().message == "no depth reading at that pixel (0 m)");
+  CHECK(back_project(camera, 10, 10, -0.5).error().message == "no depth reading at that pixel (-0.5 m)");
+  CHECK(back_project(camera, 10, 10, nan).error().message == "no depth reading at that pixel (not finite)");
+  CHECK(back_project(camera, 10, 10, inf).error().message == "no depth reading at that pixel (not finite)");
+  CHECK(back_project(camera, 10, 10, 7.0).error().message ==
         "depth 7.000 m at that pixel is beyond the far plane (5.000 m): background");
   const DepthImage depth = testing::plane_depth(camera, 0.0);
-  CHECK(back_project_pixel(camera, depth, 128, 0).error_value().message ==
-        "pixel (128, 0) is outside the 128x128 image");
-  CHECK(back_project_pixel(camera, depth, 0, -1).error_value().message == "pixel (0, -1) is outside the 128x128 image");
-  CHECK(back_project_pixel(camera, DepthImage{}, 1, 1).error_value().message == "no depth image");
+  CHECK(back_project_pixel(camera, depth, 128, 0).error().message == "pixel (128, 0) is outside the 128x128 image");
+  CHECK(back_project_pixel(camera, depth, 0, -1).error().message == "pixel (0, -1) is outside the 128x128 image");
+  CHECK(back_project_pixel(camera, DepthImage{}, 1, 1).error().message == "no depth image");
   // A camera looking at the sky: the plane is behind it, the depth image holds 0 = no reading.
   const CameraModel up = testing::downward_camera(Eigen::Vector3d(0.5, 0.0, -1.0));
   const DepthImage none = testing::plane_depth(up, 0.0);
-  CHECK(back_project_pixel(up, none, 5, 5).error_value().message ==
-        "pixel (5, 5): no depth reading at that pixel (0 m)");
+  CHECK(back_project_pixel(up, none, 5, 5).error().message == "pixel (5, 5): no depth reading at that pixel (0 m)");
   CHECK_FALSE(project(camera, Eigen::Vector3d(0.5, 0.0, 2.0)).has_value());  // behind the camera
 }

@@ -124,10 +124,10 @@ TEST_CASE("judge replies: the exact outcome for each", "[primitives][parse]") {
     const auto d = parse_decision(c.reply, JudgeMode::decision, rules);
     if (c.expected.empty()) {
       CHECK(d.has_value());
-      if (!d) FAIL_CHECK(d.error_value().message);
+      if (!d) FAIL_CHECK(d.error().message);
     } else {
       REQUIRE_FALSE(d.has_value());
-      CHECK(d.error_value().message == c.expected);
+      CHECK(d.error().message == c.expected);
     }
   }
 }
@@ -140,8 +140,7 @@ TEST_CASE("a verification must say whether the expectation held", "[primitives][
   CHECK(held->expectation_check == ExpectationOutcome::held);
   auto silent = parse_decision(R"({"verdict":"ok","diagnosis":"fine"})", JudgeMode::verification, rules);
   REQUIRE_FALSE(silent);
-  CHECK(silent.error_value().message ==
-        R"(a verification must say "expectation_held": "held" | "failed" | "cannot_tell")");
+  CHECK(silent.error().message == R"(a verification must say "expectation_held": "held" | "failed" | "cannot_tell")");
 }
 
 TEST_CASE("segment reviews", "[primitives][parse]") {
@@ -151,9 +150,9 @@ TEST_CASE("segment reviews", "[primitives][parse]") {
   CHECK(next->verdict == ReviewVerdict::continue_repair);
   CHECK(next->next.steps.size() == 1);
   CHECK(parse_review(R"({"decision":"fixed"})", rules)->verdict == ReviewVerdict::fixed);
-  CHECK(parse_review(R"({"decision":"continue"})", rules).error_value().message ==
+  CHECK(parse_review(R"({"decision":"continue"})", rules).error().message ==
         R"("continue" needs a "plan" for the next segment)");
-  CHECK(parse_review(R"({"decision":"done"})", rules).error_value().message ==
+  CHECK(parse_review(R"({"decision":"done"})", rules).error().message ==
         R"("decision" must be "continue" | "fixed" | "giveup")");
 }
 
@@ -183,7 +182,7 @@ TEST_CASE("the interface text and the JSON Schema come from the same table as th
   CHECK(json::parse(schema).has_value());
   CHECK(schema.find(R"("height_m":{"type":"number","exclusiveMinimum":0,"maximum":0.25})") != std::string::npos);
   auto refused = parse_decision(decision(R"([{"op":"lift","height_m":0.28}])"), JudgeMode::decision, rules);
-  CHECK(refused.error_value().message == R"(step 1 (lift): "height_m" must be in (0, 0.25] m; got 0.28)");
+  CHECK(refused.error().message == R"(step 1 (lift): "height_m" must be in (0, 0.25] m; got 0.28)");
   rules.arms = 2;
   CHECK(primitive_interface_text(rules).find("move_both_arms") != std::string::npos);
   CHECK(parse_decision(
@@ -284,7 +283,7 @@ TEST_CASE("100,000 mutated replies: no crash, every accepted plan obeys every ca
     const auto d = parse_decision(reply, JudgeMode::decision, rules);
     if (!d) {
       ++rejected;
-      REQUIRE(!d.error_value().message.empty());
+      REQUIRE(!d.error().message.empty());
       continue;
     }
     ++accepted;

@@ -157,7 +157,7 @@ TEST_CASE("pushing into an obstacle trips the force limit: emergency stop, the e
   REQUIRE(chunk.has_value());
   auto refused = run(clock, env.execute(*chunk));
   REQUIRE_FALSE(refused.has_value());
-  CHECK_THAT(refused.error_value().message, Catch::Contains("refused") && Catch::Contains("resume first"));
+  CHECK_THAT(refused.error().message, Catch::Contains("refused") && Catch::Contains("resume first"));
   CHECK(bridge.state().pose.translation() == stopped.pose.translation());
 }
 
@@ -177,7 +177,7 @@ TEST_CASE("one servo step goes through the same safety layer, a second arm is re
   second.arms.push_back(ArmCommand{1, Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero(), -1.0});
   auto refused = run(clock, env.servo(second));
   REQUIRE_FALSE(refused.has_value());
-  CHECK_THAT(refused.error_value().message, Catch::Contains("one arm"));
+  CHECK_THAT(refused.error().message, Catch::Contains("one arm"));
 }
 
 TEST_CASE("a bridge that does not answer is a timeout naming it, the adapter reconnects when it answers again",
@@ -189,8 +189,8 @@ TEST_CASE("a bridge that does not answer is a timeout naming it, the adapter rec
   bridge.mute(true);
   auto silent = run(clock, env.observe());
   REQUIRE_FALSE(silent.has_value());
-  CHECK(silent.error_value().code == errc::timeout);
-  CHECK_THAT(silent.error_value().message,
+  CHECK(silent.error().code == errc::timeout);
+  CHECK_THAT(silent.error().message,
              Catch::Contains(bridge.endpoint()) && Catch::Contains("did not answer within 100 ms"));
   bridge.mute(false);
   auto back = run(clock, env.observe());

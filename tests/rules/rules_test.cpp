@@ -124,10 +124,10 @@ TEST_CASE("budgets: segments and primitives per intervention, interventions per 
   CHECK(check_segment(three, 2, 5, budgets));
   auto over = check_segment(three, 2, 6, budgets);
   REQUIRE(!over);
-  CHECK(over.error_value().message == "the segment has 3 primitives but only 2 of 8 are left");
+  CHECK(over.error().message == "the segment has 3 primitives but only 2 of 8 are left");
   auto spent = check_segment(three, 3, 0, budgets);
   REQUIRE(!spent);
-  CHECK(spent.error_value().message == "segment budget spent: 3 of 3 segments used");
+  CHECK(spent.error().message == "segment budget spent: 3 of 3 segments used");
   CHECK_FALSE(check_segment(Segment{}, 0, 0, budgets));
   CHECK(may_intervene(7, budgets));
   CHECK_FALSE(may_intervene(8, budgets));
@@ -165,7 +165,7 @@ TEST_CASE("verification: after a failed expectation only a different KIND of rep
   CHECK(repair_kind(other).text() == "retreat:pregrasp_anchor, hand_back");
   const auto refused = check_repair_kind(repair_kind(lift_b), failed);
   REQUIRE_FALSE(refused);
-  CHECK(refused.error_value().message ==
+  CHECK(refused.error().message ==
         "the previous repair of this kind (lift, hand_back) did not meet its expectation; try a different kind of "
         "repair, not a new offset");
 }
@@ -198,9 +198,9 @@ TEST_CASE("config validation names the field", "[rules][config]") {
   c.screening.risk_threshold = 12;
   auto v = validate(c);
   REQUIRE(!v);
-  CHECK(v.error_value().message == "episode config: screening.risk_threshold must be in 0..10 (got 12)");
+  CHECK(v.error().message == "episode config: screening.risk_threshold must be in 0..10 (got 12)");
   c = make_config({.task_id = "t", .instruction = "i", .step_budget = 0});
-  CHECK(validate(c).error_value().message == "episode config: step_budget must be > 0 (got 0)");
+  CHECK(validate(c).error().message == "episode config: step_budget must be > 0 (got 0)");
 }
 
 TEST_CASE("retry backoff doubles up to its cap", "[rules][config]") {

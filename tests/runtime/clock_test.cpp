@@ -87,7 +87,7 @@ TEST_CASE("run_to_completion reports a deadlock instead of hanging", "[clock]") 
   auto stuck = [&]() -> task<int> { co_return co_await never.async_receive(asio::use_awaitable); };
   auto outcome = run_to_completion(clock, stuck());
   REQUIRE(!outcome);
-  CHECK(outcome.error_value().code == errc::deadlock);
+  CHECK(outcome.error().code == errc::deadlock);
 }
 
 TEST_CASE("the real clock is monotonic and completes a zero sleep", "[clock]") {

@@ -74,21 +74,21 @@ struct Run {
   EpisodeResult result;
   Trace trace;
   std::vector<Intervention> interventions;
-  std::vector<sim::ScriptedTabletopPolicy::Failure> failures;        // what the policy drew, in order
-  std::vector<sim::ScriptedTabletopPolicy::Failure> right_failures;  // ... for the right arm of a bimanual task
-  std::string verdicts;                                              // the judge's intervene verdicts, joined
+  std::vector<policy::ScriptedTabletopPolicy::Failure> failures;        // what the policy drew, in order
+  std::vector<policy::ScriptedTabletopPolicy::Failure> right_failures;  // ... for the right arm of a bimanual task
+  std::string verdicts;                                                 // the judge's intervene verdicts, joined
   int expectations_held = 0;  // verifications that found the repair's expectation
 };
 
-sim::FailureRates always_misses() {
-  sim::FailureRates rates;
+policy::FailureRates always_misses() {
+  policy::FailureRates rates;
   rates.missed_grasp = 1.0;
   rates.retry_by_chance = 0.0;
   return rates;
 }
 
-Run run(std::string_view task_id, std::uint64_t env_seed, bool supervise, sim::FailureRates rates = always_misses(),
-        std::optional<sim::FailureRates> right_arm_rates = std::nullopt) {
+Run run(std::string_view task_id, std::uint64_t env_seed, bool supervise, policy::FailureRates rates = always_misses(),
+        std::optional<policy::FailureRates> right_arm_rates = std::nullopt) {
   auto task = sim::find_task(task_id);
   REQUIRE(task);
   sim::WorldOptions world_options;
@@ -101,7 +101,7 @@ Run run(std::string_view task_id, std::uint64_t env_seed, bool supervise, sim::F
   sim::EnvOptions env_options;
   env_options.record_frames = supervise;
   sim::TabletopEnv<VirtualClock> env(**world, clock, pool, env_options);
-  sim::ScriptedTabletopPolicy policy(**world, env_seed + 7, 32, 16, rates, right_arm_rates);
+  policy::ScriptedTabletopPolicy policy(**world, env_seed + 7, 32, 16, rates, right_arm_rates);
   heuristic::TelemetryScreener screener;
   heuristic::VisionJudge vision;
   Run out;
@@ -141,7 +141,7 @@ TEST_CASE("over 8 always-miss episodes, every repair whose target the judge saw 
     const std::uint64_t env_seed = sim::environment_seed(500, episode);
     INFO("PickCubeToPlate:500:" << episode);
     const Run supervised = run("PickCubeToPlate", env_seed, true);
-    REQUIRE(supervised.failures.front() == sim::ScriptedTabletopPolicy::Failure::missed_grasp);
+    REQUIRE(supervised.failures.front() == policy::ScriptedTabletopPolicy::Failure::missed_grasp);
     for (const auto& e : supervised.trace.events())
       if (e.kind == EventKind::judge_trigger) CHECK(!e.detail.empty());
     for (const auto& intervention : supervised.interventions) {
@@ -195,34 +195,36 @@ TEST_CASE("each staged failure is detected from sensor data and repaired, at a r
   struct Staged {
     const char* task;
     const char* diagnosis;  // what the judge must say
-    sim::FailureRates rates;
-    int min_diagnosed, min_held, min_gain;
-    std::optional<sim::FailureRates> right_arm_rates = std::nullopt;  // bimanual: the right arm's, when different
+    policy::FailureRates rates;
+    int min_diagnosed;
+    std::optional<int> min_held;  // none: its repairs mostly win before the verification, nothing to count
+    int min_gain;                 // supervised minus alone, paired: 0 still says supervision lost no episode
+    std::optional<policy::FailureRates> right_arm_rates = std::nullopt;  // bimanual: the right arm's, when different
   };
-  const sim::FailureRates never_fails{0, 0, 0, 0, 0};
+  const policy::FailureRates never_fails{0, 0, 0, 0, 0};
   // Half the pulls stop half-way (every pull would be a task no repair can win: the next pull stops too).
-  const sim::FailureRates stops_half{0, 0, 0, 0.5, 0};
-  sim::FailureRates drops;
+  const policy::FailureRates stops_half{0, 0, 0, 0.5, 0};
+  policy::FailureRates drops;
   drops.missed_grasp = 0, drops.premature_release = 1.0, drops.retry_by_chance = 0;
-  sim::FailureRates misses_handle;
+  policy::FailureRates misses_handle;
   misses_handle.missed_grasp = 1.0, misses_handle.stops_early = 0, misses_handle.premature_release = 0;
   misses_handle.retry_by_chance = 0;
-  sim::FailureRates wrong;
+  policy::FailureRates wrong;
   wrong.missed_grasp = 0, wrong.wrong_object = 1.0, wrong.premature_release = 0, wrong.retry_by_chance = 0;
   // A drop over the plate is harmless (the policy alone wins those): fewer drops need a diagnosis.
   // A wrong object the policy has already set down on the plate stays there: the right one, handed back, often
   // lands on it and falls (held, not won).
   // (An episode won during the repair ends before its verification: "held" counts the ones that went on.)
-  for (const Staged& staged : {Staged{"PickLimeToPlate", "missed grasp", always_misses(), 5, 0, 2},
-                               Staged{"PickCubeToPlate", "premature release", drops, 2, 0, 1},
+  for (const Staged& staged : {Staged{"PickLimeToPlate", "missed grasp", always_misses(), 5, std::nullopt, 2},
+                               Staged{"PickCubeToPlate", "premature release", drops, 2, std::nullopt, 1},
                                Staged{"PickCanToPlate", "wrong object", wrong, 2, 1, 0},
-                               Staged{"OpenDrawer", "missed handle", misses_handle, 4, 0, 3},
-                               Staged{"OpenDrawer", "stopped short", stops_half, 2, 0, 2},
+                               Staged{"OpenDrawer", "missed handle", misses_handle, 4, std::nullopt, 3},
+                               Staged{"OpenDrawer", "stopped short", stops_half, 2, std::nullopt, 2},
                                // Bimanual: the left arm misses the handle, or the right arm misses the cube.
                                Staged{"PutCubeInDrawer", "missed handle: the fingers closed on nothing (arm 0",
                                       misses_handle, 4, 3, 3, never_fails},
                                Staged{"PutCubeInDrawer", "missed grasp: the fingers closed on nothing (arm 1",
-                                      never_fails, 3, 0, 2, always_misses()}}) {
+                                      never_fails, 3, std::nullopt, 2, always_misses()}}) {
     int diagnosed = 0, held = 0, alone_won = 0, supervised_won = 0;
     for (std::uint64_t episode = 0; episode < 6; ++episode) {
       const std::uint64_t env_seed = sim::environment_seed(600, episode);
@@ -238,8 +240,8 @@ TEST_CASE("each staged failure is detected from sensor data and repaired, at a r
                      << " of 6, expectation held " << held << " times, won " << alone_won << " alone and "
                      << supervised_won << " supervised");
     CHECK(diagnosed >= staged.min_diagnosed);
-    if (staged.min_held > 0) CHECK(held >= staged.min_held);
-    if (staged.min_gain > 0) CHECK(supervised_won - alone_won >= staged.min_gain);
+    if (staged.min_held) CHECK(held >= *staged.min_held);
+    CHECK(supervised_won - alone_won >= staged.min_gain);
   }
 }
 
@@ -251,8 +253,8 @@ TEST_CASE("the two arms of an episode make the same draws until the first repair
     for (std::uint64_t episode = 0; episode < 1; ++episode) {
       INFO(task.id << ":610:" << episode);
       const std::uint64_t env_seed = sim::environment_seed(610, episode);
-      const Run alone = run(task.id, env_seed, false, sim::FailureRates{});
-      const Run supervised = run(task.id, env_seed, true, sim::FailureRates{});
+      const Run alone = run(task.id, env_seed, false, policy::FailureRates{});
+      const Run supervised = run(task.id, env_seed, true, policy::FailureRates{});
       REQUIRE(!alone.failures.empty());
       CHECK(alone.failures.front() == supervised.failures.front());
       if (supervised.result.summary.repairs == 0) {

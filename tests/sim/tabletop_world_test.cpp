@@ -302,7 +302,7 @@ TEST_CASE(
   auto refused = run_to_completion(clock, env.execute(narrow));
   REQUIRE(refused);
   REQUIRE_FALSE(*refused);
-  CHECK_THAT(refused->error_value().message, Catch::Contains("14-D"));
+  CHECK_THAT(refused->error().message, Catch::Contains("14-D"));
   ActionChunk chunk{Eigen::MatrixXd::Zero(16, 14), 16};
   chunk.actions.col(6).setConstant(-1);
   chunk.actions.col(13).setConstant(1);

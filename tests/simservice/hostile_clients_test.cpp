@@ -180,12 +180,12 @@ CO_TEST_CASE("200 slow clients are cut at the header deadline while a well-behav
   co_await connected.wait();  // every slow client holds a connection with half a header
 
   // The well-behaved client: GET /v1/info, one after another, for as long as slow clients are connected.
-  vlm::HttpClient http(ex);
+  transport::HttpClient http(ex);
   std::vector<double> latencies;
   std::vector<long> statuses;
   int while_all_open = 0;  // calls answered before the server cut the first slow client
   while (finished.left > 0 && latencies.size() < 20000) {
-    vlm::HttpRequest r;
+    transport::HttpRequest r;
     r.method = "GET";
     r.url = server->url() + "/v1/info";
     r.timeout = 10s;
@@ -249,12 +249,12 @@ TEST_CASE("a second server on a port in use is refused, naming the port", "[sims
   o.port = first->port();
   auto second = WorldServer::start(o);
   REQUIRE_FALSE(second.has_value());
-  CHECK_THAT(second.error_value().message, Catch::Contains(fmt::format("port {} is in use", first->port())));
+  CHECK_THAT(second.error().message, Catch::Contains(fmt::format("port {} is in use", first->port())));
   WorldServerOptions oracle;
   oracle.oracle_port = first->oracle_port();
   auto third = WorldServer::start(oracle);
   REQUIRE_FALSE(third.has_value());
-  CHECK_THAT(third.error_value().message,
+  CHECK_THAT(third.error().message,
              Catch::Contains(fmt::format("port {} is in use", first->oracle_port())) && Catch::Contains("oracle"));
 }
 
@@ -378,7 +378,7 @@ CO_TEST_CASE("sessions opened and closed 5,000 times leave the resident set wher
   auto started = WorldServer::start(o);
   REQUIRE(started.has_value());
   auto& server = *started;
-  vlm::HttpClient http(co.context.get_executor());
+  transport::HttpClient http(co.context.get_executor());
   auto info = co_await fetch_info(http, co.clock, server->url(), std::chrono::seconds(10));
   REQUIRE(info.has_value());
   RemoteOptions r;

@@ -42,7 +42,7 @@ ActionChunk chunk(int steps, double dx, double dz, double gripper) {
 CO_TEST_CASE("the Python server's protocol layer: info, observations, chunks, servo, depth, snapshots, success",
              "[simservice][python]") {
   FakeService service;
-  vlm::HttpClient http(co.context.get_executor());
+  transport::HttpClient http(co.context.get_executor());
   auto info = co_await fetch_info(http, co.clock, service.url, std::chrono::seconds(10));
   REQUIRE(info.has_value());
   CHECK(info->simulator == "FakeEnv");
@@ -129,7 +129,7 @@ CO_TEST_CASE("the Python server's protocol layer: info, observations, chunks, se
   // The oracle port serves only the success predicate: no truth for a stand-in there.
   auto truth = co_await oracle.truth();
   REQUIRE_FALSE(truth.has_value());
-  CHECK_THAT(truth.error_value().message, Catch::Contains("serves only success"));
+  CHECK_THAT(truth.error().message, Catch::Contains("serves only success"));
   auto done4 = co_await env.close();
   REQUIRE(done4.has_value());
 }
@@ -137,13 +137,13 @@ CO_TEST_CASE("the Python server's protocol layer: info, observations, chunks, se
 CO_TEST_CASE("the Python server refuses bad requests with structured errors naming the method",
              "[simservice][python]") {
   FakeService service;
-  vlm::HttpClient http(co.context.get_executor());
+  transport::HttpClient http(co.context.get_executor());
   auto info = co_await fetch_info(http, co.clock, service.url, std::chrono::seconds(10));
   REQUIRE(info.has_value());
   RemoteEnv<RealClock> env(http, co.clock, options(service), *info);
   auto unknown = co_await env.open("PickPlaceCan", 0, 0);
   REQUIRE_FALSE(unknown.has_value());
-  CHECK_THAT(unknown.error_value().message, Catch::Contains("reset") && Catch::Contains("unknown_task"));
+  CHECK_THAT(unknown.error().message, Catch::Contains("reset") && Catch::Contains("unknown_task"));
   auto done5 = co_await env.open("FakeReach", 0, 0);
   REQUIRE(done5.has_value());
 
@@ -151,26 +151,26 @@ CO_TEST_CASE("the Python server refuses bad requests with structured errors nami
   bad.actions(1, 3) = std::numeric_limits<double>::infinity();
   auto refused = co_await env.execute(bad);
   REQUIRE_FALSE(refused.has_value());
-  CHECK_THAT(refused.error_value().message, Catch::Contains("step") && Catch::Contains("NaN or inf"));
+  CHECK_THAT(refused.error().message, Catch::Contains("step") && Catch::Contains("NaN or inf"));
   ServoCommand arm1;
   arm1.arms.push_back(ArmCommand{1, Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero(), -1.0});
   auto one_arm = co_await env.servo(arm1);
   REQUIRE_FALSE(one_arm.has_value());
-  CHECK_THAT(one_arm.error_value().message, Catch::Contains("servo") && Catch::Contains("arms 0..0"));
+  CHECK_THAT(one_arm.error().message, Catch::Contains("servo") && Catch::Contains("arms 0..0"));
   auto camera = co_await env.depth("ceiling");
   REQUIRE_FALSE(camera.has_value());
-  CHECK_THAT(camera.error_value().message, Catch::Contains("unknown_camera"));
+  CHECK_THAT(camera.error().message, Catch::Contains("unknown_camera"));
 
-  const auto raw = [&](std::string path, std::string body) -> task<result<vlm::HttpResponse>> {
-    vlm::HttpRequest r;
+  const auto raw = [&](std::string path, std::string body) -> task<result<transport::HttpResponse>> {
+    transport::HttpRequest r;
     r.url = service.url + path;
     r.body = std::move(body);
     r.timeout = std::chrono::seconds(10);
     co_return co_await http.send(std::move(r));
   };
-  std::vector<policy::NamedArray> meta;
-  meta.push_back({"__metadata__", policy::Array::from_text(R"({"protocol":"spotter-sim","version":2})")});
-  auto v2 = co_await raw("/v1/sessions/" + env.session() + "/observe", *policy::write_npz(meta, false));
+  std::vector<npz::NamedArray> meta;
+  meta.push_back({"__metadata__", npz::Array::from_text(R"({"protocol":"spotter-sim","version":2})")});
+  auto v2 = co_await raw("/v1/sessions/" + env.session() + "/observe", *npz::write_npz(meta, false));
   REQUIRE(v2.has_value());
   CHECK(v2->status == 409);
   CHECK_THAT(v2->body, Catch::Contains("version 2, this server speaks 1"));
@@ -196,14 +196,14 @@ CO_TEST_CASE("the Python server refuses bad requests with structured errors nami
   RemoteEnv<RealClock> third(http, co.clock, options(service), *info);
   auto full = co_await third.open("FakeReach", 0, 2);
   REQUIRE_FALSE(full.has_value());
-  CHECK_THAT(full.error_value().message, Catch::Contains("too_many_sessions"));
+  CHECK_THAT(full.error().message, Catch::Contains("too_many_sessions"));
 }
 
 CO_TEST_CASE("a simulator that fails mid-chunk, or a service that dies, is an error naming the step",
              "[simservice][python]") {
   {
     FakeService failing({"--fake-fail-after", "20"});
-    vlm::HttpClient http(co.context.get_executor());
+    transport::HttpClient http(co.context.get_executor());
     auto info = co_await fetch_info(http, co.clock, failing.url, std::chrono::seconds(10));
     REQUIRE(info.has_value());
     RemoteEnv<RealClock> env(http, co.clock, options(failing), *info);
@@ -213,15 +213,15 @@ CO_TEST_CASE("a simulator that fails mid-chunk, or a service that dies, is an er
     REQUIRE(done7.has_value());
     auto failed = co_await env.execute(chunk(16, 0.1, 0, -1));
     REQUIRE_FALSE(failed.has_value());
-    CHECK(failed.error_value().code == errc::unavailable);
-    CHECK_THAT(failed.error_value().message,
+    CHECK(failed.error().code == errc::unavailable);
+    CHECK_THAT(failed.error().message,
                Catch::Contains("step: HTTP 500 simulator_error") && Catch::Contains("fails after 20 steps"));
     // The server goes on: the session still answers.
     auto done8 = co_await env.observe();
     CHECK(done8.has_value());
   }
   FakeService dying({"--fake-exit-after", "20"});
-  vlm::HttpClient http(co.context.get_executor());
+  transport::HttpClient http(co.context.get_executor());
   auto info = co_await fetch_info(http, co.clock, dying.url, std::chrono::seconds(10));
   REQUIRE(info.has_value());
   RemoteEnv<RealClock> env(http, co.clock, options(dying), *info);
@@ -231,8 +231,8 @@ CO_TEST_CASE("a simulator that fails mid-chunk, or a service that dies, is an er
   REQUIRE(done10.has_value());
   auto died = co_await env.execute(chunk(16, 0.1, 0, -1));  // never resent: the arm may have moved
   REQUIRE_FALSE(died.has_value());
-  CHECK(died.error_value().code == errc::unavailable);
-  CHECK_THAT(died.error_value().message,
+  CHECK(died.error().code == errc::unavailable);
+  CHECK_THAT(died.error().message,
              Catch::Contains("step") && Catch::Contains(dying.url) && Catch::Contains("has the service stopped?"));
   CHECK(WEXITSTATUS(dying.process.wait()) == 3);
 }
@@ -243,7 +243,7 @@ CO_TEST_CASE("the robosuite adapter keeps robosuite's conventions: flipped image
   ::setenv("PYTHONPATH", SPOTTER_FAKE_ROBOSUITE, 1);
   FakeService service({"--robosuite-env", "Lift", "--cameras", "agentview,eye", "--image-px", "16", "--steps", "200"},
                       "robosuite");
-  vlm::HttpClient http(co.context.get_executor());
+  transport::HttpClient http(co.context.get_executor());
   auto info = co_await fetch_info(http, co.clock, service.url, std::chrono::seconds(10));
   REQUIRE(info.has_value());
   CHECK(info->simulator == "RobosuiteEnv");

@@ -86,10 +86,11 @@ void check_same_record(const ChunkRecord& remote, const ChunkRecord& local) {
 
 }  // namespace
 
-CO_TEST_CASE("the served world gives what the in-process world gives: observations, chunks, servo, hold, depth, cameras",
-             "[simservice]") {
+CO_TEST_CASE(
+    "the served world gives what the in-process world gives: observations, chunks, servo, hold, depth, cameras",
+    "[simservice]") {
   auto server = serve();
-  vlm::HttpClient http(co.context.get_executor());
+  transport::HttpClient http(co.context.get_executor());
   auto info = co_await fetch_info(http, co.clock, server->url(), std::chrono::seconds(10));
   REQUIRE(info.has_value());
   CHECK(info->simulator == "spotter-tabletop");
@@ -173,7 +174,7 @@ CO_TEST_CASE("the served world gives what the in-process world gives: observatio
   // The privileged reads of the oracle port: the same truth and the same success as in-process.
   auto truth = co_await oracle.truth();
   REQUIRE(truth.has_value());
-  const sim::TabletopTruth expected = sim::truth_of(**world);
+  const policy::TabletopTruth expected = sim::truth_of(**world);
   CHECK(truth->objects[1] == expected.objects[1]);
   CHECK(truth->held == expected.held);
   CHECK(truth->plate == expected.plate);
@@ -204,58 +205,59 @@ CO_TEST_CASE("the served world gives what the in-process world gives: observatio
 
 CO_TEST_CASE("the served world refuses bad requests with errors that name the method and the reason", "[simservice]") {
   auto server = serve(1);
-  vlm::HttpClient http(co.context.get_executor());
+  transport::HttpClient http(co.context.get_executor());
   auto info = co_await fetch_info(http, co.clock, server->url(), std::chrono::seconds(10));
   REQUIRE(info.has_value());
   RemoteEnv<RealClock> env(http, co.clock, remote_options(*server), *info);
 
   auto unknown = co_await env.open("PickUnicornToPlate", 1, 0);
   REQUIRE_FALSE(unknown.has_value());
-  CHECK_THAT(unknown.error_value().message, Catch::Contains("reset") && Catch::Contains("unknown_task"));
+  CHECK_THAT(unknown.error().message, Catch::Contains("reset") && Catch::Contains("unknown_task"));
   auto two_arms = co_await env.open("PutCubeInDrawer", 1, 0);
   REQUIRE_FALSE(two_arms.has_value());
-  CHECK_THAT(two_arms.error_value().message, Catch::Contains("2 arms") && Catch::Contains("in-process"));
+  CHECK_THAT(two_arms.error().message, Catch::Contains("2 arms") && Catch::Contains("in-process"));
 
   auto done5 = co_await env.open("OpenDrawer", 1, 0);
   REQUIRE(done5.has_value());
   RemoteEnv<RealClock> second(http, co.clock, remote_options(*server), *info);
   auto full = co_await second.open("OpenDrawer", 1, 1);
   REQUIRE_FALSE(full.has_value());
-  CHECK_THAT(full.error_value().message, Catch::Contains("too_many_sessions"));
-  CHECK(full.error_value().code == errc::unavailable);
+  CHECK_THAT(full.error().message, Catch::Contains("too_many_sessions"));
+  CHECK(full.error().code == errc::unavailable);
 
   ActionChunk nan = test_chunk(4);
   nan.actions(2, 1) = std::nan("");
   auto refused = co_await env.execute(nan);
   REQUIRE_FALSE(refused.has_value());
-  CHECK_THAT(refused.error_value().message, Catch::Contains("step") && Catch::Contains("row 2 holds NaN"));
+  CHECK_THAT(refused.error().message, Catch::Contains("step") && Catch::Contains("row 2 holds NaN"));
 
   ServoCommand other_arm;
   other_arm.arms.push_back(ArmCommand{1, Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero(), -1.0});
   auto one_arm = co_await env.servo(other_arm);
   REQUIRE_FALSE(one_arm.has_value());
-  CHECK_THAT(one_arm.error_value().message, Catch::Contains("servo") && Catch::Contains("one arm"));
+  CHECK_THAT(one_arm.error().message, Catch::Contains("servo") && Catch::Contains("one arm"));
 
   auto camera = co_await env.depth("ceiling");
   REQUIRE_FALSE(camera.has_value());
-  CHECK_THAT(camera.error_value().message, Catch::Contains("depth") && Catch::Contains("unknown camera"));
+  CHECK_THAT(camera.error().message, Catch::Contains("depth") && Catch::Contains("unknown camera"));
 
   auto restore = co_await env.restore("snap99");
   REQUIRE_FALSE(restore.has_value());
-  CHECK_THAT(restore.error_value().message, Catch::Contains("unknown_snapshot"));
+  CHECK_THAT(restore.error().message, Catch::Contains("unknown_snapshot"));
 
   // Raw requests: another protocol version, a body that is no NPZ, an unknown route.
-  const auto raw = [&](std::string method, std::string path, std::string body) -> task<result<vlm::HttpResponse>> {
-    vlm::HttpRequest r;
+  const auto raw = [&](std::string method, std::string path,
+                       std::string body) -> task<result<transport::HttpResponse>> {
+    transport::HttpRequest r;
     r.method = std::move(method);
     r.url = server->url() + path;
     r.body = std::move(body);
     r.timeout = std::chrono::seconds(10);
     co_return co_await http.send(std::move(r));
   };
-  std::vector<policy::NamedArray> meta;
-  meta.push_back({"__metadata__", policy::Array::from_text(R"({"protocol":"spotter-sim","version":2})")});
-  auto v2 = co_await raw("POST", "/v1/sessions/" + env.session() + "/observe", *policy::write_npz(meta, false));
+  std::vector<npz::NamedArray> meta;
+  meta.push_back({"__metadata__", npz::Array::from_text(R"({"protocol":"spotter-sim","version":2})")});
+  auto v2 = co_await raw("POST", "/v1/sessions/" + env.session() + "/observe", *npz::write_npz(meta, false));
   REQUIRE(v2.has_value());
   CHECK(v2->status == 400);
   CHECK_THAT(v2->body, Catch::Contains("version 2, this side speaks 1") && Catch::Contains(R"("method":"observe")"));
@@ -269,7 +271,7 @@ CO_TEST_CASE("the served world refuses bad requests with errors that name the me
   CHECK_THAT(route->body, Catch::Contains("unknown_method"));
 
   // A client that speaks another version is told so by /v1/info's check.
-  CHECK(parse_info(R"({"protocol":"spotter-sim","version":3})").error_value().message ==
+  CHECK(parse_info(R"({"protocol":"spotter-sim","version":3})").error().message ==
         "simulator service, info: the server speaks version 3, this client 1");
 
   // A closed session is gone: the next call says which and why.
@@ -279,7 +281,7 @@ CO_TEST_CASE("the served world refuses bad requests with errors that name the me
   RemoteOracle<RealClock> oracle(http, co.clock, server->oracle_url(), id);
   auto gone = co_await oracle.refresh();
   REQUIRE_FALSE(gone.has_value());
-  CHECK_THAT(gone.error_value().message, Catch::Contains("unknown_session") && Catch::Contains(id));
+  CHECK_THAT(gone.error().message, Catch::Contains("unknown_session") && Catch::Contains(id));
 }
 
 CO_TEST_CASE("a service that is gone is an error naming the method, the URL and the likely cause", "[simservice]") {
@@ -288,20 +290,20 @@ CO_TEST_CASE("a service that is gone is an error naming the method, the URL and 
   {
     auto server = serve();
     url = server->url();
-    vlm::HttpClient http(co.context.get_executor());
+    transport::HttpClient http(co.context.get_executor());
     auto fetched = co_await fetch_info(http, co.clock, url, std::chrono::seconds(10));
     REQUIRE(fetched.has_value());
     info = *fetched;
   }  // the server has stopped
-  vlm::HttpClient http(co.context.get_executor());
+  transport::HttpClient http(co.context.get_executor());
   RemoteOptions o;
   o.url = url;
   o.timeout = std::chrono::seconds(5);
   RemoteEnv<RealClock> env(http, co.clock, o, info);
   auto opened = co_await env.open("OpenDrawer", 1, 0);
   REQUIRE_FALSE(opened.has_value());
-  CHECK(opened.error_value().code == errc::unavailable);
-  CHECK_THAT(opened.error_value().message,
+  CHECK(opened.error().code == errc::unavailable);
+  CHECK_THAT(opened.error().message,
              Catch::Contains("reset") && Catch::Contains(url) && Catch::Contains("has the service stopped?"));
 }
 
@@ -323,12 +325,12 @@ TEST_CASE("the protocol's codec: info round trip, poses checked, errors quoted",
   CHECK(back->tasks.at(0).instruction == "pick the \"apple\" from the counter");
 
   CHECK_FALSE(parse_info("not json").has_value());
-  CHECK_THAT(parse_info(R"({"protocol":"other","version":1})").error_value().message,
+  CHECK_THAT(parse_info(R"({"protocol":"other","version":1})").error().message,
              Catch::Contains("does not speak spotter-sim"));
 
   Eigen::Isometry3d skewed = Eigen::Isometry3d::Identity();
   skewed.matrix()(0, 1) = 0.5;  // not a rotation
-  CHECK_THAT(pose_of(pose_array(skewed), "ee").error_value().message, Catch::Contains("not a rigid transform"));
+  CHECK_THAT(pose_of(pose_array(skewed), "ee").error().message, Catch::Contains("not a rigid transform"));
   CHECK(pose_of(pose_array(Eigen::Isometry3d(Eigen::Translation3d(1, 2, 3))), "ee").has_value());
 
   const error e = error_of_reply("step", 500, error_json("step", "simulator_error", "MujocoException: unstable"));
@@ -340,6 +342,5 @@ TEST_CASE("the protocol's codec: info round trip, poses checked, errors quoted",
   auto decoded = decode_message("observe", encode_message(R"("step":4)", {}));
   REQUIRE(decoded.has_value());
   CHECK(integer_field(*decoded, "step", "observe").value() == 4);
-  CHECK_THAT(decode_message("observe", "").error_value().message, Catch::Contains("not a valid NPZ archive"));
+  CHECK_THAT(decode_message("observe", "").error().message, Catch::Contains("not a valid NPZ archive"));
 }
-

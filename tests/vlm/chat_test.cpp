@@ -15,6 +15,7 @@
 
 using namespace spotter;
 using namespace spotter::vlm;
+using namespace spotter::transport;
 using spotter::testing::LoopbackServer;
 using spotter::testing::ServerReply;
 using spotter::testing::ServerRequest;
@@ -71,11 +72,11 @@ TEST_CASE("the chat response reader: content, reasoning, usage with cached token
   auto limit = parse_chat_response(
       400, R"({"error":{"message":"At most 4 image(s) may be provided in one prompt.","type":"BadRequestError"}})");
   REQUIRE_FALSE(limit);
-  CHECK(limit.error_value().message == "HTTP 400: At most 4 image(s) may be provided in one prompt.");
-  CHECK(parse_chat_response(502, "<html>bad gateway</html>").error_value().message == "HTTP 502");
-  CHECK(parse_chat_response(200, R"({"choices":[)").error_value().code == errc::invalid_reply);
-  CHECK(parse_chat_response(200, R"({"choices":[]})").error_value().message == "the response has no choices");
-  CHECK(parse_chat_response(200, R"({"choices":[{"message":{"content":null}}]})").error_value().message ==
+  CHECK(limit.error().message == "HTTP 400: At most 4 image(s) may be provided in one prompt.");
+  CHECK(parse_chat_response(502, "<html>bad gateway</html>").error().message == "HTTP 502");
+  CHECK(parse_chat_response(200, R"({"choices":[)").error().code == errc::invalid_reply);
+  CHECK(parse_chat_response(200, R"({"choices":[]})").error().message == "the response has no choices");
+  CHECK(parse_chat_response(200, R"({"choices":[{"message":{"content":null}}]})").error().message ==
         "the response's first choice has no message content (nor reasoning)");
 }
 
@@ -89,12 +90,12 @@ TEST_CASE("the screener's reply: RISK 0-10 and WHY, anything else is an error th
   for (const char* bad : {"RISK: 11", "RISK: banana", "RISK: 5.5", "RISK: -1", "I think it is fine", ""}) {
     auto r = parse_screening(bad);
     CHECK_FALSE(r);
-    if (!r) CHECK(r.error_value().code == errc::invalid_reply);
+    if (!r) CHECK(r.error().code == errc::invalid_reply);
   }
-  CHECK_THAT(parse_screening("RISK: banana").error_value().message, Catch::Contains("RISK: banana"));
+  CHECK_THAT(parse_screening("RISK: banana").error().message, Catch::Contains("RISK: banana"));
   // The excerpt that goes into the trace is cut on a character boundary and shows control characters escaped.
   std::string long_reply = "\x1b[2J" + std::string(197, 'a') + "\xc3\xa9\xc3\xa9 and more";
-  const auto message = parse_screening(long_reply).error_value().message;
+  const auto message = parse_screening(long_reply).error().message;
   CHECK(valid_utf8(message));
   CHECK(message.find('\x1b') == std::string::npos);
   CHECK_THAT(message, Catch::Contains("\\u001b[2J") && Catch::Contains("...\""));

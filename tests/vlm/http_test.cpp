@@ -1,6 +1,6 @@
 // The HTTP transport against a real server on 127.0.0.1: replies, keep-alive, concurrency on one thread,
 // deadlines, bounded bodies, resets, refused connections, cancellation.
-#include "spotter/backends/vlm/http.hpp"
+#include "spotter/transport/http.hpp"
 
 #include <asio/bind_cancellation_slot.hpp>
 #include <asio/cancellation_signal.hpp>
@@ -14,7 +14,7 @@
 #include "vlm/loopback_server.hpp"
 
 using namespace spotter;
-using namespace spotter::vlm;
+using namespace spotter::transport;
 using spotter::testing::Gate;
 using spotter::testing::LoopbackServer;
 using spotter::testing::ServerReply;
@@ -112,10 +112,10 @@ CO_TEST_CASE("a reply slower than the deadline fails with timeout, naming the UR
   auto response = co_await client.send(post(server.url("/slow?key=secret"), "{}", std::chrono::milliseconds(150)));
   late->release();
   REQUIRE_FALSE(response);
-  CHECK(response.error_value().code == errc::timeout);
+  CHECK(response.error().code == errc::timeout);
   CHECK(late->waiting() == 1);  // the server was still holding the reply when the deadline passed
-  CHECK_THAT(response.error_value().message, Catch::Contains("/slow"));
-  CHECK_THAT(response.error_value().message, !Catch::Contains("secret"));  // no query string in errors
+  CHECK_THAT(response.error().message, Catch::Contains("/slow"));
+  CHECK_THAT(response.error().message, !Catch::Contains("secret"));  // no query string in errors
 }
 
 TEST_CASE("a body larger than the bound fails the request instead of growing memory", "[vlm][http]") {
@@ -134,7 +134,7 @@ TEST_CASE("a body larger than the bound fails the request instead of growing mem
   context.run();
   REQUIRE(outcome);
   REQUIRE_FALSE(*outcome);
-  CHECK_THAT(outcome->error_value().message, Catch::Contains("larger than 1048576 bytes"));
+  CHECK_THAT(outcome->error().message, Catch::Contains("larger than 1048576 bytes"));
 }
 
 CO_TEST_CASE("a truncated body, a reset connection and a refused connection are transport errors", "[vlm][http]") {
@@ -142,17 +142,17 @@ CO_TEST_CASE("a truncated body, a reset connection and a refused connection are 
   HttpClient client(co.context.get_executor());
   auto cut = co_await client.send(post(server.url("/cut"), "{}"));
   REQUIRE_FALSE(cut);
-  CHECK(cut.error_value().code == errc::unavailable);
+  CHECK(cut.error().code == errc::unavailable);
   auto reset = co_await client.send(post(server.url("/reset"), "{}"));
   REQUIRE_FALSE(reset);
-  CHECK(reset.error_value().code == errc::unavailable);
+  CHECK(reset.error().code == errc::unavailable);
   // The client goes on working after both.
   auto fine = co_await client.send(post(server.url("/fine"), "{}"));
   REQUIRE(fine);
   CHECK(fine->body.size() == 4000);
   auto refused = co_await client.send(post("http://127.0.0.1:" + std::to_string(closed_port()) + "/", "{}"));
   REQUIRE_FALSE(refused);
-  CHECK(refused.error_value().code == errc::unavailable);
+  CHECK(refused.error().code == errc::unavailable);
 }
 
 CO_TEST_CASE("a body sent in pieces arrives whole", "[vlm][http]") {
@@ -176,7 +176,7 @@ TEST_CASE("cancel_all fails the requests in flight with cancelled", "[vlm][http]
   for (int i = 0; i < 3; ++i) {
     auto one = [&]() -> task<void> {
       auto response = co_await client.send(post(server.url("/wait"), "{}"));
-      if (!response && response.error_value().code == errc::cancelled) ++cancelled;
+      if (!response && response.error().code == errc::cancelled) ++cancelled;
     };
     asio::co_spawn(context, one, asio::detached);
   }
@@ -219,6 +219,6 @@ TEST_CASE("a request abandoned through its cancellation slot completes with canc
   CHECK((*quick)->body == "done");
   REQUIRE(slow);
   REQUIRE_FALSE(*slow);
-  CHECK(slow->error_value().code == errc::cancelled);
+  CHECK(slow->error().code == errc::cancelled);
   CHECK(client.in_flight() == 0);
 }

@@ -19,6 +19,7 @@
 
 using namespace spotter;
 using namespace spotter::vlm;
+using namespace spotter::transport;
 using spotter::testing::LoopbackServer;
 using spotter::testing::ServerReply;
 using spotter::testing::ServerRequest;
@@ -119,8 +120,8 @@ TEST_CASE("an invalid reply goes back once with the validator's message, twice i
   auto outcome = run_to_completion(rig2.clock, rig2.judge.decide(decision_input()));
   REQUIRE(outcome);
   REQUIRE_FALSE(*outcome);
-  CHECK(outcome->error_value().code == errc::invalid_reply);
-  CHECK_THAT(outcome->error_value().message, Catch::Contains("invalid twice"));
+  CHECK(outcome->error().code == errc::invalid_reply);
+  CHECK_THAT(outcome->error().message, Catch::Contains("invalid twice"));
 }
 
 TEST_CASE("verification and review replies", "[vlm][judge]") {

@@ -14,6 +14,7 @@
 
 using namespace spotter;
 using namespace spotter::vlm;
+using namespace spotter::transport;
 using spotter::testing::LoopbackServer;
 using spotter::testing::ManualClockDouble;
 using spotter::testing::ServerReply;
@@ -55,7 +56,7 @@ struct Rig {
     ChatRequest request;
     auto reply = run_to_completion(clock, chat.complete(request, session));
     REQUIRE(reply);
-    return *reply ? (*reply)->content : "error: " + reply->error_value().message;
+    return *reply ? (*reply)->content : "error: " + reply->error().message;
   }
   asio::io_context io;
   ManualClockDouble clock;
@@ -69,8 +70,8 @@ TEST_CASE("replica lists parse the same everywhere, and bad entries are named", 
   REQUIRE(pool);
   CHECK(pool->size() == 2);
   CHECK(pool->base_url(0) == "http://a:8000");
-  CHECK(ReplicaPool::parse("").error_value().message == "the replica list is empty");
-  CHECK(ReplicaPool::parse("http://a,ftp://b").error_value().message ==
+  CHECK(ReplicaPool::parse("").error().message == "the replica list is empty");
+  CHECK(ReplicaPool::parse("http://a,ftp://b").error().message ==
         "replica \"ftp://b\" is not an http:// or https:// base URL");
 }
 
@@ -127,7 +128,7 @@ TEST_CASE("an API key comes from a file or the environment and never from the co
   std::fputs("sk-test-123\n", f);
   std::fclose(f);
   CHECK(*load_api_key("", path) == "sk-test-123");
-  CHECK(load_api_key("", "/nonexistent/key").error_value().message == "cannot read the API key file /nonexistent/key");
+  CHECK(load_api_key("", "/nonexistent/key").error().message == "cannot read the API key file /nonexistent/key");
   ::setenv("SPOTTER_TEST_KEY", "sk-env", 1);
   CHECK(*load_api_key("SPOTTER_TEST_KEY", "") == "sk-env");
   CHECK(load_api_key("SPOTTER_TEST_UNSET_KEY", "")->empty());

@@ -13,6 +13,7 @@
 
 using namespace spotter;
 using namespace spotter::vlm;
+using namespace spotter::transport;
 using spotter::testing::LoopbackServer;
 using spotter::testing::ServerReply;
 using spotter::testing::ServerRequest;
@@ -80,13 +81,13 @@ TEST_CASE("the Responses reader: text, usage with cached and reasoning tokens, a
   CHECK(ok->usage == Usage{10, 7, 4, 3});
   CHECK(parse_responses_response(
             200, R"({"id":"r","status":"incomplete","incomplete_details":{"reason":"max_output_tokens"}})")
-            .error_value()
+            .error()
             .message == "the response is incomplete: max_output_tokens");
   CHECK(
       parse_responses_response(200, R"({"id":"r","status":"failed","error":{"code":"server_error","message":"boom"}})")
-          .error_value()
+          .error()
           .code == errc::unavailable);
-  CHECK(parse_responses_response(401, R"({"error":{"message":"Incorrect API key provided"}})").error_value().message ==
+  CHECK(parse_responses_response(401, R"({"error":{"message":"Incorrect API key provided"}})").error().message ==
         "HTTP 401: Incorrect API key provided");
 }
 

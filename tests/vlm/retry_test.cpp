@@ -1,6 +1,6 @@
 // Retries against a real server on 127.0.0.1: 429 with retry-after-ms / retry-after, 5xx with backoff,
 // x-should-retry, and what is not retried. The clock is a test double that records the sleeps.
-#include "spotter/backends/vlm/retry.hpp"
+#include "spotter/transport/retry.hpp"
 
 #include <asio/co_spawn.hpp>
 #include <asio/detached.hpp>
@@ -13,7 +13,7 @@
 #include "vlm/loopback_server.hpp"
 
 using namespace spotter;
-using namespace spotter::vlm;
+using namespace spotter::transport;
 using spotter::testing::LoopbackServer;
 using spotter::testing::ServerReply;
 using spotter::testing::ServerRequest;
@@ -127,6 +127,6 @@ TEST_CASE("a refused connection is retried, then reported", "[vlm][retry]") {
   }
   auto out = send("http://127.0.0.1:" + std::to_string(port) + "/");
   REQUIRE_FALSE(out.response);
-  CHECK(out.response.error_value().code == errc::unavailable);
+  CHECK(out.response.error().code == errc::unavailable);
   CHECK(out.attempts.count == 3);
 }

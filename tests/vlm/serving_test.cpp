@@ -10,15 +10,16 @@
 
 #include "co_test.hpp"
 #include "spotter/backends/vlm/montage_labels.hpp"
-#include "spotter/backends/vlm/url.hpp"
 #include "spotter/backends/vlm/vlm_judge.hpp"
 #include "spotter/runtime/clock.hpp"
 #include "spotter/runtime/run.hpp"
+#include "spotter/transport/url.hpp"
 #include "vlm/clock_double.hpp"
 #include "vlm/loopback_server.hpp"
 
 using namespace spotter;
 using namespace spotter::vlm;
+using namespace spotter::transport;
 using spotter::testing::LoopbackServer;
 using spotter::testing::ServerReply;
 using spotter::testing::ServerRequest;
@@ -161,8 +162,8 @@ CO_TEST_CASE("a reply cut at max_tokens is asked again once with twice the room,
   always_cut = true;
   auto cut = co_await chat.complete(request);
   REQUIRE_FALSE(cut);
-  CHECK(cut.error_value().code == errc::invalid_reply);
-  CHECK_THAT(cut.error_value().message, Catch::Contains("cut off at max_tokens (finish_reason \"length\"): at 120"));
+  CHECK(cut.error().code == errc::invalid_reply);
+  CHECK_THAT(cut.error().message, Catch::Contains("cut off at max_tokens (finish_reason \"length\"): at 120"));
   CHECK(chat.counters().truncated_replies == 3);
   CHECK(chat.counters().calls == 2);
   CHECK(chat.counters().attempts == 4);
@@ -382,8 +383,8 @@ TEST_CASE("URLs: credentials and query strings redacted on every path, a query i
 
   auto query = check_base_url("http://user:pass@host:8000/?tok=secret");
   REQUIRE_FALSE(query);
-  CHECK_THAT(query.error_value().message, Catch::Contains("has a query string"));
-  CHECK_THAT(query.error_value().message, !Catch::Contains("pass") && !Catch::Contains("secret"));
+  CHECK_THAT(query.error().message, Catch::Contains("has a query string"));
+  CHECK_THAT(query.error().message, !Catch::Contains("pass") && !Catch::Contains("secret"));
   CHECK_FALSE(check_base_url("http://host/#x"));
   CHECK_FALSE(check_base_url("ftp://host"));
   CHECK(check_base_url("http://host:8000/ ").value() == "http://host:8000");
@@ -391,7 +392,7 @@ TEST_CASE("URLs: credentials and query strings redacted on every path, a query i
   // The replica pool: the list is checked the same way, errors and counters never show the secret.
   auto bad = ReplicaPool::parse("http://a:1,http://user:pass@b:2/?tok=secret");
   REQUIRE_FALSE(bad);
-  CHECK_THAT(bad.error_value().message, !Catch::Contains("pass") && !Catch::Contains("secret"));
+  CHECK_THAT(bad.error().message, !Catch::Contains("pass") && !Catch::Contains("secret"));
   auto pool = ReplicaPool::parse("http://user:pass@127.0.0.1:1");
   REQUIRE(pool);
   CHECK(pool->base_url(0) == "http://user:pass@127.0.0.1:1");  // what requests go to
@@ -410,7 +411,7 @@ TEST_CASE("URLs: credentials and query strings redacted on every path, a query i
   auto refused = run_to_completion(clock, chat.complete(ChatRequest{}));
   REQUIRE(refused);
   REQUIRE_FALSE(*refused);
-  const std::string message = refused->error_value().message + " " + traced;
+  const std::string message = refused->error().message + " " + traced;
   CHECK_THAT(message, Catch::Contains("http://***@127.0.0.1:1"));
   CHECK_THAT(message, !Catch::Contains("pass") && !Catch::Contains("sk-key"));
 
@@ -522,7 +523,7 @@ TEST_CASE("a client error counts against a replica but does not send its session
     auto reply = run_to_completion(clock, chat.complete(ChatRequest{}, session));
     REQUIRE(reply);
     REQUIRE_FALSE(*reply);  // the request's fault: no failover, the error is the caller's
-    CHECK_THAT(reply->error_value().message, Catch::Contains("maximum context length"));
+    CHECK_THAT(reply->error().message, Catch::Contains("maximum context length"));
   }
   CHECK(first.load() == 3);  // every call went home: a 400 did not mark the replica down
   CHECK(second.load() == 0);
@@ -552,7 +553,7 @@ TEST_CASE("a call's deadline bounds its retries: a server that always asks to re
   auto r = run_to_completion(clock, chat.complete(ChatRequest{}, {}, std::chrono::seconds(25)));
   REQUIRE(r);
   REQUIRE_FALSE(*r);
-  CHECK_THAT(r->error_value().message, Catch::Contains("HTTP 503: overloaded"));
+  CHECK_THAT(r->error().message, Catch::Contains("HTTP 503: overloaded"));
   CHECK(server.requests() == 3);  // at 0, 10 and 20 s; the next would start after the deadline
   CHECK(clock.now() == std::chrono::seconds(20));
 }
@@ -574,9 +575,9 @@ CO_TEST_CASE("a server that stops sending is named as stalled", "[vlm][serving]"
   auto r = co_await http.send(request);
   gate->release();
   REQUIRE_FALSE(r);
-  CHECK(r.error_value().code == errc::timeout);
-  CHECK_THAT(r.error_value().message, Catch::Contains("stalled: no byte arrived for 1 s"));
-  CHECK_THAT(r.error_value().message, Catch::Contains(server.url()));
+  CHECK(r.error().code == errc::timeout);
+  CHECK_THAT(r.error().message, Catch::Contains("stalled: no byte arrived for 1 s"));
+  CHECK_THAT(r.error().message, Catch::Contains(server.url()));
 }
 
 CO_TEST_CASE("the stall rule is time since the last byte: a trickling reply lives, silence ends within stall + 1 s",
@@ -609,7 +610,7 @@ CO_TEST_CASE("the stall rule is time since the last byte: a trickling reply live
   const auto detected = std::chrono::steady_clock::now() - sent;
   gate->release();
   REQUIRE_FALSE(r);
-  CHECK_THAT(r.error_value().message, Catch::Contains("stalled: no byte arrived for 1 s"));
+  CHECK_THAT(r.error().message, Catch::Contains("stalled: no byte arrived for 1 s"));
   CHECK(detected >= std::chrono::seconds(1));
   CHECK(detected < std::chrono::seconds(2));  // the documented rule; curl's average took 11.2 s for a 5 s limit
 }

@@ -48,14 +48,6 @@ constexpr std::size_t first_invalid_utf8(std::string_view s) noexcept {
 
 constexpr bool valid_utf8(std::string_view s) noexcept { return first_invalid_utf8(s) == std::string_view::npos; }
 
-/// The longest prefix of `s` of at most `max_bytes` that does not end inside a UTF-8 character.
-constexpr std::string_view utf8_prefix(std::string_view s, std::size_t max_bytes) noexcept {
-  if (s.size() <= max_bytes) return s;
-  std::size_t end = max_bytes;
-  while (end > 0 && (static_cast<std::uint8_t>(s[end]) & 0xC0) == 0x80) --end;  // back to a lead byte
-  return s.substr(0, end);
-}
-
 /// Untrusted text made safe to print and to send on: at most `max_bytes` of it, cut on a character boundary
 /// ("..." marks a cut), control characters written as \uXXXX escapes and bytes that are not UTF-8 as \xNN.
 inline std::string printable_excerpt(std::string_view s, std::size_t max_bytes = 200) {

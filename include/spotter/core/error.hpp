@@ -40,24 +40,31 @@ struct error {
   friend bool operator==(const error&, const error&) = default;
 };
 
-/// Wraps an error so that `result<T> r = fail(...)` reads naturally.
-struct unexpected {
-  error value;
-};
-inline unexpected fail(errc code, std::string message) { return {error{code, std::move(message)}}; }
+/// An error on its way into a result, as std::unexpected: `result<T> r = fail(...)` or `unexpected{r.error()}`.
+class unexpected {
+ public:
+  explicit unexpected(spotter::error e) : error_(std::move(e)) {}
+  const spotter::error& error() const& noexcept { return error_; }
+  spotter::error&& error() && noexcept { return std::move(error_); }
 
-/// A value or an error (a small std::expected for C++20).
+ private:
+  spotter::error error_;
+};
+inline unexpected fail(errc code, std::string message) { return unexpected{error{code, std::move(message)}}; }
+
+/// A value or an error, with std::expected<T, spotter::error>'s names (has_value, value, error, unexpected,
+/// in_place) so a C++23 stack can switch. Unlike std::expected there is no default constructor: a success is
+/// always written (`result<void>` as `ok()`), so a result nobody set is a compile error, not a silent success.
 template <class T = void>
 class [[nodiscard]] result {
  public:
-  // Asio's co_spawn needs a default-constructible result type.
-  result() requires std::is_default_constructible_v<T> : storage_(std::in_place_index<0>) {}
   template <class U = T>
   requires std::is_constructible_v<T, U&&> &&
       (!std::is_same_v<std::remove_cvref_t<U>, result>)&&(!std::is_same_v<std::remove_cvref_t<U>, unexpected>)
           result(U&& value)
-      : storage_(std::in_place_index<0>, std::forward<U>(value)) {}               // NOLINT(google-explicit-constructor)
-  result(unexpected e) : storage_(std::in_place_index<1>, std::move(e.value)) {}  // NOLINT(google-explicit-constructor)
+      : storage_(std::in_place_index<0>, std::forward<U>(value)) {}  // NOLINT(google-explicit-constructor)
+  result(unexpected e)
+      : storage_(std::in_place_index<1>, std::move(e).error()) {}  // NOLINT(google-explicit-constructor)
 
   bool has_value() const noexcept { return storage_.index() == 0; }
   explicit operator bool() const noexcept { return has_value(); }
@@ -70,24 +77,27 @@ class [[nodiscard]] result {
   T* operator->() { return &value(); }
   const T* operator->() const { return &value(); }
 
-  const error& error_value() const& { return std::get<1>(storage_); }
+  const spotter::error& error() const& { return std::get<1>(storage_); }
 
  private:
-  std::variant<T, error> storage_;
+  std::variant<T, spotter::error> storage_;
 };
 
 template <>
 class [[nodiscard]] result<void> {
  public:
-  result() = default;
-  result(unexpected e) : error_(std::move(e.value)), ok_(false) {}  // NOLINT(google-explicit-constructor)
+  explicit result(std::in_place_t) noexcept {}
+  result(unexpected e) : error_(std::move(e).error()), ok_(false) {}  // NOLINT(google-explicit-constructor)
   bool has_value() const noexcept { return ok_; }
   explicit operator bool() const noexcept { return ok_; }
-  const error& error_value() const& { return error_; }
+  const spotter::error& error() const& { return error_; }
 
  private:
-  error error_{};
+  spotter::error error_{};
   bool ok_ = true;
 };
+
+/// The success of a result<void>: `co_return ok();`.
+inline result<void> ok() noexcept { return result<void>{std::in_place}; }
 
 }  // namespace spotter

@@ -85,13 +85,6 @@ inline constexpr std::array<std::string_view, 9> op_names{
     "move_to", "move_by", "lift", "rotate_wrist", "set_gripper", "retreat", "move_both_arms", "act", "hand_back"};
 static_assert(op_names.size() == std::variant_size_v<Primitive>);
 
-/// The index of a primitive in the Primitive variant (and in op_names) by its JSON name.
-constexpr std::optional<std::size_t> op_index(std::string_view name) noexcept {
-  for (std::size_t i = 0; i < op_names.size(); ++i)
-    if (op_names[i] == name) return i;
-  return std::nullopt;
-}
-
 inline std::string_view op_name(const Primitive& op) { return op_names[op.index()]; }
 
 /// The KIND of a repair, defined once and computed the same way for a repair whose expectation failed and for

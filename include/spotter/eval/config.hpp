@@ -9,8 +9,10 @@
 #include <string>
 #include <vector>
 
+#include "spotter/backends/vlm/thinking.hpp"
 #include "spotter/core/error.hpp"
 #include "spotter/eval/arms.hpp"
+#include "spotter/eval/kinds.hpp"
 #include "spotter/runtime/episode_config.hpp"
 
 namespace spotter::eval {
@@ -24,8 +26,8 @@ struct RunSettings {
 };
 
 struct WorldSettings {
-  std::string kind = "tabletop";  // "tabletop" (the embedded MuJoCo world) or "remote" (a simulator service)
-  int image_px = 128;             // camera images (128 or 256)
+  WorldKind kind = WorldKind::tabletop;  // "tabletop" (the embedded MuJoCo world) or "remote" (a simulator service)
+  int image_px = 128;                    // camera images (128 or 256)
   // A simulator service (kind remote, docs/simulator-protocol.md): its protocol port and its oracle port.
   std::string url;         // e.g. "http://127.0.0.1:8100"
   std::string oracle_url;  // e.g. "http://127.0.0.1:8101" (the success predicate; only the harness reads it)
@@ -33,9 +35,10 @@ struct WorldSettings {
 };
 
 struct PolicySettings {
-  std::string kind = "scripted";  // "scripted" (the embedded world's stand-in VLA), "http-npz" (the Cosmos Policy and
-                                  // π0.5 servers of the paper) or "openpi" (openpi's serve_policy.py)
-  double missed_grasp = 0.30;     // failure rates of the scripted policy
+  PolicyKind kind =
+      PolicyKind::scripted;    // "scripted" (the embedded world's stand-in VLA), "http-npz" (the Cosmos Policy and
+                               // π0.5 servers of the paper) or "openpi" (openpi's serve_policy.py)
+  double missed_grasp = 0.30;  // failure rates of the scripted policy
   double premature_release = 0.06;
   double wrong_object = 0.04;
   double stops_early = 0.10;  // the drawer: stops half-way
@@ -56,31 +59,31 @@ struct PolicySettings {
 };
 
 struct VlmSettings {
-  std::string api = "chat";       // the judge's: "chat" (chat completions: vLLM, llama.cpp, Ollama) or "responses"; the
+  JudgeApi api = JudgeApi::chat;  // the judge's: "chat" (chat completions: vLLM, llama.cpp, Ollama) or "responses"; the
                                   // screener always speaks chat completions
   std::vector<std::string> urls;  // replica base URLs, e.g. http://127.0.0.1:8000
   std::string model;
-  std::string screener_model;                     // empty: the judge's model
-  std::string thinking = "chat_template_kwargs";  // how thinking is switched off: or reasoning_effort_none, none
-  std::string reasoning_effort = "medium";        // the Responses API judge's reasoning effort ("" is not sent)
-  std::string key_env;                            // an environment variable holding the API key
-  std::string key_file;                           // or a file (its first line)
-  double timeout_s = 120;                         // per request
-  int max_images = 4;                             // images per prompt the servers take (vLLM's --limit-mm-per-prompt)
-  bool stateless = false;             // Responses API: send the whole conversation every call (no stored state)
-  double decision_deadline_s = 300;   // one judge decision or review, retries and re-asks included
-  double screening_deadline_s = 60;   // one screening, retries included (then it counts as a flag)
-  double stall_s = 60;                // no byte from a server for this long: the request fails, naming the server
-  bool allow_plain_http_key = false;  // an API key over plain http to another machine: refused unless true
+  std::string screener_model;                                          // empty: the judge's model
+  vlm::ThinkingOff thinking = vlm::ThinkingOff::chat_template_kwargs;  // or reasoning_effort_none, none
+  std::string reasoning_effort = "medium";  // the Responses API judge's reasoning effort ("" is not sent)
+  std::string key_env;                      // an environment variable holding the API key
+  std::string key_file;                     // or a file (its first line)
+  double timeout_s = 120;                   // per request
+  int max_images = 4;                       // images per prompt the servers take (vLLM's --limit-mm-per-prompt)
+  bool stateless = false;                   // Responses API: send the whole conversation every call (no stored state)
+  double decision_deadline_s = 300;         // one judge decision or review, retries and re-asks included
+  double screening_deadline_s = 60;         // one screening, retries included (then it counts as a flag)
+  double stall_s = 60;                      // no byte from a server for this long: the request fails, naming the server
+  bool allow_plain_http_key = false;        // an API key over plain http to another machine: refused unless true
 };
 
 struct SupervisorSettings {
-  std::string kind = "heuristic";  // "heuristic" (no network) or "vlm"
+  SupervisorKind kind = SupervisorKind::heuristic;  // "heuristic" (no network) or "vlm"
   VlmSettings vlm;
 };
 
 struct EpisodeSettings {
-  std::string policy = "cosmos";  // the chunking preset: "cosmos" (16 of 32, K 4, W 2) or "pi05" (25 of 50, K 2, W 1)
+  ChunkingPreset policy = ChunkingPreset::cosmos;  // "cosmos" (16 of 32, K 4, W 2) or "pi05" (25 of 50, K 2, W 1)
   ContextPreset context = ContextPreset::full_context;
   double budget_factor = 1.8;           // T = factor x the task's step limit
   std::optional<int> lead_limit;        // K; absent: the preset's
@@ -92,7 +95,7 @@ struct EpisodeSettings {
 };
 
 struct LatencySettings {
-  std::string profile = "none";  // "none" or "paper-qwen"; the service times below override it
+  LatencyProfileName profile = LatencyProfileName::none;  // "none" or "paper-qwen"; the times below override it
   std::optional<double> inference_s, screener_s, judge_s, review_s;
   std::optional<double> jitter;  // a fraction of the mean
 };

@@ -72,7 +72,7 @@ inline result<std::vector<EpisodeId>> parse_episode_set(std::string_view text, s
     if (id.seed > std::uint64_t(INT64_MAX) - id.episode)
       return fail(errc::invalid_input, where + "seed + episode must be at most 2^63 - 1 (" + id.name() + ")");
     if (known_task)
-      if (auto ok = known_task(id.task); !ok) return fail(errc::invalid_input, where + ok.error_value().message);
+      if (auto ok = known_task(id.task); !ok) return fail(errc::invalid_input, where + ok.error().message);
     for (const auto& earlier : set)
       if (earlier == id) return fail(errc::invalid_input, where + id.name() + " is listed twice");
     set.push_back(std::move(id));

@@ -39,13 +39,13 @@ inline result<void> check_depth(double depth_m, const CameraModel& camera) {
     return fail(errc::invalid_input,
                 fmt::format("depth {:.3f} m at that pixel is beyond the far plane ({:.3f} m): background", depth_m,
                             camera.far_m));
-  return {};
+  return ok();
 }
 
 /// World point of (row, col) at depth d [m] along the optical axis.
 inline result<Eigen::Vector3d> back_project(const CameraModel& camera, double row, double col, double depth_m,
                                             ImageOrigin origin = ImageOrigin::top_left) {
-  if (auto ok = check_depth(depth_m, camera); !ok) return unexpected{ok.error_value()};
+  if (auto ok = check_depth(depth_m, camera); !ok) return unexpected{ok.error()};
   const Eigen::Vector3d pixel(col, opencv_row(row, camera.height, origin), 1.0);
   const Eigen::Vector3d in_camera = depth_m * camera.intrinsics.inverse() * pixel;
   return Eigen::Vector3d(camera.world_from_camera * in_camera);
@@ -61,8 +61,7 @@ inline result<Eigen::Vector3d> back_project_pixel(const CameraModel& camera, con
   const int stored_row = static_cast<int>(opencv_row(row, depth.height, origin));
   const double d = depth.at(stored_row, col);
   auto point = back_project(camera, row, col, d, origin);
-  if (!point)
-    return fail(errc::invalid_input, fmt::format("pixel ({}, {}): {}", row, col, point.error_value().message));
+  if (!point) return fail(errc::invalid_input, fmt::format("pixel ({}, {}): {}", row, col, point.error().message));
   return point;
 }
 

@@ -72,7 +72,7 @@ class PrimitiveExecutor {
   task<result<SegmentReport>> execute(const Segment& segment, RepairContext& context) {
     SegmentReport report;
     auto observation = co_await env_.observe();
-    if (!observation) co_return unexpected{observation.error_value()};
+    if (!observation) co_return unexpected{observation.error()};
     arms_ = observation->arms;
     if (arms_.empty()) co_return fail(errc::invalid_input, "the environment reports no arm state");
     // The gripper commands carry over from one segment to the next: a hand the last segment opened stays open.
@@ -100,7 +100,7 @@ class PrimitiveExecutor {
         co_return report;
       }
       auto done = co_await run_step(step, context, run, report);
-      if (!done) co_return unexpected{done.error_value()};
+      if (!done) co_return unexpected{done.error()};
       if (!run.refusal.empty()) {
         refuse(report, fmt::format("step {} ({}): {}", number, run.entry.op, run.refusal));
         co_return report;
@@ -205,12 +205,11 @@ class PrimitiveExecutor {
     const auto& pixel = std::get<PixelTarget>(target);
     if constexpr (DepthSensing<E>) {
       auto model = env_.camera_model(pixel.camera);
-      if (!model) co_return unexpected{model.error_value()};
+      if (!model) co_return unexpected{model.error()};
       auto depth = co_await env_.depth(pixel.camera);
-      if (!depth) co_return unexpected{depth.error_value()};
+      if (!depth) co_return unexpected{depth.error()};
       auto point = back_project_pixel(*model, *depth, pixel.row, pixel.col, limits_.image_origin);
-      if (!point)
-        co_return fail(errc::invalid_input, fmt::format("{} camera {}", pixel.camera, point.error_value().message));
+      if (!point) co_return fail(errc::invalid_input, fmt::format("{} camera {}", pixel.camera, point.error().message));
       note = fmt::format("pixel ({}, {}) of {} -> ({:.3f}, {:.3f}, {:.3f}) m, dz {:.3f} m", pixel.row, pixel.col,
                          pixel.camera, point->x(), point->y(), point->z(), pixel.dz_m);
       co_return Eigen::Vector3d(*point + Eigen::Vector3d(0, 0, pixel.dz_m));
@@ -227,7 +226,7 @@ class PrimitiveExecutor {
       co_return false;
     }
     auto states = co_await env_.servo(command);
-    if (!states) co_return unexpected{states.error_value()};
+    if (!states) co_return unexpected{states.error()};
     if (states->size() != arms_.size())
       co_return fail(errc::invalid_reply,
                      fmt::format("servo() returned {} arm states for {} arms", states->size(), arms_.size()));
@@ -276,17 +275,17 @@ class PrimitiveExecutor {
       }
       if (reached) break;
       auto go_on = co_await control_step(std::move(command), context, run, requested, moved);
-      if (!go_on) co_return unexpected{go_on.error_value()};
+      if (!go_on) co_return unexpected{go_on.error()};
       if (!*go_on) {
         remember_visited();
-        co_return result<void>{};
+        co_return ok();
       }
     }
     for (std::size_t a = 0; a < arms_.size(); ++a)
       if (targets[a] && (*targets[a] - arms_[a].ee_pose.translation()).norm() > limits_.servo_tolerance_m)
         run.servo_missed = true;
     remember_visited();
-    co_return result<void>{};
+    co_return ok();
   }
 
   /// Where the arms went during this intervention: visited waypoints, like the recorded ones.
@@ -321,7 +320,7 @@ class PrimitiveExecutor {
                                Run& run) {
     std::vector<std::optional<Eigen::Vector3d>> targets = wanted;
     for (std::size_t a = 0; a < targets.size(); ++a)
-      if (targets[a] && !cap_target(static_cast<int>(a), *targets[a], context, run)) co_return result<void>{};
+      if (targets[a] && !cap_target(static_cast<int>(a), *targets[a], context, run)) co_return ok();
     co_return co_await servo_to(targets, context, run);
   }
 
@@ -340,19 +339,19 @@ class PrimitiveExecutor {
         hold.arms.push_back(
             ArmCommand{static_cast<int>(a), Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero(), gripper_[a]});
       auto go_on = co_await control_step(std::move(hold), context, run, requested, moved);
-      if (!go_on) co_return unexpected{go_on.error_value()};
+      if (!go_on) co_return unexpected{go_on.error()};
       if (!*go_on) break;
     }
     run.entry.target_m = run.entry.requested_m = position(arm);
     if (command > 0 && arms_[static_cast<std::size_t>(arm)].aperture_mm < limits_.empty_grasp_mm)
       run.closed_on_nothing = true;
-    co_return result<void>{};
+    co_return ok();
   }
 
   task<result<void>> rotate(int arm, double angle_rad, RepairContext& context, Run& run) {
     if (!std::isfinite(angle_rad)) {
       run.refusal = "the rotation angle is not finite";
-      co_return result<void>{};
+      co_return ok();
     }
     if (std::abs(angle_rad) > limits_.max_rotation_rad) {
       angle_rad = std::copysign(limits_.max_rotation_rad, angle_rad);
@@ -370,10 +369,10 @@ class PrimitiveExecutor {
             ArmCommand{static_cast<int>(i), Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero(), gripper_[i]});
       command.arms[a].delta_rotation_rad = arms_[a].ee_pose.linear() * Eigen::Vector3d(0, 0, slice);  // approach axis
       auto go_on = co_await control_step(std::move(command), context, run, requested, moved);
-      if (!go_on) co_return unexpected{go_on.error_value()};
+      if (!go_on) co_return unexpected{go_on.error()};
       if (!*go_on) break;
     }
-    co_return result<void>{};
+    co_return ok();
   }
 
   task<result<void>> retreat(int arm, const Retreat& r, RepairContext& context, Run& run) {
@@ -394,7 +393,7 @@ class PrimitiveExecutor {
                     : r.target == RetreatTarget::pregrasp_anchor
                         ? "no pre-grasp anchor is recorded (no empty grasp yet)"
                         : fmt::format("no pose is recorded for chunk {}", r.chunk);
-      co_return result<void>{};
+      co_return ok();
     }
     // The arm, not the scene: if the fingers held something when the takeover began, let go first.
     const auto history = context.history();
@@ -404,7 +403,7 @@ class PrimitiveExecutor {
         auto opened = co_await set_gripper(arm, -1.0, context, run);
         if (!opened) co_return opened;
         run.entry.note = "opened the fingers first (they held something at takeover)";
-        if (run.episode_done || run.budget || run.force) co_return result<void>{};
+        if (run.episode_done || run.budget || run.force) co_return ok();
       }
     }
     co_return co_await move_one(arm, *target, context, run);
@@ -416,7 +415,7 @@ class PrimitiveExecutor {
     if (allowed <= 0) {
       run.refusal = fmt::format("the act budget of this intervention is spent ({} chunks)",
                                 limits_.max_act_chunks_per_intervention);
-      co_return result<void>{};
+      co_return ok();
     }
     for (int i = 0; i < allowed; ++i) {
       auto chunk = co_await context.act_chunk();
@@ -435,9 +434,9 @@ class PrimitiveExecutor {
       }
     }
     auto observation = co_await env_.observe();
-    if (!observation) co_return unexpected{observation.error_value()};
+    if (!observation) co_return unexpected{observation.error()};
     arms_ = observation->arms;
-    co_return result<void>{};
+    co_return ok();
   }
 
   task<result<void>> run_step(const Step& step, RepairContext& context, Run& run, SegmentReport& report) {
@@ -445,8 +444,8 @@ class PrimitiveExecutor {
     if (const auto* move = std::get_if<MoveTo>(&step.op)) {
       auto target = co_await resolve(move->target, run.entry.note);
       if (!target) {
-        run.refusal = target.error_value().message;
-        co_return result<void>{};
+        run.refusal = target.error().message;
+        co_return ok();
       }
       co_return co_await move_one(arm, *target, context, run);
     }
@@ -462,7 +461,7 @@ class PrimitiveExecutor {
     if (const auto* both = std::get_if<MoveBothArms>(&step.op)) {
       if (arms_.size() < 2) {
         run.refusal = "move_both_arms needs two arms";
-        co_return result<void>{};
+        co_return ok();
       }
       std::vector<std::optional<Eigen::Vector3d>> targets(arms_.size());
       const ArmMotion* motions[2] = {&both->left, &both->right};
@@ -478,8 +477,8 @@ class PrimitiveExecutor {
             t = std::get<PixelTarget>(m);
           auto resolved = co_await resolve(t, run.entry.note);
           if (!resolved) {
-            run.refusal = resolved.error_value().message;
-            co_return result<void>{};
+            run.refusal = resolved.error().message;
+            co_return ok();
           }
           targets[a] = *resolved;
         }
@@ -487,7 +486,7 @@ class PrimitiveExecutor {
       co_return co_await move_arms(targets, context, run);
     }
     if (const auto* a = std::get_if<Act>(&step.op)) co_return co_await act(*a, context, run, report);
-    co_return result<void>{};
+    co_return ok();
   }
 
   E& env_;

@@ -283,7 +283,7 @@ inline std::string join_errors(const std::vector<std::string>& errors) {
 
 inline result<json::Value> reply_object(std::string_view reply) {
   auto text = json::extract_object(reply);
-  if (!text) return unexpected{text.error_value()};
+  if (!text) return unexpected{text.error()};
   auto value = json::parse(*text);
   if (!value) return value;
   if (!value->is_object()) return fail(errc::invalid_reply, "the reply's JSON is not an object");
@@ -351,7 +351,7 @@ inline result<Segment> parse_plan(const json::Value& plan, const PlanRules& rule
 /// "plan": [...], "expectation_held": "held"|"failed"|"cannot_tell"} (the last required in verification mode).
 inline result<Decision> parse_decision(std::string_view reply, JudgeMode mode, const PlanRules& rules) {
   auto object = detail::reply_object(reply);
-  if (!object) return unexpected{object.error_value()};
+  if (!object) return unexpected{object.error()};
   std::vector<std::string> errors;
   detail::refuse_unknown_keys(*object, {"verdict", "diagnosis", "expectation", "plan", "expectation_held"}, errors);
   Decision d;
@@ -376,7 +376,7 @@ inline result<Decision> parse_decision(std::string_view reply, JudgeMode mode, c
 /// A segment review reply: {"decision": "continue"|"fixed"|"giveup", "note": "...", "plan": [...]}.
 inline result<Review> parse_review(std::string_view reply, const PlanRules& rules) {
   auto object = detail::reply_object(reply);
-  if (!object) return unexpected{object.error_value()};
+  if (!object) return unexpected{object.error()};
   std::vector<std::string> errors;
   detail::refuse_unknown_keys(*object, {"decision", "note", "plan"}, errors);
   Review r;

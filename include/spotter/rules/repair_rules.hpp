@@ -31,7 +31,7 @@ inline result<void> check_segment(const Segment& segment, int segments_used, int
     return fail(errc::budget_exhausted, "the segment has " + std::to_string(segment.steps.size()) +
                                             " primitives but only " + std::to_string(left) + " of " +
                                             std::to_string(budgets.max_primitives) + " are left");
-  return {};
+  return ok();
 }
 
 /// After a failed expectation the next intervention must try a different KIND of repair, not a new offset
@@ -41,7 +41,7 @@ inline result<void> check_repair_kind(const RepairKind& proposed, const RepairKi
     return fail(errc::invalid_input, "the previous repair of this kind (" + proposed.text() +
                                          ") did not meet its expectation; try a different kind of repair, not a "
                                          "new offset");
-  return {};
+  return ok();
 }
 
 }  // namespace spotter::rules

@@ -90,7 +90,7 @@ inline Flag flag_check(const result<Screening>& screening, std::span<const Chunk
   flag.empty_grasp = empty_gripper_evidence(new_chunks, before, empty_grasp_threshold_mm(rules, task_id));
   if (!screening) {
     flag.screening_failed = true;
-    flag.reason = "screening failed (" + screening.error_value().describe() + ")";
+    flag.reason = "screening failed (" + screening.error().describe() + ")";
   } else if (!valid_risk(screening->risk)) {
     flag.screening_failed = true;
     flag.reason = "invalid risk score " + std::to_string(screening->risk) + " (expected 0..10)";

@@ -12,6 +12,14 @@
 
 namespace spotter {
 
+namespace detail {
+// co_spawn hands a default-constructed value to its handler on an exception; a result<T> has none.
+template <class T>
+task<std::optional<T>> optional_of(task<T> work) {
+  co_return co_await std::move(work);
+}
+}  // namespace detail
+
 /// Drives `clock` until `work` completes. An exception escaping `work` is rethrown here. If the context
 /// runs dry before `work` completes (a virtual clock with nothing runnable and no wake-up), the result is
 /// errc::deadlock.
@@ -27,13 +35,14 @@ result<T> run_to_completion(Clock& clock, task<T> work) {
     clock.run();
     if (failure) std::rethrow_exception(failure);
     if (!done) return fail(errc::deadlock, "the coroutine never completed: nothing runnable and no wake-up");
-    return {};
+    return ok();
   } else {
     std::optional<T> value;
-    asio::co_spawn(clock.context(), std::move(work), [&](std::exception_ptr e, T v) {
-      failure = e;
-      if (!e) value.emplace(std::move(v));
-    });
+    asio::co_spawn(clock.context(), detail::optional_of(std::move(work)),
+                   [&](std::exception_ptr e, std::optional<T> v) {
+                     failure = e;
+                     if (!e) value = std::move(v);
+                   });
     clock.run();
     if (failure) std::rethrow_exception(failure);
     if (!value) return fail(errc::deadlock, "the coroutine never completed: nothing runnable and no wake-up");

@@ -66,7 +66,6 @@ class KinematicArm {
   void place(int arm, const Eigen::Vector3d& at) { poses_[static_cast<std::size_t>(arm)].translation() = at; }
   void grip(int arm, double command) { gripper_[static_cast<std::size_t>(arm)] = command; }
   std::int64_t servo_steps() const noexcept { return servo_steps_; }
-  std::int64_t act_steps() const noexcept { return act_steps_; }
   const Eigen::Isometry3d& pose(int arm) const { return poses_[static_cast<std::size_t>(arm)]; }
 
   task<result<Observation>> observe() {
@@ -79,7 +78,6 @@ class KinematicArm {
     record.start_pose = {poses_.front()};
     record.first_step = 0;
     record.end_step = chunk.execute_steps;
-    act_steps_ += chunk.execute_steps;
     record.end_pose = {poses_.front()};
     co_return record;
   }
@@ -125,7 +123,6 @@ class KinematicArm {
   std::vector<Eigen::Isometry3d> poses_;
   std::vector<double> gripper_;
   std::int64_t servo_steps_ = 0;
-  std::int64_t act_steps_ = 0;
 };
 
 }  // namespace spotter::testing

@@ -20,12 +20,12 @@
 
 #include "spotter/backends/policy/layout.hpp"
 #include "spotter/backends/policy/policy_calls.hpp"
-#include "spotter/backends/vlm/http.hpp"
-#include "spotter/backends/vlm/retry.hpp"
-#include "spotter/backends/vlm/url.hpp"
 #include "spotter/codec/utf8.hpp"
 #include "spotter/core/task.hpp"
 #include "spotter/runtime/offload.hpp"
+#include "spotter/transport/http.hpp"
+#include "spotter/transport/retry.hpp"
+#include "spotter/transport/url.hpp"
 
 namespace spotter::policy {
 
@@ -83,22 +83,22 @@ class HttpNpzPolicy {
  public:
   /// `encoder`: a pool that resizes and compresses the images, off the io_context thread (other lanes' coroutines
   /// run there); null: on the calling thread.
-  HttpNpzPolicy(vlm::HttpClient& http, Clock& clock, HttpNpzOptions options, asio::thread_pool* encoder = nullptr)
+  HttpNpzPolicy(transport::HttpClient& http, Clock& clock, HttpNpzOptions options, asio::thread_pool* encoder = nullptr)
       : http_(http), clock_(clock), options_(std::move(options)), encoder_(encoder), ids_(std::random_device{}()) {
     while (!options_.base_url.empty() && options_.base_url.back() == '/') options_.base_url.pop_back();
   }
 
   /// GET /health: ok on a 200.
   task<result<void>> health() {
-    vlm::HttpRequest request;
+    transport::HttpRequest request;
     request.method = "GET";
     request.url = options_.base_url + "/health";
     request.timeout = options_.timeout;
     auto response = co_await http_.send(std::move(request));
-    if (!response) co_return unexpected{response.error_value()};
+    if (!response) co_return unexpected{response.error()};
     if (response->status != 200)
       co_return fail(errc::unavailable, fmt::format("{}/health answered HTTP {}", server(), response->status));
-    co_return result<void>{};
+    co_return ok();
   }
 
   task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction) {
@@ -113,7 +113,7 @@ class HttpNpzPolicy {
   const HttpNpzOptions& options() const noexcept { return options_; }
 
  private:
-  std::string server() const { return vlm::redact_url(options_.base_url); }
+  std::string server() const { return transport::redact_url(options_.base_url); }
 
   result<std::string> request_body(const Observation& observation, std::string_view instruction,
                                    std::string& request_id) {
@@ -131,10 +131,10 @@ class HttpNpzPolicy {
     auto secondary = camera_image(observation, options_.secondary_camera, options_.image_px);
     auto wrist = camera_image(observation, options_.wrist_camera, options_.image_px);
     auto proprio = robosuite_proprio(observation);
-    if (!primary) return unexpected{primary.error_value()};
-    if (!secondary) return unexpected{secondary.error_value()};
-    if (!wrist) return unexpected{wrist.error_value()};
-    if (!proprio) return unexpected{proprio.error_value()};
+    if (!primary) return unexpected{primary.error()};
+    if (!secondary) return unexpected{secondary.error()};
+    if (!wrist) return unexpected{wrist.error()};
+    if (!proprio) return unexpected{proprio.error()};
     r.primary = *primary;
     r.secondary = *secondary;
     r.wrist = *wrist;
@@ -142,8 +142,8 @@ class HttpNpzPolicy {
     return encode_infer_request(r, options_.deflate_request);
   }
 
-  static vlm::RetryOptions retry_rules() {
-    vlm::RetryOptions o;
+  static transport::RetryOptions retry_rules() {
+    transport::RetryOptions o;
     o.max_server_delay = std::chrono::seconds(10);
     o.initial_backoff = std::chrono::milliseconds(200);
     return o;
@@ -163,14 +163,14 @@ class HttpNpzPolicy {
       body = co_await offload(*encoder_, clock_, [&] { return request_body(observation, instruction, request_id); });
     else
       body = request_body(observation, instruction, request_id);
-    if (!body) co_return unexpected{body.error_value()};
+    if (!body) co_return unexpected{body.error()};
     for (int attempt = 0;; ++attempt) {
       const bool last = attempt >= 1;
       const duration left = deadline - clock_.now();
       if (left <= duration::zero())
         co_return fail(errc::timeout,
                        fmt::format("{}: the inference's deadline passed before attempt {}", server(), attempt + 1));
-      vlm::HttpRequest request;
+      transport::HttpRequest request;
       request.url = options_.base_url + "/v1/infer";
       request.headers.emplace_back("content-type", std::string(npz_media_type));
       request.headers.emplace_back("accept", std::string(npz_media_type));
@@ -182,11 +182,11 @@ class HttpNpzPolicy {
       record.url = server() + "/v1/infer";
       record.round_trip = clock_.now() - sent;
       if (!response) {
-        record.error = response.error_value().describe();
-        record.retried = !last && response.error_value().code == errc::unavailable;
+        record.error = response.error().describe();
+        record.retried = !last && response.error().code == errc::unavailable;
         report(record);
         if (record.retried) continue;
-        co_return unexpected{response.error_value()};
+        co_return unexpected{response.error()};
       }
       record.status = response->status;
       if (response->status != 200) {
@@ -195,7 +195,7 @@ class HttpNpzPolicy {
         report(record);
         if (record.retried) {
           // The server's retry-after(-ms) up to 10 s, else 200 ms (vlm's rule, with the policy's bounds).
-          const duration wait = vlm::retry_delay(&*response, 0, retry_rules(), 0.0);
+          const duration wait = transport::retry_delay(&*response, 0, retry_rules(), 0.0);
           co_await clock_.sleep_for(std::min(wait, deadline - clock_.now()));
           continue;
         }
@@ -213,10 +213,10 @@ class HttpNpzPolicy {
       auto reply = decode_infer_reply(response->body, check);
       result<ActionChunk> chunk = reply ? checked_chunk(reply->actions, options_.action_dims, options_.execute_steps,
                                                         options_.keep_dims, server())
-                                        : result<ActionChunk>(unexpected{reply.error_value()});
+                                        : result<ActionChunk>(unexpected{reply.error()});
       if (!chunk) {
         ++counters_.refused;
-        record.error = chunk.error_value().message;
+        record.error = chunk.error().message;
         report(record);
         co_return chunk;
       }
@@ -231,7 +231,7 @@ class HttpNpzPolicy {
     }
   }
 
-  vlm::HttpClient& http_;
+  transport::HttpClient& http_;
   Clock& clock_;
   HttpNpzOptions options_;
   asio::thread_pool* encoder_;

@@ -26,10 +26,10 @@
 #include <vector>
 
 #include "spotter/backends/policy/policy_calls.hpp"
-#include "spotter/backends/policy/websocket.hpp"
 #include "spotter/core/action_chunk.hpp"
 #include "spotter/core/observation.hpp"
 #include "spotter/runtime/clock.hpp"
+#include "spotter/transport/websocket.hpp"
 
 namespace spotter::policy {
 
@@ -96,7 +96,7 @@ class OpenpiPolicy {
   asio::any_io_executor executor_;
   OpenpiOptions options_;
   asio::thread_pool* encoder_;
-  std::unique_ptr<WebSocket> socket_;
+  std::unique_ptr<transport::WebSocket> socket_;
   std::string metadata_;
   bool connected_before_ = false;
   bool first_call_ = true;

@@ -26,7 +26,7 @@
 #include "spotter/backends/sim/tabletop_world.hpp"
 #include "spotter/concepts.hpp"
 
-namespace spotter::sim {
+namespace spotter::policy {
 
 struct FailureRates {
   double missed_grasp = 0.30;       // per approach: misses the object, or the drawer's handle
@@ -54,25 +54,26 @@ class ScriptedTabletopPolicy {
   using TruthSource = std::function<task<result<TabletopTruth>>()>;
 
   /// The in-process world's state, read on the caller's thread.
-  static TruthSource in_process(const TabletopWorld& world) {
-    return [&world]() -> task<result<TabletopTruth>> { co_return truth_of(world); };
+  static TruthSource in_process(const sim::TabletopWorld& world) {
+    return [&world]() -> task<result<TabletopTruth>> { co_return sim::truth_of(world); };
   }
 
   /// Reads the in-process world.
-  ScriptedTabletopPolicy(const TabletopWorld& world, std::uint64_t seed, int horizon_steps = 32, int execute_steps = 16,
-                         FailureRates rates = {}, std::optional<FailureRates> right_arm_rates = std::nullopt)
+  ScriptedTabletopPolicy(const sim::TabletopWorld& world, std::uint64_t seed, int horizon_steps = 32,
+                         int execute_steps = 16, FailureRates rates = {},
+                         std::optional<FailureRates> right_arm_rates = std::nullopt)
       : ScriptedTabletopPolicy(world.task(), in_process(world), seed, horizon_steps, execute_steps, rates,
                                right_arm_rates) {}
 
   /// `right_arm_rates`: on the bimanual task, the right arm's rates when they differ from the left arm's.
-  ScriptedTabletopPolicy(TaskSpec task, TruthSource truth, std::uint64_t seed, int horizon_steps = 32,
+  ScriptedTabletopPolicy(sim::TaskSpec task, TruthSource truth, std::uint64_t seed, int horizon_steps = 32,
                          int execute_steps = 16, FailureRates rates = {},
                          std::optional<FailureRates> right_arm_rates = std::nullopt)
       : ScriptedTabletopPolicy(task.arms == 2 ? drawer_role(task) : task, std::move(truth), seed, horizon_steps,
                                execute_steps, rates, 0) {
     if (task.arms == 2) {
       hold_open_ = true;
-      TaskSpec place = task;
+      sim::TaskSpec place = task;
       place.arms = 1;
       // The right arm's script draws from its own stream of the episode's seed.
       right_ = std::unique_ptr<ScriptedTabletopPolicy>(
@@ -93,13 +94,13 @@ class ScriptedTabletopPolicy {
 
   task<result<ActionChunk>> infer(const Observation&, std::string_view) {
     result<TabletopTruth> truth = co_await truth_();
-    if (!truth) co_return unexpected{truth.error_value()};
+    if (!truth) co_return unexpected{truth.error()};
     co_return both_arms(*truth);
   }
 
  private:
-  ScriptedTabletopPolicy(TaskSpec task, TruthSource truth, std::uint64_t seed, int horizon_steps, int execute_steps,
-                         FailureRates rates, int arm)
+  ScriptedTabletopPolicy(sim::TaskSpec task, TruthSource truth, std::uint64_t seed, int horizon_steps,
+                         int execute_steps, FailureRates rates, int arm)
       : task_(std::move(task)),
         truth_(std::move(truth)),
         seed_(seed),
@@ -110,8 +111,8 @@ class ScriptedTabletopPolicy {
     begin_approach();
   }
   // The left arm's part of a bimanual task: open the drawer (and hold it).
-  static TaskSpec drawer_role(TaskSpec task) {
-    task.kind = TaskKind::open_drawer;
+  static sim::TaskSpec drawer_role(sim::TaskSpec task) {
+    task.kind = sim::TaskKind::open_drawer;
     task.object.clear();
     task.arms = 1;
     return task;
@@ -153,11 +154,11 @@ class ScriptedTabletopPolicy {
       const bool at_last = next + 1 == plan.waypoints.size() && (plan.waypoints[next] - ee).norm() < 0.008;
       Eigen::Vector3d step = Eigen::Vector3d::Zero();
       if (!plan.waypoints.empty())
-        step = ((plan.waypoints[next] - ee) / TabletopWorld::translation_scale_m)
+        step = ((plan.waypoints[next] - ee) / sim::TabletopWorld::translation_scale_m)
                    .cwiseMax(-plan.max_step)
                    .cwiseMin(plan.max_step);
       for (int k = 0; k < 3; ++k) chunk.actions(i, k) = step[k] + noise(rng);
-      ee += step * TabletopWorld::translation_scale_m;  // what it expects to move (the arm tracks its command)
+      ee += step * sim::TabletopWorld::translation_scale_m;  // what it expects to move (the arm tracks its command)
       chunk.actions(i, 6) = (at_last || plan.waypoints.empty()) ? plan.gripper_at_end : plan.gripper_on_the_way;
     }
     return chunk;
@@ -175,7 +176,7 @@ class ScriptedTabletopPolicy {
     const auto n = static_cast<std::uint64_t>(approach_);
     const double u = keyed_draw(seed_, phase_approach, n);
     approach_failure_ = u < rates_.missed_grasp ? Failure::missed_grasp
-                        : (task_.kind == TaskKind::pick_place && u < rates_.missed_grasp + rates_.wrong_object)
+                        : (task_.kind == sim::TaskKind::pick_place && u < rates_.missed_grasp + rates_.wrong_object)
                             ? Failure::wrong_object
                             : Failure::none;
     const double angle = 2 * M_PI * keyed_draw(seed_, phase_offset, 2 * n);
@@ -190,8 +191,8 @@ class ScriptedTabletopPolicy {
   void begin_transport(double ee_x) {
     const auto m = static_cast<std::uint64_t>(transport_++);
     const double u = keyed_draw(seed_, phase_carry, m);
-    const bool mechanism = task_.kind != TaskKind::pick_place;
-    const double slips = task_.kind == TaskKind::close_drawer ? 0.0 : rates_.premature_release;  // a push cannot
+    const bool mechanism = task_.kind != sim::TaskKind::pick_place;
+    const double slips = task_.kind == sim::TaskKind::close_drawer ? 0.0 : rates_.premature_release;  // a push cannot
     transport_failure_ = u < slips                                       ? Failure::premature_release
                          : (mechanism && u < slips + rates_.stops_early) ? Failure::stops_early
                                                                          : Failure::none;
@@ -213,7 +214,7 @@ class ScriptedTabletopPolicy {
 
   // Decided once per chunk from the state now (privileged) and the policy's own progress.
   Plan plan_chunk(const TabletopTruth& world) {
-    if (task_.kind != TaskKind::pick_place) return drawer_plan(world);
+    if (task_.kind != sim::TaskKind::pick_place) return drawer_plan(world);
     const Eigen::Vector3d ee = world.arm.ee_pose.translation();
     const Eigen::Vector3d plate = into_drawer_ ? drawer_spot(world) : world.plate;
     const bool closed = world.gripper_command > 0;
@@ -286,7 +287,7 @@ class ScriptedTabletopPolicy {
   // the job done, except after a slip, which it notices (and retries only by chance); a repair that hands back
   // the handle in a closed hand gets pulled again.
   Plan drawer_plan(const TabletopTruth& world) {
-    const bool open_task = task_.kind == TaskKind::open_drawer;
+    const bool open_task = task_.kind == sim::TaskKind::open_drawer;
     const Eigen::Vector3d ee = world.arm.ee_pose.translation();
     const Eigen::Vector3d handle = world.handle;
     const Eigen::Vector3d up(ee.x() - 0.03, ee.y(), 0.18);
@@ -355,7 +356,7 @@ class ScriptedTabletopPolicy {
     return {{Eigen::Vector3d(push_from.x(), push_from.y(), 0.15), push_from}, -1.0, -1.0};
   }
 
-  TaskSpec task_;
+  sim::TaskSpec task_;
   TruthSource truth_;
   std::uint64_t seed_;
   int horizon_;
@@ -389,14 +390,14 @@ class ScriptedTabletopPolicy {
   std::unique_ptr<ScriptedTabletopPolicy> right_;
 };
 
-}  // namespace spotter::sim
+}  // namespace spotter::policy
 template <>
-struct spotter::enum_names<spotter::sim::ScriptedTabletopPolicy::Failure> {
+struct spotter::enum_names<spotter::policy::ScriptedTabletopPolicy::Failure> {
   static constexpr std::array<std::string_view, 5> names{"none", "missed_grasp", "premature_release", "wrong_object",
                                                          "stops_early"};
 };
-static_assert(spotter::names_every_enumerator(spotter::sim::ScriptedTabletopPolicy::Failure::stops_early));
-namespace spotter::sim {
+static_assert(spotter::names_every_enumerator(spotter::policy::ScriptedTabletopPolicy::Failure::stops_early));
+namespace spotter::policy {
 static_assert(Policy<ScriptedTabletopPolicy>);
 
-}  // namespace spotter::sim
+}  // namespace spotter::policy

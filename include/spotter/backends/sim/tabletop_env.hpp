@@ -13,10 +13,10 @@
 #include <string>
 #include <vector>
 
-#include "spotter/backends/sim/chunk_recorder.hpp"
 #include "spotter/backends/sim/tabletop_world.hpp"
-#include "spotter/codec/montage.hpp"
 #include "spotter/concepts.hpp"
+#include "spotter/core/chunk_recorder.hpp"
+#include "spotter/core/montage.hpp"
 #include "spotter/primitives/back_projection.hpp"
 #include "spotter/primitives/executor.hpp"
 #include "spotter/rules/screening_rules.hpp"
@@ -116,8 +116,8 @@ class TabletopEnv {
   task<result<void>> hold() {
     ++holds_;
     auto held = co_await servo(ServoCommand{});
-    if (!held) co_return unexpected{held.error_value()};
-    co_return result<void>{};
+    if (!held) co_return unexpected{held.error()};
+    co_return ok();
   }
   int holds() const noexcept { return holds_; }
 
@@ -142,7 +142,7 @@ class TabletopEnv {
   task<result<DepthImage>> depth(std::string_view camera) {
     const std::string name(camera);
     auto view = co_await offload(pool_, clock_, [&] { return world_.render(name); });
-    if (!view) co_return unexpected{view.error_value()};
+    if (!view) co_return unexpected{view.error()};
     co_return view->depth;
   }
   result<CameraModel> camera_model(std::string_view camera) { return world_.camera_model(camera); }

@@ -10,12 +10,12 @@
 #include <string_view>
 #include <vector>
 
-#include "spotter/backends/policy/npz.hpp"
-#include "spotter/backends/sim/chunk_recorder.hpp"
-#include "spotter/backends/sim/tabletop_world.hpp"
+#include "spotter/backends/policy/tabletop_truth.hpp"
 #include "spotter/codec/json.hpp"
+#include "spotter/codec/npz.hpp"
 #include "spotter/core/arm_state.hpp"
 #include "spotter/core/camera.hpp"
+#include "spotter/core/chunk_recorder.hpp"
 #include "spotter/core/error.hpp"
 #include "spotter/core/image.hpp"
 
@@ -45,7 +45,7 @@ struct WorldInfo {
   int arms = 1;
   int action_dims = 7;  // per arm: [dx, dy, dz, rx, ry, rz, gripper]
   double control_rate_hz = 20.0;
-  sim::ActionScales scales;
+  ActionScales scales;
   Eigen::AlignedBox3d workspace{Eigen::Vector3d(-1, -1, 0), Eigen::Vector3d(1, 1, 1)};  // where repairs may move [m]
   std::vector<TaskInfo> tasks;
   int max_sessions = 1;
@@ -57,14 +57,14 @@ result<WorldInfo> parse_info(std::string_view body);
 /// A decoded request or reply: its metadata object and its arrays.
 struct Message {
   json::Value meta;
-  std::vector<policy::NamedArray> arrays;
-  const policy::Array* find(std::string_view name) const { return policy::find(arrays, name); }
+  std::vector<npz::NamedArray> arrays;
+  const npz::Array* find(std::string_view name) const { return npz::find(arrays, name); }
   /// A metadata field, or null.
   const json::Value* field(std::string_view name) const { return meta.find(name); }
 };
 
 /// An NPZ body: `meta_fields` are JSON members without braces ("" for none); protocol and version are added.
-std::string encode_message(std::string_view meta_fields, std::vector<policy::NamedArray> arrays);
+std::string encode_message(std::string_view meta_fields, std::vector<npz::NamedArray> arrays);
 /// Decodes a body, checking the protocol name and version; errors name `method`.
 result<Message> decode_message(std::string_view method, std::string_view body);
 
@@ -79,25 +79,25 @@ error error_of_reply(std::string_view method, long status, std::string_view body
 // (world_from_camera, OpenCV axes), "camera/<name>/far_m" f8[], "camera/<name>/size" i8[2] (height, width).
 // Images "image/<camera>" u1[H,W,3] (row 0 at the top), depth "depth/<camera>" f4[H,W] (linear metres).
 
-policy::Array pose_array(const Eigen::Isometry3d& pose);
-result<Eigen::Isometry3d> pose_of(const policy::Array& array, std::string_view name);
-void put_arm(std::vector<policy::NamedArray>& out, int arm, const ArmState& state, double gripper_command);
+npz::Array pose_array(const Eigen::Isometry3d& pose);
+result<Eigen::Isometry3d> pose_of(const npz::Array& array, std::string_view name);
+void put_arm(std::vector<npz::NamedArray>& out, int arm, const ArmState& state, double gripper_command);
 struct ArmReading {
   ArmState state;
   double gripper_command = -1.0;
 };
 result<ArmReading> get_arm(const Message& m, int arm, std::string_view method);
-void put_camera(std::vector<policy::NamedArray>& out, std::string_view name, const CameraModel& model);
+void put_camera(std::vector<npz::NamedArray>& out, std::string_view name, const CameraModel& model);
 result<CameraModel> get_camera(const Message& m, std::string_view name, std::string_view method);
-policy::Array image_array(const Image& image);
-result<Image> image_of(const policy::Array& array, std::string_view name);
-policy::Array depth_array(const DepthImage& depth);
-result<DepthImage> depth_of(const policy::Array& array, std::string_view name);
+npz::Array image_array(const Image& image);
+result<Image> image_of(const npz::Array& array, std::string_view name);
+npz::Array depth_array(const DepthImage& depth);
+result<DepthImage> depth_of(const npz::Array& array, std::string_view name);
 /// A required integer metadata field.
 result<std::int64_t> integer_field(const Message& m, std::string_view name, std::string_view method);
 
 /// The scripted stand-in's privileged state ("truth/..."), for the oracle port of `spotter serve-world`.
-void put_truth(std::vector<policy::NamedArray>& out, const sim::TabletopTruth& truth);
-result<sim::TabletopTruth> get_truth(const Message& m);
+void put_truth(std::vector<npz::NamedArray>& out, const policy::TabletopTruth& truth);
+result<policy::TabletopTruth> get_truth(const Message& m);
 
 }  // namespace spotter::simservice

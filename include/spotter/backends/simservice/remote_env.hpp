@@ -22,10 +22,10 @@
 #include <vector>
 
 #include "spotter/backends/simservice/protocol.hpp"
-#include "spotter/backends/vlm/http.hpp"
 #include "spotter/codec/json_escape.hpp"
 #include "spotter/concepts.hpp"
 #include "spotter/runtime/clock.hpp"
+#include "spotter/transport/http.hpp"
 
 namespace spotter::simservice {
 
@@ -59,12 +59,13 @@ struct InFlight {
 /// One exchange with the service: the request, the status check, the decoded message. Errors name the method.
 /// `Clock` is told the request is in flight (a virtual clock does not jump meanwhile).
 template <class Clock>
-task<result<Message>> exchange(vlm::HttpClient& http, Clock& clock, vlm::HttpRequest request, std::string_view method,
-                               bool idempotent, ProtocolStats* stats, bool json_reply = false) {
+task<result<Message>> exchange(transport::HttpClient& http, Clock& clock, transport::HttpRequest request,
+                               std::string_view method, bool idempotent, ProtocolStats* stats,
+                               bool json_reply = false) {
   const InFlight<Clock> in_flight(clock);
   for (int attempt = 0;; ++attempt) {
     const auto started = std::chrono::steady_clock::now();
-    result<vlm::HttpResponse> response = co_await http.send(request);
+    result<transport::HttpResponse> response = co_await http.send(request);
     if (stats != nullptr) {
       ++stats->requests;
       stats->bytes_sent += request.body.size();
@@ -75,7 +76,7 @@ task<result<Message>> exchange(vlm::HttpClient& http, Clock& clock, vlm::HttpReq
     if ((!response || server_error) && idempotent && attempt == 0) continue;
     if (!response)
       co_return fail(errc::unavailable, fmt::format("simulator service, {}: {} ({}; has the service stopped?)", method,
-                                                    request.url, response.error_value().message));
+                                                    request.url, response.error().message));
     if (response->status != 200) co_return unexpected{error_of_reply(method, response->status, response->body)};
     if (json_reply) {
       Message m;
@@ -97,16 +98,16 @@ task<result<Message>> exchange(vlm::HttpClient& http, Clock& clock, vlm::HttpReq
 
 /// GET /v1/info, checking the protocol name and version.
 template <class Clock>
-task<result<WorldInfo>> fetch_info(vlm::HttpClient& http, Clock& clock, std::string url, duration timeout) {
-  vlm::HttpRequest request;
+task<result<WorldInfo>> fetch_info(transport::HttpClient& http, Clock& clock, std::string url, duration timeout) {
+  transport::HttpRequest request;
   request.method = "GET";
   request.url = url + "/v1/info";
   request.timeout = timeout;
   const detail::InFlight<Clock> in_flight(clock);
-  result<vlm::HttpResponse> response = co_await http.send(request);
+  result<transport::HttpResponse> response = co_await http.send(request);
   if (!response)
     co_return fail(errc::unavailable,
-                   fmt::format("simulator service, info: {} ({})", request.url, response.error_value().message));
+                   fmt::format("simulator service, info: {} ({})", request.url, response.error().message));
   if (response->status != 200) co_return unexpected{error_of_reply("info", response->status, response->body)};
   co_return parse_info(response->body);
 }
@@ -114,7 +115,7 @@ task<result<WorldInfo>> fetch_info(vlm::HttpClient& http, Clock& clock, std::str
 template <class Clock>
 class RemoteEnv {
  public:
-  RemoteEnv(vlm::HttpClient& http, Clock& clock, RemoteOptions options, WorldInfo info)
+  RemoteEnv(transport::HttpClient& http, Clock& clock, RemoteOptions options, WorldInfo info)
       : http_(http), clock_(clock), options_(std::move(options)), info_(std::move(info)) {}
   RemoteEnv(const RemoteEnv&) = delete;
   RemoteEnv& operator=(const RemoteEnv&) = delete;
@@ -126,7 +127,7 @@ class RemoteEnv {
     fields += fmt::format(",\"seed\":{},\"episode\":{},\"render\":{},\"images\":false", seed, episode,
                           render ? "true" : "false");
     auto m = co_await post("/v1/sessions", "reset", encode_message(fields, {}), false);
-    if (!m) co_return unexpected{m.error_value()};
+    if (!m) co_return unexpected{m.error()};
     const json::Value* id = m->field("session");
     if (id == nullptr || !id->is_string() || id->string().empty() || id->string().size() > 64 ||
         !std::all_of(id->string().begin(), id->string().end(),
@@ -138,15 +139,15 @@ class RemoteEnv {
 
   /// Closes the session (the service frees its world). Safe to call when none is open.
   task<result<void>> close() {
-    if (session_.empty()) co_return result<void>{};
-    vlm::HttpRequest request;
+    if (session_.empty()) co_return ok();
+    transport::HttpRequest request;
     request.method = "DELETE";
     request.url = options_.url + "/v1/sessions/" + session_;
     request.timeout = options_.timeout;
     session_.clear();
     auto m = co_await detail::exchange(http_, clock_, std::move(request), "close", true, &stats_, true);
-    if (!m) co_return unexpected{m.error_value()};
-    co_return result<void>{};
+    if (!m) co_return unexpected{m.error()};
+    co_return ok();
   }
 
   task<result<Observation>> observe() {
@@ -157,32 +158,32 @@ class RemoteEnv {
     }
     fields += "]";
     auto m = co_await post(session_path("observe"), "observe", encode_message(fields, {}), true);
-    if (!m) co_return unexpected{m.error_value()};
-    if (auto ok = remember_cameras(*m, "observe"); !ok) co_return unexpected{ok.error_value()};
+    if (!m) co_return unexpected{m.error()};
+    if (auto ok = remember_cameras(*m, "observe"); !ok) co_return unexpected{ok.error()};
     Observation o;
     auto step = integer_field(*m, "step", "observe");
-    if (!step) co_return unexpected{step.error_value()};
+    if (!step) co_return unexpected{step.error()};
     o.step = *step;
     for (int a = 0; a < info_.arms; ++a) {
       auto arm = get_arm(*m, a, "observe");
-      if (!arm) co_return unexpected{arm.error_value()};
+      if (!arm) co_return unexpected{arm.error()};
       o.arms.push_back(arm->state);
     }
     if (options_.record_frames)
       for (const auto& camera : info_.cameras) {
-        const policy::Array* image = m->find("image/" + camera.name);
+        const npz::Array* image = m->find("image/" + camera.name);
         if (image == nullptr) continue;  // a service that does not render
         auto decoded = image_of(*image, "image/" + camera.name);
-        if (!decoded) co_return unexpected{decoded.error_value()};
+        if (!decoded) co_return unexpected{decoded.error()};
         o.images.push_back(NamedImage{camera.name, std::move(*decoded)});
       }
     for (const auto& camera : options_.depth_cameras) {
-      const policy::Array* depth = m->find("depth/" + camera);
+      const npz::Array* depth = m->find("depth/" + camera);
       if (depth == nullptr)
         co_return fail(errc::invalid_reply,
                        fmt::format("simulator service, observe: no depth of camera \"{}\"", camera));
       auto decoded = depth_of(*depth, "depth/" + camera);
-      if (!decoded) co_return unexpected{decoded.error_value()};
+      if (!decoded) co_return unexpected{decoded.error()};
       o.depths.push_back(NamedDepth{camera, std::move(*decoded)});
     }
     co_return o;
@@ -199,18 +200,18 @@ class RemoteEnv {
       for (int j = 0; j < 7; ++j) rows.push_back(chunk.actions(i, j));
     std::string fields = "\"frames_after\":[";
     if (options_.record_frames) {
-      const std::vector<int> frames = sim::ChunkRecorder::frame_steps(n);
+      const std::vector<int> frames = ChunkRecorder::frame_steps(n);
       for (std::size_t k = 0; k < frames.size(); ++k) fields += fmt::format("{}{}", k == 0 ? "" : ",", frames[k]);
     }
     fields += "]";
-    std::vector<policy::NamedArray> arrays;
-    arrays.push_back({"actions", policy::Array::from_doubles(rows, {n, 7})});
+    std::vector<npz::NamedArray> arrays;
+    arrays.push_back({"actions", npz::Array::from_doubles(rows, {n, 7})});
     if (n > 0) gripper_ = chunk.actions(n - 1, 6);  // what the hand was last told: a hold keeps it
     auto m = co_await post(session_path("step"), method, encode_message(fields, std::move(arrays)), false);
-    if (!m) co_return unexpected{m.error_value()};
+    if (!m) co_return unexpected{m.error()};
     auto record = chunk_record(*m, rows, n);
-    if (!record) co_return unexpected{record.error_value()};
-    if (auto ok = remember_cameras(*m, method); !ok) co_return unexpected{ok.error_value()};
+    if (!record) co_return unexpected{record.error()};
+    if (auto ok = remember_cameras(*m, method); !ok) co_return unexpected{ok.error()};
     if (options_.pace_robot_time) co_await clock_.sleep_for(steps_to_duration(record->steps(), info_.control_rate_hz));
     co_return std::move(*record);
   }
@@ -223,28 +224,28 @@ class RemoteEnv {
     arm.gripper = gripper_;
     still.arms.push_back(arm);
     auto held = co_await servo(still);
-    if (!held) co_return unexpected{held.error_value()};
-    co_return result<void>{};
+    if (!held) co_return unexpected{held.error()};
+    co_return ok();
   }
 
   task<result<std::vector<ArmState>>> servo(const ServoCommand& command) {
-    std::vector<policy::NamedArray> arrays;
+    std::vector<npz::NamedArray> arrays;
     for (const auto& arm : command.arms) {
       if (arm.arm == 0) gripper_ = arm.gripper;
       const std::string p = fmt::format("arm/{}/", arm.arm);
       const Eigen::Vector3d& dp = arm.delta_position_m;
       const Eigen::Vector3d& dr = arm.delta_rotation_rad;
-      arrays.push_back({p + "delta_position_m", policy::Array::from_doubles({dp.x(), dp.y(), dp.z()}, {3})});
-      arrays.push_back({p + "delta_rotation_rad", policy::Array::from_doubles({dr.x(), dr.y(), dr.z()}, {3})});
-      arrays.push_back({p + "gripper", policy::Array::from_doubles({arm.gripper}, {})});
+      arrays.push_back({p + "delta_position_m", npz::Array::from_doubles({dp.x(), dp.y(), dp.z()}, {3})});
+      arrays.push_back({p + "delta_rotation_rad", npz::Array::from_doubles({dr.x(), dr.y(), dr.z()}, {3})});
+      arrays.push_back({p + "gripper", npz::Array::from_doubles({arm.gripper}, {})});
     }
     auto m = co_await post(session_path("servo"), "servo", encode_message("", std::move(arrays)), false);
-    if (!m) co_return unexpected{m.error_value()};
-    if (auto ok = remember_cameras(*m, "servo"); !ok) co_return unexpected{ok.error_value()};
+    if (!m) co_return unexpected{m.error()};
+    if (auto ok = remember_cameras(*m, "servo"); !ok) co_return unexpected{ok.error()};
     std::vector<ArmState> arms;
     for (int a = 0; a < info_.arms; ++a) {
       auto arm = get_arm(*m, a, "servo");
-      if (!arm) co_return unexpected{arm.error_value()};
+      if (!arm) co_return unexpected{arm.error()};
       arms.push_back(arm->state);
     }
     if (options_.pace_robot_time) co_await clock_.sleep_for(steps_to_duration(1, info_.control_rate_hz));
@@ -255,10 +256,10 @@ class RemoteEnv {
     std::string fields = "\"camera\":";
     append_json_string(fields, camera);
     auto m = co_await post(session_path("depth"), "depth", encode_message(fields, {}), true);
-    if (!m) co_return unexpected{m.error_value()};
-    if (auto ok = remember_cameras(*m, "depth"); !ok) co_return unexpected{ok.error_value()};
+    if (!m) co_return unexpected{m.error()};
+    if (auto ok = remember_cameras(*m, "depth"); !ok) co_return unexpected{ok.error()};
     const std::string name = "depth/" + std::string(camera);
-    const policy::Array* d = m->find(name);
+    const npz::Array* d = m->find(name);
     if (d == nullptr) co_return fail(errc::invalid_reply, fmt::format("simulator service, depth: no '{}'", name));
     co_return depth_of(*d, name);
   }
@@ -274,7 +275,7 @@ class RemoteEnv {
   /// Snapshot and restore of the whole scene (learning and experiments; the method never resets the scene).
   task<result<std::string>> snapshot() {
     auto m = co_await post(session_path("snapshot"), "snapshot", encode_message("", {}), false);
-    if (!m) co_return unexpected{m.error_value()};
+    if (!m) co_return unexpected{m.error()};
     const json::Value* id = m->field("snapshot");
     if (id == nullptr || !id->is_string()) co_return fail(errc::invalid_reply, "simulator service, snapshot: no id");
     co_return id->string();
@@ -283,7 +284,7 @@ class RemoteEnv {
     std::string fields = "\"snapshot\":";
     append_json_string(fields, snapshot_id);
     auto m = co_await post(session_path("restore"), "restore", encode_message(fields, {}), false);
-    if (!m) co_return unexpected{m.error_value()};
+    if (!m) co_return unexpected{m.error()};
     co_return remember_cameras(*m, "restore");
   }
 
@@ -297,7 +298,7 @@ class RemoteEnv {
   }
 
   task<result<Message>> post(std::string path, std::string_view method, std::string body, bool idempotent) {
-    vlm::HttpRequest request;
+    transport::HttpRequest request;
     request.url = options_.url + path;
     request.headers = {{"content-type", std::string(npz_content_type)}};
     request.body = std::move(body);
@@ -309,35 +310,35 @@ class RemoteEnv {
     for (const auto& camera : info_.cameras) {
       if (m.find("camera/" + camera.name + "/intrinsics") == nullptr) continue;
       auto model = get_camera(m, camera.name, method);
-      if (!model) return unexpected{model.error_value()};
+      if (!model) return unexpected{model.error()};
       cameras_[camera.name] = *model;
     }
-    return {};
+    return ok();
   }
 
   // The record of a chunk from the step reply's per-step rows (row 0: before the first action).
   result<ChunkRecord> chunk_record(const Message& m, const std::vector<double>& actions, int n) const {
     const auto rows = static_cast<std::int64_t>(n) + 1;
-    const policy::Array* poses = m.find("ee_pose");
-    const policy::Array* apertures = m.find("aperture_mm");
-    const policy::Array* forces = m.find("force_n");
-    const policy::Array* commands = m.find("gripper_command");
-    const policy::Array* steps = m.find("step");
-    const auto is = [rows](const policy::Array* a, policy::DType t, std::int64_t per_row) {
+    const npz::Array* poses = m.find("ee_pose");
+    const npz::Array* apertures = m.find("aperture_mm");
+    const npz::Array* forces = m.find("force_n");
+    const npz::Array* commands = m.find("gripper_command");
+    const npz::Array* steps = m.find("step");
+    const auto is = [rows](const npz::Array* a, npz::DType t, std::int64_t per_row) {
       return a != nullptr && a->dtype == t && !a->shape.empty() && a->shape[0] == rows &&
              a->elements() == rows * per_row;
     };
-    if (!is(poses, policy::DType::f8, 16) || !is(apertures, policy::DType::f8, 1) ||
-        !is(forces, policy::DType::f8, 1) || !is(commands, policy::DType::f8, 1) || !is(steps, policy::DType::i8, 1))
+    if (!is(poses, npz::DType::f8, 16) || !is(apertures, npz::DType::f8, 1) || !is(forces, npz::DType::f8, 1) ||
+        !is(commands, npz::DType::f8, 1) || !is(steps, npz::DType::i8, 1))
       return fail(errc::invalid_reply,
                   fmt::format("simulator service, step: the reply lacks ee_pose [{0}, 4, 4], aperture_mm, force_n, "
                               "gripper_command (float64 [{0}]) or step (int64 [{0}])",
                               rows));
     const auto arm_at = [&](std::int64_t r) -> result<ArmState> {
-      policy::Array pose = policy::Array::from_bytes(policy::DType::f8, {4, 4},
-                                                     poses->bytes.substr(static_cast<std::size_t>(r) * 128, 128));
+      npz::Array pose =
+          npz::Array::from_bytes(npz::DType::f8, {4, 4}, poses->bytes.substr(static_cast<std::size_t>(r) * 128, 128));
       auto ee = pose_of(pose, fmt::format("ee_pose[{}]", r));
-      if (!ee) return unexpected{error{errc::invalid_reply, "simulator service, step: " + ee.error_value().message}};
+      if (!ee) return unexpected{error{errc::invalid_reply, "simulator service, step: " + ee.error().message}};
       ArmState s;
       s.ee_pose = *ee;
       s.aperture_mm = apertures->number(r);
@@ -345,11 +346,11 @@ class RemoteEnv {
       return s;
     };
     auto start = arm_at(0);
-    if (!start) return unexpected{start.error_value()};
-    sim::ChunkRecorder recorder(*start, commands->number(0), static_cast<std::int64_t>(steps->number(0)), info_.scales);
+    if (!start) return unexpected{start.error()};
+    ChunkRecorder recorder(*start, commands->number(0), static_cast<std::int64_t>(steps->number(0)), info_.scales);
     for (std::int64_t r = 1; r < rows; ++r) {
       auto now = arm_at(r);
-      if (!now) return unexpected{now.error_value()};
+      if (!now) return unexpected{now.error()};
       Eigen::Matrix<double, 7, 1> a;
       for (int j = 0; j < 7; ++j) a[j] = actions[static_cast<std::size_t>((r - 1) * 7 + j)];
       recorder.stepped(a, *now, commands->number(r), static_cast<std::int64_t>(steps->number(r)));
@@ -362,22 +363,22 @@ class RemoteEnv {
         frame.step = at != nullptr && at->is_number() ? static_cast<std::int64_t>(at->number()) : 0;
         for (const auto& camera : info_.cameras) {
           const std::string name = fmt::format("frame/{}/image/{}", k, camera.name);
-          const policy::Array* image = m.find(name);
+          const npz::Array* image = m.find(name);
           if (image == nullptr) continue;
           auto decoded = image_of(*image, name);
           if (!decoded)
-            return unexpected{error{errc::invalid_reply, "simulator service, step: " + decoded.error_value().message}};
+            return unexpected{error{errc::invalid_reply, "simulator service, step: " + decoded.error().message}};
           frame.images.push_back(NamedImage{camera.name, std::move(*decoded)});
         }
         recorder.add_frame(std::move(frame));
       }
     auto end = arm_at(rows - 1);
-    if (!end) return unexpected{end.error_value()};
+    if (!end) return unexpected{end.error()};
     return std::move(recorder).finish(*end, commands->number(rows - 1),
                                       static_cast<std::int64_t>(steps->number(rows - 1)));
   }
 
-  vlm::HttpClient& http_;
+  transport::HttpClient& http_;
   Clock& clock_;
   RemoteOptions options_;
   WorldInfo info_;
@@ -393,7 +394,7 @@ class RemoteEnv {
 template <class Clock>
 class RemoteOracle {
  public:
-  RemoteOracle(vlm::HttpClient& http, Clock& clock, std::string oracle_url, const std::string& session,
+  RemoteOracle(transport::HttpClient& http, Clock& clock, std::string oracle_url, const std::string& session,
                duration timeout = std::chrono::seconds(10))
       : http_(http), clock_(clock), url_(std::move(oracle_url)), session_(session), timeout_(timeout) {}
 
@@ -401,29 +402,29 @@ class RemoteOracle {
 
   task<result<bool>> refresh() {
     auto m = co_await get("success", true);
-    if (!m) co_return unexpected{m.error_value()};
+    if (!m) co_return unexpected{m.error()};
     const json::Value* v = m->field("success");
     if (v == nullptr || !v->is_bool()) co_return fail(errc::invalid_reply, "simulator service, success: no boolean");
     succeeded_ = v->boolean();
     co_return succeeded_;
   }
 
-  task<result<sim::TabletopTruth>> truth() {
+  task<result<policy::TabletopTruth>> truth() {
     auto m = co_await get("truth", false);
-    if (!m) co_return unexpected{m.error_value()};
+    if (!m) co_return unexpected{m.error()};
     co_return get_truth(*m);
   }
 
  private:
   task<result<Message>> get(std::string_view method, bool json_reply) {
-    vlm::HttpRequest request;
+    transport::HttpRequest request;
     request.method = "GET";
     request.url = fmt::format("{}/v1/sessions/{}/{}", url_, session_.empty() ? "none" : session_, method);
     request.timeout = timeout_;
     co_return co_await detail::exchange(http_, clock_, std::move(request), method, true, nullptr, json_reply);
   }
 
-  vlm::HttpClient& http_;
+  transport::HttpClient& http_;
   Clock& clock_;
   std::string url_;
   const std::string& session_;

@@ -16,27 +16,14 @@
 #include <vector>
 
 #include "spotter/backends/vlm/replicas.hpp"
-#include "spotter/backends/vlm/retry.hpp"
-#include "spotter/backends/vlm/url.hpp"
+#include "spotter/backends/vlm/thinking.hpp"
 #include "spotter/codec/json.hpp"
 #include "spotter/codec/json_escape.hpp"
 #include "spotter/codec/utf8.hpp"
 #include "spotter/core/usage.hpp"
+#include "spotter/transport/retry.hpp"
+#include "spotter/transport/url.hpp"
 
-namespace spotter::vlm {
-
-/// How a backend is told not to think (Qwen3 and other reasoning models).
-enum class ThinkingOff {
-  chat_template_kwargs,   // vLLM, llama.cpp: "chat_template_kwargs": {"enable_thinking": false}
-  reasoning_effort_none,  // Ollama: "reasoning_effort": "none"
-  not_sent,               // a model without a thinking mode
-};
-}  // namespace spotter::vlm
-template <>
-struct spotter::enum_names<spotter::vlm::ThinkingOff> {  // as a config names them
-  static constexpr std::array<std::string_view, 3> names{"chat_template_kwargs", "reasoning_effort_none", "none"};
-};
-static_assert(spotter::names_every_enumerator(spotter::vlm::ThinkingOff::not_sent));
 namespace spotter::vlm {
 
 struct ChatEndpoint {
@@ -226,13 +213,14 @@ inline result<json::Value> ok_json_body(long status, std::string_view body) {
   json::Limits limits;
   limits.max_bytes = 16u << 20;
   auto parsed = json::parse(body, limits);
-  if (!parsed) return fail(errc::invalid_reply, "the response is not JSON: " + parsed.error_value().message);
+  if (!parsed) return fail(errc::invalid_reply, "the response is not JSON: " + parsed.error().message);
   return parsed;
 }
 
 /// A JSON POST to a model server; the key goes only into the Authorization header.
-inline HttpRequest json_post(std::string url, const std::string& api_key, std::string body, duration timeout) {
-  HttpRequest http;
+inline transport::HttpRequest json_post(std::string url, const std::string& api_key, std::string body,
+                                        duration timeout) {
+  transport::HttpRequest http;
   http.url = std::move(url);
   http.headers.emplace_back("content-type", "application/json");
   if (!api_key.empty()) http.headers.emplace_back("authorization", "Bearer " + api_key);
@@ -245,7 +233,7 @@ inline HttpRequest json_post(std::string url, const std::string& api_key, std::s
 /// Reads a chat-completions response. A non-2xx status is an error carrying the server's message.
 inline result<ChatReply> parse_chat_response(long status, std::string_view body) {
   auto parsed = detail::ok_json_body(status, body);
-  if (!parsed) return unexpected{parsed.error_value()};
+  if (!parsed) return unexpected{parsed.error()};
   const json::Value* choices = parsed->find("choices");
   if (choices == nullptr || !choices->is_array() || choices->array().empty())
     return fail(errc::invalid_reply, "the response has no choices");
@@ -322,13 +310,14 @@ inline Usage reported_usage(std::string_view body) {
 
 /// Counts an attempt and tells the observer; returns its record.
 inline AttemptRecord count_attempt(ClientCounters& counters, const AttemptObserver& observer, std::string url,
-                                   const result<HttpResponse>& outcome, duration retry_in, std::string error = {}) {
+                                   const result<transport::HttpResponse>& outcome, duration retry_in,
+                                   std::string error = {}) {
   AttemptRecord record;
-  record.url = redact_url(url);
+  record.url = transport::redact_url(url);
   record.retry_in = retry_in;
   if (!outcome) {
-    record.error = outcome.error_value().message;
-    record.cancelled = outcome.error_value().code == errc::cancelled;
+    record.error = outcome.error().message;
+    record.cancelled = outcome.error().code == errc::cancelled;
   } else {
     record.status = outcome->status;
     if (outcome->status < 200 || outcome->status >= 300) {
@@ -353,15 +342,14 @@ inline AttemptRecord count_attempt(ClientCounters& counters, const AttemptObserv
 template <class Clock>
 class ChatClient {
  public:
-  ChatClient(HttpClient& http, Clock& clock, ChatEndpoint endpoint, RetryOptions retry = {}, std::uint64_t seed = 1,
-             ReplicaPool* replicas = nullptr)
+  ChatClient(transport::HttpClient& http, Clock& clock, ChatEndpoint endpoint, transport::RetryOptions retry = {},
+             std::uint64_t seed = 1, ReplicaPool* replicas = nullptr)
       : http_(http), clock_(clock), endpoint_(std::move(endpoint)), retry_(retry), rng_(seed), replicas_(replicas) {}
 
   /// `deadline` (clock time) bounds the call: retries, failovers and the truncation retry included.
   task<result<ChatReply>> complete(ChatRequest request, std::string_view session = {},
                                    duration deadline = duration::max()) {
     ++counters_.calls;
-    last_attempts_ = {};
     const int max_tokens = request.max_tokens;
     for (int truncations = 0;; ++truncations) {
       auto reply = co_await complete_once(request, session, deadline);
@@ -377,61 +365,59 @@ class ChatClient {
   }
   const ChatEndpoint& endpoint() const noexcept { return endpoint_; }
   /// How many attempts the last call took, and the delays between them.
-  const Attempts& last_attempts() const noexcept { return last_attempts_; }
   const ClientCounters& counters() const noexcept { return counters_; }
   void observe_attempts(AttemptObserver observer) { observer_ = std::move(observer); }
 
  private:
   task<result<ChatReply>> complete_once(const ChatRequest& request, std::string_view session, duration deadline) {
-    HttpRequest http =
+    transport::HttpRequest http =
         detail::json_post("", endpoint_.api_key, chat_request_body(endpoint_, request), endpoint_.timeout);
     if (replicas_ == nullptr) {
       http.url = endpoint_.base_url + "/v1/chat/completions";
-      const auto on_attempt = [&](const result<HttpResponse>& outcome, duration retry_in) {
+      const auto on_attempt = [&](const result<transport::HttpResponse>& outcome, duration retry_in) {
         detail::count_attempt(counters_, observer_, http.url, outcome, retry_in, unreadable(outcome));
       };  // named, not a temporary inside co_await (PITFALLS: g++ 12)
       auto response =
-          co_await send_with_retries(http_, http, clock_, retry_, rng_, &last_attempts_, deadline, on_attempt);
-      if (!response) co_return unexpected{response.error_value()};
+          co_await transport::send_with_retries(http_, http, clock_, retry_, rng_, nullptr, deadline, on_attempt);
+      if (!response) co_return unexpected{response.error()};
       co_return parse_chat_response(response->status, response->body);
     }
     const std::vector<std::size_t> order = replicas_->route(session, clock_.now());
     std::string failures;
     for (std::size_t k = 0; k < order.size(); ++k) {
       http.url = replicas_->base_url(order[k]) + "/v1/chat/completions";
-      const auto on_attempt = [&](const result<HttpResponse>& outcome, duration retry_in) {
+      const auto on_attempt = [&](const result<transport::HttpResponse>& outcome, duration retry_in) {
         auto record = detail::count_attempt(counters_, observer_, http.url, outcome, retry_in, unreadable(outcome));
         if (!record.cancelled)  // abandoned by its caller: says nothing of the replica's health
           replicas_->report(order[k], record.error.empty(), clock_.now(), k > 0,
                             ReplicaPool::client_error(record.status));
       };
       auto response =
-          co_await send_with_retries(http_, http, clock_, retry_, rng_, &last_attempts_, deadline, on_attempt);
-      if (!response && response.error_value().code == errc::cancelled) co_return unexpected{response.error_value()};
+          co_await transport::send_with_retries(http_, http, clock_, retry_, rng_, nullptr, deadline, on_attempt);
+      if (!response && response.error().code == errc::cancelled) co_return unexpected{response.error()};
       const bool server_down = !response || response->status >= 500 || response->status == 429;
       if (!server_down) co_return parse_chat_response(response->status, response->body);
-      if (!response && response.error_value().code == errc::timeout && deadline != duration::max() &&
+      if (!response && response.error().code == errc::timeout && deadline != duration::max() &&
           clock_.now() >= deadline)
-        co_return unexpected{response.error_value()};  // the call's time is up: no failover
+        co_return unexpected{response.error()};  // the call's time is up: no failover
       failures += fmt::format("{}{}: {}", failures.empty() ? "" : "; ", replicas_->display_url(order[k]),
-                              response ? fmt::format("HTTP {}", response->status) : response.error_value().message);
+                              response ? fmt::format("HTTP {}", response->status) : response.error().message);
     }
     co_return fail(errc::unavailable, "every replica failed: " + failures);
   }
   // A 2xx whose body is not a readable reply is a failed attempt too (in the counters and the replica's health).
-  static std::string unreadable(const result<HttpResponse>& outcome) {
+  static std::string unreadable(const result<transport::HttpResponse>& outcome) {
     if (!outcome || outcome->status < 200 || outcome->status >= 300) return {};
     auto reply = parse_chat_response(outcome->status, outcome->body);
-    return reply ? std::string() : reply.error_value().message;
+    return reply ? std::string() : reply.error().message;
   }
 
-  HttpClient& http_;
+  transport::HttpClient& http_;
   Clock& clock_;
   ChatEndpoint endpoint_;
-  RetryOptions retry_;
+  transport::RetryOptions retry_;
   std::mt19937_64 rng_;
   ReplicaPool* replicas_;
-  Attempts last_attempts_;
   ClientCounters counters_;
   AttemptObserver observer_;
 };

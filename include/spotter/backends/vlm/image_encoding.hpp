@@ -47,7 +47,7 @@ inline result<std::vector<std::uint8_t>> encode(const Image& image, ImageFormat 
 /// A data URL ("data:image/jpeg;base64,...") of an image.
 inline result<std::string> data_url(const Image& image, ImageFormat format = ImageFormat::jpeg, int jpeg_quality = 85) {
   auto bytes = encode(image, format, jpeg_quality);
-  if (!bytes) return unexpected{bytes.error_value()};
+  if (!bytes) return unexpected{bytes.error()};
   std::string url = format == ImageFormat::jpeg ? "data:image/jpeg;base64," : "data:image/png;base64,";
   append_base64(url, *bytes);
   return url;

@@ -2,7 +2,7 @@
 // Tile labels drawn into a montage (camera and step above each tile), so that a model can read which view and
 // which moment each tile is. The text is rasterized from stb_easy_font's rectangles (Debian's stb), compiled in
 // spotter::vlm.
-#include "spotter/codec/montage.hpp"
+#include "spotter/core/montage.hpp"
 
 namespace spotter::vlm {
 

@@ -10,10 +10,10 @@
 #include <string_view>
 #include <vector>
 
-#include "spotter/backends/vlm/url.hpp"
 #include "spotter/codec/fnv1a.hpp"
 #include "spotter/core/error.hpp"
 #include "spotter/core/time.hpp"
+#include "spotter/transport/url.hpp"
 
 namespace spotter::vlm {
 
@@ -33,8 +33,8 @@ class ReplicaPool {
     std::vector<std::string> urls;
     while (!list.empty()) {
       const auto comma = list.find(',');
-      auto url = check_base_url(list.substr(0, comma));
-      if (!url) return fail(errc::invalid_input, "replica " + url.error_value().message);
+      auto url = transport::check_base_url(list.substr(0, comma));
+      if (!url) return fail(errc::invalid_input, "replica " + url.error().message);
       urls.push_back(std::move(*url));
       list = comma == std::string_view::npos ? std::string_view() : list.substr(comma + 1);
     }
@@ -43,7 +43,8 @@ class ReplicaPool {
   }
 
   ReplicaPool(std::vector<std::string> base_urls, duration cooldown) : cooldown_(cooldown) {
-    for (auto& url : base_urls) replicas_.push_back(Replica{url, ReplicaStats{redact_url(url)}, duration::min()});
+    for (auto& url : base_urls)
+      replicas_.push_back(Replica{url, ReplicaStats{transport::redact_url(url)}, duration::min()});
   }
 
   /// The replicas to try for a session, in order: its home replica, then the others in ring order; replicas

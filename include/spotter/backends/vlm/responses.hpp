@@ -12,9 +12,9 @@
 #include <vector>
 
 #include "spotter/backends/vlm/chat.hpp"
-#include "spotter/backends/vlm/retry.hpp"
 #include "spotter/codec/json.hpp"
 #include "spotter/codec/json_escape.hpp"
+#include "spotter/transport/retry.hpp"
 
 namespace spotter::vlm {
 
@@ -108,7 +108,7 @@ inline bool conversation_lost(long status, std::string_view body) {
 /// Reads a Responses API response; a status other than "completed" is an error naming it and its reason.
 inline result<ResponsesReply> parse_responses_response(long status, std::string_view body) {
   auto parsed = detail::ok_json_body(status, body);
-  if (!parsed) return unexpected{parsed.error_value()};
+  if (!parsed) return unexpected{parsed.error()};
   ResponsesReply reply;
   if (const auto* id = detail::string_at(&*parsed, "id")) reply.id = id->string();
   const auto* state = detail::string_at(&*parsed, "status");
@@ -152,9 +152,9 @@ inline result<ResponsesReply> parse_responses_response(long status, std::string_
 template <class Clock>
 class ResponsesConversation {
  public:
-  ResponsesConversation(HttpClient& http, Clock& clock, ResponsesEndpoint endpoint, std::string instructions,
-                        RetryOptions retry = {}, std::uint64_t seed = 1, std::int64_t restart_tokens = 110'000,
-                        int max_output_tokens = 3000)
+  ResponsesConversation(transport::HttpClient& http, Clock& clock, ResponsesEndpoint endpoint, std::string instructions,
+                        transport::RetryOptions retry = {}, std::uint64_t seed = 1,
+                        std::int64_t restart_tokens = 110'000, int max_output_tokens = 3000)
       : http_(http),
         clock_(clock),
         endpoint_(std::move(endpoint)),
@@ -179,7 +179,7 @@ class ResponsesConversation {
       parts.insert(parts.begin(), ContentPart::of_text(restart_note(recap)));
     }
     auto reply = co_await send(std::move(parts), recap, "reply", std::move(schema), max_output_tokens_, options);
-    if (!reply) co_return unexpected{reply.error_value()};
+    if (!reply) co_return unexpected{reply.error()};
     last_input_tokens_ = reply->usage.input_tokens;
     TurnReply out;
     out.text = std::move(reply->text);
@@ -206,7 +206,7 @@ class ResponsesConversation {
       all.push_back(std::move(user));
       const std::size_t window = options.window ? all.size() - 1 : newest_window_;
       auto fitted = fit_images(all, endpoint_.max_images, window);
-      if (!fitted) co_return unexpected{fitted.error_value()};
+      if (!fitted) co_return unexpected{fitted.error()};
       images_dropped_ += *fitted;
       request.input = std::move(all.back().parts);
       all.pop_back();
@@ -214,7 +214,7 @@ class ResponsesConversation {
       request.history = std::move(all);
     }
     auto response = co_await post(request, options.deadline);
-    if (!response) co_return unexpected{response.error_value()};
+    if (!response) co_return unexpected{response.error()};
     if (!request.previous_response_id.empty() && conversation_lost(response->status, response->body)) {
       // The server lost the conversation: start a new one with the recap in front of this turn.
       ++restarts_;
@@ -225,7 +225,7 @@ class ResponsesConversation {
                                                 "happened so far:\n" +
                                                 recap));
       response = co_await post(request, options.deadline);
-      if (!response) co_return unexpected{response.error_value()};
+      if (!response) co_return unexpected{response.error()};
     }
     auto reply = parse_responses_response(response->status, response->body);
     if (!reply) co_return reply;
@@ -248,30 +248,30 @@ class ResponsesConversation {
   }
   int restarts() const noexcept { return restarts_; }
   int images_dropped() const noexcept { return images_dropped_; }
-  const std::string& last_response_id() const noexcept { return last_id_; }
   const ClientCounters& counters() const noexcept { return counters_; }
   void observe_attempts(AttemptObserver observer) { observer_ = std::move(observer); }
 
  private:
-  task<result<HttpResponse>> post(const ResponsesRequest& request, duration deadline) {
-    const HttpRequest http = detail::json_post(endpoint_.base_url + "/v1/responses", endpoint_.api_key,
-                                               responses_request_body(endpoint_, request), endpoint_.timeout);
+  task<result<transport::HttpResponse>> post(const ResponsesRequest& request, duration deadline) {
+    const transport::HttpRequest http =
+        detail::json_post(endpoint_.base_url + "/v1/responses", endpoint_.api_key,
+                          responses_request_body(endpoint_, request), endpoint_.timeout);
     ++counters_.calls;
-    const auto on_attempt = [&](const result<HttpResponse>& outcome, duration retry_in) {
+    const auto on_attempt = [&](const result<transport::HttpResponse>& outcome, duration retry_in) {
       std::string unreadable;
       if (outcome && outcome->status >= 200 && outcome->status < 300)
-        if (auto r = parse_responses_response(outcome->status, outcome->body); !r) unreadable = r.error_value().message;
+        if (auto r = parse_responses_response(outcome->status, outcome->body); !r) unreadable = r.error().message;
       detail::count_attempt(counters_, observer_, http.url, outcome, retry_in, std::move(unreadable));
     };
-    co_return co_await send_with_retries(http_, http, clock_, retry_, rng_, nullptr, deadline, on_attempt);
+    co_return co_await transport::send_with_retries(http_, http, clock_, retry_, rng_, nullptr, deadline, on_attempt);
   }
   static constexpr std::size_t no_window = static_cast<std::size_t>(-1);
 
-  HttpClient& http_;
+  transport::HttpClient& http_;
   Clock& clock_;
   ResponsesEndpoint endpoint_;
   std::string instructions_;
-  RetryOptions retry_;
+  transport::RetryOptions retry_;
   std::mt19937_64 rng_;
   std::int64_t restart_tokens_;
   int max_output_tokens_;

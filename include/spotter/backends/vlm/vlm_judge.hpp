@@ -14,8 +14,8 @@
 #include "spotter/backends/vlm/image_encoding.hpp"
 #include "spotter/backends/vlm/responses.hpp"
 #include "spotter/backends/vlm/vlm_screener.hpp"
-#include "spotter/codec/montage.hpp"
 #include "spotter/concepts.hpp"
+#include "spotter/core/montage.hpp"
 #include "spotter/primitives/plan_parse.hpp"
 #include "spotter/primitives/plan_schema.hpp"
 #include "spotter/runtime/clock.hpp"
@@ -96,7 +96,7 @@ class ChatConversation {
     if (!fitted) {
       messages_.resize(rollback);
       newest_window_ = window_before;
-      co_return unexpected{fitted.error_value()};
+      co_return unexpected{fitted.error()};
     }
     images_dropped_ += *fitted;
     ChatRequest request;
@@ -111,7 +111,7 @@ class ChatConversation {
     if (!reply) {
       messages_.resize(rollback);
       newest_window_ = window_before;
-      co_return unexpected{reply.error_value()};
+      co_return unexpected{reply.error()};
     }
     last_prompt_tokens_ = reply->usage.input_tokens;
     ChatMessage assistant;
@@ -179,7 +179,7 @@ class VlmJudge {
         fmt::format("Interventions used {} of {}.\n", in.episode.interventions_used, in.episode.interventions_budget);
     text += telemetry_text(in.window, in.episode, options_.context.telemetry_rows);
     auto image = co_await montage_url(std::span<const ChunkPtr>(in.window.chunks), options_.layout);
-    if (!image) co_return unexpected{image.error_value()};
+    if (!image) co_return unexpected{image.error()};
     text += image->caption + "\n";
     const JudgeMode mode = in.mode;
     const int restarts_before = conversation_.restarts();
@@ -219,7 +219,7 @@ class VlmJudge {
     std::vector<ChunkPtr> chunks;
     chunks.push_back(look);
     auto image = co_await montage_url(std::span<const ChunkPtr>(chunks), full);
-    if (!image) co_return unexpected{image.error_value()};
+    if (!image) co_return unexpected{image.error()};
     text += image->caption + "\n";
     const int restarts_before = conversation_.restarts();
     const auto parse = [this](std::string_view r) { return parse_review(r, options_.rules); };
@@ -250,14 +250,14 @@ class VlmJudge {
     std::string last_error;
     for (int attempt = 0; attempt < 2; ++attempt) {
       auto reply = co_await conversation_.turn(std::move(parts), schema, recap_, turn_options);
-      if (!reply) co_return unexpected{reply.error_value()};
+      if (!reply) co_return unexpected{reply.error()};
       usage += reply->usage;
       auto parsed = parse(reply->text);
       if (parsed) {
         parsed->usage = usage;
         co_return parsed;
       }
-      last_error = parsed.error_value().message;
+      last_error = parsed.error().message;
       parts.clear();
       turn_options.window = false;  // the correction shows no window
       parts.push_back(ContentPart::of_text("Your reply was invalid: " + last_error +

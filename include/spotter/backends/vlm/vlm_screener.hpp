@@ -12,9 +12,9 @@
 #include "spotter/backends/vlm/chat.hpp"
 #include "spotter/backends/vlm/image_encoding.hpp"
 #include "spotter/backends/vlm/montage_labels.hpp"
-#include "spotter/codec/montage.hpp"
 #include "spotter/codec/utf8.hpp"
 #include "spotter/concepts.hpp"
+#include "spotter/core/montage.hpp"
 #include "spotter/core/supervision.hpp"
 #include "spotter/runtime/clock.hpp"
 #include "spotter/runtime/episode_config.hpp"
@@ -83,7 +83,7 @@ task<result<MontageImage>> montage_data_url(asio::thread_pool& pool, Clock& cloc
     if (montage.image.empty()) return MontageImage{};
     draw_labels(montage);
     auto url = data_url(montage.image, format, jpeg_quality);
-    if (!url) return unexpected{url.error_value()};
+    if (!url) return unexpected{url.error()};
     return MontageImage{std::move(*url), montage_caption(montage)};
   });
 }
@@ -159,7 +159,7 @@ class VlmScreener {
   task<result<Screening>> screen(const Window& window, const EpisodeView& episode) {
     auto image = co_await montage_data_url(pool_, clock_, std::span<const ChunkPtr>(window.chunks), options_.layout,
                                            options_.format, options_.jpeg_quality);
-    if (!image) co_return unexpected{image.error_value()};
+    if (!image) co_return unexpected{image.error()};
     ChatRequest request;
     request.temperature = 0.0;
     request.max_tokens = options_.max_tokens;
@@ -176,7 +176,7 @@ class VlmScreener {
     request.messages.push_back(std::move(user));
     const duration deadline = clock_.now() + options_.deadline;
     auto reply = co_await chat_.complete(std::move(request), {}, deadline);
-    if (!reply) co_return unexpected{reply.error_value()};
+    if (!reply) co_return unexpected{reply.error()};
     auto screening = parse_screening(reply->content);
     if (!screening) co_return screening;
     screening->usage = reply->usage;

@@ -17,7 +17,7 @@
 
 #include "spotter/core/task.hpp"
 
-namespace spotter::policy {
+namespace spotter::transport {
 
 struct WsUrl {
   std::string host;
@@ -72,4 +72,4 @@ class WebSocket {
   std::shared_ptr<State> state_;
 };
 
-}  // namespace spotter::policy
+}  // namespace spotter::transport

@@ -9,9 +9,9 @@
 #include <random>
 #include <string>
 
-#include "spotter/backends/vlm/http.hpp"
+#include "spotter/transport/http.hpp"
 
-namespace spotter::vlm {
+namespace spotter::transport {
 
 struct RetryOptions {
   int max_retries = 2;
@@ -22,7 +22,7 @@ struct RetryOptions {
 
 /// Whether an outcome is worth another attempt.
 inline bool should_retry(const result<HttpResponse>& outcome) {
-  if (!outcome) return outcome.error_value().code == errc::unavailable || outcome.error_value().code == errc::timeout;
+  if (!outcome) return outcome.error().code == errc::unavailable || outcome.error().code == errc::timeout;
   if (const auto forced = outcome->header("x-should-retry")) return *forced == "true";
   const long s = outcome->status;
   return s == 408 || s == 409 || s == 429 || s >= 500;
@@ -92,4 +92,4 @@ task<result<HttpResponse>> send_with_retries(HttpClient& client, const HttpReque
   }
 }
 
-}  // namespace spotter::vlm
+}  // namespace spotter::transport

@@ -19,12 +19,12 @@
 #include <utility>
 #include <vector>
 
+#include "record_pool.hpp"
 #include "spotter/core/trace.hpp"
 #include "spotter/rules/judge_trigger.hpp"
 #include "spotter/runtime/adapters.hpp"
 #include "spotter/runtime/episode_config.hpp"
 #include "spotter/runtime/episode_result.hpp"
-#include "spotter/runtime/record_pool.hpp"
 
 namespace spotter::runtime {
 
@@ -309,5 +309,23 @@ class EnvCall {
   EpisodeState& s_;
   EpisodePart& part_;
 };
+
+/// Awaits an adapter's call; an exception it throws comes back as errc::adapter_threw naming `what`. The one place
+/// the scheduler catches an adapter.
+template <class T>
+task<result<T>> as_value(const char* what, task<result<T>> call) {
+  try {
+    co_return co_await std::move(call);
+  } catch (...) {
+    co_return caught(what);
+  }
+}
+
+/// The same for a call that moves or reads the environment: counted while it runs (a hold waits for it).
+template <class T>
+task<result<T>> env_call(EpisodeState& s, EpisodePart& part, const char* what, task<result<T>> call) {
+  EnvCall counted(s, part);
+  co_return co_await as_value(what, std::move(call));
+}
 
 }  // namespace spotter::runtime

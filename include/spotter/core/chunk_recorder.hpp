@@ -14,7 +14,7 @@
 #include "spotter/core/arm_state.hpp"
 #include "spotter/core/chunk_record.hpp"
 
-namespace spotter::sim {
+namespace spotter {
 
 /// The action convention of a delta end-effector controller (robosuite's OSC_POSE and the embedded world).
 struct ActionScales {
@@ -134,4 +134,4 @@ class ChunkRecorder {
   std::vector<PerArm> arms_;
 };
 
-}  // namespace spotter::sim
+}  // namespace spotter

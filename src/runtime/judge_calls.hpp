@@ -10,7 +10,7 @@
 #include <optional>
 #include <string>
 
-#include "spotter/runtime/episode_state.hpp"
+#include "episode_state.hpp"
 
 namespace spotter::runtime {
 
@@ -23,12 +23,7 @@ task<std::optional<Reply>> with_retries(EpisodeState& s, EventKind kind, const I
     if (s.supervision_over) co_return std::nullopt;
     const auto id = s.begin(kind, first, last);
     s.trace[id].attempt = attempt;
-    result<Reply> reply;  // assigned below, or the adapter's exception
-    try {
-      reply = co_await call(input);
-    } catch (...) {
-      reply = caught(what);
-    }
+    auto reply = co_await as_value(what, call(input));
     TraceEvent& e = s.end(id);
     if (reply) {
       e.usage = reply->usage;
@@ -38,7 +33,7 @@ task<std::optional<Reply>> with_retries(EpisodeState& s, EventKind kind, const I
       s.mark_cancelled(e);
       co_return std::nullopt;
     }
-    last_error = reply.error_value().describe();
+    last_error = reply.error().describe();
     e.detail = "failed: " + last_error;
     if (attempt < s.config.judge_retry.max_attempts) {
       try {

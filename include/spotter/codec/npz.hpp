@@ -12,7 +12,7 @@
 
 #include "spotter/core/error.hpp"
 
-namespace spotter::policy {
+namespace spotter::npz {
 
 /// The element types the policy protocols use (numpy's bool, uint8, int32, int64, float32, float64).
 enum class DType { boolean, u1, i4, i8, f4, f8 };
@@ -75,4 +75,4 @@ result<std::string> write_npz(const std::vector<NamedArray>& arrays, bool deflat
 /// The named array, or nullptr.
 const Array* find(const std::vector<NamedArray>& arrays, std::string_view name) noexcept;
 
-}  // namespace spotter::policy
+}  // namespace spotter::npz

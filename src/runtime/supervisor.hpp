@@ -15,11 +15,11 @@
 #include <utility>
 #include <vector>
 
+#include "judge_calls.hpp"
+#include "repair_session.hpp"
+#include "screening.hpp"
 #include "spotter/rules/judge_trigger.hpp"
 #include "spotter/rules/repair_rules.hpp"
-#include "spotter/runtime/judge_calls.hpp"
-#include "spotter/runtime/repair_session.hpp"
-#include "spotter/runtime/screening.hpp"
 
 namespace spotter::runtime {
 
@@ -28,10 +28,10 @@ inline std::string refuse_repair(const EpisodeState& s, const Decision& decision
   if (!rules::may_intervene(s.interventions, s.config.repair))
     return fmt::format("intervention budget spent ({} of {})", s.interventions, s.config.repair.max_interventions);
   if (decision.expectation.empty()) return "an intervention must state an expectation for the next window";
-  if (auto ok = rules::check_segment(decision.plan, 0, 0, s.config.repair); !ok) return ok.error_value().message;
+  if (auto ok = rules::check_segment(decision.plan, 0, 0, s.config.repair); !ok) return ok.error().message;
   if (!s.failed_repair_kind.empty())  // (the kind is computed only when a failed one must be compared)
     if (auto ok = rules::check_repair_kind(repair_kind(decision.plan), s.failed_repair_kind); !ok)
-      return ok.error_value().message;
+      return ok.error().message;
   return {};
 }
 

@@ -13,7 +13,7 @@
 #include <memory>
 #include <utility>
 
-#include "spotter/runtime/episode_state.hpp"
+#include "episode_state.hpp"
 
 namespace spotter::runtime {
 
@@ -24,27 +24,16 @@ namespace spotter::runtime {
 inline task<result<ChunkPtr>> run_chunk(EpisodeState& s, int lead, EpisodePart& part) {
   const auto cancelled = [] { return fail(errc::cancelled, "the episode was cancelled"); };
   const int index = s.next_chunk_index++;
-  result<Observation> observation;  // assigned below, or the adapter's exception
-  try {
-    EnvCall call(s, part);
-    observation = co_await s.parts.env.observe();
-  } catch (...) {
-    observation = caught("environment observe()");
-  }
+  auto observation = co_await env_call(s, part, "environment observe()", s.parts.env.observe());
   if (s.cancel_requested()) co_return cancelled();
   if (!observation) {
-    s.end_with(EndReason::env_failure, "observe() failed: " + observation.error_value().describe());
+    s.end_with(EndReason::env_failure, "observe() failed: " + observation.error().describe());
     s.instant(EventKind::env_failure, s.end_detail, index, index);
-    co_return unexpected{observation.error_value()};
+    co_return unexpected{observation.error()};
   }
   const auto inference = s.begin(EventKind::inference, index, index);
   s.trace[inference].lead = lead;
-  result<ActionChunk> chunk;  // assigned below, or the adapter's exception
-  try {
-    chunk = co_await s.parts.policy.infer(*observation, s.config.instruction);
-  } catch (...) {
-    chunk = caught("policy infer()");
-  }
+  auto chunk = co_await as_value("policy infer()", s.parts.policy.infer(*observation, s.config.instruction));
   const duration inferred = s.now();
   s.end_at(inferred, inference);
   if (s.cancel_requested()) {  // abandoned: whatever it returned is never executed
@@ -57,19 +46,13 @@ inline task<result<ChunkPtr>> run_chunk(EpisodeState& s, int lead, EpisodePart& 
                                                   chunk->execute_steps, chunk->horizon()));
   if (!chunk) {
     s.trace[inference].failed = true;  // the span says so too: a deadline or a refused reply gave no chunk
-    s.end_with(EndReason::policy_failure, "infer() failed: " + chunk.error_value().describe());
+    s.end_with(EndReason::policy_failure, "infer() failed: " + chunk.error().describe());
     s.instant(EventKind::policy_failure, s.end_detail, index, index);
-    co_return unexpected{chunk.error_value()};
+    co_return unexpected{chunk.error()};
   }
   chunk->execute_steps = chunk->steps_within(s.remaining_steps());
   const auto execution = s.begin_at(inferred, EventKind::execution, index, index);  // gap-free by construction
-  result<ChunkRecord> record;  // assigned below, or the adapter's exception
-  try {
-    EnvCall call(s, part);
-    record = co_await s.parts.env.execute(*chunk);
-  } catch (...) {
-    record = caught("environment execute()");
-  }
+  auto record = co_await env_call(s, part, "environment execute()", s.parts.env.execute(*chunk));
   if (record && (record->steps() < 0 || record->steps() > chunk->execute_steps))
     record = fail(errc::invalid_reply,
                   fmt::format("execute() reported {} steps for a chunk of {}", record->steps(), chunk->execute_steps));
@@ -79,9 +62,9 @@ inline task<result<ChunkPtr>> run_chunk(EpisodeState& s, int lead, EpisodePart& 
       co_return cancelled();
     }
     s.end(execution);
-    s.end_with(EndReason::env_failure, "execute() failed: " + record.error_value().describe());
+    s.end_with(EndReason::env_failure, "execute() failed: " + record.error().describe());
     s.instant(EventKind::env_failure, s.end_detail, index, index);
-    co_return unexpected{record.error_value()};
+    co_return unexpected{record.error()};
   }
   // A record that came back despite a cancellation (a partial one, or an environment that finished the chunk)
   // counts: those steps ran. It is never sent to the supervisor, so the result lists it as unchecked.
@@ -125,15 +108,10 @@ inline task<void> hold_environment(EpisodeState& s) {
     co_return;
   }
   const auto id = s.begin(EventKind::hold);
-  result<void> held;  // assigned below, or the adapter's exception
-  try {
-    held = co_await s.parts.env.hold();
-  } catch (...) {
-    held = caught("environment hold()");
-  }
+  const auto held = co_await as_value("environment hold()", s.parts.env.hold());
   TraceEvent& e = s.end(id);
   e.failed = !held;
-  e.detail = held ? "the environment holds" : "failed: " + held.error_value().describe();
+  e.detail = held ? "the environment holds" : "failed: " + held.error().describe();
 }
 
 inline task<void> policy_loop(EpisodeState& s) {

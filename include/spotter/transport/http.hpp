@@ -16,7 +16,7 @@
 #include "spotter/core/task.hpp"
 #include "spotter/core/time.hpp"
 
-namespace spotter::vlm {
+namespace spotter::transport {
 
 struct HttpRequest {
   std::string method = "POST";
@@ -72,4 +72,4 @@ class HttpClient {
   std::shared_ptr<Impl> impl_;
 };
 
-}  // namespace spotter::vlm
+}  // namespace spotter::transport

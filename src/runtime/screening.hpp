@@ -7,8 +7,8 @@
 #include <optional>
 #include <string>
 
+#include "episode_state.hpp"
 #include "spotter/rules/screening_rules.hpp"
-#include "spotter/runtime/episode_state.hpp"
 
 namespace spotter::runtime {
 
@@ -25,12 +25,7 @@ inline task<ScreenOutcome> screen(EpisodeState& s, const Window& window) {
     co_return out;
   }
   const auto id = s.begin(EventKind::screening, window.first_index(), window.last_index());
-  result<Screening> screening;  // assigned below, or the adapter's exception
-  try {
-    screening = co_await s.parts.screener->screen(window, s.view());
-  } catch (...) {
-    screening = caught("screener screen()");
-  }
+  auto screening = co_await as_value("screener screen()", s.parts.screener->screen(window, s.view()));
   TraceEvent& e = s.end(id);
   if (!screening && s.supervision_over) {
     s.mark_cancelled(e);
@@ -45,7 +40,7 @@ inline task<ScreenOutcome> screen(EpisodeState& s, const Window& window) {
     e.detail = screening->reason;
     out.screening = std::move(*screening);
   } else {
-    e.detail = "failed: " + screening.error_value().describe();
+    e.detail = "failed: " + screening.error().describe();
   }
   if (out.flag.screening_failed)
     s.instant(EventKind::screener_failure, out.flag.reason, window.first_index(), window.last_index());

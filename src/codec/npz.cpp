@@ -1,6 +1,6 @@
 // .npy and .npz over Debian's libzip. Reading checks every declared size against the limits before inflating, and
 // reads at most the declared size plus one byte, so an archive that lies about its sizes cannot inflate past them.
-#include "spotter/backends/policy/npz.hpp"
+#include "spotter/codec/npz.hpp"
 
 #include <fmt/format.h>
 #include <zip.h>
@@ -12,7 +12,7 @@
 #include <limits>
 #include <memory>
 
-namespace spotter::policy {
+namespace spotter::npz {
 
 std::size_t item_size(DType dtype) noexcept {
   switch (dtype) {
@@ -235,7 +235,7 @@ result<Array> parse_header(std::string_view header, const NpzLimits& limits, boo
     return fail(errc::invalid_input, "the .npy header lacks descr, fortran_order or shape");
   if (*fortran) return fail(errc::invalid_input, "Fortran-order arrays are refused (write them C-contiguous)");
   auto dtype = parse_descr(*descr_text, &big_endian);
-  if (!dtype) return unexpected{dtype.error_value()};
+  if (!dtype) return unexpected{dtype.error()};
   Array a;
   a.dtype = *dtype;
   a.shape = std::move(*shape);
@@ -405,8 +405,7 @@ result<std::vector<NamedArray>> read_npz(std::string_view archive, const NpzLimi
     bytes.resize(got);
     const std::string_view file_view = bytes;
     auto array = parse_npy_from(file_view, limits, &bytes);
-    if (!array)
-      return fail(errc::invalid_input, fmt::format("'{}': {}", std::string(name), array.error_value().message));
+    if (!array) return fail(errc::invalid_input, fmt::format("'{}': {}", std::string(name), array.error().message));
     arrays.push_back(NamedArray{std::string(name), std::move(*array)});
   }
   return arrays;
@@ -466,4 +465,4 @@ const Array* find(const std::vector<NamedArray>& arrays, std::string_view name) 
   return nullptr;
 }
 
-}  // namespace spotter::policy
+}  // namespace spotter::npz

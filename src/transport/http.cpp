@@ -1,9 +1,9 @@
 // libcurl multi driven by Asio: curl tells which sockets to watch (CURLMOPT_SOCKETFUNCTION) and when to time
 // out (CURLMOPT_TIMERFUNCTION); Asio waits and calls curl_multi_socket_action. Curl is never called from inside
 // a curl callback (Debian's 7.88 refuses that): the callbacks only arm Asio waits and timers.
-#include "spotter/backends/vlm/http.hpp"
+#include "spotter/transport/http.hpp"
 
-#include "spotter/backends/vlm/url.hpp"
+#include "spotter/transport/url.hpp"
 
 #include <curl/curl.h>
 #include <fmt/format.h>
@@ -20,7 +20,7 @@
 #include <mutex>
 #include <unordered_map>
 
-namespace spotter::vlm {
+namespace spotter::transport {
 namespace {
 
 void global_init() {
@@ -357,7 +357,7 @@ HttpClient::~HttpClient() {
 
 task<result<HttpResponse>> HttpClient::send(HttpRequest request) {
   auto started = impl_->start(std::move(request));
-  if (!started) co_return unexpected{started.error_value()};
+  if (!started) co_return unexpected{started.error()};
   auto transfer = std::move(*started);
   while (!transfer->outcome) {
     asio::error_code ec;
@@ -379,4 +379,4 @@ void HttpClient::cancel_all() {
 std::size_t HttpClient::in_flight() const noexcept { return impl_->transfers.size(); }
 std::size_t HttpClient::connections_opened() const noexcept { return impl_->opened; }
 
-}  // namespace spotter::vlm
+}  // namespace spotter::transport

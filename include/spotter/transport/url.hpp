@@ -9,7 +9,7 @@
 
 #include "spotter/core/error.hpp"
 
-namespace spotter::vlm {
+namespace spotter::transport {
 
 /// A URL fit to print: `user:pass@` becomes `***@`, a query string `?***`, a fragment is dropped.
 inline std::string redact_url(std::string_view url) {
@@ -72,4 +72,4 @@ inline std::optional<std::string> plain_http_key_warning(std::string_view url, b
                      redact_url(url));
 }
 
-}  // namespace spotter::vlm
+}  // namespace spotter::transport

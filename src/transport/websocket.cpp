@@ -1,6 +1,6 @@
 // RFC 6455 client framing on an Asio TCP socket. Every operation runs under a deadline: a steady timer that aborts
 // the socket when it fires (the pending read or write then fails and the operation reports a timeout).
-#include "spotter/backends/policy/websocket.hpp"
+#include "spotter/transport/websocket.hpp"
 
 #include <fmt/format.h>
 #include <openssl/sha.h>
@@ -26,7 +26,7 @@
 #pragma GCC diagnostic ignored "-Wmismatched-new-delete"
 #endif
 
-namespace spotter::policy {
+namespace spotter::transport {
 
 result<WsUrl> parse_ws_url(std::string_view url) {
   if (url.starts_with("wss://"))
@@ -137,7 +137,7 @@ task<result<void>> fill(WebSocket::State& s, std::size_t n, std::string_view doi
     s.inbox.resize(old + got);
     if (ec) co_return unexpected{io_error(s, doing, ec)};
   }
-  co_return result<void>{};
+  co_return ok();
 }
 
 /// A close frame's payload: the status code, big-endian (no reason text).
@@ -159,7 +159,7 @@ task<result<void>> read_payload(WebSocket::State& s, std::size_t n, std::string&
   if (out.capacity() < old + n)  // doubling, but never past the limit (checked before the frame is read)
     out.reserve(std::min(std::max(old + n, 2 * out.capacity()), std::max(old + n, s.options.max_message_bytes)));
   out.append(take(s, buffered));
-  if (buffered == n) co_return result<void>{};
+  if (buffered == n) co_return ok();
   out.resize(old + n);
   asio::error_code ec;
   co_await asio::async_read(s.socket, asio::buffer(out.data() + old + buffered, n - buffered),
@@ -168,7 +168,7 @@ task<result<void>> read_payload(WebSocket::State& s, std::size_t n, std::string&
     out.resize(old + buffered);
     co_return unexpected{io_error(s, "reading a frame", ec)};
   }
-  co_return result<void>{};
+  co_return ok();
 }
 
 task<result<void>> write_frame(WebSocket::State& s, std::uint8_t op, std::string_view payload) {
@@ -196,7 +196,7 @@ task<result<void>> write_frame(WebSocket::State& s, std::uint8_t op, std::string
   asio::error_code ec;
   co_await asio::async_write(s.socket, asio::buffer(frame), asio::redirect_error(asio::use_awaitable, ec));
   if (ec) co_return unexpected{io_error(s, "sending a frame", ec)};
-  co_return result<void>{};
+  co_return ok();
 }
 
 }  // namespace
@@ -220,7 +220,7 @@ bool WebSocket::has_unread_input() const noexcept {
 task<result<std::unique_ptr<WebSocket>>> WebSocket::connect(asio::any_io_executor executor, std::string url,
                                                             WsOptions options, deadline until) {
   auto parsed = parse_ws_url(url);
-  if (!parsed) co_return unexpected{parsed.error_value()};
+  if (!parsed) co_return unexpected{parsed.error()};
   auto state = std::make_shared<State>(executor);
   state->options = std::move(options);
   state->peer = fmt::format("ws://{}:{}", parsed->host, parsed->port);
@@ -259,7 +259,7 @@ task<result<std::unique_ptr<WebSocket>>> WebSocket::connect(asio::any_io_executo
       co_return fail(errc::invalid_reply, fmt::format("{}: the handshake answer is longer than 16 KB", state->peer));
     if (auto got = co_await fill(*state, state->inbox.size() - state->consumed + 1, "reading the handshake answer");
         !got)
-      co_return unexpected{got.error_value()};
+      co_return unexpected{got.error()};
   }
   const std::string head = state->inbox.substr(0, head_end);
   state->consumed = head_end + 4;
@@ -314,7 +314,7 @@ task<result<WsMessage>> WebSocket::receive(deadline until) {
     co_return fail(errc::invalid_reply, fmt::format("{}: {} (closed with {})", s.peer, what, code));
   };
   for (;;) {
-    if (auto got = co_await fill(s, 2, "reading a frame"); !got) co_return unexpected{got.error_value()};
+    if (auto got = co_await fill(s, 2, "reading a frame"); !got) co_return unexpected{got.error()};
     const std::string_view head = take(s, 2);
     const auto b0 = static_cast<std::uint8_t>(head[0]), b1 = static_cast<std::uint8_t>(head[1]);
     const bool fin = (b0 & 0x80) != 0;
@@ -324,7 +324,7 @@ task<result<WsMessage>> WebSocket::receive(deadline until) {
     std::uint64_t length = b1 & 0x7f;
     if (length == 126 || length == 127) {
       const std::size_t bytes = length == 126 ? 2 : 8;
-      if (auto got = co_await fill(s, bytes, "reading a frame"); !got) co_return unexpected{got.error_value()};
+      if (auto got = co_await fill(s, bytes, "reading a frame"); !got) co_return unexpected{got.error()};
       const std::string_view ext = take(s, bytes);
       length = 0;
       for (const char c : ext) length = length << 8 | static_cast<std::uint8_t>(c);
@@ -351,17 +351,17 @@ task<result<WsMessage>> WebSocket::receive(deadline until) {
         message.text = op == text_frame;
       }
       if (auto got = co_await read_payload(s, static_cast<std::size_t>(length), message.payload); !got)
-        co_return unexpected{got.error_value()};
+        co_return unexpected{got.error()};
       if (!fin) continue;
       if (message.text && !valid_utf8(message.payload))
         co_return co_await protocol_error(1007, "a text message is not valid UTF-8");
       co_return message;
     }
     if (auto got = co_await fill(s, static_cast<std::size_t>(length), "reading a frame"); !got)
-      co_return unexpected{got.error_value()};
+      co_return unexpected{got.error()};
     const std::string_view payload = take(s, static_cast<std::size_t>(length));
     if (op == ping) {
-      if (auto sent = co_await write_frame(s, pong, payload); !sent) co_return unexpected{sent.error_value()};
+      if (auto sent = co_await write_frame(s, pong, payload); !sent) co_return unexpected{sent.error()};
       continue;
     }
     if (op == pong) continue;
@@ -396,4 +396,4 @@ task<void> WebSocket::close(int code, deadline until) {
   abort();
 }
 
-}  // namespace spotter::policy
+}  // namespace spotter::transport

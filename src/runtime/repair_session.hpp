@@ -18,10 +18,10 @@
 #include <utility>
 #include <vector>
 
+#include "judge_calls.hpp"
+#include "policy_loop.hpp"
+#include "screening.hpp"
 #include "spotter/rules/repair_rules.hpp"
-#include "spotter/runtime/judge_calls.hpp"
-#include "spotter/runtime/policy_loop.hpp"
-#include "spotter/runtime/screening.hpp"
 
 namespace spotter::runtime {
 
@@ -42,7 +42,7 @@ class RepairSession final : public RepairContext {
   task<result<ChunkPtr>> act_chunk() override {
     if (s_.should_end()) co_return fail(errc::budget_exhausted, "the episode has ended; no act chunk was run");
     auto chunk = co_await run_chunk(s_, 0, s_.supervisor_part);
-    if (!chunk) co_return unexpected{chunk.error_value()};
+    if (!chunk) co_return unexpected{chunk.error()};
     s_.history.push_back(*chunk);
     segment_steps += (*chunk)->steps();
     co_return *chunk;
@@ -57,7 +57,7 @@ class RepairSession final : public RepairContext {
 /// What a segment's span says: its control steps and why it stopped (or how it failed).
 inline void describe_segment(TraceEvent& e, const result<SegmentReport>& report) {
   if (!report) {
-    e.detail = "failed: " + report.error_value().describe();
+    e.detail = "failed: " + report.error().describe();
   } else {
     e.steps = report->control_steps;
     e.detail = std::string(to_string(report->stop));
@@ -92,19 +92,14 @@ inline task<void> repair_session(EpisodeState& s, Decision decision, bool at_gat
   int primitives_used = 0;
   for (int index = 0; !s.supervision_over; ++index) {
     if (auto ok = rules::check_segment(segment, index, primitives_used, s.config.repair); !ok) {
-      s.instant(EventKind::plan_rejected, ok.error_value().message);
+      s.instant(EventKind::plan_rejected, ok.error().message);
       break;
     }
     // The segment through the repair executor, as a span (inline: no coroutine frame of its own).
     const auto segment_span = s.begin(EventKind::repair_segment);
     session.segment_steps = 0;
-    result<SegmentReport> report;  // assigned below, or the adapter's exception
-    try {
-      EnvCall motion(s, s.supervisor_part);
-      report = co_await s.parts.repairer->execute(segment, session);
-    } catch (...) {
-      report = caught("repair executor execute()");
-    }
+    auto report = co_await env_call(s, s.supervisor_part, "repair executor execute()",
+                                    s.parts.repairer->execute(segment, session));
     TraceEvent& segment_event = s.end(segment_span);
     describe_segment(segment_event, report);
     if (!report && s.cancel_requested()) {  // stopped mid-segment
@@ -125,16 +120,10 @@ inline task<void> repair_session(EpisodeState& s, Decision decision, bool at_gat
     if (report->stop == StopReason::hand_back) break;
     if (index + 1 >= s.config.repair.max_segments) break;  // the segment budget is spent: hand back
     if (s.supervision_over) break;
-    result<Observation> checkpoint;  // assigned below, or the adapter's exception
-    try {
-      EnvCall look(s, s.supervisor_part);
-      checkpoint = co_await s.parts.env.observe();
-    } catch (...) {
-      checkpoint = caught("environment observe()");
-    }
+    auto checkpoint = co_await env_call(s, s.supervisor_part, "environment observe()", s.parts.env.observe());
     if (s.supervision_over) break;
     if (!checkpoint) {
-      s.end_with(EndReason::env_failure, "observe() failed: " + checkpoint.error_value().describe());
+      s.end_with(EndReason::env_failure, "observe() failed: " + checkpoint.error().describe());
       s.instant(EventKind::env_failure, s.end_detail);
       break;
     }

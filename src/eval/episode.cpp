@@ -1,0 +1,451 @@
+// One episode of one arm: the world the config names, the policy and the supervisor from their factories, the
+// baselines' stand-ins on their arms, the trace streamed as it runs, the result line.
+#include "episode.hpp"
+
+#include <fmt/format.h>
+#include <fmt/ranges.h>
+
+#include <fcntl.h>
+#include <unistd.h>
+
+#include <asio/bind_cancellation_slot.hpp>
+#include <asio/cancellation_signal.hpp>
+#include <asio/co_spawn.hpp>
+#include <asio/detached.hpp>
+#include <asio/post.hpp>
+#include <asio/steady_timer.hpp>
+#include <asio/this_coro.hpp>
+#include <asio/use_awaitable.hpp>
+
+#include <cerrno>
+#include <condition_variable>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <set>
+#include <thread>
+
+#include "spotter/backends/latency/latency.hpp"
+#include "spotter/backends/policy/http_npz_policy.hpp"
+#include "spotter/backends/policy/openpi_policy.hpp"
+#include "spotter/backends/policy/scripted_tabletop_policy.hpp"
+#include "spotter/backends/sim/tabletop_env.hpp"
+#include "spotter/backends/simservice/remote_env.hpp"
+#include "spotter/backends/vlm/chat.hpp"
+#include "spotter/codec/trace_jsonl.hpp"
+#include "spotter/eval/backends.hpp"
+#include "spotter/io/read_file.hpp"
+#include "spotter/primitives/executor.hpp"
+#include "spotter/runtime/adapters.hpp"
+#include "spotter/runtime/clock.hpp"
+#include "spotter/runtime/run.hpp"
+#include "spotter/runtime/run_episode.hpp"
+#include "spotter/transport/url.hpp"
+#include "spotter/version.hpp"
+namespace spotter::eval::detail {
+
+result<std::string> configured_key(std::string_view section, const std::string& env, const std::string& file) {
+  if (file.empty() && !env.empty()) {
+    const char* value = std::getenv(env.c_str());
+    if (value == nullptr || *value == '\0')
+      return fail(errc::invalid_input, fmt::format("{}.key_env names {}, which is not set", section, env));
+  }
+  return vlm::load_api_key(env, file);
+}
+result<std::string> api_key(const VlmSettings& v) { return configured_key("supervisor", v.key_env, v.key_file); }
+result<std::string> policy_api_key(const PolicySettings& p) { return configured_key("policy", p.key_env, ""); }
+
+// ---- the baselines' stand-ins ---------------------------------------------------------------------------------
+
+/// The fixed retry of the screener-retry and oracle-retry arms: no judge; on a call, retreat to the pre-grasp
+/// pose, open, hand back. A verification cannot tell (nothing looks).
+struct FixedRetryJudge {
+  task<result<Decision>> decide(const JudgeInput& in) {
+    Decision d;
+    if (in.mode == JudgeMode::verification) {
+      d.expectation_check = ExpectationOutcome::cannot_tell;
+      d.diagnosis = "fixed retry: no judge to verify";
+      co_return d;
+    }
+    d.verdict = Verdict::intervene;
+    d.diagnosis = "fixed retry on a flag";
+    d.expectation = "the next window is not flagged";
+    d.plan.steps.push_back(Step{Retreat{RetreatTarget::pregrasp_anchor}});
+    d.plan.steps.push_back(Step{SetGripper{GripperCommand::open}});
+    d.plan.steps.push_back(Step{HandBack{}});
+    co_return d;
+  }
+  task<result<Review>> review(const ReviewInput&) { co_return Review{}; }
+};
+
+/// PRIVILEGED (oracle-retry only): flags a window when the simulator's state says the grasp failed — the gripper
+/// of the arm that carries the task's object closed without it. It reads the simulator's state (on the world's own
+/// thread in-process, on the oracle port of a simulator service).
+class OracleDetector {
+ public:
+  OracleDetector(const sim::TaskSpec& task, policy::ScriptedTabletopPolicy::TruthSource truth)
+      : task_(task), truth_(std::move(truth)) {}
+  task<result<Screening>> screen(const Window&, const EpisodeView&) {
+    result<policy::TabletopTruth> truth = co_await truth_();
+    if (!truth) co_return unexpected{truth.error()};
+    // The arm that carries the task's object: the right one (arm 1) on the bimanual task.
+    const policy::TabletopTruth carrier = truth->seen_by(task_.arms == 2 ? 1 : 0);
+    const bool failed =
+        task_.kind == sim::TaskKind::pick_place && carrier.gripper_command > 0 && !carrier.holds(task_.object);
+    Screening s;
+    s.risk = failed ? 9 : 0;
+    s.reason = failed ? "ground truth: the gripper closed without the object" : "ground truth: no failure";
+    co_return s;
+  }
+
+ private:
+  const sim::TaskSpec& task_;
+  policy::ScriptedTabletopPolicy::TruthSource truth_;
+};
+
+ResultLine line_of(const EpisodeId& id, Arm arm, bool success, const EpisodeResult& r, const Trace& trace,
+                   const std::string& config_hash) {
+  ResultLine l;
+  l.task = id.task;
+  l.seed = id.seed;
+  l.episode = id.episode;
+  l.arm = arm;
+  l.privileged = privileged(arm);
+  l.success = success;
+  l.end = std::string(to_string(r.end_reason));
+  l.end_detail = r.end_detail;
+  l.steps = r.steps_used;
+  l.wall_s = r.summary.wall_s;
+  l.sync_equivalent_s = r.summary.sync_equivalent_s;
+  l.interventions = r.interventions;
+  l.judge_calls = r.summary.judge_calls;
+  l.judge_attempts = r.summary.judge_attempts;
+  l.http_attempts = r.summary.http_attempts;
+  l.http_failures = r.summary.http_failures;
+  for (const auto& e : trace.events()) {
+    // A window counts as screened when its screening came back, not when the episode's end cut it short.
+    if (e.kind == EventKind::screening && !e.cancelled) ++l.screened_windows;
+    if (e.kind == EventKind::judge_call || e.kind == EventKind::review_call) l.model_s += to_seconds(e.length());
+    if (e.kind == EventKind::screening) l.screen_s += to_seconds(e.length());
+    if (e.kind == EventKind::verdict && e.detail.rfind("intervene", 0) == 0 && e.steps > 0) ++l.stale_ivs;
+  }
+  l.stale_steps = r.summary.stale_steps_total;
+  l.tokens = r.summary.tokens;
+  l.unchecked_chunks = static_cast<int>(r.unchecked_chunks.size());
+  l.inferences = r.summary.inferences;
+  l.inference_s = r.summary.inference_s;
+  l.inference_server_s = r.summary.inference_server_s;
+  l.spotter = version_string;
+  l.config = config_hash;
+  return l;
+}
+
+/// Whether an episode was cut short by a server's transport (a simulator service or a policy server that went
+/// away or timed out) rather than by the policy or the world. A VLM server's failures never end an episode (a
+/// screening that fails counts as a flag, a judge that fails hands back): they are in the trace's attempts.
+bool infrastructure_failure(const EvalConfig& c, const EpisodeResult& r) {
+  if (r.end_reason != EndReason::policy_failure && r.end_reason != EndReason::env_failure) return false;
+  const bool remote = c.world.kind == WorldKind::remote || c.policy.kind != PolicyKind::scripted;
+  const bool transport = r.end_detail.find("failed: unavailable: ") != std::string::npos ||
+                         r.end_detail.find("failed: timeout: ") != std::string::npos;
+  return remote && transport;
+}
+
+/// Streams an episode's trace to a file as the episode runs: one line per completed event (one write each, with
+/// its sequence number "seq"), so that a run killed mid-episode keeps what happened up to the kill. The whole
+/// trace replaces it when the episode is written.
+class TraceStream {
+ public:
+  TraceStream(const std::string& path, std::string episode) : episode_(std::move(episode)) {
+    fd_ = ::open(path.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+  }
+  ~TraceStream() {
+    if (fd_ >= 0) ::close(fd_);
+  }
+  TraceStream(const TraceStream&) = delete;
+  TraceStream& operator=(const TraceStream&) = delete;
+
+  /// Writes the events completed since the last call (spans once they have ended).
+  void operator()(const Trace& trace) {
+    if (fd_ < 0) return;
+    const auto& events = trace.events();
+    std::erase_if(open_, [&](std::size_t i) {
+      if (events[i].open) return false;
+      write(i, events[i]);
+      return true;
+    });
+    for (; next_ < events.size(); ++next_)
+      if (events[next_].open)
+        open_.push_back(next_);
+      else
+        write(next_, events[next_]);
+  }
+
+ private:
+  void write(std::size_t seq, const TraceEvent& event) {
+    std::string line = fmt::format("{{\"seq\":{},", seq) + to_json(event, episode_).substr(1) + "\n";
+    if (::write(fd_, line.data(), line.size()) != static_cast<ssize_t>(line.size())) {
+      ::close(fd_);  // a full disk: the stream stops (the final trace write reports the error)
+      fd_ = -1;
+    }
+  }
+  int fd_ = -1;
+  std::string episode_;
+  std::size_t next_ = 0;
+  std::vector<std::size_t> open_;  // spans still running
+};
+
+/// The episode, armed for cancellation once its coroutine runs (a signal emitted before a spawned coroutine has
+/// started is lost in Asio 1.22, and the spawn never completes).
+task<EpisodeResult> armed_episode(task<EpisodeResult> episode, InFlight& in_flight,
+                                  std::shared_ptr<InFlight::Entry> entry) {
+  in_flight.arm(co_await asio::this_coro::executor, entry);
+  co_return co_await std::move(episode);
+}
+
+/// An episode that the run can cancel (its second SIGINT, its deadline), in a coroutine of its own: only
+/// run_episode sees the cancellation, not the harness around it.
+task<result<EpisodeResult>> cancellable(task<EpisodeResult> episode, InFlight* in_flight) {
+  if (in_flight == nullptr) co_return co_await std::move(episode);
+  auto entry = std::make_shared<InFlight::Entry>();
+  struct Disarm {  // whatever way the episode ends, a later cancellation must not reach a dead executor
+    InFlight& in_flight;
+    std::shared_ptr<InFlight::Entry> entry;
+    ~Disarm() { in_flight.disarm(entry); }
+  } disarm{*in_flight, entry};
+  auto executor = co_await asio::this_coro::executor;
+  auto armed = armed_episode(std::move(episode), *in_flight, entry);
+  co_return co_await asio::co_spawn(executor, std::move(armed),
+                                    asio::bind_cancellation_slot(entry->signal.slot(), asio::use_awaitable));
+}
+
+/// What an episode needs of its world besides the Environment: the harness's success predicate, the scripted
+/// stand-in's privileged reads and the camera models a VLM's montage is cropped with.
+struct WorldHooks {
+  policy::ScriptedTabletopPolicy::TruthSource policy_truth;    // what the scripted stand-in reads each chunk
+  policy::ScriptedTabletopPolicy::TruthSource detector_truth;  // what the oracle-retry arm's detector reads
+  std::function<bool()> succeeded;                             // the termination predicate, between steps
+  std::function<task<result<bool>>()> final_success;           // the score, once the episode has ended
+  ExecutorLimits limits;                                       // where repairs may move, the empty-grasp threshold
+  std::vector<CameraInfo> cameras;                             // what a VLM judge is told it sees
+};
+
+/// One episode of one arm on `env`, on `clock` (a VirtualClock, or a RealClock with VLM or policy servers).
+template <class Clock, class Env>
+task<result<EpisodeRecord>> episode_on(Clock& clock, const EvalConfig& c, const std::string& hash, const EpisodeId& id,
+                                       Arm arm, const sim::TaskSpec& spec, std::uint64_t env_seed, Env& env,
+                                       WorldHooks& hooks, const Services& services, const std::string& stream_path,
+                                       InFlight* cancel) {
+  const latency::Profile profile = make_latency_profile(c.latency);
+  const EpisodeConfig config = episode_config(c, arm, spec.id, spec.instruction, spec.official_steps);
+  auto done = [&] { return hooks.succeeded(); };
+
+  EpisodeRecord record;
+  const PolicyRequest policy_request{.task = spec,
+                                     .env_seed = env_seed,
+                                     .session = fmt::format("{}-{}", id.name(), to_string(arm)),
+                                     .preset = preset_of(c.episode.policy),
+                                     .chunk_steps = config.chunk_steps,
+                                     .truth = hooks.policy_truth,
+                                     .trace = record.trace};
+  auto made = make_policy(c.policy, clock, policy_request, services);
+  if (!made) co_return unexpected{made.error()};
+  std::unique_ptr<PolicyBackend> chosen = std::move(*made);
+  latency::DelayedPolicy policy(*chosen, clock, profile.inference, env_seed + 1);
+  std::optional<TraceStream> stream;
+  if (!stream_path.empty()) {
+    stream.emplace(stream_path, id.name());
+    record.trace.on_record([&stream](const Trace& trace) { (*stream)(trace); });
+  }
+  result<EpisodeResult> outcome = fail(errc::adapter_failure, "not run");
+  const Robot robot{.env = env, .policy = policy};
+  if (!supervised(arm)) {
+    auto episode = run_episode(clock, robot, done, config, record.trace);
+    outcome = co_await cancellable(std::move(episode), cancel);
+  } else {
+    // The configured screener and judge; the baselines' stand-ins replace them on their arms.
+    // Named locals, not braced temporaries in the call: g++ 12 fails on those inside a coroutine.
+    SupervisorRequest supervisor_request{.env_seed = env_seed,
+                                         .session = id.name() + " " + std::string(to_string(arm)),
+                                         .context = config.context,
+                                         .layout = {},
+                                         .cameras = hooks.cameras,
+                                         .workspace = hooks.limits.workspace,
+                                         .trace = record.trace};
+    if (c.supervisor.kind == SupervisorKind::vlm) supervisor_request.layout = sim::vlm_montage_layout(env);
+    auto supervisor = make_supervisor(c.supervisor, clock, supervisor_request, services);
+    if (!supervisor) co_return unexpected{supervisor.error()};
+    AnyScreener* screener = &(*supervisor)->screener();
+    AnyJudge* judge = &(*supervisor)->judge();
+    FixedRetryJudge fixed_retry;
+    JudgeRef<FixedRetryJudge> fixed_retry_ref(fixed_retry);
+    OracleDetector oracle_detector(spec, hooks.detector_truth);
+    ScreenerRef<OracleDetector> oracle_detector_ref(oracle_detector);
+    if (arm == Arm::screener_retry || arm == Arm::oracle_retry) judge = &fixed_retry_ref;
+    if (arm == Arm::oracle_retry) screener = &oracle_detector_ref;
+    latency::DelayedScreener delayed_screener(*screener, clock, profile.screener, env_seed + 2);
+    latency::DelayedJudge delayed_judge(*judge, clock, profile.judge, profile.review, env_seed + 3);
+    PrimitiveExecutor<Env> executor(env, hooks.limits);
+    auto episode =
+        run_episode(clock, robot, Supervision{delayed_screener, delayed_judge, executor}, done, config, record.trace);
+    outcome = co_await cancellable(std::move(episode), cancel);
+  }
+  co_await chosen->close();
+  if (stream) {
+    (*stream)(record.trace);
+    record.trace.on_record(nullptr);  // the stream ends with this frame; the record outlives it
+  }
+  if (!outcome) co_return unexpected{outcome.error()};
+  // A server that went away cannot be asked for the outcome either: the line says so, and the rerun will ask. A
+  // cancelled episode's line is never written (the same command runs it again): nothing to ask.
+  const bool infra = infrastructure_failure(c, *outcome);
+  result<bool> success = false;
+  if (!infra && outcome->end_reason != EndReason::cancelled) success = co_await hooks.final_success();
+  if (!success) co_return unexpected{success.error()};
+  record.line = line_of(id, arm, *success, *outcome, record.trace, hash);
+  record.line.infra_failure = infra;
+  co_return record;
+}
+
+/// The harness's view of a remote world: the environment, with the oracle port asked after every chunk and servo
+/// step (what the termination predicate then reads). The supervisor's executor gets this type; it has no success.
+template <class Clock>
+class OracleRefreshingEnv {
+ public:
+  OracleRefreshingEnv(simservice::RemoteEnv<Clock>& env, simservice::RemoteOracle<Clock>& oracle)
+      : env_(env), oracle_(oracle) {}
+  task<result<Observation>> observe() { co_return co_await env_.observe(); }
+  task<result<ChunkRecord>> execute(const ActionChunk& chunk) {
+    auto record = co_await env_.execute(chunk);
+    if (!record) co_return record;
+    if (auto ok = co_await oracle_.refresh(); !ok) co_return unexpected{ok.error()};
+    co_return record;
+  }
+  task<result<std::vector<ArmState>>> servo(const ServoCommand& command) {
+    auto arms = co_await env_.servo(command);
+    if (!arms) co_return arms;
+    if (auto ok = co_await oracle_.refresh(); !ok) co_return unexpected{ok.error()};
+    co_return arms;
+  }
+  task<result<DepthImage>> depth(std::string_view camera) { co_return co_await env_.depth(camera); }
+  result<CameraModel> camera_model(std::string_view camera) { return env_.camera_model(camera); }
+
+ private:
+  simservice::RemoteEnv<Clock>& env_;
+  simservice::RemoteOracle<Clock>& oracle_;
+};
+
+/// The task of a remote world: a built-in one (the embedded world served), or what the service lists.
+result<sim::TaskSpec> remote_task(const simservice::WorldInfo& info, const std::string& id) {
+  if (auto spec = sim::find_task(id); spec && info.truth) return spec;
+  for (const auto& t : info.tasks)
+    if (t.id == id) {
+      sim::TaskSpec spec;
+      spec.id = t.id;
+      spec.instruction = t.instruction;
+      spec.official_steps = t.official_steps;
+      return spec;
+    }
+  return fail(errc::invalid_input, fmt::format("the simulator service at {} has no task \"{}\"", info.simulator, id));
+}
+
+/// One episode of one arm on a simulator service (world.kind = "remote").
+template <class Clock>
+task<result<EpisodeRecord>> remote_episode(Clock& clock, const EvalConfig& c, const std::string& hash,
+                                           const EpisodeId& id, Arm arm, const Services& services,
+                                           const std::string& stream_path, InFlight* cancel) {
+  std::optional<transport::HttpClient> own_http;  // a virtual-clock lane's own: its io_context is the episode's
+  transport::HttpClient& http =
+      services.http != nullptr ? *services.http : own_http.emplace(clock.context().get_executor());
+  const duration timeout = from_seconds(c.world.timeout_s);
+  // A service that cannot be reached before the episode starts stops the run (no line: resume runs it later); one
+  // that fails during the episode ends that episode with env_failure.
+  auto info = co_await simservice::fetch_info(http, clock, c.world.url, timeout);
+  if (!info) co_return unexpected{info.error()};
+  auto spec = remote_task(*info, id.task);
+  if (!spec) co_return unexpected{spec.error()};
+  const std::uint64_t env_seed = sim::environment_seed(id.seed, id.episode);
+  simservice::RemoteOptions options;
+  options.url = c.world.url;
+  options.timeout = timeout;
+  options.record_frames = supervised(arm) || c.policy.kind != PolicyKind::scripted;
+  simservice::RemoteEnv<Clock> env(http, clock, options, *info);
+  simservice::RemoteOracle<Clock> oracle(http, clock, c.world.oracle_url, env.session(), timeout);
+  if (auto opened = co_await env.open(id.task, id.seed, id.episode, options.record_frames); !opened)
+    co_return unexpected{opened.error()};
+  if (auto ok = co_await oracle.refresh(); !ok) {
+    co_await env.close();
+    co_return unexpected{ok.error()};
+  }
+  OracleRefreshingEnv<Clock> harness_env(env, oracle);
+  WorldHooks hooks;
+  const auto truth = [&oracle]() -> task<result<policy::TabletopTruth>> { co_return co_await oracle.truth(); };
+  hooks.policy_truth = truth;
+  hooks.detector_truth = truth;
+  hooks.succeeded = [&oracle] { return oracle.task_succeeded(); };
+  hooks.final_success = [&oracle]() -> task<result<bool>> {
+    auto success = co_await oracle.refresh();
+    co_return success ? *success : false;  // a service gone by now scores the episode as failed (its line says why)
+  };
+  hooks.limits = sim::executor_limits(*spec);
+  hooks.limits.workspace = info->workspace;
+  for (const auto& camera : info->cameras)
+    hooks.cameras.push_back(CameraInfo{camera.name, camera.width, camera.height});
+  auto record =
+      co_await episode_on(clock, c, hash, id, arm, *spec, env_seed, harness_env, hooks, services, stream_path, cancel);
+  co_await env.close();  // best effort: a dead service has no session to close
+  co_return record;
+}
+
+/// One episode of one arm on the in-process tabletop world.
+template <class Clock>
+task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, const std::string& hash,
+                                             const EpisodeId& id, Arm arm, asio::thread_pool& physics,
+                                             const Services& services, std::string stream_path, InFlight* cancel) {
+  if (c.world.kind == WorldKind::remote)
+    co_return co_await remote_episode(clock, c, hash, id, arm, services, stream_path, cancel);
+  auto spec = sim::find_task(id.task);
+  if (!spec) co_return unexpected{spec.error()};
+  const std::uint64_t env_seed = sim::environment_seed(id.seed, id.episode);
+  sim::WorldOptions world_options;
+  world_options.image_px = c.world.image_px;
+  world_options.render = supervised(arm) || c.policy.kind != PolicyKind::scripted;  // a policy server sees the cameras
+  auto created =
+      co_await offload(physics, clock, [&] { return sim::TabletopWorld::create(*spec, env_seed, world_options); });
+  if (!created) co_return unexpected{created.error()};
+  sim::TabletopWorld& world = **created;
+  sim::EnvOptions env_options;
+  env_options.record_frames = supervised(arm) || c.policy.kind != PolicyKind::scripted;
+  sim::TabletopEnv<Clock> env(world, clock, physics, env_options);
+  sim::TabletopOracle oracle(world);
+  WorldHooks hooks;
+  hooks.policy_truth = policy::ScriptedTabletopPolicy::in_process(world);
+  hooks.detector_truth = [&world, &clock, &physics]() -> task<result<policy::TabletopTruth>> {
+    co_return co_await offload(physics, clock, [&world] { return sim::truth_of(world); });
+  };
+  hooks.succeeded = [&oracle] { return oracle.task_succeeded(); };
+  hooks.final_success = [&oracle, &clock, &physics]() -> task<result<bool>> {
+    co_return co_await offload(physics, clock, [&oracle] { return oracle.task_succeeded(); });
+  };
+  hooks.limits = sim::executor_limits(*spec);
+  for (const char* camera : sim::TabletopWorld::cameras)
+    hooks.cameras.push_back(CameraInfo{camera, c.world.image_px, c.world.image_px});
+  auto record =
+      co_await episode_on(clock, c, hash, id, arm, *spec, env_seed, env, hooks, services, stream_path, cancel);
+  // The world (its GL context) goes away on its own thread.
+  co_await offload(physics, clock, [&] { created->reset(); });
+  co_return record;
+}
+
+template task<result<EpisodeRecord>> tabletop_episode(VirtualClock&, const EvalConfig&, const std::string&,
+                                                      const EpisodeId&, Arm, asio::thread_pool&, const Services&,
+                                                      std::string, InFlight*);
+template task<result<EpisodeRecord>> tabletop_episode(RealClock&, const EvalConfig&, const std::string&,
+                                                      const EpisodeId&, Arm, asio::thread_pool&, const Services&,
+                                                      std::string, InFlight*);
+
+}  // namespace spotter::eval::detail
