@@ -3,7 +3,8 @@
 set -euo pipefail
 packages=(build-essential cmake pkg-config libasio-dev libeigen3-dev libfmt-dev catch2 libbenchmark-dev libstb-dev
   libmujoco-dev libosmesa6-dev libqhull-dev libcurl4-openssl-dev libsimdjson-dev libtomlplusplus-dev libcli11-dev
-  libzip-dev libmsgpack-cxx-dev libssl-dev libcpp-httplib-dev libzmq3-dev cppzmq-dev python3 python3-numpy python3-msgpack python3-websockets)
+  libzip-dev libmsgpack-cxx-dev libssl-dev libzmq3-dev cppzmq-dev python3 python3-numpy python3-msgpack python3-websockets
+  slurm-wlm munge)
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
