@@ -219,16 +219,12 @@ if(SPOTTER_INSTALL)
   install(DIRECTORY include/spotter DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
   install(EXPORT spotterTargets NAMESPACE spotter:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/spotter)
   # One export set per component with its own dependencies; the package config finds those it has.
-  foreach(component transport vlm policy simservice)
+  foreach(component transport vlm policy simservice mujoco world_service eval)
     if(TARGET spotter_${component})
       install(TARGETS spotter_${component} EXPORT spotter_${component}Targets)
       install(EXPORT spotter_${component}Targets NAMESPACE spotter:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/spotter)
     endif()
   endforeach()
-  if(TARGET spotter_eval)  # spotter::mujoco, spotter::world_service and spotter::eval
-    install(TARGETS spotter_mujoco spotter_world_service spotter_eval EXPORT spotter_evalTargets)
-    install(EXPORT spotter_evalTargets NAMESPACE spotter:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/spotter)
-  endif()
   configure_package_config_file(cmake/spotterConfig.cmake.in
     ${CMAKE_CURRENT_BINARY_DIR}/spotterConfig.cmake
     INSTALL_DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/spotter)

@@ -129,17 +129,7 @@ figure() {  # $1: name
       echo '$ scripts/bench.sh   # the hand-offs: spotter_bench_{handoff,lead_gate,repair_interrupt}'
       machine
       for scenario in handoff lead_gate repair_interrupt; do bench_run "$scenario"; done
-      /usr/bin/python3 - "$work" <<'PY'
-import json, sys, os
-print("\nframework / bare channel (capacity 1), medians of the same run:")
-for scenario in ("handoff", "lead_gate", "repair_interrupt"):
-    runs = json.load(open(os.path.join(sys.argv[1], scenario + ".json")))["benchmarks"]
-    med = {r["run_name"]: r for r in runs if r.get("aggregate_name") == "median"}
-    fw = next(r for n, r in med.items() if n.startswith("framework/"))
-    ch = next(r for n, r in med.items() if "asio_channel_handoff/capacity:1" in n)
-    print(f"  {scenario:18s} {fw['real_time']:7.0f} ns (p99 {fw.get('p99_ns', 0):6.0f}) vs {ch['real_time']:5.0f} ns"
-          f" (p99 {ch.get('p99_ns', 0):4.0f}): {fw['real_time'] / ch['real_time']:.2f}x")
-PY
+      /usr/bin/python3 "$root/scripts/bench_ratios.py" "$work"
       ;;
     bench-episode-overhead)
       echo '$ scripts/bench.sh   # the whole episode: spotter_bench_episode_overhead'

@@ -4,7 +4,8 @@
 #   scripts/test.sh --quick               the unit tests (ctest label `unit`: core and runtime) for the edit-test loop
 #   scripts/test.sh --sanitize LIST       every component's tests (core, runtime, transport, policy clients, world,
 #                                         simulator service, robot example, evaluation) under -fsanitize=LIST; with
-#                                         thread, the components where threads meet (all but core and world)
+#                                         thread, the components where threads meet (all but the core's value types
+#                                         and the world's own tests; the world's physics thread runs in the eval's)
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 "$root/scripts/install-deps.sh"
@@ -22,7 +23,8 @@ if [[ "${1:-}" == "--sanitize" ]]; then
   build="$root/build-${sanitizers//,/-}"
   cmake -S "$root" -B "$build" -DCMAKE_BUILD_TYPE=Debug -DSPOTTER_WARNINGS_AS_ERRORS=ON \
     -DSPOTTER_SANITIZE="$sanitizers" -DSPOTTER_BUILD_EXAMPLES=ON -DSPOTTER_INSTALL=OFF >/dev/null
-  # TSan where threads meet: the core's value types and the single-threaded world have none (ASan covers them).
+  # TSan where threads meet: not the core's value types, nor the world's own tests (one thread each; the world's
+  # physics thread meets the lanes in the eval tests). ASan covers them.
   threaded=(spotter_runtime_tests spotter_vlm_tests spotter_policy_tests spotter_simservice_tests spotter_robot_tests
     spotter_eval_tests)
   targets=("${threaded[@]}")
@@ -32,20 +34,16 @@ if [[ "${1:-}" == "--sanitize" ]]; then
   export LSAN_OPTIONS="suppressions=$root/tests/sanitizers/lsan.supp:print_suppressions=0"
   export TSAN_OPTIONS="halt_on_error=1:second_deadlock_stack=1:suppressions=$root/tests/sanitizers/tsan.supp"
   export LP_NUM_THREADS=0  # llvmpipe renders on the calling thread: no uninstrumented Mesa threads
-  run() { if [[ " ${targets[*]} " == *" $1 "* ]]; then "$build/tests/$1" "${@:2}"; fi; }
-  run spotter_core_tests
-  run spotter_runtime_tests
-  run spotter_vlm_tests
-  run spotter_policy_tests  # the NPZ codec, WebSocket framing and both policy clients
-  # The counted repair and perception surveys (~60 rendered episodes) run in the full suite; their code (policy,
-  # perception, judge, executor) runs here in the other supervised episodes.
-  run spotter_sim_tests "~[repair]~[perception]"
-  run spotter_simservice_tests  # the simulator-service protocol: served world, Python server, client
-  run spotter_robot_tests  # the Franka example adapter against its ZeroMQ bridge's loopback fake
-  # The evaluation: lanes as threads (each its own world, GL context and io_context) and as coroutines against a
-  # loopback VLM server; the spotter program killed and interrupted at random points, instrumented too.
-  # Every shipped config's one-episode run is in the full suite; the code it runs is in the other cases here.
-  run spotter_eval_tests "~[configs]"
+  # Every case of the built executables, two at a time: the core, the runtime, the transport and VLM clients, the
+  # NPZ codec, WebSocket framing and both policy clients, the world, the simulator-service protocol (served world,
+  # Python server, client), the Franka adapter against its bridge's loopback fake, the evaluation (lanes as threads,
+  # each its own world, GL context and io_context, and as coroutines against a loopback VLM server; the spotter
+  # program killed and interrupted at random points, instrumented too). The cases labelled slow (the counted repair
+  # and perception surveys, every shipped config's one-episode run) run in the full suite; the code they run runs
+  # here in the other cases.
+  selected=$(IFS='|' && echo "${targets[*]}")
+  ctest --test-dir "$build" --output-on-failure --no-tests=error -j"$jobs" -L '^(unit|integration)$' \
+    -R "^(${selected}):"
   echo "sanitizers ($sanitizers): ${targets[*]} clean"
   exit 0
 fi

@@ -88,6 +88,11 @@ if(SPOTTER_BUILD_TESTS)
            ${CMAKE_COMMAND} "-DCOMMAND=$<TARGET_FILE:spotter_cli>;run;${tiny}" -DEXIT=2
            "-DREGEX=SLURM_ARRAY_TASK_ID=7 is in an array that starts at 7.*pass --shard 7/N"
            -P ${CMAKE_CURRENT_SOURCE_DIR}/expect.cmake)
+  # An array with a gap (`--array=0,5`): its count is not the run's shard count.
+  add_test(NAME cli_slurm_array_with_gap COMMAND ${CMAKE_COMMAND} -E env SLURM_ARRAY_TASK_ID=5
+           SLURM_ARRAY_TASK_MIN=0 SLURM_ARRAY_TASK_MAX=5 SLURM_ARRAY_TASK_COUNT=2
+           ${CMAKE_COMMAND} "-DCOMMAND=$<TARGET_FILE:spotter_cli>;run;${tiny}" -DEXIT=2
+           "-DREGEX=the array 0..5 has 2 tasks, not 6" -P ${CMAKE_CURRENT_SOURCE_DIR}/expect.cmake)
   add_test(NAME cli_indexed_job_needs_count COMMAND ${CMAKE_COMMAND} -E env JOB_COMPLETION_INDEX=0
            ${CMAKE_COMMAND} "-DCOMMAND=$<TARGET_FILE:spotter_cli>;run;${tiny}" -DEXIT=2
            "-DREGEX=set SPOTTER_SHARD_COUNT" -P ${CMAKE_CURRENT_SOURCE_DIR}/expect.cmake)

@@ -3,9 +3,11 @@
 //   spotter run --config FILE.toml [--set FILE] [--arms A,B] [--out DIR] [--lanes L] [--shard i/n] [--only SEL]
 //               [--print-config] [--no-traces] [--quiet]
 //   spotter summary PATH...          results files, or directories holding them (shards included)
-//   spotter plan check [--as decision|verification|review|plan] [--cameras ...] [--robot-arms N] [--workspace ...]
-//   FILE|- spotter plan interface | plan schema spotter arms                     the arms, one line each spotter
-//   --version
+//   spotter plan check [--as decision|verification|review|plan] [--cameras ...] [--robot-arms N]
+//                      [--workspace ...] FILE|-
+//   spotter plan interface | plan schema
+//   spotter arms                     the arms, one line each
+//   spotter --version
 //
 // Exit codes: 0 ok, 1 the run failed (or was interrupted, or a plan was rejected), 2 bad usage, config or set.
 #include <fmt/format.h>
@@ -176,7 +178,8 @@ result<Shard> shard_from(const std::string& flag) {
     return v == nullptr ? "" : v;
   };
   if (const std::string id = env("SLURM_ARRAY_TASK_ID"); !id.empty()) {
-    const std::string count = env("SLURM_ARRAY_TASK_COUNT"), min = env("SLURM_ARRAY_TASK_MIN");
+    const std::string count = env("SLURM_ARRAY_TASK_COUNT"), min = env("SLURM_ARRAY_TASK_MIN"),
+                      max = env("SLURM_ARRAY_TASK_MAX");
     const auto task = strict_integer(id, 0, 1'000'000'000);
     const auto first = min.empty() ? std::optional<long long>(0) : strict_integer(min, 0, 1'000'000'000);
     if (!task || !first || *task < *first)
@@ -188,9 +191,16 @@ result<Shard> shard_from(const std::string& flag) {
                   fmt::format("SLURM_ARRAY_TASK_ID={} is in an array that starts at {}, not 0 (a rerun of some "
                               "shards?): its SLURM_ARRAY_TASK_COUNT={} is not the run's shard count; pass --shard {}/N",
                               id, min, count, id));
+    // `--array=0,5` is an array of two with a gap: neither 0/2 nor 5/2 is what was meant.
+    const auto last = max.empty() ? std::nullopt : strict_integer(max, 0, 1'000'000'000);
+    const auto n = strict_integer(count, 1, 1'000'000);
+    if (last && n && *last + 1 != *n)
+      return fail(errc::invalid_input,
+                  fmt::format("SLURM_ARRAY_TASK_ID={}: the array 0..{} has {} tasks, not {}: submit --array=0-N, or "
+                              "pass --shard {}/N",
+                              id, max, count, *last + 1, id));
     return parse(std::to_string(*task), count,
-                 fmt::format("SLURM_ARRAY_TASK_ID={} of SLURM_ARRAY_TASK_COUNT={} is not a shard (use --array=0-N or "
-                             "a contiguous range)",
+                 fmt::format("SLURM_ARRAY_TASK_ID={} of SLURM_ARRAY_TASK_COUNT={} is not a shard (submit --array=0-N)",
                              id, count));
   }
   if (const std::string index = env("JOB_COMPLETION_INDEX"); !index.empty()) {

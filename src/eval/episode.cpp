@@ -278,21 +278,24 @@ task<result<EpisodeRecord>> episode_on(Clock& clock, const EvalConfig& c, const 
                                          .trace = record.trace};
     if (c.supervisor.kind == SupervisorKind::vlm) supervisor_request.layout = sim::vlm_montage_layout(env);
     auto supervisor = make_supervisor(c.supervisor, clock, supervisor_request, services);
-    if (!supervisor) co_return unexpected{supervisor.error()};
-    AnyScreener* screener = &(*supervisor)->screener();
-    AnyJudge* judge = &(*supervisor)->judge();
-    FixedRetryJudge fixed_retry;
-    JudgeRef<FixedRetryJudge> fixed_retry_ref(fixed_retry);
-    OracleDetector oracle_detector(spec, hooks.detector_truth);
-    ScreenerRef<OracleDetector> oracle_detector_ref(oracle_detector);
-    if (arm == Arm::screener_retry || arm == Arm::oracle_retry) judge = &fixed_retry_ref;
-    if (arm == Arm::oracle_retry) screener = &oracle_detector_ref;
-    latency::DelayedScreener delayed_screener(*screener, clock, profile.screener, env_seed + 2);
-    latency::DelayedJudge delayed_judge(*judge, clock, profile.judge, profile.review, env_seed + 3);
-    PrimitiveExecutor<Env> executor(env, hooks.limits);
-    auto episode =
-        run_episode(clock, robot, Supervision{delayed_screener, delayed_judge, executor}, done, config, record.trace);
-    outcome = co_await cancellable(std::move(episode), cancel);
+    if (supervisor) {
+      AnyScreener* screener = &(*supervisor)->screener();
+      AnyJudge* judge = &(*supervisor)->judge();
+      FixedRetryJudge fixed_retry;
+      JudgeRef<FixedRetryJudge> fixed_retry_ref(fixed_retry);
+      OracleDetector oracle_detector(spec, hooks.detector_truth);
+      ScreenerRef<OracleDetector> oracle_detector_ref(oracle_detector);
+      if (arm == Arm::screener_retry || arm == Arm::oracle_retry) judge = &fixed_retry_ref;
+      if (arm == Arm::oracle_retry) screener = &oracle_detector_ref;
+      latency::DelayedScreener delayed_screener(*screener, clock, profile.screener, env_seed + 2);
+      latency::DelayedJudge delayed_judge(*judge, clock, profile.judge, profile.review, env_seed + 3);
+      PrimitiveExecutor<Env> executor(env, hooks.limits);
+      auto episode =
+          run_episode(clock, robot, Supervision{delayed_screener, delayed_judge, executor}, done, config, record.trace);
+      outcome = co_await cancellable(std::move(episode), cancel);
+    } else {
+      outcome = unexpected{supervisor.error()};  // the policy is closed and the trace flushed all the same
+    }
   }
   co_await chosen->close();
   if (stream) {
@@ -425,7 +428,7 @@ task<result<EpisodeRecord>> tabletop_episode(Clock& clock, const EvalConfig& c, 
   WorldHooks hooks;
   hooks.policy_truth = policy::ScriptedTabletopPolicy::in_process(world);
   hooks.detector_truth = [&world, &clock, &physics]() -> task<result<policy::TabletopTruth>> {
-    co_return co_await offload(physics, clock, [&world] { return sim::truth_of(world); });
+    co_return co_await offload(physics, clock, [&world] { return policy::truth_of(world); });
   };
   hooks.succeeded = [&oracle] { return oracle.task_succeeded(); };
   hooks.final_success = [&oracle, &clock, &physics]() -> task<result<bool>> {

@@ -20,7 +20,7 @@
 #include "spotter/codec/utf8.hpp"
 #include "spotter/runtime/offload.hpp"
 
-// g++ 12's false -Wmismatched-new-delete on coroutine frames (see src/policy/websocket.cpp).
+// g++ 12's false -Wmismatched-new-delete on coroutine frames (see src/transport/websocket.cpp).
 #if defined(__GNUC__) && !defined(__clang__) && __GNUC__ < 13
 #pragma GCC diagnostic ignored "-Wmismatched-new-delete"
 #endif

@@ -310,20 +310,21 @@ class EnvCall {
   EpisodePart& part_;
 };
 
-/// Awaits an adapter's call; an exception it throws comes back as errc::adapter_threw naming `what`. The one place
-/// the scheduler catches an adapter.
-template <class T>
-task<result<T>> as_value(const char* what, task<result<T>> call) {
+/// Makes an adapter's call (`call()` returns its task) and awaits it; an exception it throws, when called or while
+/// it runs, comes back as errc::adapter_threw naming `what`. The one place the scheduler catches an adapter. What
+/// the call refers to must outlive the await: bind temporaries to locals first.
+template <class Call>
+auto as_value(const char* what, Call call) -> decltype(call()) {
   try {
-    co_return co_await std::move(call);
+    co_return co_await call();
   } catch (...) {
     co_return caught(what);
   }
 }
 
 /// The same for a call that moves or reads the environment: counted while it runs (a hold waits for it).
-template <class T>
-task<result<T>> env_call(EpisodeState& s, EpisodePart& part, const char* what, task<result<T>> call) {
+template <class Call>
+auto env_call(EpisodeState& s, EpisodePart& part, const char* what, Call call) -> decltype(call()) {
   EnvCall counted(s, part);
   co_return co_await as_value(what, std::move(call));
 }

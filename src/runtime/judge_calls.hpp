@@ -23,7 +23,8 @@ task<std::optional<Reply>> with_retries(EpisodeState& s, EventKind kind, const I
     if (s.supervision_over) co_return std::nullopt;
     const auto id = s.begin(kind, first, last);
     s.trace[id].attempt = attempt;
-    auto reply = co_await as_value(what, call(input));
+    auto ask = [&] { return call(input); };
+    auto reply = co_await as_value(what, ask);
     TraceEvent& e = s.end(id);
     if (reply) {
       e.usage = reply->usage;

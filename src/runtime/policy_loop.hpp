@@ -24,7 +24,9 @@ namespace spotter::runtime {
 inline task<result<ChunkPtr>> run_chunk(EpisodeState& s, int lead, EpisodePart& part) {
   const auto cancelled = [] { return fail(errc::cancelled, "the episode was cancelled"); };
   const int index = s.next_chunk_index++;
-  auto observation = co_await env_call(s, part, "environment observe()", s.parts.env.observe());
+  // Each call named before its co_await (g++ 12 mishandles some lambdas written inside one).
+  auto observe = [&] { return s.parts.env.observe(); };
+  auto observation = co_await env_call(s, part, "environment observe()", observe);
   if (s.cancel_requested()) co_return cancelled();
   if (!observation) {
     s.end_with(EndReason::env_failure, "observe() failed: " + observation.error().describe());
@@ -33,7 +35,8 @@ inline task<result<ChunkPtr>> run_chunk(EpisodeState& s, int lead, EpisodePart& 
   }
   const auto inference = s.begin(EventKind::inference, index, index);
   s.trace[inference].lead = lead;
-  auto chunk = co_await as_value("policy infer()", s.parts.policy.infer(*observation, s.config.instruction));
+  auto infer = [&] { return s.parts.policy.infer(*observation, s.config.instruction); };
+  auto chunk = co_await as_value("policy infer()", infer);
   const duration inferred = s.now();
   s.end_at(inferred, inference);
   if (s.cancel_requested()) {  // abandoned: whatever it returned is never executed
@@ -52,7 +55,8 @@ inline task<result<ChunkPtr>> run_chunk(EpisodeState& s, int lead, EpisodePart& 
   }
   chunk->execute_steps = chunk->steps_within(s.remaining_steps());
   const auto execution = s.begin_at(inferred, EventKind::execution, index, index);  // gap-free by construction
-  auto record = co_await env_call(s, part, "environment execute()", s.parts.env.execute(*chunk));
+  auto execute = [&] { return s.parts.env.execute(*chunk); };
+  auto record = co_await env_call(s, part, "environment execute()", execute);
   if (record && (record->steps() < 0 || record->steps() > chunk->execute_steps))
     record = fail(errc::invalid_reply,
                   fmt::format("execute() reported {} steps for a chunk of {}", record->steps(), chunk->execute_steps));
@@ -108,7 +112,8 @@ inline task<void> hold_environment(EpisodeState& s) {
     co_return;
   }
   const auto id = s.begin(EventKind::hold);
-  const auto held = co_await as_value("environment hold()", s.parts.env.hold());
+  auto hold = [&] { return s.parts.env.hold(); };
+  const auto held = co_await as_value("environment hold()", hold);
   TraceEvent& e = s.end(id);
   e.failed = !held;
   e.detail = held ? "the environment holds" : "failed: " + held.error().describe();

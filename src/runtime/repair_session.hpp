@@ -95,11 +95,11 @@ inline task<void> repair_session(EpisodeState& s, Decision decision, bool at_gat
       s.instant(EventKind::plan_rejected, ok.error().message);
       break;
     }
-    // The segment through the repair executor, as a span (inline: no coroutine frame of its own).
+    // The segment through the repair executor, as a span.
     const auto segment_span = s.begin(EventKind::repair_segment);
     session.segment_steps = 0;
-    auto report = co_await env_call(s, s.supervisor_part, "repair executor execute()",
-                                    s.parts.repairer->execute(segment, session));
+    auto move = [&] { return s.parts.repairer->execute(segment, session); };
+    auto report = co_await env_call(s, s.supervisor_part, "repair executor execute()", move);
     TraceEvent& segment_event = s.end(segment_span);
     describe_segment(segment_event, report);
     if (!report && s.cancel_requested()) {  // stopped mid-segment
@@ -120,7 +120,8 @@ inline task<void> repair_session(EpisodeState& s, Decision decision, bool at_gat
     if (report->stop == StopReason::hand_back) break;
     if (index + 1 >= s.config.repair.max_segments) break;  // the segment budget is spent: hand back
     if (s.supervision_over) break;
-    auto checkpoint = co_await env_call(s, s.supervisor_part, "environment observe()", s.parts.env.observe());
+    auto look = [&] { return s.parts.env.observe(); };
+    auto checkpoint = co_await env_call(s, s.supervisor_part, "environment observe()", look);
     if (s.supervision_over) break;
     if (!checkpoint) {
       s.end_with(EndReason::env_failure, "observe() failed: " + checkpoint.error().describe());

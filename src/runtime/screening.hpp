@@ -25,7 +25,9 @@ inline task<ScreenOutcome> screen(EpisodeState& s, const Window& window) {
     co_return out;
   }
   const auto id = s.begin(EventKind::screening, window.first_index(), window.last_index());
-  auto screening = co_await as_value("screener screen()", s.parts.screener->screen(window, s.view()));
+  const EpisodeView view = s.view();  // outlives the screening (the call keeps a reference)
+  auto screen_window = [&] { return s.parts.screener->screen(window, view); };
+  auto screening = co_await as_value("screener screen()", screen_window);
   TraceEvent& e = s.end(id);
   if (!screening && s.supervision_over) {
     s.mark_cancelled(e);

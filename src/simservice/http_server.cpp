@@ -42,6 +42,8 @@
 #include <thread>
 #include <unordered_set>
 
+#include "spotter/transport/header_text.hpp"
+
 namespace spotter::simservice::http {
 namespace {
 
@@ -98,23 +100,14 @@ bool is_token(std::string_view s) {
   return true;
 }
 
-std::string lower(std::string_view s) {
-  std::string out(s);
-  for (auto& c : out) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-  return out;
-}
-
-std::string_view trim(std::string_view s) {
-  while (!s.empty() && (s.front() == ' ' || s.front() == '\t')) s.remove_prefix(1);
-  while (!s.empty() && (s.back() == ' ' || s.back() == '\t')) s.remove_suffix(1);
-  return s;
-}
+using transport::ascii_lower;
+using transport::trim_ows;
 
 /// Whether a comma-separated header value holds `token` (case-insensitive).
 bool has_token(std::string_view list, std::string_view token) {
   while (!list.empty()) {
     const auto comma = list.find(',');
-    if (lower(trim(list.substr(0, comma))) == token) return true;
+    if (ascii_lower(trim_ows(list.substr(0, comma))) == token) return true;
     if (comma == std::string_view::npos) break;
     list.remove_prefix(comma + 1);
   }
@@ -172,11 +165,11 @@ std::optional<Refusal> parse_head(std::string_view text, const Limits& limits, H
     const auto colon = field.find(':');
     if (colon == std::string_view::npos || !is_token(field.substr(0, colon)))
       return Refusal{400, "invalid_input", "a header line is not NAME: VALUE"};
-    const std::string_view value = trim(field.substr(colon + 1));
+    const std::string_view value = trim_ows(field.substr(colon + 1));
     for (char c : value)
       if ((static_cast<unsigned char>(c) < 0x20 && c != '\t') || c == 0x7f)
         return Refusal{400, "invalid_input", "a header value holds a control character"};
-    std::string name = lower(field.substr(0, colon));
+    std::string name = ascii_lower(field.substr(0, colon));
     if (name == "content-length") {
       // Digits only ("abc", "-1", "1,2", "+5" are refused); a length too large to hold is too large.
       if (value.empty() || value.find_first_not_of("0123456789") != std::string_view::npos)

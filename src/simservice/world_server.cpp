@@ -18,6 +18,7 @@
 #include <thread>
 
 #include "http_server.hpp"
+#include "spotter/backends/policy/scripted_tabletop_policy.hpp"
 #include "spotter/backends/sim/tabletop_env.hpp"
 #include "spotter/backends/simservice/protocol.hpp"
 #include "spotter/codec/utf8.hpp"
@@ -489,7 +490,7 @@ struct WorldServer::Impl {
   void truth(const std::string& id, http::Response& res) {
     with_session(id, res, "truth", [&](Session& s) -> std::optional<Refusal> {
       std::vector<NamedArray> out;
-      put_truth(out, sim::truth_of(*s.world));
+      put_truth(out, policy::truth_of(*s.world));
       reply_npz(res, fmt::format("\"step\":{}", s.world->steps()), std::move(out));
       return std::nullopt;
     });

@@ -3,6 +3,7 @@
 // a curl callback (Debian's 7.88 refuses that): the callbacks only arm Asio waits and timers.
 #include "spotter/transport/http.hpp"
 
+#include "spotter/transport/header_text.hpp"
 #include "spotter/transport/url.hpp"
 
 #include <curl/curl.h>
@@ -28,17 +29,10 @@ void global_init() {
   std::call_once(once, [] { curl_global_init(CURL_GLOBAL_DEFAULT); });
 }
 
-std::string lower(std::string_view s) {
-  std::string out(s);
-  for (auto& c : out) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-  return out;
-}
-
+/// A header line as curl hands it over, without its line end and the whitespace around it.
 std::string trim(std::string_view s) {
-  while (!s.empty() && (s.front() == ' ' || s.front() == '\t')) s.remove_prefix(1);
-  while (!s.empty() && (s.back() == ' ' || s.back() == '\t' || s.back() == '\r' || s.back() == '\n'))
-    s.remove_suffix(1);
-  return std::string(s);
+  while (!s.empty() && (s.back() == '\r' || s.back() == '\n')) s.remove_suffix(1);
+  return std::string(trim_ows(s));
 }
 
 // The environment's no_proxy list plus loopback: tests and local servers never go through a proxy.
@@ -178,7 +172,7 @@ struct HttpClient::Impl : std::enable_shared_from_this<Impl> {
     }
     if (const auto colon = line.find(':'); colon != std::string_view::npos) {
       auto& [name, value] =
-          t->response.headers.emplace_back(lower(trim(line.substr(0, colon))), trim(line.substr(colon + 1)));
+          t->response.headers.emplace_back(ascii_lower(trim(line.substr(0, colon))), trim(line.substr(colon + 1)));
       // A declared body over the limit is refused now, not after the deadline has run out reading it. A length
       // that is not a number is left to curl, which refuses it.
       if (name == "content-length") {

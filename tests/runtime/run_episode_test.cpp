@@ -228,6 +228,10 @@ struct ThrowingScreener {
     co_return Screening{};
   }
 };
+/// Throws when called, before any task exists: not a coroutine.
+struct EagerlyThrowingPolicy {
+  task<result<ActionChunk>> infer(const Observation&, std::string_view) { throw std::runtime_error("no model loaded"); }
+};
 }  // namespace
 
 TEST_CASE("an adapter that throws is caught at the boundary and becomes a recorded failure", "[run_episode][failure]") {
@@ -243,6 +247,18 @@ TEST_CASE("an adapter that throws is caught at the boundary and becomes a record
   for (const auto* e : rig.events(EventKind::screener_failure))
     named = named || e->detail.find("screener screen() threw: boom") != std::string::npos;
   CHECK(named);
+}
+
+TEST_CASE("an adapter that throws when called, not while it runs, is caught the same way", "[run_episode][failure]") {
+  Rig rig;
+  EagerlyThrowingPolicy policy;
+  auto outcome =
+      run_to_completion(rig.clock, run_episode(
+                                       rig.clock, Robot{rig.env, policy}, [] { return false; }, rig.config, rig.trace));
+  REQUIRE(outcome);
+  CHECK(outcome->end_reason == EndReason::policy_failure);
+  CHECK(outcome->end_detail == "infer() failed: adapter_threw: policy infer() threw: no model loaded");
+  CHECK(rig.trace.count(EventKind::policy_failure) == 1);
 }
 
 TEST_CASE("a policy chunk with an invalid length ends the episode", "[run_episode][failure]") {

@@ -6,6 +6,7 @@
 #include <algorithm>
 
 #include "co_test.hpp"
+#include "spotter/backends/policy/scripted_tabletop_policy.hpp"
 #include "spotter/backends/sim/tabletop_env.hpp"
 #include "spotter/backends/simservice/remote_env.hpp"
 #include "spotter/backends/simservice/world_server.hpp"
@@ -174,7 +175,7 @@ CO_TEST_CASE(
   // The privileged reads of the oracle port: the same truth and the same success as in-process.
   auto truth = co_await oracle.truth();
   REQUIRE(truth.has_value());
-  const policy::TabletopTruth expected = sim::truth_of(**world);
+  const policy::TabletopTruth expected = policy::truth_of(**world);
   CHECK(truth->objects[1] == expected.objects[1]);
   CHECK(truth->held == expected.held);
   CHECK(truth->plate == expected.plate);

@@ -1,7 +1,7 @@
 #pragma once
 // numpy arrays on the wire: `.npy` files (dtype, shape, byte order, C order) and `.npz` archives of them (a zip,
 // stored or deflated), as numpy's `savez` / `savez_compressed` write them and `np.load` reads them. The zip side is
-// Debian's libzip; compiled in spotter::policy, so libzip stays out of users' headers. Every size is checked from
+// Debian's libzip; compiled in spotter::transport, so libzip stays out of users' headers. Every size is checked from
 // the archive's central directory and the `.npy` header before anything is inflated or allocated.
 #include <Eigen/Core>
 #include <cstddef>

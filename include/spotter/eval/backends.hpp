@@ -1,12 +1,13 @@
 #pragma once
-// One factory per backend kind: each builds an owning, type-erased adapter from its config section, for one
-// episode. The evaluation and the examples build their policies, supervisors and latency models here. Adding a
-// backend: an enumerator in eval/kinds.hpp, one file in src/eval/backends/, one case in its factory
-// (docs/adding-a-backend.md). Compiled in spotter::eval for spotter's two clocks.
+// One factory per kind of policy and supervisor, and the latency model: each builds an owning, type-erased adapter
+// from its config section, for one episode. The evaluation and example 04 build their parts here (a world is
+// chosen by WorldKind in src/eval/episode.cpp). Adding a backend: its adapter, an enumerator in eval/kinds.hpp and
+// one case in its factory (docs/adding-a-backend.md). Compiled in spotter::eval for spotter's two clocks.
 #include <Eigen/Geometry>
 #include <asio/thread_pool.hpp>
 #include <cstdint>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -60,6 +61,9 @@ result<std::unique_ptr<PolicyBackend>> make_policy(const PolicySettings& setting
 /// A screener and a judge the factory built, owned by the episode.
 class SupervisorBackend {
  public:
+  SupervisorBackend() = default;
+  SupervisorBackend(const SupervisorBackend&) = delete;  // its parts refer to each other
+  SupervisorBackend& operator=(const SupervisorBackend&) = delete;
   virtual ~SupervisorBackend() = default;
   virtual AnyScreener& screener() = 0;
   virtual AnyJudge& judge() = 0;
@@ -70,10 +74,10 @@ struct SupervisorRequest {
   std::uint64_t env_seed = 0;
   std::string session;  // routes a judge's conversation to one replica
   ContextLimits context;
-  MontageLayout layout;             // the montage a VLM reads on this world
-  std::vector<CameraInfo> cameras;  // what a VLM judge is told it sees
-  Eigen::AlignedBox3d workspace;    // where repairs may move [m]
-  Trace& trace;                     // VLM servers' HTTP attempts go here
+  MontageLayout layout;                          // the montage a VLM reads on this world
+  std::vector<CameraInfo> cameras;               // what a VLM judge is told it sees
+  std::optional<Eigen::AlignedBox3d> workspace;  // where repairs may move [m]; none: not checked
+  Trace& trace;                                  // VLM servers' HTTP attempts go here
 };
 
 /// supervisor.kind: heuristic (the no-network screener and judge, any clock); vlm with supervisor.api chat or

@@ -1,7 +1,7 @@
 #pragma once
 // Test doubles for every adapter concept: scripted, deterministic, with service times on the clock.
 // They are for unit tests, the benchmarks, and trying the runtime without a robot; they model nothing real.
-// Each takes any Clock (erased) and is compiled once in spotter::spotter (src/testing/doubles.cpp).
+// Each takes any Clock (erased) and is compiled once in spotter::testing (src/testing/doubles.cpp).
 #include <Eigen/Geometry>
 #include <cstdint>
 #include <functional>

@@ -2,7 +2,7 @@
 // An HTTP client on the io_context: libcurl's multi interface driven by Asio (no thread per request). Each
 // request is an awaitable with its own deadline; connections are kept alive and reused; TLS verification is on
 // unless turned off; proxies come from the usual environment variables (never for loopback); response bodies
-// are bounded. Compiled in spotter::vlm, so libcurl stays out of users' headers.
+// are bounded. Compiled in spotter::transport, so libcurl stays out of users' headers.
 #include <asio/any_io_executor.hpp>
 #include <chrono>
 #include <cstddef>

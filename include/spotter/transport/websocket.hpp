@@ -4,7 +4,7 @@
 // reported, text checked as UTF-8, messages bounded. Hand-written on Asio because no maintained C++ library fits
 // here: Debian's websocketpp does not compile as C++20 and libwebsockets runs its own event loop; Debian's libcurl
 // has no WebSocket support. SHA-1 for the handshake is OpenSSL's. Plain ws:// only (put a TLS proxy in front of
-// a remote server). One operation at a time (openpi's protocol is strictly serial). Compiled in spotter::policy.
+// a remote server). One operation at a time (openpi's protocol is strictly serial). Compiled in spotter::transport.
 #include <asio/any_io_executor.hpp>
 #include <chrono>
 #include <cstddef>
@@ -43,7 +43,7 @@ struct WsOptions {
 class WebSocket {
  public:
   using deadline = std::chrono::steady_clock::time_point;
-  struct State;  // the connection (defined in src/policy/websocket.cpp)
+  struct State;  // the connection (defined in src/transport/websocket.cpp)
 
   /// Connects and completes the handshake before `until`.
   static task<result<std::unique_ptr<WebSocket>>> connect(asio::any_io_executor executor, std::string url,

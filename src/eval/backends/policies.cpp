@@ -81,12 +81,14 @@ std::unique_ptr<PolicyBackend> http_npz_policy(const PolicySettings& p, Clock& c
 
 // ---- openpi: openpi's serve_policy.py over WebSocket + msgpack --------------------------------------------------
 
-std::unique_ptr<PolicyBackend> openpi_policy(const PolicySettings& p, RealClock& clock, const PolicyRequest& r,
-                                             const Services& s) {
+result<std::unique_ptr<PolicyBackend>> openpi_policy(const PolicySettings& p, RealClock& clock, const PolicyRequest& r,
+                                                     const Services& s) {
+  auto layout = policy::parse_openpi_layout(p.layout);
+  if (!layout) return fail(errc::invalid_input, "policy.layout: " + layout.error().message);
   policy::OpenpiOptions o;
   o.url = p.url;
   o.api_key = s.policy_key;
-  o.layout = *policy::parse_openpi_layout(p.layout);  // checked with the config
+  o.layout = *layout;
   o.cameras = policy_cameras(p);
   o.image_px = p.image_px;
   o.action_dims = p.action_dims;
@@ -95,7 +97,7 @@ std::unique_ptr<PolicyBackend> openpi_policy(const PolicySettings& p, RealClock&
   o.timeout = from_seconds(p.timeout_s);
   auto owned = std::make_unique<OwnedPolicy<policy::OpenpiPolicy>>(clock, std::move(o), s.encoder);
   owned->get().observe_attempts(policy::policy_attempts_into(r.trace, clock));
-  return owned;
+  return std::unique_ptr<PolicyBackend>(std::move(owned));
 }
 
 }  // namespace
@@ -110,6 +112,9 @@ result<std::unique_ptr<PolicyBackend>> make_policy(const PolicySettings& setting
     case PolicyKind::openpi:
       if constexpr (std::is_same_v<Clock, RealClock>) {
         if (services.http == nullptr) return fail(errc::invalid_input, "a policy server needs the run's HTTP client");
+        if (settings.url.empty())
+          return fail(errc::invalid_input,
+                      fmt::format("policy.kind = \"{}\" needs policy.url", to_string(settings.kind)));
         if (settings.kind == PolicyKind::http_npz) return http_npz_policy(settings, clock, request, services);
         return openpi_policy(settings, clock, request, services);
       } else {

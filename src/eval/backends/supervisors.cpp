@@ -146,9 +146,12 @@ result<std::unique_ptr<SupervisorBackend>> make_supervisor(const SupervisorSetti
       return std::unique_ptr<SupervisorBackend>(std::make_unique<HeuristicSupervisor>());
     case SupervisorKind::vlm:
       if constexpr (std::is_same_v<Clock, RealClock>) {
-        if (services.http == nullptr || services.encoder == nullptr)
-          return fail(errc::invalid_input, "a VLM supervisor needs the run's HTTP client and encoder");
+        if (services.http == nullptr || services.encoder == nullptr || services.replicas == nullptr)
+          return fail(errc::invalid_input, "a VLM supervisor needs the run's HTTP client, encoder and replica pool");
         const VlmSettings& v = settings.vlm;
+        if (v.model.empty()) return fail(errc::invalid_input, "supervisor.kind = \"vlm\" needs supervisor.model");
+        if (v.api == JudgeApi::responses && v.urls.empty())
+          return fail(errc::invalid_input, "supervisor.api = \"responses\" needs supervisor.urls (the judge's server)");
         if (v.api == JudgeApi::responses)
           return std::unique_ptr<SupervisorBackend>(std::make_unique<VlmResponsesSupervisor<Clock>>(
               v, clock, request, services, request.context.restart_tokens));

@@ -15,13 +15,13 @@ namespace spotter::policy {
 /// One attempt at one inference (a retry is a second attempt of the same call).
 struct PolicyAttempt {
   std::string url;                      // redacted
-  long status = 0;                      // HTTP status; 0 for a transport::WebSocket exchange or a transport error
+  long status = 0;                      // HTTP status; 0 for a WebSocket exchange or a transport error
   std::string error;                    // empty: the attempt gave actions that were executed
   duration round_trip{};                // request sent -> reply decoded, on the client's clock
   std::optional<duration> server_time;  // the server's own inference time, when it reports one (may exceed
                                         // round_trip when the server's report is wrong: see server_time_exceeds())
   bool retried = false;                 // another attempt follows
-  bool reconnected = false;             // a transport::WebSocket client opened a new connection for this attempt
+  bool reconnected = false;             // a WebSocket client opened a new connection for this attempt
 
   bool server_time_exceeds() const noexcept { return server_time && *server_time > round_trip; }
 };
@@ -33,7 +33,7 @@ struct PolicyCounters {
   int attempts = 0;
   int failures = 0;    // calls that gave no chunk
   int refused = 0;     // replies that arrived but were refused: late, another request's, bad shape, not finite
-  int reconnects = 0;  // transport::WebSocket connections opened after the first
+  int reconnects = 0;  // WebSocket connections opened after the first
 };
 
 /// Every attempt into an episode's trace as an `http_attempt` event: status, error, round trip, the server's time.

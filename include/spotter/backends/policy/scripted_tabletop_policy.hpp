@@ -23,10 +23,32 @@
 #include <string_view>
 #include <vector>
 
+#include "spotter/backends/policy/tabletop_truth.hpp"
 #include "spotter/backends/sim/tabletop_world.hpp"
 #include "spotter/concepts.hpp"
 
 namespace spotter::policy {
+
+/// What the stand-in reads of the embedded world (in-process, or on a served world's oracle port).
+inline TabletopTruth truth_of(const sim::TabletopWorld& world) {
+  TabletopTruth t;
+  t.arm = world.arm();
+  t.gripper_command = world.gripper_command();
+  t.plate = world.plate_position();
+  t.handle = world.handle_position();
+  for (std::size_t i = 0; i < t.object_names.size(); ++i) {
+    t.objects[i] = world.object_position(t.object_names[i]);
+    t.held[i] = world.object_held(t.object_names[i]);
+  }
+  for (int k = 1; k < world.arm_count(); ++k) {
+    t.other_arms.push_back(world.arm(k));
+    t.other_gripper_commands.push_back(world.gripper_command(k));
+    std::array<bool, 3> held{};
+    for (std::size_t i = 0; i < t.object_names.size(); ++i) held[i] = world.object_held(t.object_names[i], k);
+    t.other_held.push_back(held);
+  }
+  return t;
+}
 
 struct FailureRates {
   double missed_grasp = 0.30;       // per approach: misses the object, or the drawer's handle
@@ -55,7 +77,7 @@ class ScriptedTabletopPolicy {
 
   /// The in-process world's state, read on the caller's thread.
   static TruthSource in_process(const sim::TabletopWorld& world) {
-    return [&world]() -> task<result<TabletopTruth>> { co_return sim::truth_of(world); };
+    return [&world]() -> task<result<TabletopTruth>> { co_return truth_of(world); };
   }
 
   /// Reads the in-process world.

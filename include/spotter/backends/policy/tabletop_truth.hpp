@@ -1,6 +1,6 @@
 #pragma once
 // The privileged state the scripted stand-in policy reads at a chunk boundary: the embedded world computes it
-// (sim::truth_of), a simulator service sends it on its oracle port only. Plain values: no simulator needed.
+// (policy::truth_of), a simulator service sends it on its oracle port only. Plain values: no simulator needed.
 #include <Eigen/Core>
 #include <array>
 #include <cstddef>

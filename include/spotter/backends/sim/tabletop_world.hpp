@@ -16,7 +16,6 @@
 #include <string_view>
 #include <vector>
 
-#include "spotter/backends/policy/tabletop_truth.hpp"
 #include "spotter/core/arm_state.hpp"
 #include "spotter/core/camera.hpp"
 #include "spotter/core/error.hpp"
@@ -111,26 +110,6 @@ class TabletopWorld {
   explicit TabletopWorld(std::unique_ptr<Impl> impl);
   std::unique_ptr<Impl> impl_;
 };
-
-inline policy::TabletopTruth truth_of(const TabletopWorld& world) {
-  policy::TabletopTruth t;
-  t.arm = world.arm();
-  t.gripper_command = world.gripper_command();
-  t.plate = world.plate_position();
-  t.handle = world.handle_position();
-  for (std::size_t i = 0; i < t.object_names.size(); ++i) {
-    t.objects[i] = world.object_position(t.object_names[i]);
-    t.held[i] = world.object_held(t.object_names[i]);
-  }
-  for (int k = 1; k < world.arm_count(); ++k) {
-    t.other_arms.push_back(world.arm(k));
-    t.other_gripper_commands.push_back(world.gripper_command(k));
-    std::array<bool, 3> held{};
-    for (std::size_t i = 0; i < t.object_names.size(); ++i) held[i] = world.object_held(t.object_names[i], k);
-    t.other_held.push_back(held);
-  }
-  return t;
-}
 
 /// The success predicate as a separate type, held by the evaluation harness only.
 class TabletopOracle {
