@@ -36,10 +36,58 @@ struct Schedule {
   bool supervise = true;
   int lead_limit = 4;  // K
   bool judge_every_window = false;
+  bool overlap = false;  // inference overlapped with execution (OverlapOptions, observed as a chunk starts)
+  SeamRule seam = SeamRule::blend;
+  bool prefix = false;  // the policy conditions on the frozen prefix (real-time chunking)
+  int blend_steps = OverlapOptions{}.blend_steps;
 };
 
 struct Figures {
   double wall_s = 0, sync_equivalent_s = 0, judge_calls = 0, repairs = 0;
+  double seam_jump = 0, inside_change = 0, seam_jerk = 0, inside_jerk = 0, stale_steps = 0, discarded = 0;
+};
+
+// A policy whose chunks follow one smooth reference motion with an offset drawn per call, as a sampled policy's
+// chunks do: smooth inside a chunk, a step at every seam. Conditioned on a frozen prefix it continues from the
+// prefix's offset and eases into its own over 8 rows (real-time chunking's soft mask, in a stand-in's form).
+class TrajectoryPolicy {
+ public:
+  TrajectoryPolicy(std::uint32_t seed, bool conditions) : rng_(seed), conditions_(conditions) {}
+  task<result<ActionChunk>> infer(const Observation& o, std::string_view) { co_return chunk_from(o.step, nullptr); }
+  task<result<ActionChunk>> infer(const Observation& o, std::string_view, const ActionPrefix& prefix) {
+    co_return chunk_from(o.step, &prefix);
+  }
+  bool conditions_on_prefix() const { return conditions_; }
+
+ private:
+  static constexpr int horizon = 32, executed = 16, ease_rows = 8;
+  static double reference(std::int64_t step, int column) {
+    return column == 6 ? -1.0 : 0.3 * std::sin(2 * M_PI * static_cast<double>(step) / 80.0 + column);
+  }
+  ActionChunk chunk_from(std::int64_t step, const ActionPrefix* prefix) {
+    std::normal_distribution<double> offset(0, 0.15), noise(0, 0.005);
+    Eigen::RowVectorXd own(7), from(7);
+    for (int c = 0; c < 7; ++c) own[c] = c == 6 ? 0.0 : offset(rng_);
+    const int d = prefix ? std::min(prefix->delay_steps(), horizon) : 0;
+    if (d > 0)
+      for (int c = 0; c < 7; ++c) from[c] = prefix->actions(d - 1, c) - reference(step + d - 1, c);
+    ActionChunk chunk;
+    chunk.actions.resize(horizon, 7);
+    chunk.execute_steps = executed;
+    for (int r = 0; r < horizon; ++r) {
+      if (r < d) {
+        chunk.actions.row(r) = prefix->actions.row(r);
+        continue;
+      }
+      const double w = d > 0 ? std::min(1.0, static_cast<double>(r - d + 1) / (ease_rows + 1)) : 1.0;
+      for (int c = 0; c < 7; ++c)
+        chunk.actions(r, c) =
+            reference(step + r, c) + (d > 0 ? (1 - w) * from[c] : 0) + w * own[c] + (c == 6 ? 0 : noise(rng_));
+    }
+    return chunk;
+  }
+  std::mt19937 rng_;
+  bool conditions_;
 };
 
 constexpr int successful_chunks = 20;  // a successful episode: the task is done after 20 chunks
@@ -51,7 +99,7 @@ Figures run_one(const Schedule& s, const latency::Profile& profile, bool success
   asio::io_context context;
   Clock clock(context);
   testing::ScriptedEnvironment env(clock);  // a chunk lasts its steps at 20 Hz
-  testing::ScriptedPolicy fast_policy(clock, 32, 16);
+  TrajectoryPolicy fast_policy(seed + 5, s.prefix);
   testing::ScriptedScreener fast_screener(clock);
   testing::ScriptedJudge fast_judge(clock);
   testing::ScriptedRepairExecutor repairer(clock);
@@ -96,6 +144,9 @@ Figures run_one(const Schedule& s, const latency::Profile& profile, bool success
   auto config = make_config({.task_id = "schedule", .instruction = "pick the object", .step_budget = budget_steps});
   config.lead_limit_chunks = s.lead_limit;
   if (s.judge_every_window) config.trigger = rules::TriggerMode::every_window;
+  config.overlap.enabled = s.overlap;
+  config.overlap.seam = s.seam;
+  config.overlap.blend_steps = s.blend_steps;
   auto done = [&] { return successful && env.execute_calls() >= successful_chunks; };
   const Robot robot{env, policy};
   auto result = run_to_completion(
@@ -106,7 +157,17 @@ Figures run_one(const Schedule& s, const latency::Profile& profile, bool success
     std::exit(1);
   }
   const auto& sum = result->summary;
-  return {sum.wall_s, sum.sync_equivalent_s, static_cast<double>(sum.judge_calls), static_cast<double>(sum.repairs)};
+  const SeamStats& seams = result->seams;
+  return {sum.wall_s,
+          sum.sync_equivalent_s,
+          static_cast<double>(sum.judge_calls),
+          static_cast<double>(sum.repairs),
+          seams.jump_mean,
+          seams.inside_change_median,
+          seams.jerk_mean,
+          seams.inside_jerk_median,
+          static_cast<double>(sum.stale_steps_total),
+          static_cast<double>(sum.chunks_discarded)};
 }
 
 struct Row {
@@ -124,6 +185,12 @@ Row measure(const Schedule& s, const latency::Profile& profile, int episodes) {
       f.sync_equivalent_s += one.sync_equivalent_s / episodes;
       f.judge_calls += one.judge_calls / episodes;
       f.repairs += one.repairs / episodes;
+      f.seam_jump += one.seam_jump / episodes;
+      f.inside_change += one.inside_change / episodes;
+      f.seam_jerk += one.seam_jerk / episodes;
+      f.inside_jerk += one.inside_jerk / episodes;
+      f.stale_steps += one.stale_steps / episodes;
+      f.discarded += one.discarded / episodes;
     }
   }
   return row;
@@ -131,8 +198,11 @@ Row measure(const Schedule& s, const latency::Profile& profile, int episodes) {
 
 std::string json_row(const Row& r) {
   auto fig = [](const Figures& f) {
-    return fmt::format(R"({{"wall_s":{:.3f},"sync_equivalent_s":{:.3f},"judge_calls":{:.3f},"repairs":{:.3f}}})",
-                       f.wall_s, f.sync_equivalent_s, f.judge_calls, f.repairs);
+    return fmt::format(
+        R"({{"wall_s":{:.3f},"sync_equivalent_s":{:.3f},"judge_calls":{:.3f},"repairs":{:.3f},"seam_jump":{:.4f},)"
+        R"("inside_change":{:.4f},"seam_jerk":{:.4f},"inside_jerk":{:.4f},"stale_steps":{:.2f},"discarded":{:.2f}}})",
+        f.wall_s, f.sync_equivalent_s, f.judge_calls, f.repairs, f.seam_jump, f.inside_change, f.seam_jerk,
+        f.inside_jerk, f.stale_steps, f.discarded);
   };
   return fmt::format(R"({{"schedule":"{}","successful":{},"failed":{}}})", r.name, fig(r.successful), fig(r.failed));
 }
@@ -215,6 +285,13 @@ int main(int argc, char** argv) {
       {"Spotter, async (K = 4)", true, 4, false},
       {"Spotter, sync (blocks on every check)", true, 2, false},
       {"VLM-led (judge every round, blocking)", true, 2, true},
+      {"policy alone, overlapped (hold)", false, 4, false, true, SeamRule::hold},
+      {"policy alone, overlapped (blend 4)", false, 4, false, true, SeamRule::blend, false, 4},
+      {"policy alone, overlapped (blend 6)", false, 4, false, true, SeamRule::blend, false, 6},
+      {"policy alone, overlapped (blend 8)", false, 4, false, true, SeamRule::blend, false, 8},
+      {"policy alone, overlapped (RTC prefix)", false, 4, false, true, SeamRule::blend, true},
+      {"Spotter, async, overlapped (blend)", true, 4, false, true, SeamRule::blend},
+      {"Spotter, async, overlapped (RTC prefix)", true, 4, false, true, SeamRule::blend, true},
   };
   std::vector<Row> rows;
   for (const auto& s : schedules) rows.push_back(measure(s, profile, episodes));
@@ -226,30 +303,50 @@ int main(int argc, char** argv) {
                 r.successful.wall_s / alone.successful.wall_s, r.failed.wall_s, r.failed.wall_s / alone.failed.wall_s,
                 r.successful.judge_calls, r.failed.judge_calls);
   std::printf(
+      "\nseams (successful episodes; |a| over the 6 motion columns, per step; the paper's schedule has seams "
+      "too):\n%-40s %10s %10s %8s %10s %10s %8s %9s %9s\n",
+      "schedule", "jump", "inside", "ratio", "jerk", "inside", "ratio", "stale/f", "discards");
+  for (const auto& r : rows) {
+    const Figures& f = r.successful;
+    std::printf("%-40s %10.4f %10.4f %7.2fx %10.4f %10.4f %7.2fx %9.1f %9.2f\n", r.name.c_str(), f.seam_jump,
+                f.inside_change, f.seam_jump / f.inside_change, f.seam_jerk, f.inside_jerk, f.seam_jerk / f.inside_jerk,
+                r.failed.stale_steps, f.discarded + r.failed.discarded);
+  }
+  std::printf(
       "\nasync run, sync-equivalent computed from its trace: successful %.1f s, failed %.1f s (measured sync "
       "run: %.1f s, %.1f s)\n",
       rows[1].successful.sync_equivalent_s, rows[1].failed.sync_equivalent_s, rows[2].successful.wall_s,
       rows[2].failed.wall_s);
 
-  std::printf("\nsweep over the lead limit K (async):\n%-12s %12s %12s\n", "K", "successful", "failed");
+  std::printf("\nsweep over the lead limit K (async; overlapped: RTC prefix):\n%-12s %12s %12s %14s %14s\n", "K",
+              "successful", "failed", "overlapped/s", "overlapped/f");
   std::vector<Row> k_rows;
   for (int k : {1, 2, 3, 4, 6, 8}) {
     Row r = measure({fmt::format("K = {}", k), true, k, false}, profile, episodes);
-    std::printf("%-12s %10.1f s %10.1f s\n", r.name.c_str(), r.successful.wall_s, r.failed.wall_s);
+    Row o =
+        measure({fmt::format("K = {}, overlapped", k), true, k, false, true, SeamRule::blend, true}, profile, episodes);
+    std::printf("%-12s %10.1f s %10.1f s %12.1f s %12.1f s\n", r.name.c_str(), r.successful.wall_s, r.failed.wall_s,
+                o.successful.wall_s, o.failed.wall_s);
     k_rows.push_back(r);
+    k_rows.push_back(o);
   }
-  std::printf("\nwhat if the judge took longer or shorter (K = 4):\n%-12s %12s %12s %14s %14s\n", "judge", "async/s",
-              "async/f", "sync/s", "sync/f");
+  std::printf("\nwhat if the judge took longer or shorter (K = 4):\n%-12s %12s %12s %14s %14s %14s %14s\n", "judge",
+              "async/s", "async/f", "sync/s", "sync/f", "overlapped/s", "overlapped/f");
   std::vector<Row> judge_rows;
   for (int seconds_per_call : {5, 10, 20, 40}) {
     auto p = profile;
     p.judge.mean = std::chrono::seconds(seconds_per_call);
     Row a = measure({fmt::format("async judge {} s", seconds_per_call), true, 4, false}, p, episodes);
     Row s = measure({fmt::format("sync judge {} s", seconds_per_call), true, 2, false}, p, episodes);
-    std::printf("%-12s %10.1f s %10.1f s %12.1f s %12.1f s\n", fmt::format("{} s", seconds_per_call).c_str(),
-                a.successful.wall_s, a.failed.wall_s, s.successful.wall_s, s.failed.wall_s);
+    Row o =
+        measure({fmt::format("overlapped judge {} s", seconds_per_call), true, 4, false, true, SeamRule::blend, true},
+                p, episodes);
+    std::printf("%-12s %10.1f s %10.1f s %12.1f s %12.1f s %12.1f s %12.1f s\n",
+                fmt::format("{} s", seconds_per_call).c_str(), a.successful.wall_s, a.failed.wall_s,
+                s.successful.wall_s, s.failed.wall_s, o.successful.wall_s, o.failed.wall_s);
     judge_rows.push_back(a);
     judge_rows.push_back(s);
+    judge_rows.push_back(o);
   }
   if (!json_path.empty()) {
     std::ofstream out(json_path);

@@ -54,6 +54,7 @@ spotter_test(spotter_runtime_tests unit
   runtime/clock_test.cpp
   runtime/run_episode_test.cpp
   runtime/schedule_property_test.cpp
+  runtime/overlap_test.cpp
   runtime/latency_test.cpp
   runtime/heuristic_supervisor_test.cpp
   runtime/cancel_test.cpp

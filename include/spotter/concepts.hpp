@@ -84,6 +84,17 @@ template <class P>
 concept InfersChunks = requires(P& p, const Observation& observation, std::string_view instruction) {
   { p.infer(observation, instruction) } -> std::same_as<task<result<ActionChunk>>>;
 };
+/// `p.infer(observation, instruction, prefix)` with a const ActionPrefix& as well — OPTIONAL: real-time chunking.
+/// With inference overlapped with execution (EpisodeConfig::overlap), the robot executes `prefix` while the call
+/// runs; a policy that conditions on it returns a chunk whose first prefix.delay_steps() rows are the prefix and
+/// whose rest continues from it (Black et al. 2025 inpaint it with a soft mask). Without this member the runtime
+/// applies its seam rule instead (OverlapOptions::seam). A policy whose support depends on its server may also
+/// have `bool conditions_on_prefix() const` (false: the runtime uses the two-argument infer and its seam rule).
+template <class P>
+concept InfersAfterPrefix = requires(P& p, const Observation& observation, std::string_view instruction,
+                                     const ActionPrefix& prefix) {
+  { p.infer(observation, instruction, prefix) } -> std::same_as<task<result<ActionChunk>>>;
+};
 /// `s.screen(window, episode)` with a const Window& and a const EpisodeView& returns task<result<Screening>>
 /// with a risk in 0..10. An error or any other score is a flag (fail closed).
 template <class S>
@@ -149,7 +160,7 @@ concept DepthSensing = ReportsDepth<E> && ModelsCameras<E>;
 template <class E>
 concept Resettable = Resets<E>;
 
-/// Policy — the embodied model (System 1): InfersChunks.
+/// Policy — the embodied model (System 1): InfersChunks (and, optionally, InfersAfterPrefix).
 template <class P>
 concept Policy = InfersChunks<P>;
 
@@ -194,6 +205,12 @@ constexpr bool policy() {
                 "spotter: your policy does not model spotter::Policy: did you implement "
                 "`spotter::task<spotter::result<spotter::ActionChunk>> infer(const spotter::Observation&, "
                 "std::string_view instruction)`?");
+  if constexpr (requires { &P::conditions_on_prefix; })
+    static_assert(
+        requires(const P& p) {
+          { p.conditions_on_prefix() } -> std::convertible_to<bool>;
+        },
+        "spotter: your policy's conditions_on_prefix() is not `bool conditions_on_prefix() const`");
   return true;
 }
 template <class S>

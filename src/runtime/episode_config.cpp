@@ -20,6 +20,13 @@ result<void> validate(const EpisodeConfig& c) {
     return bad("repair budgets: max_interventions >= 0, max_segments >= 1 and max_primitives >= 1");
   if (c.judge_retry.max_attempts < 1)
     return bad(fmt::format("judge_retry.max_attempts must be >= 1 (got {})", c.judge_retry.max_attempts));
+  if (const OverlapOptions& o = c.overlap; o.enabled) {
+    if (o.observe_before_end_steps < 0)
+      return bad(fmt::format("overlap.observe_before_end_steps must be >= 0 (got {})", o.observe_before_end_steps));
+    if (o.blend_steps < 1) return bad(fmt::format("overlap.blend_steps must be >= 1 (got {})", o.blend_steps));
+    if (o.max_wait_steps < 0) return bad(fmt::format("overlap.max_wait_steps must be >= 0 (got {})", o.max_wait_steps));
+    if (o.max_discards < 1) return bad(fmt::format("overlap.max_discards must be >= 1 (got {})", o.max_discards));
+  }
   return ok();
 }
 

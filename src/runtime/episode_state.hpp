@@ -20,6 +20,7 @@
 #include <vector>
 
 #include "record_pool.hpp"
+#include "seams.hpp"
 #include "spotter/core/trace.hpp"
 #include "spotter/rules/judge_trigger.hpp"
 #include "spotter/runtime/adapters.hpp"
@@ -56,6 +57,27 @@ struct EpisodePart {
   }
 };
 
+/// Overlapped inference (OverlapOptions): the next chunk's call, in flight beside the current chunk's execution, in
+/// a coroutine of its own (its own cancellation signal). The policy loop awaits it before it returns.
+struct NextChunk {
+  asio::cancellation_signal signal;
+  bool active = false;   // a call was started and its reply not taken yet
+  bool running = false;  // its coroutine has not returned
+  std::optional<result<ActionChunk>> reply;
+  Observation observation;       // what it was asked from (the call refers to it)
+  ActionPrefix prefix;           // the actions executed while it runs, as the policy was told them
+  bool conditioned = false;      // the policy conditions on the prefix (no seam rule then)
+  Eigen::MatrixXd continuation;  // the old chunk's rows after the prefix (the blend's old side)
+  Trace::event_id span = 0;      // its inference span
+  duration arrived{};            // when its reply came
+  int frozen_executed = 0;       // d: the prefix's steps the robot actually executed
+  duration prefix_started{}, prefix_ended{};
+
+  void interrupt() {
+    if (running) signal.emit(asio::cancellation_type::terminal);
+  }
+};
+
 class EpisodeState {
  public:
   using Permits = asio::experimental::channel<void(asio::error_code, int)>;
@@ -70,6 +92,7 @@ class EpisodeState {
         records(adapters.clock.context(), static_cast<std::size_t>(episode_config.lead_limit_chunks) + 2),
         parked(adapters.clock.context(), 1),
         resume(adapters.clock.context(), 1),
+        next_ready(adapters.clock.context(), 1),
         env_released(adapters.clock.context(), 1) {
     // About five events a chunk without repairs, a dozen with; reserving keeps recording free of reallocation.
     trace.reserve(
@@ -94,6 +117,12 @@ class EpisodeState {
   Records records;  // capacity K + 2: completed records never wait for room
   Signal parked;    // policy loop -> supervisor: parked at a chunk boundary
   Signal resume;    // supervisor -> policy loop: the repair is over
+
+  // Overlapped inference.
+  NextChunk next;
+  Signal next_ready;  // the next chunk's call returned
+  int discards_in_a_row = 0;
+  SeamMeter seams;
 
   // The episode's progress.
   int next_chunk_index = 1;
@@ -204,6 +233,7 @@ class EpisodeState {
     supervision_over = true;
     for (EpisodePart* part : {&policy_part, &supervisor_part})
       if (terminal_cancel() || part->env_calls == 0) part->interrupt();
+    next.interrupt();  // an inference is not an environment call: cancelled by a partial cancellation too
   }
 
   /// The policy loop stopped (any end): the supervisor's calls in flight are cancelled; it returns once they have.

@@ -1,91 +1,25 @@
 #pragma once
-// The policy loop: the policy leads, chunk after chunk — observe, infer, execute — and pauses ONLY at a chunk
+// The policy loop: the policy leads, chunk after chunk — observe, infer, execute (or, with OverlapOptions, the
+// next chunk asked for while this one executes, real-time chunking at the seams) — and pauses ONLY at a chunk
 // boundary, either at the lead limit (chunk i may start only if i - j <= K) or when parked for a confirmed error.
 // The lead limit is backpressure: a permit goes into a channel of capacity K before each policy chunk starts, and
 // with K permits outstanding the send blocks (a lead_pause span) until the supervisor takes one back.
 //
 // When it stops (any end) it cancels the supervisor's calls in flight; when the episode was cancelled it also
 // waits for the environment calls in flight (a repair's motion) and tells the environment to hold.
-#include <fmt/format.h>
-
 #include <asio/this_coro.hpp>
 #include <asio/use_awaitable.hpp>
-#include <memory>
-#include <utility>
 
-#include "episode_state.hpp"
+#include "chunk_steps.hpp"
+#include "overlap.hpp"
 
 namespace spotter::runtime {
 
-/// observe -> infer -> execute one chunk, and number its record. Every policy chunk runs through here (on the
-/// policy loop, `part`), and so does each chunk of an act step in a repair (on the supervisor). A failure ends the
-/// episode with its reason; a cancellation stops it at the next await, and an inference's reply that arrives after
-/// it is never executed.
-inline task<result<ChunkPtr>> run_chunk(EpisodeState& s, int lead, EpisodePart& part) {
-  const auto cancelled = [] { return fail(errc::cancelled, "the episode was cancelled"); };
-  const int index = s.next_chunk_index++;
-  // Each call named before its co_await (g++ 12 mishandles some lambdas written inside one).
-  auto observe = [&] { return s.parts.env.observe(); };
-  auto observation = co_await env_call(s, part, "environment observe()", observe);
-  if (s.cancel_requested()) co_return cancelled();
-  if (!observation) {
-    s.end_with(EndReason::env_failure, "observe() failed: " + observation.error().describe());
-    s.instant(EventKind::env_failure, s.end_detail, index, index);
-    co_return unexpected{observation.error()};
-  }
-  const auto inference = s.begin(EventKind::inference, index, index);
-  s.trace[inference].lead = lead;
-  auto infer = [&] { return s.parts.policy.infer(*observation, s.config.instruction); };
-  auto chunk = co_await as_value("policy infer()", infer);
-  const duration inferred = s.now();
-  s.end_at(inferred, inference);
-  if (s.cancel_requested()) {  // abandoned: whatever it returned is never executed
-    s.mark_cancelled(s.trace[inference], "its reply is never executed");
-    co_return cancelled();
-  }
-  if (chunk && chunk->server_time) s.trace[inference].server_s = to_seconds(*chunk->server_time);
-  if (chunk && (chunk->execute_steps < 1 || chunk->execute_steps > chunk->horizon()))
-    chunk = fail(errc::invalid_reply, fmt::format("the policy returned execute_steps = {} for a horizon of {}",
-                                                  chunk->execute_steps, chunk->horizon()));
-  if (!chunk) {
-    s.trace[inference].failed = true;  // the span says so too: a deadline or a refused reply gave no chunk
-    s.end_with(EndReason::policy_failure, "infer() failed: " + chunk.error().describe());
-    s.instant(EventKind::policy_failure, s.end_detail, index, index);
-    co_return unexpected{chunk.error()};
-  }
-  chunk->execute_steps = chunk->steps_within(s.remaining_steps());
-  const auto execution = s.begin_at(inferred, EventKind::execution, index, index);  // gap-free by construction
-  auto execute = [&] { return s.parts.env.execute(*chunk); };
-  auto record = co_await env_call(s, part, "environment execute()", execute);
-  if (record && (record->steps() < 0 || record->steps() > chunk->execute_steps))
-    record = fail(errc::invalid_reply,
-                  fmt::format("execute() reported {} steps for a chunk of {}", record->steps(), chunk->execute_steps));
-  if (!record) {
-    if (s.cancel_requested()) {  // cut mid-chunk: the steps it ran are the environment's to know
-      s.mark_cancelled(s.end(execution), "mid-chunk");
-      co_return cancelled();
-    }
-    s.end(execution);
-    s.end_with(EndReason::env_failure, "execute() failed: " + record.error().describe());
-    s.instant(EventKind::env_failure, s.end_detail, index, index);
-    co_return unexpected{record.error()};
-  }
-  // A record that came back despite a cancellation (a partial one, or an environment that finished the chunk)
-  // counts: those steps ran. It is never sent to the supervisor, so the result lists it as unchecked.
-  const std::int64_t steps = record->steps();
-  record->index = index;
-  record->first_step = s.steps_used;
-  record->end_step = s.steps_used + steps;
-  record->source = s.in_repair ? ChunkSource::repair_act : ChunkSource::policy;
-  s.steps_used += steps;
-  s.chunk_ended = s.now();
-  s.end_at(s.chunk_ended, execution).steps = steps;
-  s.note_policy_chunk(*record);
-  co_return s.records_pool.make(std::move(*record));
-}
-
-/// Waits at a chunk boundary while the supervisor runs a repair (a repair_pause span). Returns when it ended.
+/// Waits at a chunk boundary while the supervisor runs a repair (a repair_pause span). Returns when it ended. The
+/// next chunk's call in flight is cancelled first: the repair moves the arm away from what it was asked from.
 inline task<duration> park(EpisodeState& s) {
+  co_await drop_next(s, "a repair takes over at this boundary");
+  s.seams.broken();
   const auto pause = s.begin(EventKind::repair_pause);
   s.parked.try_send(asio::error_code{}, 1);
   auto [cancelled, resumed_by] = co_await s.resume.async_receive(no_throw);
@@ -142,7 +76,12 @@ inline task<void> policy_loop(EpisodeState& s) {
       if (s.repair_requested) co_await park(s);
       if (s.should_end()) break;
     }
-    auto chunk = co_await run_chunk(s, s.next_chunk_index - s.checked_through, s.policy_part);
+    const int lead = s.next_chunk_index - s.checked_through;
+    result<ChunkPtr> chunk = cancelled_episode();
+    if (s.config.overlap.enabled)
+      chunk = co_await run_overlapped_chunk(s, lead, s.policy_part);
+    else
+      chunk = co_await run_chunk(s, lead, s.policy_part);
     if (!chunk || s.should_end()) break;  // (a cancellation during the chunk: its record is not sent)
     boundary = s.chunk_ended;
     // The channel holds K + 2 records and at most K chunks are unchecked, so try_send always has room; it hands
@@ -154,6 +93,7 @@ inline task<void> policy_loop(EpisodeState& s) {
     }
   }
   s.policy_part.interruptible = false;  // from here on nothing in the policy loop is cancelled: the hold must run
+  co_await drop_next(s, s.cancel_requested() ? "the episode was cancelled" : "the episode ended");
   if (supervised) s.stop_supervision();
   co_await hold_environment(s);
   s.ended_at = s.now();

@@ -75,6 +75,8 @@ inline task<void> repair_session(EpisodeState& s, Decision decision, bool at_gat
     s.end_at(takeover, *s.gate_pause);
     s.gate_pause.reset();
     gate_repair_pause = s.begin_at(takeover, EventKind::repair_pause);  // a span of the policy loop's timeline
+    co_await drop_next(s, "a repair takes over at this boundary");      // (what park() does on the other path)
+    s.seams.broken();
   } else if (auto [cancelled, parked] = co_await s.parked.async_receive(no_throw); cancelled || s.supervision_over) {
     s.repair_requested = false;
     s.instant(EventKind::repair_abandoned, "the episode ended before the policy reached a chunk boundary");

@@ -17,6 +17,12 @@
 #include "spotter/core/trace_summary.hpp"
 #include "supervisor.hpp"
 
+// g++ 12's false -Wmismatched-new-delete on coroutine frames (see src/transport/websocket.cpp), here since the
+// policy loop spawns the overlapped inference's coroutine.
+#if defined(__GNUC__) && !defined(__clang__) && __GNUC__ < 13
+#pragma GCC diagnostic ignored "-Wmismatched-new-delete"
+#endif
+
 namespace spotter {
 
 task<result<void>> AnyEnvironment::hold() { co_return fail(errc::invalid_input, "this environment has no hold()"); }
@@ -51,6 +57,10 @@ task<void> episode_body(EpisodeState& s) {
   spawn(s.policy_part, policy_loop(s));
   if (s.parts.supervised()) spawn(s.supervisor_part, supervisor(s));
   if (running > 0) co_await joined.async_receive(no_throw);
+  while (s.next.running) {  // (only after a bug in the policy loop: it awaits its own calls)
+    s.next.interrupt();
+    co_await s.next_ready.async_receive(no_throw);
+  }
   co_await hold_environment(s);  // a cancellation that came after the policy loop had stopped
   if (failure) std::rethrow_exception(failure);
   TraceEvent& end =
@@ -111,6 +121,7 @@ task<EpisodeResult> run_erased(std::unique_ptr<AdapterBundle> bundle, EpisodeCon
   result.interventions = state.interventions;
   result.unchecked_chunks = std::move(state.unchecked);
   result.summary = summarize(trace);
+  result.seams = state.seams.stats();
   co_return result;
 }
 

@@ -13,10 +13,10 @@ ScriptedEnvironment::ScriptedEnvironment(HeldClock clock, double control_rate_hz
 
 ScriptedPolicy::ScriptedPolicy(HeldClock clock, int horizon_steps, int execute_steps, duration inference_time)
     : fail_infer([](int) { return false; }),
+      latency([inference_time](int) { return inference_time; }),
       clock_(std::move(clock)),
       horizon_(horizon_steps),
-      execute_(execute_steps),
-      inference_time_(inference_time) {}
+      execute_(execute_steps) {}
 
 ScriptedScreener::ScriptedScreener(HeldClock clock)
     : latency([](int) { return duration::zero(); }),
@@ -92,11 +92,22 @@ ArmState ScriptedEnvironment::arm_state() const {
 
 task<result<ActionChunk>> ScriptedPolicy::infer(const Observation&, std::string_view) {
   const int call = ++calls_;
-  if (inference_time_ > duration::zero()) co_await clock_->sleep_for(inference_time_);
+  if (const duration d = latency(call); d > duration::zero()) co_await clock_->sleep_for(d);
   if (fail_infer(call)) co_return fail(errc::unavailable, "scripted policy failure");
   ActionChunk chunk;
-  chunk.actions = Eigen::MatrixXd::Zero(horizon_, 7);
+  chunk.actions = actions ? actions(call) : Eigen::MatrixXd::Zero(horizon_, 7);
   chunk.execute_steps = execute_;
+  co_return chunk;
+}
+
+task<result<ActionChunk>> ScriptedPolicy::infer(const Observation& observation, std::string_view instruction,
+                                                const ActionPrefix& prefix) {
+  prefix_steps.push_back(prefix.delay_steps());
+  auto chunk = co_await infer(observation, instruction);
+  if (!chunk) co_return chunk;
+  const auto rows = std::min<Eigen::Index>(prefix.actions.rows(), chunk->actions.rows());
+  const auto cols = std::min<Eigen::Index>(prefix.actions.cols(), chunk->actions.cols());
+  chunk->actions.topLeftCorner(rows, cols) = prefix.actions.topLeftCorner(rows, cols);  // it continues from them
   co_return chunk;
 }
 

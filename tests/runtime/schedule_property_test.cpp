@@ -1,6 +1,8 @@
 // Randomized schedules: whatever the latencies, flags and verdicts, the trace shows the lead invariant
 // i - j <= K, pauses only at the lead limit or for a confirmed error, and every policy chunk checked exactly once
-// and screened exactly once — or listed in the result as unchecked when the episode ended first.
+// and screened exactly once — or listed in the result as unchecked when the episode ended first. With inference
+// overlapped too: executor spans never overlap, d is the prefix as executed, and no chunk runs from a reply taken
+// later than overlap.max_wait_steps after its prefix.
 #include <algorithm>
 #include <iostream>
 #include <map>
@@ -12,6 +14,7 @@
 
 using namespace spotter;
 using spotter::test::Rig;
+using std::chrono::milliseconds;
 
 namespace {
 
@@ -19,6 +22,7 @@ struct Schedule {
   int lead_limit = 1;
   int period = 1;
   std::uint32_t seed = 0;
+  bool overlap = false;
 };
 
 // Latency up to 10x a chunk (0.8 s), sometimes zero.
@@ -67,9 +71,23 @@ void check_schedule(const Schedule& s) {
     return r;
   };
 
+  OverlapOptions& overlap = rig.config.overlap;
+  if (s.overlap) {
+    overlap.enabled = true;
+    overlap.observe_before_end_steps = std::uniform_int_distribution<int>(0, 20)(*rng);
+    overlap.seam = std::bernoulli_distribution(0.5)(*rng) ? SeamRule::blend : SeamRule::hold;
+    overlap.max_wait_steps = std::uniform_int_distribution<int>(0, 20)(*rng);
+    overlap.max_discards = 1000;  // (the stale_chunks end has its own test)
+    rig.policy.takes_prefix = std::bernoulli_distribution(0.5)(*rng);
+    const int scale_ms = std::uniform_int_distribution<int>(0, 2000)(*rng);
+    rig.policy.latency = [rng, scale_ms](int) {
+      return milliseconds(std::uniform_int_distribution<int>(scale_ms / 2, scale_ms + scale_ms / 2)(*rng));
+    };
+  }
+
   const auto result = rig.run();
   if (std::getenv("DUMP_TRACE")) write_jsonl(std::cerr, rig.trace);
-  INFO("K=" << s.lead_limit << " W=" << s.period << " seed=" << s.seed);
+  INFO("K=" << s.lead_limit << " W=" << s.period << " seed=" << s.seed << " overlap=" << s.overlap);
   REQUIRE(result.end_reason == EndReason::budget_spent);
   CHECK(result.steps_used == rig.config.step_budget);
 
@@ -87,8 +105,11 @@ void check_schedule(const Schedule& s) {
         last_checked = e.chunk_last;
         j = std::max(j, e.chunk_last);
         break;
+      case EventKind::execution:
+        if (!e.in_repair) REQUIRE(e.chunk_first - j <= s.lead_limit);  // when the chunk started
+        break;
       case EventKind::inference:
-        if (!e.in_repair) {
+        if (!e.in_repair && !e.overlapped) {  // (an overlapped one is asked for before its chunk may start)
           REQUIRE(e.chunk_first - j <= s.lead_limit);
           REQUIRE(e.lead == e.chunk_first - j);
         }
@@ -109,8 +130,9 @@ void check_schedule(const Schedule& s) {
       default:
         break;
     }
-    const bool policy_loop_span = e.kind == EventKind::inference || e.kind == EventKind::execution ||
-                                  e.kind == EventKind::lead_pause || e.kind == EventKind::repair_pause;
+    const bool policy_loop_span = (e.kind == EventKind::inference && !e.overlapped) || e.kind == EventKind::execution ||
+                                  e.kind == EventKind::lead_pause || e.kind == EventKind::repair_pause ||
+                                  e.kind == EventKind::seam_wait;
     if (policy_loop_span && !e.in_repair && !ended) {
       REQUIRE(e.start == cursor);  // no gap: busy, at the lead limit, or parked
       cursor = e.end;
@@ -152,6 +174,48 @@ void check_schedule(const Schedule& s) {
     if (!listed) REQUIRE(checked[c] == 1);
   }
   for (int c : unchecked) REQUIRE(policy_chunks.count(c) == 1);
+
+  // One motion at a time: policy chunks and repair segments (an act step's chunk runs inside its segment) never
+  // overlap in time.
+  std::vector<std::pair<duration, duration>> motion;
+  std::map<int, const TraceEvent*> executions;  // policy chunks by index
+  for (const TraceEvent& e : rig.trace.events()) {
+    if ((e.kind == EventKind::execution && !e.in_repair) || e.kind == EventKind::repair_segment)
+      motion.emplace_back(e.start, e.end);
+    if (e.kind == EventKind::execution && !e.in_repair) executions[e.chunk_first] = &e;
+  }
+  std::sort(motion.begin(), motion.end());
+  for (std::size_t i = 1; i < motion.size(); ++i) REQUIRE(motion[i].first >= motion[i - 1].second);
+  if (!s.overlap) return;
+
+  // An overlapped reply that ran: d is the previous chunk's frozen tail as executed, it was taken no later than
+  // max_wait_steps after that tail (20 Hz: 50 ms a step), and never before it arrived.
+  std::set<int> discarded;
+  for (const TraceEvent& e : rig.trace.events())
+    if (e.kind == EventKind::chunk_discarded) discarded.insert(e.chunk_first);
+  for (const TraceEvent& e : rig.trace.events()) {
+    if (e.kind != EventKind::inference || !e.overlapped || e.cancelled) continue;
+    const int c = e.chunk_first;
+    INFO("overlapped reply for chunk " << c);
+    REQUIRE(executions.count(c - 1) == 1);
+    const TraceEvent& before = *executions.at(c - 1);
+    const int s_steps = overlap.observe_before_end_steps;
+    const std::int64_t frozen = s_steps == 0 || s_steps > before.steps ? before.steps : s_steps;
+    REQUIRE(e.steps == frozen);
+    if (discarded.count(c) || executions.count(c) == 0) continue;
+    const TraceEvent& ran = *executions.at(c);
+    REQUIRE(ran.start >= e.end);
+    REQUIRE(ran.start - before.end <= milliseconds(50) * overlap.max_wait_steps);
+  }
+  // A policy that conditions on the prefix was told each call's prefix, as long as the robot then executed.
+  if (rig.policy.takes_prefix) {
+    std::vector<int> told;
+    for (const TraceEvent& e : rig.trace.events())
+      if (e.kind == EventKind::inference && e.overlapped) told.push_back(e.cancelled ? -1 : static_cast<int>(e.steps));
+    REQUIRE(rig.policy.prefix_steps.size() == told.size());
+    for (std::size_t i = 0; i < told.size(); ++i)
+      if (told[i] >= 0) REQUIRE(rig.policy.prefix_steps[i] == told[i]);
+  }
 }
 
 }  // namespace
@@ -162,7 +226,11 @@ TEST_CASE("randomized schedules keep the lead invariant and pause only when allo
     for (int w = 1; w <= 3; ++w)
       for (std::uint32_t seed = 0; seed < 70; ++seed) {
         check_schedule(Schedule{k, w, seed * 7919u + static_cast<std::uint32_t>(k * 31 + w)});
+        if (seed % 3 == 0) {  // (a third of them: they check more per event)
+          check_schedule(Schedule{k, w, seed * 7919u + static_cast<std::uint32_t>(k * 31 + w), true});
+          ++schedules;
+        }
         ++schedules;
       }
-  CHECK(schedules >= 1000);
+  CHECK(schedules >= 1600);
 }

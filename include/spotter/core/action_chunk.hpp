@@ -22,4 +22,14 @@ struct ActionChunk {
   }
 };
 
+/// The actions the robot executes while an overlapped inference runs (real-time chunking, Black et al. 2025): the
+/// reply's first rows() rows stand for these, already executed from the observation on. A policy that conditions on
+/// them (Policy's optional infer(observation, instruction, prefix)) makes the rest of its chunk continue from them;
+/// the runtime skips the rows the robot actually consumed meanwhile, whatever the policy was told.
+struct ActionPrefix {
+  Eigen::MatrixXd actions;  // d x D, in execution order from the observation on
+
+  int delay_steps() const noexcept { return static_cast<int>(actions.rows()); }
+};
+
 }  // namespace spotter

@@ -9,7 +9,8 @@ namespace spotter {
 
 struct TraceSummary {
   double wall_s = 0;                // episode time as run (asynchronous supervision)
-  double policy_busy_s = 0;         // inference + execution of policy chunks outside repairs
+  double policy_busy_s = 0;         // inference + execution of policy chunks outside repairs (an overlapped
+                                    // inference: only the seam wait it left)
   double lead_pause_s = 0;          // the policy waited at the lead limit
   double repair_pause_s = 0;        // the policy was parked for repairs (segments, reviews, act screening)
   double supervision_s = 0;         // screener + judge time outside repairs
@@ -38,6 +39,9 @@ struct TraceSummary {
   double inference_s = 0;         // their time: round trips for a policy server
   int server_timed = 0;           // inferences whose server reported its own time
   double inference_server_s = 0;  // that time, summed
+  int overlapped_inferences = 0;  // asked for while the previous chunk executed (their time is hidden by it)
+  double seam_wait_s = 0;         // the robot stood at a seam waiting for an overlapped reply
+  int chunks_discarded = 0;       // overlapped replies too late for their frozen prefix
 };
 
 inline TraceSummary summarize(const Trace& trace) {
@@ -62,10 +66,18 @@ inline TraceSummary summarize(const Trace& trace) {
           ++s.server_timed;
           s.inference_server_s += e.server_s;
         }
+        s.overlapped_inferences += e.overlapped ? 1 : 0;
         if (!e.in_repair) {
-          busy += e.length();
+          if (!e.overlapped) busy += e.length();  // (beside an execution: its seam wait is counted below)
           s.max_lead = std::max(s.max_lead, e.lead);
         }
+        break;
+      case EventKind::seam_wait:
+        busy += e.length();
+        s.seam_wait_s += to_seconds(e.length());
+        break;
+      case EventKind::chunk_discarded:
+        ++s.chunks_discarded;
         break;
       case EventKind::execution:
         if (e.in_repair) {

@@ -49,6 +49,13 @@ class AnyPolicy {
  public:
   virtual ~AnyPolicy() = default;
   virtual task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction) = 0;
+  /// The optional InfersAfterPrefix; conditions_on_prefix() says whether the policy uses it now.
+  virtual bool conditions_on_prefix() const { return false; }
+  virtual task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction,
+                                          const ActionPrefix& prefix) {
+    (void)prefix;
+    return infer(observation, instruction);
+  }
 };
 
 class AnyScreener {
@@ -151,6 +158,21 @@ class PolicyRef final : public AnyPolicy {
   explicit PolicyRef(P& policy) : policy_(policy) {}
   task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction) override {
     return policy_.infer(observation, instruction);
+  }
+  bool conditions_on_prefix() const override {
+    if constexpr (!InfersAfterPrefix<P>)
+      return false;
+    else if constexpr (requires(const P& p) { p.conditions_on_prefix(); })
+      return static_cast<bool>(policy_.conditions_on_prefix());
+    else
+      return true;
+  }
+  task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction,
+                                  const ActionPrefix& prefix) override {
+    if constexpr (InfersAfterPrefix<P>)
+      return policy_.infer(observation, instruction, prefix);
+    else
+      return policy_.infer(observation, instruction);
   }
 
  private:

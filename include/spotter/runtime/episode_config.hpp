@@ -36,6 +36,32 @@ struct ContextLimits {
   bool one_shot_example = false;          // include one example episode (at most 12 images)
 };
 
+/// How a new chunk meets the actions executed while it was inferred, for a policy that does not condition on them.
+enum class SeamRule {
+  hold,   // the robot stands at the end of the frozen prefix until the reply, then goes on from its row d as it is
+  blend,  // the same, and the first blend_steps rows fade linearly from the old chunk's continuation (or its last
+          // executed action) into the new; a chunk asked for at a boundary fades in from that action too
+};
+template <>
+struct enum_names<SeamRule> {
+  static constexpr std::array<std::string_view, 2> names{"hold", "blend"};
+};
+static_assert(names_every_enumerator(SeamRule::blend));
+
+/// Inference overlapped with execution (real-time chunking). Off: the paper's observe -> infer -> execute, with the
+/// robot standing while the policy thinks. On: the next chunk is asked for while this one executes, from the
+/// observation `observe_before_end_steps` before it ends; the actions executed meanwhile are frozen, and the new
+/// chunk starts at its row d, d being the number of those actually executed (measured, never estimated).
+struct OverlapOptions {
+  bool enabled = false;
+  int observe_before_end_steps = 0;  // s [control steps]; 0 or more than the chunk: as the chunk starts
+  SeamRule seam = SeamRule::blend;
+  int blend_steps = 6;     // blend: the window [control steps] (6: the schedule benchmark's seams within 2x)
+  int max_wait_steps = 8;  // a reply that keeps the robot standing longer than this after its frozen prefix is
+                           // stale: discarded and asked again [control steps, at the prefix's own measured rate]
+  int max_discards = 3;    // this many discarded replies in a row end the episode (stale_chunks)
+};
+
 struct EpisodeConfig {
   std::string task_id;
   std::string instruction;
@@ -44,6 +70,7 @@ struct EpisodeConfig {
   int lead_limit_chunks = 4;        // K: chunk i may start only if i - j <= K
   int screening_period_chunks = 2;  // W: a check every W chunks (sooner at the lead limit)
   rules::TriggerMode trigger = rules::TriggerMode::two_consecutive_flags;
+  OverlapOptions overlap;  // off by default
   rules::ScreeningRules screening;
   rules::RepairBudgets repair;
   RetryPolicy judge_retry;
@@ -77,6 +104,7 @@ struct EpisodeSpec {
   std::int64_t step_budget = 0;  // T
   PolicyPreset policy = cosmos_policy;
   ContextPreset context = ContextPreset::full_context;
+  OverlapOptions overlap{};  // inference overlapped with execution (off: the paper's schedule)
 };
 
 /// The paper's configuration of one episode.
@@ -88,6 +116,7 @@ inline EpisodeConfig make_config(EpisodeSpec spec) {
   config.chunk_steps = spec.policy.chunk_steps;
   config.lead_limit_chunks = spec.policy.lead_limit_chunks;
   config.screening_period_chunks = spec.policy.screening_period;
+  config.overlap = spec.overlap;
   if (spec.context == ContextPreset::short_context) {
     config.trigger = rules::TriggerMode::one_flag;
     config.repair.max_interventions = 3;

@@ -69,16 +69,24 @@ class ScriptedPolicy {
  public:
   ScriptedPolicy(HeldClock clock, int horizon_steps, int execute_steps, duration inference_time = {});
 
-  std::function<bool(int call)> fail_infer;  // default: never
+  std::function<bool(int call)> fail_infer;          // default: never
+  std::function<duration(int call)> latency;         // the n-th call's inference time; default: the constructor's
+  std::function<Eigen::MatrixXd(int call)> actions;  // the n-th call's H x 7 actions; default: zeros
+  /// Conditions on a frozen prefix (InfersAfterPrefix) when true: its chunk's first rows are the prefix, and the
+  /// prefix lengths it was given are kept in `prefix_steps`.
+  bool takes_prefix = false;
+  std::vector<int> prefix_steps;
 
   task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction);
+  task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction,
+                                  const ActionPrefix& prefix);
+  bool conditions_on_prefix() const noexcept { return takes_prefix; }
   int calls() const noexcept { return calls_; }
 
  private:
   HeldClock clock_;
   int horizon_;
   int execute_;
-  duration inference_time_;
   int calls_ = 0;
 };
 

@@ -69,9 +69,27 @@ class DelayedPolicy {
  public:
   DelayedPolicy(P& inner, C& clock, Model model, std::uint64_t seed)
       : inner_(inner), clock_(clock), model_(model), sampler_(seed) {}
+  // The inner call first, then the service time: a stand-in that reads the world reads it when the
+  // request is made, as a server sees the observation it is sent (with overlapped inference the robot moves on
+  // meanwhile).
   task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction) {
-    co_await clock_.sleep_for(sampler_.sample(model_));
-    co_return co_await inner_.infer(observation, instruction);
+    const duration service = sampler_.sample(model_);
+    auto chunk = co_await inner_.infer(observation, instruction);
+    co_await clock_.sleep_for(service);
+    co_return chunk;
+  }
+  bool conditions_on_prefix() const {
+    if constexpr (requires(const P& p) { p.conditions_on_prefix(); })
+      return static_cast<bool>(inner_.conditions_on_prefix());
+    else
+      return InfersAfterPrefix<P>;
+  }
+  task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction,
+                                  const ActionPrefix& prefix) requires InfersAfterPrefix<P> {
+    const duration service = sampler_.sample(model_);
+    auto chunk = co_await inner_.infer(observation, instruction, prefix);
+    co_await clock_.sleep_for(service);
+    co_return chunk;
   }
 
  private:
