@@ -40,11 +40,14 @@ struct Schedule {
   SeamRule seam = SeamRule::blend;
   bool prefix = false;  // the policy conditions on the frozen prefix (real-time chunking)
   int blend_steps = OverlapOptions{}.blend_steps;
+  bool speculative = false;  // the judge called on a first flag (SupervisionSchedule::speculative_judge)
+  bool lane = false;         // a screening lane while the judge deliberates (screen_while_judging)
 };
 
 struct Figures {
   double wall_s = 0, sync_equivalent_s = 0, judge_calls = 0, repairs = 0;
   double seam_jump = 0, inside_change = 0, seam_jerk = 0, inside_jerk = 0, stale_steps = 0, discarded = 0;
+  double speculative_calls = 0, speculative_used = 0, speculative_wasted_s = 0;
 };
 
 // A policy whose chunks follow one smooth reference motion with an offset drawn per call, as a sampled policy's
@@ -93,9 +96,15 @@ class TrajectoryPolicy {
 constexpr int successful_chunks = 20;  // a successful episode: the task is done after 20 chunks
 constexpr int official_limit_steps = 400;
 constexpr std::int64_t budget_steps = official_limit_steps * 18 / 10;  // 1.8x, as in the paper
-constexpr int miss_chunk = 6;  // a failed episode closes on nothing here and never recovers
+constexpr int miss_chunk = 6;  // a failed episode closes on nothing here (and never recovers, or one repair fixes it)
 
-Figures run_one(const Schedule& s, const latency::Profile& profile, bool successful, std::uint32_t seed) {
+// successful: done after 20 chunks; failed: a miss that no repair fixes, to the budget; repaired: the same miss,
+// fixed by the judge's first repair (its verification holds), done once 20 policy chunks have run.
+enum class Outcome { successful, failed, repaired };
+
+Figures run_one(const Schedule& s, const latency::Profile& profile, Outcome outcome, std::uint32_t seed) {
+  const bool successful = outcome == Outcome::successful;
+  bool repaired = false;
   asio::io_context context;
   Clock clock(context);
   testing::ScriptedEnvironment env(clock);  // a chunk lasts its steps at 20 Hz
@@ -115,18 +124,19 @@ Figures run_one(const Schedule& s, const latency::Profile& profile, bool success
     return events;
   };
   // The screener: occasional false alarms; after the miss it flags half the windows.
-  fast_screener.risk = [rng, successful](const Window& w) {
-    const double p = (!successful && w.last_index() >= miss_chunk) ? 0.5 : 0.08;
+  fast_screener.risk = [rng, successful, &repaired](const Window& w) {
+    const double p = (!successful && !repaired && w.last_index() >= miss_chunk) ? 0.5 : 0.08;
     return std::bernoulli_distribution(p)(*rng) ? 6 : 1;
   };
   int decisions = 0;
   fast_judge.decide_fn = [&](const JudgeInput& in) {
     Decision d;
     if (in.mode == JudgeMode::verification) {
-      d.expectation_check = ExpectationOutcome::failed;
+      repaired = outcome == Outcome::repaired;
+      d.expectation_check = repaired ? ExpectationOutcome::held : ExpectationOutcome::failed;
       return d;
     }
-    if (successful || in.window.last_index() < miss_chunk) return d;  // nothing wrong: ok
+    if (successful || repaired || in.window.last_index() < miss_chunk) return d;  // nothing wrong: ok
     d.verdict = Verdict::intervene;
     d.expectation = "the gripper holds the object after the lift";
     const int kind = decisions++ % 3;  // a different kind of repair each time
@@ -147,7 +157,9 @@ Figures run_one(const Schedule& s, const latency::Profile& profile, bool success
   config.overlap.enabled = s.overlap;
   config.overlap.seam = s.seam;
   config.overlap.blend_steps = s.blend_steps;
-  auto done = [&] { return successful && env.execute_calls() >= successful_chunks; };
+  config.schedule.speculative_judge = s.speculative;
+  config.schedule.screen_while_judging = s.lane;
+  auto done = [&] { return (successful || repaired) && env.execute_calls() >= successful_chunks; };
   const Robot robot{env, policy};
   auto result = run_to_completion(
       clock, s.supervise ? run_episode(clock, robot, Supervision{screener, judge, repairer}, done, config, trace)
@@ -167,20 +179,25 @@ Figures run_one(const Schedule& s, const latency::Profile& profile, bool success
           seams.jerk_mean,
           seams.inside_jerk_median,
           static_cast<double>(sum.stale_steps_total),
-          static_cast<double>(sum.chunks_discarded)};
+          static_cast<double>(sum.chunks_discarded),
+          static_cast<double>(sum.speculative_calls),
+          static_cast<double>(sum.speculative_used),
+          sum.speculative_wasted_s};
 }
 
 struct Row {
   std::string name;
-  Figures successful, failed;
+  Figures successful, failed, repaired;
 };
 
 Row measure(const Schedule& s, const latency::Profile& profile, int episodes) {
-  Row row{s.name, {}, {}};
-  for (int kind = 0; kind < 2; ++kind) {
-    Figures& f = kind == 0 ? row.successful : row.failed;
+  Row row{s.name, {}, {}, {}};
+  for (int kind = 0; kind < 3; ++kind) {
+    Figures& f = kind == 0 ? row.successful : kind == 1 ? row.failed : row.repaired;
     for (int e = 0; e < episodes; ++e) {
-      const Figures one = run_one(s, profile, kind == 0, static_cast<std::uint32_t>(1000 * kind + e));
+      // (a repaired episode draws a failed one's seed: the same miss, the same screener draws up to it)
+      const auto seed = static_cast<std::uint32_t>(1000 * std::min(kind, 1) + e);
+      const Figures one = run_one(s, profile, static_cast<Outcome>(kind), seed);
       f.wall_s += one.wall_s / episodes;
       f.sync_equivalent_s += one.sync_equivalent_s / episodes;
       f.judge_calls += one.judge_calls / episodes;
@@ -191,6 +208,9 @@ Row measure(const Schedule& s, const latency::Profile& profile, int episodes) {
       f.inside_jerk += one.inside_jerk / episodes;
       f.stale_steps += one.stale_steps / episodes;
       f.discarded += one.discarded / episodes;
+      f.speculative_calls += one.speculative_calls / episodes;
+      f.speculative_used += one.speculative_used / episodes;
+      f.speculative_wasted_s += one.speculative_wasted_s / episodes;
     }
   }
   return row;
@@ -200,11 +220,13 @@ std::string json_row(const Row& r) {
   auto fig = [](const Figures& f) {
     return fmt::format(
         R"({{"wall_s":{:.3f},"sync_equivalent_s":{:.3f},"judge_calls":{:.3f},"repairs":{:.3f},"seam_jump":{:.4f},)"
-        R"("inside_change":{:.4f},"seam_jerk":{:.4f},"inside_jerk":{:.4f},"stale_steps":{:.2f},"discarded":{:.2f}}})",
+        R"("inside_change":{:.4f},"seam_jerk":{:.4f},"inside_jerk":{:.4f},"stale_steps":{:.2f},"discarded":{:.2f},)"
+        R"("speculative_calls":{:.3f},"speculative_used":{:.3f},"speculative_wasted_s":{:.3f}}})",
         f.wall_s, f.sync_equivalent_s, f.judge_calls, f.repairs, f.seam_jump, f.inside_change, f.seam_jerk,
-        f.inside_jerk, f.stale_steps, f.discarded);
+        f.inside_jerk, f.stale_steps, f.discarded, f.speculative_calls, f.speculative_used, f.speculative_wasted_s);
   };
-  return fmt::format(R"({{"schedule":"{}","successful":{},"failed":{}}})", r.name, fig(r.successful), fig(r.failed));
+  return fmt::format(R"({{"schedule":"{}","successful":{},"failed":{},"repaired":{}}})", r.name, fig(r.successful),
+                     fig(r.failed), fig(r.repaired));
 }
 
 // A whole number or a decimal, nothing after it ("2x" is an error, not 2).
@@ -292,25 +314,38 @@ int main(int argc, char** argv) {
       {"policy alone, overlapped (RTC prefix)", false, 4, false, true, SeamRule::blend, true},
       {"Spotter, async, overlapped (blend)", true, 4, false, true, SeamRule::blend},
       {"Spotter, async, overlapped (RTC prefix)", true, 4, false, true, SeamRule::blend, true},
+      {"Spotter, async, speculative judge", true, 4, false, false, SeamRule::blend, false, 6, true},
+      {"Spotter, overlapped (RTC) + speculative", true, 4, false, true, SeamRule::blend, true, 6, true},
+      {"Spotter, async, screening while judging", true, 4, false, false, SeamRule::blend, false, 6, false, true},
+      {"Spotter, overlapped (RTC) + lane", true, 4, false, true, SeamRule::blend, true, 6, false, true},
+      {"Spotter, all three (overlap, speculative, lane)", true, 4, false, true, SeamRule::blend, true, 6, true, true},
   };
   std::vector<Row> rows;
   for (const auto& s : schedules) rows.push_back(measure(s, profile, episodes));
   const Row& alone = rows.front();
-  std::printf("%-40s %12s %9s %12s %9s %8s %8s\n", "schedule", "successful", "x alone", "failed", "x alone", "judge/s",
-              "judge/f");
+  const Row& async = rows[1];
+  std::printf("%-40s %12s %9s %12s %9s %12s %9s %8s %8s %8s\n", "schedule", "successful", "x alone", "failed",
+              "x alone", "repaired", "x async", "judge/s", "judge/f", "judge/r");
   for (const auto& r : rows)
-    std::printf("%-40s %10.1f s %8.2fx %10.1f s %8.2fx %8.2f %8.2f\n", r.name.c_str(), r.successful.wall_s,
-                r.successful.wall_s / alone.successful.wall_s, r.failed.wall_s, r.failed.wall_s / alone.failed.wall_s,
-                r.successful.judge_calls, r.failed.judge_calls);
+    std::printf("%-40s %10.1f s %8.2fx %10.1f s %8.2fx %10.1f s %8.2fx %8.2f %8.2f %8.2f\n", r.name.c_str(),
+                r.successful.wall_s, r.successful.wall_s / alone.successful.wall_s, r.failed.wall_s,
+                r.failed.wall_s / alone.failed.wall_s, r.repaired.wall_s, r.repaired.wall_s / async.repaired.wall_s,
+                r.successful.judge_calls, r.failed.judge_calls, r.repaired.judge_calls);
+  std::printf("\nspeculative judge calls per episode (failed / repaired): made, used, judge time cancelled\n");
+  for (const auto& r : rows)
+    if (r.failed.speculative_calls + r.repaired.speculative_calls > 0)
+      std::printf("%-40s %6.2f %6.2f %7.1f s   %6.2f %6.2f %7.1f s\n", r.name.c_str(), r.failed.speculative_calls,
+                  r.failed.speculative_used, r.failed.speculative_wasted_s, r.repaired.speculative_calls,
+                  r.repaired.speculative_used, r.repaired.speculative_wasted_s);
   std::printf(
       "\nseams (successful episodes; |a| over the 6 motion columns, per step; the paper's schedule has seams "
       "too):\n%-40s %10s %10s %8s %10s %10s %8s %9s %9s\n",
-      "schedule", "jump", "inside", "ratio", "jerk", "inside", "ratio", "stale/f", "discards");
+      "schedule", "jump", "inside", "ratio", "jerk", "inside", "ratio", "stale/r", "discards");
   for (const auto& r : rows) {
     const Figures& f = r.successful;
     std::printf("%-40s %10.4f %10.4f %7.2fx %10.4f %10.4f %7.2fx %9.1f %9.2f\n", r.name.c_str(), f.seam_jump,
                 f.inside_change, f.seam_jump / f.inside_change, f.seam_jerk, f.inside_jerk, f.seam_jerk / f.inside_jerk,
-                r.failed.stale_steps, f.discarded + r.failed.discarded);
+                r.repaired.stale_steps, f.discarded + r.failed.discarded);
   }
   std::printf(
       "\nasync run, sync-equivalent computed from its trace: successful %.1f s, failed %.1f s (measured sync "
@@ -330,20 +365,22 @@ int main(int argc, char** argv) {
     k_rows.push_back(r);
     k_rows.push_back(o);
   }
-  std::printf("\nwhat if the judge took longer or shorter (K = 4):\n%-12s %12s %12s %14s %14s %14s %14s\n", "judge",
-              "async/s", "async/f", "sync/s", "sync/f", "overlapped/s", "overlapped/f");
+  std::printf(
+      "\nwhat if the judge took longer or shorter (K = 4; fast: overlapped (RTC) + speculative judge):\n"
+      "%-8s %10s %10s %10s %10s %10s %10s %10s %10s\n",
+      "judge", "async/s", "async/f", "async/r", "sync/s", "sync/f", "fast/s", "fast/f", "fast/r");
   std::vector<Row> judge_rows;
   for (int seconds_per_call : {5, 10, 20, 40}) {
     auto p = profile;
     p.judge.mean = std::chrono::seconds(seconds_per_call);
     Row a = measure({fmt::format("async judge {} s", seconds_per_call), true, 4, false}, p, episodes);
     Row s = measure({fmt::format("sync judge {} s", seconds_per_call), true, 2, false}, p, episodes);
-    Row o =
-        measure({fmt::format("overlapped judge {} s", seconds_per_call), true, 4, false, true, SeamRule::blend, true},
-                p, episodes);
-    std::printf("%-12s %10.1f s %10.1f s %12.1f s %12.1f s %12.1f s %12.1f s\n",
-                fmt::format("{} s", seconds_per_call).c_str(), a.successful.wall_s, a.failed.wall_s,
-                s.successful.wall_s, s.failed.wall_s, o.successful.wall_s, o.failed.wall_s);
+    Row o = measure(
+        {fmt::format("fast judge {} s", seconds_per_call), true, 4, false, true, SeamRule::blend, true, 6, true}, p,
+        episodes);
+    std::printf("%-8s %8.1f s %8.1f s %8.1f s %8.1f s %8.1f s %8.1f s %8.1f s %8.1f s\n",
+                fmt::format("{} s", seconds_per_call).c_str(), a.successful.wall_s, a.failed.wall_s, a.repaired.wall_s,
+                s.successful.wall_s, s.failed.wall_s, o.successful.wall_s, o.failed.wall_s, o.repaired.wall_s);
     judge_rows.push_back(a);
     judge_rows.push_back(s);
     judge_rows.push_back(o);

@@ -55,6 +55,7 @@ spotter_test(spotter_runtime_tests unit
   runtime/run_episode_test.cpp
   runtime/schedule_property_test.cpp
   runtime/overlap_test.cpp
+  runtime/speculative_test.cpp
   runtime/latency_test.cpp
   runtime/heuristic_supervisor_test.cpp
   runtime/cancel_test.cpp

@@ -78,6 +78,24 @@ struct NextChunk {
   }
 };
 
+/// A judge decision call in a coroutine of its own: a speculative one (SupervisionSchedule::speculative_judge),
+/// made on a first flag beside the next screening, or one the screening lane checks chunks beside
+/// (screen_while_judging). The supervisor uses its verdict or cancels it, and awaits it either way.
+struct JudgeInFlight {
+  asio::cancellation_signal signal;
+  bool active = false;   // made, and its verdict not taken yet
+  bool running = false;  // its coroutine has not returned
+  bool stop = false;     // cancelled: no further attempt starts
+  std::string stop_reason;
+  JudgeInput input;
+  std::optional<Decision> decision;  // its verdict (nullopt: failed, or cancelled)
+
+  void interrupt() {
+    stop = true;
+    if (running) signal.emit(asio::cancellation_type::terminal);
+  }
+};
+
 class EpisodeState {
  public:
   using Permits = asio::experimental::channel<void(asio::error_code, int)>;
@@ -93,6 +111,7 @@ class EpisodeState {
         parked(adapters.clock.context(), 1),
         resume(adapters.clock.context(), 1),
         next_ready(adapters.clock.context(), 1),
+        judge_returned(adapters.clock.context(), 1),
         env_released(adapters.clock.context(), 1) {
     // About five events a chunk without repairs, a dozen with; reserving keeps recording free of reallocation.
     trace.reserve(
@@ -123,6 +142,13 @@ class EpisodeState {
   Signal next_ready;  // the next chunk's call returned
   int discards_in_a_row = 0;
   SeamMeter seams;
+
+  // Judge calls in coroutines of their own, and the screening lane beside them.
+  JudgeInFlight speculative, deliberation;
+  Signal judge_returned;                        // one of them returned
+  bool lane_waiting = false;                    // the lane waits for records: a returning call wakes it (a null record)
+  std::vector<ChunkPtr> lane_leftover;          // received by the lane, too few for a window: the next check's
+  std::vector<rules::CheckRecord> lane_checks;  // the lane's checks, recorded after the one that called the judge
 
   // The episode's progress.
   int next_chunk_index = 1;
@@ -234,6 +260,8 @@ class EpisodeState {
     for (EpisodePart* part : {&policy_part, &supervisor_part})
       if (terminal_cancel() || part->env_calls == 0) part->interrupt();
     next.interrupt();  // an inference is not an environment call: cancelled by a partial cancellation too
+    for (JudgeInFlight* call : {&speculative, &deliberation})
+      if (call->running) call->signal.emit(asio::cancellation_type::terminal);
   }
 
   /// The policy loop stopped (any end): the supervisor's calls in flight are cancelled; it returns once they have.
@@ -299,6 +327,7 @@ class EpisodeState {
   /// Takes the records already buffered, without waiting.
   void drain(std::vector<ChunkPtr>& into) {
     while (records.try_receive([&](asio::error_code, ChunkPtr record) {
+      if (!record) return;  // a judge call's wake-up for the lane (it had stopped waiting)
       history.push_back(record);
       into.push_back(std::move(record));
     })) {
@@ -316,11 +345,19 @@ class EpisodeState {
         if (hold_permits)
           ++held_permits;
         else
-          permits.try_receive([](asio::error_code, int) {});
+          return_permit();
       }
   }
   void release_permits() {
-    for (; held_permits > 0; --held_permits) permits.try_receive([](asio::error_code, int) {});
+    for (; held_permits > 0; --held_permits) return_permit();
+  }
+  /// A permit back. The policy loop waiting at the gate has passed it from this moment (its send is granted, though
+  /// it resumes later): the lead pause ends now, and a repair decided before it resumes goes through park().
+  void return_permit() {
+    if (permits.try_receive([](asio::error_code, int) {}) && gate_pause) {
+      end(*gate_pause);
+      gate_pause.reset();
+    }
   }
 };
 

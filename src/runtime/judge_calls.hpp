@@ -15,14 +15,17 @@
 namespace spotter::runtime {
 
 namespace detail {
+/// `own`: the call in a coroutine of its own these attempts make (its own stop: cancelled, none is retried).
 template <class Reply, class Input, class Call>
 task<std::optional<Reply>> with_retries(EpisodeState& s, EventKind kind, const Input& input, int first, int last,
-                                        const char* what, Call call) {
+                                        const char* what, Call call, const JudgeInFlight* own = nullptr) {
   std::string last_error;
+  const auto stopped = [&] { return s.supervision_over || (own != nullptr && own->stop); };
   for (int attempt = 1; attempt <= s.config.judge_retry.max_attempts; ++attempt) {
-    if (s.supervision_over) co_return std::nullopt;
+    if (stopped()) co_return std::nullopt;
     const auto id = s.begin(kind, first, last);
     s.trace[id].attempt = attempt;
+    s.trace[id].speculative = own == &s.speculative;
     auto ask = [&] { return call(input); };
     auto reply = co_await as_value(what, ask);
     TraceEvent& e = s.end(id);
@@ -30,8 +33,9 @@ task<std::optional<Reply>> with_retries(EpisodeState& s, EventKind kind, const I
       e.usage = reply->usage;
       co_return std::move(*reply);
     }
-    if (s.supervision_over) {
+    if (stopped()) {
       s.mark_cancelled(e);
+      if (!s.supervision_over) e.detail = "cancelled: " + own->stop_reason;
       co_return std::nullopt;
     }
     last_error = reply.error().describe();
@@ -39,9 +43,9 @@ task<std::optional<Reply>> with_retries(EpisodeState& s, EventKind kind, const I
     if (attempt < s.config.judge_retry.max_attempts) {
       try {
         co_await s.parts.clock.sleep_for(s.config.judge_retry.backoff(attempt));
-      } catch (const asio::system_error&) {  // the backoff was cancelled: the episode is over
+      } catch (const asio::system_error&) {  // the backoff was cancelled: the episode is over (or the speculation)
       }
-      if (s.supervision_over) co_return std::nullopt;
+      if (stopped()) co_return std::nullopt;
     }
   }
   s.instant(EventKind::judge_failure,
@@ -58,6 +62,14 @@ inline task<std::optional<Decision>> decide(EpisodeState& s, const JudgeInput& i
   return detail::with_retries<Decision>(s, EventKind::judge_call, input, input.window.first_index(),
                                         input.window.last_index(), "judge decide()",
                                         [&judge](const JudgeInput& in) { return judge.decide(in); });
+}
+
+/// A decision call on `call.input`, in a coroutine of its own (supervisor.hpp: spawn_judge()).
+inline task<void> decide_in_flight(EpisodeState& s, JudgeInFlight& call) {
+  AnyJudge& judge = *s.parts.judge;
+  call.decision = co_await detail::with_retries<Decision>(
+      s, EventKind::judge_call, call.input, call.input.window.first_index(), call.input.window.last_index(),
+      "judge decide()", [&judge](const JudgeInput& in) { return judge.decide(in); }, &call);
 }
 
 /// A review of the segment just executed. nullopt: every attempt failed (recorded), or supervision is over; the

@@ -84,7 +84,10 @@ inline task<void> repair_session(EpisodeState& s, Decision decision, bool at_gat
   }
   s.in_repair = true;
   ++s.interventions;
-  s.drain(s.before_repair.chunks);  // the policy chunks that completed between the verdict and this boundary
+  // The policy chunks that completed between the verdict and this boundary (the lane's last ones first).
+  s.before_repair.chunks = std::move(s.lane_leftover);
+  s.lane_leftover.clear();
+  s.drain(s.before_repair.chunks);
   s.mark_checked(s.before_repair.chunks, "taken in at the takeover; screened with the verification window", at_gate);
   s.takeover_pose = s.history.empty() ? std::span<const Eigen::Isometry3d>{} : s.history.back()->end_pose;
   s.last_repair_kind = repair_kind(decision.plan);

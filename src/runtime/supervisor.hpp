@@ -8,6 +8,8 @@
 // flight here: a reply that had arrived is still used, no new call starts, and the supervisor returns.
 #include <fmt/format.h>
 
+#include <asio/bind_cancellation_slot.hpp>
+#include <asio/co_spawn.hpp>
 #include <asio/this_coro.hpp>
 #include <asio/use_awaitable.hpp>
 #include <optional>
@@ -55,6 +57,110 @@ inline void record_verification(EpisodeState& s, const std::optional<Decision>& 
   s.failed_repair_kind = outcome == ExpectationOutcome::failed ? s.last_repair_kind : RepairKind{};
 }
 
+/// Starts a decision call on `call.input` in a coroutine of its own. When it returns it wakes whoever waits for
+/// it: a plain wait, or the screening lane (a null record: the lane waits for records and calls at once).
+inline void spawn_judge(EpisodeState& s, JudgeInFlight& call) {
+  call.active = call.running = true;
+  call.stop = false;
+  call.decision.reset();
+  asio::co_spawn(s.parts.clock.context(), decide_in_flight(s, call),
+                 asio::bind_cancellation_slot(call.signal.slot(), [&s, &call](std::exception_ptr) {
+                   call.running = false;
+                   s.judge_returned.try_send(asio::error_code{}, 0);
+                   if (s.lane_waiting) s.records.try_send(asio::error_code{}, ChunkPtr{});
+                 }));
+}
+
+/// Makes a speculative judge call on a first flagged check, beside the next screening (the streak is not consumed:
+/// the next check still counts as the second flag).
+inline void speculate(EpisodeState& s, const ScreenOutcome& screened) {
+  JudgeInput& input = s.speculative.input;
+  input = JudgeInput{};
+  input.mode = JudgeMode::decision;
+  input.window = s.streak;
+  input.screenings = s.streak_screenings;
+  if (input.screenings.empty() && screened.screening) input.screenings.push_back(*screened.screening);
+  input.trigger = "a first flagged check (speculative: the next check decides whether it is used)";
+  input.episode = s.view();
+  input.previous_outcome = s.last_outcome;
+  input.failed_repair_kind = s.failed_repair_kind;
+  spawn_judge(s, s.speculative);
+}
+
+/// The screening lane, while `call` deliberates: every window of new chunks is screened and checked (j advances, so
+/// the lead gate opens); its checks are recorded after the one that called the judge, its flags join the streak
+/// (the judge's next call), and chunks too few for a window are left for the next check. False: cancelled.
+inline task<bool> screen_beside(EpisodeState& s, JudgeInFlight& call) {
+  const auto needed = static_cast<std::size_t>(std::min(s.config.screening_period_chunks, s.config.lead_limit_chunks));
+  Window pending{std::move(s.lane_leftover)};
+  s.lane_leftover.clear();
+  bool cancelled = false;
+  while (call.running && !s.supervision_over) {
+    s.lane_waiting = true;
+    auto [aborted, record] = co_await s.records.async_receive(no_throw);
+    s.lane_waiting = false;
+    if (aborted || s.supervision_over) {
+      cancelled = true;
+      break;
+    }
+    if (!record) continue;  // the call returned
+    s.history.push_back(record);
+    pending.chunks.push_back(std::move(record));
+    if (pending.chunks.size() < needed) continue;
+    s.drain(pending.chunks);
+    const ScreenOutcome screened = co_await screen(s, pending);
+    if (screened.cancelled) {
+      cancelled = true;
+      break;
+    }
+    s.lane_checks.push_back({screened.flag.flagged, screened.flag.empty_grasp, false, false});
+    if (screened.flag.flagged) {  // (as check() keeps the streak)
+      s.streak.chunks.insert(s.streak.chunks.end(), pending.chunks.begin(), pending.chunks.end());
+      if (screened.screening) s.streak_screenings.push_back(*screened.screening);
+    } else {
+      s.streak = {};
+      s.streak_screenings.clear();
+    }
+    // Once the verdict is in, a permit would wake the policy loop before it is told of a repair: held back until
+    // the verdict is acted upon.
+    s.mark_checked(pending.chunks, "screened while the judge deliberated", !call.running);
+    s.note_checked(pending.chunks);
+    pending.chunks.clear();
+  }
+  s.lane_leftover = std::move(pending.chunks);
+  co_return !cancelled;
+}
+
+/// Waits for `call` to return (with the screening lane beside it when configured); false: cancelled first.
+inline task<bool> await_judge(EpisodeState& s, JudgeInFlight& call) {
+  if (s.config.schedule.screen_while_judging && s.uses_screener()) {
+    if (!co_await screen_beside(s, call)) co_return false;
+  }
+  while (call.running) {
+    auto [cancelled, unused] = co_await s.judge_returned.async_receive(no_throw);
+    (void)unused;
+    if (cancelled && call.running) co_return false;
+  }
+  s.judge_returned.try_receive([](asio::error_code, int) {});
+  co_return true;
+}
+
+/// Cancels `call` (no further attempt starts) and waits until it has returned; its verdict, if it came, is not
+/// used. A speculative call's fate is recorded.
+inline task<void> drop_judge(EpisodeState& s, JudgeInFlight& call, std::string why) {
+  if (!call.active) co_return;
+  const bool in_flight = call.running;
+  call.stop_reason = why;
+  call.interrupt();
+  while (call.running) co_await s.judge_returned.async_receive(no_throw);
+  s.judge_returned.try_receive([](asio::error_code, int) {});
+  if (&call == &s.speculative)
+    s.instant(EventKind::speculation, (in_flight ? "cancelled: " : "not used: ") + why, call.input.window.first_index(),
+              call.input.window.last_index());
+  call.active = false;
+  call.decision.reset();
+}
+
 /// One check of a window: screen, flag, maybe judge, maybe repair. A verification window is screened together
 /// with the chunks taken in at the takeover (they ran before the repair and were not screened yet).
 inline task<void> check(EpisodeState& s, const Window& window) {
@@ -83,7 +189,34 @@ inline task<void> check(EpisodeState& s, const Window& window) {
   const rules::Trigger trigger = rules::judge_trigger(s.checks, current, s.config.trigger, s.verification_pending);
 
   std::optional<Decision> decision;
-  if (trigger.call_judge) {
+  bool marked = false;  // the window was checked already (as the lane started)
+  // A speculative call made at the previous check: this check's verdict if it calls the judge, else cancelled.
+  if (s.speculative.active && (!trigger.call_judge || trigger.verification))
+    co_await drop_judge(s, s.speculative, "the next check did not call the judge");
+  if (s.speculative.active) {
+    if (s.supervision_over) co_return;  // (the supervisor drops it on its way out)
+    current.judge_called = true;
+    s.instant(EventKind::judge_trigger, std::string(trigger.reason) + "; the speculative call's verdict is used",
+              window.first_index(), window.last_index());
+    s.streak = {};  // consumed by the call
+    s.streak_screenings.clear();
+    if (s.config.schedule.screen_while_judging && s.uses_screener()) {  // (as below: the lane goes on meanwhile)
+      s.mark_checked(window.chunks, "screened, judged (the lane goes on meanwhile)");
+      s.note_checked(window.chunks);
+      marked = true;
+    }
+    if (!co_await await_judge(s, s.speculative) || (!s.speculative.decision && s.supervision_over))
+      co_return;  // unchecked
+    JudgeInput& input = s.speculative.input;
+    decision = std::move(s.speculative.decision);
+    s.speculative.active = false;
+    s.instant(EventKind::speculation, "used: the next check flagged too", input.window.first_index(),
+              input.window.last_index());
+    if (decision)
+      s.instant(EventKind::verdict, std::string(to_string(decision->verdict)) + ": " + decision->diagnosis,
+                input.window.first_index(), input.window.last_index())
+          .steps = s.steps_used - input.window.end_step();
+  } else if (trigger.call_judge) {
     if (s.supervision_over) co_return;  // no new call: unchecked
     current.judge_called = true;
     s.instant(EventKind::judge_trigger, std::string(trigger.reason), window.first_index(), window.last_index());
@@ -108,7 +241,20 @@ inline task<void> check(EpisodeState& s, const Window& window) {
     input.failed_repair_kind = s.failed_repair_kind;
     s.streak = {};  // (moved-from: emptied for the next streak)
     s.streak_screenings.clear();
-    decision = co_await decide(s, input);
+    if (s.config.schedule.screen_while_judging && s.uses_screener()) {
+      // The window is checked as the call starts (the gate opens), and the lane screens while it deliberates.
+      s.mark_checked(window.chunks, "screened, judged (the lane goes on meanwhile)");
+      s.note_checked(window.chunks);
+      marked = true;
+      s.deliberation.input = std::move(input);
+      spawn_judge(s, s.deliberation);
+      if (!co_await await_judge(s, s.deliberation)) co_return;  // (the supervisor drops the call on its way out)
+      input = std::move(s.deliberation.input);
+      decision = std::move(s.deliberation.decision);
+      s.deliberation.active = false;
+    } else {
+      decision = co_await decide(s, input);
+    }
     if (!decision && s.supervision_over) co_return;  // cancelled: unchecked
     if (decision)
       s.instant(EventKind::verdict, std::string(to_string(decision->verdict)) + ": " + decision->diagnosis,
@@ -135,36 +281,57 @@ inline task<void> check(EpisodeState& s, const Window& window) {
   }
   current.intervened = repair;
   s.checks.push_back(current);
+  s.checks.insert(s.checks.end(), s.lane_checks.begin(), s.lane_checks.end());  // (after the one that called)
+  s.lane_checks.clear();
+  if (repair) {  // what the lane flagged ran before the repair: the verification judges what follows it
+    s.streak = {};
+    s.streak_screenings.clear();
+  }
+  if (s.config.schedule.speculative_judge && s.config.trigger == rules::TriggerMode::two_consecutive_flags &&
+      current.flagged && !current.judge_called && !s.verification_pending && !s.supervision_over)
+    speculate(s, screened);
   if (repair) s.repair_requested = true;  // before permits return: the policy loop must park, not start a chunk
   // The policy loop waiting at the lead limit is at a chunk boundary already: the repair takes over at once.
   const bool at_gate = repair && s.gate_pause.has_value();
-  s.mark_checked(window.chunks,
-                 !s.uses_screener()   ? "judged"
-                 : trigger.call_judge ? "screened, judged"
-                                      : "screened",
-                 at_gate);
-  s.note_checked(window.chunks);
+  if (!at_gate) s.release_permits();  // those the lane held back (a repair at the gate returns them at its end)
+  if (!marked) {
+    s.mark_checked(window.chunks,
+                   !s.uses_screener()   ? "judged"
+                   : trigger.call_judge ? "screened, judged"
+                                        : "screened",
+                   at_gate);
+    s.note_checked(window.chunks);
+  }
   s.note_checked(stale);
   if (repair) co_await repair_session(s, std::move(*decision), at_gate);
 }
 
-inline task<void> supervisor(EpisodeState& s) {
-  // Cancellation is handled at each await (its error code, then the state), not by throwing at the next one.
-  co_await asio::this_coro::throw_if_cancelled(false);
+inline task<void> check_windows(EpisodeState& s) {
   const auto needed = static_cast<std::size_t>(std::min(s.config.screening_period_chunks, s.config.lead_limit_chunks));
   Window pending;
   while (!s.supervision_over) {
     while (!s.supervision_over && pending.chunks.size() < needed) {
       auto [cancelled, record] = co_await s.records.async_receive(no_throw);
       if (cancelled || s.supervision_over) co_return;  // what is not checked yet is listed
+      if (!record) continue;                           // a judge call's wake-up for the lane, which had stopped waiting
       s.history.push_back(record);
       pending.chunks.push_back(std::move(record));
     }
     if (s.supervision_over) co_return;
     s.drain(pending.chunks);
     co_await check(s, pending);
-    pending.chunks.clear();  // the buffer is reused: no allocation per check
+    pending.chunks.clear();                // the buffer is reused: no allocation per check
+    pending.chunks.swap(s.lane_leftover);  // what the lane received last, too few for a window
   }
+}
+
+inline task<void> supervisor(EpisodeState& s) {
+  // Cancellation is handled at each await (its error code, then the state), not by throwing at the next one.
+  co_await asio::this_coro::throw_if_cancelled(false);
+  co_await check_windows(s);
+  const std::string why = s.cancel_requested() ? "the episode was cancelled" : "the episode ended";
+  co_await drop_judge(s, s.speculative, why);
+  co_await drop_judge(s, s.deliberation, why);
 }
 
 }  // namespace spotter::runtime

@@ -71,6 +71,8 @@ void check_schedule(const Schedule& s) {
     return r;
   };
 
+  rig.config.schedule.speculative_judge = std::bernoulli_distribution(0.5)(*rng);
+  rig.config.schedule.screen_while_judging = std::bernoulli_distribution(0.5)(*rng);
   OverlapOptions& overlap = rig.config.overlap;
   if (s.overlap) {
     overlap.enabled = true;
@@ -87,7 +89,8 @@ void check_schedule(const Schedule& s) {
 
   const auto result = rig.run();
   if (std::getenv("DUMP_TRACE")) write_jsonl(std::cerr, rig.trace);
-  INFO("K=" << s.lead_limit << " W=" << s.period << " seed=" << s.seed << " overlap=" << s.overlap);
+  INFO("K=" << s.lead_limit << " W=" << s.period << " seed=" << s.seed << " overlap=" << s.overlap << " speculative="
+            << rig.config.schedule.speculative_judge << " lane=" << rig.config.schedule.screen_while_judging);
   REQUIRE(result.end_reason == EndReason::budget_spent);
   CHECK(result.steps_used == rig.config.step_budget);
 
@@ -148,6 +151,8 @@ void check_schedule(const Schedule& s) {
   REQUIRE(rig.trace.count(EventKind::episode_end) == 1);
   for (const TraceEvent& e : rig.trace.events()) REQUIRE(!e.open);
   CHECK(result.summary.max_lead <= s.lead_limit);
+  // Every speculative call's fate is decided exactly once (used, or cancelled and awaited).
+  REQUIRE(static_cast<int>(rig.trace.count(EventKind::speculation)) == result.summary.speculative_calls);
 
   // Exactly once: every policy chunk that ran is in one window_checked range, and (with a screener) in one
   // screened window, unless the result lists it as never checked.

@@ -27,8 +27,9 @@ inline std::string to_json(const TraceEvent& e, std::string_view episode_id = {}
       e.chunk_first, e.chunk_last, e.steps, e.lead, e.in_repair, e.attempt, e.risk, e.http_status, e.failed,
       e.usage.input_tokens, e.usage.output_tokens, e.usage.cached_tokens);
   if (e.server_s >= 0) line += fmt::format(",\"server_s\":{:.6f}", e.server_s);  // inference by a policy server
-  if (e.cancelled) line += ",\"cancelled\":true";    // a span cut short by a cancellation or the episode's end
-  if (e.overlapped) line += ",\"overlapped\":true";  // an inference beside the previous chunk's execution
+  if (e.cancelled) line += ",\"cancelled\":true";      // a span cut short by a cancellation or the episode's end
+  if (e.overlapped) line += ",\"overlapped\":true";    // an inference beside the previous chunk's execution
+  if (e.speculative) line += ",\"speculative\":true";  // a judge call on a first flag
   line += ",\"detail\":";
   append_json_string(line, e.detail);
   line += '}';

@@ -42,6 +42,7 @@ enum class EventKind {
   chunk_discarded,    // overlapped inference: a reply too late for its frozen prefix (or all frozen) is not executed
   repair_suppressed,  // an intervene verdict in a verification window (observe only)
   repair_abandoned,   // the episode ended before the repair could start
+  speculation,        // a speculative judge call's fate (detail: used by the next check, or cancelled and why)
   policy_failure,     // ends the episode
   env_failure,        // ends the episode
   http_attempt,       // one HTTP attempt to a model server (status, error, retry delay in detail; its tokens)
@@ -52,15 +53,15 @@ enum class EventKind {
 
 template <>
 struct enum_names<EventKind> {
-  static constexpr std::array<std::string_view, 26> names{"inference",        "execution",         "lead_pause",
+  static constexpr std::array<std::string_view, 27> names{"inference",        "execution",         "lead_pause",
                                                           "repair_pause",     "screening",         "judge_call",
                                                           "review_call",      "repair_segment",    "hold",
                                                           "seam_wait",        "window_checked",    "flag",
                                                           "judge_trigger",    "verdict",           "expectation",
                                                           "screener_failure", "judge_failure",     "plan_rejected",
                                                           "chunk_discarded",  "repair_suppressed", "repair_abandoned",
-                                                          "policy_failure",   "env_failure",       "http_attempt",
-                                                          "cancellation",     "episode_end"};
+                                                          "speculation",      "policy_failure",    "env_failure",
+                                                          "http_attempt",     "cancellation",      "episode_end"};
 };
 static_assert(names_every_enumerator(EventKind::episode_end));
 
@@ -72,19 +73,20 @@ struct TraceEvent {
   duration wall_end{};
   int chunk_first = 0;  // chunk range the event concerns (0 = none)
   int chunk_last = 0;
-  std::int64_t steps = 0;   // execution: steps run; verdict: stale steps; repair_segment: control steps;
-                            // overlapped inference: the frozen actions its chunk skipped (d)
-  int lead = -1;            // inference: i - j when chunk i started
-  bool in_repair = false;   // happened while the policy was parked for a repair
-  int attempt = 0;          // judge_call / review_call: 1-based attempt
-  int risk = -1;            // screening: the screener's score (-1: none, e.g. the call failed)
-  int http_status = 0;      // http_attempt: the status (0: a transport error)
-  bool failed = false;      // http_attempt: the attempt failed (status, transport, or an unreadable reply);
-                            // inference: the call gave no chunk (its deadline, a refused reply)
-  bool open = false;        // a span not ended yet
-  bool cancelled = false;   // a span cut short by a cancellation or by the episode's end (detail says so too)
-  double server_s = -1;     // inference: the policy server's own time for it (-1: not reported)
-  bool overlapped = false;  // inference: asked for while the previous chunk executed (OverlapOptions)
+  std::int64_t steps = 0;    // execution: steps run; verdict: stale steps; repair_segment: control steps;
+                             // overlapped inference: the frozen actions its chunk skipped (d)
+  int lead = -1;             // inference: i - j when chunk i started
+  bool in_repair = false;    // happened while the policy was parked for a repair
+  int attempt = 0;           // judge_call / review_call: 1-based attempt
+  int risk = -1;             // screening: the screener's score (-1: none, e.g. the call failed)
+  int http_status = 0;       // http_attempt: the status (0: a transport error)
+  bool failed = false;       // http_attempt: the attempt failed (status, transport, or an unreadable reply);
+                             // inference: the call gave no chunk (its deadline, a refused reply)
+  bool open = false;         // a span not ended yet
+  bool cancelled = false;    // a span cut short by a cancellation or by the episode's end (detail says so too)
+  double server_s = -1;      // inference: the policy server's own time for it (-1: not reported)
+  bool overlapped = false;   // inference: asked for while the previous chunk executed (OverlapOptions)
+  bool speculative = false;  // judge_call: made on a first flag, beside the next screening (speculative_judge)
   Usage usage;
   std::string detail;
 

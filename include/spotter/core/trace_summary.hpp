@@ -34,14 +34,18 @@ struct TraceSummary {
   int http_failures = 0;    // of which failed
   std::int64_t stale_steps_total = 0;  // steps executed beyond the judged window when verdicts arrived
   std::int64_t stale_steps_max = 0;
-  int max_lead = 0;               // largest i - j when a chunk started
-  int inferences = 0;             // policy inferences (repairs' act steps included)
-  double inference_s = 0;         // their time: round trips for a policy server
-  int server_timed = 0;           // inferences whose server reported its own time
-  double inference_server_s = 0;  // that time, summed
-  int overlapped_inferences = 0;  // asked for while the previous chunk executed (their time is hidden by it)
-  double seam_wait_s = 0;         // the robot stood at a seam waiting for an overlapped reply
-  int chunks_discarded = 0;       // overlapped replies too late for their frozen prefix
+  int max_lead = 0;                 // largest i - j when a chunk started
+  int inferences = 0;               // policy inferences (repairs' act steps included)
+  double inference_s = 0;           // their time: round trips for a policy server
+  int server_timed = 0;             // inferences whose server reported its own time
+  double inference_server_s = 0;    // that time, summed
+  int overlapped_inferences = 0;    // asked for while the previous chunk executed (their time is hidden by it)
+  double seam_wait_s = 0;           // the robot stood at a seam waiting for an overlapped reply
+  int chunks_discarded = 0;         // overlapped replies too late for their frozen prefix
+  int speculative_calls = 0;        // judge calls made on a first flag (speculative_judge), first attempts
+  int speculative_used = 0;         // of which the next check flagged too: the verdict was used
+  double speculative_wasted_s = 0;  // judge time of the cancelled ones (their tokens are in `tokens`)
+  Usage speculative_wasted_tokens;  // what the cancelled ones cost, where the judge reported it
 };
 
 inline TraceSummary summarize(const Trace& trace) {
@@ -79,6 +83,9 @@ inline TraceSummary summarize(const Trace& trace) {
       case EventKind::chunk_discarded:
         ++s.chunks_discarded;
         break;
+      case EventKind::speculation:
+        s.speculative_used += e.detail.rfind("used", 0) == 0 ? 1 : 0;
+        break;
       case EventKind::execution:
         if (e.in_repair) {
           ++s.act_chunks;
@@ -100,6 +107,11 @@ inline TraceSummary summarize(const Trace& trace) {
         if (!e.in_repair) supervision += e.length();
         break;
       case EventKind::judge_call:
+        s.speculative_calls += e.speculative && e.attempt == 1 ? 1 : 0;
+        if (e.speculative && e.cancelled) {
+          s.speculative_wasted_s += to_seconds(e.length());
+          s.speculative_wasted_tokens += e.usage;
+        }
         ++s.judge_attempts;
         s.cancelled_calls += e.cancelled ? 1 : 0;
         s.judge_calls += e.attempt == 1 ? 1 : 0;

@@ -62,6 +62,17 @@ struct OverlapOptions {
   int max_discards = 3;    // this many discarded replies in a row end the episode (stale_chunks)
 };
 
+/// Faster supervision than the paper's schedule.
+struct SupervisionSchedule {
+  /// On a first flagged check (two_consecutive_flags), call the judge at once, beside the next screening: if the
+  /// next check flags too, its verdict is already on its way; if it clears, the call is cancelled (its cost so far
+  /// is counted as speculative in the trace).
+  bool speculative_judge = false;
+  /// While the judge deliberates, a second screening lane goes on checking new chunks (so the lead gate opens);
+  /// their flags go into the judge's next call. The policy runs further before a repair takes over.
+  bool screen_while_judging = false;
+};
+
 struct EpisodeConfig {
   std::string task_id;
   std::string instruction;
@@ -70,7 +81,8 @@ struct EpisodeConfig {
   int lead_limit_chunks = 4;        // K: chunk i may start only if i - j <= K
   int screening_period_chunks = 2;  // W: a check every W chunks (sooner at the lead limit)
   rules::TriggerMode trigger = rules::TriggerMode::two_consecutive_flags;
-  OverlapOptions overlap;  // off by default
+  OverlapOptions overlap;        // off by default
+  SupervisionSchedule schedule;  // the paper's by default
   rules::ScreeningRules screening;
   rules::RepairBudgets repair;
   RetryPolicy judge_retry;
@@ -105,6 +117,7 @@ struct EpisodeSpec {
   PolicyPreset policy = cosmos_policy;
   ContextPreset context = ContextPreset::full_context;
   OverlapOptions overlap{};  // inference overlapped with execution (off: the paper's schedule)
+  SupervisionSchedule schedule{};
 };
 
 /// The paper's configuration of one episode.
@@ -117,6 +130,7 @@ inline EpisodeConfig make_config(EpisodeSpec spec) {
   config.lead_limit_chunks = spec.policy.lead_limit_chunks;
   config.screening_period_chunks = spec.policy.screening_period;
   config.overlap = spec.overlap;
+  config.schedule = spec.schedule;
   if (spec.context == ContextPreset::short_context) {
     config.trigger = rules::TriggerMode::one_flag;
     config.repair.max_interventions = 3;
