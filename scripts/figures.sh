@@ -18,7 +18,7 @@
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 figures="$root/docs/figures"
-all=(tabletop tabletop-per-task tabletop-paper-time tabletop-32 tabletop-32-per-task perception repairs eval-lanes
+all=(tabletop tabletop-per-task tabletop-paper-time tabletop-overlap tabletop-32 tabletop-32-per-task perception repairs eval-lanes
   schedule bench-handoffs bench-episode-overhead bench-dispatch policy-codec policy-server-episode simservice-bench
   serve-world-hostile serve-world-rss remote-quick)
 
@@ -107,6 +107,13 @@ figure() {  # $1: name
     tabletop-paper-time)
       echo '$ spotter run --config configs/tabletop-paper-time.toml'
       "$spotter" run --config "$root/configs/tabletop-paper-time.toml" 2>/dev/null ;;
+    tabletop-overlap)  # and paired against the paper's schedule on the same episodes
+      echo '$ spotter run --config configs/tabletop-overlap.toml'
+      "$spotter" run --config "$root/configs/tabletop-paper-time.toml" >/dev/null 2>&1
+      "$spotter" run --config "$root/configs/tabletop-overlap.toml" 2>/dev/null
+      echo '$ scripts/paired_runs.py out/tabletop-paper-time/results.jsonl out/tabletop-overlap/results.jsonl'
+      /usr/bin/python3 "$root/scripts/paired_runs.py" out/tabletop-paper-time/results.jsonl \
+        out/tabletop-overlap/results.jsonl ;;
     tabletop-32)
       echo '$ spotter run --config configs/tabletop.toml --set docs/figures/tabletop-32.set --arms alone,spotter --out out/tabletop-32'
       "$spotter" run --config "$root/configs/tabletop.toml" --set "$root/docs/figures/tabletop-32.set" \

@@ -271,6 +271,7 @@ result<EvalConfig> parse_config(std::string_view text, const std::string& source
   policy.strings("cameras", c.policy.cameras);
   policy.string("key_env", c.policy.key_env);
   policy.boolean("compress", c.policy.compress);
+  policy.boolean("condition_on_prefix", c.policy.condition_on_prefix);
   policy.finish();
   if (c.policy.kind != PolicyKind::scripted) {
     const bool openpi = c.policy.kind == PolicyKind::openpi;
@@ -327,7 +328,22 @@ result<EvalConfig> parse_config(std::string_view text, const std::string& source
   episode.optional_integer("max_interventions", c.episode.max_interventions, 0, 100);
   episode.optional_integer("max_segments", c.episode.max_segments, 1, 10);
   episode.optional_integer("max_primitives", c.episode.max_primitives, 1, 64);
+  OverlapOptions& overlap = c.episode.overlap;
+  episode.boolean("overlap", overlap.enabled);
+  episode.integer("overlap_observe_before_end_steps", overlap.observe_before_end_steps, 0, 1000);
+  episode.choice("overlap_seam", overlap.seam);
+  episode.integer("overlap_blend_steps", overlap.blend_steps, 1, 1000);
+  episode.integer("overlap_max_wait_steps", overlap.max_wait_steps, 0, 100000);
+  episode.integer("overlap_max_discards", overlap.max_discards, 1, 1000);
+  episode.boolean("speculative_judge", c.episode.schedule.speculative_judge);
+  episode.boolean("screen_while_judging", c.episode.schedule.screen_while_judging);
   episode.finish();
+  // The stand-in reads a served world's state over the oracle port, asynchronously: the frozen prefix's motion could
+  // reach the world before the read, and the stand-in would see past its observation.
+  if (overlap.enabled && c.world.kind == WorldKind::remote && c.policy.kind == PolicyKind::scripted)
+    errors.push_back(source +
+                     ": episode.overlap with the scripted policy on a remote world is not supported (its oracle reads "
+                     "would race the frozen prefix's motion); use a policy server or world.kind = \"tabletop\"");
 
   Section latency = root.table("latency");
   latency.choice("profile", c.latency.profile);
@@ -369,6 +385,7 @@ std::string to_toml(const EvalConfig& c) {
       "retry_by_chance = {}\n",
       quoted(to_string(c.policy.kind)), c.policy.missed_grasp, c.policy.premature_release, c.policy.wrong_object,
       c.policy.stops_early, c.policy.retry_by_chance);
+  if (!c.policy.condition_on_prefix) out += "condition_on_prefix = false\n";  // (only where it is not the default)
   if (c.policy.kind !=
       PolicyKind::scripted) {  // the server's settings only where they mean something (and in the hash)
     std::string cameras;
@@ -400,6 +417,14 @@ std::string to_toml(const EvalConfig& c) {
   optional("risk_threshold", c.episode.risk_threshold);
   optional("max_interventions", c.episode.max_interventions);
   optional("max_segments", c.episode.max_segments);
+  // The schedules beyond the paper's only when on: a config without them renders (and hashes) as before.
+  if (const OverlapOptions& o = c.episode.overlap; o.enabled)
+    out += fmt::format(
+        "overlap = true\noverlap_observe_before_end_steps = {}\noverlap_seam = \"{}\"\noverlap_blend_steps = {}\n"
+        "overlap_max_wait_steps = {}\noverlap_max_discards = {}\n",
+        o.observe_before_end_steps, to_string(o.seam), o.blend_steps, o.max_wait_steps, o.max_discards);
+  if (c.episode.schedule.speculative_judge) out += "speculative_judge = true\n";
+  if (c.episode.schedule.screen_while_judging) out += "screen_while_judging = true\n";
   optional("max_primitives", c.episode.max_primitives);
   out += fmt::format("\n[latency]\nprofile = {}\n", quoted(to_string(c.latency.profile)));
   auto seconds = [&](const char* key, const std::optional<double>& value) {
@@ -468,6 +493,11 @@ EpisodeConfig episode_config(const EvalConfig& c, Arm arm, const std::string& ta
   if (c.episode.max_interventions) config.repair.max_interventions = *c.episode.max_interventions;
   if (c.episode.max_segments) config.repair.max_segments = *c.episode.max_segments;
   if (c.episode.max_primitives) config.repair.max_primitives = *c.episode.max_primitives;
+  config.overlap = c.episode.overlap;  // (the policy's own schedule: every arm, the baselines included)
+  // The supervision schedules are Spotter's: a baseline keeps its documented one (a sync arm with a lane is no
+  // longer sync).
+  if (arm == Arm::spotter || arm == Arm::spotter_short || arm == Arm::spotter_full || arm == Arm::spotter_one_shot)
+    config.schedule = c.episode.schedule;
   switch (arm) {
     case Arm::no_screener:
       config.trigger = rules::TriggerMode::every_window;

@@ -127,6 +127,11 @@ ResultLine line_of(const EpisodeId& id, Arm arm, bool success, const EpisodeResu
   l.inferences = r.summary.inferences;
   l.inference_s = r.summary.inference_s;
   l.inference_server_s = r.summary.inference_server_s;
+  l.seams = r.seams;
+  l.seam_wait_s = r.summary.seam_wait_s;
+  l.chunks_discarded = r.summary.chunks_discarded;
+  l.speculative_calls = r.summary.speculative_calls;
+  l.speculative_used = r.summary.speculative_used;
   l.spotter = version_string;
   l.config = config_hash;
   return l;

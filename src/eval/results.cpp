@@ -101,6 +101,17 @@ std::string to_json(const ResultLine& l) {
   out += supervised(l.arm) ? fmt::format(R"(,"treatment_success":{},"treat_s":{:.3f})", l.success, l.wall_s)
                            : fmt::format(R"(,"control_success":{},"ctrl_s":{:.3f})", l.success, l.wall_s);
   if (l.infra_failure) out += R"(,"infra_failure":true)";  // absent otherwise: the lines of a clean run are unchanged
+  if (l.seams.seams > 0)
+    out += fmt::format(
+        R"(,"seams":{{"n":{},"jump_mean":{:.5f},"jump_max":{:.5f},"inside_change_median":{:.5f},"jerk_mean":{:.5f},)"
+        R"("inside_jerk_median":{:.5f}}})",
+        l.seams.seams, l.seams.jump_mean, l.seams.jump_max, l.seams.inside_change_median, l.seams.jerk_mean,
+        l.seams.inside_jerk_median);
+  // The schedules beyond the paper's, only where they acted.
+  if (l.seam_wait_s > 0 || l.chunks_discarded > 0)
+    out += fmt::format(R"(,"seam_wait_s":{:.3f},"chunks_discarded":{})", l.seam_wait_s, l.chunks_discarded);
+  if (l.speculative_calls > 0)
+    out += fmt::format(R"(,"speculative_calls":{},"speculative_used":{})", l.speculative_calls, l.speculative_used);
   return out + "}";
 }
 
@@ -150,6 +161,24 @@ result<ResultLine> parse_result_line(std::string_view text) {
   }
   l.trace = f.text("trace");
   if (value->find("infra_failure") != nullptr) l.infra_failure = f.boolean("infra_failure");
+  if (const json::Value* seams = value->find("seams")) {
+    Fields t{*seams, {}};
+    l.seams.seams = static_cast<int>(t.number("n"));
+    l.seams.jump_mean = t.number("jump_mean");
+    l.seams.jump_max = t.number("jump_max");
+    l.seams.inside_change_median = t.number("inside_change_median");
+    l.seams.jerk_mean = t.number("jerk_mean");
+    l.seams.inside_jerk_median = t.number("inside_jerk_median");
+    if (f.problem.empty() && !t.problem.empty()) f.problem = "seams: " + t.problem;
+  }
+  if (value->find("seam_wait_s") != nullptr) {
+    l.seam_wait_s = f.number("seam_wait_s");
+    l.chunks_discarded = static_cast<int>(f.number("chunks_discarded"));
+  }
+  if (value->find("speculative_calls") != nullptr) {
+    l.speculative_calls = static_cast<int>(f.number("speculative_calls"));
+    l.speculative_used = static_cast<int>(f.number("speculative_used"));
+  }
   l.spotter = f.text("spotter");
   l.config = f.text("config");
   if (!f.problem.empty()) return fail(errc::invalid_input, f.problem);

@@ -117,7 +117,8 @@ class EpisodeState {
     trace.reserve(
         trace.events().size() +
         static_cast<std::size_t>(8 * (episode_config.step_budget / std::max(1, episode_config.chunk_steps) + 8)));
-    history.reserve(static_cast<std::size_t>(episode_config.step_budget / std::max(1, episode_config.chunk_steps) + 8));
+    // A judge call in flight holds a view of the history: it must not reallocate (a chunk has at least one step).
+    history.reserve(static_cast<std::size_t>(std::max<std::int64_t>(episode_config.step_budget, 0) + 64));
     if (auto epoch = adapters.clock.steady_epoch()) trace.use_clock_as_wall(*epoch);  // one clock read a stamp
   }
   ~EpisodeState() { trace.use_own_wall_clock(); }
@@ -149,6 +150,7 @@ class EpisodeState {
   bool lane_waiting = false;                    // the lane waits for records: a returning call wakes it (a null record)
   std::vector<ChunkPtr> lane_leftover;          // received by the lane, too few for a window: the next check's
   std::vector<rules::CheckRecord> lane_checks;  // the lane's checks, recorded after the one that called the judge
+  bool lane_wants_judge = false;                // one of them would have called the judge: the next check calls it
 
   // The episode's progress.
   int next_chunk_index = 1;
@@ -267,6 +269,7 @@ class EpisodeState {
   /// The policy loop stopped (any end): the supervisor's calls in flight are cancelled; it returns once they have.
   void stop_supervision() {
     supervision_over = true;
+    for (JudgeInFlight* call : {&speculative, &deliberation}) call->interrupt();
     if (terminal_cancel() || supervisor_part.env_calls == 0) supervisor_part.interrupt();  // (partial: see cancel())
   }
 

@@ -79,6 +79,8 @@ inline void start_next(EpisodeState& s, Observation observation, const ActionChu
                  asio::bind_cancellation_slot(n.signal.slot(), [&s](std::exception_ptr e) {
                    s.next.running = false;
                    if (e && !s.next.reply) s.next.reply = fail(errc::adapter_threw, "policy infer() escaped");
+                   // Two: a repair at the gate and the policy loop stopping may both wait (waits loop on running).
+                   s.next_ready.try_send(asio::error_code{}, 0);
                    s.next_ready.try_send(asio::error_code{}, 0);
                  }));
 }
@@ -170,8 +172,10 @@ inline task<result<std::optional<ActionChunk>>> take_next(EpisodeState& s, int l
   }
   s.instant(EventKind::chunk_discarded, discard + "; asked again", index, index);
   if (++s.discards_in_a_row >= o.max_discards) {
-    s.end_with(EndReason::stale_chunks, fmt::format("{} overlapped replies in a row could not be used (the last: {})",
-                                                    s.discards_in_a_row, discard));
+    s.end_with(EndReason::stale_chunks,
+               fmt::format("{} overlapped replies in a row could not be used (the last: {}); raise "
+                           "overlap.max_wait_steps or observe_before_end_steps, or turn overlap off",
+                           s.discards_in_a_row, discard));
     co_return fail(errc::timeout, s.end_detail);
   }
   co_return std::optional<ActionChunk>{};
@@ -232,7 +236,9 @@ inline task<result<ChunkPtr>> run_overlapped_chunk(EpisodeState& s, int lead, Ep
     record = std::move(*first);
   }
   if (ask_next && !s.cancel_requested()) {
-    if (head > 0) {
+    // (A repair decided while the head ran would cancel the call at the boundary: the tail runs, nothing is asked.)
+    const bool asks = !s.repair_requested;
+    if (asks && head > 0) {
       auto observation = co_await observe_now(s, part, index);
       if (!observation) {  // the head ran: its steps count
         s.seams.executed(chunk->actions.middleRows(skip, record->steps()));
@@ -240,17 +246,19 @@ inline task<result<ChunkPtr>> run_overlapped_chunk(EpisodeState& s, int lead, Ep
       }
       seen = std::move(*observation);
     }
-    start_next(s, std::move(*seen), *chunk, skip + head, frozen, index);
-    co_await asio::post(s.parts.clock.context(), asio::use_awaitable);  // the call is made before the tail moves
-    s.next.prefix_started = s.now();
+    if (asks) {
+      start_next(s, std::move(*seen), *chunk, skip + head, frozen, index);
+      co_await asio::post(s.parts.clock.context(), asio::use_awaitable);  // the call is made before the tail moves
+      s.next.prefix_started = s.now();
+    }
     auto tail = co_await execute_piece(s, part, rows_of(*chunk, skip + head, frozen), execution, index);
-    s.next.prefix_ended = s.now();
+    if (asks) s.next.prefix_ended = s.now();
     if (!tail) {
       if (!record) co_return unexpected{tail.error()};
       s.seams.executed(chunk->actions.middleRows(skip, record->steps()));
       co_return finish_chunk(s, std::move(*record), index, execution);
     }
-    s.next.frozen_executed = static_cast<int>(tail->steps());
+    if (asks) s.next.frozen_executed = static_cast<int>(tail->steps());
     if (record)
       append_record(*record, std::move(*tail));
     else

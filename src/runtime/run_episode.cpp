@@ -57,10 +57,16 @@ task<void> episode_body(EpisodeState& s) {
   spawn(s.policy_part, policy_loop(s));
   if (s.parts.supervised()) spawn(s.supervisor_part, supervisor(s));
   if (running > 0) co_await joined.async_receive(no_throw);
-  while (s.next.running) {  // (only after a bug in the policy loop: it awaits its own calls)
+  // (Only after a bug in one of the parts: they await their own calls.)
+  while (s.next.running) {
     s.next.interrupt();
     co_await s.next_ready.async_receive(no_throw);
   }
+  for (JudgeInFlight* call : {&s.speculative, &s.deliberation})
+    while (call->running) {
+      call->interrupt();
+      co_await s.judge_returned.async_receive(no_throw);
+    }
   co_await hold_environment(s);  // a cancellation that came after the policy loop had stopped
   if (failure) std::rethrow_exception(failure);
   TraceEvent& end =

@@ -95,7 +95,11 @@ inline task<bool> screen_beside(EpisodeState& s, JudgeInFlight& call) {
   Window pending{std::move(s.lane_leftover)};
   s.lane_leftover.clear();
   bool cancelled = false;
-  while (call.running && !s.supervision_over) {
+  while (call.running) {
+    if (s.supervision_over) {
+      cancelled = true;
+      break;
+    }
     s.lane_waiting = true;
     auto [aborted, record] = co_await s.records.async_receive(no_throw);
     s.lane_waiting = false;
@@ -113,11 +117,15 @@ inline task<bool> screen_beside(EpisodeState& s, JudgeInFlight& call) {
       cancelled = true;
       break;
     }
-    s.lane_checks.push_back({screened.flag.flagged, screened.flag.empty_grasp, false, false});
+    // The rules over the lane's own checks: one that would call the judge makes the next check call it (on the
+    // streak, which from then on keeps what the lane flags).
+    const rules::CheckRecord lane{screened.flag.flagged, screened.flag.empty_grasp, false, false};
+    if (rules::judge_trigger(s.lane_checks, lane, s.config.trigger, false).call_judge) s.lane_wants_judge = true;
+    s.lane_checks.push_back(lane);
     if (screened.flag.flagged) {  // (as check() keeps the streak)
       s.streak.chunks.insert(s.streak.chunks.end(), pending.chunks.begin(), pending.chunks.end());
       if (screened.screening) s.streak_screenings.push_back(*screened.screening);
-    } else {
+    } else if (!s.lane_wants_judge) {
       s.streak = {};
       s.streak_screenings.clear();
     }
@@ -154,9 +162,9 @@ inline task<void> drop_judge(EpisodeState& s, JudgeInFlight& call, std::string w
   call.interrupt();
   while (call.running) co_await s.judge_returned.async_receive(no_throw);
   s.judge_returned.try_receive([](asio::error_code, int) {});
-  if (&call == &s.speculative)
-    s.instant(EventKind::speculation, (in_flight ? "cancelled: " : "not used: ") + why, call.input.window.first_index(),
-              call.input.window.last_index());
+  if (&call == &s.speculative)  // (cut by the end before this drop: cancelled too, it gave no verdict)
+    s.instant(EventKind::speculation, (in_flight || !call.decision ? "cancelled: " : "not used: ") + why,
+              call.input.window.first_index(), call.input.window.last_index());
   call.active = false;
   call.decision.reset();
 }
@@ -182,17 +190,24 @@ inline task<void> check(EpisodeState& s, const Window& window) {
   if (screened.flag.flagged) {
     s.streak.chunks.insert(s.streak.chunks.end(), window.chunks.begin(), window.chunks.end());
     if (screened.screening) s.streak_screenings.push_back(*screened.screening);
-  } else {
+  } else if (!s.lane_wants_judge) {  // (what the lane flagged waits for this check's judge call)
     s.streak = {};
     s.streak_screenings.clear();
   }
-  const rules::Trigger trigger = rules::judge_trigger(s.checks, current, s.config.trigger, s.verification_pending);
+  rules::Trigger trigger = rules::judge_trigger(s.checks, current, s.config.trigger, s.verification_pending);
+  if (s.lane_wants_judge && !trigger.call_judge && !s.verification_pending)
+    trigger = {true, false, "flags the screening lane raised while the judge deliberated"};
+  s.lane_wants_judge = false;
 
   std::optional<Decision> decision;
   bool marked = false;  // the window was checked already (as the lane started)
   // A speculative call made at the previous check: this check's verdict if it calls the judge, else cancelled.
-  if (s.speculative.active && (!trigger.call_judge || trigger.verification))
-    co_await drop_judge(s, s.speculative, "the next check did not call the judge");
+  // (Used only for the second flag it bet on: any other trigger concerns what it never saw.)
+  static constexpr std::string_view second_flag = "two consecutive flagged checks";
+  if (s.speculative.active && (!trigger.call_judge || trigger.reason != second_flag))
+    co_await drop_judge(
+        s, s.speculative,
+        trigger.call_judge ? "the judge is called for another reason" : "the next check did not call the judge");
   if (s.speculative.active) {
     if (s.supervision_over) co_return;  // (the supervisor drops it on its way out)
     current.judge_called = true;
@@ -286,6 +301,7 @@ inline task<void> check(EpisodeState& s, const Window& window) {
   if (repair) {  // what the lane flagged ran before the repair: the verification judges what follows it
     s.streak = {};
     s.streak_screenings.clear();
+    s.lane_wants_judge = false;
   }
   if (s.config.schedule.speculative_judge && s.config.trigger == rules::TriggerMode::two_consecutive_flags &&
       current.flagged && !current.judge_called && !s.verification_pending && !s.supervision_over)

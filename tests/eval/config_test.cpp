@@ -111,6 +111,50 @@ TEST_CASE("the config echo reads back to the same config and hash", "[eval][conf
   CHECK(back->latency.judge_s == 12.5);
 }
 
+TEST_CASE("the faster schedules read back, reach the episode and change the hash, and off they leave it as it was",
+          "[eval][config][overlap]") {
+  auto plain = parse_config("[episode]\npolicy = \"cosmos\"\n", "a.toml");
+  REQUIRE(plain);
+  CHECK_THAT(to_toml(*plain), !Catch::Contains("overlap"));  // (the hashes of earlier runs stay valid)
+  auto c = parse_config(
+      "[episode]\noverlap = true\noverlap_observe_before_end_steps = 10\noverlap_seam = \"hold\"\n"
+      "overlap_blend_steps = 3\noverlap_max_wait_steps = 5\noverlap_max_discards = 2\nspeculative_judge = true\n"
+      "screen_while_judging = true\n[policy]\ncondition_on_prefix = false\n",
+      "a.toml");
+  REQUIRE(c);
+  auto back = parse_config(to_toml(*c), "echo");
+  REQUIRE(back);
+  CHECK(to_toml(*back) == to_toml(*c));
+  CHECK(config_hash(*back) == config_hash(*c));
+  CHECK(config_hash(*c) != config_hash(*plain));
+  CHECK(!back->policy.condition_on_prefix);
+  const EpisodeConfig e = episode_config(*back, Arm::spotter, "PickLime", "pick the lime", 400);
+  CHECK(e.overlap.enabled);
+  CHECK(e.overlap.observe_before_end_steps == 10);
+  CHECK(e.overlap.seam == SeamRule::hold);
+  CHECK(e.overlap.blend_steps == 3);
+  CHECK(e.overlap.max_wait_steps == 5);
+  CHECK(e.overlap.max_discards == 2);
+  CHECK(e.schedule.speculative_judge);
+  CHECK(e.schedule.screen_while_judging);
+  CHECK(message_of("[episode]\noverlap_seam = \"smooth\"\n") ==
+        "configs/x.toml:2: episode.overlap_seam must be \"hold\" or \"blend\"");
+  CHECK(message_of("[episode]\noverlap_blend_steps = 0\n") ==
+        "configs/x.toml:2: episode.overlap_blend_steps must be in 1..1000 (got 0)");
+  CHECK(message_of("[episode]\noverlap = \"yes\"\n") == "configs/x.toml:2: episode.overlap must be true or false");
+  CHECK_THAT(
+      message_of("[world]\nkind = \"remote\"\nurl = \"http://127.0.0.1:1\"\noracle_url = \"http://127.0.0.1:2\"\n"
+                 "[episode]\noverlap = true\n"),
+      Catch::Contains("episode.overlap with the scripted policy on a remote world is not supported"));
+  // The supervision schedules are Spotter's: a baseline arm keeps the paper's.
+  for (Arm baseline : {Arm::sync, Arm::vlm_led, Arm::oracle_retry}) {
+    const EpisodeConfig b = episode_config(*back, baseline, "PickLime", "pick the lime", 400);
+    CHECK(!b.schedule.speculative_judge);
+    CHECK(!b.schedule.screen_while_judging);
+    CHECK(b.overlap.enabled);  // (the policy's own schedule is every arm's)
+  }
+}
+
 TEST_CASE("a policy server's settings read back, and change the hash", "[eval][config]") {
   auto c = parse_config(
       "[policy]\nkind = \"openpi\"\nurl = \"ws://gpu-3:8000\"\nlayout = \"droid\"\ncameras = [\"left\", \"wrist\"]\n"

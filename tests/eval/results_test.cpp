@@ -131,6 +131,13 @@ TEST_CASE("a result line reads back field for field, with the reference's names 
   l.tokens.cached_tokens = 900;
   l.stale_steps = 48;
   l.stale_ivs = 1;
+  CHECK_THAT(to_json(l), !Catch::Contains("seams"));  // (absent where there are none, and the schedules' fields)
+  CHECK_THAT(to_json(l), !Catch::Contains("speculative"));
+  l.seams = {3, 0.25, 0.5, 0.125, 0.0625, 0.03125};
+  l.seam_wait_s = 1.5;
+  l.chunks_discarded = 1;
+  l.speculative_calls = 2;
+  l.speculative_used = 1;
   const std::string text = to_json(l);
   CHECK_THAT(text, Catch::Contains(R"("treatment_success":true,"treat_s":12.250)"));
   CHECK_THAT(to_json(line("PickLime", 3, Arm::alone, false)), Catch::Contains(R"("control_success":false)"));
@@ -139,6 +146,11 @@ TEST_CASE("a result line reads back field for field, with the reference's names 
   CHECK(to_json(*back) == text);
   CHECK(back->end_detail == l.end_detail);
   CHECK(back->tokens.cached_tokens == 900);
+  CHECK(back->seams.seams == 3);
+  CHECK(back->seams.jump_max == 0.5);
+  CHECK(back->seams.inside_jerk_median == 0.03125);
+  CHECK(back->chunks_discarded == 1);
+  CHECK(back->speculative_used == 1);
   // Seeds and episodes are integers end to end: 2^53 + 1 is not read back as 2^53, and a fraction is refused.
   ResultLine big = line("PickLime", 18446744073709551615ull, Arm::alone, false);
   big.seed = 9007199254740993ull;

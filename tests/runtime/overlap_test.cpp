@@ -91,7 +91,7 @@ TEST_CASE("overlapped inference observed mid-chunk: one record per chunk, d = th
   CHECK(result.summary.chunks_discarded == 0);
 }
 
-TEST_CASE("a reply taken later than overlap.max_wait_steps is discarded and asked again; in a row they end it",
+TEST_CASE("a reply taken later than overlap.max_wait_steps is discarded and asked again, and in a row they end it",
           "[run_episode][overlap]") {
   Rig rig;
   overlapped(rig, 10);
@@ -159,7 +159,7 @@ TEST_CASE("a policy conditioned on the prefix gets no seam rule: its rows contin
   CHECK(rig.policy.prefix_steps == std::vector<int>{16, 16});
 }
 
-TEST_CASE("a repair cancels the inference in flight; the chunk after it is asked for at the boundary",
+TEST_CASE("a repair cancels the inference in flight, and the chunk after it is asked for at the boundary",
           "[run_episode][overlap]") {
   Rig rig;
   overlapped(rig, 8);

@@ -181,3 +181,22 @@ TEST_CASE("screening while the judge deliberates: the gate stays open, the lane'
   CHECK(lane.inputs[1].window.last_index() == 9);
   CHECK(lane.result.summary.wall_s < paper.result.summary.wall_s);
 }
+
+TEST_CASE("a lane check that would have called the judge makes the next check call it, on the lane's flags",
+          "[run_episode][lane]") {
+  Rig rig;
+  speculating(rig, {2, 5}, false);
+  rig.config.trigger = rules::TriggerMode::one_flag;
+  rig.config.lead_limit_chunks = 2;
+  rig.config.schedule.screen_while_judging = true;
+  rig.judge.latency = [](int) { return milliseconds(4000); };
+  rig.run();
+  REQUIRE(rig.judge.inputs.size() >= 2);
+  CHECK(rig.judge.inputs[0].window.first_index() == 2);
+  CHECK(rig.judge.inputs[1].window.first_index() == 5);  // the lane's flag, though the check that called was clean
+  CHECK(rig.judge.inputs[1].window.last_index() == 5);
+  bool reason = false;
+  for (const auto* e : rig.events(EventKind::judge_trigger))
+    reason = reason || e->detail == "flags the screening lane raised while the judge deliberated";
+  CHECK(reason);
+}

@@ -88,7 +88,7 @@ policy::FailureRates always_misses() {
 }
 
 Run run(std::string_view task_id, std::uint64_t env_seed, bool supervise, policy::FailureRates rates = always_misses(),
-        std::optional<policy::FailureRates> right_arm_rates = std::nullopt) {
+        std::optional<policy::FailureRates> right_arm_rates = std::nullopt, bool overlap = false) {
   auto task = sim::find_task(task_id);
   REQUIRE(task);
   sim::WorldOptions world_options;
@@ -108,9 +108,10 @@ Run run(std::string_view task_id, std::uint64_t env_seed, bool supervise, policy
   RecordingJudge judge{vision, **world, out.interventions};
   PrimitiveExecutor<sim::TabletopEnv<VirtualClock>> executor(env, sim::executor_limits(*task));
   sim::TabletopOracle oracle(**world);
-  const auto config = make_config({.task_id = task->id,
-                                   .instruction = task->instruction,
-                                   .step_budget = static_cast<std::int64_t>(task->official_steps * 1.8)});
+  auto config = make_config({.task_id = task->id,
+                             .instruction = task->instruction,
+                             .step_budget = static_cast<std::int64_t>(task->official_steps * 1.8)});
+  config.overlap.enabled = overlap;
   auto done = [&] { return oracle.task_succeeded(); };
   const Robot robot{.env = env, .policy = policy};
   out.result = test::co_run(
@@ -181,6 +182,26 @@ TEST_CASE("the policy alone fails an always-miss episode on its budget", "[sim]"
   CHECK_FALSE(alone.success);
   CHECK(alone.result.end_reason == EndReason::budget_spent);
   CHECK(alone.result.summary.screen_calls == 0);
+}
+
+TEST_CASE("overlapped inference on the embedded world: the stand-in continues from the frozen prefix and succeeds",
+          "[sim][overlap]") {
+  policy::FailureRates never_fails;
+  never_fails.missed_grasp = never_fails.premature_release = never_fails.wrong_object = never_fails.stops_early = 0;
+  for (const char* task : {"PickCubeToPlate", "OpenDrawer"}) {
+    INFO(task);
+    const Run paper = run(task, sim::environment_seed(500, 2), false, never_fails);
+    const Run overlapped = run(task, sim::environment_seed(500, 2), false, never_fails, std::nullopt, true);
+    CHECK(paper.success);
+    CHECK(overlapped.success);
+    CHECK(overlapped.result.summary.overlapped_inferences >= 2);
+    for (const auto& e : overlapped.trace.events())
+      if (e.kind == EventKind::inference && e.overlapped && !e.cancelled) CHECK(e.steps == 16);  // d: a chunk
+    // Its chunks ease in from the prefix: the seams are as smooth as the steps inside chunks, unlike the paper's.
+    REQUIRE(overlapped.result.seams.seams >= 1);
+    CHECK(overlapped.result.seams.jump_mean < 2 * overlapped.result.seams.inside_change_median);
+    CHECK(overlapped.result.seams.jump_mean < paper.result.seams.jump_mean);
+  }
 }
 
 TEST_CASE("each staged failure is detected from sensor data and repaired, at a rate the test counts", "[sim][repair]") {

@@ -56,6 +56,8 @@ struct PolicySettings {
                                      // left, right, wrist (http-npz primary, secondary, wrist)
   std::string key_env;               // openpi: an environment variable holding the API key
   bool compress = true;              // http-npz: deflate the request (the protocol's); false: stored, ~10 ms faster
+  bool condition_on_prefix = true;   // with episode.overlap: the scripted policy conditions on the frozen prefix
+                                     // (false: the episode's seam rule applies instead)
 };
 
 struct VlmSettings {
@@ -92,6 +94,8 @@ struct EpisodeSettings {
   std::optional<int> max_interventions;
   std::optional<int> max_segments;
   std::optional<int> max_primitives;
+  OverlapOptions overlap;        // overlap = true and the overlap_* keys (off: the paper's schedule)
+  SupervisionSchedule schedule;  // speculative_judge, screen_while_judging
 };
 
 struct LatencySettings {

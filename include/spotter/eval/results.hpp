@@ -13,6 +13,7 @@
 #include "spotter/core/usage.hpp"
 #include "spotter/eval/arms.hpp"
 #include "spotter/eval/episode_set.hpp"
+#include "spotter/runtime/episode_result.hpp"
 
 namespace spotter::eval {
 
@@ -43,9 +44,14 @@ struct ResultLine {
   int inferences = 0;             // policy inferences (repairs' act steps included)
   double inference_s = 0;         // their time on the episode's clock: round trips for a policy server
   double inference_server_s = 0;  // of which the server reported as its own (0 when it reports none)
-  std::string trace;              // the trace file (relative to the results directory), if written
-  std::string spotter;            // spotter's version
-  std::string config;             // the config hash
+  SeamStats seams;                // where the policy's chunks met (absent from a line without seams)
+  double seam_wait_s = 0;         // overlapped inference: the robot stood at seams waiting for a reply
+  int chunks_discarded = 0;       // overlapped replies too late for their frozen prefix
+  int speculative_calls = 0;      // judge calls on a first flag; of which `speculative_used` were used
+  int speculative_used = 0;
+  std::string trace;    // the trace file (relative to the results directory), if written
+  std::string spotter;  // spotter's version
+  std::string config;   // the config hash
   // Cut short by a server's transport (a simulator service, a policy server that went away or timed out), not by
   // the policy or the world: kept out of every rate, and run again by the same command (the rerun's line wins).
   bool infra_failure = false;

@@ -24,6 +24,14 @@ class OwnedPolicy final : public PolicyBackend {
   task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction) override {
     return policy_.infer(observation, instruction);
   }
+  bool conditions_on_prefix() const override { return PolicyRef<P>(const_cast<P&>(policy_)).conditions_on_prefix(); }
+  task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction,
+                                  const ActionPrefix& prefix) override {
+    if constexpr (InfersAfterPrefix<P>)
+      return policy_.infer(observation, instruction, prefix);
+    else
+      return policy_.infer(observation, instruction);
+  }
   task<void> close() override {
     if constexpr (requires { policy_.close(); })
       co_await policy_.close();  // openpi: one connection per episode, closed with 1000
@@ -50,8 +58,10 @@ std::unique_ptr<PolicyBackend> scripted_policy(const PolicySettings& p, const Po
   rates.wrong_object = p.wrong_object;
   rates.stops_early = p.stops_early;
   rates.retry_by_chance = p.retry_by_chance;
-  return std::make_unique<OwnedPolicy<policy::ScriptedTabletopPolicy>>(
+  auto owned = std::make_unique<OwnedPolicy<policy::ScriptedTabletopPolicy>>(
       r.task, r.truth, r.env_seed + 7, r.preset.horizon_steps, r.preset.chunk_steps, rates);
+  owned->get().condition_on_prefix(p.condition_on_prefix);
+  return owned;
 }
 
 // ---- http-npz: the Cosmos Policy and π0.5 servers of the paper -------------------------------------------------

@@ -117,8 +117,18 @@ class ScriptedTabletopPolicy {
   task<result<ActionChunk>> infer(const Observation&, std::string_view) {
     result<TabletopTruth> truth = co_await truth_();
     if (!truth) co_return unexpected{truth.error()};
-    co_return both_arms(*truth);
+    co_return both_arms(*truth, nullptr);
   }
+  /// Real-time chunking: its chunk's first rows are the frozen prefix, and it plans the rest from where the prefix
+  /// leaves each arm (it integrates the prefix's commanded motion, as it does its own).
+  task<result<ActionChunk>> infer(const Observation&, std::string_view, const ActionPrefix& prefix) {
+    result<TabletopTruth> truth = co_await truth_();
+    if (!truth) co_return unexpected{truth.error()};
+    co_return both_arms(*truth, &prefix.actions);
+  }
+  /// Whether it conditions on a frozen prefix (it can; a run may turn it off to measure the seam rules).
+  bool conditions_on_prefix() const noexcept { return conditions_on_prefix_; }
+  void condition_on_prefix(bool on) noexcept { conditions_on_prefix_ = on; }
 
  private:
   ScriptedTabletopPolicy(sim::TaskSpec task, TruthSource truth, std::uint64_t seed, int horizon_steps,
@@ -142,11 +152,14 @@ class ScriptedTabletopPolicy {
   static std::uint64_t keyed_draw_bits(std::uint64_t seed, std::uint64_t phase) {
     return static_cast<std::uint64_t>(keyed_draw(seed, phase, 0) * 0x1.0p53);
   }
-  // 7 columns per arm, arm 0 first.
-  ActionChunk both_arms(const TabletopTruth& truth) {
-    ActionChunk chunk = chunk_for(truth.seen_by(arm_));
+  // 7 columns per arm, arm 0 first; `prefix`: the frozen rows, all arms' columns.
+  ActionChunk both_arms(const TabletopTruth& truth, const Eigen::MatrixXd* prefix) {
+    std::optional<Eigen::MatrixXd> left, right_prefix;
+    if (prefix != nullptr && prefix->cols() >= 7) left = prefix->leftCols(7);
+    if (prefix != nullptr && prefix->cols() >= 14) right_prefix = prefix->middleCols(7, 7);
+    ActionChunk chunk = chunk_for(truth.seen_by(arm_), left ? &*left : nullptr);
     if (!right_) return chunk;
-    const ActionChunk right = right_->chunk_for(truth.seen_by(right_->arm_));
+    const ActionChunk right = right_->chunk_for(truth.seen_by(right_->arm_), right_prefix ? &*right_prefix : nullptr);
     Eigen::MatrixXd actions(horizon_, 14);
     actions << chunk.actions, right.actions;
     chunk.actions = std::move(actions);
@@ -162,16 +175,28 @@ class ScriptedTabletopPolicy {
   };
   // Follows the plan's waypoints open-loop, as a chunked policy does, with a little seeded noise (keyed by the
   // chunk's number, so the arms share it too). Not a coroutine: the generator would live in the frame.
-  ActionChunk chunk_for(const TabletopTruth& truth) {
+  ActionChunk chunk_for(const TabletopTruth& seen, const Eigen::MatrixXd* prefix) {
     ActionChunk chunk;
     chunk.actions = Eigen::MatrixXd::Zero(horizon_, 7);
     chunk.execute_steps = execute_;
+    // Conditioned on a frozen prefix it plans from the state the prefix leads to, as far as it can tell: the hand
+    // where the prefix's commanded motion takes it, the gripper as the prefix leaves it commanded.
+    TabletopTruth truth = seen;
+    const int frozen = prefix == nullptr ? 0 : static_cast<int>(std::min<Eigen::Index>(prefix->rows(), horizon_));
+    Eigen::Vector3d ee = truth.arm.ee_pose.translation();
+    for (int i = 0; i < frozen; ++i) {
+      chunk.actions.row(i) = prefix->row(i);
+      ee += prefix->row(i).head<3>().transpose().cwiseMax(-1).cwiseMin(1) * sim::TabletopWorld::translation_scale_m;
+    }
+    if (frozen > 0) {
+      truth.arm.ee_pose.translation() = ee;
+      truth.gripper_command = (*prefix)(frozen - 1, 6);
+    }
     const Plan plan = plan_chunk(truth);
     std::mt19937_64 rng(static_cast<std::uint64_t>(keyed_draw(seed_, phase_noise, chunks_++) * 0x1.0p53));
-    Eigen::Vector3d ee = truth.arm.ee_pose.translation();
     std::normal_distribution<double> noise(0, plan.noise);
     std::size_t next = 0;
-    for (int i = 0; i < horizon_; ++i) {
+    for (int i = frozen; i < horizon_; ++i) {
       while (next + 1 < plan.waypoints.size() && (plan.waypoints[next] - ee).norm() < 0.008) ++next;
       const bool at_last = next + 1 == plan.waypoints.size() && (plan.waypoints[next] - ee).norm() < 0.008;
       Eigen::Vector3d step = Eigen::Vector3d::Zero();
@@ -179,12 +204,20 @@ class ScriptedTabletopPolicy {
         step = ((plan.waypoints[next] - ee) / sim::TabletopWorld::translation_scale_m)
                    .cwiseMax(-plan.max_step)
                    .cwiseMin(plan.max_step);
+      // Conditioned on a prefix, its first rows ease in from the prefix's last action (real-time chunking's soft
+      // mask over the overlap, in a stand-in's form): no step in the commanded motion at the seam.
+      if (frozen > 0 && i - frozen < soft_mask_rows) {
+        const double w = static_cast<double>(i - frozen + 1) / (soft_mask_rows + 1);
+        for (int k = 0; k < 3; ++k) step[k] = (1 - w) * (*prefix)(frozen - 1, k) + w * step[k];
+      }
       for (int k = 0; k < 3; ++k) chunk.actions(i, k) = step[k] + noise(rng);
       ee += step * sim::TabletopWorld::translation_scale_m;  // what it expects to move (the arm tracks its command)
       chunk.actions(i, 6) = (at_last || plan.waypoints.empty()) ? plan.gripper_at_end : plan.gripper_on_the_way;
     }
     return chunk;
   }
+
+  static constexpr int soft_mask_rows = 6;  // conditioned on a prefix: rows that ease in from it
 
   // The phases whose starts draw (keys of keyed_draw).
   static constexpr std::uint64_t phase_approach = 1, phase_carry = 2, phase_retry = 4, phase_offset = 5,
@@ -410,6 +443,7 @@ class ScriptedTabletopPolicy {
   bool hold_open_ = false;
   bool into_drawer_ = false;
   std::unique_ptr<ScriptedTabletopPolicy> right_;
+  bool conditions_on_prefix_ = true;
 };
 
 }  // namespace spotter::policy
