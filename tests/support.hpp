@@ -54,4 +54,18 @@ inline Decision intervene_with(Segment plan, std::string expectation = "the grip
   return d;
 }
 
+/// A judge's script: every decision intervenes with a 5 cm lift and hands back; every verification finds the
+/// expectation held.
+inline Decision lift_then_held(const JudgeInput& in) {
+  if (in.mode == JudgeMode::verification) {
+    Decision d;
+    d.expectation_check = ExpectationOutcome::held;
+    return d;
+  }
+  Segment plan;
+  plan.steps.push_back(Step{Lift{0.05}});
+  plan.steps.push_back(Step{HandBack{}});
+  return intervene_with(plan);
+}
+
 }  // namespace spotter::test

@@ -7,7 +7,6 @@
 #include "support.hpp"
 
 using namespace spotter;
-using spotter::test::intervene_with;
 using spotter::test::Rig;
 using std::chrono::milliseconds;
 
@@ -169,17 +168,7 @@ TEST_CASE("a repair cancels the inference in flight, and the chunk after it is a
   rig.screener.risk = [](const Window& w) { return w.first_index() == 2 ? 7 : 0; };
   rig.config.trigger = rules::TriggerMode::one_flag;
   rig.judge.latency = [](int) { return milliseconds(500); };  // the verdict comes while chunk 3 executes
-  rig.judge.decide_fn = [](const JudgeInput& in) {
-    Decision d;
-    if (in.mode == JudgeMode::verification) {
-      d.expectation_check = ExpectationOutcome::held;
-      return d;
-    }
-    Segment plan;
-    plan.steps.push_back(Step{Lift{0.05}});
-    plan.steps.push_back(Step{HandBack{}});
-    return intervene_with(plan);
-  };
+  rig.judge.decide_fn = spotter::test::lift_then_held;
   const auto result = rig.run();
   REQUIRE(result.interventions == 1);
   const auto pause = rig.events(EventKind::repair_pause);

@@ -78,17 +78,7 @@ TEST_CASE("Figure 3(c): C2 and C3 flagged, the judge deliberates during C5, the 
   rig.screener.latency = [](int) { return milliseconds(750); };
   rig.screener.risk = risky({2, 3});
   rig.judge.latency = [](int) { return milliseconds(600); };
-  rig.judge.decide_fn = [](const JudgeInput& in) {
-    if (in.mode == JudgeMode::verification) {
-      Decision d;
-      d.expectation_check = ExpectationOutcome::held;
-      return d;
-    }
-    Segment plan;
-    plan.steps.push_back(Step{Lift{0.05}});
-    plan.steps.push_back(Step{HandBack{}});
-    return intervene_with(plan);
-  };
+  rig.judge.decide_fn = spotter::test::lift_then_held;
   const auto result = rig.run();
 
   auto chunk_span = [&](int index) {

@@ -7,7 +7,6 @@
 #include "support.hpp"
 
 using namespace spotter;
-using spotter::test::intervene_with;
 using spotter::test::Rig;
 using std::chrono::milliseconds;
 
@@ -28,18 +27,6 @@ const TraceEvent* first_of(const Rig& rig, EventKind kind, const std::string& de
   return nullptr;
 }
 
-Decision lift_once(const JudgeInput& in) {
-  Decision d;
-  if (in.mode == JudgeMode::verification) {
-    d.expectation_check = ExpectationOutcome::held;
-    return d;
-  }
-  Segment plan;
-  plan.steps.push_back(Step{Lift{0.05}});
-  plan.steps.push_back(Step{HandBack{}});
-  return intervene_with(plan);
-}
-
 }  // namespace
 
 TEST_CASE("speculative judge: called on the first flag, its verdict used when the next check flags too",
@@ -49,7 +36,7 @@ TEST_CASE("speculative judge: called on the first flag, its verdict used when th
     Rig rig;
     speculating(rig, {2, 3}, speculative);
     rig.judge.latency = [](int) { return milliseconds(2000); };
-    rig.judge.decide_fn = lift_once;
+    rig.judge.decide_fn = spotter::test::lift_then_held;
     const auto result = rig.run();
     REQUIRE(result.interventions == 1);
     const TraceEvent* verdict = first_of(rig, EventKind::verdict, "intervene");
