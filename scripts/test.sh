@@ -59,9 +59,10 @@ case "${1:-}" in
     # server, client), the Franka adapter against its bridge's loopback fake, the evaluation (lanes as threads,
     # each its own world, GL context and io_context, and as coroutines against a loopback VLM server; the spotter
     # program killed and interrupted at random points, instrumented too).
+    # (Not the randomized schedules: one thread, and 40 s under TSan; the default run has them under ASan+UBSan.)
     selected=$(IFS='|' && echo "${targets[*]}")
     ctest --test-dir "$build" --output-on-failure --no-tests=error -j"$jobs" -L '^(unit|integration)$' \
-      -R "^(${selected}):"
+      -R "^(${selected}):" -E '^spotter_runtime_tests:randomized schedules'
     echo "sanitizers ($sanitizers): ${targets[*]} clean"
     ;;
   --plain)
