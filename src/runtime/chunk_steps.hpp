@@ -59,11 +59,14 @@ inline task<result<ChunkRecord>> execute_piece(EpisodeState& s, EpisodePart& par
   co_return record;
 }
 
-/// Numbers a completed chunk's record and counts its steps. A record that came back despite a cancellation (a
-/// partial one, or an environment that finished the chunk) counts: those steps ran. It is never sent to the
-/// supervisor, so the result lists it as unchecked.
-inline ChunkPtr finish_chunk(EpisodeState& s, ChunkRecord&& record, int index, Trace::event_id execution) {
+/// Numbers a completed chunk's record and counts its steps; a policy chunk's executed rows (`actions` from row
+/// `first_row`) go to the seam figures. A record that came back despite a cancellation (a partial one, or an
+/// environment that finished the chunk) counts: those steps ran. It is never sent to the supervisor, so the result
+/// lists it as unchecked.
+inline ChunkPtr finish_chunk(EpisodeState& s, ChunkRecord&& record, int index, Trace::event_id execution,
+                             const Eigen::MatrixXd& actions, int first_row) {
   const std::int64_t steps = record.steps();
+  if (!s.in_repair) s.seams.executed(actions.middleRows(first_row, steps));
   record.index = index;
   record.first_step = s.steps_used;
   record.end_step = s.steps_used + steps;
@@ -75,12 +78,17 @@ inline ChunkPtr finish_chunk(EpisodeState& s, ChunkRecord&& record, int index, T
   return s.records_pool.make(std::move(record));
 }
 
-/// observe -> infer -> execute one chunk, and number its record. Every policy chunk of the paper's schedule runs
-/// through here (on the policy loop, `part`), and so does each chunk of an act step in a repair (on the
-/// supervisor). A failure ends the episode with its reason; a cancellation stops it at the next await, and an
-/// inference's reply that arrives after it is never executed.
-inline task<result<ChunkPtr>> run_chunk(EpisodeState& s, int lead, EpisodePart& part) {
-  const int index = s.next_chunk_index++;
+/// A chunk asked for at a chunk boundary, the robot standing: the observation it was asked from, the checked reply,
+/// and when it came.
+struct AskedChunk {
+  Observation observation;
+  ActionChunk chunk;
+  duration at{};
+};
+
+/// observe -> infer, as an inference span with `lead`; a failure ends the episode with its reason, a cancellation
+/// stops it, and a reply that arrives after the cancellation is never executed.
+inline task<result<AskedChunk>> ask_at_boundary(EpisodeState& s, EpisodePart& part, int index, int lead) {
   auto observation = co_await observe_now(s, part, index);
   if (!observation) co_return unexpected{observation.error()};
   const auto inference = s.begin(EventKind::inference, index, index);
@@ -94,12 +102,22 @@ inline task<result<ChunkPtr>> run_chunk(EpisodeState& s, int lead, EpisodePart& 
     co_return cancelled_episode();
   }
   if (!accept_reply(s, chunk, inference, index)) co_return unexpected{chunk.error()};
-  chunk->execute_steps = chunk->steps_within(s.remaining_steps());
-  const auto execution = s.begin_at(inferred, EventKind::execution, index, index);  // gap-free by construction
-  auto record = co_await execute_piece(s, part, *chunk, execution, index);
+  co_return AskedChunk{std::move(*observation), std::move(*chunk), inferred};
+}
+
+/// observe -> infer -> execute one chunk, and number its record. Every policy chunk of the paper's schedule runs
+/// through here (on the policy loop, `part`), and so does each chunk of an act step in a repair (on the
+/// supervisor).
+inline task<result<ChunkPtr>> run_chunk(EpisodeState& s, int lead, EpisodePart& part) {
+  const int index = s.next_chunk_index++;
+  auto asked = co_await ask_at_boundary(s, part, index, lead);
+  if (!asked) co_return unexpected{asked.error()};
+  ActionChunk& chunk = asked->chunk;
+  chunk.execute_steps = chunk.steps_within(s.remaining_steps());
+  const auto execution = s.begin_at(asked->at, EventKind::execution, index, index);  // gap-free by construction
+  auto record = co_await execute_piece(s, part, chunk, execution, index);
   if (!record) co_return unexpected{record.error()};
-  if (!s.in_repair) s.seams.executed(chunk->actions.topRows(record->steps()));
-  co_return finish_chunk(s, std::move(*record), index, execution);
+  co_return finish_chunk(s, std::move(*record), index, execution, chunk.actions, 0);
 }
 
 }  // namespace spotter::runtime

@@ -193,6 +193,13 @@ class EpisodeState {
   bool finished = false;             // episode_end is recorded: nothing may follow it
 
   bool uses_screener() const noexcept { return config.trigger != rules::TriggerMode::every_window; }
+  /// A screening lane goes on while the judge deliberates (SupervisionSchedule::screen_while_judging).
+  bool screens_while_judging() const noexcept { return config.schedule.screen_while_judging && uses_screener(); }
+  /// The streak of flagged checks is over (judged, or broken by a clean check).
+  void clear_streak() {
+    streak = {};
+    streak_screenings.clear();
+  }
   duration now() const { return parts.clock.now(); }
 
   Trace::event_id begin(EventKind kind, int first = 0, int last = 0) { return begin_at(now(), kind, first, last); }

@@ -197,22 +197,13 @@ inline task<result<ChunkPtr>> run_overlapped_chunk(EpisodeState& s, int lead, Ep
   }
   duration started = s.now();
   if (!chunk) {  // asked for at the boundary, the robot standing
-    auto observation = co_await observe_now(s, part, index);
-    if (!observation) co_return unexpected{observation.error()};
-    const auto inference = s.begin(EventKind::inference, index, index);
-    s.trace[inference].lead = index - s.checked_through;  // (j may have moved while a discarded reply was awaited)
-    auto infer = [&] { return s.parts.policy.infer(*observation, s.config.instruction); };
-    auto reply = co_await as_value("policy infer()", infer);
-    started = s.now();
-    s.end_at(started, inference);
-    if (s.cancel_requested()) {
-      s.mark_cancelled(s.trace[inference], "its reply is never executed");
-      co_return cancelled_episode();
-    }
-    if (!accept_reply(s, reply, inference, index)) co_return unexpected{reply.error()};
-    if (o.seam == SeamRule::blend) blend_seam(*reply, 0, {}, s.seams.last_action(), o.blend_steps);
-    chunk = std::move(*reply);
-    seen = std::move(*observation);
+    // (j may have moved while a discarded reply was awaited: the lead is i - j now)
+    auto asked = co_await ask_at_boundary(s, part, index, index - s.checked_through);
+    if (!asked) co_return unexpected{asked.error()};
+    if (o.seam == SeamRule::blend) blend_seam(asked->chunk, 0, {}, s.seams.last_action(), o.blend_steps);
+    chunk = std::move(asked->chunk);
+    seen = std::move(asked->observation);
+    started = asked->at;
   }
   const int steps =
       static_cast<int>(std::min<std::int64_t>({chunk->execute_steps, chunk->horizon() - skip, s.remaining_steps()}));
@@ -239,11 +230,8 @@ inline task<result<ChunkPtr>> run_overlapped_chunk(EpisodeState& s, int lead, Ep
     // (A repair decided while the head ran would cancel the call at the boundary: the tail runs, nothing is asked.)
     const bool asks = !s.repair_requested;
     if (asks && head > 0) {
-      auto observation = co_await observe_now(s, part, index);
-      if (!observation) {  // the head ran: its steps count
-        s.seams.executed(chunk->actions.middleRows(skip, record->steps()));
-        co_return finish_chunk(s, std::move(*record), index, execution);
-      }
+      auto observation = co_await observe_now(s, part, index);  // (failed: the head ran, its steps count)
+      if (!observation) co_return finish_chunk(s, std::move(*record), index, execution, chunk->actions, skip);
       seen = std::move(*observation);
     }
     if (asks) {
@@ -255,8 +243,7 @@ inline task<result<ChunkPtr>> run_overlapped_chunk(EpisodeState& s, int lead, Ep
     if (asks) s.next.prefix_ended = s.now();
     if (!tail) {
       if (!record) co_return unexpected{tail.error()};
-      s.seams.executed(chunk->actions.middleRows(skip, record->steps()));
-      co_return finish_chunk(s, std::move(*record), index, execution);
+      co_return finish_chunk(s, std::move(*record), index, execution, chunk->actions, skip);
     }
     if (asks) s.next.frozen_executed = static_cast<int>(tail->steps());
     if (record)
@@ -268,8 +255,7 @@ inline task<result<ChunkPtr>> run_overlapped_chunk(EpisodeState& s, int lead, Ep
     s.mark_cancelled(s.end(execution));
     co_return cancelled_episode();
   }
-  s.seams.executed(chunk->actions.middleRows(skip, record->steps()));
-  co_return finish_chunk(s, std::move(*record), index, execution);
+  co_return finish_chunk(s, std::move(*record), index, execution, chunk->actions, skip);
 }
 
 }  // namespace spotter::runtime

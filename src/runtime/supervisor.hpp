@@ -57,6 +57,24 @@ inline void record_verification(EpisodeState& s, const std::optional<Decision>& 
   s.failed_repair_kind = outcome == ExpectationOutcome::failed ? s.last_repair_kind : RepairKind{};
 }
 
+/// What a decision or verification call is asked about.
+inline JudgeInput judge_input(const EpisodeState& s, Window window, std::vector<Screening> screenings,
+                              std::string_view trigger, bool verification) {
+  JudgeInput input;
+  input.mode = verification ? JudgeMode::verification : JudgeMode::decision;
+  input.window = std::move(window);
+  input.screenings = std::move(screenings);
+  input.trigger = trigger;
+  input.episode = s.view();
+  if (verification) {
+    input.expectation = s.expectation;
+    input.before_repair = s.before_repair;
+  }
+  input.previous_outcome = s.last_outcome;
+  input.failed_repair_kind = s.failed_repair_kind;
+  return input;
+}
+
 /// Starts a decision call on `call.input` in a coroutine of its own. When it returns it wakes whoever waits for
 /// it: a plain wait, or the screening lane (a null record: the lane waits for records and calls at once).
 inline void spawn_judge(EpisodeState& s, JudgeInFlight& call) {
@@ -74,16 +92,11 @@ inline void spawn_judge(EpisodeState& s, JudgeInFlight& call) {
 /// Makes a speculative judge call on a first flagged check, beside the next screening (the streak is not consumed:
 /// the next check still counts as the second flag).
 inline void speculate(EpisodeState& s, const ScreenOutcome& screened) {
-  JudgeInput& input = s.speculative.input;
-  input = JudgeInput{};
-  input.mode = JudgeMode::decision;
-  input.window = s.streak;
-  input.screenings = s.streak_screenings;
-  if (input.screenings.empty() && screened.screening) input.screenings.push_back(*screened.screening);
-  input.trigger = "a first flagged check (speculative: the next check decides whether it is used)";
-  input.episode = s.view();
-  input.previous_outcome = s.last_outcome;
-  input.failed_repair_kind = s.failed_repair_kind;
+  std::vector<Screening> screenings = s.streak_screenings;
+  if (screenings.empty() && screened.screening) screenings.push_back(*screened.screening);
+  s.speculative.input =
+      judge_input(s, s.streak, std::move(screenings),
+                  "a first flagged check (speculative: the next check decides whether it is used)", false);
   spawn_judge(s, s.speculative);
 }
 
@@ -126,8 +139,7 @@ inline task<bool> screen_beside(EpisodeState& s, JudgeInFlight& call) {
       s.streak.chunks.insert(s.streak.chunks.end(), pending.chunks.begin(), pending.chunks.end());
       if (screened.screening) s.streak_screenings.push_back(*screened.screening);
     } else if (!s.lane_wants_judge) {
-      s.streak = {};
-      s.streak_screenings.clear();
+      s.clear_streak();
     }
     // Once the verdict is in, a permit would wake the policy loop before it is told of a repair: held back until
     // the verdict is acted upon.
@@ -141,7 +153,7 @@ inline task<bool> screen_beside(EpisodeState& s, JudgeInFlight& call) {
 
 /// Waits for `call` to return (with the screening lane beside it when configured); false: cancelled first.
 inline task<bool> await_judge(EpisodeState& s, JudgeInFlight& call) {
-  if (s.config.schedule.screen_while_judging && s.uses_screener()) {
+  if (s.screens_while_judging()) {
     if (!co_await screen_beside(s, call)) co_return false;
   }
   while (call.running) {
@@ -191,8 +203,7 @@ inline task<void> check(EpisodeState& s, const Window& window) {
     s.streak.chunks.insert(s.streak.chunks.end(), window.chunks.begin(), window.chunks.end());
     if (screened.screening) s.streak_screenings.push_back(*screened.screening);
   } else if (!s.lane_wants_judge) {  // (what the lane flagged waits for this check's judge call)
-    s.streak = {};
-    s.streak_screenings.clear();
+    s.clear_streak();
   }
   rules::Trigger trigger = rules::judge_trigger(s.checks, current, s.config.trigger, s.verification_pending);
   if (s.lane_wants_judge && !trigger.call_judge && !s.verification_pending)
@@ -208,73 +219,47 @@ inline task<void> check(EpisodeState& s, const Window& window) {
     co_await drop_judge(
         s, s.speculative,
         trigger.call_judge ? "the judge is called for another reason" : "the next check did not call the judge");
-  if (s.speculative.active) {
-    if (s.supervision_over) co_return;  // (the supervisor drops it on its way out)
+  const bool speculated = s.speculative.active;
+  if (trigger.call_judge) {
+    if (s.supervision_over) co_return;  // no new call: unchecked (a speculative one is dropped on the way out)
     current.judge_called = true;
-    s.instant(EventKind::judge_trigger, std::string(trigger.reason) + "; the speculative call's verdict is used",
+    s.instant(EventKind::judge_trigger,
+              std::string(trigger.reason) + (speculated ? "; the speculative call's verdict is used" : ""),
               window.first_index(), window.last_index());
-    s.streak = {};  // consumed by the call
-    s.streak_screenings.clear();
-    if (s.config.schedule.screen_while_judging && s.uses_screener()) {  // (as below: the lane goes on meanwhile)
+    JudgeInFlight& call = speculated ? s.speculative : s.deliberation;
+    if (!speculated) {  // the streak is consumed by this call: moved into the input, not copied
+      const bool whole_streak = !trigger.verification && !s.streak.empty();
+      std::vector<Screening> screenings;
+      if (screened.screening && s.streak_screenings.empty())
+        screenings.push_back(std::move(*screened.screening));
+      else
+        screenings = std::move(s.streak_screenings);
+      call.input = judge_input(s, whole_streak ? std::move(s.streak) : window, std::move(screenings), trigger.reason,
+                               trigger.verification);
+    }
+    s.clear_streak();
+    const bool lane = s.screens_while_judging();
+    if (lane) {  // the window is checked as the call starts (the gate opens), and the lane screens meanwhile
       s.mark_checked(window.chunks, "screened, judged (the lane goes on meanwhile)");
       s.note_checked(window.chunks);
       marked = true;
     }
-    if (!co_await await_judge(s, s.speculative) || (!s.speculative.decision && s.supervision_over))
-      co_return;  // unchecked
-    JudgeInput& input = s.speculative.input;
-    decision = std::move(s.speculative.decision);
-    s.speculative.active = false;
-    s.instant(EventKind::speculation, "used: the next check flagged too", input.window.first_index(),
-              input.window.last_index());
-    if (decision)
-      s.instant(EventKind::verdict, std::string(to_string(decision->verdict)) + ": " + decision->diagnosis,
-                input.window.first_index(), input.window.last_index())
-          .steps = s.steps_used - input.window.end_step();
-  } else if (trigger.call_judge) {
-    if (s.supervision_over) co_return;  // no new call: unchecked
-    current.judge_called = true;
-    s.instant(EventKind::judge_trigger, std::string(trigger.reason), window.first_index(), window.last_index());
-    JudgeInput input;
-    input.mode = trigger.verification ? JudgeMode::verification : JudgeMode::decision;
-    // The streak is consumed by this call: moved into the input, not copied.
-    if (trigger.verification || s.streak.empty())
-      input.window = window;
-    else
-      input.window = std::move(s.streak);
-    if (screened.screening && s.streak_screenings.empty())
-      input.screenings.push_back(std::move(*screened.screening));
-    else
-      input.screenings = std::move(s.streak_screenings);
-    input.trigger = trigger.reason;
-    input.episode = s.view();
-    if (trigger.verification) {
-      input.expectation = s.expectation;
-      input.before_repair = s.before_repair;
-    }
-    input.previous_outcome = s.last_outcome;
-    input.failed_repair_kind = s.failed_repair_kind;
-    s.streak = {};  // (moved-from: emptied for the next streak)
-    s.streak_screenings.clear();
-    if (s.config.schedule.screen_while_judging && s.uses_screener()) {
-      // The window is checked as the call starts (the gate opens), and the lane screens while it deliberates.
-      s.mark_checked(window.chunks, "screened, judged (the lane goes on meanwhile)");
-      s.note_checked(window.chunks);
-      marked = true;
-      s.deliberation.input = std::move(input);
-      spawn_judge(s, s.deliberation);
-      if (!co_await await_judge(s, s.deliberation)) co_return;  // (the supervisor drops the call on its way out)
-      input = std::move(s.deliberation.input);
-      decision = std::move(s.deliberation.decision);
-      s.deliberation.active = false;
+    if (speculated || lane) {
+      if (!speculated) spawn_judge(s, call);
+      if (!co_await await_judge(s, call)) co_return;  // (the supervisor drops the call on its way out)
+      decision = std::move(call.decision);
     } else {
-      decision = co_await decide(s, input);
+      decision = co_await decide(s, call.input);
     }
     if (!decision && s.supervision_over) co_return;  // cancelled: unchecked
+    call.active = false;
+    const Window& judged = call.input.window;
+    if (speculated)
+      s.instant(EventKind::speculation, "used: the next check flagged too", judged.first_index(), judged.last_index());
     if (decision)
       s.instant(EventKind::verdict, std::string(to_string(decision->verdict)) + ": " + decision->diagnosis,
-                input.window.first_index(), input.window.last_index())
-          .steps = s.steps_used - input.window.end_step();  // stale: run beyond what the judge saw
+                judged.first_index(), judged.last_index())
+          .steps = s.steps_used - judged.end_step();  // stale: run beyond what the judge saw
     if (trigger.verification) record_verification(s, decision, window);
   }
 
@@ -299,8 +284,7 @@ inline task<void> check(EpisodeState& s, const Window& window) {
   s.checks.insert(s.checks.end(), s.lane_checks.begin(), s.lane_checks.end());  // (after the one that called)
   s.lane_checks.clear();
   if (repair) {  // what the lane flagged ran before the repair: the verification judges what follows it
-    s.streak = {};
-    s.streak_screenings.clear();
+    s.clear_streak();
     s.lane_wants_judge = false;
   }
   if (s.config.schedule.speculative_judge && s.config.trigger == rules::TriggerMode::two_consecutive_flags &&

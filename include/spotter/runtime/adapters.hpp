@@ -98,6 +98,26 @@ task<result<void>> hold(E& env, AnyEnvironment& erased) {
   else
     return erased.AnyEnvironment::hold();
 }
+/// Whether a policy conditions on a frozen prefix now (the optional InfersAfterPrefix, and its
+/// conditions_on_prefix() where it has one).
+template <class P>
+bool conditions_on_prefix(const P& policy) {
+  if constexpr (!InfersAfterPrefix<P>)
+    return false;
+  else if constexpr (requires { policy.conditions_on_prefix(); })
+    return static_cast<bool>(policy.conditions_on_prefix());
+  else
+    return true;
+}
+/// The policy's prefix-conditioned infer(), or its plain one when it has none.
+template <class P>
+task<result<ActionChunk>> infer_after(P& policy, const Observation& observation, std::string_view instruction,
+                                      const ActionPrefix& prefix) {
+  if constexpr (InfersAfterPrefix<P>)
+    return policy.infer(observation, instruction, prefix);
+  else
+    return policy.infer(observation, instruction);
+}
 }  // namespace detail
 
 /// Erases a clock. (The scheduler needs only now(), sleep_for() and the io_context; run() stays with you.)
@@ -159,20 +179,10 @@ class PolicyRef final : public AnyPolicy {
   task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction) override {
     return policy_.infer(observation, instruction);
   }
-  bool conditions_on_prefix() const override {
-    if constexpr (!InfersAfterPrefix<P>)
-      return false;
-    else if constexpr (requires(const P& p) { p.conditions_on_prefix(); })
-      return static_cast<bool>(policy_.conditions_on_prefix());
-    else
-      return true;
-  }
+  bool conditions_on_prefix() const override { return detail::conditions_on_prefix(policy_); }
   task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction,
                                   const ActionPrefix& prefix) override {
-    if constexpr (InfersAfterPrefix<P>)
-      return policy_.infer(observation, instruction, prefix);
-    else
-      return policy_.infer(observation, instruction);
+    return detail::infer_after(policy_, observation, instruction, prefix);
   }
 
  private:

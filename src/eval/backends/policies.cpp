@@ -24,13 +24,10 @@ class OwnedPolicy final : public PolicyBackend {
   task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction) override {
     return policy_.infer(observation, instruction);
   }
-  bool conditions_on_prefix() const override { return PolicyRef<P>(const_cast<P&>(policy_)).conditions_on_prefix(); }
+  bool conditions_on_prefix() const override { return detail::conditions_on_prefix(policy_); }
   task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction,
                                   const ActionPrefix& prefix) override {
-    if constexpr (InfersAfterPrefix<P>)
-      return policy_.infer(observation, instruction, prefix);
-    else
-      return policy_.infer(observation, instruction);
+    return detail::infer_after(policy_, observation, instruction, prefix);
   }
   task<void> close() override {
     if constexpr (requires { policy_.close(); })

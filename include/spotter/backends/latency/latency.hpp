@@ -78,12 +78,7 @@ class DelayedPolicy {
     co_await clock_.sleep_for(service);
     co_return chunk;
   }
-  bool conditions_on_prefix() const {
-    if constexpr (requires(const P& p) { p.conditions_on_prefix(); })
-      return static_cast<bool>(inner_.conditions_on_prefix());
-    else
-      return InfersAfterPrefix<P>;
-  }
+  bool conditions_on_prefix() const { return detail::conditions_on_prefix(inner_); }
   task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction,
                                   const ActionPrefix& prefix) requires InfersAfterPrefix<P> {
     const duration service = sampler_.sample(model_);
