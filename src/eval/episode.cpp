@@ -236,7 +236,8 @@ task<result<EpisodeRecord>> episode_on(Clock& clock, const EvalConfig& c, const 
                                      .preset = preset_of(c.episode.policy),
                                      .chunk_steps = config.chunk_steps,
                                      .truth = hooks.policy_truth,
-                                     .trace = record.trace};
+                                     .trace = record.trace,
+                                     .overlap = config.overlap.enabled};
   auto made = make_policy(c.policy, clock, policy_request, services);
   if (!made) co_return unexpected{made.error()};
   std::unique_ptr<PolicyBackend> chosen = std::move(*made);

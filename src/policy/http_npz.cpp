@@ -60,15 +60,39 @@ result<std::string> encode_infer_request(const NpzInferRequest& r, bool deflate)
   metadata += ",\"task_description\":";
   append_json_string(metadata, r.task_description);
   metadata +=
-      fmt::format(",\"seed\":{},\"num_queries\":{},\"num_denoising_steps_action\":{},\"return_future_images\":false}}",
+      fmt::format(",\"seed\":{},\"num_queries\":{},\"num_denoising_steps_action\":{},\"return_future_images\":false",
                   r.seed, r.num_queries, r.denoising_steps);
+  if (r.prefix) {
+    const auto& p = *r.prefix;
+    if (p.inference_delay < 0 || p.inference_delay > p.left_over.rows() || p.left_over.rows() < 1)
+      return fail(errc::invalid_input, fmt::format("inference_delay {} is outside 0..{} (the left-over rows)",
+                                                   p.inference_delay, p.left_over.rows()));
+    metadata += fmt::format(",\"inference_delay\":{}", p.inference_delay);
+  }
+  metadata += '}';
   std::vector<npz::NamedArray> arrays;
   arrays.push_back({"__metadata__", npz::Array::from_text(metadata)});
   arrays.push_back({"primary_image", image_array(r.primary)});
   arrays.push_back({"secondary_image", image_array(r.secondary)});
   arrays.push_back({"wrist_image", image_array(r.wrist)});
   arrays.push_back({"proprio", npz::Array::from_doubles(r.proprio, {static_cast<std::int64_t>(r.proprio.size())})});
+  if (r.prefix) {
+    const Eigen::MatrixXd& m = r.prefix->left_over;
+    std::vector<double> rows(static_cast<std::size_t>(m.size()));
+    for (Eigen::Index i = 0; i < m.rows(); ++i)
+      for (Eigen::Index c = 0; c < m.cols(); ++c) rows[static_cast<std::size_t>(i * m.cols() + c)] = m(i, c);
+    arrays.push_back({"prev_chunk_left_over", npz::Array::from_doubles(rows, {m.rows(), m.cols()})});
+  }
   return npz::write_npz(arrays, deflate);
+}
+
+bool declares_rtc_prefix(std::string_view health_body) {
+  json::Limits limits;
+  limits.max_bytes = 64u << 10;
+  auto body = json::parse(health_body, limits);
+  if (!body || !body->is_object()) return false;
+  const json::Value* v = body->find("rtc_prefix");
+  return v != nullptr && v->is_bool() && v->boolean();
 }
 
 result<NpzInferReply> decode_infer_reply(std::string_view body, const NpzReplyCheck& check) {

@@ -67,4 +67,25 @@ result<ActionChunk> checked_chunk(const Eigen::MatrixXd& actions, int dims, int 
   return chunk;
 }
 
+result<PrefixOnWire> prefix_on_wire(const ActionPrefix& prefix, int dims, std::string_view server) {
+  const Eigen::Index rows = prefix.actions.rows() + prefix.continuation.rows();
+  if (prefix.actions.rows() < 1)
+    return fail(errc::invalid_input, fmt::format("{}: a prefix of no actions conditions nothing", server));
+  if (prefix.actions.cols() != dims || (prefix.continuation.rows() > 0 && prefix.continuation.cols() != dims))
+    return fail(errc::invalid_input, fmt::format("{}: the prefix is {}-D; the server's actions are {}-D", server,
+                                                 prefix.actions.cols(), dims));
+  if (rows > 4096) return fail(errc::invalid_input, fmt::format("{}: a prefix of {} rows", server, rows));
+  PrefixOnWire wire;
+  wire.left_over.resize(rows, dims);
+  wire.left_over.topRows(prefix.actions.rows()) = prefix.actions;
+  wire.left_over.bottomRows(prefix.continuation.rows()) = prefix.continuation;
+  for (Eigen::Index r = 0; r < rows; ++r)
+    for (Eigen::Index c = 0; c < dims; ++c)
+      if (!std::isfinite(wire.left_over(r, c)))
+        return fail(errc::invalid_input,
+                    fmt::format("{}: the prefix holds a non-finite action (row {}, dimension {})", server, r, c));
+  wire.inference_delay = static_cast<int>(prefix.actions.rows());
+  return wire;
+}
+
 }  // namespace spotter::policy

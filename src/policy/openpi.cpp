@@ -210,7 +210,8 @@ std::vector<std::string> image_roles(OpenpiLayout layout) {
 }
 
 result<std::string> encode_openpi_observation(const Observation& o, std::string_view instruction,
-                                              const OpenpiOptions& options, bool first_call) {
+                                              const OpenpiOptions& options, bool first_call,
+                                              const PrefixOnWire* prefix) {
   const auto roles = image_roles(options.layout);
   std::vector<Image> images;
   for (std::size_t i = 0; i < roles.size(); ++i) {
@@ -228,6 +229,7 @@ result<std::string> encode_openpi_observation(const Observation& o, std::string_
   }
   msgpack::sbuffer buffer;
   Packer p(buffer);
+  const std::uint32_t extra = prefix != nullptr ? 2 : 0;  // prev_chunk_left_over, inference_delay
   switch (options.layout) {
     case OpenpiLayout::libero: {
       if (o.arms.empty()) return fail(errc::invalid_input, "the libero layout needs an arm's state");
@@ -236,7 +238,7 @@ result<std::string> encode_openpi_observation(const Observation& o, std::string_
       const Eigen::Vector3d rotvec = axis.axis() * axis.angle();
       const Eigen::Vector3d pos = a.ee_pose.translation();
       const double finger_m = a.aperture_mm / 2000.0;
-      p.pack_map(4);
+      p.pack_map(4 + extra);
       pack_str(p, "observation/image");
       pack_image(p, images[0], false);
       pack_str(p, "observation/wrist_image");
@@ -252,7 +254,7 @@ result<std::string> encode_openpi_observation(const Observation& o, std::string_
         return fail(errc::invalid_input, fmt::format("the droid layout needs 7 joint positions; the arm reports {}",
                                                      o.arms.empty() ? 0 : o.arms[0].joints.size()));
       const ArmState& a = o.arms[0];
-      p.pack_map(5);
+      p.pack_map(5 + extra);
       pack_str(p, "observation/exterior_image_1_left");
       pack_image(p, images[0], false);
       pack_str(p, "observation/wrist_image_left");
@@ -268,7 +270,7 @@ result<std::string> encode_openpi_observation(const Observation& o, std::string_
     case OpenpiLayout::aloha: {
       auto state = bimanual_state(o, "aloha");
       if (!state) return unexpected{state.error()};
-      p.pack_map(3);
+      p.pack_map(3 + extra);
       pack_str(p, "images");
       p.pack_map(4);
       for (std::size_t i = 0; i < 4; ++i) {
@@ -284,7 +286,7 @@ result<std::string> encode_openpi_observation(const Observation& o, std::string_
     case OpenpiLayout::robotwin: {
       auto state = bimanual_state(o, "robotwin");
       if (!state) return unexpected{state.error()};
-      p.pack_map(4);
+      p.pack_map(4 + extra);
       pack_str(p, "input_rgb_arr");
       p.pack_array(3);
       for (std::size_t i = 0; i < 3; ++i) pack_image(p, images[i], false);
@@ -299,6 +301,19 @@ result<std::string> encode_openpi_observation(const Observation& o, std::string_
         p.pack_false();
       break;
     }
+  }
+  if (prefix != nullptr) {
+    const Eigen::MatrixXd& m = prefix->left_over;
+    std::string bytes(static_cast<std::size_t>(m.size()) * sizeof(float), '\0');
+    for (Eigen::Index r = 0; r < m.rows(); ++r)
+      for (Eigen::Index c = 0; c < m.cols(); ++c) {
+        const auto f = static_cast<float>(m(r, c));  // openpi's actions are float32
+        std::memcpy(bytes.data() + static_cast<std::size_t>(r * m.cols() + c) * sizeof f, &f, sizeof f);
+      }
+    pack_str(p, "prev_chunk_left_over");
+    pack_ndarray(p, npz::DType::f4, {m.rows(), m.cols()}, bytes);
+    pack_str(p, "inference_delay");
+    p.pack(static_cast<std::int64_t>(prefix->inference_delay));
   }
   return std::string(buffer.data(), buffer.size());
 }
@@ -329,6 +344,13 @@ result<OpenpiReply> decode_openpi_reply(std::string_view message, const OpenpiOp
         reply.server_time = from_seconds(*ms / 1000.0);
   reply.chunk.server_time = reply.server_time;
   return reply;
+}
+
+bool openpi_declares_rtc_prefix(std::string_view message) {
+  auto handle = unpack(message, 1u << 20);
+  if (!handle) return false;
+  const msgpack::object* v = member(handle->get(), "rtc_prefix");
+  return v != nullptr && v->type == msgpack::type::BOOLEAN && v->via.boolean;
 }
 
 result<std::string> describe_openpi_metadata(std::string_view message) {
@@ -363,6 +385,7 @@ task<result<void>> OpenpiPolicy::connect_once(std::chrono::steady_clock::time_po
   auto metadata = describe_openpi_metadata(first->payload);
   if (!metadata) co_return unexpected{metadata.error()};
   metadata_ = std::move(*metadata);
+  declares_prefix_ = openpi_declares_rtc_prefix(first->payload);
   if (connected_before_) ++counters_.reconnects;
   connected_before_ = true;
   socket_ = std::move(*socket);
@@ -380,23 +403,45 @@ task<void> OpenpiPolicy::close() {
 }
 
 task<result<ActionChunk>> OpenpiPolicy::infer(const Observation& observation, std::string_view instruction) {
+  co_return co_await counted(observation, instruction, nullptr);
+}
+
+task<result<ActionChunk>> OpenpiPolicy::infer(const Observation& observation, std::string_view instruction,
+                                              const ActionPrefix& prefix) {
+  co_return co_await counted(observation, instruction, conditions_on_prefix() ? &prefix : nullptr);
+}
+
+bool OpenpiPolicy::conditions_on_prefix() const noexcept {
+  return options_.condition_on_prefix && declares_prefix_ && options_.keep_dims == options_.action_dims;
+}
+
+task<result<ActionChunk>> OpenpiPolicy::counted(const Observation& observation, std::string_view instruction,
+                                                const ActionPrefix* prefix) {
   ++counters_.calls;
-  auto chunk = co_await call(observation, instruction);
+  auto chunk = co_await call(observation, instruction, prefix);
   if (!chunk) ++counters_.failures;
   co_return chunk;
 }
 
-task<result<ActionChunk>> OpenpiPolicy::call(const Observation& observation, std::string_view instruction) {
+task<result<ActionChunk>> OpenpiPolicy::call(const Observation& observation, std::string_view instruction,
+                                             const ActionPrefix* prefix) {
   using steady = std::chrono::steady_clock;
   const auto until = steady::now() + options_.timeout;
   // The observation of this call: a resend after a reconnect sends these bytes, never an older observation's.
   result<std::string> request = fail(errc::adapter_failure, "not encoded");
   const bool first = first_call_;
+  std::optional<PrefixOnWire> wire;
+  if (prefix != nullptr) {
+    auto w = prefix_on_wire(*prefix, options_.action_dims, options_.url);
+    if (!w) co_return unexpected{w.error()};
+    wire = std::move(*w);
+  }
+  const PrefixOnWire* sent_prefix = wire ? &*wire : nullptr;
+  const auto encode = [&] { return encode_openpi_observation(observation, instruction, options_, first, sent_prefix); };
   if (encoder_ != nullptr)
-    request = co_await offload(*encoder_, clock_,
-                               [&] { return encode_openpi_observation(observation, instruction, options_, first); });
+    request = co_await offload(*encoder_, clock_, encode);
   else
-    request = encode_openpi_observation(observation, instruction, options_, first);
+    request = encode();
   if (!request) co_return unexpected{request.error()};
   first_call_ = false;
   duration backoff = options_.backoff_initial;

@@ -64,13 +64,12 @@ struct NextChunk {
   bool active = false;   // a call was started and its reply not taken yet
   bool running = false;  // its coroutine has not returned
   std::optional<result<ActionChunk>> reply;
-  Observation observation;       // what it was asked from (the call refers to it)
-  ActionPrefix prefix;           // the actions executed while it runs, as the policy was told them
-  bool conditioned = false;      // the policy conditions on the prefix (no seam rule then)
-  Eigen::MatrixXd continuation;  // the old chunk's rows after the prefix (the blend's old side)
-  Trace::event_id span = 0;      // its inference span
-  duration arrived{};            // when its reply came
-  int frozen_executed = 0;       // d: the prefix's steps the robot actually executed
+  Observation observation;   // what it was asked from (the call refers to it)
+  ActionPrefix prefix;       // the actions executed while it runs, as the policy was told them
+  bool conditioned = false;  // the policy conditions on the prefix (no seam rule then)
+  Trace::event_id span = 0;  // its inference span
+  duration arrived{};        // when its reply came
+  int frozen_executed = 0;   // d: the prefix's steps the robot actually executed
   duration prefix_started{}, prefix_ended{};
 
   void interrupt() {

@@ -67,7 +67,7 @@ inline void start_next(EpisodeState& s, Observation observation, const ActionChu
   n.observation = std::move(observation);
   n.conditioned = s.parts.policy.conditions_on_prefix();
   n.prefix.actions = chunk.actions.middleRows(first, frozen);
-  n.continuation = chunk.actions.bottomRows(chunk.horizon() - first - frozen);
+  n.prefix.continuation = chunk.actions.bottomRows(chunk.horizon() - first - frozen);
   n.frozen_executed = 0;
   n.prefix_started = n.prefix_ended = s.now();
   n.span = s.begin(EventKind::inference, index + 1, index + 1);
@@ -167,7 +167,7 @@ inline task<result<std::optional<ActionChunk>>> take_next(EpisodeState& s, int l
     s.discards_in_a_row = 0;
     skip = d;
     if (!n.conditioned && o.seam == SeamRule::blend)
-      blend_seam(*reply, d, n.continuation, s.seams.last_action(), o.blend_steps);
+      blend_seam(*reply, d, n.prefix.continuation, s.seams.last_action(), o.blend_steps);
     co_return std::optional<ActionChunk>(std::move(*reply));
   }
   s.instant(EventKind::chunk_discarded, discard + "; asked again", index, index);

@@ -66,6 +66,44 @@ TEST_CASE("episodes driven by an HTTP + NPZ policy server record every call and 
   std::filesystem::remove_all(dir);
 }
 
+TEST_CASE("overlapped episodes send the frozen prefix to a server that declares rtc_prefix, and only to it",
+          "[eval][policy][rtc]") {
+  test::PythonServer server("npz_policy_server.py");
+  for (const char* mode : {"rtc", "ok"}) {
+    CAPTURE(mode);
+    const std::string dir = policy_run_dir(std::string("overlap-") + mode);
+    EvalConfig c;
+    c.run.arms = {Arm::alone};
+    c.run.out = dir;
+    c.policy.kind = eval::PolicyKind::http_npz;
+    c.policy.url = server.http(std::string("/") + mode);
+    c.episode.budget_factor = 0.2;  // 60 steps, three or four chunks of 16
+    c.episode.overlap.enabled = true;
+    REQUIRE(preflight(c));
+    auto report = run_evaluation(c, grid_set({"PickLimeToPlate"}, 500, 1), RunOptions{});
+    REQUIRE(report);
+    if (report->failure) FAIL(report->failure->message);
+    auto file = read_results(report->results_path);
+    REQUIRE(file);
+    REQUIRE(file->lines.size() == 1);
+    const ResultLine& l = file->lines.front();
+    CAPTURE(l.end, l.end_detail);
+    CHECK(l.end != "policy_failure");
+    std::ifstream trace(dir + "/" + l.trace);
+    int overlapped = 0, conditioned = 0;
+    for (std::string line; std::getline(trace, line);) {
+      if (line.find(R"("overlapped":true)") == std::string::npos) continue;
+      ++overlapped;
+      if (line.find("conditioned on them") != std::string::npos) ++conditioned;
+    }
+    CHECK(overlapped >= 2);
+    // Every overlapped call carried the prefix to the declaring server (the fixture refuses it elsewhere).
+    CHECK(conditioned == (std::string_view(mode) == "rtc" ? overlapped : 0));
+    CHECK(policy_attempts_in(dir + "/" + l.trace, "HTTP 200") == l.inferences);
+    std::filesystem::remove_all(dir);
+  }
+}
+
 TEST_CASE("episodes driven by an openpi server through the LIBERO layout", "[eval][policy]") {
   test::PythonServer server("openpi_server.py");
   const std::string dir = policy_run_dir("openpi");

@@ -273,3 +273,83 @@ TEST_CASE("a request the reference would refuse is refused before it is sent, na
   bad.denoising_steps = 0;
   refused(bad, "num_denoising_steps_action must be 1-100");
 }
+
+namespace {
+/// A frozen prefix of `d` rows and a continuation of 3, each value distinct and in the server's 7 dimensions.
+ActionPrefix npz_prefix(int d) {
+  ActionPrefix p;
+  p.actions =
+      Eigen::MatrixXd::NullaryExpr(d, 7, [](Eigen::Index r, Eigen::Index c) { return 0.5 + 0.01 * r + 0.1 * c; });
+  p.continuation = Eigen::MatrixXd::Constant(3, 7, -0.25);
+  return p;
+}
+}  // namespace
+
+CO_TEST_CASE("npz: a server that declares rtc_prefix gets the prefix and keeps it; others never see it",
+             "[policy][npz][rtc]") {
+  transport::HttpClient http(co.context.get_executor());
+  HttpNpzOptions o = options("rtc");
+  o.condition_on_prefix = true;
+  HttpNpzPolicy<RealClock> policy(http, co.clock, o);
+  CHECK_FALSE(policy.conditions_on_prefix());                          // nothing is known before /health answered
+  auto first = co_await policy.infer(observation(), "pick the lime");  // asks /health once, first
+  REQUIRE(first.has_value());
+  REQUIRE(policy.conditions_on_prefix());
+  const ActionPrefix prefix = npz_prefix(4);
+  auto chunk = co_await policy.infer(observation(), "pick the lime", prefix);
+  REQUIRE(chunk.has_value());
+  // The fixture's rows t < inference_delay are the left-over's (the prefix), the rest its own.
+  CHECK(chunk->actions.topRows(4).isApprox(prefix.actions));
+  CHECK(chunk->actions(5, 2) == Approx(0.001 * 7 + 0.1));
+
+  // Not declared (the reference's /health), not asked for, or a column cut: plain requests, which the strict
+  // fixture accepts (it refuses prev_chunk_left_over in every mode but rtc).
+  struct Case {
+    const char* mode;
+    bool condition;
+    int action_dims;
+  };
+  for (const Case c : {Case{"ok", true, 7}, Case{"rtc", false, 7}, Case{"dims12", true, 12}}) {
+    CAPTURE(c.mode, c.condition, c.action_dims);
+    HttpNpzOptions plain = options(c.mode);
+    plain.condition_on_prefix = c.condition;
+    plain.action_dims = c.action_dims;
+    HttpNpzPolicy<RealClock> other(http, co.clock, plain);
+    REQUIRE((co_await other.health()).has_value());
+    CHECK_FALSE(other.conditions_on_prefix());
+    auto reply = co_await other.infer(observation(), "pick the lime", prefix);
+    REQUIRE(reply.has_value());
+    CHECK(reply->actions(0, 0) == Approx(0.2));  // row 0 is the fixture's echo of the images, not the prefix
+  }
+}
+
+CO_TEST_CASE("npz: a prefix that is not finite or of the wrong size fails before anything is sent",
+             "[policy][npz][rtc]") {
+  transport::HttpClient http(co.context.get_executor());
+  HttpNpzOptions o = options("rtc");
+  o.condition_on_prefix = true;
+  HttpNpzPolicy<RealClock> policy(http, co.clock, o);
+  std::vector<PolicyAttempt> attempts;
+  policy.observe_attempts([&](const PolicyAttempt& a) { attempts.push_back(a); });
+  REQUIRE((co_await policy.health()).has_value());
+  ActionPrefix nan = npz_prefix(2);
+  nan.actions(1, 3) = std::nan("");
+  auto refused = co_await policy.infer(observation(), "pick the lime", nan);
+  REQUIRE_FALSE(refused.has_value());
+  CHECK_THAT(refused.error().message, Catch::Contains("non-finite action (row 1, dimension 3)"));
+  ActionPrefix narrow;
+  narrow.actions = Eigen::MatrixXd::Zero(2, 6);
+  refused = co_await policy.infer(observation(), "pick the lime", narrow);
+  REQUIRE_FALSE(refused.has_value());
+  CHECK_THAT(refused.error().message, Catch::Contains("the prefix is 6-D; the server's actions are 7-D"));
+  CHECK(attempts.empty());
+}
+
+TEST_CASE("npz: /health declares rtc_prefix only as a JSON true", "[policy][npz][rtc]") {
+  CHECK(declares_rtc_prefix(R"({"status":"ok","rtc_prefix":true})"));
+  CHECK_FALSE(declares_rtc_prefix(R"({"status":"ok"})"));
+  CHECK_FALSE(declares_rtc_prefix(R"({"rtc_prefix":"true"})"));
+  CHECK_FALSE(declares_rtc_prefix(R"({"rtc_prefix":1})"));
+  CHECK_FALSE(declares_rtc_prefix("OK\n"));
+  CHECK_FALSE(declares_rtc_prefix(R"([true])"));
+}

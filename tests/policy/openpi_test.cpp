@@ -546,3 +546,36 @@ CO_TEST_CASE("openpi: a server that is not there fails within the call's deadlin
   CHECK(policy.counters().attempts >= 2);  // it kept trying, with backoff
   CHECK(std::chrono::steady_clock::now() - start < std::chrono::seconds(5));
 }
+
+CO_TEST_CASE("openpi: a server whose metadata declares rtc_prefix gets the prefix; others never see it",
+             "[policy][openpi][rtc]") {
+  ActionPrefix prefix;
+  prefix.actions =
+      Eigen::MatrixXd::NullaryExpr(3, 7, [](Eigen::Index r, Eigen::Index c) { return 0.5 + 0.01 * r + 0.1 * c; });
+  prefix.continuation = Eigen::MatrixXd::Constant(2, 7, -0.25);
+  OpenpiOptions o = openpi("/libero/rtc");
+  o.condition_on_prefix = true;
+  OpenpiPolicy policy(co.clock, o);
+  CHECK_FALSE(policy.conditions_on_prefix());  // before the metadata frame
+  REQUIRE((co_await policy.infer(observation(1, 7), "put the bowl on the plate")).has_value());
+  REQUIRE(policy.conditions_on_prefix());
+  auto chunk = co_await policy.infer(observation(1, 7), "put the bowl on the plate", prefix);
+  REQUIRE(chunk.has_value());
+  CHECK(chunk->actions.topRows(3).isApprox(prefix.actions, 1e-6));  // float32 on the wire
+  CHECK(chunk->actions(4, 3) == Approx(0.04 + 0.003));
+  co_await policy.close();
+  // The fixture answers the extension with an exception in every other mode: these calls succeed only if the
+  // client left it out.
+  for (const bool condition : {true, false}) {
+    CAPTURE(condition);
+    OpenpiOptions plain = openpi(condition ? "/libero/ok" : "/libero/rtc");
+    plain.condition_on_prefix = condition;
+    OpenpiPolicy other(co.clock, plain);
+    REQUIRE((co_await other.connect()).has_value());
+    CHECK_FALSE(other.conditions_on_prefix());
+    auto reply = co_await other.infer(observation(1, 7), "put the bowl on the plate", prefix);
+    REQUIRE(reply.has_value());
+    CHECK(reply->actions(0, 2) == 25);  // the fixture's own row 0 (the prompt's length)
+    co_await other.close();
+  }
+}

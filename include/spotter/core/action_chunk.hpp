@@ -27,7 +27,9 @@ struct ActionChunk {
 /// them (Policy's optional infer(observation, instruction, prefix)) makes the rest of its chunk continue from them;
 /// the runtime skips the rows the robot actually consumed meanwhile, whatever the policy was told.
 struct ActionPrefix {
-  Eigen::MatrixXd actions;  // d x D, in execution order from the observation on
+  Eigen::MatrixXd actions;       // d x D, in execution order from the observation on
+  Eigen::MatrixXd continuation;  // the old chunk's planned rows after them (never executed; may be empty): what a
+                                 // soft mask over the overlap eases from (RTC's "prev_chunk_left_over" past d)
 
   int delay_steps() const noexcept { return static_cast<int>(actions.rows()); }
 };

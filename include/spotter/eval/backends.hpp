@@ -98,6 +98,8 @@ struct PolicyRequest {
   int chunk_steps = 0;                                // executed per chunk in this episode
   policy::ScriptedTabletopPolicy::TruthSource truth;  // the scripted stand-in's privileged reads
   Trace& trace;                                       // a server's HTTP attempts go here
+  bool overlap =
+      false;  // overlapped inference: a server that declares RTC is sent the prefix (policy.condition_on_prefix)
 };
 
 /// policy.kind: scripted (any clock), http-npz and openpi (real time: an error on the virtual clock).

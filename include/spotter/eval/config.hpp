@@ -56,8 +56,8 @@ struct PolicySettings {
                                      // left, right, wrist (http-npz primary, secondary, wrist)
   std::string key_env;               // openpi: an environment variable holding the API key
   bool compress = true;              // http-npz: deflate the request (the protocol's); false: stored, ~10 ms faster
-  bool condition_on_prefix = true;   // with episode.overlap: the scripted policy conditions on the frozen prefix
-                                     // (false: the episode's seam rule applies instead)
+  bool condition_on_prefix = true;   // with episode.overlap: the policy conditions on the frozen prefix (a server:
+                                     // where it declares rtc_prefix); false: the episode's seam rule applies
 };
 
 struct VlmSettings {

@@ -81,6 +81,7 @@ std::unique_ptr<PolicyBackend> http_npz_policy(const PolicySettings& p, Clock& c
   if (cameras.size() > 2) o.wrist_camera = cameras[2];
   o.session = r.session;
   o.deflate_request = p.compress;
+  o.condition_on_prefix = r.overlap && p.condition_on_prefix;
   auto owned = std::make_unique<OwnedPolicy<policy::HttpNpzPolicy<Clock>>>(*s.http, clock, std::move(o), s.encoder);
   owned->get().observe_attempts(policy::policy_attempts_into(r.trace, clock));
   return owned;
@@ -102,6 +103,7 @@ result<std::unique_ptr<PolicyBackend>> openpi_policy(const PolicySettings& p, Re
   o.keep_dims = p.keep_dims;
   o.execute_steps = p.execute_steps.value_or(r.chunk_steps);
   o.timeout = from_seconds(p.timeout_s);
+  o.condition_on_prefix = r.overlap && p.condition_on_prefix;
   auto owned = std::make_unique<OwnedPolicy<policy::OpenpiPolicy>>(clock, std::move(o), s.encoder);
   owned->get().observe_attempts(policy::policy_attempts_into(r.trace, clock));
   return std::unique_ptr<PolicyBackend>(std::move(owned));

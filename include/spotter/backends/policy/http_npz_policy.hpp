@@ -8,6 +8,10 @@
 // finite), and one that arrives after the call's deadline is never executed. A reply over the 16 MB limit is an
 // invalid reply (refused when its Content-Length arrives, not retried). One retry on 429/502/503/504 or a refused
 // connection, within the same deadline and with the same request_id (the server treats it as the same request).
+// Real-time chunking (spotter's extension, off unless `condition_on_prefix`): a server whose /health JSON declares
+// `"rtc_prefix": true` is sent an overlapped call's prefix as the array `prev_chunk_left_over` and the metadata
+// field `inference_delay` (layout.hpp's PrefixOnWire); a server that does not declare it never sees them (the
+// reference refuses an array it does not know).
 #include <fmt/format.h>
 
 #include <Eigen/Core>
@@ -48,6 +52,8 @@ struct HttpNpzOptions {
   std::string session = "spotter";              // request ids start with it
   bool deflate_request = true;  // the protocol's compressed NPZ; false sends it stored (np.load reads both), which
                                 // saves the deflate (~12 ms for three 224 px images here: bench/policy_codec_bench)
+  bool condition_on_prefix = false;  // send an overlapped call's prefix where /health declares "rtc_prefix": true
+                                     // (asked once, before the first inference)
 };
 
 /// What one request carries (built from an Observation by the client).
@@ -59,8 +65,11 @@ struct NpzInferRequest {
   int denoising_steps = 5;
   Image primary, secondary, wrist;
   std::vector<double> proprio;  // robosuite order, 9 values
+  std::optional<PrefixOnWire> prefix;
 };
 result<std::string> encode_infer_request(const NpzInferRequest& request, bool deflate = true);
+/// Whether a /health body is a JSON object with `"rtc_prefix": true`.
+bool declares_rtc_prefix(std::string_view health_body);
 
 /// A decoded, checked reply: the selected candidate's H x D actions.
 struct NpzInferReply {
@@ -88,7 +97,7 @@ class HttpNpzPolicy {
     while (!options_.base_url.empty() && options_.base_url.back() == '/') options_.base_url.pop_back();
   }
 
-  /// GET /health: ok on a 200.
+  /// GET /health: ok on a 200; a JSON body's `"rtc_prefix": true` declares that the server conditions on a prefix.
   task<result<void>> health() {
     transport::HttpRequest request;
     request.method = "GET";
@@ -98,14 +107,22 @@ class HttpNpzPolicy {
     if (!response) co_return unexpected{response.error()};
     if (response->status != 200)
       co_return fail(errc::unavailable, fmt::format("{}/health answered HTTP {}", server(), response->status));
+    declares_prefix_ = declares_rtc_prefix(response->body);
     co_return ok();
   }
 
   task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction) {
-    ++counters_.calls;
-    auto chunk = co_await call(observation, instruction);
-    if (!chunk) ++counters_.failures;
-    co_return chunk;
+    co_return co_await counted(observation, instruction, nullptr);
+  }
+  /// Policy's optional InfersAfterPrefix: the prefix goes with the request where the server declared it.
+  task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction,
+                                  const ActionPrefix& prefix) {
+    co_return co_await counted(observation, instruction, conditions_on_prefix() ? &prefix : nullptr);
+  }
+  /// True once /health declared the extension, with `condition_on_prefix` on and every server column kept.
+  bool conditions_on_prefix() const noexcept {
+    return options_.condition_on_prefix && declares_prefix_.value_or(false) &&
+           options_.keep_dims == options_.action_dims;
   }
 
   void observe_attempts(PolicyAttemptObserver observer) { observer_ = std::move(observer); }
@@ -115,8 +132,20 @@ class HttpNpzPolicy {
  private:
   std::string server() const { return transport::redact_url(options_.base_url); }
 
+  task<result<ActionChunk>> counted(const Observation& observation, std::string_view instruction,
+                                    const ActionPrefix* prefix) {
+    if (options_.condition_on_prefix && !declares_prefix_) {
+      auto answered = co_await health();  // a server that does not answer declares nothing; the call says why
+      if (!answered) declares_prefix_ = false;
+    }
+    ++counters_.calls;
+    auto chunk = co_await call(observation, instruction, prefix);
+    if (!chunk) ++counters_.failures;
+    co_return chunk;
+  }
+
   result<std::string> request_body(const Observation& observation, std::string_view instruction,
-                                   std::string& request_id) {
+                                   const ActionPrefix* prefix, std::string& request_id) {
     NpzInferRequest r;
     // Unique across clients and runs (the server answers 409 to an id it saw with another payload); the seeds, not
     // the id, make a call reproducible.
@@ -139,6 +168,11 @@ class HttpNpzPolicy {
     r.secondary = *secondary;
     r.wrist = *wrist;
     r.proprio = std::move(*proprio);
+    if (prefix != nullptr) {
+      auto wire = prefix_on_wire(*prefix, options_.action_dims, server());
+      if (!wire) return unexpected{wire.error()};
+      r.prefix = std::move(*wire);
+    }
     return encode_infer_request(r, options_.deflate_request);
   }
 
@@ -155,14 +189,16 @@ class HttpNpzPolicy {
     if (observer_) observer_(attempt);
   }
 
-  task<result<ActionChunk>> call(const Observation& observation, std::string_view instruction) {
+  task<result<ActionChunk>> call(const Observation& observation, std::string_view instruction,
+                                 const ActionPrefix* prefix) {
     const duration deadline = clock_.now() + options_.timeout;
     std::string request_id;
     result<std::string> body = fail(errc::adapter_failure, "not encoded");
     if (encoder_ != nullptr)
-      body = co_await offload(*encoder_, clock_, [&] { return request_body(observation, instruction, request_id); });
+      body = co_await offload(*encoder_, clock_,
+                              [&] { return request_body(observation, instruction, prefix, request_id); });
     else
-      body = request_body(observation, instruction, request_id);
+      body = request_body(observation, instruction, prefix, request_id);
     if (!body) co_return unexpected{body.error()};
     for (int attempt = 0;; ++attempt) {
       const bool last = attempt >= 1;
@@ -237,6 +273,7 @@ class HttpNpzPolicy {
   asio::thread_pool* encoder_;
   std::mt19937_64 ids_;
   std::uint64_t calls_made_ = 0;
+  std::optional<bool> declares_prefix_;  // unknown until /health answered
   PolicyCounters counters_;
   PolicyAttemptObserver observer_;
 };

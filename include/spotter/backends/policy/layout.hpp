@@ -26,4 +26,15 @@ result<std::vector<double>> robosuite_proprio(const Observation& observation, st
 result<ActionChunk> checked_chunk(const Eigen::MatrixXd& actions, int dims, int execute_steps, int keep_dims,
                                   std::string_view server);
 
+/// Real-time chunking on the wire (spotter's convention, in LeRobot's names, for servers that declare
+/// `"rtc_prefix": true`): `prev_chunk_left_over` is the frozen prefix followed by the old chunk's planned rest,
+/// [rows, D] with D the server's action size; `inference_delay` is the prefix's row count, the rows the server must
+/// keep. Sent only when the client keeps every column the server returns (`keep_dims == dims`): a cut column
+/// would have to be made up.
+struct PrefixOnWire {
+  Eigen::MatrixXd left_over;  // rows x dims
+  int inference_delay = 0;    // 0 .. rows
+};
+result<PrefixOnWire> prefix_on_wire(const ActionPrefix& prefix, int dims, std::string_view server);
+
 }  // namespace spotter::policy

@@ -17,6 +17,9 @@
 //            "state" float32[14] (per arm: 6 joints, gripper 0..1); "prompt"
 //   robotwin "input_rgb_arr": [head, right, left] uint8 [224,224,3]; "input_state" float32[14] (as aloha);
 //            "instruction"; "reset" (true on an episode's first call)
+// Real-time chunking (spotter's extension, off unless `condition_on_prefix`): a server whose metadata frame holds
+// `"rtc_prefix": true` gets an overlapped call's prefix in the observation, as "prev_chunk_left_over" float32
+// [rows, D] and "inference_delay" (layout.hpp's PrefixOnWire); a server that does not declare it never sees them.
 #include <asio/any_io_executor.hpp>
 #include <asio/thread_pool.hpp>
 #include <memory>
@@ -25,6 +28,7 @@
 #include <utility>
 #include <vector>
 
+#include "spotter/backends/policy/layout.hpp"
 #include "spotter/backends/policy/policy_calls.hpp"
 #include "spotter/core/action_chunk.hpp"
 #include "spotter/core/observation.hpp"
@@ -55,11 +59,13 @@ struct OpenpiOptions {
   duration backoff_initial = std::chrono::milliseconds(250);
   duration backoff_max = std::chrono::seconds(4);
   std::size_t max_message_bytes = 64u << 20;
+  bool condition_on_prefix = false;  // send an overlapped call's prefix where the metadata declares "rtc_prefix"
 };
 
 /// The msgpack observation of a layout (the bytes the server receives). `first_call` sets RoboTwin's reset.
 result<std::string> encode_openpi_observation(const Observation& observation, std::string_view instruction,
-                                              const OpenpiOptions& options, bool first_call);
+                                              const OpenpiOptions& options, bool first_call,
+                                              const PrefixOnWire* prefix = nullptr);
 /// A reply's actions and server time; shapes, dtype and finiteness checked.
 struct OpenpiReply {
   ActionChunk chunk;
@@ -68,6 +74,8 @@ struct OpenpiReply {
 result<OpenpiReply> decode_openpi_reply(std::string_view message, const OpenpiOptions& options);
 /// The metadata frame, as a short printable description ("{}" when empty).
 result<std::string> describe_openpi_metadata(std::string_view message);
+/// Whether the metadata frame is a map with `"rtc_prefix": true`.
+bool openpi_declares_rtc_prefix(std::string_view message);
 
 class OpenpiPolicy {
  public:
@@ -81,6 +89,11 @@ class OpenpiPolicy {
   /// Connects (if not connected) and reads the metadata frame.
   task<result<void>> connect();
   task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction);
+  /// Policy's optional InfersAfterPrefix: the prefix goes with the observation where the server declared it.
+  task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction,
+                                  const ActionPrefix& prefix);
+  /// True once a metadata frame declared the extension, with `condition_on_prefix` on and every column kept.
+  bool conditions_on_prefix() const noexcept;
   /// Closes the connection (code 1000).
   task<void> close();
 
@@ -90,7 +103,10 @@ class OpenpiPolicy {
 
  private:
   task<result<void>> connect_once(std::chrono::steady_clock::time_point until);
-  task<result<ActionChunk>> call(const Observation& observation, std::string_view instruction);
+  task<result<ActionChunk>> counted(const Observation& observation, std::string_view instruction,
+                                    const ActionPrefix* prefix);
+  task<result<ActionChunk>> call(const Observation& observation, std::string_view instruction,
+                                 const ActionPrefix* prefix);
 
   RealClock& clock_;
   asio::any_io_executor executor_;
@@ -100,6 +116,7 @@ class OpenpiPolicy {
   std::string metadata_;
   bool connected_before_ = false;
   bool first_call_ = true;
+  bool declares_prefix_ = false;  // the last metadata frame's "rtc_prefix"
   PolicyCounters counters_;
   PolicyAttemptObserver observer_;
 };
