@@ -174,6 +174,7 @@ option(SPOTTER_BUILD_EVAL "Build spotter::eval and the spotter command (needs ev
 if(SPOTTER_BUILD_EVAL AND TARGET spotter_world_service AND TARGET spotter_vlm AND TARGET spotter_policy)
   find_package(tomlplusplus 3 REQUIRED)
   add_library(spotter_eval STATIC src/eval/config.cpp src/eval/results.cpp src/eval/run.cpp src/eval/summary.cpp
+    src/eval/eval_info.cpp src/eval/report.cpp src/eval/stats.cpp src/eval/tables.cpp src/eval/trace_file.cpp
     src/eval/episode.cpp src/eval/preflight.cpp src/eval/backends/policies.cpp src/eval/backends/supervisors.cpp
     src/eval/backends/worlds.cpp)
   add_library(spotter::eval ALIAS spotter_eval)

@@ -112,7 +112,8 @@ endif()
 # random points.
 if(TARGET spotter_eval)
   add_executable(spotter_eval_tests eval/config_test.cpp eval/results_test.cpp eval/run_test.cpp eval/kill_test.cpp
-    eval/vlm_run_test.cpp eval/policy_run_test.cpp eval/remote_run_test.cpp eval/configs_test.cpp eval/backends_test.cpp)
+    eval/vlm_run_test.cpp eval/policy_run_test.cpp eval/remote_run_test.cpp eval/configs_test.cpp eval/backends_test.cpp
+    eval/tables_test.cpp)
   spotter_test_target(spotter_eval_tests)
   spotter_discover(spotter_eval_tests integration SPEC "~[configs]" COST 20)
   spotter_discover(spotter_eval_tests slow SPEC "[configs]" COST 80)  # every shipped config's one-episode run
@@ -122,6 +123,11 @@ if(TARGET spotter_eval)
   target_compile_definitions(spotter_eval_tests PRIVATE SPOTTER_CLI="$<TARGET_FILE:spotter_cli>"
     SPOTTER_CONFIGS="${PROJECT_SOURCE_DIR}/configs")
   add_dependencies(spotter_eval_tests spotter_cli)
+  # The HTML report in Debian's Chromium, headless: its DOM against the run's traces, and a screenshot.
+  add_test(NAME report_in_browser COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/eval/report_browser_test.py
+           --spotter $<TARGET_FILE:spotter_cli> --configs ${PROJECT_SOURCE_DIR}/configs
+           --screenshot ${CMAKE_CURRENT_BINARY_DIR}/report.png)
+  set_tests_properties(report_in_browser PROPERTIES LABELS integration)
 endif()
 
 # The package as a user gets it: find_package from an installed tree, and add_subdirectory.

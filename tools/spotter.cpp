@@ -3,6 +3,8 @@
 //   spotter run --config FILE.toml [--set FILE] [--arms A,B] [--out DIR] [--lanes L] [--shard i/n] [--only SEL]
 //               [--print-config] [--no-traces] [--quiet]
 //   spotter summary PATH...          results files, or directories holding them (shards included)
+//   spotter tables [--format text|markdown|json] PATH...   the paper's tables with intervals, the detector, ...
+//   spotter report PATH... -o FILE.html [--lenient] [--title T]   one self-contained HTML report
 //   spotter plan check [--as decision|verification|review|plan] [--cameras ...] [--robot-arms N]
 //                      [--workspace ...] FILE|-
 //   spotter plan interface | plan schema
@@ -30,8 +32,10 @@
 
 #include "spotter/backends/simservice/protocol.hpp"
 #include "spotter/backends/simservice/world_server.hpp"
+#include "spotter/eval/report.hpp"
 #include "spotter/eval/run.hpp"
 #include "spotter/eval/summary.hpp"
+#include "spotter/eval/tables.hpp"
 #include "spotter/io/read_file.hpp"
 #include "spotter/primitives/plan_parse.hpp"
 #include "spotter/version.hpp"
@@ -237,6 +241,30 @@ int print_summary(const std::vector<std::string>& paths) {
   if (!lines) return complain(lines.error().message, exit_usage);
   if (lines->empty()) return complain("no result lines in " + fmt::format("{}", fmt::join(paths, ", ")), exit_failed);
   std::fputs(eval::render(eval::summarize_results(*lines, eval::task_family, eval::task_families())).c_str(), stdout);
+  return exit_ok;
+}
+
+int print_tables(const std::vector<std::string>& paths, const std::string& format) {
+  auto lines = eval::merge_located(paths);
+  if (!lines) return complain(lines.error().message, exit_usage);
+  if (lines->empty()) return complain("no result lines in " + fmt::format("{}", fmt::join(paths, ", ")), exit_failed);
+  const eval::Tables tables = eval::make_tables(std::move(*lines), eval::task_family, eval::task_families());
+  const std::string out = format == "json"       ? eval::to_json(tables)
+                          : format == "markdown" ? eval::render_markdown(tables)
+                                                 : eval::render_text(tables);
+  std::fputs(out.c_str(), stdout);
+  return exit_ok;
+}
+
+int write_report(const std::vector<std::string>& paths, const std::string& out, const eval::ReportOptions& options) {
+  auto report = eval::make_report(paths, options);
+  if (!report) return complain(report.error().message, exit_usage);
+  if (auto written = eval::write_file_atomically(out, report->html); !written)
+    return complain(written.error().message, exit_failed);
+  std::printf("report: %s (%zu episodes, %zu timelines, %.1f MB)\n", out.c_str(), report->episodes, report->timelines,
+              static_cast<double>(report->html.size()) / 1e6);
+  for (const auto& s : report->skipped) std::fprintf(stderr, "spotter: skipped %s\n", s.c_str());
+  for (const auto& p : report->problems) std::fprintf(stderr, "spotter: not drawn: %s\n", p.c_str());
   return exit_ok;
 }
 
@@ -483,6 +511,8 @@ int main(int argc, char** argv) {
       "  spotter run --config configs/tabletop.toml --set builtin:tabletop-quick --arms alone,spotter,sync\n"
       "  spotter run --config my.toml --shard 3/8                   shard 3 of 8 into OUT/shard-3-of-8\n"
       "  spotter summary out/                                       merge every results.jsonl under out/\n"
+      "  spotter tables --format markdown out/tabletop              the paper's tables with intervals, as Markdown\n"
+      "  spotter report out/tabletop -o out/tabletop/report.html    one self-contained HTML report\n"
       "  spotter plan check reply.txt                               validate a judge reply\n"
       "  spotter serve-world --port 8100 --oracle-port 8101         the embedded world over HTTP\n"
       "Exit codes: 0 ok, 1 the run failed or was interrupted (or a plan was rejected), 2 bad usage, config or set.");
@@ -511,6 +541,27 @@ int main(int argc, char** argv) {
                                          "The paper's tables from any number of results files or directories "
                                          "(shards merge; inconsistent files are refused)");
   summary_cmd->add_option("paths", summary_paths, "results.jsonl files or directories holding them")->required();
+
+  std::vector<std::string> tables_paths;
+  std::string tables_format = "text";
+  auto* tables_cmd = app.add_subcommand(
+      "tables",
+      "The paper's tables with intervals (Wilson, paired bootstrap, McNemar), Detection and Correction, the screener "
+      "as a failure detector, the failure taxonomy; traces are read where the lines name them");
+  tables_cmd->add_option("--format", tables_format, "text (default), markdown or json")
+      ->check(CLI::IsMember({"text", "markdown", "json"}));
+  tables_cmd->add_option("paths", tables_paths, "results.jsonl files or directories holding them")->required();
+
+  std::vector<std::string> report_paths;
+  std::string report_out;
+  eval::ReportOptions report_options;
+  auto* report_cmd = app.add_subcommand(
+      "report", "One self-contained HTML file: the tables, plots, and every episode's timeline from its trace");
+  report_cmd->add_option("paths", report_paths, "results.jsonl files or directories holding them")->required();
+  report_cmd->add_option("-o,--out", report_out, "the HTML file to write")->required();
+  report_cmd->add_flag("--lenient", report_options.lenient,
+                       "skip malformed result lines (each named) instead of failing");
+  report_cmd->add_option("--title", report_options.title, "the report's title");
 
   PlanFlags plan;
   auto* plan_cmd =
@@ -573,6 +624,16 @@ int main(int argc, char** argv) {
     auto files = results_files(summary_paths);
     if (!files) return complain(files.error().message, exit_usage);
     return print_summary(*files);
+  }
+  if (*report_cmd) {
+    auto files = results_files(report_paths);
+    if (!files) return complain(files.error().message, exit_usage);
+    return write_report(*files, report_out, report_options);
+  }
+  if (*tables_cmd) {
+    auto files = results_files(tables_paths);
+    if (!files) return complain(files.error().message, exit_usage);
+    return print_tables(*files, tables_format);
   }
   if (*check_cmd) return plan_check(plan);
   if (*interface_cmd) return std::fputs(primitive_interface_text(default_rules()).c_str(), stdout), exit_ok;

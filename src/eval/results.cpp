@@ -185,7 +185,7 @@ result<ResultLine> parse_result_line(std::string_view text) {
   return l;
 }
 
-result<ResultsFile> read_results(const std::string& path) {
+result<ResultsFile> read_results(const std::string& path, bool lenient) {
   ResultsFile file;
   if (!std::filesystem::exists(path)) return file;
   auto text = io::read_text(path, std::size_t{1} << 31);
@@ -202,8 +202,12 @@ result<ResultsFile> read_results(const std::string& path) {
     const std::string_view line(text->data() + at, newline - at);
     if (!line.empty()) {
       auto parsed = parse_result_line(line);
-      if (!parsed) return fail(errc::invalid_input, fmt::format("{}:{}: {}", path, number, parsed.error().message));
-      file.lines.push_back(std::move(*parsed));
+      if (!parsed && !lenient)
+        return fail(errc::invalid_input, fmt::format("{}:{}: {}", path, number, parsed.error().message));
+      if (parsed)
+        file.lines.push_back(std::move(*parsed));
+      else
+        file.skipped.push_back(fmt::format("{}:{}: {}", path, number, parsed.error().message));
     }
     at = newline + 1;
     file.complete_bytes = at;
@@ -311,13 +315,10 @@ result<Manifest> parse_manifest(std::string_view text, const std::string& source
   return m;
 }
 
-namespace {
-// Written whole or not at all: a temporary file, fsync'ed, renamed over the old one.
-result<void> claim_directory_write(const std::string& path, const Manifest& m) {
+result<void> write_file_atomically(const std::string& path, std::string_view text) {
   const std::string temporary = path + ".tmp";
   const int fd = ::open(temporary.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
   if (fd < 0) return fail(errc::invalid_input, fmt::format("cannot write {}: {}", temporary, os_error()));
-  const std::string text = to_json(m);
   const bool written = ::write(fd, text.data(), text.size()) == static_cast<ssize_t>(text.size()) && ::fsync(fd) == 0;
   const std::string why = os_error();
   ::close(fd);
@@ -325,7 +326,6 @@ result<void> claim_directory_write(const std::string& path, const Manifest& m) {
     return fail(errc::invalid_input, fmt::format("cannot write {}: {}", path, written ? os_error() : why));
   return ok();
 }
-}  // namespace
 
 std::string set_hash(const std::vector<EpisodeId>& set) {
   std::string all;
@@ -373,9 +373,9 @@ result<void> claim_directory(const std::string& directory, const Manifest& m) {
     for (Arm a : m.arms)
       if (std::find(merged.arms.begin(), merged.arms.end(), a) == merged.arms.end()) merged.arms.push_back(a);
     if (merged.arms.size() == earlier->arms.size()) return ok();
-    return claim_directory_write(path, merged);
+    return write_file_atomically(path, to_json(merged));
   }
-  return claim_directory_write(path, m);
+  return write_file_atomically(path, to_json(m));
 }
 
 }  // namespace spotter::eval

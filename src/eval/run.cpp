@@ -25,6 +25,7 @@
 
 #include "spotter/backends/vlm/chat.hpp"
 #include "spotter/codec/trace_jsonl.hpp"
+#include "spotter/eval/eval_info.hpp"
 #include "spotter/runtime/clock.hpp"
 #include "spotter/runtime/run.hpp"
 #include "spotter/version.hpp"
@@ -252,6 +253,15 @@ result<void> run_real(const EvalConfig& c, const std::string& hash, const std::v
 
 using namespace detail;
 
+namespace {
+/// eval_info.json beside the results, from every line there (this run's and earlier ones').
+result<void> write_eval_info(const std::string& directory, const std::string& results_path) {
+  auto file = read_results(results_path);
+  if (!file) return unexpected{file.error()};
+  return write_file_atomically(directory + "/eval_info.json", lerobot_eval_info(std::move(file->lines), task_family));
+}
+}  // namespace
+
 result<RunReport> run_evaluation(const EvalConfig& c, const std::vector<EpisodeId>& set, const RunOptions& options) {
   if (auto ok = check_tasks(c, set); !ok) return unexpected{ok.error()};
   for (Arm arm : c.run.arms)  // a config no episode could run with is an error before the first one
@@ -313,6 +323,8 @@ result<RunReport> run_evaluation(const EvalConfig& c, const std::vector<EpisodeI
   report.interrupted = halt.stopping() && report.ran + report.skipped < report.total;
   if (report.interrupted && options.progress != nullptr) options.progress->stopping();
   if (!ran) report.failure = ran.error();
+  if (auto info = write_eval_info(c.run.out, report.results_path); !info && !report.failure)
+    report.failure = info.error();
   return report;
 }
 

@@ -4,6 +4,7 @@
 #include <fmt/format.h>
 
 #include <algorithm>
+#include <filesystem>
 #include <map>
 #include <random>
 #include <set>
@@ -11,13 +12,16 @@
 
 namespace spotter::eval {
 
-result<std::vector<ResultLine>> merge_results(const std::vector<std::string>& paths) {
-  std::vector<ResultLine> all;
+result<std::vector<LocatedLine>> merge_located(const std::vector<std::string>& paths,
+                                               std::vector<std::string>* skipped) {
+  std::vector<LocatedLine> all;
   std::map<std::string, std::pair<std::string, std::size_t>> seen;  // "TASK:SEED:EPISODE arm" -> where, index
   std::string config, config_from;
   for (const auto& path : paths) {
-    auto file = read_results(path);
+    auto file = read_results(path, skipped != nullptr);
     if (!file) return unexpected{file.error()};
+    if (skipped != nullptr) skipped->insert(skipped->end(), file->skipped.begin(), file->skipped.end());
+    const std::string directory = std::filesystem::path(path).parent_path().string();
     int number = 0;
     for (auto& line : file->lines) {
       ++number;
@@ -32,18 +36,27 @@ result<std::vector<ResultLine>> merge_results(const std::vector<std::string>& pa
       }
       const std::string key = line.id().name() + " " + std::string(to_string(line.arm));
       if (auto [it, fresh] = seen.emplace(key, std::pair(where, all.size())); !fresh) {
-        ResultLine& earlier = all[it->second.second];
+        LocatedLine& earlier = all[it->second.second];
         // An infrastructure failure is superseded by the line of its rerun; any other line is there once.
-        if (!earlier.infra_failure)
+        if (!earlier.line.infra_failure)
           return fail(errc::invalid_input, fmt::format("{}: {} is also at {}", where, key, it->second.first));
-        earlier = std::move(line);
+        earlier = {std::move(line), directory};
         it->second.first = where;
         continue;
       }
-      all.push_back(std::move(line));
+      all.push_back({std::move(line), directory});
     }
   }
   return all;
+}
+
+result<std::vector<ResultLine>> merge_results(const std::vector<std::string>& paths) {
+  auto located = merge_located(paths);
+  if (!located) return unexpected{located.error()};
+  std::vector<ResultLine> lines;
+  lines.reserve(located->size());
+  for (auto& l : *located) lines.push_back(std::move(l.line));
+  return lines;
 }
 
 Summary summarize_results(std::vector<ResultLine> lines, const FamilyOf& family,

@@ -2,6 +2,7 @@
 // Per-episode figures derived from the trace alone.
 #include <algorithm>
 #include <cstdint>
+#include <vector>
 
 #include "spotter/core/trace.hpp"
 
@@ -48,12 +49,13 @@ struct TraceSummary {
   Usage speculative_wasted_tokens;  // what the cancelled ones cost, where the judge reported it
 };
 
-inline TraceSummary summarize(const Trace& trace) {
+/// From a trace's events (a Trace's, or a trace file's read back).
+inline TraceSummary summarize(const std::vector<TraceEvent>& events) {
   TraceSummary s;
   duration lead{}, repair{}, supervision{}, busy{}, last{};
   Usage call_tokens, attempt_tokens;
   bool ended = false;
-  for (const TraceEvent& e : trace.events()) {
+  for (const TraceEvent& e : events) {
     if (e.kind == EventKind::http_attempt) {  // counted also after the end: a call in flight then was still paid for
       ++s.http_attempts;
       s.http_failures += e.failed ? 1 : 0;
@@ -155,5 +157,7 @@ inline TraceSummary summarize(const Trace& trace) {
   s.hidden_supervision_s = s.sync_equivalent_s - s.wall_s;
   return s;
 }
+
+inline TraceSummary summarize(const Trace& trace) { return summarize(trace.events()); }
 
 }  // namespace spotter

@@ -66,11 +66,13 @@ result<ResultLine> parse_result_line(std::string_view text);
 
 struct ResultsFile {
   std::vector<ResultLine> lines;
-  std::size_t complete_bytes = 0;  // the file's length up to its last complete line
-  bool torn_tail = false;          // a partial last line (a write cut by a kill) was found and is ignored
+  std::size_t complete_bytes = 0;    // the file's length up to its last complete line
+  bool torn_tail = false;            // a partial last line (a write cut by a kill) was found and is ignored
+  std::vector<std::string> skipped;  // lenient: the malformed lines, "FILE:LINE: what is wrong"
 };
-/// Reads a results file; a missing file is empty; a malformed complete line is an error naming the line.
-result<ResultsFile> read_results(const std::string& path);
+/// Reads a results file; a missing file is empty; a malformed complete line is an error naming the line (lenient:
+/// skipped and listed).
+result<ResultsFile> read_results(const std::string& path, bool lenient = false);
 
 /// Appends lines durably: one write() per line, then fsync. A torn tail left by a killed run is cut off first.
 class ResultsWriter {
@@ -104,6 +106,9 @@ result<Manifest> parse_manifest(std::string_view text, const std::string& source
 /// Writes the manifest of a new directory, or checks a directory's manifest against this run (arms may be
 /// added; the config, the set and the shard may not change).
 result<void> claim_directory(const std::string& directory, const Manifest& manifest);
+
+/// Written whole or not at all: a temporary file beside it, fsync'ed, renamed over the old one.
+result<void> write_file_atomically(const std::string& path, std::string_view text);
 
 /// A stable hash of a set's episodes (in order).
 std::string set_hash(const std::vector<EpisodeId>& set);

@@ -46,6 +46,16 @@ struct Summary {
 /// infra_failure is replaced by a later line of the same (episode, arm): its rerun.
 result<std::vector<ResultLine>> merge_results(const std::vector<std::string>& paths);
 
+/// A result line and its results directory (where its trace is).
+struct LocatedLine {
+  ResultLine line;
+  std::string directory;
+};
+/// merge_results(), each line with its directory. With `skipped`, malformed lines are listed there and skipped
+/// instead of failing the merge.
+result<std::vector<LocatedLine>> merge_located(const std::vector<std::string>& paths,
+                                               std::vector<std::string>* skipped = nullptr);
+
 /// The figures, whatever the order of the lines (shards merged in any order give the same figures); families in
 /// `family_order`, then any others alphabetically; the bootstrap draws 1,000 resamples of episodes from `seed`.
 Summary summarize_results(std::vector<ResultLine> lines, const FamilyOf& family,

@@ -1,0 +1,41 @@
+#pragma once
+// `spotter report`: one self-contained HTML file from result lines and their traces (no network, no external
+// scripts, styles or fonts): the tables (tables.hpp) with links into the episodes, plots as inline SVG (success per
+// arm and family with Wilson intervals, time per episode, the detector's ROC curves, judge calls), and every
+// episode with filters (task, arm, outcome, rescued / lost) and its timeline drawn from its trace (every event, one
+// SVG element each, the paper's Figure 3(c)), with what the judge decided. An episode's timeline is kept as text
+// in the file and drawn when it is opened, so a large run opens fast; a trace that does not agree with its result
+// line is named, never drawn.
+#include <cstddef>
+#include <string>
+#include <vector>
+
+#include "spotter/core/error.hpp"
+#include "spotter/core/trace.hpp"
+
+namespace spotter::eval {
+
+struct ReportOptions {
+  bool lenient = false;  // skip malformed result lines (each named in the report) instead of refusing the files
+  std::string title = "spotter report";
+};
+
+struct Report {
+  std::string html;
+  std::size_t episodes = 0;           // (episode, arm) pairs listed
+  std::size_t timelines = 0;          // drawn from their traces
+  std::vector<std::string> skipped;   // malformed lines (lenient), "FILE:LINE: what"
+  std::vector<std::string> problems;  // traces not drawn, and why
+};
+
+/// The report of any number of results files (shards merge, as in `spotter summary`).
+result<Report> make_report(const std::vector<std::string>& results_paths, const ReportOptions& options = {});
+
+/// One trace's timeline as SVG: lanes policy, screener, judge, repair and events; every event is one element with
+/// class "ev" and data-kind = its kind, and a title that says what it was.
+std::string timeline_svg(const std::vector<TraceEvent>& events);
+
+/// Escapes text for HTML and SVG (& < > " ').
+std::string html_escape(std::string_view text);
+
+}  // namespace spotter::eval
