@@ -173,13 +173,16 @@ option(SPOTTER_BUILD_EVAL "Build spotter::eval and the spotter command (needs ev
        ${SPOTTER_IS_TOP_LEVEL})
 if(SPOTTER_BUILD_EVAL AND TARGET spotter_world_service AND TARGET spotter_vlm AND TARGET spotter_policy)
   find_package(tomlplusplus 3 REQUIRED)
+  # Episode videos: H.264 in MP4 through FFmpeg's libraries (Debian's libavcodec has the libx264 encoder).
+  pkg_check_modules(SPOTTER_FFMPEG REQUIRED IMPORTED_TARGET libavcodec libavformat libswscale libavutil)
   add_library(spotter_eval STATIC src/eval/config.cpp src/eval/results.cpp src/eval/run.cpp src/eval/summary.cpp
     src/eval/eval_info.cpp src/eval/report.cpp src/eval/stats.cpp src/eval/tables.cpp src/eval/trace_file.cpp
+    src/eval/video.cpp
     src/eval/episode.cpp src/eval/preflight.cpp src/eval/backends/policies.cpp src/eval/backends/supervisors.cpp
     src/eval/backends/worlds.cpp)
   add_library(spotter::eval ALIAS spotter_eval)
   target_link_libraries(spotter_eval PUBLIC spotter::mujoco spotter::vlm spotter::policy spotter::simservice
-    spotter::world_service PRIVATE tomlplusplus::tomlplusplus)
+    spotter::world_service PRIVATE tomlplusplus::tomlplusplus PkgConfig::SPOTTER_FFMPEG)
   spotter_component(spotter_eval)
   set_target_properties(spotter_eval PROPERTIES EXPORT_NAME eval)
 endif()

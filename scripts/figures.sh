@@ -18,7 +18,7 @@
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 figures="$root/docs/figures"
-all=(tabletop tabletop-per-task tabletop-paper-time tabletop-overlap tabletop-32 tabletop-32-per-task perception repairs eval-lanes
+all=(tabletop tabletop-per-task tabletop-tables tabletop-detector report-open tabletop-paper-time tabletop-overlap tabletop-32 tabletop-32-per-task perception repairs eval-lanes
   schedule bench-handoffs bench-episode-overhead bench-dispatch policy-codec policy-server-episode simservice-bench
   serve-world-hostile serve-world-rss remote-quick)
 
@@ -104,6 +104,18 @@ figure() {  # $1: name
       [[ -f out/tabletop/results.jsonl ]] || figure tabletop >/dev/null
       echo '$ scripts/figures.sh tabletop-per-task   # of spotter run --config configs/tabletop.toml'
       per_task out/tabletop/results.jsonl ;;
+    tabletop-tables)
+      [[ -f out/tabletop/results.jsonl ]] || figure tabletop >/dev/null
+      echo '$ spotter tables out/tabletop   # of spotter run --config configs/tabletop.toml'
+      "$spotter" tables out/tabletop ;;
+    tabletop-detector)
+      [[ -f out/tabletop/results.jsonl ]] || figure tabletop >/dev/null
+      echo '$ spotter tables out/tabletop   # its detector table'
+      "$spotter" tables out/tabletop | sed -n '/^The screener as a failure detector/,/^$/p' ;;
+    report-open)
+      [[ -f out/tabletop/results.jsonl ]] || figure tabletop >/dev/null
+      echo '$ bench/report_open.py --spotter build/tools/spotter --run out/tabletop --episodes 1200'
+      /usr/bin/python3 "$root/bench/report_open.py" --spotter "$spotter" --run out/tabletop --episodes 1200 ;;
     tabletop-paper-time)
       echo '$ spotter run --config configs/tabletop-paper-time.toml'
       "$spotter" run --config "$root/configs/tabletop-paper-time.toml" 2>/dev/null ;;

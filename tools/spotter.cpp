@@ -1,7 +1,7 @@
 // spotter: the command-line program.
 //
 //   spotter run --config FILE.toml [--set FILE] [--arms A,B] [--out DIR] [--lanes L] [--shard i/n] [--only SEL]
-//               [--print-config] [--no-traces] [--quiet]
+//               [--print-config] [--no-traces] [--quiet] [--report] [--video]
 //   spotter summary PATH...          results files, or directories holding them (shards included)
 //   spotter tables [--format text|markdown|json] PATH...   the paper's tables with intervals, the detector, ...
 //   spotter report PATH... -o FILE.html [--lenient] [--title T]   one self-contained HTML report
@@ -154,7 +154,7 @@ class ProgressDisplay final : public eval::Progress {
 
 struct RunFlags {
   std::string config, set, arms, out, lanes, shard, only;
-  bool print_config = false, no_traces = false, quiet = false;
+  bool print_config = false, no_traces = false, quiet = false, report = false, video = false;
 };
 
 struct Shard {
@@ -256,13 +256,14 @@ int print_tables(const std::vector<std::string>& paths, const std::string& forma
   return exit_ok;
 }
 
-int write_report(const std::vector<std::string>& paths, const std::string& out, const eval::ReportOptions& options) {
+int write_report(const std::vector<std::string>& paths, const std::string& out, eval::ReportOptions options) {
+  options.links_from = std::filesystem::absolute(out).parent_path().string();  // videos linked relative to it
   auto report = eval::make_report(paths, options);
   if (!report) return complain(report.error().message, exit_usage);
   if (auto written = eval::write_file_atomically(out, report->html); !written)
     return complain(written.error().message, exit_failed);
-  std::printf("report: %s (%zu episodes, %zu timelines, %.1f MB)\n", out.c_str(), report->episodes, report->timelines,
-              static_cast<double>(report->html.size()) / 1e6);
+  std::printf("report: %s (%zu episodes, %zu timelines, %zu montages, %.1f MB)\n", out.c_str(), report->episodes,
+              report->timelines, report->montages, static_cast<double>(report->html.size()) / 1e6);
   for (const auto& s : report->skipped) std::fprintf(stderr, "spotter: skipped %s\n", s.c_str());
   for (const auto& p : report->problems) std::fprintf(stderr, "spotter: not drawn: %s\n", p.c_str());
   return exit_ok;
@@ -311,6 +312,7 @@ int run_command(const RunFlags& flags) {
   options.shard_index = shard->index;
   options.shard_count = shard->count;
   options.write_traces = !flags.no_traces;
+  options.videos = flags.video;
   if (shard->count > 1) {
     *set = eval::shard_of(*set, shard->index, shard->count);
     if (set->empty())
@@ -347,6 +349,9 @@ int run_command(const RunFlags& flags) {
     std::printf("\nresults: %s (%zu ran now, %zu already there, %zu of %zu done)\n", report->results_path.c_str(),
                 report->ran, report->skipped, report->ran + report->skipped, report->total);
   }
+  if (flags.report && !report->interrupted && !report->deadline_passed)
+    if (int code = write_report({report->results_path}, config.run.out + "/report.html", {}); code != exit_ok)
+      return code;
   if (report->deadline_passed)
     return complain(
         fmt::format("run.deadline_s ({} s) passed: {} episode(s) in flight were cancelled; the same command "
@@ -535,6 +540,8 @@ int main(int argc, char** argv) {
   run_cmd->add_flag("--print-config", run.print_config, "print the effective config (file and flags) and exit");
   run_cmd->add_flag("--no-traces", run.no_traces, "write no per-episode traces");
   run_cmd->add_flag("--quiet", run.quiet, "no progress and no table");
+  run_cmd->add_flag("--report", run.report, "then write OUT/report.html (spotter report)");
+  run_cmd->add_flag("--video", run.video, "film every episode: OUT/videos/TASK_SEED_EPISODE_ARM_OUTCOME.mp4");
 
   std::vector<std::string> summary_paths;
   auto* summary_cmd = app.add_subcommand("summary",
@@ -562,6 +569,8 @@ int main(int argc, char** argv) {
   report_cmd->add_flag("--lenient", report_options.lenient,
                        "skip malformed result lines (each named) instead of failing");
   report_cmd->add_option("--title", report_options.title, "the report's title");
+  bool no_images = false;
+  report_cmd->add_flag("--no-images", no_images, "leave out the montages the judge was shown (a smaller file)");
 
   PlanFlags plan;
   auto* plan_cmd =
@@ -628,6 +637,7 @@ int main(int argc, char** argv) {
   if (*report_cmd) {
     auto files = results_files(report_paths);
     if (!files) return complain(files.error().message, exit_usage);
+    report_options.images = !no_images;
     return write_report(*files, report_out, report_options);
   }
   if (*tables_cmd) {

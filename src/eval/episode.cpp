@@ -16,6 +16,7 @@
 #include <asio/use_awaitable.hpp>
 
 #include <cerrno>
+#include <cstdio>
 #include <cstring>
 #include <filesystem>
 #include <memory>
@@ -25,8 +26,11 @@
 #include "spotter/backends/latency/latency.hpp"
 #include "spotter/backends/policy/scripted_tabletop_policy.hpp"
 #include "spotter/backends/vlm/chat.hpp"
+#include "spotter/backends/vlm/image_encoding.hpp"
+#include "spotter/backends/vlm/montage_labels.hpp"
 #include "spotter/codec/trace_jsonl.hpp"
 #include "spotter/eval/backends.hpp"
+#include "spotter/eval/video.hpp"
 #include "spotter/io/read_file.hpp"
 #include "spotter/primitives/executor.hpp"
 #include "spotter/runtime/adapters.hpp"
@@ -192,6 +196,37 @@ class TraceStream {
   std::vector<std::size_t> open_;  // spans still running
 };
 
+/// Keeps what the judge is shown: each decision call's window as the montage a VLM reads, a JPEG beside the trace
+/// (TRACE.judge-N.jpg, N counting the calls: the trace's N-th judge_call), for the report.
+class KeepsMontages final : public AnyJudge {
+ public:
+  KeepsMontages(AnyJudge& inner, std::string prefix, MontageLayout layout)
+      : inner_(inner), prefix_(std::move(prefix)), layout_(std::move(layout)) {}
+  task<result<Decision>> decide(const JudgeInput& input) override {
+    keep(input.window);  // before the call: what it was shown, whatever it answers
+    return inner_.decide(input);
+  }
+  task<result<Review>> review(const ReviewInput& input) override { return inner_.review(input); }
+
+ private:
+  void keep(const Window& window) {
+    ++calls_;
+    if (window.empty()) return;
+    Montage montage = build_montage(window.chunks, layout_);
+    vlm::draw_labels(montage);
+    // A montage that cannot be written is missing from the report, which says so; the episode goes on.
+    if (auto jpeg = vlm::encode(montage.image, vlm::ImageFormat::jpeg, 80))
+      if (std::FILE* f = std::fopen(fmt::format("{}.judge-{}.jpg", prefix_, calls_).c_str(), "wb")) {
+        std::fwrite(jpeg->data(), 1, jpeg->size(), f);
+        std::fclose(f);
+      }
+  }
+  AnyJudge& inner_;
+  std::string prefix_;
+  MontageLayout layout_;
+  int calls_ = 0;
+};
+
 /// The episode, armed for cancellation once its coroutine runs (a signal emitted before a spawned coroutine has
 /// started is lost in Asio 1.22, and the spawn never completes).
 task<EpisodeResult> armed_episode(task<EpisodeResult> episode, InFlight& in_flight,
@@ -220,7 +255,8 @@ task<result<EpisodeResult>> cancellable(task<EpisodeResult> episode, InFlight* i
 template <class Clock>
 task<result<EpisodeRecord>> episode_on(Clock& clock, const EvalConfig& c, const std::string& hash, const EpisodeId& id,
                                        Arm arm, WorldBackend& world, const Services& services,
-                                       const std::string& stream_path, InFlight* cancel) {
+                                       const EpisodeFiles& files, InFlight* cancel) {
+  const std::string& stream_path = files.trace_stream;
   const sim::TaskSpec& spec = world.spec;
   const std::uint64_t env_seed = world.env_seed;
   const WorldHooks& hooks = world.hooks;
@@ -246,6 +282,32 @@ task<result<EpisodeRecord>> episode_on(Clock& clock, const EvalConfig& c, const 
   if (!stream_path.empty()) {
     stream.emplace(stream_path, id.name());
     record.trace.on_record([&stream](const Trace& trace) { (*stream)(trace); });
+  }
+  // The video: the left camera every 2 steps (10 frames a second at 20 Hz), encoded on the world's thread.
+  struct Filming {
+    std::unique_ptr<VideoWriter> writer;
+    std::string path, problem;
+  } film;
+  if (!files.video_dir.empty()) {
+    std::error_code ignored;  // (a directory that cannot be made fails the open, which says so)
+    std::filesystem::create_directories(files.video_dir, ignored);
+    film.path =
+        fmt::format("{}/{}_{}_{}_{}.partial.mp4", files.video_dir, id.task, id.seed, id.episode, to_string(arm));
+    auto filming = world.film(
+        [&film](const Image& frame) {
+          if (!film.problem.empty()) return;
+          if (!film.writer) {
+            auto opened = VideoWriter::open(film.path, frame.width, frame.height, 10);
+            if (!opened) {
+              film.problem = opened.error().message;
+              return;
+            }
+            film.writer = std::move(*opened);
+          }
+          if (auto added = film.writer->add(frame); !added) film.problem = added.error().message;
+        },
+        2);
+    if (!filming) film.problem = filming.error().message;
   }
   result<EpisodeResult> outcome = fail(errc::adapter_failure, "not run");
   const Robot robot{.env = env, .policy = policy};
@@ -275,15 +337,25 @@ task<result<EpisodeRecord>> episode_on(Clock& clock, const EvalConfig& c, const 
       if (arm == Arm::oracle_retry) screener = &oracle_detector_ref;
       latency::DelayedScreener delayed_screener(*screener, clock, profile.screener, env_seed + 2);
       latency::DelayedJudge delayed_judge(*judge, clock, profile.judge, profile.review, env_seed + 3);
+      JudgeRef<latency::DelayedJudge<AnyJudge, Clock>> delayed_judge_ref(delayed_judge);
+      AnyJudge* supervising = &delayed_judge_ref;
+      // Montages beside the trace, for a judge that looks (not the fixed retries); outside the judge's modelled
+      // latency, so that each call's montage is kept as its judge_call span begins, in the trace's order.
+      const std::string trace_stem = stream_path.substr(0, stream_path.rfind(".jsonl.partial"));
+      KeepsMontages keeping(delayed_judge_ref, trace_stem, world.vlm_layout());
+      if (!stream_path.empty() && judge != &fixed_retry_ref) supervising = &keeping;
       PrimitiveExecutor<AnyCartesianEnvironment> executor(env, hooks.limits);
       auto episode =
-          run_episode(clock, robot, Supervision{delayed_screener, delayed_judge, executor}, done, config, record.trace);
+          run_episode(clock, robot, Supervision{delayed_screener, *supervising, executor}, done, config, record.trace);
       outcome = co_await cancellable(std::move(episode), cancel);
     } else {
       outcome = unexpected{supervisor.error()};  // the policy is closed and the trace flushed all the same
     }
   }
   co_await chosen->close();
+  if (!files.video_dir.empty()) (void)world.film({}, 1);  // nothing films after the episode
+  if (film.writer)
+    if (auto done = film.writer->finish(); !done && film.problem.empty()) film.problem = done.error().message;
   if (stream) {
     (*stream)(record.trace);
     record.trace.on_record(nullptr);  // the stream ends with this frame; the record outlives it
@@ -297,6 +369,17 @@ task<result<EpisodeRecord>> episode_on(Clock& clock, const EvalConfig& c, const 
   if (!success) co_return unexpected{success.error()};
   record.line = line_of(id, arm, *success, *outcome, record.trace, hash);
   record.line.infra_failure = infra;
+  record.video_problem = film.problem;
+  if (film.writer && film.problem.empty()) {  // named as LeRobot's are, by what happened: task, episode, outcome
+    const std::string name = fmt::format("videos/{}_{}_{}_{}_{}.mp4", id.task, id.seed, id.episode, to_string(arm),
+                                         *success ? "success" : "failure");
+    std::error_code ec;
+    std::filesystem::rename(film.path, std::filesystem::path(files.video_dir).parent_path() / name, ec);
+    if (ec)
+      record.video_problem = fmt::format("cannot name {}: {}", film.path, ec.message());
+    else
+      record.line.video = name;
+  }
   co_return record;
 }
 
@@ -304,25 +387,26 @@ task<result<EpisodeRecord>> episode_on(Clock& clock, const EvalConfig& c, const 
 template <class Clock>
 task<result<EpisodeRecord>> one_episode(Clock& clock, const EvalConfig& c, const std::string& hash, const EpisodeId& id,
                                         Arm arm, asio::thread_pool& physics, const Services& services,
-                                        std::string stream_path, InFlight* cancel) {
+                                        EpisodeFiles files, InFlight* cancel) {
   WorldRequest request;
   request.task = id.task;
   request.seed = id.seed;
   request.episode = id.episode;
-  request.cameras = supervised(arm) || c.policy.kind != PolicyKind::scripted;  // a policy server sees the cameras
+  // A policy server sees the cameras, and a video films one.
+  request.cameras = supervised(arm) || c.policy.kind != PolicyKind::scripted || !files.video_dir.empty();
   request.physics = &physics;
   // A service that cannot be reached before the episode starts stops the run (no line: resume runs it later); one
   // that fails during the episode ends that episode with env_failure.
   auto world = co_await make_world(c.world, clock, std::move(request), services);
   if (!world) co_return unexpected{world.error()};
-  auto record = co_await episode_on(clock, c, hash, id, arm, **world, services, stream_path, cancel);
+  auto record = co_await episode_on(clock, c, hash, id, arm, **world, services, files, cancel);
   co_await (*world)->close();
   co_return record;
 }
 
 template task<result<EpisodeRecord>> one_episode(VirtualClock&, const EvalConfig&, const std::string&, const EpisodeId&,
-                                                 Arm, asio::thread_pool&, const Services&, std::string, InFlight*);
+                                                 Arm, asio::thread_pool&, const Services&, EpisodeFiles, InFlight*);
 template task<result<EpisodeRecord>> one_episode(RealClock&, const EvalConfig&, const std::string&, const EpisodeId&,
-                                                 Arm, asio::thread_pool&, const Services&, std::string, InFlight*);
+                                                 Arm, asio::thread_pool&, const Services&, EpisodeFiles, InFlight*);
 
 }  // namespace spotter::eval::detail

@@ -37,6 +37,14 @@ result<std::string> policy_api_key(const PolicySettings& p);
 struct EpisodeRecord {
   ResultLine line;
   Trace trace;
+  std::string video_problem;  // the episode's video could not be written (its line is written all the same)
+};
+
+/// Where an episode's files go: its trace streams to `trace_stream` as it runs, its video into `video_dir` ("":
+/// none of either).
+struct EpisodeFiles {
+  std::string trace_stream;
+  std::string video_dir;
 };
 
 /// The trace file of an episode, relative to the results directory.
@@ -81,17 +89,17 @@ class InFlight {
 };
 
 /// One episode of one arm on the world the config names (the embedded world on `physics`, or a simulator service),
-/// on `clock`: a VirtualClock, or a RealClock with servers (`services`). Its trace streams to `stream_path` ("":
-/// none) as it runs; `cancel` cancels it from another thread.
+/// on `clock`: a VirtualClock, or a RealClock with servers (`services`). Its trace and video go where `files`
+/// says; `cancel` cancels it from another thread.
 template <class Clock>
 task<result<EpisodeRecord>> one_episode(Clock& clock, const EvalConfig& c, const std::string& hash, const EpisodeId& id,
                                         Arm arm, asio::thread_pool& physics, const Services& services,
-                                        std::string stream_path, InFlight* cancel);
+                                        EpisodeFiles files, InFlight* cancel);
 extern template task<result<EpisodeRecord>> one_episode(VirtualClock&, const EvalConfig&, const std::string&,
                                                         const EpisodeId&, Arm, asio::thread_pool&, const Services&,
-                                                        std::string, InFlight*);
+                                                        EpisodeFiles, InFlight*);
 extern template task<result<EpisodeRecord>> one_episode(RealClock&, const EvalConfig&, const std::string&,
                                                         const EpisodeId&, Arm, asio::thread_pool&, const Services&,
-                                                        std::string, InFlight*);
+                                                        EpisodeFiles, InFlight*);
 
 }  // namespace spotter::eval::detail

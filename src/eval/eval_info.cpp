@@ -20,6 +20,14 @@ std::string quoted(std::string_view s) {
   return out;
 }
 
+/// The lines' videos as a JSON array of paths (relative to the results directory).
+std::string videos(const std::vector<const ResultLine*>& lines) {
+  std::string out = "[";
+  for (const ResultLine* l : lines)
+    if (!l->video.empty()) out += (out.size() > 1 ? ", " : "") + quoted(l->video);
+  return out + "]";
+}
+
 /// Aggregates as LeRobot writes them (avg_sum_reward, avg_max_reward, pc_success, n_episodes, video_paths).
 std::string aggregate(const std::vector<const ResultLine*>& lines, std::string_view indent, bool overall) {
   double successes = 0, seconds = 0;
@@ -36,7 +44,7 @@ std::string aggregate(const std::vector<const ResultLine*>& lines, std::string_v
   if (overall)
     out += fmt::format("{0}  \"eval_s\": {1:.6f},\n{0}  \"eval_ep_s\": {2:.6f},\n", indent, seconds,
                        n > 0 ? seconds / n : 0);
-  return out + fmt::format("{0}  \"video_paths\": []\n{0}}}", indent);
+  return out + fmt::format("{0}  \"video_paths\": {1}\n{0}}}", indent, videos(lines));
 }
 
 /// One arm's members in LeRobot's layout (no braces), at `indent`.
@@ -50,12 +58,16 @@ std::string arm_members(const std::vector<const ResultLine*>& lines, const Famil
     int task_id = 0;
     for (const auto& task : tasks) {
       std::string successes;
+      std::vector<const ResultLine*> of_task;
       for (const ResultLine* l : lines)
-        if (l->task == task) successes += std::string(successes.empty() ? "" : ", ") + (l->success ? "true" : "false");
+        if (l->task == task) {
+          successes += std::string(successes.empty() ? "" : ", ") + (l->success ? "true" : "false");
+          of_task.push_back(l);
+        }
       out += fmt::format(
           "{0}\n{1}    {{\"task_group\": {2}, \"task_id\": {3}, \"metrics\": {{\"sum_rewards\": [{4}], "
           "\"max_rewards\": "
-          "[{4}], \"successes\": [{5}], \"video_paths\": []}}, \"spotter\": {{\"task\": {6}}}}}",
+          "[{4}], \"successes\": [{5}], \"video_paths\": {7}}}, \"spotter\": {{\"task\": {6}}}}}",
           first ? "" : ",", indent, quoted(group), task_id++,
           [&] {
             std::string r;
@@ -63,7 +75,7 @@ std::string arm_members(const std::vector<const ResultLine*>& lines, const Famil
               if (l->task == task) r += std::string(r.empty() ? "" : ", ") + (l->success ? "1.0" : "0.0");
             return r;
           }(),
-          successes, quoted(task));
+          successes, quoted(task), videos(of_task));
       first = false;
     }
   }
@@ -84,10 +96,11 @@ std::string arm_members(const std::vector<const ResultLine*>& lines, const Famil
     const std::uint64_t env_seed = 256 * (l.seed + l.episode);  // modulo 2^64, as the runs seed the environment
     out += fmt::format(
         "{0}\n{1}    {{\"episode_ix\": {2}, \"sum_reward\": {3}, \"max_reward\": {3}, \"success\": {4}, \"seed\": {5}, "
-        "\"video_paths\": [], \"spotter\": {{\"episode\": {6}, \"steps\": {7}, \"time_s\": {8:.3f}, \"end\": {9}, "
+        "\"video_paths\": {13}, \"spotter\": {{\"episode\": {6}, \"steps\": {7}, \"time_s\": {8:.3f}, \"end\": {9}, "
         "\"judge_calls\": {10}, \"repairs\": {11}, \"tokens\": {12}}}}}",
         i == 0 ? "" : ",", indent, i, l.success ? "1.0" : "0.0", l.success ? "true" : "false", env_seed,
-        quoted(l.id().name()), l.steps, l.wall_s, quoted(l.end), l.judge_calls, l.interventions, l.tokens.total());
+        quoted(l.id().name()), l.steps, l.wall_s, quoted(l.end), l.judge_calls, l.interventions, l.tokens.total(),
+        videos({lines[i]}));
   }
   return out + fmt::format("\n{}  ]", indent);
 }

@@ -10,10 +10,12 @@
 #include <set>
 #include <tuple>
 
+#include "spotter/codec/base64.hpp"
 #include "spotter/eval/run.hpp"
 #include "spotter/eval/summary.hpp"
 #include "spotter/eval/tables.hpp"
 #include "spotter/eval/trace_file.hpp"
+#include "spotter/io/read_file.hpp"
 #include "spotter/version.hpp"
 
 namespace spotter::eval {
@@ -167,9 +169,11 @@ struct Drawn {
   std::string id;  // "e<N>"
   const LocatedLine* line = nullptr;
   std::string paired;  // "rescued", "lost" (after a repair), or ""
+  std::string video;   // a link to its video, or ""
   std::string svg;     // empty: not drawn (see problem)
   std::string problem;
-  std::vector<TraceEvent> decisions;  // what the judge decided and what the repair did
+  std::vector<TraceEvent> decisions;            // what the judge was shown and decided, and what the repair did
+  std::map<std::size_t, std::string> montages;  // index in decisions -> the montage's data URL
 };
 
 std::string table_html(const TableGrid& g) {
@@ -348,7 +352,8 @@ std::string episode_html(const Drawn& d) {
       R"(id="d-{0}"></div>)",
       d.id, html_escape(l.task), html_escape(std::string(to_string(l.arm))), l.success ? "success" : "failed", d.paired,
       html_escape(l.id().name()), l.wall_s, l.judge_calls, l.interventions, l.tokens.total(), html_escape(l.end),
-      d.paired.empty() ? std::string() : " · " + d.paired);
+      (d.paired.empty() ? std::string() : " · " + d.paired) +
+          (d.video.empty() ? std::string() : " · <a class=\"video\" href=\"" + html_escape(d.video) + "\">video</a>"));
   // The detail is text until opened: the browser parses nothing of it at load.
   std::string detail;
   if (d.svg.empty()) {
@@ -357,9 +362,19 @@ std::string episode_html(const Drawn& d) {
     detail = d.svg;
     if (!d.decisions.empty()) {
       detail += "<ol class=\"decisions\">";
-      for (const auto& e : d.decisions)
-        detail += fmt::format("<li><span class=\"t\">{:.2f} s</span> <b>{}</b> {}</li>", to_seconds(e.start),
-                              to_string(e.kind), html_escape(excerpt(e.detail, 600)));
+      for (std::size_t i = 0; i < d.decisions.size(); ++i) {
+        const TraceEvent& e = d.decisions[i];
+        std::string what = html_escape(excerpt(e.detail, 600));
+        if (e.kind == EventKind::judge_call)
+          what = fmt::format("{} chunks {}–{}, attempt {}{}", e.in_repair ? "in the repair, on" : "shown",
+                             e.chunk_first, e.chunk_last, e.attempt,
+                             e.detail.empty() ? std::string() : ": " + html_escape(excerpt(e.detail, 300)));
+        detail += fmt::format("<li><span class=\"t\">{:.2f} s</span> <b>{}</b> {}", to_seconds(e.start),
+                              to_string(e.kind), what);
+        if (const auto m = d.montages.find(i); m != d.montages.end())
+          detail += "<br><img class=\"montage\" alt=\"the montage the judge was shown\" src=\"" + m->second + "\">";
+        detail += "</li>";
+      }
       detail += "</ol>";
     }
   }
@@ -390,7 +405,7 @@ details.ep{border-bottom:1px solid #e6e9ed;padding:3px 0}details.ep summary{curs
 .k-screener_failure,.k-judge_failure,.k-plan_rejected,.k-policy_failure,.k-env_failure{fill:#9b1c1c}
 .k-judge_call{fill:#b07aa1}.k-judge_call.speculative{fill:#d4b9cc}.k-verdict{fill:#6b3b62}.k-expectation{fill:#9c755f}
 .k-repair_segment{fill:#76b7b2}.k-review_call{fill:#b07aa1}.k-http_attempt{fill:#aab4be}.k-episode_end{fill:#1d232b}
-.ev.cancelled{opacity:.45}.decisions{font-size:12.5px;margin:6px 0 0;padding-left:22px}.decisions .t{color:#5a6470}
+.ev.cancelled{opacity:.45}img.montage{max-width:min(100%,560px);margin:4px 0;border:1px solid #d6dbe1}.decisions{font-size:12.5px;margin:6px 0 0;padding-left:22px}.decisions .t{color:#5a6470}
 )";
 
 constexpr const char* script = R"(
@@ -411,12 +426,14 @@ constexpr const char* script = R"(
       if(s.dataset.filter==='arm')s.value=a.dataset.setArm||'';});apply();});
   // #e12 opens (and shows) episode e12; #open=e12,e40 opens those; #expand-all draws every one.
   // #filter=arm:spotter,outcome:failed sets the filters (a link to a selection).
-  var hash=decodeURIComponent(location.hash.slice(1)),ids=hash.indexOf('open=')===0?hash.slice(5).split(','):[hash];
+  var hash=location.hash.slice(1);try{hash=decodeURIComponent(hash);}catch(e){}
+  var ids=hash.indexOf('open=')===0?hash.slice(5).split(','):[hash];
   if(hash.indexOf('filter=')===0)hash.slice(7).split(',').forEach(function(pair){var kv=pair.split(':');
     selects.forEach(function(s){if(s.dataset.filter===kv[0])s.value=kv.slice(1).join(':');});});
   ids.forEach(function(id){var d=id&&document.getElementById(id);if(d&&d.matches('details.ep')){d.open=true;fill(id);}});
-  if(hash==='expand-all')document.querySelectorAll('details.ep').forEach(function(d){fill(d.dataset.id);});
+  if(hash==='expand-all')document.querySelectorAll('details.ep').forEach(function(d){d.open=true;fill(d.dataset.id);});
   apply();document.body.dataset.errors=errors;document.body.dataset.ready='1';
+  document.body.dataset.readyMs=Math.round(performance.now());  // since navigation began: what a reader waits
 })();
 )";
 
@@ -459,6 +476,13 @@ result<Report> make_report(const std::vector<std::string>& results_paths, const 
       if (!l.line.success && it->second) d.paired = "lost";
     }
     const std::string key = l.line.id().name() + " " + std::string(to_string(l.line.arm));
+    if (!l.line.video.empty()) {
+      const std::filesystem::path video = std::filesystem::path(l.directory) / l.line.video;
+      std::error_code ec;
+      const auto relative =
+          options.links_from.empty() ? video : std::filesystem::relative(video, options.links_from, ec);
+      d.video = (ec ? video : relative).generic_string();
+    }
     if (l.line.trace.empty()) {
       d.problem = "no trace was written for this episode";
     } else if (const auto p = problem_of.find(key); p != problem_of.end()) {
@@ -470,11 +494,24 @@ result<Report> make_report(const std::vector<std::string>& results_paths, const 
     } else {
       d.svg = timeline_svg(*events);
       ++report.timelines;
-      for (const auto& e : *events)
-        if (e.kind == EventKind::verdict || e.kind == EventKind::expectation || e.kind == EventKind::plan_rejected ||
-            e.kind == EventKind::judge_failure || e.kind == EventKind::repair_segment ||
-            e.kind == EventKind::repair_suppressed)
+      const std::string stem = (std::filesystem::path(l.directory) / l.line.trace).replace_extension().string();
+      int calls = 0;
+      for (const auto& e : *events) {
+        if (e.kind == EventKind::judge_call) {
+          ++calls;  // the N-th call was shown TRACE.judge-N.jpg (when the run kept it)
+          if (options.images)
+            if (auto jpeg = io::read_text(fmt::format("{}.judge-{}.jpg", stem, calls), 8u << 20)) {
+              d.montages[d.decisions.size()] =
+                  "data:image/jpeg;base64," +
+                  base64(std::span(reinterpret_cast<const std::uint8_t*>(jpeg->data()), jpeg->size()));
+              ++report.montages;
+            }
+        }
+        if (e.kind == EventKind::judge_call || e.kind == EventKind::verdict || e.kind == EventKind::expectation ||
+            e.kind == EventKind::plan_rejected || e.kind == EventKind::judge_failure ||
+            e.kind == EventKind::repair_segment || e.kind == EventKind::repair_suppressed)
           d.decisions.push_back(e);
+      }
     }
     drawn.push_back(std::move(d));
   }
@@ -517,7 +554,8 @@ result<Report> make_report(const std::vector<std::string>& results_paths, const 
        fmt::format("<span><span id=\"shown\">{}</span> of {} shown</span></div>\n", drawn.size(), drawn.size());
   h += "<p class=\"note\">Open an episode for its timeline (lanes: the policy's inferences, executions and pauses; "
        "screenings, flagged in red; judge calls and verdicts; repair segments and reviews; the episode's end) and "
-       "what the judge decided. Hover an element for what it was.</p>\n<div id=\"episode-list\">\n";
+       "what the judge was shown (the montage a VLM reads, where the run kept it) and decided. Hover an element for "
+       "what it was.</p>\n<div id=\"episode-list\">\n";
   for (const auto& d : drawn) h += episode_html(d);
   h += "</div>\n<script>" + std::string(script) + "</script>\n</body></html>\n";
   return report;

@@ -112,6 +112,10 @@ std::string to_json(const ResultLine& l) {
     out += fmt::format(R"(,"seam_wait_s":{:.3f},"chunks_discarded":{})", l.seam_wait_s, l.chunks_discarded);
   if (l.speculative_calls > 0)
     out += fmt::format(R"(,"speculative_calls":{},"speculative_used":{})", l.speculative_calls, l.speculative_used);
+  if (!l.video.empty()) {
+    out += ",\"video\":";
+    append_json_string(out, l.video);
+  }
   return out + "}";
 }
 
@@ -179,6 +183,7 @@ result<ResultLine> parse_result_line(std::string_view text) {
     l.speculative_calls = static_cast<int>(f.number("speculative_calls"));
     l.speculative_used = static_cast<int>(f.number("speculative_used"));
   }
+  if (value->find("video") != nullptr) l.video = f.text("video");  // absent: not filmed
   l.spotter = f.text("spotter");
   l.config = f.text("config");
   if (!f.problem.empty()) return fail(errc::invalid_input, f.problem);

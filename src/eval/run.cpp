@@ -60,6 +60,9 @@ class Sink {
     }
     if (auto ok = writer_.append(record.line); !ok) return ok;
     ++written_;
+    if (!record.video_problem.empty())  // the line is kept; the run stops and says why
+      return fail(errc::invalid_input, fmt::format("the video of {} {}: {}", record.line.id().name(),
+                                                   to_string(record.line.arm), record.video_problem));
     if (record.line.infra_failure) ++infra_failures_;
     if (options_.progress != nullptr) options_.progress->finished(record.line);
     return ok();
@@ -82,9 +85,10 @@ class Sink {
   std::size_t infra_failures_ = 0;
 };
 
-/// Where an episode's trace streams while it runs ("" when traces are not written).
-std::string stream_path(const EvalConfig& c, const RunOptions& o, const WorkItem& item) {
-  return o.write_traces ? c.run.out + "/" + trace_name(item.id, item.arm) + ".partial" : std::string();
+/// Where an episode's trace streams while it runs, and where its video goes ("": not written).
+EpisodeFiles files_of(const EvalConfig& c, const RunOptions& o, const WorkItem& item) {
+  return {o.write_traces ? c.run.out + "/" + trace_name(item.id, item.arm) + ".partial" : std::string(),
+          o.videos ? c.run.out + "/videos" : std::string()};
 }
 
 bool stop_requested(const RunOptions& o) { return o.stop != nullptr && o.stop->load(); }
@@ -145,7 +149,7 @@ result<void> run_virtual(const EvalConfig& c, const std::string& hash, const std
       asio::io_context context;
       VirtualClock clock(context);
       auto record = run_to_completion(clock, one_episode(clock, c, hash, work[i].id, work[i].arm, physics, none,
-                                                         stream_path(c, options, work[i]), &halt.in_flight));
+                                                         files_of(c, options, work[i]), &halt.in_flight));
       const bool cancelled = record && *record && was_cancelled(**record);
       if (cancelled) ++halt.episodes_cancelled;
       result<void> written = record && *record && !cancelled ? sink.write(**record) : ok();
@@ -219,7 +223,7 @@ result<void> run_real(const EvalConfig& c, const std::string& hash, const std::v
       while (!failure && !halt.stopping() && next < work.size()) {
         const WorkItem item = work[next++];
         auto record = co_await one_episode(clock, c, hash, item.id, item.arm, *physics[static_cast<std::size_t>(l)],
-                                           shared, stream_path(c, options, item), &halt.in_flight);
+                                           shared, files_of(c, options, item), &halt.in_flight);
         const bool cancelled = record && was_cancelled(*record);
         if (cancelled) ++halt.episodes_cancelled;
         result<void> written = record && !cancelled ? sink.write(*record) : ok();
@@ -263,6 +267,8 @@ result<void> write_eval_info(const std::string& directory, const std::string& re
 }  // namespace
 
 result<RunReport> run_evaluation(const EvalConfig& c, const std::vector<EpisodeId>& set, const RunOptions& options) {
+  if (options.videos && c.world.kind != WorldKind::tabletop)
+    return fail(errc::invalid_input, "--video films the embedded world only (world.kind = \"tabletop\")");
   if (auto ok = check_tasks(c, set); !ok) return unexpected{ok.error()};
   for (Arm arm : c.run.arms)  // a config no episode could run with is an error before the first one
     if (auto ok = validate(episode_config(c, arm, "check", "check", 300)); !ok)

@@ -60,6 +60,7 @@ std::optional<double> roc_auc(const std::vector<double>& positives, const std::v
 }
 
 std::vector<RocPoint> roc_curve(const std::vector<double>& positives, const std::vector<double>& negatives) {
+  if (positives.empty() || negatives.empty()) return {};  // a rate of an empty class is undefined
   std::vector<double> thresholds(positives);
   thresholds.insert(thresholds.end(), negatives.begin(), negatives.end());
   std::sort(thresholds.begin(), thresholds.end(), std::greater<>());

@@ -23,11 +23,17 @@ std::string failure_kind(std::string_view diagnosis) {
   const auto has = [&](std::initializer_list<std::string_view> words) {
     return std::any_of(words.begin(), words.end(), [&](std::string_view w) { return d.find(w) != std::string::npos; });
   };
-  // Most specific first: a wrong object is also a grasp, a slip also an empty gripper.
+  // A diagnosis that names its kind first ("stopped short: the hand let go ...") is taken at its word.
+  static const std::pair<std::string_view, std::string_view> labels[] = {
+      {"wrong object", "wrong object"}, {"premature release", "slip"}, {"slip", "slip"},
+      {"missed grasp", "no grasp"},     {"missed handle", "no grasp"}, {"stopped short", "stopped short"}};
+  for (const auto& [label, kind] : labels)
+    if (d.rfind(label, 0) == 0) return std::string(kind);
+  // Else by its words, the most specific first: a wrong object is also a grasp, a slip also an empty gripper.
   if (has({"wrong object", "wrong item", "another object", "not the target"})) return "wrong object";
-  if (has({"premature release", "let go", "slip", "dropped", "drop "})) return "slip";
+  if (has({"premature release", "let go", "slipped", "slip ", "dropped"})) return "slip";
   if (has({"missed grasp", "missed handle", "closed on nothing", "no grasp", "empty gripper", "empty grasp",
-           "not grasped", "failed grasp", "missed"}))
+           "not grasped", "failed grasp"}))
     return "no grasp";
   if (has({"stopped short", "short of", "not far enough", "half-way", "halfway", "incomplete"})) return "stopped short";
   return "other";
@@ -62,8 +68,9 @@ DetectorSample detector_sample(const std::vector<TraceEvent>& events) {
     if (e.kind == EventKind::screening && !e.cancelled) s.max_risk = std::max(s.max_risk, e.risk);
     if (e.kind == EventKind::flag && !s.flagged) {
       s.flagged = true;
-      for (const auto& [chunk, steps] : steps_of)
-        if (chunk <= e.chunk_last) s.steps_at_flag += steps;
+      // What the robot had run when the flag was raised (screening lags execution by up to K chunks).
+      for (const auto& x : events)
+        if (x.kind == EventKind::execution && !x.in_repair && x.end <= e.start) s.steps_at_flag += x.steps;
     }
   }
   return s;
@@ -149,12 +156,20 @@ Tables make_tables(std::vector<LocatedLine> lines, const FamilyOf& family, const
       for (auto& what : problems) t.trace_problems.push_back({key, std::move(what)});
       continue;
     }
-    if (supervised(l.line.arm) && l.line.screened_windows > 0) samples[key] = detector_sample(*events);
-    for (const auto& e : *events)
-      if (e.kind == EventKind::verdict && !e.in_repair && e.detail.rfind("intervene: ", 0) == 0) {
-        first_diagnosis[key] = e.detail.substr(11);
+    // The screener of a supervised arm (not the oracle's stand-in: privileged), in every episode of the arm.
+    if (supervised(l.line.arm) && l.line.arm != Arm::oracle_retry) samples[key] = detector_sample(*events);
+    // The judge's diagnosis behind its first repair: the last intervention before the first repair segment (a
+    // suppressed or refused one moved nothing). The fixed retries have no judge.
+    if (l.line.arm == Arm::screener_retry || l.line.arm == Arm::oracle_retry) continue;
+    std::string diagnosis;
+    for (const auto& e : *events) {
+      if (e.kind == EventKind::repair_segment) {
+        if (!diagnosis.empty()) first_diagnosis[key] = diagnosis;
         break;
       }
+      if (e.kind == EventKind::verdict && !e.in_repair && e.detail.rfind("intervene: ", 0) == 0)
+        diagnosis = e.detail.substr(11);
+    }
   }
 
   for (Arm arm : arms) {
@@ -216,7 +231,11 @@ Tables make_tables(std::vector<LocatedLine> lines, const FamilyOf& family, const
   }
 
   // The screener as a detector of the reference's failures.
+  std::set<Arm> screening_arms;  // arms that screened at all
+  for (const auto& l : lines)
+    if (l.line.screened_windows > 0) screening_arms.insert(l.line.arm);
   for (Arm arm : arms) {
+    if (screening_arms.count(arm) == 0) continue;
     DetectorFigures d;
     d.arm = arm;
     std::vector<double> positives, negatives;
@@ -244,7 +263,7 @@ Tables make_tables(std::vector<LocatedLine> lines, const FamilyOf& family, const
     d.roc = roc_curve(positives, negatives);
     d.tpr = rate_of(caught, d.failures);
     d.tnr = rate_of(cleared, d.episodes - d.failures);
-    d.balanced_accuracy = (d.tpr.percent() + d.tnr.percent()) / 200.0;
+    if (d.failures > 0 && d.failures < d.episodes) d.balanced_accuracy = (d.tpr.percent() + d.tnr.percent()) / 200.0;
     d.detection_time = d.failures > 0 ? detection / d.failures : 1.0;
     t.detectors.push_back(std::move(d));
   }
@@ -329,7 +348,7 @@ std::vector<TableGrid> table_grids(const Tables& t) {
                                  "seed {}) and McNemar's exact test",
                                  to_string(reference->arm), t.seed),
                      {"arm", "episodes", "difference (points)", "95% interval", "won", "lost", "McNemar p",
-                      "rescued by a repair", "lost after one"},
+                      "rescued by a repair", "lost after a repair"},
                      {},
                      {}};
     for (const auto& a : t.arms)
@@ -388,18 +407,20 @@ std::vector<TableGrid> table_grids(const Tables& t) {
         {"arm", "episodes", "failures", "ROC-AUC", "TPR (%)", "TNR (%)", "balanced accuracy", "detection time"},
         {},
         "(ROC-AUC over the maximum risk so far, ties 1/2; TPR and TNR at the configured rules: a flag before the "
-        "first repair; detection time: the fraction of the\npolicy alone's steps run before the first flag, an "
+        "first repair; detection time: the fraction of the\npolicy alone's steps the robot had run when the first flag "
+        "was raised, an "
         "undetected failure counting 1.0)"};
     for (const auto& d : t.detectors)
       det.rows.push_back({label(d.arm), fmt::format("{}", d.episodes), fmt::format("{}", d.failures),
                           d.auc ? fmt::format("{:.3f}", *d.auc) : "—", pct(d.tpr), pct(d.tnr),
-                          fmt::format("{:.3f}", d.balanced_accuracy), fmt::format("{:.3f}", d.detection_time)});
+                          d.balanced_accuracy ? fmt::format("{:.3f}", *d.balanced_accuracy) : "—",
+                          fmt::format("{:.3f}", d.detection_time)});
     out.push_back(std::move(det));
   }
 
   if (!t.taxonomy.empty()) {
     TableGrid tax{
-        "Failure taxonomy: the judge's diagnosis at its first intervention, by its words", {"task", "arm"}, {}, {}};
+        "Failure taxonomy: the judge's diagnosis behind its first repair", {"task", "arm"}, {}, {}};
     for (const auto& k : t.taxonomy_kinds) tax.header.push_back(k);
     for (const auto& row : t.taxonomy) {
       std::vector<std::string> cells{row.task, label(row.arm)};
@@ -517,7 +538,8 @@ std::string to_json(const Tables& t) {
     add_rate(out, d.tpr);
     out += ",\"tnr\":";
     add_rate(out, d.tnr);
-    out += fmt::format(R"(,"balanced_accuracy":{:.6f},"detection_time":{:.6f},"roc":[)", d.balanced_accuracy,
+    out += fmt::format(R"(,"balanced_accuracy":{},"detection_time":{:.6f},"roc":[)",
+                       d.balanced_accuracy ? fmt::format("{:.6f}", *d.balanced_accuracy) : std::string("null"),
                        d.detection_time);
     for (std::size_t k = 0; k < d.roc.size(); ++k) {
       const RocPoint& p = d.roc[k];

@@ -78,7 +78,7 @@ result<PrefixOnWire> prefix_on_wire(const ActionPrefix& prefix, int dims, std::s
   PrefixOnWire wire;
   wire.left_over.resize(rows, dims);
   wire.left_over.topRows(prefix.actions.rows()) = prefix.actions;
-  wire.left_over.bottomRows(prefix.continuation.rows()) = prefix.continuation;
+  if (prefix.continuation.rows() > 0) wire.left_over.bottomRows(prefix.continuation.rows()) = prefix.continuation;
   for (Eigen::Index r = 0; r < rows; ++r)
     for (Eigen::Index c = 0; c < dims; ++c)
       if (!std::isfinite(wire.left_over(r, c)))

@@ -475,6 +475,11 @@ task<result<ActionChunk>> OpenpiPolicy::call(const Observation& observation, std
         backoff = std::min(backoff * 2, options_.backoff_max);
         continue;
       }
+      if (sent_prefix != nullptr && !declares_prefix_) {  // the server that answered now does not take the prefix
+        sent_prefix = nullptr;
+        request = encode();
+        if (!request) co_return unexpected{request.error()};
+      }
     }
     // Strict alternation is openpi's only pairing: a frame that came while no request was outstanding (a second
     // reply, a reply to a call that timed out) would be read as this observation's answer and run one

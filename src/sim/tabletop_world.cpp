@@ -325,6 +325,7 @@ struct TabletopWorld::Impl {
   mjModel* model = nullptr;
   mjData* data = nullptr;
   std::int64_t steps = 0;
+  std::function<void()> after_step;
   int arms = 1;
   std::array<std::array<double, 4>, 2> target{};  // per arm: x, y, z offsets [m] and yaw [rad] the actuators hold
   std::array<double, 2> gripper{-1.0, -1.0};      // per arm: the latched command
@@ -443,7 +444,10 @@ void TabletopWorld::step_arms(const Eigen::VectorXd& raw) {
   }
   mj_forward(w.model, w.data);  // positions, cameras and contacts consistent with the state
   ++w.steps;
+  if (w.after_step) w.after_step();
 }
+
+void TabletopWorld::on_step(std::function<void()> after_each_step) { impl_->after_step = std::move(after_each_step); }
 
 std::int64_t TabletopWorld::steps() const noexcept { return impl_->steps; }
 int TabletopWorld::arm_count() const noexcept { return impl_->arms; }

@@ -5,7 +5,8 @@ The run: three episodes (one the supervisor repairs, one the policy alone fails,
 alone and Spotter, on the embedded world. Then, from the DOM Chromium built (--dump-dom, after the page's script):
   - the page loads without a script error and draws no timeline until one is opened (they load lazily);
   - every (episode, arm) of the results is listed, once;
-  - with #expand-all, each episode's timeline has exactly one element per event of its trace, kind by kind;
+  - with #expand-all, each episode's timeline has exactly one element per event of its trace, kind by kind, and
+    every montage the run kept of what the judge was shown is inlined;
   - #filter=arm:spotter,outcome:failed hides exactly the other episodes;
   - a screenshot (1280 px wide) of the report with the repaired episode opened, written where --screenshot says.
 Run: report_browser_test.py --spotter build/tools/spotter --configs configs --screenshot out.png
@@ -39,6 +40,7 @@ class Dom(html.parser.HTMLParser):
         self.body = {}
         self.episodes = collections.OrderedDict()  # id -> attributes of details.ep
         self.kinds = collections.defaultdict(collections.Counter)  # id -> drawn events by data-kind
+        self.montages = 0  # images of what the judge was shown
         self.box = None
 
     def handle_starttag(self, tag, attrs):
@@ -51,6 +53,8 @@ class Dom(html.parser.HTMLParser):
             self.box = a["id"][2:]
         elif self.box and "ev" in a.get("class", "").split():
             self.kinds[self.box][a["data-kind"]] += 1
+        elif self.box and tag == "img" and "montage" in a.get("class", "").split():
+            self.montages += a.get("src", "").startswith("data:image/jpeg;base64,")
 
     def handle_endtag(self, tag):
         if tag == "div":
@@ -124,6 +128,12 @@ class ReportInBrowser(unittest.TestCase):
             repaired += l["interventions"] > 0
         self.assertGreater(repaired, 0, "the run should hold a repaired episode")
         self.assertGreater(sum(c["repair_segment"] for c in d.kinds.values()), 0)
+        # The run kept one montage per judge call, and every one is in the page, inline.
+        kept = list(pathlib.Path(work, "run", "traces").glob("*.judge-*.jpg"))
+        self.assertEqual(len(kept), sum(trace_kinds(l)["judge_call"] for l in results()))
+        self.assertGreater(len(kept), 0)
+        self.assertTrue(all(f.read_bytes()[:3] == b"\xff\xd8\xff" for f in kept))  # JPEG
+        self.assertEqual(d.montages, len(kept))
 
     def test_a_filter_link_selects_the_episodes(self):
         d, _ = dom("filter=arm:spotter,outcome:failed")

@@ -69,7 +69,8 @@ TEST_CASE("tables: failure kinds from the judge's words", "[tables]") {
   CHECK(failure_kind("missed grasp: the fingers closed on nothing; the lime region is at pixel (3, 4)") == "no grasp");
   CHECK(failure_kind("premature release: the gripper let go of it in the air, short of the place") == "slip");
   CHECK(failure_kind("wrong object: the hand took something red, not the lime object") == "wrong object");
-  CHECK(failure_kind("stopped short: the hand let go of the handle 4 cm into the pull") == "slip");  // it let go
+  CHECK(failure_kind("stopped short: the hand let go of the handle 4 cm into the pull") == "stopped short");
+  CHECK(failure_kind("the gripper missed the plate by 2 cm") == "other");  // a near miss is not a grasp
   CHECK(failure_kind("The drawer is only half-way closed") == "stopped short");
   CHECK(failure_kind("the arm collided with the cabinet") == "other");
 }
@@ -246,7 +247,8 @@ TEST_CASE("tables: every figure of a five-episode run, recomputed by hand", "[ta
   CHECK(d.tpr.n == 2);
   CHECK(d.tnr.successes == 1);
   CHECK(d.tnr.n == 2);
-  CHECK(d.balanced_accuracy == Approx(0.5));
+  REQUIRE(d.balanced_accuracy.has_value());
+  CHECK(*d.balanced_accuracy == Approx(0.5));
   // E1's first flag after 64 of the alone episode's 100 steps; E2 undetected counts 1.
   CHECK(d.detection_time == Approx((0.64 + 1.0) / 2));
   // E1's screening of window 3 (risk 9) came after its repair: not on the shared rollout, so 8 is the top threshold.

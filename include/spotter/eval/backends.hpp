@@ -61,6 +61,13 @@ class WorldBackend {
   virtual AnyCartesianEnvironment& env() = 0;
   virtual MontageLayout vlm_layout() = 0;  // the montage a VLM reads on this world
   virtual task<void> close() = 0;
+  /// Calls `frame` with the left camera's image after every `every_steps`-th step, on the world's thread (a
+  /// world that cannot: an error saying so).
+  virtual result<void> film(std::function<void(const Image&)> frame, int every_steps) {
+    (void)frame;
+    (void)every_steps;
+    return fail(errc::invalid_input, "videos need the embedded world (world.kind = \"tabletop\")");
+  }
 
   sim::TaskSpec spec;          // the task as this world runs it
   std::uint64_t env_seed = 0;  // the scene's seed, from the episode's seed and index

@@ -4,7 +4,8 @@
 // evaluates one policy; a spotter run has arms: the top level is the primary arm (spotter if it ran, else the first
 // supervised arm, else the first arm) and "spotter" holds every arm in the same layout, with spotter's own fields.
 // Rewards are the tasks' sparse success reward (1 on the step the task succeeds, where the episode ends), so
-// sum_reward = max_reward = success; eval_s is robot time on the episodes' clocks, summed.
+// sum_reward = max_reward = success; eval_s is robot time on the episodes' clocks, summed; video_paths are the
+// episodes' videos (spotter run --video), relative to the results directory.
 #include <string>
 #include <vector>
 

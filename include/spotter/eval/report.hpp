@@ -18,12 +18,16 @@ namespace spotter::eval {
 struct ReportOptions {
   bool lenient = false;  // skip malformed result lines (each named in the report) instead of refusing the files
   std::string title = "spotter report";
+  bool images = true;      // inline the montages the judge was shown (TRACE.judge-N.jpg, kept by spotter run)
+  std::string links_from;  // the directory the file is written to: videos are linked relative to it (empty: as
+                           // their results directory names them)
 };
 
 struct Report {
   std::string html;
   std::size_t episodes = 0;           // (episode, arm) pairs listed
   std::size_t timelines = 0;          // drawn from their traces
+  std::size_t montages = 0;           // inlined
   std::vector<std::string> skipped;   // malformed lines (lenient), "FILE:LINE: what"
   std::vector<std::string> problems;  // traces not drawn, and why
 };

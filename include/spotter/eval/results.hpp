@@ -50,6 +50,7 @@ struct ResultLine {
   int speculative_calls = 0;      // judge calls on a first flag; of which `speculative_used` were used
   int speculative_used = 0;
   std::string trace;    // the trace file (relative to the results directory), if written
+  std::string video;    // the video (relative to the results directory), if filmed (spotter run --video)
   std::string spotter;  // spotter's version
   std::string config;   // the config hash
   // Cut short by a server's transport (a simulator service, a policy server that went away or timed out), not by

@@ -34,6 +34,7 @@ struct RunOptions {
   const std::atomic<bool>* cancel = nullptr;   // set: those in flight are cancelled at once and not written (rerun)
   Progress* progress = nullptr;
   bool write_traces = true;  // one JSONL trace per (episode, arm) under traces/
+  bool videos = false;       // one MP4 per (episode, arm) under videos/ (the embedded world's left camera)
 };
 
 struct RunReport {

@@ -31,7 +31,8 @@ Bootstrap bootstrap_mean(const std::vector<double>& values, std::uint64_t seed, 
 /// positive scores above a random negative, ties counting 1/2 (Mann-Whitney); nullopt without both classes.
 std::optional<double> roc_auc(const std::vector<double>& positives, const std::vector<double>& negatives);
 
-/// The ROC curve of "score >= threshold", from the highest threshold down: (0, 0) first, (1, 1) last.
+/// The ROC curve of "score >= threshold", from the highest threshold down: (0, 0) first, (1, 1) last; empty without
+/// both classes.
 struct RocPoint {
   double threshold = 0;  // +inf for the first point
   double tpr = 0, fpr = 0;

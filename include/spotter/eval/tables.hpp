@@ -63,9 +63,9 @@ struct DetectorFigures {
   std::optional<double> auc;       // ROC-AUC of the maximum risk so far (ties 1/2)
   std::vector<RocPoint> roc;       // risk >= threshold, from the highest threshold down
   Rate tpr, tnr;                   // at the configured rules: a flag (risk >= τ, or a rule's flag) before the repair
-  double balanced_accuracy = 0;    // (TPR + TNR) / 2
-  double detection_time = 1;       // mean over failures of the fraction of the alone episode's steps run before the
-                                   // first flag (1 for an undetected failure)
+  std::optional<double> balanced_accuracy;  // (TPR + TNR) / 2, with both classes present
+  double detection_time = 1;  // mean over failures of the fraction of the alone episode's steps the robot had run
+                              // when the first flag was raised (1 for an undetected failure)
 };
 
 /// One row of the failure taxonomy: what the judge diagnosed at its first intervention, per task and arm.

@@ -34,6 +34,19 @@ class EmbeddedWorld final : public WorldBackend {
   }
   sim::TabletopWorld& world() noexcept { return *world_; }
   sim::TabletopOracle& oracle() noexcept { return oracle_; }
+  result<void> film(std::function<void(const Image&)> frame, int every_steps) override {
+    if (!frame) {  // the episode is over
+      world_->on_step({});
+      return ok();
+    }
+    if (every_steps < 1) return fail(errc::invalid_input, "a video frame every 0 steps");
+    // Counted from now (the world took steps of its own when it was made).
+    world_->on_step([this, frame = std::move(frame), every_steps, first = world_->steps()] {
+      if ((world_->steps() - first) % every_steps == 0)
+        if (auto view = world_->render("left")) frame(view->rgb);
+    });
+    return ok();
+  }
 
  private:
   std::unique_ptr<sim::TabletopWorld> world_;

@@ -53,7 +53,7 @@ struct HttpNpzOptions {
   bool deflate_request = true;  // the protocol's compressed NPZ; false sends it stored (np.load reads both), which
                                 // saves the deflate (~12 ms for three 224 px images here: bench/policy_codec_bench)
   bool condition_on_prefix = false;  // send an overlapped call's prefix where /health declares "rtc_prefix": true
-                                     // (asked once, before the first inference)
+                                     // (asked once, within the first inference's deadline)
 };
 
 /// What one request carries (built from an Observation by the client).
@@ -98,18 +98,7 @@ class HttpNpzPolicy {
   }
 
   /// GET /health: ok on a 200; a JSON body's `"rtc_prefix": true` declares that the server conditions on a prefix.
-  task<result<void>> health() {
-    transport::HttpRequest request;
-    request.method = "GET";
-    request.url = options_.base_url + "/health";
-    request.timeout = options_.timeout;
-    auto response = co_await http_.send(std::move(request));
-    if (!response) co_return unexpected{response.error()};
-    if (response->status != 200)
-      co_return fail(errc::unavailable, fmt::format("{}/health answered HTTP {}", server(), response->status));
-    declares_prefix_ = declares_rtc_prefix(response->body);
-    co_return ok();
-  }
+  task<result<void>> health() { co_return co_await ask_health(options_.timeout); }
 
   task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction) {
     co_return co_await counted(observation, instruction, nullptr);
@@ -132,14 +121,29 @@ class HttpNpzPolicy {
  private:
   std::string server() const { return transport::redact_url(options_.base_url); }
 
+  task<result<void>> ask_health(duration timeout) {
+    transport::HttpRequest request;
+    request.method = "GET";
+    request.url = options_.base_url + "/health";
+    request.timeout = timeout;
+    auto response = co_await http_.send(std::move(request));
+    if (!response) co_return unexpected{response.error()};
+    if (response->status != 200)
+      co_return fail(errc::unavailable, fmt::format("{}/health answered HTTP {}", server(), response->status));
+    declares_prefix_ = declares_rtc_prefix(response->body);
+    co_return ok();
+  }
+
   task<result<ActionChunk>> counted(const Observation& observation, std::string_view instruction,
                                     const ActionPrefix* prefix) {
+    const duration deadline = clock_.now() + options_.timeout;
     if (options_.condition_on_prefix && !declares_prefix_) {
-      auto answered = co_await health();  // a server that does not answer declares nothing; the call says why
-      if (!answered) declares_prefix_ = false;
+      // Asked once, within this call's deadline: a server that does not answer declares nothing (the inference
+      // then says why it failed).
+      if (auto answered = co_await ask_health(options_.timeout); !answered) declares_prefix_ = false;
     }
     ++counters_.calls;
-    auto chunk = co_await call(observation, instruction, prefix);
+    auto chunk = co_await call(observation, instruction, prefix, deadline);
     if (!chunk) ++counters_.failures;
     co_return chunk;
   }
@@ -190,8 +194,7 @@ class HttpNpzPolicy {
   }
 
   task<result<ActionChunk>> call(const Observation& observation, std::string_view instruction,
-                                 const ActionPrefix* prefix) {
-    const duration deadline = clock_.now() + options_.timeout;
+                                 const ActionPrefix* prefix, duration deadline) {
     std::string request_id;
     result<std::string> body = fail(errc::adapter_failure, "not encoded");
     if (encoder_ != nullptr)

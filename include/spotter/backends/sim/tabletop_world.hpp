@@ -11,6 +11,7 @@
 #include <Eigen/Geometry>
 #include <array>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <string>
 #include <string_view>
@@ -80,6 +81,8 @@ class TabletopWorld {
   /// One step of all arms: 7 columns per arm (arm 0 first); an arm whose columns are missing holds still.
   void step_arms(const Eigen::VectorXd& action);
   std::int64_t steps() const noexcept;
+  /// Called after every step, on the stepping thread (e.g. to film the episode); empty: none.
+  void on_step(std::function<void()> after_each_step);
 
   int arm_count() const noexcept;
   ArmState arm(int index = 0) const;  // end effector = the point between the fingertips

@@ -1,0 +1,138 @@
+// H.264 in MP4 with FFmpeg's libraries (libavformat, libavcodec's libx264 encoder, libswscale).
+#include "spotter/eval/video.hpp"
+
+#include <fmt/format.h>
+
+extern "C" {
+#include <libavcodec/avcodec.h>
+#include <libavformat/avformat.h>
+#include <libavutil/opt.h>
+#include <libswscale/swscale.h>
+}
+
+namespace spotter::eval {
+
+namespace {
+std::string av_message(int code) {
+  char text[AV_ERROR_MAX_STRING_SIZE] = {};
+  av_strerror(code, text, sizeof text);
+  return text;
+}
+}  // namespace
+
+struct VideoWriter::Impl {
+  std::string path;
+  int width = 0, height = 0;
+  AVFormatContext* format = nullptr;
+  AVCodecContext* codec = nullptr;
+  AVStream* stream = nullptr;
+  AVFrame* frame = nullptr;
+  AVPacket* packet = nullptr;
+  SwsContext* scale = nullptr;
+  std::int64_t next_pts = 0;
+  bool finished = false;
+
+  ~Impl() {
+    sws_freeContext(scale);
+    av_packet_free(&packet);
+    av_frame_free(&frame);
+    avcodec_free_context(&codec);
+    if (format != nullptr && format->pb != nullptr) avio_closep(&format->pb);
+    avformat_free_context(format);
+  }
+
+  unexpected failed(std::string_view what, int code) const {
+    return fail(errc::invalid_input, fmt::format("video {}: {}: {}", path, what, av_message(code)));
+  }
+
+  /// Sends a frame (null: the end) and writes every packet the encoder gives back.
+  result<void> encode(const AVFrame* f) {
+    if (int rc = avcodec_send_frame(codec, f); rc < 0) return failed("encoding a frame", rc);
+    for (;;) {
+      const int rc = avcodec_receive_packet(codec, packet);
+      if (rc == AVERROR(EAGAIN) || rc == AVERROR_EOF) return ok();
+      if (rc < 0) return failed("encoding a frame", rc);
+      // One frame long: without it the container's duration ends at the last frame's start, and a reader
+      // discards that frame as past the end.
+      if (packet->duration == 0) packet->duration = 1;
+      av_packet_rescale_ts(packet, codec->time_base, stream->time_base);
+      packet->stream_index = stream->index;
+      if (int w = av_interleaved_write_frame(format, packet); w < 0) return failed("writing a frame", w);
+    }
+  }
+};
+
+VideoWriter::VideoWriter(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+VideoWriter::~VideoWriter() = default;
+int VideoWriter::frames() const noexcept { return static_cast<int>(impl_->next_pts); }
+
+result<std::unique_ptr<VideoWriter>> VideoWriter::open(const std::string& path, int width, int height, int fps) {
+  if (width < 16 || height < 16 || width % 2 != 0 || height % 2 != 0 || fps < 1 || fps > 240)
+    return fail(errc::invalid_input,
+                fmt::format("video {}: {}x{} at {} fps (even sizes of 16 px or more)", path, width, height, fps));
+  av_log_set_level(AV_LOG_ERROR);  // libx264's banner on every file is not news; its errors are
+  auto impl = std::make_unique<Impl>();
+  Impl& v = *impl;
+  v.path = path;
+  v.width = width;
+  v.height = height;
+  if (int rc = avformat_alloc_output_context2(&v.format, nullptr, "mp4", path.c_str()); rc < 0 || !v.format)
+    return v.failed("an MP4 container", rc);
+  const AVCodec* h264 = avcodec_find_encoder_by_name("libx264");
+  if (h264 == nullptr) return fail(errc::invalid_input, "video: FFmpeg has no libx264 encoder (libavcodec59)");
+  v.stream = avformat_new_stream(v.format, nullptr);
+  v.codec = avcodec_alloc_context3(h264);
+  v.frame = av_frame_alloc();
+  v.packet = av_packet_alloc();
+  if (!v.stream || !v.codec || !v.frame || !v.packet) return v.failed("allocating", AVERROR(ENOMEM));
+  v.codec->width = width;
+  v.codec->height = height;
+  v.codec->pix_fmt = AV_PIX_FMT_YUV420P;  // what every player decodes
+  v.codec->time_base = AVRational{1, fps};
+  v.codec->framerate = AVRational{fps, 1};
+  v.codec->gop_size = 2 * fps;
+  v.codec->thread_count = 1;  // the lanes are the parallelism
+  v.codec->max_b_frames = 0;  // decode order = display order: no negative first timestamp for MP4 to edit away
+  if ((v.format->oformat->flags & AVFMT_GLOBALHEADER) != 0) v.codec->flags |= AV_CODEC_FLAG_GLOBAL_HEADER;
+  av_opt_set(v.codec->priv_data, "preset", "veryfast", 0);
+  av_opt_set(v.codec->priv_data, "crf", "23", 0);
+  if (int rc = avcodec_open2(v.codec, h264, nullptr); rc < 0) return v.failed("opening libx264", rc);
+  if (int rc = avcodec_parameters_from_context(v.stream->codecpar, v.codec); rc < 0) return v.failed("the stream", rc);
+  v.stream->time_base = v.codec->time_base;
+  if (int rc = avio_open(&v.format->pb, path.c_str(), AVIO_FLAG_WRITE); rc < 0) return v.failed("opening", rc);
+  if (int rc = avformat_write_header(v.format, nullptr); rc < 0) return v.failed("writing the header", rc);
+  v.frame->format = AV_PIX_FMT_YUV420P;
+  v.frame->width = width;
+  v.frame->height = height;
+  if (int rc = av_frame_get_buffer(v.frame, 0); rc < 0) return v.failed("a frame buffer", rc);
+  v.scale = sws_getContext(width, height, AV_PIX_FMT_RGB24, width, height, AV_PIX_FMT_YUV420P, SWS_BILINEAR, nullptr,
+                           nullptr, nullptr);
+  if (v.scale == nullptr) return v.failed("a colour converter", AVERROR(EINVAL));
+  return std::unique_ptr<VideoWriter>(new VideoWriter(std::move(impl)));
+}
+
+result<void> VideoWriter::add(const Image& rgb) {
+  Impl& v = *impl_;
+  if (v.finished) return fail(errc::invalid_input, fmt::format("video {}: a frame after the end", v.path));
+  if (rgb.width != v.width || rgb.height != v.height || rgb.empty())
+    return fail(errc::invalid_input, fmt::format("video {}: a {}x{} frame in a {}x{} video", v.path, rgb.width,
+                                                 rgb.height, v.width, v.height));
+  if (int rc = av_frame_make_writable(v.frame); rc < 0) return v.failed("a frame buffer", rc);
+  const std::uint8_t* planes[1] = {rgb.rgb.get()};
+  const int strides[1] = {3 * rgb.width};
+  sws_scale(v.scale, planes, strides, 0, v.height, v.frame->data, v.frame->linesize);
+  v.frame->pts = v.next_pts++;
+  return v.encode(v.frame);
+}
+
+result<void> VideoWriter::finish() {
+  Impl& v = *impl_;
+  if (v.finished) return ok();
+  v.finished = true;
+  if (auto flushed = v.encode(nullptr); !flushed) return flushed;
+  if (int rc = av_write_trailer(v.format); rc < 0) return v.failed("writing the index", rc);
+  if (int rc = avio_closep(&v.format->pb); rc < 0) return v.failed("closing", rc);
+  return ok();
+}
+
+}  // namespace spotter::eval
