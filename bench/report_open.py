@@ -2,9 +2,10 @@
 """How long a large run's HTML report takes to write and to open in a browser (Debian's Chromium, headless).
 
 A run of N episodes is made from a real one by copying its (episode, arm) lines and traces under new episode
-numbers (the same tasks, seeds and traces, so the report holds N * arms real timelines); then `spotter report`
-writes it, and Chromium opens it three times: the time until the page's script has run (performance.now() at
-the end of it, which the page records) and the browser process's wall time.
+numbers (the same tasks, seeds, traces and judge montages, so the report holds N * arms real timelines); then
+`spotter report` writes it, and Chromium opens it three times: the time until the page's script has run
+(performance.now() at the end of it, which the page records) and the browser process's wall time (which includes
+writing the whole DOM out, --dump-dom).
 Run: bench/report_open.py --spotter build/tools/spotter --run out/tabletop --episodes 1200
 """
 import argparse
@@ -38,6 +39,7 @@ def main():
     (work / "traces").mkdir()
     kept = set(episodes[: a.episodes % len(episodes) or len(episodes)])
     out = []
+    montages = 0
     for k in range(copies):
         for l in lines:
             if k == copies - 1 and (l["task"], l["seed"], l["episode"]) not in kept:
@@ -48,6 +50,10 @@ def main():
                 name = re.sub(r"\.jsonl$", f"-{k}.jsonl", os.path.basename(l["trace"]))
                 os.link(source / l["trace"], work / "traces" / name)
                 m["trace"] = f"traces/{name}"
+                stem = (source / l["trace"]).with_suffix("")
+                for montage in stem.parent.glob(stem.name + ".judge-*.jpg"):  # what the judge was shown
+                    os.link(montage, work / "traces" / (name[: -len(".jsonl")] + montage.name[len(stem.name):]))
+                    montages += 1
             out.append(json.dumps(m, separators=(",", ":")))
     (work / "results.jsonl").write_text("\n".join(out) + "\n")
     n_episodes = len({tuple(json.loads(l)[k] for k in ("task", "seed", "episode")) for l in out})
@@ -64,7 +70,7 @@ def main():
         wall.append(time.monotonic() - start)
         ready.append(int(re.search(r'data-ready-ms="(\d+)"', r.stdout).group(1)))
     print(f"report of {len(out):,} (episode, arm) pairs ({n_episodes:,} episodes x {len(arms)} arms, "
-          f"from {source}): {size / 1e6:.1f} MB, written in {written:.1f} s")
+          f"from {source}) with {montages:,} montages: {size / 1e6:.1f} MB, written in {written:.1f} s")
     print(f"opened in Chromium (headless, {os.cpu_count()} cores): the page's script done after "
           f"{statistics.median(ready):,.0f} ms (median of 3: {', '.join(f'{r:,}' for r in ready)}), "
           f"the browser process {statistics.median(wall):.1f} s")

@@ -10,6 +10,23 @@
 #include <set>
 #include <tuple>
 
+#define STB_IMAGE_IMPLEMENTATION
+#define STB_IMAGE_STATIC
+#define STBI_ONLY_JPEG
+#define STBI_NO_STDIO
+#if defined(__GNUC__)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wunused-function"
+#pragma GCC diagnostic ignored "-Wsign-compare"
+#pragma GCC diagnostic ignored "-Wmissing-field-initializers"
+#pragma GCC diagnostic ignored "-Wdouble-promotion"
+#endif
+#include <stb/stb_image.h>
+#if defined(__GNUC__)
+#pragma GCC diagnostic pop
+#endif
+
+#include "spotter/backends/vlm/image_encoding.hpp"
 #include "spotter/codec/base64.hpp"
 #include "spotter/eval/run.hpp"
 #include "spotter/eval/summary.hpp"
@@ -165,6 +182,35 @@ std::string timeline_svg(const std::vector<TraceEvent>& events) {
 
 namespace {
 
+/// A montage at most 560 px wide (the width the page shows it at), as a data URL: what a reader skims (the full one
+/// is a click away). Empty when the file is not a JPEG it can read.
+std::string thumbnail(const std::string& jpeg) {
+  int w = 0, h = 0, channels = 0;
+  std::unique_ptr<stbi_uc, void (*)(void*)> pixels(
+      stbi_load_from_memory(reinterpret_cast<const stbi_uc*>(jpeg.data()), static_cast<int>(jpeg.size()), &w, &h,
+                            &channels, 3),
+      stbi_image_free);
+  if (!pixels || w < 1 || h < 1) return {};
+  const int f = (w + 559) / 560;  // a whole factor: each pixel the mean of an f x f block
+  const int tw = w / f, th = h / f;
+  if (tw < 1 || th < 1) return {};
+  auto out = std::make_shared<std::uint8_t[]>(static_cast<std::size_t>(tw) * static_cast<std::size_t>(th) * 3);
+  for (int y = 0; y < th; ++y)
+    for (int x = 0; x < tw; ++x)
+      for (int c = 0; c < 3; ++c) {
+        int sum = 0;
+        for (int dy = 0; dy < f; ++dy)
+          for (int dx = 0; dx < f; ++dx)
+            sum +=
+                pixels
+                    .get()[((static_cast<std::size_t>(y) * f + dy) * w + static_cast<std::size_t>(x) * f + dx) * 3 + c];
+        out[(static_cast<std::size_t>(y) * tw + x) * 3 + c] = static_cast<std::uint8_t>((sum + f * f / 2) / (f * f));
+      }
+  auto small = vlm::encode(Image{tw, th, std::move(out)}, vlm::ImageFormat::jpeg, 70);
+  if (!small) return {};
+  return "data:image/jpeg;base64," + base64(*small);
+}
+
 struct Drawn {
   std::string id;  // "e<N>"
   const LocatedLine* line = nullptr;
@@ -172,8 +218,9 @@ struct Drawn {
   std::string video;   // a link to its video, or ""
   std::string svg;     // empty: not drawn (see problem)
   std::string problem;
-  std::vector<TraceEvent> decisions;            // what the judge was shown and decided, and what the repair did
-  std::map<std::size_t, std::string> montages;  // index in decisions -> the montage's data URL
+  std::vector<TraceEvent> decisions;  // what the judge was shown and decided, and what the repair did
+  std::map<std::size_t, std::pair<std::string, std::string>> montages;  // index in decisions -> (thumbnail data
+                                                                        // URL, the full montage's link)
 };
 
 std::string table_html(const TableGrid& g) {
@@ -372,7 +419,9 @@ std::string episode_html(const Drawn& d) {
         detail += fmt::format("<li><span class=\"t\">{:.2f} s</span> <b>{}</b> {}", to_seconds(e.start),
                               to_string(e.kind), what);
         if (const auto m = d.montages.find(i); m != d.montages.end())
-          detail += "<br><img class=\"montage\" alt=\"the montage the judge was shown\" src=\"" + m->second + "\">";
+          detail += "<br><a href=\"" + html_escape(m->second.second) +
+                    "\"><img class=\"montage\" alt=\"the montage the judge was shown\" src=\"" + m->second.first +
+                    "\"></a>";
         detail += "</li>";
       }
       detail += "</ol>";
@@ -462,6 +511,13 @@ result<Report> make_report(const std::vector<std::string>& results_paths, const 
   for (const auto& l : *lines)
     if (l.line.arm == Arm::alone && !l.line.infra_failure) alone_won[l.line.id().name()] = l.line.success;
 
+  // A file of the run, as the report links it: relative to where the report is written.
+  const auto link_to = [&](const std::string& path) {
+    std::error_code ec;
+    const auto relative = options.links_from.empty() ? std::filesystem::path(path)
+                                                     : std::filesystem::relative(path, options.links_from, ec);
+    return (ec ? std::filesystem::path(path) : relative).generic_string();
+  };
   std::vector<Drawn> drawn;
   std::set<std::string> tasks, arms;
   for (const auto& l : *lines) {
@@ -476,13 +532,7 @@ result<Report> make_report(const std::vector<std::string>& results_paths, const 
       if (!l.line.success && it->second) d.paired = "lost";
     }
     const std::string key = l.line.id().name() + " " + std::string(to_string(l.line.arm));
-    if (!l.line.video.empty()) {
-      const std::filesystem::path video = std::filesystem::path(l.directory) / l.line.video;
-      std::error_code ec;
-      const auto relative =
-          options.links_from.empty() ? video : std::filesystem::relative(video, options.links_from, ec);
-      d.video = (ec ? video : relative).generic_string();
-    }
+    if (!l.line.video.empty()) d.video = link_to((std::filesystem::path(l.directory) / l.line.video).string());
     if (l.line.trace.empty()) {
       d.problem = "no trace was written for this episode";
     } else if (const auto p = problem_of.find(key); p != problem_of.end()) {
@@ -499,13 +549,13 @@ result<Report> make_report(const std::vector<std::string>& results_paths, const 
       for (const auto& e : *events) {
         if (e.kind == EventKind::judge_call) {
           ++calls;  // the N-th call was shown TRACE.judge-N.jpg (when the run kept it)
+          const std::string montage = fmt::format("{}.judge-{}.jpg", stem, calls);
           if (options.images)
-            if (auto jpeg = io::read_text(fmt::format("{}.judge-{}.jpg", stem, calls), 8u << 20)) {
-              d.montages[d.decisions.size()] =
-                  "data:image/jpeg;base64," +
-                  base64(std::span(reinterpret_cast<const std::uint8_t*>(jpeg->data()), jpeg->size()));
-              ++report.montages;
-            }
+            if (auto jpeg = io::read_text(montage, 8u << 20))
+              if (std::string small = thumbnail(*jpeg); !small.empty()) {
+                d.montages[d.decisions.size()] = {std::move(small), link_to(montage)};
+                ++report.montages;
+              }
         }
         if (e.kind == EventKind::judge_call || e.kind == EventKind::verdict || e.kind == EventKind::expectation ||
             e.kind == EventKind::plan_rejected || e.kind == EventKind::judge_failure ||
