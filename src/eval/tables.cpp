@@ -419,8 +419,7 @@ std::vector<TableGrid> table_grids(const Tables& t) {
   }
 
   if (!t.taxonomy.empty()) {
-    TableGrid tax{
-        "Failure taxonomy: the judge's diagnosis behind its first repair", {"task", "arm"}, {}, {}};
+    TableGrid tax{"Failure taxonomy: the judge's diagnosis behind its first repair", {"task", "arm"}, {}, {}};
     for (const auto& k : t.taxonomy_kinds) tax.header.push_back(k);
     for (const auto& row : t.taxonomy) {
       std::vector<std::string> cells{row.task, label(row.arm)};
