@@ -285,7 +285,7 @@ ActionPrefix npz_prefix(int d) {
 }
 }  // namespace
 
-CO_TEST_CASE("npz: a server that declares rtc_prefix gets the prefix and keeps it; others never see it",
+CO_TEST_CASE("npz: a server that declares rtc_prefix gets the prefix and keeps it, and others never see it",
              "[policy][npz][rtc]") {
   transport::HttpClient http(co.context.get_executor());
   HttpNpzOptions o = options("rtc");

@@ -547,7 +547,7 @@ CO_TEST_CASE("openpi: a server that is not there fails within the call's deadlin
   CHECK(std::chrono::steady_clock::now() - start < std::chrono::seconds(5));
 }
 
-CO_TEST_CASE("openpi: a server whose metadata declares rtc_prefix gets the prefix; others never see it",
+CO_TEST_CASE("openpi: a server whose metadata declares rtc_prefix gets the prefix, and others never see it",
              "[policy][openpi][rtc]") {
   ActionPrefix prefix;
   prefix.actions =
