@@ -174,7 +174,7 @@ option(SPOTTER_BUILD_EVAL "Build spotter::eval and the spotter command (needs ev
 if(SPOTTER_BUILD_EVAL AND TARGET spotter_world_service AND TARGET spotter_vlm AND TARGET spotter_policy)
   find_package(tomlplusplus 3 REQUIRED)
   # Episode videos: H.264 in MP4 through FFmpeg's libraries (Debian's libavcodec has the libx264 encoder).
-  pkg_check_modules(SPOTTER_FFMPEG REQUIRED IMPORTED_TARGET libavcodec libavformat libswscale libavutil)
+  pkg_check_modules(SPOTTER_FFMPEG REQUIRED IMPORTED_TARGET libavcodec libavformat libavutil)
   add_library(spotter_eval STATIC src/eval/config.cpp src/eval/results.cpp src/eval/run.cpp src/eval/summary.cpp
     src/eval/eval_info.cpp src/eval/report.cpp src/eval/stats.cpp src/eval/tables.cpp src/eval/trace_file.cpp
     src/eval/video.cpp

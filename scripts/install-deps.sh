@@ -5,7 +5,7 @@
 set -euo pipefail
 packages=(build-essential cmake pkg-config libasio-dev libeigen3-dev libfmt-dev catch2 libbenchmark-dev libstb-dev
   libmujoco-dev libosmesa6-dev libqhull-dev libcurl4-openssl-dev libsimdjson-dev libtomlplusplus-dev libcli11-dev
-  libzip-dev libmsgpack-cxx-dev libssl-dev libavcodec-dev libavformat-dev libswscale-dev libzmq3-dev cppzmq-dev
+  libzip-dev libmsgpack-cxx-dev libssl-dev libavcodec-dev libavformat-dev libzmq3-dev cppzmq-dev
   python3 python3-numpy python3-msgpack python3-websockets
   slurm-wlm munge)
 [[ "${1:-}" == "--tests" ]] && packages+=(chromium)

@@ -1,4 +1,4 @@
-// H.264 in MP4 with FFmpeg's libraries (libavformat, libavcodec's libx264 encoder, libswscale).
+// H.264 in MP4 with FFmpeg's libraries (libavformat, libavcodec's libx264 encoder).
 #include "spotter/eval/video.hpp"
 
 #include <fmt/format.h>
@@ -7,7 +7,6 @@ extern "C" {
 #include <libavcodec/avcodec.h>
 #include <libavformat/avformat.h>
 #include <libavutil/opt.h>
-#include <libswscale/swscale.h>
 }
 
 namespace spotter::eval {
@@ -28,12 +27,10 @@ struct VideoWriter::Impl {
   AVStream* stream = nullptr;
   AVFrame* frame = nullptr;
   AVPacket* packet = nullptr;
-  SwsContext* scale = nullptr;
   std::int64_t next_pts = 0;
   bool finished = false;
 
   ~Impl() {
-    sws_freeContext(scale);
     av_packet_free(&packet);
     av_frame_free(&frame);
     avcodec_free_context(&codec);
@@ -105,9 +102,6 @@ result<std::unique_ptr<VideoWriter>> VideoWriter::open(const std::string& path, 
   v.frame->width = width;
   v.frame->height = height;
   if (int rc = av_frame_get_buffer(v.frame, 0); rc < 0) return v.failed("a frame buffer", rc);
-  v.scale = sws_getContext(width, height, AV_PIX_FMT_RGB24, width, height, AV_PIX_FMT_YUV420P, SWS_BILINEAR, nullptr,
-                           nullptr, nullptr);
-  if (v.scale == nullptr) return v.failed("a colour converter", AVERROR(EINVAL));
   return std::unique_ptr<VideoWriter>(new VideoWriter(std::move(impl)));
 }
 
@@ -118,9 +112,33 @@ result<void> VideoWriter::add(const Image& rgb) {
     return fail(errc::invalid_input, fmt::format("video {}: a {}x{} frame in a {}x{} video", v.path, rgb.width,
                                                  rgb.height, v.width, v.height));
   if (int rc = av_frame_make_writable(v.frame); rc < 0) return v.failed("a frame buffer", rc);
-  const std::uint8_t* planes[1] = {rgb.rgb.get()};
-  const int strides[1] = {3 * rgb.width};
-  sws_scale(v.scale, planes, strides, 0, v.height, v.frame->data, v.frame->linesize);
+  // RGB to YUV 4:2:0, BT.601 limited range, by hand: libswscale's converter crashed under ThreadSanitizer (6.7,
+  // reading a near-null address inside its SIMD code), and these are a few lines.
+  const std::uint8_t* px = rgb.rgb.get();
+  const auto at = [&](int x, int y, int c) {
+    return static_cast<int>(px[(static_cast<std::size_t>(y) * v.width + x) * 3 + c]);
+  };
+  for (int y = 0; y < v.height; ++y)
+    for (int x = 0; x < v.width; ++x) {
+      const int r = at(x, y, 0), g = at(x, y, 1), b = at(x, y, 2);
+      v.frame->data[0][y * v.frame->linesize[0] + x] =
+          static_cast<std::uint8_t>(((66 * r + 129 * g + 25 * b + 128) >> 8) + 16);
+    }
+  for (int y = 0; y < v.height / 2; ++y)
+    for (int x = 0; x < v.width / 2; ++x) {
+      int r = 0, g = 0, b = 0;
+      for (int dy = 0; dy < 2; ++dy)
+        for (int dx = 0; dx < 2; ++dx) {
+          r += at(2 * x + dx, 2 * y + dy, 0);
+          g += at(2 * x + dx, 2 * y + dy, 1);
+          b += at(2 * x + dx, 2 * y + dy, 2);
+        }
+      r = (r + 2) / 4, g = (g + 2) / 4, b = (b + 2) / 4;
+      v.frame->data[1][y * v.frame->linesize[1] + x] =
+          static_cast<std::uint8_t>(((-38 * r - 74 * g + 112 * b + 128) >> 8) + 128);
+      v.frame->data[2][y * v.frame->linesize[2] + x] =
+          static_cast<std::uint8_t>(((112 * r - 94 * g - 18 * b + 128) >> 8) + 128);
+    }
   v.frame->pts = v.next_pts++;
   return v.encode(v.frame);
 }
