@@ -47,7 +47,7 @@ std::string key_of(const ResultLine& l) { return l.id().name() + " " + std::stri
 struct DetectorSample {
   int max_risk = 0;
   bool flagged = false;
-  std::int64_t steps_at_flag = 0;  // policy steps through the first flagged window
+  std::int64_t steps_at_flag = 0;  // policy steps the robot had run when the first flag was raised
 };
 
 DetectorSample detector_sample(const std::vector<TraceEvent>& events) {
@@ -58,10 +58,10 @@ DetectorSample detector_sample(const std::vector<TraceEvent>& events) {
       diverged = e.start;
       break;
     }
-  std::map<int, std::int64_t> steps_of;  // policy chunk -> its executed steps, shared chunks only
+  std::set<int> shared_chunks;  // policy chunks that ended before the rollouts could part
   for (const auto& e : events)
-    if (e.kind == EventKind::execution && !e.in_repair && e.end <= diverged) steps_of[e.chunk_first] += e.steps;
-  const auto shared = [&](const TraceEvent& e) { return e.chunk_last > 0 && steps_of.count(e.chunk_last) > 0; };
+    if (e.kind == EventKind::execution && !e.in_repair && e.end <= diverged) shared_chunks.insert(e.chunk_first);
+  const auto shared = [&](const TraceEvent& e) { return e.chunk_last > 0 && shared_chunks.count(e.chunk_last) > 0; };
   DetectorSample s;
   for (const auto& e : events) {
     if (!shared(e) || e.in_repair) continue;
