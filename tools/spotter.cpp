@@ -4,8 +4,8 @@
 //               [--print-config] [--no-traces] [--quiet] [--report] [--video]
 //   spotter summary PATH...          results files, or directories holding them (shards included)
 //   spotter tables [--format text|markdown|json] PATH...   the paper's tables with intervals, the detector, ...
-//   spotter report PATH... -o FILE.html [--lenient] [--title T]   one self-contained HTML report
-//   spotter plan check [--as decision|verification|review|plan] [--cameras ...] [--robot-arms N]
+//   spotter report PATH... -o FILE.html [--lenient] [--title T] [--no-images] [--video]   one self-contained HTML
+//   report spotter plan check [--as decision|verification|review|plan] [--cameras ...] [--robot-arms N]
 //                      [--workspace ...] FILE|-
 //   spotter plan interface | plan schema
 //   spotter arms                     the arms, one line each
@@ -264,6 +264,7 @@ int write_report(const std::vector<std::string>& paths, const std::string& out, 
     return complain(written.error().message, exit_failed);
   std::printf("report: %s (%zu episodes, %zu timelines, %zu montages, %.1f MB)\n", out.c_str(), report->episodes,
               report->timelines, report->montages, static_cast<double>(report->html.size()) / 1e6);
+  if (options.videos) std::printf("videos: %zu written from the judge's montages\n", report->videos);
   for (const auto& s : report->skipped) std::fprintf(stderr, "spotter: skipped %s\n", s.c_str());
   for (const auto& p : report->problems) std::fprintf(stderr, "spotter: not drawn: %s\n", p.c_str());
   return exit_ok;
@@ -571,6 +572,9 @@ int main(int argc, char** argv) {
   report_cmd->add_option("--title", report_options.title, "the report's title");
   bool no_images = false;
   report_cmd->add_flag("--no-images", no_images, "leave out the montages the judge was shown (a smaller file)");
+  report_cmd->add_flag("--video", report_options.videos,
+                       "for episodes without a video: one of the montages the judge was shown, "
+                       "RESULTS_DIR/videos/..._OUTCOME.judge.mp4, linked");
 
   PlanFlags plan;
   auto* plan_cmd =

@@ -200,30 +200,44 @@ class TraceStream {
 /// (TRACE.judge-N.jpg, N counting the calls: the trace's N-th judge_call), for the report.
 class KeepsMontages final : public AnyJudge {
  public:
-  KeepsMontages(AnyJudge& inner, std::string prefix, MontageLayout layout)
-      : inner_(inner), prefix_(std::move(prefix)), layout_(std::move(layout)) {}
+  /// `prefix`: where the JPEGs go (empty: none); `view`: the video's strip (null: no video).
+  KeepsMontages(AnyJudge& inner, std::string prefix, MontageLayout layout, JudgeView* view)
+      : inner_(inner), prefix_(std::move(prefix)), layout_(std::move(layout)), view_(view) {}
   task<result<Decision>> decide(const JudgeInput& input) override {
-    keep(input.window);  // before the call: what it was shown, whatever it answers
-    return inner_.decide(input);
+    const int call = keep(input.window);  // before the call: what it was shown, whatever it answers
+    auto decision = co_await inner_.decide(input);
+    if (view_ != nullptr)
+      view_->caption(decision ? fmt::format("judge {}: {}{}{}", call, to_string(decision->verdict),
+                                            decision->diagnosis.empty() ? "" : " - ", decision->diagnosis)
+                              : fmt::format("judge {}: no answer", call));
+    co_return decision;
   }
-  task<result<Review>> review(const ReviewInput& input) override { return inner_.review(input); }
+  task<result<Review>> review(const ReviewInput& input) override {
+    auto review = co_await inner_.review(input);
+    if (view_ != nullptr && review) view_->caption(fmt::format("review: {}", to_string(review->verdict)));
+    co_return review;
+  }
 
  private:
-  void keep(const Window& window) {
-    ++calls_;
-    if (window.empty()) return;
+  int keep(const Window& window) {
+    const int call = ++calls_;
+    if (window.empty()) return call;
     Montage montage = build_montage(window.chunks, layout_);
     vlm::draw_labels(montage);
+    if (view_ != nullptr) view_->show(montage.image, fmt::format("judge {}: looking", call));
+    if (prefix_.empty()) return call;
     // A montage that cannot be written is missing from the report, which says so; the episode goes on.
     if (auto jpeg = vlm::encode(montage.image, vlm::ImageFormat::jpeg, 80))
-      if (std::FILE* f = std::fopen(fmt::format("{}.judge-{}.jpg", prefix_, calls_).c_str(), "wb")) {
+      if (std::FILE* f = std::fopen(fmt::format("{}.judge-{}.jpg", prefix_, call).c_str(), "wb")) {
         std::fwrite(jpeg->data(), 1, jpeg->size(), f);
         std::fclose(f);
       }
+    return call;
   }
   AnyJudge& inner_;
   std::string prefix_;
   MontageLayout layout_;
+  JudgeView* view_;
   int calls_ = 0;
 };
 
@@ -287,7 +301,11 @@ task<result<EpisodeRecord>> episode_on(Clock& clock, const EvalConfig& c, const 
   struct Filming {
     std::unique_ptr<VideoWriter> writer;
     std::string path, problem;
+    JudgeView view;  // under the camera: the judge's latest montage and what it said
   } film;
+  film.view.caption(!supervised(arm)                                         ? "the policy alone"
+                    : arm == Arm::screener_retry || arm == Arm::oracle_retry ? "fixed retries, no judge"
+                                                                             : "no judge call yet");
   if (!files.video_dir.empty()) {
     std::error_code ignored;  // (a directory that cannot be made fails the open, which says so)
     std::filesystem::create_directories(files.video_dir, ignored);
@@ -296,15 +314,17 @@ task<result<EpisodeRecord>> episode_on(Clock& clock, const EvalConfig& c, const 
     auto filming = world.film(
         [&film](const Image& frame) {
           if (!film.problem.empty()) return;
+          const auto [montage, caption] = film.view.now();
+          const Image composed = compose_frame(frame, montage, caption);
           if (!film.writer) {
-            auto opened = VideoWriter::open(film.path, frame.width, frame.height, 10);
+            auto opened = VideoWriter::open(film.path, composed.width, composed.height, 10);
             if (!opened) {
               film.problem = opened.error().message;
               return;
             }
             film.writer = std::move(*opened);
           }
-          if (auto added = film.writer->add(frame); !added) film.problem = added.error().message;
+          if (auto added = film.writer->add(composed); !added) film.problem = added.error().message;
         },
         2);
     if (!filming) film.problem = filming.error().message;
@@ -342,8 +362,9 @@ task<result<EpisodeRecord>> episode_on(Clock& clock, const EvalConfig& c, const 
       // Montages beside the trace, for a judge that looks (not the fixed retries); outside the judge's modelled
       // latency, so that each call's montage is kept as its judge_call span begins, in the trace's order.
       const std::string trace_stem = stream_path.substr(0, stream_path.rfind(".jsonl.partial"));
-      KeepsMontages keeping(delayed_judge_ref, trace_stem, world.vlm_layout());
-      if (!stream_path.empty() && judge != &fixed_retry_ref) supervising = &keeping;
+      KeepsMontages keeping(delayed_judge_ref, trace_stem, world.vlm_layout(),
+                            files.video_dir.empty() ? nullptr : &film.view);
+      if ((!stream_path.empty() || !files.video_dir.empty()) && judge != &fixed_retry_ref) supervising = &keeping;
       PrimitiveExecutor<AnyCartesianEnvironment> executor(env, hooks.limits);
       auto episode =
           run_episode(clock, robot, Supervision{delayed_screener, *supervising, executor}, done, config, record.trace);

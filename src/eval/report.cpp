@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <filesystem>
 #include <map>
 #include <set>
@@ -32,6 +33,7 @@
 #include "spotter/eval/summary.hpp"
 #include "spotter/eval/tables.hpp"
 #include "spotter/eval/trace_file.hpp"
+#include "spotter/eval/video.hpp"
 #include "spotter/io/read_file.hpp"
 #include "spotter/version.hpp"
 
@@ -182,15 +184,25 @@ std::string timeline_svg(const std::vector<TraceEvent>& events) {
 
 namespace {
 
-/// A montage at most 560 px wide (the width the page shows it at), as a data URL: what a reader skims (the full one
-/// is a click away). Empty when the file is not a JPEG it can read.
-std::string thumbnail(const std::string& jpeg) {
+/// A JPEG's pixels (empty when it is not one stb_image reads).
+Image decode_jpeg(const std::string& jpeg) {
   int w = 0, h = 0, channels = 0;
   std::unique_ptr<stbi_uc, void (*)(void*)> pixels(
       stbi_load_from_memory(reinterpret_cast<const stbi_uc*>(jpeg.data()), static_cast<int>(jpeg.size()), &w, &h,
                             &channels, 3),
       stbi_image_free);
   if (!pixels || w < 1 || h < 1) return {};
+  auto copy = std::make_shared<std::uint8_t[]>(static_cast<std::size_t>(w) * static_cast<std::size_t>(h) * 3);
+  std::memcpy(copy.get(), pixels.get(), static_cast<std::size_t>(w) * static_cast<std::size_t>(h) * 3);
+  return Image{w, h, std::move(copy)};
+}
+
+/// A montage at most 560 px wide (the width the page shows it at), as a data URL: what a reader skims (the full one
+/// is a click away). Empty when the file is not a JPEG it can read.
+std::string thumbnail(const std::string& jpeg) {
+  const Image pixels = decode_jpeg(jpeg);
+  if (pixels.empty()) return {};
+  const int w = pixels.width, h = pixels.height;
   const int f = (w + 559) / 560;  // a whole factor: each pixel the mean of an f x f block
   const int tw = w / f, th = h / f;
   if (tw < 1 || th < 1) return {};
@@ -202,8 +214,7 @@ std::string thumbnail(const std::string& jpeg) {
         for (int dy = 0; dy < f; ++dy)
           for (int dx = 0; dx < f; ++dx)
             sum +=
-                pixels
-                    .get()[((static_cast<std::size_t>(y) * f + dy) * w + static_cast<std::size_t>(x) * f + dx) * 3 + c];
+                pixels.rgb[((static_cast<std::size_t>(y) * f + dy) * w + static_cast<std::size_t>(x) * f + dx) * 3 + c];
         out[(static_cast<std::size_t>(y) * tw + x) * 3 + c] = static_cast<std::uint8_t>((sum + f * f / 2) / (f * f));
       }
   auto small = vlm::encode(Image{tw, th, std::move(out)}, vlm::ImageFormat::jpeg, 70);
@@ -216,7 +227,8 @@ struct Drawn {
   const LocatedLine* line = nullptr;
   std::string paired;  // "rescued", "lost" (after a repair), or ""
   std::string video;   // a link to its video, or ""
-  std::string svg;     // empty: not drawn (see problem)
+  std::string video_label = "video";
+  std::string svg;  // empty: not drawn (see problem)
   std::string problem;
   std::vector<TraceEvent> decisions;  // what the judge was shown and decided, and what the repair did
   std::map<std::size_t, std::pair<std::string, std::string>> montages;  // index in decisions -> (thumbnail data
@@ -400,7 +412,9 @@ std::string episode_html(const Drawn& d) {
       d.id, html_escape(l.task), html_escape(std::string(to_string(l.arm))), l.success ? "success" : "failed", d.paired,
       html_escape(l.id().name()), l.wall_s, l.judge_calls, l.interventions, l.tokens.total(), html_escape(l.end),
       (d.paired.empty() ? std::string() : " · " + d.paired) +
-          (d.video.empty() ? std::string() : " · <a class=\"video\" href=\"" + html_escape(d.video) + "\">video</a>"));
+          (d.video.empty()
+               ? std::string()
+               : " · <a class=\"video\" href=\"" + html_escape(d.video) + "\">" + html_escape(d.video_label) + "</a>"));
   // The detail is text until opened: the browser parses nothing of it at load.
   std::string detail;
   if (d.svg.empty()) {
@@ -494,6 +508,43 @@ std::string select_html(const char* filter, const char* label, const std::vector
 
 }  // namespace
 
+result<int> write_judge_video(const std::string& stem, const std::vector<TraceEvent>& events, const std::string& path) {
+  struct Still {
+    Image montage;
+    std::string caption;
+  };
+  std::vector<Still> stills;
+  int calls = 0, width = 0, height = 0;
+  for (std::size_t i = 0; i < events.size(); ++i) {
+    if (events[i].kind != EventKind::judge_call) continue;
+    ++calls;
+    auto jpeg = io::read_text(fmt::format("{}.judge-{}.jpg", stem, calls), 8u << 20);
+    if (!jpeg) continue;
+    Image montage = decode_jpeg(*jpeg);
+    if (montage.empty()) return fail(errc::invalid_input, fmt::format("{}.judge-{}.jpg: not a JPEG", stem, calls));
+    std::string caption = fmt::format("judge {} at {:.1f} s", calls, to_seconds(events[i].start));
+    for (std::size_t j = i + 1; j < events.size() && events[j].kind != EventKind::judge_call; ++j)
+      if (events[j].kind == EventKind::verdict) {
+        caption += ": " + events[j].detail;
+        break;
+      }
+    width = std::max(width, montage.width);
+    height = std::max(height, montage.height);
+    stills.push_back({std::move(montage), std::move(caption)});
+  }
+  if (stills.empty()) return 0;
+  width = std::max(16, (width + 1) / 2 * 2), height = std::max(16, (height + 1) / 2 * 2);  // H.264 wants even sizes
+  auto writer = VideoWriter::open(path, width, caption_px(width) + height, 2);
+  if (!writer) return unexpected{writer.error()};
+  for (const auto& still : stills) {
+    const Image frame = caption_frame(still.montage, width, height, still.caption);
+    for (int k = 0; k < 4; ++k)  // 2 s at 2 frames a second
+      if (auto added = (*writer)->add(frame); !added) return unexpected{added.error()};
+  }
+  if (auto done = (*writer)->finish(); !done) return unexpected{done.error()};
+  return static_cast<int>(stills.size());
+}
+
 result<Report> make_report(const std::vector<std::string>& results_paths, const ReportOptions& options) {
   Report report;
   auto lines = merge_located(results_paths, options.lenient ? &report.skipped : nullptr);
@@ -545,6 +596,21 @@ result<Report> make_report(const std::vector<std::string>& results_paths, const 
       d.svg = timeline_svg(*events);
       ++report.timelines;
       const std::string stem = (std::filesystem::path(l.directory) / l.line.trace).replace_extension().string();
+      if (options.videos && d.video.empty()) {
+        const std::string name =
+            fmt::format("videos/{}_{}_{}_{}_{}.judge.mp4", l.line.task, l.line.seed, l.line.episode,
+                        to_string(l.line.arm), l.line.success ? "success" : "failure");
+        const auto path = std::filesystem::path(l.directory) / name;
+        std::error_code ignored;  // (a directory that cannot be made fails the open, which says so)
+        std::filesystem::create_directories(path.parent_path(), ignored);
+        auto written = write_judge_video(stem, *events, path.string());
+        if (!written) return unexpected{written.error()};
+        if (*written > 0) {
+          d.video = link_to(path.string());
+          d.video_label = "the judge's montages";
+          ++report.videos;
+        }
+      }
       int calls = 0;
       for (const auto& e : *events) {
         if (e.kind == EventKind::judge_call) {

@@ -6,9 +6,10 @@
 #include <algorithm>
 #include <filesystem>
 #include <map>
-#include <random>
 #include <set>
 #include <tuple>
+
+#include "spotter/eval/stats.hpp"
 
 namespace spotter::eval {
 
@@ -91,7 +92,7 @@ Summary summarize_results(std::vector<ResultLine> lines, const FamilyOf& family,
     std::map<std::string, std::pair<int, int>> by_family;  // successes, episodes
     int successes = 0, successful = 0;
     double wall_successful = 0, wall_failed = 0;
-    std::vector<int> paired;  // success here minus success alone, per episode both ran
+    std::vector<double> paired;  // success here minus success alone, per episode both ran
     for (const auto& l : lines) {
       if (l.arm != arm) continue;
       ++a.episodes;
@@ -139,21 +140,11 @@ Summary summarize_results(std::vector<ResultLine> lines, const FamilyOf& family,
       a.inference_ms /= a.inferences;
       a.inference_server_ms /= a.inferences;
     }
-    if (!paired.empty()) {
-      double sum = 0;
-      for (int d : paired) sum += d;
-      a.difference = 100.0 * sum / static_cast<double>(paired.size());
-      std::mt19937_64 rng(seed);
-      std::uniform_int_distribution<std::size_t> pick(0, paired.size() - 1);
-      std::vector<double> means;
-      for (int b = 0; b < 1000; ++b) {
-        double total = 0;
-        for (std::size_t i = 0; i < paired.size(); ++i) total += paired[pick(rng)];
-        means.push_back(100.0 * total / static_cast<double>(paired.size()));
-      }
-      std::sort(means.begin(), means.end());
-      a.difference_low = means[25];
-      a.difference_high = means[974];
+    if (!paired.empty()) {  // the tables' bootstrap (stats.hpp), in points
+      const Bootstrap b = bootstrap_mean(paired, seed);
+      a.difference = 100.0 * b.mean;
+      a.difference_low = 100.0 * b.interval.low;
+      a.difference_high = 100.0 * b.interval.high;
     }
     s.arms.push_back(std::move(a));
   }

@@ -3,6 +3,11 @@
 
 #include <fmt/format.h>
 
+#include <algorithm>
+#include <cstring>
+
+#include "spotter/backends/vlm/montage_labels.hpp"
+
 extern "C" {
 #include <libavcodec/avcodec.h>
 #include <libavformat/avformat.h>
@@ -18,6 +23,74 @@ std::string av_message(int code) {
   return text;
 }
 }  // namespace
+
+namespace {
+
+/// Writes `caption` (ASCII, cut with an ellipsis to the width) in white on the caption line of `line_px` rows
+/// starting at row `top`.
+void draw_caption(Image& image, int top, int line_px, std::string_view caption) {
+  // stb_easy_font's letters are about 6 px wide at the scale of a 16 px line.
+  const int scale = std::max(1, (line_px - 3) / 10);  // as draw_labels scales its letters
+  const std::size_t fits = static_cast<std::size_t>(std::max(4, (image.width - 8) / (6 * scale)));
+  std::string line;
+  for (char ch : caption) line += (ch >= 32 && ch < 127) ? ch : '?';  // the font has ASCII only
+  if (line.size() > fits) line = line.substr(0, fits - 3) + "...";
+  if (line.empty()) return;
+  Montage text;  // the caption, in the montages' own letters
+  text.image = image;
+  text.label_px = line_px;
+  text.labels.push_back({4, top + 4 * scale, std::move(line)});
+  vlm::draw_labels(text);
+  image = text.image;
+}
+
+/// A dark canvas.
+std::shared_ptr<std::uint8_t[]> blank(int width, int height) {
+  auto pixels = std::shared_ptr<std::uint8_t[]>(new std::uint8_t[static_cast<std::size_t>(width) * height * 3]);
+  std::memset(pixels.get(), 24, static_cast<std::size_t>(width) * height * 3);
+  return pixels;
+}
+
+/// Copies `picture` scaled by `scale` (nearest neighbour) centred into the box (x, y, w, h) of `canvas`, cut to it.
+void paste(const Image& picture, double scale, std::uint8_t* canvas, int canvas_width, int x, int y, int w, int h) {
+  const int pw = std::max(1, static_cast<int>(picture.width * scale));
+  const int ph = std::max(1, static_cast<int>(picture.height * scale));
+  const int x0 = x + (w - pw) / 2, y0 = y + (h - ph) / 2;
+  for (int py = std::max(0, y - y0); py < ph && y0 + py < y + h; ++py) {
+    const int sy = std::min(picture.height - 1, static_cast<int>(py / scale));
+    for (int px = std::max(0, x - x0); px < pw && x0 + px < x + w; ++px) {
+      const int sx = std::min(picture.width - 1, static_cast<int>(px / scale));
+      std::memcpy(canvas + (static_cast<std::size_t>(y0 + py) * canvas_width + x0 + px) * 3,
+                  picture.rgb.get() + (static_cast<std::size_t>(sy) * picture.width + sx) * 3, 3);
+    }
+  }
+}
+
+}  // namespace
+
+Image compose_frame(const Image& camera, const Image& montage, std::string_view caption) {
+  if (camera.empty()) return {};
+  const int width = 2 * camera.width, strip_top = 2 * camera.height + video_caption_px;
+  auto out = blank(width, strip_top + camera.height);
+  paste(camera, 2.0, out.get(), width, 0, 0, width, 2 * camera.height);
+  if (!montage.empty())  // the largest scale that fits
+    paste(montage,
+          std::min(static_cast<double>(width) / montage.width, static_cast<double>(camera.height) / montage.height),
+          out.get(), width, 0, strip_top, width, camera.height);
+  Image frame{width, strip_top + camera.height, std::move(out)};
+  draw_caption(frame, 2 * camera.height, video_caption_px, caption);
+  return frame;
+}
+
+Image caption_frame(const Image& picture, int width, int height, std::string_view caption) {
+  if (width < 1 || height < 1) return {};
+  const int line_px = caption_px(width);
+  auto out = blank(width, line_px + height);
+  if (!picture.empty()) paste(picture, 1.0, out.get(), width, 0, line_px, width, height);
+  Image frame{width, line_px + height, std::move(out)};
+  draw_caption(frame, 0, line_px, caption);
+  return frame;
+}
 
 struct VideoWriter::Impl {
   std::string path;
