@@ -4,8 +4,9 @@
 //               [--print-config] [--no-traces] [--quiet] [--report] [--video]
 //   spotter summary PATH...          results files, or directories holding them (shards included)
 //   spotter tables [--format text|markdown|json] PATH...   the paper's tables with intervals, the detector, ...
-//   spotter report PATH... -o FILE.html [--lenient] [--title T] [--no-images] [--video]   one self-contained HTML
-//   report spotter plan check [--as decision|verification|review|plan] [--cameras ...] [--robot-arms N]
+//   spotter report PATH... -o FILE.html [--lenient] [--title T] [--no-images] [--video]   one HTML file
+//   spotter experiment correction --config FILE.toml [--set FILE] [--out DIR] [--only SEL] [--attempts N]
+//   spotter plan check [--as decision|verification|review|plan] [--cameras ...] [--robot-arms N]
 //                      [--workspace ...] FILE|-
 //   spotter plan interface | plan schema
 //   spotter arms                     the arms, one line each
@@ -32,6 +33,7 @@
 
 #include "spotter/backends/simservice/protocol.hpp"
 #include "spotter/backends/simservice/world_server.hpp"
+#include "spotter/eval/experiments.hpp"
 #include "spotter/eval/report.hpp"
 #include "spotter/eval/run.hpp"
 #include "spotter/eval/summary.hpp"
@@ -375,25 +377,76 @@ int run_command(const RunFlags& flags) {
 }
 
 /// Every results file a path names: the file itself, or every results.jsonl under a directory (shards too).
-result<std::vector<std::string>> results_files(const std::vector<std::string>& paths) {
+/// The files named `name` under the paths (directories are searched; a file given is taken when its name is
+/// `name`, or, for results.jsonl, any name but correction.jsonl's). `required`: none found is an error.
+result<std::vector<std::string>> files_named(const std::vector<std::string>& paths, std::string_view name,
+                                             bool required = true) {
   std::vector<std::string> files;
   for (const auto& p : paths) {
     std::error_code ec;
     if (!std::filesystem::is_directory(p, ec)) {
       if (!std::filesystem::exists(p, ec)) return fail(errc::invalid_input, p + ": no such file or directory");
-      files.push_back(p);
+      const auto given = std::filesystem::path(p).filename();
+      if (given == name || (name == "results.jsonl" && given != "correction.jsonl")) files.push_back(p);
       continue;
     }
     std::vector<std::string> found;
     for (auto it = std::filesystem::recursive_directory_iterator(p, ec);
          !ec && it != std::filesystem::recursive_directory_iterator(); it.increment(ec))
-      if (it->path().filename() == "results.jsonl") found.push_back(it->path().string());
+      if (it->path().filename() == name) found.push_back(it->path().string());
     if (ec) return fail(errc::invalid_input, fmt::format("{}: {}", p, ec.message()));
-    if (found.empty()) return fail(errc::invalid_input, p + " holds no results.jsonl");
+    if (found.empty() && required) return fail(errc::invalid_input, fmt::format("{} holds no {}", p, name));
     std::sort(found.begin(), found.end());
     files.insert(files.end(), found.begin(), found.end());
   }
   return files;
+}
+result<std::vector<std::string>> results_files(const std::vector<std::string>& paths) {
+  return files_named(paths, "results.jsonl");
+}
+
+// ---- spotter experiment ------------------------------------------------------------------------------------
+
+struct ExperimentFlags {
+  std::string config, set, out, only;
+  int attempts = 3;
+  double near_m = 0.05;
+};
+
+int correction_command(const ExperimentFlags& flags) {
+  auto loaded = eval::load_config(flags.config);
+  if (!loaded) return complain(loaded.error().message, exit_usage);
+  eval::EvalConfig config = std::move(*loaded);
+  if (!flags.set.empty()) config.run.set = flags.set;
+  if (!flags.out.empty()) config.run.out = flags.out;
+  auto set = eval::load_set(config, config.run.set);
+  if (!set) return complain(set.error().message, exit_usage);
+  if (!flags.only.empty()) {
+    auto only = eval::select_episodes(*set, flags.only);
+    if (!only) return complain(only.error().message, exit_usage);
+    *set = std::move(*only);
+  }
+  eval::CorrectionOptions options;
+  options.attempts = flags.attempts;
+  options.near_m = flags.near_m;
+  auto run = eval::run_correction(config, *set, options);
+  if (!run) return complain(run.error().message, exit_usage);
+  std::fputs(eval::render_correction(run->lines).c_str(), stdout);
+  std::printf("\ncorrection: %s (%zu failures in %d episodes; %d drawer episodes have no object to grasp)\n",
+              run->path.c_str(), run->lines.size(), run->episodes, run->skipped_tasks);
+  return exit_ok;
+}
+
+/// The correction lines of every correction.jsonl found, as one figure.
+int print_corrections(const std::vector<std::string>& files) {
+  std::vector<eval::CorrectionLine> all;
+  for (const auto& f : files) {
+    auto lines = eval::read_correction(f);
+    if (!lines) return complain(lines.error().message, exit_usage);
+    all.insert(all.end(), lines->begin(), lines->end());
+  }
+  std::fputs(("\n" + eval::render_correction(all)).c_str(), stdout);
+  return exit_ok;
 }
 
 // ---- spotter plan check -----------------------------------------------------------------------------------
@@ -576,6 +629,24 @@ int main(int argc, char** argv) {
                        "for episodes without a video: one of the montages the judge was shown, "
                        "RESULTS_DIR/videos/..._OUTCOME.judge.mp4, linked");
 
+  ExperimentFlags experiment;
+  auto* experiment_cmd =
+      app.add_subcommand("experiment", "The paper's Section 3.1: can the policy correct its own failed grasp?");
+  experiment_cmd->require_subcommand(1);
+  auto* correction_cmd = experiment_cmd->add_subcommand(
+      "correction",
+      "Correction by resampling: at each episode's first failed grasp, restore and ask the policy again with new "
+      "seeds; writes OUT/correction.jsonl");
+  correction_cmd->add_option("--config", experiment.config, "the evaluation config (TOML)")->required();
+  correction_cmd->add_option("--set", experiment.set, "episode set (overrides run.set)");
+  correction_cmd->add_option("--out", experiment.out, "directory for correction.jsonl (overrides run.out)");
+  correction_cmd->add_option("--only", experiment.only, "only TASK or TASK:SEED:EPISODE of the set");
+  correction_cmd->add_option("--attempts", experiment.attempts, "new seeds per failure, each executed (default 3)")
+      ->check(CLI::Range(1, 16));
+  correction_cmd->add_option("--near-m", experiment.near_m,
+                             "a grasp counts as attempted when the fingers come this close to the object [m] "
+                             "(default 0.05, the paper's)");
+
   PlanFlags plan;
   auto* plan_cmd =
       app.add_subcommand("plan", "The primitive language: check a judge reply or plan, print the interface");
@@ -634,10 +705,18 @@ int main(int argc, char** argv) {
   }
   if (*serve_cmd) return serve_world(serve);
   if (*summary_cmd) {
-    auto files = results_files(summary_paths);
+    auto files = files_named(summary_paths, "results.jsonl", false);
     if (!files) return complain(files.error().message, exit_usage);
-    return print_summary(*files);
+    auto corrections = files_named(summary_paths, "correction.jsonl", false);
+    if (!corrections) return complain(corrections.error().message, exit_usage);
+    if (files->empty() && corrections->empty())
+      return complain(fmt::format("{} holds no results.jsonl or correction.jsonl", fmt::join(summary_paths, ", ")),
+                      exit_usage);
+    if (!files->empty())
+      if (int code = print_summary(*files); code != exit_ok) return code;
+    return corrections->empty() ? exit_ok : print_corrections(*corrections);
   }
+  if (*correction_cmd) return correction_command(experiment);
   if (*report_cmd) {
     auto files = results_files(report_paths);
     if (!files) return complain(files.error().message, exit_usage);

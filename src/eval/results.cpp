@@ -14,6 +14,7 @@
 #include <cstring>
 #include <filesystem>
 
+#include "json_fields.hpp"
 #include "spotter/codec/fnv1a.hpp"
 #include "spotter/codec/json.hpp"
 #include "spotter/codec/json_escape.hpp"
@@ -23,55 +24,6 @@ namespace spotter::eval {
 namespace {
 
 std::string os_error() { return std::strerror(errno); }
-
-// Typed reads of a result line's members; the first problem is kept.
-struct Fields {
-  const json::Value& object;
-  std::string problem;
-
-  const json::Value* get(const char* key) {
-    const json::Value* v = object.find(key);
-    if (v == nullptr && problem.empty()) problem = fmt::format("missing \"{}\"", key);
-    return v;
-  }
-  std::string text(const char* key) {
-    const json::Value* v = get(key);
-    if (v == nullptr) return {};
-    if (!v->is_string()) {
-      if (problem.empty()) problem = fmt::format("\"{}\" must be a string", key);
-      return {};
-    }
-    return v->string();
-  }
-  double number(const char* key) {
-    const json::Value* v = get(key);
-    if (v == nullptr) return 0;
-    if (!v->is_number()) {
-      if (problem.empty()) problem = fmt::format("\"{}\" must be a number", key);
-      return 0;
-    }
-    return v->number();
-  }
-  /// A whole number read exactly (seeds and episode numbers go beyond a double's 2^53).
-  std::uint64_t whole(const char* key) {
-    const json::Value* v = get(key);
-    if (v == nullptr) return 0;
-    if (!v->uint64()) {
-      if (problem.empty()) problem = fmt::format("\"{}\" must be a whole number written as an integer", key);
-      return 0;
-    }
-    return *v->uint64();
-  }
-  bool boolean(const char* key) {
-    const json::Value* v = get(key);
-    if (v == nullptr) return false;
-    if (!v->is_bool()) {
-      if (problem.empty()) problem = fmt::format("\"{}\" must be true or false", key);
-      return false;
-    }
-    return v->boolean();
-  }
-};
 
 }  // namespace
 
@@ -123,7 +75,7 @@ result<ResultLine> parse_result_line(std::string_view text) {
   auto value = json::parse(text);
   if (!value) return unexpected{value.error()};
   if (!value->is_object()) return fail(errc::invalid_input, "a result line must be a JSON object");
-  Fields f{*value, {}};
+  detail::Fields f{*value, {}};
   ResultLine l;
   l.task = f.text("task");
   l.seed = f.whole("seed");
@@ -151,7 +103,7 @@ result<ResultLine> parse_result_line(std::string_view text) {
   l.stale_steps = static_cast<std::int64_t>(f.number("stale_steps"));
   l.stale_ivs = static_cast<int>(f.number("stale_ivs"));
   if (const json::Value* tokens = f.get("tokens")) {
-    Fields t{*tokens, {}};
+    detail::Fields t{*tokens, {}};
     l.tokens.input_tokens = static_cast<std::int64_t>(t.number("in"));
     l.tokens.output_tokens = static_cast<std::int64_t>(t.number("out"));
     l.tokens.cached_tokens = static_cast<std::int64_t>(t.number("cached"));
@@ -166,7 +118,7 @@ result<ResultLine> parse_result_line(std::string_view text) {
   l.trace = f.text("trace");
   if (value->find("infra_failure") != nullptr) l.infra_failure = f.boolean("infra_failure");
   if (const json::Value* seams = value->find("seams")) {
-    Fields t{*seams, {}};
+    detail::Fields t{*seams, {}};
     l.seams.seams = static_cast<int>(t.number("n"));
     l.seams.jump_mean = t.number("jump_mean");
     l.seams.jump_max = t.number("jump_max");
@@ -289,7 +241,7 @@ result<Manifest> parse_manifest(std::string_view text, const std::string& source
   if (!value || !value->is_object())
     return fail(errc::invalid_input,
                 source + ": not a manifest (" + (value ? std::string("not an object") : value.error().message) + ")");
-  Fields f{*value, {}};
+  detail::Fields f{*value, {}};
   Manifest m;
   m.spotter = f.text("spotter");
   m.config_hash = f.text("config_hash");

@@ -601,6 +601,9 @@ std::vector<double> TabletopWorld::snapshot() const {
   s.insert(s.end(), w.data->qpos, w.data->qpos + w.model->nq);
   s.insert(s.end(), w.data->qvel, w.data->qvel + w.model->nv);
   s.insert(s.end(), w.data->ctrl, w.data->ctrl + w.model->nu);
+  // The solver's warm start too: without it a restored world's contacts come out a rounding error apart, and the
+  // episode is not the same one any more.
+  s.insert(s.end(), w.data->qacc_warmstart, w.data->qacc_warmstart + w.model->nv);
   for (int a = 0; a < w.arms; ++a) {
     s.insert(s.end(), w.target[static_cast<std::size_t>(a)].begin(), w.target[static_cast<std::size_t>(a)].end());
     s.push_back(w.gripper[static_cast<std::size_t>(a)]);
@@ -615,11 +618,12 @@ void TabletopWorld::restore(const std::vector<double>& s) {
   const std::size_t nq = static_cast<std::size_t>(w.model->nq), nv = static_cast<std::size_t>(w.model->nv),
                     nu = static_cast<std::size_t>(w.model->nu);
   const auto arms = static_cast<std::size_t>(w.arms);
-  if (s.size() != nq + nv + nu + 5 * arms + 2) return;
+  if (s.size() != nq + 2 * nv + nu + 5 * arms + 2) return;
   std::copy_n(s.begin(), nq, w.data->qpos);
   std::copy_n(s.begin() + static_cast<std::ptrdiff_t>(nq), nv, w.data->qvel);
   std::copy_n(s.begin() + static_cast<std::ptrdiff_t>(nq + nv), nu, w.data->ctrl);
-  std::size_t at = nq + nv + nu;
+  std::copy_n(s.begin() + static_cast<std::ptrdiff_t>(nq + nv + nu), nv, w.data->qacc_warmstart);
+  std::size_t at = nq + 2 * nv + nu;
   for (std::size_t a = 0; a < arms; ++a, at += 5) {
     std::copy_n(s.begin() + static_cast<std::ptrdiff_t>(at), 4, w.target[a].begin());
     w.gripper[a] = s[at + 4];

@@ -98,7 +98,7 @@ class ScriptedTabletopPolicy {
       sim::TaskSpec place = task;
       place.arms = 1;
       // The right arm's script draws from its own stream of the episode's seed.
-      right_ = std::unique_ptr<ScriptedTabletopPolicy>(
+      right_.script = std::unique_ptr<ScriptedTabletopPolicy>(
           new ScriptedTabletopPolicy(place, truth_, keyed_draw_bits(seed, phase_right_arm), horizon_steps,
                                      execute_steps, right_arm_rates.value_or(rates), 1));
       right_->into_drawer_ = true;
@@ -126,6 +126,35 @@ class ScriptedTabletopPolicy {
     if (!truth) co_return unexpected{truth.error()};
     co_return both_arms(*truth, &prefix.actions);
   }
+  /// The chunk it would infer now from `truth`, synchronously (the experiments drive it beside the world).
+  ActionChunk next_chunk(const TabletopTruth& truth) { return both_arms(truth, nullptr); }
+
+  /// Asked again from where it is with another seed, as a sampled policy is (the experiments, after restoring the
+  /// world and a copy of this script): its later draws come from `seed`, and the phase in progress (an approach, a
+  /// carry, a pull or a push) draws its outcome anew, at the same rates as any draw. What it believes (done, given
+  /// up) stays.
+  void reseed(std::uint64_t seed) {
+    seed_ = seed;
+    if (approaching_) {
+      const int settling = settling_;
+      const bool replayed = replayed_;
+      failures_.pop_back();  // the redrawn approach replaces the one in progress, which goes on where it is
+      begin_approach();
+      settling_ = settling;
+      replayed_ = replayed;
+    } else if (transporting_) {
+      const double u = keyed_draw(seed_, phase_carry, static_cast<std::uint64_t>(transport_ - 1));
+      const double slips = task_.kind == sim::TaskKind::close_drawer ? 0.0 : rates_.premature_release;
+      transport_failure_ = u < slips ? Failure::premature_release
+                           : (task_.kind != sim::TaskKind::pick_place && u < slips + rates_.stops_early)
+                               ? Failure::stops_early
+                               : Failure::none;
+      stop_after_m_ = 0.04 + 0.05 * keyed_draw(seed_, phase_distance, static_cast<std::uint64_t>(transport_ - 1));
+      failures_.back() = transport_failure_;
+    }
+    if (right_) right_->reseed(keyed_draw_bits(seed, phase_right_arm));
+  }
+
   /// Whether it conditions on a frozen prefix (it can; a run may turn it off to measure the seam rules).
   bool conditions_on_prefix() const noexcept { return conditions_on_prefix_; }
   void condition_on_prefix(bool on) noexcept { conditions_on_prefix_ = on; }
@@ -442,7 +471,23 @@ class ScriptedTabletopPolicy {
   int arm_ = 0;
   bool hold_open_ = false;
   bool into_drawer_ = false;
-  std::unique_ptr<ScriptedTabletopPolicy> right_;
+  /// The right arm's script, copied with the rest (a copy of the policy is its whole state, for the experiments).
+  struct RightArm {
+    std::unique_ptr<ScriptedTabletopPolicy> script;
+    RightArm() = default;
+    RightArm(const RightArm& other)
+        : script(other.script ? std::make_unique<ScriptedTabletopPolicy>(*other.script) : nullptr) {}
+    RightArm& operator=(const RightArm& other) {
+      if (this != &other) script = other.script ? std::make_unique<ScriptedTabletopPolicy>(*other.script) : nullptr;
+      return *this;
+    }
+    RightArm(RightArm&&) noexcept = default;
+    RightArm& operator=(RightArm&&) noexcept = default;
+    ~RightArm() = default;
+    ScriptedTabletopPolicy* operator->() const noexcept { return script.get(); }
+    explicit operator bool() const noexcept { return script != nullptr; }
+  };
+  RightArm right_;
   bool conditions_on_prefix_ = true;
 };
 
