@@ -22,13 +22,21 @@ if [[ "${1:-}" != "--plain" ]]; then  # every other mode runs instrumented progr
   export LP_NUM_THREADS=0  # llvmpipe renders on the calling thread: no uninstrumented Mesa threads
 fi
 
+# Objects are kept between runs by ccache (a clean checkout builds in minutes once a run has built the same
+# sources), keyed by paths relative to the checkout so that every checkout shares them.
+launcher=()
+if command -v ccache >/dev/null; then
+  export CCACHE_BASEDIR="$root" CCACHE_NOHASHDIR=1 CCACHE_MAXSIZE=${CCACHE_MAXSIZE:-10G}
+  launcher=(-DCMAKE_CXX_COMPILER_LAUNCHER=ccache -DCMAKE_C_COMPILER_LAUNCHER=ccache)
+fi
+
 # configure DIR SANITIZERS BUILD_TYPE: every target, tests on, warnings as errors; Debug with -g1 (line tables)
 # keeps sanitizer reports readable at about half the compile time of full debug information.
 configure() {
   local dir=$1 sanitizers=$2 type=$3
   local generator_now=("${generator[@]}")
   [[ -f "$dir/CMakeCache.txt" ]] && generator_now=()  # an existing build keeps its generator
-  cmake "${generator_now[@]}" -S "$root" -B "$dir" -DCMAKE_BUILD_TYPE="$type" -DCMAKE_CXX_FLAGS_DEBUG=-g1 \
+  cmake "${generator_now[@]}" "${launcher[@]}" -S "$root" -B "$dir" -DCMAKE_BUILD_TYPE="$type" -DCMAKE_CXX_FLAGS_DEBUG=-g1 \
     -DSPOTTER_WARNINGS_AS_ERRORS=ON \
     -DSPOTTER_SANITIZE="$sanitizers" -DSPOTTER_BUILD_TESTS=ON -DSPOTTER_BUILD_EXAMPLES=ON -DSPOTTER_BUILD_BENCH=ON \
     -DSPOTTER_INSTALL=ON >/dev/null
@@ -59,10 +67,14 @@ case "${1:-}" in
     # server, client), the Franka adapter against its bridge's loopback fake, the evaluation (lanes as threads,
     # each its own world, GL context and io_context, and as coroutines against a loopback VLM server; the spotter
     # program killed and interrupted at random points, instrumented too).
-    # (Not the randomized schedules: one thread, and 40 s under TSan; the default run has them under ASan+UBSan.)
+    # Not, being one thread or repeating what other cases run (the default run has them under ASan+UBSan): the
+    # randomized schedules (40 s under TSan), the experiments (the world stepped on the calling thread), and the
+    # comparison of the served world's lines with the in-process world's over four scenes (130 s; the other remote
+    # cases serve the same world to the same client).
     selected=$(IFS='|' && echo "${targets[*]}")
     ctest --test-dir "$build" --output-on-failure --no-tests=error -j"$jobs" -L '^(unit|integration)$' \
-      -R "^(${selected}):" -E '^spotter_runtime_tests:randomized schedules'
+      -R "^(${selected}):" \
+      -E '^spotter_runtime_tests:randomized schedules|^spotter_eval_tests:(experiments: |an evaluation through the protocol writes)'
     echo "sanitizers ($sanitizers): ${targets[*]} clean"
     ;;
   --plain)
