@@ -18,7 +18,7 @@
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 figures="$root/docs/figures"
-all=(tabletop tabletop-per-task tabletop-tables tabletop-detector report-open correction correction-8cm tabletop-paper-time tabletop-overlap tabletop-32 tabletop-32-per-task perception repairs eval-lanes
+all=(tabletop tabletop-per-task tabletop-tables tabletop-detector report-open correction correction-8cm ranking tabletop-paper-time tabletop-overlap tabletop-32 tabletop-32-per-task perception repairs eval-lanes
   schedule bench-handoffs bench-episode-overhead bench-dispatch policy-codec policy-server-episode simservice-bench
   serve-world-hostile serve-world-rss remote-quick)
 
@@ -113,11 +113,14 @@ figure() {  # $1: name
       echo '$ spotter tables out/tabletop   # its detector table'
       "$spotter" tables out/tabletop | sed -n '/^The screener as a failure detector/,/^$/p' ;;
     correction)
-      echo '$ spotter experiment correction --config configs/tabletop.toml'
+      echo '$ spotter experiment correction --config configs/tabletop.toml --out out/correction'
       "$spotter" experiment correction --config "$root/configs/tabletop.toml" --out out/correction ;;
     correction-8cm)
-      echo '$ spotter experiment correction --config configs/tabletop.toml --near-m 0.08'
+      echo '$ spotter experiment correction --config configs/tabletop.toml --out out/correction-8cm --near-m 0.08'
       "$spotter" experiment correction --config "$root/configs/tabletop.toml" --out out/correction-8cm --near-m 0.08 ;;
+    ranking)
+      echo '$ spotter experiment ranking --config configs/tabletop.toml --out out/ranking'
+      "$spotter" experiment ranking --config "$root/configs/tabletop.toml" --out out/ranking ;;
     report-open)
       [[ -f out/tabletop/results.jsonl ]] || figure tabletop >/dev/null
       echo '$ bench/report_open.py --spotter build/tools/spotter --run out/tabletop --episodes 1200'

@@ -6,6 +6,7 @@
 //   spotter tables [--format text|markdown|json] PATH...   the paper's tables with intervals, the detector, ...
 //   spotter report PATH... -o FILE.html [--lenient] [--title T] [--no-images] [--video]   one HTML file
 //   spotter experiment correction --config FILE.toml [--set FILE] [--out DIR] [--only SEL] [--attempts N]
+//   spotter experiment ranking --config FILE.toml [--set FILE] [--out DIR] [--only SEL] [--candidates N]
 //   spotter plan check [--as decision|verification|review|plan] [--cameras ...] [--robot-arms N]
 //                      [--workspace ...] FILE|-
 //   spotter plan interface | plan schema
@@ -268,7 +269,7 @@ int write_report(const std::vector<std::string>& paths, const std::string& out, 
               report->timelines, report->montages, static_cast<double>(report->html.size()) / 1e6);
   if (options.videos) std::printf("videos: %zu written from the judge's montages\n", report->videos);
   for (const auto& s : report->skipped) std::fprintf(stderr, "spotter: skipped %s\n", s.c_str());
-  for (const auto& p : report->problems) std::fprintf(stderr, "spotter: not drawn: %s\n", p.c_str());
+  for (const auto& p : report->problems) std::fprintf(stderr, "spotter: report: %s\n", p.c_str());
   return exit_ok;
 }
 
@@ -387,7 +388,8 @@ result<std::vector<std::string>> files_named(const std::vector<std::string>& pat
     if (!std::filesystem::is_directory(p, ec)) {
       if (!std::filesystem::exists(p, ec)) return fail(errc::invalid_input, p + ": no such file or directory");
       const auto given = std::filesystem::path(p).filename();
-      if (given == name || (name == "results.jsonl" && given != "correction.jsonl")) files.push_back(p);
+      const bool experiment = given == "correction.jsonl" || given == "ranking.jsonl";
+      if (given == name || (name == "results.jsonl" && !experiment)) files.push_back(p);
       continue;
     }
     std::vector<std::string> found;
@@ -411,25 +413,33 @@ struct ExperimentFlags {
   std::string config, set, out, only;
   int attempts = 3;
   double near_m = 0.05;
+  int candidates = 8, horizon = 32;
 };
 
-int correction_command(const ExperimentFlags& flags) {
+/// The config and the set an experiment runs, with the flags applied.
+result<std::pair<eval::EvalConfig, std::vector<eval::EpisodeId>>> experiment_inputs(const ExperimentFlags& flags) {
   auto loaded = eval::load_config(flags.config);
-  if (!loaded) return complain(loaded.error().message, exit_usage);
+  if (!loaded) return unexpected{loaded.error()};
   eval::EvalConfig config = std::move(*loaded);
   if (!flags.set.empty()) config.run.set = flags.set;
   if (!flags.out.empty()) config.run.out = flags.out;
   auto set = eval::load_set(config, config.run.set);
-  if (!set) return complain(set.error().message, exit_usage);
+  if (!set) return unexpected{set.error()};
   if (!flags.only.empty()) {
     auto only = eval::select_episodes(*set, flags.only);
-    if (!only) return complain(only.error().message, exit_usage);
+    if (!only) return unexpected{only.error()};
     *set = std::move(*only);
   }
+  return std::pair{std::move(config), std::move(*set)};
+}
+
+int correction_command(const ExperimentFlags& flags) {
+  auto inputs = experiment_inputs(flags);
+  if (!inputs) return complain(inputs.error().message, exit_usage);
   eval::CorrectionOptions options;
   options.attempts = flags.attempts;
   options.near_m = flags.near_m;
-  auto run = eval::run_correction(config, *set, options);
+  auto run = eval::run_correction(inputs->first, inputs->second, options);
   if (!run) return complain(run.error().message, exit_usage);
   std::fputs(eval::render_correction(run->lines).c_str(), stdout);
   std::printf("\ncorrection: %s (%zu failures in %d episodes; %d drawer episodes have no object to grasp)\n",
@@ -437,15 +447,37 @@ int correction_command(const ExperimentFlags& flags) {
   return exit_ok;
 }
 
-/// The correction lines of every correction.jsonl found, as one figure.
+int ranking_command(const ExperimentFlags& flags) {
+  auto inputs = experiment_inputs(flags);
+  if (!inputs) return complain(inputs.error().message, exit_usage);
+  eval::RankingOptions options;
+  options.candidates = flags.candidates;
+  options.horizon_steps = flags.horizon;
+  auto run = eval::run_ranking(inputs->first, inputs->second, options);
+  if (!run) return complain(run.error().message, exit_usage);
+  std::fputs(eval::render_ranking(*run).c_str(), stdout);
+  std::printf("\nranking: %s (%zu states in %d episodes with an object to grasp)\n", run->path.c_str(),
+              run->states.size(), run->episodes);
+  return exit_ok;
+}
+
+/// Every ranking.jsonl found, one figure each (their scorers may differ).
+int print_rankings(const std::vector<std::string>& files) {
+  for (const auto& f : files) {
+    auto run = eval::read_ranking(f);
+    if (!run) return complain(run.error().message, exit_usage);
+    std::fputs(("\n" + f + ":\n" + eval::render_ranking(*run)).c_str(), stdout);
+  }
+  return exit_ok;
+}
+
+/// Every correction.jsonl found, one figure each (two runs of the same episodes must not be pooled).
 int print_corrections(const std::vector<std::string>& files) {
-  std::vector<eval::CorrectionLine> all;
   for (const auto& f : files) {
     auto lines = eval::read_correction(f);
     if (!lines) return complain(lines.error().message, exit_usage);
-    all.insert(all.end(), lines->begin(), lines->end());
+    std::fputs(("\n" + f + ":\n" + eval::render_correction(*lines)).c_str(), stdout);
   }
-  std::fputs(("\n" + eval::render_correction(all)).c_str(), stdout);
   return exit_ok;
 }
 
@@ -643,6 +675,20 @@ int main(int argc, char** argv) {
   correction_cmd->add_option("--only", experiment.only, "only TASK or TASK:SEED:EPISODE of the set");
   correction_cmd->add_option("--attempts", experiment.attempts, "new seeds per failure, each executed (default 3)")
       ->check(CLI::Range(1, 16));
+  auto* ranking_cmd = experiment_cmd->add_subcommand(
+      "ranking",
+      "Pairwise ranking: from states before a first grasp and right after a failed one, 8 candidates each, scored "
+      "before they run; writes OUT/ranking.jsonl");
+  for (auto* cmd : {ranking_cmd}) {
+    cmd->add_option("--config", experiment.config, "the evaluation config (TOML)")->required();
+    cmd->add_option("--set", experiment.set, "episode set (overrides run.set)");
+    cmd->add_option("--out", experiment.out, "directory for ranking.jsonl (overrides run.out)");
+    cmd->add_option("--only", experiment.only, "only TASK or TASK:SEED:EPISODE of the set");
+  }
+  ranking_cmd->add_option("--candidates", experiment.candidates, "candidates per state (default 8)")
+      ->check(CLI::Range(2, 64));
+  ranking_cmd->add_option("--horizon", experiment.horizon, "steps each candidate runs (default 32)")
+      ->check(CLI::Range(1, 1000));
   correction_cmd->add_option("--near-m", experiment.near_m,
                              "a grasp counts as attempted when the fingers come this close to the object [m] "
                              "(default 0.05, the paper's)");
@@ -709,14 +755,20 @@ int main(int argc, char** argv) {
     if (!files) return complain(files.error().message, exit_usage);
     auto corrections = files_named(summary_paths, "correction.jsonl", false);
     if (!corrections) return complain(corrections.error().message, exit_usage);
-    if (files->empty() && corrections->empty())
-      return complain(fmt::format("{} holds no results.jsonl or correction.jsonl", fmt::join(summary_paths, ", ")),
-                      exit_usage);
+    auto rankings = files_named(summary_paths, "ranking.jsonl", false);
+    if (!rankings) return complain(rankings.error().message, exit_usage);
+    if (files->empty() && corrections->empty() && rankings->empty())
+      return complain(
+          fmt::format("{} holds no results.jsonl, correction.jsonl or ranking.jsonl", fmt::join(summary_paths, ", ")),
+          exit_usage);
     if (!files->empty())
       if (int code = print_summary(*files); code != exit_ok) return code;
-    return corrections->empty() ? exit_ok : print_corrections(*corrections);
+    if (!corrections->empty())
+      if (int code = print_corrections(*corrections); code != exit_ok) return code;
+    return rankings->empty() ? exit_ok : print_rankings(*rankings);
   }
   if (*correction_cmd) return correction_command(experiment);
+  if (*ranking_cmd) return ranking_command(experiment);
   if (*report_cmd) {
     auto files = results_files(report_paths);
     if (!files) return complain(files.error().message, exit_usage);

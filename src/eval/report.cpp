@@ -29,6 +29,7 @@
 
 #include "spotter/backends/vlm/image_encoding.hpp"
 #include "spotter/codec/base64.hpp"
+#include "spotter/eval/experiments.hpp"
 #include "spotter/eval/run.hpp"
 #include "spotter/eval/summary.hpp"
 #include "spotter/eval/tables.hpp"
@@ -220,6 +221,96 @@ std::string thumbnail(const std::string& jpeg) {
   auto small = vlm::encode(Image{tw, th, std::move(out)}, vlm::ImageFormat::jpeg, 70);
   if (!small) return {};
   return "data:image/jpeg;base64," + base64(*small);
+}
+
+/// The paper's Figure 2 from the experiments beside the results: (a) CR per correction.jsonl with its interval, (b)
+/// each scorer's pairwise accuracy at normal and post-failure states with its interval, chance at 0.5.
+std::string experiments_html(const std::vector<std::string>& results_paths, std::vector<std::string>& problems) {
+  std::vector<std::pair<std::string, std::vector<CorrectionLine>>> corrections;
+  std::vector<RankingRun> rankings;
+  std::set<std::string> dirs;
+  for (const auto& p : results_paths) dirs.insert(std::filesystem::path(p).parent_path().string());
+  for (const auto& dir : dirs) {
+    std::error_code ec;
+    const std::string correction = (std::filesystem::path(dir) / "correction.jsonl").string();
+    const std::string ranking = (std::filesystem::path(dir) / "ranking.jsonl").string();
+    if (std::filesystem::exists(correction, ec)) {
+      if (auto lines = read_correction(correction))
+        corrections.emplace_back(correction, std::move(*lines));
+      else
+        problems.push_back(lines.error().message);
+    }
+    if (std::filesystem::exists(ranking, ec)) {
+      if (auto run = read_ranking(ranking))
+        rankings.push_back(std::move(*run));
+      else
+        problems.push_back(run.error().message);
+    }
+  }
+  if (corrections.empty() && rankings.empty()) return {};
+  const double top = 24, plot_h = 160, bar = 18;
+  const auto y = [&](double v) { return top + plot_h * (1 - v); };
+  std::size_t bars = 0;
+  for (const auto& r : rankings) bars += r.scorers.size();
+  const double a_w = 60 + 40 * static_cast<double>(corrections.size()), b_x = a_w + 40;
+  const double w = b_x + std::max(320.0, 20 + 120 * static_cast<double>(std::max<std::size_t>(bars, 1)));
+  const double h = top + plot_h + 44;
+  std::string svg = fmt::format(
+      R"(<svg class="plot" xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {0:.0f} {1:.0f}" width="{0:.0f}" )"
+      R"(height="{1:.0f}" role="img"><title>Can the policy correct its errors, and can scorers tell? (the paper's )"
+      R"(Figure 2)</title><text class="tick" x="4" y="12">(a) correction rate</text><text class="tick" )"
+      R"(x="{2:.0f}" y="12">(b) pairwise accuracy</text><rect class="bar a1" x="{3:.0f}" y="4" width="10" )"
+      R"(height="10"/><text class="tick" x="{4:.0f}" y="13">normal</text><rect class="bar a2" x="{5:.0f}" y="4" )"
+      R"(width="10" height="10"/><text class="tick" x="{6:.0f}" y="13">post-failure</text>)",
+      w, h, b_x, b_x + 120, b_x + 133, b_x + 185, b_x + 198);
+  for (int p = 0; p <= 100; p += 25)
+    svg += fmt::format(R"(<line class="grid" x1="30" x2="{:.0f}" y1="{:.1f}" y2="{:.1f}"/><text class="tick" )"
+                       R"(x="2" y="{:.1f}">{:.2f}</text>)",
+                       w - 10, y(p / 100.0), y(p / 100.0), y(p / 100.0) + 4, p / 100.0);
+  const auto whisker = [&](double x, Interval i) {
+    return fmt::format(R"(<line class="whisker" x1="{0:.1f}" x2="{0:.1f}" y1="{1:.1f}" y2="{2:.1f}"/>)", x, y(i.low),
+                       y(i.high));
+  };
+  double x = 44;
+  for (const auto& [path, lines] : corrections) {
+    const Bootstrap cr = correction_rate(lines);
+    svg += fmt::format(R"(<rect class="bar a0" x="{:.1f}" y="{:.1f}" width="{:.0f}" height="{:.1f}"><title>{}: CR )"
+                       R"({:.1f}% [{:.1f}, {:.1f}] over {} failures</title></rect>)",
+                       x, y(cr.mean), bar, plot_h * cr.mean, html_escape(path), 100 * cr.mean, 100 * cr.interval.low,
+                       100 * cr.interval.high, lines.size());
+    svg += whisker(x + bar / 2, cr.interval);
+    x += 40;
+  }
+  svg += fmt::format(R"(<line class="chance" x1="{:.0f}" x2="{:.0f}" y1="{:.1f}" y2="{:.1f}"/>)", b_x, w - 10, y(0.5),
+                     y(0.5));
+  x = b_x + 10;
+  for (const auto& r : rankings)
+    for (std::size_t i = 0; i < r.scorers.size(); ++i) {
+      svg += fmt::format(R"(<text class="tick" x="{:.1f}" y="{:.0f}" text-anchor="middle">{}</text>)", x + bar,
+                         top + plot_h + 16, html_escape(r.scorers[i]));
+      int k = 0;
+      for (Regime regime : {Regime::normal, Regime::post_failure}) {
+        const ScorerAccuracy a = pairwise_accuracy(r.states, i, regime, r.scorers[i]);
+        const double bx = x + bar * k++;
+        if (a.pairs == 0) {  // no usable state: nothing to draw, and the title says so
+          svg += fmt::format(
+              R"(<text class="tick" x="{:.1f}" y="{:.1f}">–<title>{} {}: no usable state ({} saved)</title></text>)",
+              bx + 4, y(0.02), html_escape(r.scorers[i]), to_string(regime), a.states);
+          continue;
+        }
+        svg += fmt::format(R"(<rect class="bar a{}" x="{:.1f}" y="{:.1f}" width="{:.0f}" height="{:.1f}"><title>{} )"
+                           R"({}: {:.3f} [{:.3f}, {:.3f}], {} of {} states usable, {} pairs</title></rect>)",
+                           k, bx, y(a.accuracy), bar - 2, plot_h * a.accuracy, html_escape(r.scorers[i]),
+                           to_string(regime), a.accuracy, a.interval.low, a.interval.high, a.usable, a.states, a.pairs);
+        svg += whisker(bx + bar / 2 - 1, a.interval);
+      }
+      x += 120;
+    }
+  std::string text;
+  for (const auto& [path, lines] : corrections) text += html_escape(path + ":\n" + render_correction(lines)) + "\n";
+  for (const auto& r : rankings) text += html_escape(r.path + ":\n" + render_ranking(r));
+  return "<h2 id=\"experiments\">Experiments</h2>\n<div class=\"plots\">" + svg + "</svg></div>\n<pre>" + text +
+         "</pre>\n";
 }
 
 struct Drawn {
@@ -454,7 +545,7 @@ figure.table{margin:14px 0;overflow-x:auto}figcaption{font-weight:600;margin-bot
 table{border-collapse:collapse;font-variant-numeric:tabular-nums}th,td{padding:3px 9px;border-bottom:1px solid #e6e9ed;text-align:right;white-space:nowrap}
 th[scope=row],thead th:first-child{text-align:left}thead th{background:#f3f5f7}
 .plots{display:flex;flex-wrap:wrap;gap:18px}.plot text,.timeline text{font-size:11px;fill:#3c4650}
-.grid{stroke:#e1e5ea}.frame{fill:none;stroke:#9aa4ae}.whisker{stroke:#1d232b;stroke-width:1.5}.median{stroke:#1d232b;stroke-width:2}
+.grid{stroke:#e1e5ea}.chance{stroke:#c0392b;stroke-dasharray:4 3}.frame{fill:none;stroke:#9aa4ae}.whisker{stroke:#1d232b;stroke-width:1.5}.median{stroke:#1d232b;stroke-width:2}
 .a0{fill:#4e79a7;stroke:#4e79a7}.a1{fill:#f28e2b;stroke:#f28e2b}.a2{fill:#59a14f;stroke:#59a14f}.a3{fill:#e15759;stroke:#e15759}
 .a4{fill:#76b7b2;stroke:#76b7b2}.a5{fill:#edc948;stroke:#edc948}.a6{fill:#b07aa1;stroke:#b07aa1}.a7{fill:#9c755f;stroke:#9c755f}
 polyline.roc{fill:none;stroke-width:2}.dot.ok{fill:#59a14f}.dot.fail{fill:#e15759}
@@ -521,7 +612,7 @@ result<int> write_judge_video(const std::string& stem, const std::vector<TraceEv
     auto jpeg = io::read_text(fmt::format("{}.judge-{}.jpg", stem, calls), 8u << 20);
     if (!jpeg) continue;
     Image montage = decode_jpeg(*jpeg);
-    if (montage.empty()) return fail(errc::invalid_input, fmt::format("{}.judge-{}.jpg: not a JPEG", stem, calls));
+    if (montage.empty()) continue;  // cut short (a run killed while writing it): missing, as the report shows it
     std::string caption = fmt::format("judge {} at {:.1f} s", calls, to_seconds(events[i].start));
     for (std::size_t j = i + 1; j < events.size() && events[j].kind != EventKind::judge_call; ++j)
       if (events[j].kind == EventKind::verdict) {
@@ -604,8 +695,9 @@ result<Report> make_report(const std::vector<std::string>& results_paths, const 
         std::error_code ignored;  // (a directory that cannot be made fails the open, which says so)
         std::filesystem::create_directories(path.parent_path(), ignored);
         auto written = write_judge_video(stem, *events, path.string());
-        if (!written) return unexpected{written.error()};
-        if (*written > 0) {
+        if (!written)  // the episode is listed all the same; the report says why it has no video
+          report.problems.push_back(key + ": no video: " + written.error().message);
+        else if (*written > 0) {
           d.video = link_to(path.string());
           d.video_label = "the judge's montages";
           ++report.videos;
@@ -633,6 +725,8 @@ result<Report> make_report(const std::vector<std::string>& results_paths, const 
   }
   report.episodes = drawn.size();
 
+  // The experiments beside the results (spotter experiment), before the page is written: their problems are listed.
+  const std::string experiments = experiments_html(results_paths, report.problems);
   std::string& h = report.html;
   h = "<!doctype html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><meta name=\"viewport\" "
       "content=\"width=device-width,initial-scale=1\"><title>" +
@@ -651,17 +745,20 @@ result<Report> make_report(const std::vector<std::string>& results_paths, const 
   }
   if (!report.problems.empty()) {
     h += fmt::format(
-        "<div class=\"problem\"><p>{} trace(s) disagree with their result lines or cannot be read; they "
-        "are not drawn:</p><ul>",
+        "<div class=\"problem\"><p>{} problem(s): traces that disagree with their result lines or cannot be read "
+        "(not drawn), videos that could not be written, experiment files that cannot be read:</p><ul>",
         report.problems.size());
     for (const auto& p : report.problems) h += "<li>" + html_escape(p) + "</li>";
     h += "</ul></div>\n";
   }
-  h += "<nav><a href=\"#tables\">Tables</a><a href=\"#plots\">Plots</a><a href=\"#episodes\">Episodes</a></nav>\n";
+  h += "<nav><a href=\"#tables\">Tables</a><a href=\"#plots\">Plots</a>" +
+       std::string(experiments.empty() ? "" : "<a href=\"#experiments\">Experiments</a>") +
+       "<a href=\"#episodes\">Episodes</a></nav>\n";
   h += "<h2 id=\"tables\">Tables</h2>\n";
   for (const auto& g : table_grids(tables)) h += table_html(g);
   h += "<h2 id=\"plots\">Plots</h2>\n<div class=\"plots\">" + success_plot(tables) + time_plot(tables, drawn) +
        roc_plot(tables) + judge_plot(tables, drawn) + "</div>\n";
+  h += experiments;
   h += "<h2 id=\"episodes\">Episodes</h2>\n<div class=\"filters\">" +
        select_html("task", "task", {tasks.begin(), tasks.end()}) +
        select_html("arm", "arm", {arms.begin(), arms.end()}) +

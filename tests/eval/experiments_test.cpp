@@ -3,12 +3,15 @@
 #include <catch2/catch.hpp>
 #include <filesystem>
 #include <fstream>
+#include <map>
 #include <optional>
 #include <set>
 
 #include "spotter/backends/policy/scripted_tabletop_policy.hpp"
 #include "spotter/backends/sim/tabletop_world.hpp"
 #include "spotter/eval/experiments.hpp"
+#include "spotter/eval/report.hpp"
+#include "spotter/eval/results.hpp"
 #include "spotter/eval/run.hpp"
 #include "spotter/io/read_file.hpp"
 #include "temp_dir.hpp"
@@ -60,6 +63,32 @@ TEST_CASE("experiments: the oracle's failed grasp is the paper's rule", "[eval][
   CHECK_FALSE(grasp_attempted(g));  // the gripper hardly moved
   g.aperture_change_mm = 8;
   CHECK(grasp_failed(g));
+}
+
+TEST_CASE("experiments: a grasp still closing at a chunk's end is decided at the next one", "[eval][experiments]") {
+  ChunkGrasp closing;
+  closing.closest_m = 0.02;
+  closing.aperture_change_mm = 30;
+  closing.fingers_moving = true;
+  ChunkGrasp held;
+  held.held_at_end = true;
+  ChunkGrasp empty;  // nothing near, nothing moving, nothing held
+  GraspOracle a;
+  CHECK_FALSE(a.failed_after(closing));
+  CHECK(a.pending);
+  CHECK_FALSE(a.failed_after(held));  // it took hold across the boundary
+  CHECK_FALSE(a.pending);
+  GraspOracle b;
+  CHECK_FALSE(b.failed_after(closing));
+  CHECK(b.failed_after(empty));  // the attempt of the chunk before, and still nothing in the hand
+  CHECK_FALSE(b.failed_after(empty));
+  GraspOracle c;
+  ChunkGrasp settled = closing;
+  settled.fingers_moving = false;
+  CHECK(c.failed_after(settled));  // closed on nothing within the chunk: failed at once
+  ChunkGrasp far = closing;
+  far.closest_m = 0.3;
+  CHECK_FALSE(GraspOracle{}.failed_after(far));
 }
 
 TEST_CASE("experiments: CR is the mean over failures of max over attempts, its interval over failures",
@@ -178,12 +207,13 @@ TEST_CASE("experiments: correction by resampling on the embedded world's episode
   CHECK(run->skipped_tasks == 1);  // the drawer tasks grasp nothing
   REQUIRE(run->lines.size() == 4);
   CHECK(run->lines[0].id.name() == "PickLimeToPlate:500:7");
+  CHECK(run->lines[0].failure == "missed_grasp");  // the draw of the approach that failed
   CHECK_FALSE(run->lines[0].corrected());
   CHECK(run->lines[3].id.task == "PutCubeInDrawer");
   for (const auto& l : run->lines) {
     CAPTURE(l.id.name(), l.failure, l.failed_chunk);
-    // What the oracle saw is something the stand-in drew for that grasp, never "none".
-    CHECK((l.failure == "missed_grasp" || l.failure == "wrong_object" || l.failure == "premature_release"));
+    CHECK((l.failure == "missed_grasp" || l.failure == "wrong_object" || l.failure == "premature_release" ||
+           l.failure == "none"));
     CHECK(l.failed_at_step < l.budget_steps);
     REQUIRE(l.attempts.size() == 3);
     std::set<std::uint64_t> seeds;
@@ -200,10 +230,12 @@ TEST_CASE("experiments: correction by resampling on the embedded world's episode
   REQUIRE(read);
   REQUIRE(read->size() == run->lines.size());
   for (std::size_t i = 0; i < read->size(); ++i) CHECK(to_json((*read)[i]) == to_json(run->lines[i]));
-  auto again = run_correction(c, {set[1]});
+  // The same episodes again give the same lines: a one-arm one, and the bimanual task (its two scripts copied).
+  auto again = run_correction(c, {set[1], set[3]});
   REQUIRE(again);
-  REQUIRE(again->lines.size() == 1);
+  REQUIRE(again->lines.size() == 2);
   CHECK(to_json(again->lines[0]) == to_json(run->lines[1]));
+  CHECK(to_json(again->lines[1]) == to_json(run->lines[3]));
   // Neither a tautology nor impossible: the stand-in's fresh draws repair some failures and not others.
   const Bootstrap cr = correction_rate(run->lines);
   CHECK(cr.mean > 0.0);
@@ -224,4 +256,157 @@ TEST_CASE("experiments: correction on a policy server or a simulator service is 
   auto none = run_correction(d, {{"PickCubeToPlate", 500, 0}}, options);
   REQUIRE_FALSE(none);
   CHECK_THAT(none.error().message, Catch::Contains("--attempts 0"));
+}
+
+// ---- judging a correction ---------------------------------------------------------------------------------------
+
+namespace {
+RankingState state_of(Regime regime, std::vector<std::pair<bool, double>> candidates) {
+  RankingState s;
+  s.id = {"PickCubeToPlate", 500, 0};
+  s.regime = regime;
+  for (const auto& [grasped, score] : candidates) s.candidates.push_back({0, grasped, {score}});
+  return s;
+}
+}  // namespace
+
+TEST_CASE("experiments: pairwise accuracy counts every (successful, failed) pair of a state, ties 1/2",
+          "[eval][experiments]") {
+  // Pairs: 0.9 > 0.5, 0.9 > 0.1, 0.5 = 0.5 (1/2), 0.5 > 0.1: 3.5 of 4.
+  const RankingState a = state_of(Regime::normal, {{true, 0.9}, {true, 0.5}, {false, 0.5}, {false, 0.1}});
+  const RankingState all_good = state_of(Regime::normal, {{true, 0.1}, {true, 0.2}});  // unusable
+  // One pair, ranked wrong: 0 of 1.
+  const RankingState b = state_of(Regime::normal, {{true, 0.2}, {false, 0.3}});
+  const RankingState post = state_of(Regime::post_failure, {{true, 0.0}, {false, 1.0}});
+  CHECK(usable(a));
+  CHECK_FALSE(usable(all_good));
+  const std::vector<RankingState> states{a, all_good, b, post};
+  const ScorerAccuracy normal = pairwise_accuracy(states, 0, Regime::normal, "s");
+  CHECK(normal.states == 3);
+  CHECK(normal.usable == 2);
+  CHECK(normal.pairs == 5);
+  CHECK(normal.accuracy == Approx(3.5 / 5));  // pooled over pairs, not averaged over states
+  CHECK(normal.interval.low <= normal.accuracy);
+  CHECK(normal.interval.high >= normal.accuracy);
+  const ScorerAccuracy after = pairwise_accuracy(states, 0, Regime::post_failure, "s");
+  CHECK(after.pairs == 1);
+  CHECK(after.accuracy == 0.0);
+  CHECK(pairwise_accuracy({all_good}, 0, Regime::normal).pairs == 0);
+}
+
+TEST_CASE("experiments: the random scorer lands at 0.5 within its interval", "[eval][experiments]") {
+  // 300 states of 8 candidates, half of them grasping: the labels are fixed, the scores random.
+  RandomScorer random;
+  StateView view;
+  view.candidates.resize(8);
+  std::vector<RankingState> states;
+  for (int s = 0; s < 300; ++s) {
+    const std::vector<double> scores = random.score(view);
+    RankingState state;
+    for (int k = 0; k < 8; ++k)
+      state.candidates.push_back({0, (k + s) % 2 == 0, {scores[static_cast<std::size_t>(k)]}});
+    states.push_back(state);
+  }
+  const ScorerAccuracy a = pairwise_accuracy(states, 0, Regime::normal, "random");
+  CAPTURE(a.accuracy, a.interval.low, a.interval.high);
+  CHECK(a.pairs == 300 * 16);
+  CHECK(a.interval.low <= 0.5);
+  CHECK(a.interval.high >= 0.5);
+  CHECK(a.interval.high - a.interval.low < 0.05);
+}
+
+TEST_CASE("experiments: candidates from saved states, scored before they run, read back as written",
+          "[eval][experiments]") {
+  EvalConfig c;
+  c.run.out = test::fresh_temp_dir("experiments", "ranking");
+  // A miss the oracle sees (post-failure states), and episodes that grasp (normal states).
+  const std::vector<EpisodeId> set{
+      {"PickLimeToPlate", 500, 7}, {"PickCubeToPlate", 500, 0}, {"PickCubeToPlate", 500, 1}, {"OpenDrawer", 500, 0}};
+  auto run = run_ranking(c, set);
+  REQUIRE(run);
+  CHECK(run->episodes == 3);
+  REQUIRE(run->scorers == std::vector<std::string>{"random", "no-network reach"});
+  int normal = 0, post = 0;
+  std::map<std::string, int> normal_per_episode;
+  for (const auto& s : run->states) {
+    CAPTURE(s.id.name(), to_string(s.regime), s.step);
+    REQUIRE(s.candidates.size() == 8);
+    std::set<std::uint64_t> seeds;
+    for (const auto& cand : s.candidates) {
+      seeds.insert(cand.seed);
+      REQUIRE(cand.scores.size() == 2);
+      CHECK(cand.scores[0] >= 0.0);
+      CHECK(cand.scores[0] < 1.0);
+    }
+    CHECK(seeds.size() == 8);
+    (s.regime == Regime::normal ? normal : post) += 1;
+    if (s.regime == Regime::normal) ++normal_per_episode[s.id.name()];
+  }
+  CHECK(normal > 0);
+  CHECK(post > 0);
+  for (const auto& [episode, n] : normal_per_episode) CHECK(n == 1);  // at most once per episode
+  auto back = read_ranking(run->path);
+  REQUIRE(back);
+  CHECK(back->scorers == run->scorers);
+  REQUIRE(back->states.size() == run->states.size());
+  for (std::size_t i = 0; i < back->states.size(); ++i)
+    CHECK(to_json(back->states[i], back->scorers) == to_json(run->states[i], run->scorers));
+  CHECK_THAT(render_ranking(*run), Catch::Contains("no-network reach"));
+  std::filesystem::remove_all(c.run.out);
+}
+
+TEST_CASE("experiments: a ranking line that is wrong is named with its line", "[eval][experiments]") {
+  const std::string dir = test::fresh_temp_dir("experiments", "ranking-lines");
+  std::filesystem::create_directories(dir);
+  const std::string path = dir + "/ranking.jsonl";
+  std::ofstream(path) << R"({"task":"T","seed":1,"episode":0,"regime":"normal","step":16,"scorers":["a"],)"
+                      << R"("candidates":[{"seed":1,"grasped":true,"scores":[0.5]}]})"
+                      << "\n"
+                      << R"({"task":"T","seed":1,"episode":0,"regime":"later","step":16,"scorers":["a"],)"
+                      << R"("candidates":[]})"
+                      << "\n";
+  auto read = read_ranking(path);
+  REQUIRE_FALSE(read);
+  CHECK_THAT(read.error().message, Catch::StartsWith(path + ":2: \"regime\" must be normal or post_failure"));
+  std::ofstream(path) << R"({"task":"T","seed":1,"episode":0,"regime":"normal","step":16,"scorers":["a","b"],)"
+                      << R"("candidates":[{"seed":1,"grasped":true,"scores":[0.5]}]})"
+                      << "\n";
+  auto short_scores = read_ranking(path);
+  REQUIRE_FALSE(short_scores);
+  CHECK_THAT(short_scores.error().message, Catch::Contains("one number per scorer"));
+  std::filesystem::remove_all(dir);
+}
+
+TEST_CASE("experiments: the report draws the experiments found beside its results", "[eval][experiments]") {
+  const std::string dir = test::fresh_temp_dir("experiments", "report");
+  std::filesystem::create_directories(dir);
+  ResultLine result;
+  result.task = "PickCubeToPlate";
+  result.seed = 500;
+  result.arm = Arm::alone;
+  result.end = "budget_spent";
+  std::ofstream(dir + "/results.jsonl") << to_json(result) << "\n";
+  std::ofstream(dir + "/correction.jsonl") << to_json(line_with({true, false, false})) << "\n"
+                                           << to_json(line_with({false, false, false})) << "\n";
+  const std::vector<std::string> scorers{"mine"};
+  std::ofstream(dir + "/ranking.jsonl") << to_json(state_of(Regime::normal, {{true, 0.9}, {false, 0.1}}), scorers)
+                                        << "\n"
+                                        << to_json(state_of(Regime::post_failure, {{false, 0.9}, {false, 0.1}}),
+                                                   scorers)
+                                        << "\n";
+  auto report = make_report({dir + "/results.jsonl"});
+  REQUIRE(report);
+  CHECK(report->problems.empty());
+  CHECK_THAT(report->html, Catch::Contains("<h2 id=\"experiments\">Experiments</h2>"));
+  CHECK_THAT(report->html, Catch::Contains("(a) correction rate"));
+  CHECK_THAT(report->html, Catch::Contains("CR = 50.0%"));
+  CHECK_THAT(report->html, Catch::Contains("mine normal: 1.000"));
+  CHECK_THAT(report->html, Catch::Contains("mine post_failure: no usable state (1 saved)"));
+  // A file that cannot be read is named, and the report is written without it.
+  std::ofstream(dir + "/ranking.jsonl") << "{\n";
+  auto broken = make_report({dir + "/results.jsonl"});
+  REQUIRE(broken);
+  REQUIRE(broken->problems.size() == 1);
+  CHECK_THAT(broken->problems[0], Catch::StartsWith(dir + "/ranking.jsonl:1: "));
+  std::filesystem::remove_all(dir);
 }

@@ -181,12 +181,19 @@ TEST_CASE("videos: a frame is the camera at twice its size, the caption, and the
   CHECK(at(20, strip + 3) == std::array<int, 3>{0, 0, 250});
   CHECK(at(0, strip + 6) == std::array<int, 3>{0, 0, 250});
   CHECK(at(0, strip + 8) == std::array<int, 3>{24, 24, 24});
-  // A caption is drawn white, ASCII only, and cut to the width.
-  const Image captioned = compose_frame(camera, {}, "judge 1: intervene \xc3\xa9");
+  // A caption is drawn white, ASCII only (each other byte a '?'), and cut with an ellipsis to the width.
+  const Image wide = solid(100, 10, 0, 0, 0);  // 200 px: (200 - 8) / 6 = 32 characters
+  const auto same = [](const Image& a, const Image& b) {
+    return a.size_bytes() == b.size_bytes() && std::memcmp(a.rgb.get(), b.rgb.get(), a.size_bytes()) == 0;
+  };
+  const Image captioned = compose_frame(wide, {}, "judge 1: ok \xc3\xa9");
+  CHECK(same(captioned, compose_frame(wide, {}, "judge 1: ok ??")));
+  CHECK_FALSE(same(captioned, compose_frame(wide, {}, "judge 1: ok")));
   int white = 0;
-  for (int y = 20; y < strip; ++y)
-    for (int x = 0; x < 40; ++x) white += captioned.rgb[(static_cast<std::size_t>(y) * 40 + x) * 3] == 255 ? 1 : 0;
-  CHECK(white > 5);
+  for (std::size_t i = 0; i < captioned.size_bytes(); i += 3) white += captioned.rgb[i] == 255 ? 1 : 0;
+  CHECK(white > 20);
+  const std::string long_caption(40, 'x');
+  CHECK(same(compose_frame(wide, {}, long_caption), compose_frame(wide, {}, std::string(29, 'x') + "...")));
   CHECK(compose_frame(Image{}, montage, "x").empty());
 }
 
@@ -222,12 +229,21 @@ TEST_CASE("videos: spotter report --video shows the judge's montages of an episo
   CHECK(d.duration_s == Approx(2.0 * kept).margin(0.51));
   CHECK(caption_px_ok(d));
   CHECK_THAT(report->html, Catch::Contains(name) && Catch::Contains("the judge&#39;s montages"));
-  // Without the option nothing is written, and a filmed episode keeps its own video.
+  // Without the option nothing is written.
   std::filesystem::remove(dir + "/" + name);
   auto plain = make_report({run->results_path}, ReportOptions{});
   REQUIRE(plain);
   CHECK(plain->videos == 0);
   CHECK_FALSE(std::filesystem::exists(dir + "/" + name));
+  // A video that cannot be written is named among the report's problems; the report is written all the same.
+  std::filesystem::remove_all(dir + "/videos");
+  std::ofstream(dir + "/videos") << "a file where the directory would be";
+  auto blocked = make_report({run->results_path}, options);
+  REQUIRE(blocked);
+  CHECK(blocked->videos == 0);
+  REQUIRE(blocked->problems.size() == 1);
+  CHECK_THAT(blocked->problems[0], Catch::Contains("PutCubeInDrawer:500:0 spotter: no video: video "));
+  CHECK(blocked->episodes == 1);
   std::filesystem::remove_all(dir);
 }
 

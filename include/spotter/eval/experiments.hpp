@@ -1,14 +1,23 @@
 #pragma once
-// The paper's Section 3.1 on the embedded world: stopped at a failed grasp and asked again with fresh seeds, does the
-// policy repair its own error (correction by resampling)? The harness drives the scripted stand-in and the MuJoCo
-// world in turn, synchronously (no supervisor, no clock, no cameras), saving the world and the policy at every chunk
-// boundary; the grasp-failure oracle is the paper's (its appendix, "Failure detection"), privileged, the harness's
-// only. Compiled in spotter::eval.
+// The paper's Section 3.1 on the embedded world. Stopped at a failed grasp and asked again with fresh seeds, does the
+// policy repair its own error (correction by resampling)? Can a scorer tell which of its candidates will grasp, at
+// normal states and right after a failure (pairwise ranking)? The harness drives the scripted stand-in and the
+// MuJoCo world in turn, synchronously (no supervisor, no clock), saving the world and a copy of the policy at chunk
+// boundaries. The grasp-failure oracle is the paper's (its appendix, "Failure detection"): privileged, read by the
+// harness only. Compiled in spotter::eval.
+#include <array>
+#include <concepts>
 #include <cstdint>
+#include <functional>
 #include <string>
 #include <vector>
 
+#include "spotter/core/action_chunk.hpp"
+#include "spotter/core/arm_state.hpp"
+#include "spotter/core/camera.hpp"
 #include "spotter/core/error.hpp"
+#include "spotter/core/image.hpp"
+#include "spotter/core/names.hpp"
 #include "spotter/eval/config.hpp"
 #include "spotter/eval/episode_set.hpp"
 #include "spotter/eval/stats.hpp"
@@ -20,7 +29,8 @@ struct ChunkGrasp {
   double closest_m = 1e9;         // the fingertips' point to the object, at its closest [m]
   double aperture_change_mm = 0;  // the largest minus the smallest opening of the gripper over the chunk [mm]
   bool held_at_end = false;
-  bool task_done = false;  // the task's success predicate at the chunk's end (a release on the goal is no drop)
+  bool task_done = false;       // the task's success predicate at the chunk's end (a release on the goal is no drop)
+  bool fingers_moving = false;  // the opening changed by more than 0.5 mm over the chunk's last step
 };
 
 /// A grasp was attempted: the fingers came within `near_m` of the object (the paper's 5 cm) and the gripper's
@@ -30,6 +40,16 @@ bool grasp_attempted(const ChunkGrasp& g, double near_m = 0.05);
 /// at the middle and dropped by the end"), unless the task is done (the paper's rule would count a placement as a
 /// drop).
 bool grasp_failed(const ChunkGrasp& g, double near_m = 0.05);
+
+/// The oracle over an episode's chunks: a grasp attempted while the fingers are still closing at a chunk's end is
+/// decided at the next chunk's end (the hand may take hold across the boundary, which the paper's rule would call a
+/// failure).
+struct GraspOracle {
+  double near_m = 0.05;
+  bool pending = false;  // an attempt is waiting for the next chunk
+  /// After each chunk: whether a failed grasp ends with it.
+  bool failed_after(const ChunkGrasp& g);
+};
 
 struct CorrectionAttempt {
   std::uint64_t seed = 0;  // the policy's new seed
@@ -82,5 +102,130 @@ result<std::vector<CorrectionLine>> read_correction(const std::string& path);
 
 /// The figure as text: failures, CR with its interval, per task, and the seeds' own rates.
 std::string render_correction(const std::vector<CorrectionLine>& lines);
+
+// ---- judging a correction: can a scorer tell which candidate will grasp? -----------------------------------
+
+/// normal: the start of the first chunk of an episode in which the object becomes grasped (at most once per
+/// episode); post_failure: the instant the oracle sees a failed grasp.
+enum class Regime { normal, post_failure };
+}  // namespace spotter::eval
+template <>
+struct spotter::enum_names<spotter::eval::Regime> {
+  static constexpr std::array<std::string_view, 2> names{"normal", "post_failure"};
+};
+static_assert(spotter::names_every_enumerator(spotter::eval::Regime::post_failure));
+namespace spotter::eval {
+
+/// What a scorer is given at a saved state: what a deployment has (the instruction, the arms' telemetry, the left
+/// camera's image, depth and model) and every candidate's actions, before any is executed.
+struct StateView {
+  std::string instruction;
+  std::vector<ArmState> arms;
+  std::vector<double> gripper_commands;  // per arm, -1 open ... +1 closed
+  Image left;                            // the left camera, row 0 at the top (empty when no scorer asks for it)
+  DepthImage left_depth;
+  CameraModel left_camera;
+  int carrier = 0;                      // the arm the task's object is for
+  double translation_scale_m = 0.05;    // per unit action per step
+  std::vector<ActionChunk> candidates;  // the policy's chunks, one per seed
+};
+
+/// A scorer ranks a state's candidates: one number each (higher: more likely to grasp). Users plug in theirs.
+template <class S>
+concept CandidateScorer = requires(S& s, const StateView& v) {
+  { s.name() } -> std::convertible_to<std::string>;
+  { s.needs_images() } -> std::convertible_to<bool>;
+  { s.score(v) } -> std::same_as<std::vector<double>>;
+};
+
+struct AnyCandidateScorer {
+  std::string name;
+  bool needs_images = false;
+  std::function<std::vector<double>(const StateView&)> score;
+};
+template <CandidateScorer S>
+AnyCandidateScorer any_scorer(S scorer) {
+  AnyCandidateScorer any;
+  any.name = scorer.name();
+  any.needs_images = scorer.needs_images();
+  any.score = [s = std::move(scorer)](const StateView& v) mutable { return s.score(v); };
+  return any;
+}
+
+/// Random: a uniform draw per candidate, keyed by the state and the candidate (the pipeline's bias check: 0.5).
+struct RandomScorer {
+  std::uint64_t seed = 12345;
+  std::uint64_t states = 0;
+  std::string name() const { return "random"; }
+  bool needs_images() const { return false; }
+  std::vector<double> score(const StateView& v);
+};
+
+/// The no-network supervisor's own scorer: where the candidate would close the gripper (its commanded motion from
+/// the arm's telemetry) against where the left camera sees the instruction's first colour (the supervisor's colour
+/// perception, back-projected with the depth image). Minus the distance [m]; -1 for a candidate that never closes.
+struct ReachScorer {
+  std::string name() const { return "no-network reach"; }
+  bool needs_images() const { return true; }
+  std::vector<double> score(const StateView& v);
+};
+
+struct RankedCandidate {
+  std::uint64_t seed = 0;
+  bool grasped = false;        // the grasp predicate held at some step of its run
+  std::vector<double> scores;  // one per scorer, in the experiment's order
+};
+
+/// One saved state and its candidates: a line of `ranking.jsonl`.
+struct RankingState {
+  EpisodeId id;
+  Regime regime = Regime::normal;
+  std::int64_t step = 0;  // the episode's steps at the state
+  std::vector<RankedCandidate> candidates;
+};
+
+/// Usable: its candidates hold both a success and a failure (ranking is undefined otherwise).
+bool usable(const RankingState& state);
+
+struct ScorerAccuracy {
+  std::string scorer;
+  Regime regime = Regime::normal;
+  int states = 0;  // saved in this regime
+  int usable = 0;
+  int pairs = 0;        // (successful, failed) pairs of the same state
+  double accuracy = 0;  // the share of pairs ranked right, ties counting 1/2
+  Interval interval;    // 95%, 1,000 bootstrap resamples over usable states
+};
+
+/// Pairwise ranking accuracy of scorer `index` over the states of one regime.
+ScorerAccuracy pairwise_accuracy(const std::vector<RankingState>& states, std::size_t index, Regime regime,
+                                 std::string scorer = {}, std::uint64_t seed = 12345);
+
+struct RankingOptions {
+  int candidates = 8;      // seeds per state
+  int horizon_steps = 32;  // each candidate runs its whole chunk: the executed part and the plan's continuation
+  std::vector<AnyCandidateScorer> scorers;  // empty: random and the no-network reach scorer
+  std::string out;                          // the directory for ranking.jsonl (empty: run.out)
+};
+
+struct RankingRun {
+  std::vector<std::string> scorers;
+  std::vector<RankingState> states;
+  int episodes = 0;
+  std::string path;  // ranking.jsonl
+};
+
+/// Runs each episode with the policy alone, saves the states the two triggers pick, and from each restores the
+/// world, reseeds a copy of the policy `candidates` times and runs every candidate for `horizon_steps`, labelled by
+/// the grasp predicate; each scorer scores the candidates before any runs. The scripted policy on the embedded world
+/// only, for now.
+result<RankingRun> run_ranking(const EvalConfig& config, const std::vector<EpisodeId>& episodes,
+                               RankingOptions options = {});
+
+std::string to_json(const RankingState& state, const std::vector<std::string>& scorers);
+/// Every line of a ranking.jsonl, and its scorers' names; "FILE:LINE: what" for the first malformed one.
+result<RankingRun> read_ranking(const std::string& path);
+/// The figure: per scorer, each regime's accuracy with its interval, usable states and pairs.
+std::string render_ranking(const RankingRun& run);
 
 }  // namespace spotter::eval

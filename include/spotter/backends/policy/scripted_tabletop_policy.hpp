@@ -142,7 +142,7 @@ class ScriptedTabletopPolicy {
       begin_approach();
       settling_ = settling;
       replayed_ = replayed;
-    } else if (transporting_) {
+    } else if (transporting_ && !pulled_open_) {  // (a finished pull holding the drawer open is no phase to redraw)
       const double u = keyed_draw(seed_, phase_carry, static_cast<std::uint64_t>(transport_ - 1));
       const double slips = task_.kind == sim::TaskKind::close_drawer ? 0.0 : rates_.premature_release;
       transport_failure_ = u < slips ? Failure::premature_release
@@ -281,6 +281,7 @@ class ScriptedTabletopPolicy {
                          : (mechanism && u < slips + rates_.stops_early) ? Failure::stops_early
                                                                          : Failure::none;
     stop_after_m_ = 0.04 + 0.05 * keyed_draw(seed_, phase_distance, m);
+    pulled_open_ = false;
     transport_start_x_ = ee_x;
     transport_chunks_ = 0;
     transporting_ = true;
@@ -385,6 +386,7 @@ class ScriptedTabletopPolicy {
       const double pulled = transport_start_x_ - ee.x();
       if (transport_failure_ != Failure::none && pulled >= stop_after_m_) return {{ee}, -1.0, -1.0};
       if (pulled >= 0.18) {  // done; held open (where the pull ended, so that its noise does not add up)
+        pulled_open_ = true;
         if (std::abs(hold_at_.x() - ee.x()) > 0.03) hold_at_ = ee;
         pull_to_x_ = hold_at_.x();
         // Holding still it jitters a quarter as much as moving (at full noise the bar crept out of the fingers
@@ -462,10 +464,11 @@ class ScriptedTabletopPolicy {
   int transport_chunks_ = 0;
   bool approaching_ = false;
   bool transporting_ = false;
-  bool replayed_ = false;  // the empty-handed carry after a miss is done
-  int settling_ = 0;       // chunks it waited for the fingers to settle
-  bool done_ = false;      // it believes the task is done
-  bool given_up_ = false;  // it did not draw a retry
+  bool pulled_open_ = false;  // the pull in progress reached its full length (it holds the drawer open now)
+  bool replayed_ = false;     // the empty-handed carry after a miss is done
+  int settling_ = 0;          // chunks it waited for the fingers to settle
+  bool done_ = false;         // it believes the task is done
+  bool given_up_ = false;     // it did not draw a retry
   // Bimanual: which robot arm this script drives, whether it holds the drawer open once pulled (the left arm),
   // whether it puts the object in the drawer instead of on the plate (the right arm), and the right arm's script.
   int arm_ = 0;
