@@ -7,6 +7,7 @@
 //   spotter report PATH... -o FILE.html [--lenient] [--title T] [--no-images] [--video]   one HTML file
 //   spotter experiment correction --config FILE.toml [--set FILE] [--out DIR] [--only SEL] [--attempts N]
 //   spotter experiment ranking --config FILE.toml [--set FILE] [--out DIR] [--only SEL] [--candidates N]
+//                              [--horizon STEPS]
 //   spotter plan check [--as decision|verification|review|plan] [--cameras ...] [--robot-arms N]
 //                      [--workspace ...] FILE|-
 //   spotter plan interface | plan schema
@@ -379,7 +380,8 @@ int run_command(const RunFlags& flags) {
 
 /// Every results file a path names: the file itself, or every results.jsonl under a directory (shards too).
 /// The files named `name` under the paths (directories are searched; a file given is taken when its name is
-/// `name`, or, for results.jsonl, any name but correction.jsonl's). `required`: none found is an error.
+/// `name`, or, for results.jsonl, any name but an experiment's: correction.jsonl, ranking.jsonl). `required`: none
+/// found is an error.
 result<std::vector<std::string>> files_named(const std::vector<std::string>& paths, std::string_view name,
                                              bool required = true) {
   std::vector<std::string> files;

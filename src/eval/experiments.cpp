@@ -5,17 +5,21 @@
 #include <fmt/format.h>
 
 #include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <map>
 #include <memory>
 #include <optional>
 #include <random>
+#include <set>
 
 #include "json_fields.hpp"
 #include "spotter/backends/heuristic/colour_perception.hpp"
+#include "spotter/backends/heuristic/evidence.hpp"
 #include "spotter/backends/policy/scripted_tabletop_policy.hpp"
 #include "spotter/backends/sim/tabletop_world.hpp"
+#include "spotter/codec/fnv1a.hpp"
 #include "spotter/codec/json.hpp"
 #include "spotter/codec/json_escape.hpp"
 #include "spotter/eval/results.hpp"
@@ -93,7 +97,7 @@ struct Episode {
       if (world->task_succeeded()) break;  // the episode ends between steps when the task is done
     }
     g.aperture_change_mm = largest - smallest;
-    g.fingers_moving = std::abs(world->arm(carrier).aperture_mm - last_aperture) > 0.5;
+    g.fingers_moving = last_aperture - world->arm(carrier).aperture_mm > 0.5;  // still closing
     g.held_at_end = held();
     g.task_done = world->task_succeeded();
     return g;
@@ -326,10 +330,13 @@ result<CorrectionLine> parse_correction_line(std::string_view text) {
   return l;
 }
 
-result<std::vector<CorrectionLine>> read_correction(const std::string& path) {
+namespace {
+
+/// Calls `each` with every non-empty line of the file; its first error comes back as "FILE:LINE: what".
+template <class Each>
+result<void> each_line(const std::string& path, Each each) {
   auto text = io::read_text(path);
   if (!text) return unexpected{text.error()};
-  std::vector<CorrectionLine> lines;
   std::size_t at = 0;
   for (int number = 1; at < text->size(); ++number) {
     std::size_t end = text->find('\n', at);
@@ -337,10 +344,23 @@ result<std::vector<CorrectionLine>> read_correction(const std::string& path) {
     const std::string_view line(text->data() + at, end - at);
     at = end + 1;
     if (line.empty()) continue;
-    auto parsed = parse_correction_line(line);
-    if (!parsed) return fail(errc::invalid_input, fmt::format("{}:{}: {}", path, number, parsed.error().message));
-    lines.push_back(std::move(*parsed));
+    if (result<void> done = each(line); !done)
+      return fail(errc::invalid_input, fmt::format("{}:{}: {}", path, number, done.error().message));
   }
+  return ok();
+}
+
+}  // namespace
+
+result<std::vector<CorrectionLine>> read_correction(const std::string& path) {
+  std::vector<CorrectionLine> lines;
+  auto read = each_line(path, [&](std::string_view line) -> result<void> {
+    auto parsed = parse_correction_line(line);
+    if (!parsed) return unexpected{parsed.error()};
+    lines.push_back(std::move(*parsed));
+    return ok();
+  });
+  if (!read) return unexpected{read.error()};
   return lines;
 }
 
@@ -388,33 +408,38 @@ std::string render_correction(const std::vector<CorrectionLine>& lines) {
 
 // ---- judging a correction -------------------------------------------------------------------------------------
 
-std::vector<double> RandomScorer::score(const StateView& v) {
-  const std::uint64_t state = states++;
+std::vector<double> RandomScorer::score(const StateView& v) const {
   std::vector<double> out;
-  for (std::size_t k = 0; k < v.candidates.size(); ++k) out.push_back(policy::keyed_draw(seed, state, k));
+  for (std::size_t k = 0; k < v.candidates.size(); ++k) out.push_back(policy::keyed_draw(seed, v.key, k));
   return out;
 }
 
-std::vector<double> ReachScorer::score(const StateView& v) {
+std::vector<double> ReachScorer::score(const StateView& v) const {
   std::vector<double> out(v.candidates.size(), -1.0);
   if (v.left.empty() || v.carrier < 0 || v.carrier >= static_cast<int>(v.arms.size())) return out;
-  // Where the left camera sees the instruction's first colour (the object's), back-projected with its own depth.
-  const auto colours = heuristic::colours_in(v.instruction);
-  if (colours.empty()) return out;
-  const auto pixel = heuristic::locate(v.left, colours.front(), true);
+  // Where the left camera sees the colour the instruction names for this arm (the supervisor's own reading of it:
+  // on the bimanual task, the right arm's object, not the left arm's handle), back-projected with its own depth.
+  const auto targets = heuristic::arm_targets(v.instruction);
+  const std::size_t arm = targets.size() == 1 ? 0 : static_cast<std::size_t>(v.carrier);
+  if (arm >= targets.size() || !targets[arm]) return out;
+  const auto pixel = heuristic::locate(v.left, targets[arm]->colour, true);
   if (!pixel) return out;
   const auto seen = back_project_pixel(v.left_camera, v.left_depth, pixel->first, pixel->second);
   if (!seen) return out;
+  const auto carrier = static_cast<std::size_t>(v.carrier);
   const int columns = 7 * static_cast<int>(v.arms.size());
   const int at = 7 * v.carrier;
+  const double closed_now = carrier < v.gripper_commands.size() ? v.gripper_commands[carrier] : -1.0;
   for (std::size_t k = 0; k < v.candidates.size(); ++k) {
     const Eigen::MatrixXd& a = v.candidates[k].actions;
-    if (a.cols() < columns) continue;
+    if (a.cols() < columns || a.rows() == 0) continue;
     // Its commanded motion from where the hand is, to the row where it closes the gripper.
-    Eigen::Vector3d hand = v.arms[static_cast<std::size_t>(v.carrier)].ee_pose.translation();
-    double before = v.gripper_commands.size() > static_cast<std::size_t>(v.carrier)
-                        ? v.gripper_commands[static_cast<std::size_t>(v.carrier)]
-                        : -1.0;
+    Eigen::Vector3d hand = v.arms[carrier].ee_pose.translation();
+    if (closed_now > 0 && a(0, at + 6) > 0) {  // closed already, and kept closed: it grasps where the hand is
+      out[k] = -(hand - *seen).norm();
+      continue;
+    }
+    double before = closed_now;
     for (Eigen::Index i = 0; i < a.rows(); ++i) {
       hand += a.row(i).segment(at, 3).transpose().cwiseMax(-1).cwiseMin(1) * v.translation_scale_m;
       const double command = a(i, at + 6);
@@ -468,6 +493,7 @@ ScorerAccuracy pairwise_accuracy(const std::vector<RankingState>& states, std::s
   for (const auto& [pairs, c] : per_state) a.pairs += pairs, credit += c;
   if (a.pairs == 0) return a;
   a.accuracy = credit / a.pairs;
+  if (!a.has_interval()) return a;  // one state: every resample is that state
   // The percentile bootstrap over states: resample usable states, pool their pairs.
   std::mt19937_64 rng(seed);
   std::uniform_int_distribution<std::size_t> pick(0, per_state.size() - 1);
@@ -479,7 +505,7 @@ ScorerAccuracy pairwise_accuracy(const std::vector<RankingState>& states, std::s
       const auto& one = per_state[pick(rng)];
       pairs += one.first, c += one.second;
     }
-    resampled.push_back(c / pairs);
+    resampled.push_back(pairs == 0 ? 0.5 : c / pairs);  // (a state without this scorer's scores has no pairs)
   }
   std::sort(resampled.begin(), resampled.end());
   a.interval = {resampled[25], resampled[974]};
@@ -496,15 +522,24 @@ struct SavedState {
   std::int64_t step = 0;
 };
 
-std::uint64_t candidate_seed(std::uint64_t env_seed, std::int64_t step, int k) {
-  return static_cast<std::uint64_t>(
-      policy::keyed_draw(env_seed ^ (static_cast<std::uint64_t>(step) << 20), 0xca4d, static_cast<std::uint64_t>(k)) *
-      0x1.0p53);
+/// The key of a saved state: its task, episode, regime and step, mixed (never the same for two states of a run).
+std::uint64_t state_key(const EpisodeId& id, Regime regime, std::int64_t step) {
+  const std::uint64_t episode = sim::environment_seed(id.seed, id.episode);
+  const auto bits = [](double draw) { return static_cast<std::uint64_t>(draw * 0x1.0p53); };
+  return bits(policy::keyed_draw(fnv1a(id.task) ^ episode, static_cast<std::uint64_t>(regime),
+                                 static_cast<std::uint64_t>(step)));
+}
+
+/// Candidate k's seed at a state.
+std::uint64_t candidate_seed(std::uint64_t state, int k) {
+  return static_cast<std::uint64_t>(policy::keyed_draw(state, 0xca4d, static_cast<std::uint64_t>(k)) * 0x1.0p53);
 }
 
 }  // namespace
 
-result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>& episodes, RankingOptions options) {
+result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>& episodes,
+                               const RankingOptions& given) {
+  RankingOptions options = given;  // (the scorers are shared, not copied)
   if (auto supported = embedded_only(c, "ranking"); !supported) return unexpected{supported.error()};
   if (options.candidates < 2 || options.candidates > 64)
     return fail(errc::invalid_input, fmt::format("--candidates {}: 2 to 64", options.candidates));
@@ -551,6 +586,7 @@ result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>
       ranked.step = state.step;
       // The candidates, each from the same state with its own seed; scored before any of them runs.
       StateView view;
+      view.key = state_key(id, state.regime, state.step);
       view.instruction = e.instruction;
       view.carrier = e.carrier;
       view.translation_scale_m = sim::TabletopWorld::translation_scale_m;
@@ -571,16 +607,22 @@ result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>
       std::vector<policy::ScriptedTabletopPolicy> policies;
       for (int k = 0; k < options.candidates; ++k) {
         policies.push_back(*state.policy);
-        const std::uint64_t seed = candidate_seed(e.env_seed, state.step, k);
+        const std::uint64_t seed = candidate_seed(view.key, k);
         policies.back().reseed(seed);
         view.candidates.push_back(policies.back().next_chunk(policy::truth_of(*e.world)));
         ranked.candidates.push_back({seed, false, {}});
       }
       for (auto& scorer : options.scorers) {
-        std::vector<double> scores = scorer.score(view);
+        auto scored = scorer.score(view);
+        if (!scored)
+          return fail(errc::adapter_failure, fmt::format("scorer {}: {}", scorer.name, scored.error().message));
+        const std::vector<double>& scores = *scored;
         if (scores.size() != view.candidates.size())
           return fail(errc::invalid_input, fmt::format("scorer {} gave {} scores for {} candidates", scorer.name,
                                                        scores.size(), view.candidates.size()));
+        if (!std::all_of(scores.begin(), scores.end(), [](double x) { return std::isfinite(x); }))
+          return fail(errc::invalid_input,
+                      fmt::format("scorer {} gave a score that is not a finite number", scorer.name));
         for (std::size_t k = 0; k < scores.size(); ++k) ranked.candidates[k].scores.push_back(scores[k]);
       }
       // Each candidate runs its whole chunk (the executed part and the plan's continuation), then the policy's next
@@ -623,7 +665,8 @@ std::string to_json(const RankingState& state, const std::vector<std::string>& s
   for (std::size_t k = 0; k < state.candidates.size(); ++k) {
     const auto& c = state.candidates[k];
     out += fmt::format(R"({}{{"seed":{},"grasped":{},"scores":[)", k == 0 ? "" : ",", c.seed, c.grasped);
-    for (std::size_t i = 0; i < c.scores.size(); ++i) out += fmt::format("{}{:.6g}", i == 0 ? "" : ",", c.scores[i]);
+    // The shortest text that reads back as the same double: ties after reading are ties in the run.
+    for (std::size_t i = 0; i < c.scores.size(); ++i) out += fmt::format("{}{}", i == 0 ? "" : ",", c.scores[i]);
     out += "]}";
   }
   out += "],\"spotter\":";
@@ -632,20 +675,10 @@ std::string to_json(const RankingState& state, const std::vector<std::string>& s
 }
 
 result<RankingRun> read_ranking(const std::string& path) {
-  auto text = io::read_text(path);
-  if (!text) return unexpected{text.error()};
   RankingRun run;
   run.path = path;
-  std::size_t at = 0;
-  for (int number = 1; at < text->size(); ++number) {
-    std::size_t end = text->find('\n', at);
-    if (end == std::string::npos) end = text->size();
-    const std::string_view line(text->data() + at, end - at);
-    at = end + 1;
-    if (line.empty()) continue;
-    const auto wrong = [&](const std::string& what) {
-      return fail(errc::invalid_input, fmt::format("{}:{}: {}", path, number, what));
-    };
+  auto read = each_line(path, [&](std::string_view line) -> result<void> {
+    const auto wrong = [](const std::string& what) { return fail(errc::invalid_input, what); };
     auto value = json::parse(line);
     if (!value) return wrong(value.error().message);
     if (!value->is_object()) return wrong("a ranking line must be a JSON object");
@@ -687,8 +720,17 @@ result<RankingRun> read_ranking(const std::string& path) {
       }
       s.candidates.push_back(std::move(candidate));
     }
+    if (s.candidates.size() < 2) return wrong("a state needs 2 candidates or more");
+    if (!run.states.empty() && s.candidates.size() != run.states.front().candidates.size())
+      return wrong(fmt::format("{} candidates, where the first line has {}", s.candidates.size(),
+                               run.states.front().candidates.size()));
+    std::set<std::uint64_t> seeds;
+    for (const auto& cand : s.candidates)
+      if (!seeds.insert(cand.seed).second) return wrong(fmt::format("candidate seed {} appears twice", cand.seed));
     run.states.push_back(std::move(s));
-  }
+    return ok();
+  });
+  if (!read) return unexpected{read.error()};
   return run;
 }
 
@@ -698,13 +740,14 @@ std::string render_ranking(const RankingRun& run) {
       "Pairwise ranking of candidates (the paper's Figure 2b): {} saved states, {} candidates each; accuracy over "
       "(successful, failed) pairs of the same state, ties 1/2, 95% bootstrap over states (1,000 resamples)\n",
       run.states.size(), candidates);
-  out += fmt::format("  {:<20} {:<13} {:>22} {:>15} {:>7}\n", "scorer", "states", "accuracy", "usable/saved", "pairs");
+  out += fmt::format("  {:<20} {:<13} {:>22} {:>15} {:>7}\n", "scorer", "regime", "accuracy", "usable/saved", "pairs");
   for (std::size_t i = 0; i < run.scorers.size(); ++i)
     for (Regime regime : {Regime::normal, Regime::post_failure}) {
       const ScorerAccuracy a = pairwise_accuracy(run.states, i, regime, run.scorers[i]);
       const std::string accuracy =
-          a.pairs == 0 ? std::string("-")
-                       : fmt::format("{:.3f} [{:.3f}, {:.3f}]", a.accuracy, a.interval.low, a.interval.high);
+          a.pairs == 0        ? std::string("-")
+          : !a.has_interval() ? fmt::format("{:.3f} (1 state)", a.accuracy)
+                              : fmt::format("{:.3f} [{:.3f}, {:.3f}]", a.accuracy, a.interval.low, a.interval.high);
       out += fmt::format("  {:<20} {:<13} {:>22} {:>15} {:>7}\n", run.scorers[i],
                          regime == Regime::normal ? "normal" : "post-failure", accuracy,
                          fmt::format("{}/{}", a.usable, a.states), a.pairs);

@@ -302,7 +302,7 @@ std::string experiments_html(const std::vector<std::string>& results_paths, std:
                            R"({}: {:.3f} [{:.3f}, {:.3f}], {} of {} states usable, {} pairs</title></rect>)",
                            k, bx, y(a.accuracy), bar - 2, plot_h * a.accuracy, html_escape(r.scorers[i]),
                            to_string(regime), a.accuracy, a.interval.low, a.interval.high, a.usable, a.states, a.pairs);
-        svg += whisker(bx + bar / 2 - 1, a.interval);
+        if (a.has_interval()) svg += whisker(bx + bar / 2 - 1, a.interval);
       }
       x += 120;
     }

@@ -1,5 +1,6 @@
 // The paper's Section 3.1 on the embedded world: the grasp-failure oracle's rule, CR recomputed by hand, the lines'
 // format, restore-and-resample against a fresh run from the same state, and a whole experiment on real episodes.
+#include <algorithm>
 #include <catch2/catch.hpp>
 #include <filesystem>
 #include <fstream>
@@ -265,7 +266,8 @@ RankingState state_of(Regime regime, std::vector<std::pair<bool, double>> candid
   RankingState s;
   s.id = {"PickCubeToPlate", 500, 0};
   s.regime = regime;
-  for (const auto& [grasped, score] : candidates) s.candidates.push_back({0, grasped, {score}});
+  std::uint64_t seed = 0;
+  for (const auto& [grasped, score] : candidates) s.candidates.push_back({++seed, grasped, {score}});
   return s;
 }
 }  // namespace
@@ -301,7 +303,9 @@ TEST_CASE("experiments: the random scorer lands at 0.5 within its interval", "[e
   view.candidates.resize(8);
   std::vector<RankingState> states;
   for (int s = 0; s < 300; ++s) {
+    view.key = static_cast<std::uint64_t>(s) * 7919;
     const std::vector<double> scores = random.score(view);
+    CHECK(scores == random.score(view));  // a state's draws, whatever was scored before
     RankingState state;
     for (int k = 0; k < 8; ++k)
       state.candidates.push_back({0, (k + s) % 2 == 0, {scores[static_cast<std::size_t>(k)]}});
@@ -320,11 +324,14 @@ TEST_CASE("experiments: candidates from saved states, scored before they run, re
   EvalConfig c;
   c.run.out = test::fresh_temp_dir("experiments", "ranking");
   // A miss the oracle sees (post-failure states), and episodes that grasp (normal states).
-  const std::vector<EpisodeId> set{
-      {"PickLimeToPlate", 500, 7}, {"PickCubeToPlate", 500, 0}, {"PickCubeToPlate", 500, 1}, {"OpenDrawer", 500, 0}};
+  const std::vector<EpisodeId> set{{"PickLimeToPlate", 500, 7},
+                                   {"PickCubeToPlate", 500, 0},
+                                   {"PickCubeToPlate", 500, 1},
+                                   {"PutCubeInDrawer", 500, 0},
+                                   {"OpenDrawer", 500, 0}};
   auto run = run_ranking(c, set);
   REQUIRE(run);
-  CHECK(run->episodes == 3);
+  CHECK(run->episodes == 4);
   REQUIRE(run->scorers == std::vector<std::string>{"random", "no-network reach"});
   int normal = 0, post = 0;
   std::map<std::string, int> normal_per_episode;
@@ -344,15 +351,58 @@ TEST_CASE("experiments: candidates from saved states, scored before they run, re
   }
   CHECK(normal > 0);
   CHECK(post > 0);
+  // The labels are real outcomes: some normal state's candidates hold both.
+  CHECK(std::any_of(run->states.begin(), run->states.end(),
+                    [](const RankingState& s) { return s.regime == Regime::normal && usable(s); }));
   for (const auto& [episode, n] : normal_per_episode) CHECK(n == 1);  // at most once per episode
   auto back = read_ranking(run->path);
   REQUIRE(back);
   CHECK(back->scorers == run->scorers);
   REQUIRE(back->states.size() == run->states.size());
   for (std::size_t i = 0; i < back->states.size(); ++i)
-    CHECK(to_json(back->states[i], back->scorers) == to_json(run->states[i], run->scorers));
+    for (std::size_t k = 0; k < back->states[i].candidates.size(); ++k) {
+      CHECK(back->states[i].candidates[k].scores == run->states[i].candidates[k].scores);  // every bit
+      CHECK(back->states[i].candidates[k].grasped == run->states[i].candidates[k].grasped);
+    }
   CHECK_THAT(render_ranking(*run), Catch::Contains("no-network reach"));
   std::filesystem::remove_all(c.run.out);
+}
+
+TEST_CASE("experiments: the reach scorer aims at the object the instruction names for the carrying arm",
+          "[eval][experiments]") {
+  // A camera at the origin looking along +z, the object's colour (red) at the image's centre 1 m away.
+  StateView v;
+  v.instruction =
+      "hold the drawer open by its yellow handle with the left arm and put the red cube in it with the "
+      "right arm";
+  v.carrier = 1;
+  const int px = 21;
+  auto rgb = std::shared_ptr<std::uint8_t[]>(new std::uint8_t[px * px * 3]());
+  auto depth = std::shared_ptr<float[]>(new float[px * px]);
+  for (int i = 0; i < px * px; ++i) depth[i] = 1.0f;
+  for (int r = 8; r <= 12; ++r)
+    for (int col = 8; col <= 12; ++col) rgb[(r * px + col) * 3] = 220;  // red
+  for (int col = 0; col < 4; ++col)                                     // yellow, the left arm's handle
+    for (int r = 9; r <= 11; ++r) rgb[(r * px + col) * 3] = 230, rgb[(r * px + col) * 3 + 1] = 210;
+  v.left = Image{px, px, rgb};
+  v.left_depth = DepthImage{px, px, depth};
+  v.left_camera.width = v.left_camera.height = px;
+  v.left_camera.intrinsics << 10, 0, 10, 0, 10, 10, 0, 0, 1;  // the centre pixel (10, 10) is the optical axis
+  ArmState left, right;
+  right.ee_pose.translation() = Eigen::Vector3d(0, 0, 0.5);  // 0.5 m short of the red object at (0, 0, 1)
+  v.arms = {left, right};
+  v.gripper_commands = {-1, -1};
+  ActionChunk reaches, closes_at_once, never_closes;
+  for (ActionChunk* c : {&reaches, &closes_at_once, &never_closes}) c->actions = Eigen::MatrixXd::Zero(10, 14);
+  for (int i = 0; i < 10; ++i) reaches.actions(i, 7 + 2) = 1;  // 10 steps of 5 cm along z, closing on the last
+  reaches.actions(9, 7 + 6) = 1;
+  closes_at_once.actions.col(7 + 6).setOnes();
+  v.candidates = {reaches, closes_at_once, never_closes};
+  const std::vector<double> scores = ReachScorer{}.score(v);
+  REQUIRE(scores.size() == 3);
+  CHECK(scores[0] == Approx(0.0).margin(0.02));   // closes on the red cube (the top of its region), not the handle
+  CHECK(scores[1] == Approx(-0.5).margin(0.02));  // closes where the hand is, 0.5 m short
+  CHECK(scores[2] == -1.0);                       // never closes
 }
 
 TEST_CASE("experiments: a ranking line that is wrong is named with its line", "[eval][experiments]") {
@@ -360,7 +410,8 @@ TEST_CASE("experiments: a ranking line that is wrong is named with its line", "[
   std::filesystem::create_directories(dir);
   const std::string path = dir + "/ranking.jsonl";
   std::ofstream(path) << R"({"task":"T","seed":1,"episode":0,"regime":"normal","step":16,"scorers":["a"],)"
-                      << R"("candidates":[{"seed":1,"grasped":true,"scores":[0.5]}]})"
+                      << R"("candidates":[{"seed":1,"grasped":true,"scores":[0.5]},)"
+                      << R"({"seed":2,"grasped":false,"scores":[0.25]}]})"
                       << "\n"
                       << R"({"task":"T","seed":1,"episode":0,"regime":"later","step":16,"scorers":["a"],)"
                       << R"("candidates":[]})"
@@ -374,6 +425,13 @@ TEST_CASE("experiments: a ranking line that is wrong is named with its line", "[
   auto short_scores = read_ranking(path);
   REQUIRE_FALSE(short_scores);
   CHECK_THAT(short_scores.error().message, Catch::Contains("one number per scorer"));
+  std::ofstream(path) << R"({"task":"T","seed":1,"episode":0,"regime":"normal","step":16,"scorers":["a"],)"
+                      << R"("candidates":[{"seed":1,"grasped":true,"scores":[0.5]},{"seed":1,"grasped":false,)"
+                      << R"("scores":[0.1]}]})"
+                      << "\n";
+  auto twice = read_ranking(path);
+  REQUIRE_FALSE(twice);
+  CHECK_THAT(twice.error().message, Catch::Contains("candidate seed 1 appears twice"));
   std::filesystem::remove_all(dir);
 }
 

@@ -9,6 +9,7 @@
 #include <concepts>
 #include <cstdint>
 #include <functional>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -30,7 +31,7 @@ struct ChunkGrasp {
   double aperture_change_mm = 0;  // the largest minus the smallest opening of the gripper over the chunk [mm]
   bool held_at_end = false;
   bool task_done = false;       // the task's success predicate at the chunk's end (a release on the goal is no drop)
-  bool fingers_moving = false;  // the opening changed by more than 0.5 mm over the chunk's last step
+  bool fingers_moving = false;  // still closing: the opening shrank by more than 0.5 mm over the chunk's last step
 };
 
 /// A grasp was attempted: the fingers came within `near_m` of the object (the paper's 5 cm) and the gripper's
@@ -119,6 +120,7 @@ namespace spotter::eval {
 /// What a scorer is given at a saved state: what a deployment has (the instruction, the arms' telemetry, the left
 /// camera's image, depth and model) and every candidate's actions, before any is executed.
 struct StateView {
+  std::uint64_t key = 0;  // names the state (its task, episode, regime and step), the same on every run
   std::string instruction;
   std::vector<ArmState> arms;
   std::vector<double> gripper_commands;  // per arm, -1 open ... +1 closed
@@ -130,44 +132,47 @@ struct StateView {
   std::vector<ActionChunk> candidates;  // the policy's chunks, one per seed
 };
 
-/// A scorer ranks a state's candidates: one number each (higher: more likely to grasp). Users plug in theirs.
+/// A scorer ranks a state's candidates: one finite number each (higher: more likely to grasp), or an error saying
+/// why it cannot (a server that failed). Users plug in theirs; a scorer may be move-only and keep state.
 template <class S>
 concept CandidateScorer = requires(S& s, const StateView& v) {
   { s.name() } -> std::convertible_to<std::string>;
   { s.needs_images() } -> std::convertible_to<bool>;
-  { s.score(v) } -> std::same_as<std::vector<double>>;
+  { s.score(v) } -> std::convertible_to<result<std::vector<double>>>;
 };
 
 struct AnyCandidateScorer {
   std::string name;
   bool needs_images = false;
-  std::function<std::vector<double>(const StateView&)> score;
+  std::function<result<std::vector<double>>(const StateView&)> score;
 };
+/// The scorer, held once (copies of the result share it).
 template <CandidateScorer S>
 AnyCandidateScorer any_scorer(S scorer) {
   AnyCandidateScorer any;
   any.name = scorer.name();
   any.needs_images = scorer.needs_images();
-  any.score = [s = std::move(scorer)](const StateView& v) mutable { return s.score(v); };
+  auto held = std::make_shared<S>(std::move(scorer));
+  any.score = [held](const StateView& v) -> result<std::vector<double>> { return held->score(v); };
   return any;
 }
 
 /// Random: a uniform draw per candidate, keyed by the state and the candidate (the pipeline's bias check: 0.5).
 struct RandomScorer {
   std::uint64_t seed = 12345;
-  std::uint64_t states = 0;
   std::string name() const { return "random"; }
   bool needs_images() const { return false; }
-  std::vector<double> score(const StateView& v);
+  std::vector<double> score(const StateView& v) const;
 };
 
 /// The no-network supervisor's own scorer: where the candidate would close the gripper (its commanded motion from
-/// the arm's telemetry) against where the left camera sees the instruction's first colour (the supervisor's colour
-/// perception, back-projected with the depth image). Minus the distance [m]; -1 for a candidate that never closes.
+/// the arm's telemetry; where the hand is, for a gripper closed already and kept closed) against where the left
+/// camera sees the colour the instruction names for that arm (the supervisor's colour perception, back-projected
+/// with the depth image). Minus the distance [m]; -1 for a candidate that never closes.
 struct ReachScorer {
   std::string name() const { return "no-network reach"; }
   bool needs_images() const { return true; }
-  std::vector<double> score(const StateView& v);
+  std::vector<double> score(const StateView& v) const;
 };
 
 struct RankedCandidate {
@@ -194,7 +199,8 @@ struct ScorerAccuracy {
   int usable = 0;
   int pairs = 0;        // (successful, failed) pairs of the same state
   double accuracy = 0;  // the share of pairs ranked right, ties counting 1/2
-  Interval interval;    // 95%, 1,000 bootstrap resamples over usable states
+  Interval interval;    // 95%, 1,000 bootstrap resamples over usable states (none with fewer than 2)
+  bool has_interval() const noexcept { return usable >= 2; }
 };
 
 /// Pairwise ranking accuracy of scorer `index` over the states of one regime.
@@ -203,7 +209,8 @@ ScorerAccuracy pairwise_accuracy(const std::vector<RankingState>& states, std::s
 
 struct RankingOptions {
   int candidates = 8;      // seeds per state
-  int horizon_steps = 32;  // each candidate runs its whole chunk: the executed part and the plan's continuation
+  int horizon_steps = 32;  // steps each candidate runs: with Cosmos's chunks (32 planned, 16 executed) its whole
+                           // chunk, the executed part and the plan's continuation
   std::vector<AnyCandidateScorer> scorers;  // empty: random and the no-network reach scorer
   std::string out;                          // the directory for ranking.jsonl (empty: run.out)
 };
@@ -220,7 +227,7 @@ struct RankingRun {
 /// the grasp predicate; each scorer scores the candidates before any runs. The scripted policy on the embedded world
 /// only, for now.
 result<RankingRun> run_ranking(const EvalConfig& config, const std::vector<EpisodeId>& episodes,
-                               RankingOptions options = {});
+                               const RankingOptions& options = {});
 
 std::string to_json(const RankingState& state, const std::vector<std::string>& scorers);
 /// Every line of a ranking.jsonl, and its scorers' names; "FILE:LINE: what" for the first malformed one.
