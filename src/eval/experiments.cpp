@@ -93,6 +93,7 @@ struct Episode {
       smallest = std::min(smallest, aperture);
       largest = std::max(largest, aperture);
       g.closest_m = std::min(g.closest_m, distance());
+      g.held_any = g.held_any || held();
       lifted_any = lifted_any || (world->steps() >= lift_counts_from && lifted());
       if (world->task_succeeded()) break;  // the episode ends between steps when the task is done
     }
@@ -634,11 +635,7 @@ result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>
         bool grasped = false;
         while (left > 0 && !e.world->task_succeeded()) {
           const std::int64_t rows = std::min<std::int64_t>(left, chunk.actions.rows());
-          const Eigen::Index columns = 7 * e.world->arm_count();
-          for (std::int64_t i = 0; i < rows; ++i) {
-            e.world->step_arms(chunk.actions.row(static_cast<Eigen::Index>(i)).head(columns).transpose());
-            grasped = grasped || e.held();
-          }
+          grasped = e.execute(chunk, rows, ignored, 0).held_any || grasped;
           left -= rows;
           if (left > 0) chunk = policies[static_cast<std::size_t>(k)].next_chunk(policy::truth_of(*e.world));
         }

@@ -30,6 +30,7 @@ struct ChunkGrasp {
   double closest_m = 1e9;         // the fingertips' point to the object, at its closest [m]
   double aperture_change_mm = 0;  // the largest minus the smallest opening of the gripper over the chunk [mm]
   bool held_at_end = false;
+  bool held_any = false;        // the object held at some step of the chunk
   bool task_done = false;       // the task's success predicate at the chunk's end (a release on the goal is no drop)
   bool fingers_moving = false;  // still closing: the opening shrank by more than 0.5 mm over the chunk's last step
 };
