@@ -98,7 +98,10 @@ int main(int argc, char** argv) {
                                   .layout = sim::vlm_montage_layout(**world),  // labelled tiles, objects >= 24 px
                                   .cameras = {},
                                   .workspace = limits.workspace,
-                                  .trace = trace};
+                                  .trace = trace,
+                                  .instruction = task->instruction,
+                                  .lessons = nullptr,  // or a library: lessons::read_library("lessons/tabletop")
+                                  .choices = {}};
   for (const char* camera : sim::TabletopWorld::cameras) request.cameras.push_back(CameraInfo{camera, 128, 128});
   auto supervisor =
       eval::make_supervisor(settings, clock, request, eval::Services{&http, &*replicas, &encoder, *key, ""});

@@ -113,7 +113,7 @@ endif()
 if(TARGET spotter_eval)
   add_executable(spotter_eval_tests eval/config_test.cpp eval/results_test.cpp eval/run_test.cpp eval/kill_test.cpp
     eval/vlm_run_test.cpp eval/policy_run_test.cpp eval/remote_run_test.cpp eval/configs_test.cpp eval/backends_test.cpp
-    eval/tables_test.cpp eval/video_test.cpp eval/experiments_test.cpp)
+    eval/tables_test.cpp eval/video_test.cpp eval/experiments_test.cpp eval/lessons_test.cpp)
   spotter_test_target(spotter_eval_tests)
   spotter_discover(spotter_eval_tests integration SPEC "~[configs]" COST 20)
   spotter_discover(spotter_eval_tests slow SPEC "[configs]" COST 80)  # every shipped config's one-episode run

@@ -36,6 +36,7 @@
 #include "spotter/backends/simservice/protocol.hpp"
 #include "spotter/backends/simservice/world_server.hpp"
 #include "spotter/eval/experiments.hpp"
+#include "spotter/eval/learning.hpp"
 #include "spotter/eval/report.hpp"
 #include "spotter/eval/run.hpp"
 #include "spotter/eval/summary.hpp"
@@ -248,11 +249,21 @@ int print_summary(const std::vector<std::string>& paths) {
   return exit_ok;
 }
 
-int print_tables(const std::vector<std::string>& paths, const std::string& format) {
+int print_tables(const std::vector<std::string>& paths, const std::string& format, const std::string& reference) {
+  std::optional<eval::Arm> against;
+  if (!reference.empty()) {
+    against = from_string<eval::Arm>(reference);
+    if (!against)
+      return complain(fmt::format("--reference \"{}\": not an arm (spotter arms lists them)", reference), exit_usage);
+  }
   auto lines = eval::merge_located(paths);
   if (!lines) return complain(lines.error().message, exit_usage);
   if (lines->empty()) return complain("no result lines in " + fmt::format("{}", fmt::join(paths, ", ")), exit_failed);
-  const eval::Tables tables = eval::make_tables(std::move(*lines), eval::task_family, eval::task_families());
+  if (against && std::none_of(lines->begin(), lines->end(), [&](const auto& l) { return l.line.arm == *against; }))
+    return complain(fmt::format("--reference {}: no line of that arm in {}", reference, fmt::join(paths, ", ")),
+                    exit_usage);
+  const eval::Tables tables =
+      eval::make_tables(std::move(*lines), eval::task_family, eval::task_families(), 12345, against);
   const std::string out = format == "json"       ? eval::to_json(tables)
                           : format == "markdown" ? eval::render_markdown(tables)
                                                  : eval::render_text(tables);
@@ -272,6 +283,49 @@ int write_report(const std::vector<std::string>& paths, const std::string& out, 
   for (const auto& s : report->skipped) std::fprintf(stderr, "spotter: skipped %s\n", s.c_str());
   for (const auto& p : report->problems) std::fprintf(stderr, "spotter: report: %s\n", p.c_str());
   return exit_ok;
+}
+
+struct LearnFlags {
+  std::string config;
+  eval::LearnOptions options;
+  bool quiet = false;
+};
+
+int learn_command(LearnFlags& flags) {
+  auto loaded = eval::load_config(flags.config);
+  if (!loaded) return complain(loaded.error().message, exit_usage);
+  ProgressDisplay progress(isatty(STDERR_FILENO) == 1);
+  if (!flags.quiet) flags.options.progress = &progress;
+  flags.options.stop = &stop_requested;
+  install_stop_handlers();
+  auto report = eval::learn(*loaded, flags.options);
+  if (!report) return complain(report.error().message, exit_usage);
+  if (report->interrupted) return complain("stopped; the same command resumes the trials", exit_failed);
+  std::printf("%-42s %-26s %8s %5s\n", "choice", "task", "rescued", "lost");
+  for (const auto& t : report->tallies)
+    if (!t.rescued.empty() || !t.lost.empty())
+      std::printf("%-42s %-26s %8zu %5zu\n", t.choice.c_str(), t.task.c_str(), t.rescued.size(), t.lost.size());
+  std::printf("\n%zu drafts in %s/inbox; next: spotter lessons merge %s/inbox --library DIR\n", report->drafts.size(),
+              flags.options.out.c_str(), flags.options.out.c_str());
+  return exit_ok;
+}
+
+struct LessonsFlags {
+  std::vector<std::string> dirs;
+  std::string library;
+};
+
+int lessons_validate(const LessonsFlags& flags) {
+  int code = exit_ok;
+  for (const auto& dir : flags.dirs) {
+    const auto report = lessons::load_library(dir);
+    for (const auto& p : report.problems) std::fprintf(stderr, "%s\n", p.c_str());
+    if (!report.problems.empty()) code = exit_failed;
+    std::printf("%s: %zu valid lessons, %zu problems%s\n", dir.c_str(), report.library.lessons.size(),
+                report.problems.size(),
+                report.library.digest.empty() ? "" : (", digest " + report.library.digest).c_str());
+  }
+  return code;
 }
 
 int run_command(const RunFlags& flags) {
@@ -646,6 +700,9 @@ int main(int argc, char** argv) {
   tables_cmd->add_option("--format", tables_format, "text (default), markdown or json")
       ->check(CLI::IsMember({"text", "markdown", "json"}));
   tables_cmd->add_option("paths", tables_paths, "results.jsonl files or directories holding them")->required();
+  std::string tables_reference;
+  tables_cmd->add_option("--reference", tables_reference,
+                         "the arm the paired comparisons are against (default alone), e.g. spotter-no-lessons");
 
   std::vector<std::string> report_paths;
   std::string report_out;
@@ -694,6 +751,33 @@ int main(int argc, char** argv) {
   correction_cmd->add_option("--near-m", experiment.near_m,
                              "a grasp counts as attempted when the fingers come this close to the object [m] "
                              "(default 0.05, the paper's)");
+
+  LearnFlags learn;
+  auto* learn_cmd = app.add_subcommand(
+      "learn",
+      "The learning mode: on a learning set, each episode with the no-network judge's defaults and with each of its "
+      "choices, from the same reset; drafts lessons into OUT/inbox (refuses evaluation seeds)");
+  learn_cmd->add_option("--config", learn.config, "the evaluation config (TOML)")->required();
+  learn_cmd->add_option("--set", learn.options.set,
+                        "a learning set: builtin:tabletop-learning (default) or a file with \"# purpose: learning\"");
+  learn_cmd->add_option("--out", learn.options.out, "trials/ and inbox/ go here (default out/learn)");
+  learn_cmd->add_option("--evaluation-set", learn.options.evaluation_sets,
+                        "another set whose scenes learning must not touch (repeatable)");
+  learn_cmd->add_flag("--quiet", learn.quiet, "no progress");
+  LessonsFlags lessons_flags;
+  auto* lessons_cmd = app.add_subcommand("lessons", "General lessons: validate, merge drafts, publish");
+  lessons_cmd->require_subcommand(1);
+  auto* validate_cmd = lessons_cmd->add_subcommand("validate", "Check every lesson file of the directories");
+  validate_cmd->add_option("dirs", lessons_flags.dirs, "directories of lessons")->required();
+  auto* merge_cmd = lessons_cmd->add_subcommand(
+      "merge",
+      "Merge the drafts of INBOX into INBOX/review (with a library's lessons); conflicts go to INBOX/conflicts");
+  merge_cmd->add_option("inbox", lessons_flags.dirs, "the inbox of drafts")->required()->expected(1);
+  merge_cmd->add_option("--library", lessons_flags.library, "the published library")->required();
+  auto* publish_cmd =
+      lessons_cmd->add_subcommand("publish", "Copy the reviewed lessons of a folder into the library (validated)");
+  publish_cmd->add_option("review", lessons_flags.dirs, "the reviewed folder (INBOX/review)")->required()->expected(1);
+  publish_cmd->add_option("--library", lessons_flags.library, "the library")->required();
 
   PlanFlags plan;
   auto* plan_cmd =
@@ -770,6 +854,25 @@ int main(int argc, char** argv) {
     return rankings->empty() ? exit_ok : print_rankings(*rankings);
   }
   if (*correction_cmd) return correction_command(experiment);
+  if (*learn_cmd) return learn_command(learn);
+  if (*validate_cmd) return lessons_validate(lessons_flags);
+  if (*merge_cmd) {
+    auto merged = eval::merge_lessons(lessons_flags.dirs.front(), lessons_flags.library);
+    if (!merged) return complain(merged.error().message, exit_failed);
+    for (const auto& p : merged->problems) std::fprintf(stderr, "%s\n", p.c_str());
+    for (const auto& m : merged->merged) std::printf("merged: %s\n", m.c_str());
+    for (const auto& c : merged->conflicts) std::printf("conflict, moved aside: %s\n", c.c_str());
+    std::printf("%zu merged into %s/review for a person to read, %zu conflicts, %zu invalid drafts\n",
+                merged->merged.size(), lessons_flags.dirs.front().c_str(), merged->conflicts.size(),
+                merged->problems.size());
+    return merged->problems.empty() ? exit_ok : exit_failed;
+  }
+  if (*publish_cmd) {
+    auto published = eval::publish_lessons(lessons_flags.dirs.front(), lessons_flags.library);
+    if (!published) return complain(published.error().message, exit_failed);
+    for (const auto& p : *published) std::printf("published: %s\n", p.c_str());
+    return exit_ok;
+  }
   if (*ranking_cmd) return ranking_command(experiment);
   if (*report_cmd) {
     auto files = results_files(report_paths);
@@ -780,7 +883,7 @@ int main(int argc, char** argv) {
   if (*tables_cmd) {
     auto files = results_files(tables_paths);
     if (!files) return complain(files.error().message, exit_usage);
-    return print_tables(*files, tables_format);
+    return print_tables(*files, tables_format, tables_reference);
   }
   if (*check_cmd) return plan_check(plan);
   if (*interface_cmd) return std::fputs(primitive_interface_text(default_rules()).c_str(), stdout), exit_ok;

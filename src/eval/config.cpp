@@ -6,6 +6,7 @@
 #include <toml++/toml.h>
 #include <cmath>
 
+#include "spotter/backends/heuristic/judge_choices.hpp"
 #include "spotter/backends/latency/latency.hpp"
 #include "spotter/codec/fnv1a.hpp"
 #include "spotter/codec/utf8.hpp"
@@ -200,7 +201,7 @@ std::string join(const std::vector<std::string>& lines) {
 
 /// A TOML basic string: control characters (a terminal's escape sequences among them) as \uXXXX, so that printing
 /// a config never writes them raw and the text reads back as the same value.
-std::string quoted(std::string_view s) {
+std::string toml_quoted(std::string_view s) {
   std::string out = "\"";
   for (char c : s) {
     const auto b = static_cast<unsigned char>(c);
@@ -312,6 +313,17 @@ result<EvalConfig> parse_config(std::string_view text, const std::string& source
   supervisor.number("screening_deadline_s", c.supervisor.vlm.screening_deadline_s, 1, 3600);
   supervisor.number("stall_s", c.supervisor.vlm.stall_s, 1, 3600);
   supervisor.boolean("allow_plain_http_key", c.supervisor.vlm.allow_plain_http_key);
+  supervisor.string("lessons", c.supervisor.lessons);
+  supervisor.strings("choices", c.supervisor.choices);
+  for (const auto& choice : c.supervisor.choices)
+    if (!heuristic::JudgeChoices::known(choice)) {
+      std::string names;
+      for (const auto& n : heuristic::JudgeChoices::names()) names += (names.empty() ? "" : ", ") + n;
+      errors.push_back(
+          fmt::format("{}: supervisor.choices: \"{}\" is not a choice of the no-network judge (known: {}; "
+                      "\"!NAME\" turns one off)",
+                      source, printable_excerpt(choice, 80), names));
+    }
   supervisor.finish();
   // A URL refused above has said what is wrong; "needs supervisor.urls" would be a second, wrong message.
   if (c.supervisor.kind == SupervisorKind::vlm && !urls_refused &&
@@ -362,39 +374,46 @@ result<EvalConfig> parse_config(std::string_view text, const std::string& source
 result<EvalConfig> load_config(const std::string& path) {
   auto text = io::read_text(path, 1u << 20);
   if (!text) return unexpected{text.error()};
-  return parse_config(*text, printable_excerpt(path, 300));  // the name every message starts with, escaped
+  auto config = parse_config(*text, printable_excerpt(path, 300));  // the name every message starts with, escaped
+  if (!config || config->supervisor.lessons.empty()) return config;
+  auto library = lessons::read_library(config->supervisor.lessons);
+  if (!library)
+    return fail(errc::invalid_input, printable_excerpt(path, 300) + ": supervisor.lessons: " + library.error().message);
+  config->supervisor.library = std::make_shared<const lessons::Library>(std::move(*library));
+  return config;
 }
 
 std::string to_toml(const EvalConfig& c) {
   std::string arms;
   for (Arm a : c.run.arms) arms += fmt::format("{}\"{}\"", arms.empty() ? "" : ", ", to_string(a));
   std::string urls;
-  for (const auto& u : c.supervisor.vlm.urls) urls += (urls.empty() ? "" : ", ") + quoted(transport::redact_url(u));
+  for (const auto& u : c.supervisor.vlm.urls)
+    urls += (urls.empty() ? "" : ", ") + toml_quoted(transport::redact_url(u));
   std::string out;
-  out += fmt::format("[run]\nset = {}\narms = [{}]\nlanes = {}\nout = {}\n", quoted(c.run.set), arms, c.run.lanes,
-                     quoted(c.run.out));
+  out += fmt::format("[run]\nset = {}\narms = [{}]\nlanes = {}\nout = {}\n", toml_quoted(c.run.set), arms, c.run.lanes,
+                     toml_quoted(c.run.out));
   if (c.run.deadline_s > 0) out += fmt::format("deadline_s = {}\n", c.run.deadline_s);
   out += "\n";
-  out += fmt::format("[world]\nkind = {}\nimage_px = {}\n", quoted(to_string(c.world.kind)), c.world.image_px);
+  out += fmt::format("[world]\nkind = {}\nimage_px = {}\n", toml_quoted(to_string(c.world.kind)), c.world.image_px);
   if (c.world.kind == WorldKind::remote)  // the service's settings only where they mean something (and in the hash)
-    out += fmt::format("url = {}\noracle_url = {}\ntimeout_s = {}\n", quoted(transport::redact_url(c.world.url)),
-                       quoted(transport::redact_url(c.world.oracle_url)), c.world.timeout_s);
+    out += fmt::format("url = {}\noracle_url = {}\ntimeout_s = {}\n", toml_quoted(transport::redact_url(c.world.url)),
+                       toml_quoted(transport::redact_url(c.world.oracle_url)), c.world.timeout_s);
   out += "\n";
   out += fmt::format(
       "[policy]\nkind = {}\nmissed_grasp = {}\npremature_release = {}\nwrong_object = {}\nstops_early = {}\n"
       "retry_by_chance = {}\n",
-      quoted(to_string(c.policy.kind)), c.policy.missed_grasp, c.policy.premature_release, c.policy.wrong_object,
+      toml_quoted(to_string(c.policy.kind)), c.policy.missed_grasp, c.policy.premature_release, c.policy.wrong_object,
       c.policy.stops_early, c.policy.retry_by_chance);
   if (!c.policy.condition_on_prefix) out += "condition_on_prefix = false\n";  // (only where it is not the default)
   if (c.policy.kind !=
       PolicyKind::scripted) {  // the server's settings only where they mean something (and in the hash)
     std::string cameras;
-    for (const auto& camera : c.policy.cameras) cameras += (cameras.empty() ? "" : ", ") + quoted(camera);
+    for (const auto& camera : c.policy.cameras) cameras += (cameras.empty() ? "" : ", ") + toml_quoted(camera);
     out += fmt::format(
         "url = {}\ntimeout_s = {}\nnum_queries = {}\nimage_px = {}\naction_dims = {}\nkeep_dims = {}\nlayout = {}\n"
         "cameras = [{}]\nkey_env = {}\ncompress = {}\n",
-        quoted(transport::redact_url(c.policy.url)), c.policy.timeout_s, c.policy.num_queries, c.policy.image_px,
-        c.policy.action_dims, c.policy.keep_dims, quoted(c.policy.layout), cameras, quoted(c.policy.key_env),
+        toml_quoted(transport::redact_url(c.policy.url)), c.policy.timeout_s, c.policy.num_queries, c.policy.image_px,
+        c.policy.action_dims, c.policy.keep_dims, toml_quoted(c.policy.layout), cameras, toml_quoted(c.policy.key_env),
         c.policy.compress);
     if (c.policy.execute_steps) out += fmt::format("execute_steps = {}\n", *c.policy.execute_steps);
   }
@@ -404,11 +423,20 @@ std::string to_toml(const EvalConfig& c) {
       "[supervisor]\nkind = {}\napi = {}\nurls = [{}]\nmodel = {}\nscreener_model = {}\nthinking = {}\n"
       "reasoning_effort = {}\nkey_env = {}\nkey_file = {}\ntimeout_s = {}\nmax_images = {}\nstateless = {}\n"
       "decision_deadline_s = {}\nscreening_deadline_s = {}\nstall_s = {}\nallow_plain_http_key = {}\n\n",
-      quoted(to_string(c.supervisor.kind)), quoted(to_string(v.api)), urls, quoted(v.model), quoted(v.screener_model),
-      quoted(to_string(v.thinking)), quoted(v.reasoning_effort), quoted(v.key_env), quoted(v.key_file), v.timeout_s,
-      v.max_images, v.stateless, v.decision_deadline_s, v.screening_deadline_s, v.stall_s, v.allow_plain_http_key);
+      toml_quoted(to_string(c.supervisor.kind)), toml_quoted(to_string(v.api)), urls, toml_quoted(v.model),
+      toml_quoted(v.screener_model), toml_quoted(to_string(v.thinking)), toml_quoted(v.reasoning_effort),
+      toml_quoted(v.key_env), toml_quoted(v.key_file), v.timeout_s, v.max_images, v.stateless, v.decision_deadline_s,
+      v.screening_deadline_s, v.stall_s, v.allow_plain_http_key);
+  if (!c.supervisor.lessons.empty() || !c.supervisor.choices.empty()) {  // (only when set: renders as before)
+    out.pop_back();
+    if (!c.supervisor.lessons.empty()) out += fmt::format("lessons = {}\n", toml_quoted(c.supervisor.lessons));
+    std::string choices;
+    for (const auto& choice : c.supervisor.choices) choices += (choices.empty() ? "" : ", ") + toml_quoted(choice);
+    if (!c.supervisor.choices.empty()) out += "choices = [" + choices + "]\n";
+    out += "\n";
+  }
   out += fmt::format("[episode]\npolicy = {}\ncontext = \"{}\"\nbudget_factor = {}\n",
-                     quoted(to_string(c.episode.policy)), to_string(c.episode.context), c.episode.budget_factor);
+                     toml_quoted(to_string(c.episode.policy)), to_string(c.episode.context), c.episode.budget_factor);
   auto optional = [&](const char* key, const std::optional<int>& value) {
     if (value) out += fmt::format("{} = {}\n", key, *value);
   };
@@ -426,7 +454,7 @@ std::string to_toml(const EvalConfig& c) {
   if (c.episode.schedule.speculative_judge) out += "speculative_judge = true\n";
   if (c.episode.schedule.screen_while_judging) out += "screen_while_judging = true\n";
   optional("max_primitives", c.episode.max_primitives);
-  out += fmt::format("\n[latency]\nprofile = {}\n", quoted(to_string(c.latency.profile)));
+  out += fmt::format("\n[latency]\nprofile = {}\n", toml_quoted(to_string(c.latency.profile)));
   auto seconds = [&](const char* key, const std::optional<double>& value) {
     if (value) out += fmt::format("{} = {}\n", key, *value);
   };
@@ -452,6 +480,9 @@ EvalConfig hashed_part(const EvalConfig& c) {
   what.policy.key_env.clear();
   what.world.url.clear();  // a simulator service restarted on another port is the same experiment (resume works)
   what.world.oracle_url.clear();
+  // The lessons by what they say, not where they are: an edited library is another experiment.
+  if (!what.supervisor.lessons.empty())
+    what.supervisor.lessons = what.supervisor.library ? "digest " + what.supervisor.library->digest : "unread";
   return what;
 }
 }  // namespace
@@ -496,7 +527,8 @@ EpisodeConfig episode_config(const EvalConfig& c, Arm arm, const std::string& ta
   config.overlap = c.episode.overlap;  // (the policy's own schedule: every arm, the baselines included)
   // The supervision schedules are Spotter's: a baseline keeps its documented one (a sync arm with a lane is no
   // longer sync).
-  if (arm == Arm::spotter || arm == Arm::spotter_short || arm == Arm::spotter_full || arm == Arm::spotter_one_shot)
+  if (arm == Arm::spotter || arm == Arm::spotter_short || arm == Arm::spotter_full || arm == Arm::spotter_one_shot ||
+      arm == Arm::spotter_no_lessons)
     config.schedule = c.episode.schedule;
   switch (arm) {
     case Arm::no_screener:

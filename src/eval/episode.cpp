@@ -343,7 +343,10 @@ task<result<EpisodeRecord>> episode_on(Clock& clock, const EvalConfig& c, const 
                                          .layout = {},
                                          .cameras = hooks.cameras,
                                          .workspace = hooks.limits.workspace,
-                                         .trace = record.trace};
+                                         .trace = record.trace,
+                                         .instruction = spec.instruction,
+                                         .lessons = arm == Arm::spotter_no_lessons ? nullptr : c.supervisor.library,
+                                         .choices = c.supervisor.choices};
     if (c.supervisor.kind == SupervisorKind::vlm) supervisor_request.layout = world.vlm_layout();
     auto supervisor = make_supervisor(c.supervisor, clock, supervisor_request, services);
     if (supervisor) {

@@ -102,7 +102,8 @@ result<void> world_preflight(const EvalConfig& c) {
 }
 
 result<std::vector<EpisodeId>> load_set(const EvalConfig& config, const std::string& name) {
-  const bool builtin = name == "builtin:tabletop-full" || name == "builtin:tabletop-quick";
+  const bool builtin =
+      name == "builtin:tabletop-full" || name == "builtin:tabletop-quick" || name == "builtin:tabletop-learning";
   std::vector<std::string> tasks;
   if (builtin && config.world.kind == WorldKind::remote) {
     // The built-in sets are every task of the world the config names: a service's own list (`spotter serve-world`
@@ -115,10 +116,12 @@ result<std::vector<EpisodeId>> load_set(const EvalConfig& config, const std::str
   }
   if (name == "builtin:tabletop-full") return grid_set(tasks, 500, 16);
   if (name == "builtin:tabletop-quick") return grid_set(tasks, 500, 2);
+  if (name == "builtin:tabletop-learning") return grid_set(tasks, 195, 16);  // the paper's learning seed
   if (name.rfind("builtin:", 0) == 0)
-    return fail(
-        errc::invalid_input,
-        fmt::format("unknown built-in set \"{}\" (known: builtin:tabletop-quick, builtin:tabletop-full)", name));
+    return fail(errc::invalid_input,
+                fmt::format("unknown built-in set \"{}\" (known: builtin:tabletop-quick, builtin:tabletop-full, "
+                            "builtin:tabletop-learning)",
+                            name));
   auto text = io::read_text(name, 16u << 20);
   if (!text) return unexpected{text.error()};
   (void)config;

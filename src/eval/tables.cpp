@@ -114,7 +114,7 @@ Split split_of(const std::vector<const ResultLine*>& lines, double (*value)(cons
 }  // namespace
 
 Tables make_tables(std::vector<LocatedLine> lines, const FamilyOf& family, const std::vector<std::string>& family_order,
-                   std::uint64_t seed) {
+                   std::uint64_t seed, std::optional<Arm> against) {
   std::sort(lines.begin(), lines.end(), [](const LocatedLine& a, const LocatedLine& b) {
     return std::tie(a.line.task, a.line.seed, a.line.episode, a.line.arm) <
            std::tie(b.line.task, b.line.seed, b.line.episode, b.line.arm);
@@ -133,7 +133,8 @@ Tables make_tables(std::vector<LocatedLine> lines, const FamilyOf& family, const
   for (const auto& f : family_order)
     if (others.erase(f) != 0) t.families.push_back(f);
   t.families.insert(t.families.end(), others.begin(), others.end());
-  if (std::find(arms.begin(), arms.end(), Arm::alone) != arms.end()) t.reference = Arm::alone;
+  const Arm wanted = against.value_or(Arm::alone);
+  if (std::find(arms.begin(), arms.end(), wanted) != arms.end()) t.reference = wanted;
   std::map<std::string, const ResultLine*> reference;  // episode -> the reference arm's line
   if (t.reference)
     for (const auto& l : lines)

@@ -137,7 +137,10 @@ TEST_CASE("a policy or supervisor that needs a server is refused on the virtual 
                                              .layout = {},
                                              .cameras = {},
                                              .workspace = std::nullopt,
-                                             .trace = trace};
+                                             .trace = trace,
+                                             .instruction = {},
+                                             .lessons = nullptr,
+                                             .choices = {}};
   auto supervisor = make_supervisor(v, clock, supervisor_request, none);
   REQUIRE_FALSE(supervisor.has_value());
   CHECK_THAT(supervisor.error().message, Catch::Contains("real time"));

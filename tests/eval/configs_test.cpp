@@ -62,8 +62,12 @@ TEST_CASE("every shipped config runs one episode against what it names", "[eval]
     if (entry.path().extension() != ".toml") continue;
     const std::string name = entry.path().filename().string();
     INFO(name);
+    // A config's paths are relative to where `spotter run` starts: the checkout's root for the shipped ones.
+    const auto here = std::filesystem::current_path();
+    std::filesystem::current_path(std::filesystem::path(SPOTTER_CONFIGS).parent_path());
     auto loaded = load_config(entry.path().string());
-    REQUIRE(loaded.has_value());
+    std::filesystem::current_path(here);
+    if (!loaded) FAIL(loaded.error().message);
     EvalConfig c = *loaded;
     if (c.world.kind == eval::WorldKind::remote) {
       c.world.url = (*world)->url();

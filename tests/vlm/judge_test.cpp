@@ -178,6 +178,57 @@ TEST_CASE("older turns lose their images, past the token threshold the judge res
   CHECK_THAT(after, Catch::Contains("- decision: ok (fine)"));
 }
 
+TEST_CASE("lessons: titles in the briefing, the retrieved ones in each prompt, counted in its tokens", "[vlm][judge]") {
+  auto library = std::make_shared<lessons::Library>();
+  const auto add = [&](std::string id, lessons::LessonKind kind, std::vector<std::string> keywords,
+                       lessons::Scope scope) {
+    lessons::Lesson l;
+    l.id = id;
+    l.kind = kind;
+    l.title = "Title of " + id;
+    l.applies_when = "When " + id + ".";
+    l.keywords = std::move(keywords);
+    l.scope = scope;
+    l.conclusion = "Conclusion of " + id + ".";
+    l.how_to_apply = "Apply " + id + ".";
+    library->lessons.push_back(std::move(l));
+  };
+  add("drawer-pull", lessons::LessonKind::strategy, {"drawer", "a", "b", "c", "d"}, lessons::Scope::mechanism);
+  add("lime-rolls", lessons::LessonKind::strategy, {"lime", "rolls", "b", "c", "d"}, lessons::Scope::pick_and_place);
+  add("wrist-aim", lessons::LessonKind::primitive, {"move to", "a", "b", "c", "d"}, lessons::Scope::any);
+  JudgeOptions options;
+  options.lessons = library;
+  options.instruction = "pick up the lime";
+  ScriptedChatServer chat({intervene, R"({"decision":"fixed","note":"done"})"}, 4321);
+  JudgeRig rig(chat.server.url(), options);
+  const Decision d = rig.run(rig.judge.decide(decision_input()));
+  CHECK(d.usage.input_tokens == 4321);  // the server's count of the prompt, lessons included
+  const std::string sent = chat.server.received().at(0).body;
+  CHECK_THAT(sent, Catch::Contains("General lessons learned on other episodes"));
+  CHECK_THAT(sent, Catch::Contains("- [lime-rolls] Title of lime-rolls"));
+  CHECK_THAT(sent, Catch::Contains("- [wrist-aim] Title of wrist-aim"));
+  CHECK(sent.find("drawer-pull") == std::string::npos);  // a mechanism lesson, on a pick-and-place task
+  CHECK_THAT(sent, Catch::Contains("Lessons for this call:"));
+  CHECK_THAT(sent, Catch::Contains("How to apply: Apply lime-rolls."));
+  CHECK(sent.find("Apply wrist-aim.") == std::string::npos);  // unmatched, and only a repair brings it unmatched
+  SegmentReport report;
+  report.stop = StopReason::plan_complete;
+  report.log.push_back("1 lift arm 0: moved 0.050 m");
+  ReviewInput review;
+  review.report = &report;
+  review.episode.instruction = "pick up the lime";
+  review.checkpoint.images.push_back(NamedImage{"left", decision_input().window.chunks[0]->frames[0].images[0].image});
+  rig.run(rig.judge.review(review));
+  const std::string reviewed = chat.server.received().at(1).body;
+  CHECK_THAT(reviewed, Catch::Contains("Apply wrist-aim."));
+
+  JudgeOptions none;
+  ScriptedChatServer plain({intervene});
+  JudgeRig bare(plain.server.url(), none);
+  bare.run(bare.judge.decide(decision_input()));
+  CHECK(plain.server.received().at(0).body.find("Lessons") == std::string::npos);
+}
+
 TEST_CASE("the same judge over the Responses API continues the conversation server-side", "[vlm][judge]") {
   auto served = std::make_shared<std::atomic<int>>(0);
   LoopbackServer server([served](const ServerRequest&) {

@@ -9,28 +9,29 @@
 namespace spotter::eval {
 
 enum class Arm {
-  alone_1x,          // the policy alone at 1.0x the step limit
-  alone,             // the policy alone at the config's budget factor
-  spotter,           // Spotter with the config's preset
-  spotter_short,     // ... with the short context (3 telemetry rows, 3 turns, one flag suffices, 3 interventions)
-  spotter_full,      // ... with the full context
-  spotter_one_shot,  // ... with the full context and one example episode
-  no_screener,       // Spotter without the screener: the judge examines every window
-  sync,              // Spotter with K = W: every check blocks the policy (a measured run, not an estimate)
-  screener_retry,    // the screener's flag triggers a fixed retry (retreat to the pre-grasp pose, open, hand back)
-  oracle_retry,      // PRIVILEGED: the simulator's state detects the failure; the same fixed retry
-  vlm_led,           // in the manner of Harness VLA: the judge plans every round and execution blocks on it
+  alone_1x,            // the policy alone at 1.0x the step limit
+  alone,               // the policy alone at the config's budget factor
+  spotter,             // Spotter with the config's preset
+  spotter_short,       // ... with the short context (3 telemetry rows, 3 turns, one flag suffices, 3 interventions)
+  spotter_full,        // ... with the full context
+  spotter_one_shot,    // ... with the full context and one example episode
+  no_screener,         // Spotter without the screener: the judge examines every window
+  sync,                // Spotter with K = W: every check blocks the policy (a measured run, not an estimate)
+  screener_retry,      // the screener's flag triggers a fixed retry (retreat to the pre-grasp pose, open, hand back)
+  oracle_retry,        // PRIVILEGED: the simulator's state detects the failure; the same fixed retry
+  vlm_led,             // in the manner of Harness VLA: the judge plans every round and execution blocks on it
+  spotter_no_lessons,  // Spotter with the config's preset, its judge without the lessons library
 };
 
 }  // namespace spotter::eval
 
 template <>
 struct spotter::enum_names<spotter::eval::Arm> {
-  static constexpr std::array<std::string_view, 11> names{
+  static constexpr std::array<std::string_view, 12> names{
       "alone-1.0x",  "alone", "spotter",        "spotter-short", "spotter-full", "spotter-1shot",
-      "no-screener", "sync",  "screener-retry", "oracle-retry",  "vlm-led"};
+      "no-screener", "sync",  "screener-retry", "oracle-retry",  "vlm-led",      "spotter-no-lessons"};
 };
-static_assert(spotter::names_every_enumerator(spotter::eval::Arm::vlm_led));
+static_assert(spotter::names_every_enumerator(spotter::eval::Arm::spotter_no_lessons));
 
 namespace spotter::eval {
 
@@ -39,7 +40,7 @@ using spotter::to_string;
 
 /// One line per arm, for the README and `spotter run --help`.
 constexpr std::string_view describe(Arm arm) noexcept {
-  constexpr std::array<std::string_view, 11> lines{
+  constexpr std::array<std::string_view, 12> lines{
       "the policy alone, at 1.0x the task's step limit",
       "the policy alone, at the config's budget factor (1.8x)",
       "Spotter: the policy leads, the screener and judge supervise it with the config's preset",
@@ -51,6 +52,7 @@ constexpr std::string_view describe(Arm arm) noexcept {
       "no judge: a screener flag triggers a fixed retry (retreat to the pre-grasp pose, open, hand back)",
       "PRIVILEGED: the simulator's state detects the failure, then the same fixed retry",
       "VLM-led (Harness VLA style): the judge is consulted on every window and execution blocks on it",
+      "Spotter with the config's preset, its judge without the lessons library (supervisor.lessons)",
   };
   return lines[static_cast<std::size_t>(arm)];
 }

@@ -130,10 +130,13 @@ struct SupervisorRequest {
   std::uint64_t env_seed = 0;
   std::string session;  // routes a judge's conversation to one replica
   ContextLimits context;
-  MontageLayout layout;                          // the montage a VLM reads on this world
-  std::vector<CameraInfo> cameras;               // what a VLM judge is told it sees
-  std::optional<Eigen::AlignedBox3d> workspace;  // where repairs may move [m]; none: not checked
-  Trace& trace;                                  // VLM servers' HTTP attempts go here
+  MontageLayout layout;                             // the montage a VLM reads on this world
+  std::vector<CameraInfo> cameras;                  // what a VLM judge is told it sees
+  std::optional<Eigen::AlignedBox3d> workspace;     // where repairs may move [m]; none: not checked
+  Trace& trace;                                     // VLM servers' HTTP attempts go here
+  std::string instruction;                          // the episode's (a VLM judge's briefing lists its lessons' titles)
+  std::shared_ptr<const lessons::Library> lessons;  // the judge's general lessons (none: no lessons)
+  std::vector<std::string> choices;                 // supervisor.choices
 };
 
 /// supervisor.kind: heuristic (the no-network screener and judge, any clock); vlm with supervisor.api chat or

@@ -5,6 +5,7 @@
 // and the key ("configs/x.toml:12: supervisor.api must be "chat" or "responses""). Flags of `spotter run`
 // override the file. Compiled in spotter::eval (toml++ stays out of users' headers).
 #include <cstdint>
+#include <memory>
 #include <optional>
 #include <string>
 #include <vector>
@@ -13,6 +14,7 @@
 #include "spotter/core/error.hpp"
 #include "spotter/eval/arms.hpp"
 #include "spotter/eval/kinds.hpp"
+#include "spotter/lessons/lesson.hpp"
 #include "spotter/runtime/episode_config.hpp"
 
 namespace spotter::eval {
@@ -82,6 +84,12 @@ struct VlmSettings {
 struct SupervisorSettings {
   SupervisorKind kind = SupervisorKind::heuristic;  // "heuristic" (no network) or "vlm"
   VlmSettings vlm;
+  std::string lessons;  // a directory of general lessons for the judge ("" none); read once, frozen for the run
+  // The library, read by load_config (parse_config leaves it empty); its digest is part of the config's hash.
+  std::shared_ptr<const lessons::Library> library;
+  // The no-network judge's choices set whatever the lessons say (JudgeChoices' names, "!NAME" off): the
+  // learning mode's trials, or an experiment.
+  std::vector<std::string> choices;
 };
 
 struct EpisodeSettings {

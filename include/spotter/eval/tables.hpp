@@ -97,8 +97,10 @@ struct Tables {
 };
 
 /// The tables; traces are read for the detector, the taxonomy and the agreement checks where a line names one.
+/// The paired comparisons are against `reference` (default: the policy alone), when the lines hold that arm.
 Tables make_tables(std::vector<LocatedLine> lines, const FamilyOf& family,
-                   const std::vector<std::string>& family_order = {}, std::uint64_t seed = 12345);
+                   const std::vector<std::string>& family_order = {}, std::uint64_t seed = 12345,
+                   std::optional<Arm> reference = std::nullopt);
 
 /// One table as a title, a header and rows of cells (the first column left-aligned, the others numbers).
 struct TableGrid {

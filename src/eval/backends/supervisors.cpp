@@ -18,6 +18,10 @@ namespace {
 
 class HeuristicSupervisor final : public SupervisorBackend {
  public:
+  explicit HeuristicSupervisor(const SupervisorRequest& r) {
+    judge_.library = r.lessons;
+    judge_.trial_choices = r.choices;
+  }
   AnyScreener& screener() override { return screener_ref_; }
   AnyJudge& judge() override { return judge_ref_; }
 
@@ -82,6 +86,8 @@ class VlmParts {
     o.layout = r.layout;
     o.rules.cameras = r.cameras;
     o.rules.workspace = r.workspace;
+    o.lessons = r.lessons;
+    o.instruction = r.instruction;
     return o;
   }
   vlm::ChatClient<Clock> judge_chat_, screener_chat_;
@@ -143,7 +149,7 @@ result<std::unique_ptr<SupervisorBackend>> make_supervisor(const SupervisorSetti
                                                            const SupervisorRequest& request, const Services& services) {
   switch (settings.kind) {
     case SupervisorKind::heuristic:
-      return std::unique_ptr<SupervisorBackend>(std::make_unique<HeuristicSupervisor>());
+      return std::unique_ptr<SupervisorBackend>(std::make_unique<HeuristicSupervisor>(request));
     case SupervisorKind::vlm:
       if constexpr (std::is_same_v<Clock, RealClock>) {
         if (services.http == nullptr || services.encoder == nullptr || services.replicas == nullptr)

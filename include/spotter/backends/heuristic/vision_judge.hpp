@@ -5,11 +5,14 @@
 
 #include <algorithm>
 #include <cmath>
+#include <memory>
 #include <optional>
 #include <string>
 #include <vector>
 
 #include "spotter/backends/heuristic/evidence.hpp"
+#include "spotter/backends/heuristic/judge_choices.hpp"
+#include "spotter/lessons/retrieval.hpp"
 
 namespace spotter::heuristic {
 
@@ -36,6 +39,9 @@ class VisionJudge {
   double min_pull_m = 0.10;  // a drawer opens at least this far: letting go of its handle sooner is stopping short
   int recent_chunks = 4;     // telemetry before the window that still counts as evidence
   double turn_rad = 0.3;     // the other kind of grasp: the fingers turned by this much (under the 0.35 rad cap)
+  // General lessons, retrieved for each call like a VLM judge's; the choices of those retrieved apply.
+  std::shared_ptr<const lessons::Library> library;
+  std::vector<std::string> trial_choices;  // the learning mode's trial: set whatever is retrieved (after it)
 
   task<result<Decision>> decide(const JudgeInput& in) {
     Decision d;
@@ -45,6 +51,7 @@ class VisionJudge {
                                 *d.expectation_check == ExpectationOutcome::held ? "it is held" : "the hand is empty");
       co_return d;
     }
+    choose(in);
     const auto targets = arm_targets(in.episode.instruction);
     // The evidence, arm by arm (arm 0 first), most specific first: (an object) a held object of another colour
     // (seen by that arm's wrist camera), a drop short of the place; a grasp that closed on nothing.
@@ -92,12 +99,18 @@ class VisionJudge {
     // table's front half best). After a failed expectation it tries another kind: the grasp turned about the
     // approach axis (a new angle of the fingers, not a new offset).
     // When the left camera does not see it (the other hand in front of it), the right one.
-    const bool other_kind = !in.failed_repair_kind.empty();
-    std::string camera = "left";
-    auto pixel = find_latest(in.window, camera, target->colour);
+    const bool failed_before = !in.failed_repair_kind.empty();
+    if (failed_before && choices_.give_up_after_failure) {
+      d.verdict = Verdict::giveup;
+      d.diagnosis = what + "; a repair of this kind failed already, and I do not try another" + lessons_note();
+      co_return d;
+    }
+    const bool other_kind = failed_before != choices_.turn_wrist_first;
+    std::string camera = choices_.right_camera_first ? "right" : "left";
+    auto pixel = find_latest(in.window, camera, target->colour, !choices_.aim_at_centre);
     if (!pixel) {
-      camera = "right";
-      pixel = find_latest(in.window, camera, target->colour);
+      camera = camera == "left" ? "right" : "left";
+      pixel = find_latest(in.window, camera, target->colour, !choices_.aim_at_centre);
     }
     if (!pixel) {
       d.verdict = Verdict::giveup;
@@ -106,8 +119,8 @@ class VisionJudge {
       co_return d;
     }
     d.verdict = Verdict::intervene;
-    d.diagnosis = fmt::format("{}; the {} region is at pixel ({}, {}) of the {} camera", what, target->colour.word,
-                              pixel->first, pixel->second, camera);
+    d.diagnosis = fmt::format("{}; the {} region is at pixel ({}, {}) of the {} camera{}", what, target->colour.word,
+                              pixel->first, pixel->second, camera, lessons_note());
     d.expectation = target->handle ? fmt::format("the gripper holds the {} handle (aperture above {:.0f} mm)",
                                                  target->colour.word, handle_held_mm)
                                    : fmt::format(
@@ -180,7 +193,8 @@ class VisionJudge {
     stage_ = Stage::grasp;
     r.verdict = ReviewVerdict::continue_repair;
     const Image* wrist = in.checkpoint.image(wrist_camera(arm_));
-    const auto pixel = wrist == nullptr ? std::nullopt : locate(*wrist, target_.colour, false);
+    const auto pixel =
+        wrist == nullptr || !choices_.wrist_camera_aim ? std::nullopt : locate(*wrist, target_.colour, false);
     const double hand_z = report.steps.empty() ? 0.0 : report.steps.back().after_m.z();
     append_grasp(r.next, pixel, hand_z, in.primitives_left);
     r.note += fmt::format(
@@ -194,7 +208,36 @@ class VisionJudge {
   enum class Stage { approach, grasp };
   Stage stage_ = Stage::approach;
   RepairTarget target_{};
-  int arm_ = 0;  // the arm being repaired
+  int arm_ = 0;                       // the arm being repaired
+  JudgeChoices choices_;              // this intervention's, from the lessons retrieved when deciding
+  std::vector<std::string> applied_;  // the ids of the lessons whose choices apply
+
+  // This intervention's choices: those of the lessons retrieved for the call (from the instruction and the
+  // window's evidence in words), then the learning trial's. (Not in the coroutine: g++ 12 miscompiles it there.)
+  void choose(const JudgeInput& in) {
+    choices_ = JudgeChoices{};
+    applied_.clear();
+    lessons::Situation situation;
+    situation.instruction = std::string(in.episode.instruction);
+    situation.evidence = std::string(in.trigger);
+    for (const auto& s : in.screenings) situation.evidence += " " + s.reason;
+    situation.gripper_closed = gripper_closed(in.window, 0);
+    situation.holding = holds_now(in.window, 0);
+    situation.after_intervention = in.episode.interventions_used > 0;
+    // It acts on a lesson that matched the task (a VLM reads every retrieved one and weighs it itself).
+    if (library)
+      for (const auto& r : lessons::retrieve(*library, situation, lessons::CallKind::judging))
+        if (r.task_score > 0 && !r.lesson->choice.empty() && choices_.apply(r.lesson->choice))
+          applied_.push_back(r.lesson->id);
+    for (const auto& c : trial_choices) choices_.apply(c);
+  }
+
+  std::string lessons_note() const {
+    if (applied_.empty()) return "";
+    std::string ids;
+    for (const auto& id : applied_) ids += (ids.empty() ? "" : ", ") + id;
+    return " (lessons: " + ids + ")";
+  }
 
   // A step of the arm being repaired.
   Step on_arm(Primitive op) const {
@@ -401,11 +444,11 @@ class VisionJudge {
     return nullptr;
   }
   /// The colour's aim pixel in the latest frame of a camera in the window, as (row, col).
-  static std::optional<std::pair<int, int>> find_latest(const Window& w, const std::string& camera,
-                                                        const ColourWord& c) {
+  static std::optional<std::pair<int, int>> find_latest(const Window& w, const std::string& camera, const ColourWord& c,
+                                                        bool near_top) {
     const Image* image = latest(w, camera);
     if (image == nullptr) return std::nullopt;
-    return locate(*image, c, true);
+    return locate(*image, c, near_top);
   }
 };
 

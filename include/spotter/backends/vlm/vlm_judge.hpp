@@ -7,6 +7,7 @@
 // and the last judge_turns_kept turns in full, older turns compacted to their text; past restart_tokens prompt
 // tokens the conversation restarts from the briefing and a text recap, and the recap is visible in the next prompt.
 #include <asio/thread_pool.hpp>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -16,6 +17,7 @@
 #include "spotter/backends/vlm/vlm_screener.hpp"
 #include "spotter/concepts.hpp"
 #include "spotter/core/montage.hpp"
+#include "spotter/lessons/retrieval.hpp"
 #include "spotter/primitives/plan_parse.hpp"
 #include "spotter/primitives/plan_schema.hpp"
 #include "spotter/runtime/clock.hpp"
@@ -32,8 +34,11 @@ struct JudgeOptions {
   int max_tokens = 3000;
   ContextLimits context;          // the preset's: telemetry rows, turns kept, restart threshold
   bool structured_output = true;  // send response_format json_schema
-  std::string lessons;            // general lessons retrieved for this task (the lessons issue fills it)
-  std::string session;            // routes the conversation to one replica (e.g. TASK:SEED:EPISODE)
+  // The frozen library of general lessons: its titles go into the briefing (those of the task's family), and the
+  // lessons retrieved for each call into its prompt (at most 5 deciding, 8 reviewing a repair).
+  std::shared_ptr<const lessons::Library> lessons;
+  std::string instruction;  // the episode's, for the briefing's index of lesson titles
+  std::string session;      // routes the conversation to one replica (e.g. TASK:SEED:EPISODE)
   duration decision_deadline = std::chrono::seconds(300);  // one decision or review, retries and re-asks included
 };
 
@@ -61,8 +66,12 @@ inline std::string judge_briefing(const JudgeOptions& o) {
       "\"fixed\" | \"giveup\", \"note\": text, \"plan\": the next segment (with continue)}}. After a repair the "
       "next window is a verification: reply with \"expectation_held\": \"held\" | \"failed\" | \"cannot_tell\" "
       "as well; after a failed expectation try a different KIND of repair, not a new offset. Budgets: at most {} "
-      "primitives per segment and per intervention.\n\n{}",
-      o.rules.max_steps, primitive_interface_text(o.rules));
+      "primitives per segment and per intervention.\n\n{}{}",
+      o.rules.max_steps, primitive_interface_text(o.rules),
+      o.lessons && !o.lessons->lessons.empty()
+          ? "\n\nGeneral lessons learned on other episodes (titles; the relevant ones come with each call):\n" +
+                lessons::title_index(*o.lessons, o.instruction)
+          : std::string());
 }
 
 /// A judge conversation over chat completions: the briefing as the system message, the first turn and the last
@@ -174,7 +183,7 @@ class VlmJudge {
     if (!in.failed_repair_kind.empty())
       text += "A repair of this kind failed; use a different kind: " + in.failed_repair_kind.text() + "\n";
     for (const auto& s : in.screenings) text += fmt::format("Screener: risk {}: {}\n", s.risk, s.reason);
-    if (!options_.lessons.empty()) text += "Lessons:\n" + options_.lessons + "\n";
+    text += lessons_for(decision_situation(in), lessons::CallKind::judging);
     text +=
         fmt::format("Interventions used {} of {}.\n", in.episode.interventions_used, in.episode.interventions_budget);
     text += telemetry_text(in.window, in.episode, options_.context.telemetry_rows);
@@ -202,6 +211,7 @@ class VlmJudge {
     if (in.act_screening)
       text +=
           fmt::format("Screener on the act chunks: risk {}: {}\n", in.act_screening->risk, in.act_screening->reason);
+    text += lessons_for(review_situation(in), lessons::CallKind::repairing);
     // The fresh look: the checkpoint's cameras as a one-column montage at their full resolution, uncropped.
     auto look = std::make_shared<ChunkRecord>();
     Frame frame;
@@ -264,6 +274,35 @@ class VlmJudge {
                                            "\nReply again with the corrected JSON object only."));
     }
     co_return fail(errc::invalid_reply, "the judge's reply was invalid twice; last: " + last_error);
+  }
+
+  // The call in words, for retrieving its lessons.
+  static lessons::Situation decision_situation(const JudgeInput& in) {
+    lessons::Situation situation;
+    situation.instruction = std::string(in.episode.instruction);
+    situation.evidence = std::string(in.trigger);
+    for (const auto& s : in.screenings) situation.evidence += " " + s.reason;
+    if (const ChunkRecord* last = in.window.empty() ? nullptr : in.window.chunks.back().get();
+        last != nullptr && !last->arms.empty()) {
+      situation.gripper_closed = last->arms.front().gripper_command > 0;
+      situation.holding = situation.gripper_closed && last->arms.front().aperture_mm >= default_empty_grasp_mm;
+    }
+    situation.after_intervention = in.episode.interventions_used > 0;
+    return situation;
+  }
+  static lessons::Situation review_situation(const ReviewInput& in) {
+    lessons::Situation situation;
+    situation.instruction = std::string(in.episode.instruction);
+    situation.evidence = std::string(in.diagnosis);
+    if (in.report != nullptr)
+      for (const auto& line : in.report->log) situation.evidence += " " + line;
+    situation.after_intervention = true;
+    return situation;
+  }
+  std::string lessons_for(const lessons::Situation& situation, lessons::CallKind call) const {
+    if (!options_.lessons) return "";
+    const auto selected = lessons::retrieve(*options_.lessons, situation, call);
+    return selected.empty() ? "" : "Lessons for this call:\n" + lessons::lessons_text(selected);
   }
 
   task<result<MontageImage>> montage_url(std::span<const ChunkPtr> chunks, const MontageLayout& layout) {
