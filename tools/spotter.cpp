@@ -35,6 +35,7 @@
 
 #include "spotter/backends/simservice/protocol.hpp"
 #include "spotter/backends/simservice/world_server.hpp"
+#include "spotter/eval/examples.hpp"
 #include "spotter/eval/experiments.hpp"
 #include "spotter/eval/learning.hpp"
 #include "spotter/eval/report.hpp"
@@ -326,6 +327,39 @@ int lessons_validate(const LessonsFlags& flags) {
                 report.library.digest.empty() ? "" : (", digest " + report.library.digest).c_str());
   }
   return code;
+}
+
+struct ExamplesFlags {
+  std::string dir, bank, config, id, by;
+  int per_task = 1;
+};
+
+int examples_list(const ExamplesFlags& flags) {
+  auto bank = eval::load_bank(flags.bank);
+  for (const auto& p : bank.problems) std::fprintf(stderr, "%s\n", p.c_str());
+  std::printf("%-44s %-24s %-15s %-7s %6s %6s  %s\n", "id", "task", "family", "kind", "images", "score", "approved");
+  for (const auto& e : bank.exemplars)
+    std::printf("%-44s %-24s %-15s %-7s %6zu %6.3f  %s\n", e.id.c_str(), e.task.c_str(),
+                std::string(to_string(e.family)).c_str(), std::string(to_string(e.kind)).c_str(), e.images.size(),
+                e.score, e.approved ? ("by " + e.approved_by).c_str() : "no (never served)");
+  return bank.problems.empty() ? exit_ok : exit_failed;
+}
+
+int examples_build(const ExamplesFlags& flags) {
+  eval::EvalConfig config;
+  if (!flags.config.empty()) {
+    auto loaded = eval::load_config(flags.config);
+    if (!loaded) return complain(loaded.error().message, exit_usage);
+    config = std::move(*loaded);
+  }
+  auto built = eval::build_examples(config, flags.dir, flags.bank, flags.per_task);
+  if (!built) return complain(built.error().message, exit_failed);
+  for (const auto& w : built->written) std::printf("written (not approved): %s\n", w.c_str());
+  std::printf(
+      "%zu candidates (the policy alone failed, one repair fixed it), %zu exemplars written; a person reads "
+      "each and runs: spotter examples approve %s ID --by NAME\n",
+      built->candidates, built->written.size(), flags.bank.c_str());
+  return exit_ok;
 }
 
 int run_command(const RunFlags& flags) {
@@ -779,6 +813,25 @@ int main(int argc, char** argv) {
   publish_cmd->add_option("review", lessons_flags.dirs, "the reviewed folder (INBOX/review)")->required()->expected(1);
   publish_cmd->add_option("--library", lessons_flags.library, "the library")->required();
 
+  ExamplesFlags examples;
+  auto* examples_cmd = app.add_subcommand("examples", "The example bank of the 1-shot configuration");
+  examples_cmd->require_subcommand(1);
+  auto* examples_build_cmd = examples_cmd->add_subcommand(
+      "build", "Exemplars from a learning run's results: episodes the policy alone failed and one repair fixed");
+  examples_build_cmd->add_option("results", examples.dir, "a results directory (e.g. out/learn/trials/default)")
+      ->required();
+  examples_build_cmd->add_option("--bank", examples.bank, "the bank's directory")->required();
+  examples_build_cmd->add_option("--config", examples.config, "the config whose run.set learning must not touch");
+  examples_build_cmd->add_option("--per-task", examples.per_task, "exemplars per task (default 1)")
+      ->check(CLI::Range(1, 100));
+  auto* examples_list_cmd = examples_cmd->add_subcommand("list", "The bank's exemplars, approved or not");
+  examples_list_cmd->add_option("bank", examples.bank, "the bank's directory")->required();
+  auto* examples_approve_cmd =
+      examples_cmd->add_subcommand("approve", "Mark an exemplar approved by a person (only those are ever served)");
+  examples_approve_cmd->add_option("bank", examples.bank, "the bank's directory")->required();
+  examples_approve_cmd->add_option("id", examples.id, "the exemplar's folder name")->required();
+  examples_approve_cmd->add_option("--by", examples.by, "who read it")->required();
+
   PlanFlags plan;
   auto* plan_cmd =
       app.add_subcommand("plan", "The primitive language: check a judge reply or plan, print the interface");
@@ -855,6 +908,14 @@ int main(int argc, char** argv) {
   }
   if (*correction_cmd) return correction_command(experiment);
   if (*learn_cmd) return learn_command(learn);
+  if (*examples_build_cmd) return examples_build(examples);
+  if (*examples_list_cmd) return examples_list(examples);
+  if (*examples_approve_cmd) {
+    if (auto approved = eval::approve_example(examples.bank, examples.id, examples.by); !approved)
+      return complain(approved.error().message, exit_failed);
+    std::printf("approved: %s/%s by %s\n", examples.bank.c_str(), examples.id.c_str(), examples.by.c_str());
+    return exit_ok;
+  }
   if (*validate_cmd) return lessons_validate(lessons_flags);
   if (*merge_cmd) {
     auto merged = eval::merge_lessons(lessons_flags.dirs.front(), lessons_flags.library);

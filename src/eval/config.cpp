@@ -10,6 +10,7 @@
 #include "spotter/backends/latency/latency.hpp"
 #include "spotter/codec/fnv1a.hpp"
 #include "spotter/codec/utf8.hpp"
+#include "spotter/eval/examples.hpp"
 #include "spotter/io/read_file.hpp"
 #include "spotter/transport/url.hpp"
 #include "spotter/transport/websocket.hpp"
@@ -315,6 +316,7 @@ result<EvalConfig> parse_config(std::string_view text, const std::string& source
   supervisor.boolean("allow_plain_http_key", c.supervisor.vlm.allow_plain_http_key);
   supervisor.string("lessons", c.supervisor.lessons);
   supervisor.strings("choices", c.supervisor.choices);
+  supervisor.string("examples", c.supervisor.examples);
   for (const auto& choice : c.supervisor.choices)
     if (!heuristic::JudgeChoices::known(choice)) {
       std::string names;
@@ -375,11 +377,21 @@ result<EvalConfig> load_config(const std::string& path) {
   auto text = io::read_text(path, 1u << 20);
   if (!text) return unexpected{text.error()};
   auto config = parse_config(*text, printable_excerpt(path, 300));  // the name every message starts with, escaped
-  if (!config || config->supervisor.lessons.empty()) return config;
-  auto library = lessons::read_library(config->supervisor.lessons);
-  if (!library)
-    return fail(errc::invalid_input, printable_excerpt(path, 300) + ": supervisor.lessons: " + library.error().message);
-  config->supervisor.library = std::make_shared<const lessons::Library>(std::move(*library));
+  if (!config) return config;
+  if (!config->supervisor.lessons.empty()) {
+    auto library = lessons::read_library(config->supervisor.lessons);
+    if (!library)
+      return fail(errc::invalid_input,
+                  printable_excerpt(path, 300) + ": supervisor.lessons: " + library.error().message);
+    config->supervisor.library = std::make_shared<const lessons::Library>(std::move(*library));
+  }
+  if (!config->supervisor.examples.empty()) {
+    auto bank = read_bank(config->supervisor.examples);
+    if (!bank)
+      return fail(errc::invalid_input, printable_excerpt(path, 300) + ": supervisor.examples: " + bank.error().message);
+    config->supervisor.bank = std::make_shared<const std::vector<lessons::Exemplar>>(std::move(bank->exemplars));
+    config->supervisor.bank_digest = bank->digest;
+  }
   return config;
 }
 
@@ -427,12 +439,14 @@ std::string to_toml(const EvalConfig& c) {
       toml_quoted(v.screener_model), toml_quoted(to_string(v.thinking)), toml_quoted(v.reasoning_effort),
       toml_quoted(v.key_env), toml_quoted(v.key_file), v.timeout_s, v.max_images, v.stateless, v.decision_deadline_s,
       v.screening_deadline_s, v.stall_s, v.allow_plain_http_key);
-  if (!c.supervisor.lessons.empty() || !c.supervisor.choices.empty()) {  // (only when set: renders as before)
+  if (!c.supervisor.lessons.empty() || !c.supervisor.choices.empty() || !c.supervisor.examples.empty()) {
+    // (only when set: a config without them renders and hashes as before)
     out.pop_back();
     if (!c.supervisor.lessons.empty()) out += fmt::format("lessons = {}\n", toml_quoted(c.supervisor.lessons));
     std::string choices;
     for (const auto& choice : c.supervisor.choices) choices += (choices.empty() ? "" : ", ") + toml_quoted(choice);
     if (!c.supervisor.choices.empty()) out += "choices = [" + choices + "]\n";
+    if (!c.supervisor.examples.empty()) out += fmt::format("examples = {}\n", toml_quoted(c.supervisor.examples));
     out += "\n";
   }
   out += fmt::format("[episode]\npolicy = {}\ncontext = \"{}\"\nbudget_factor = {}\n",
@@ -483,6 +497,8 @@ EvalConfig hashed_part(const EvalConfig& c) {
   // The lessons by what they say, not where they are: an edited library is another experiment.
   if (!what.supervisor.lessons.empty())
     what.supervisor.lessons = what.supervisor.library ? "digest " + what.supervisor.library->digest : "unread";
+  if (!what.supervisor.examples.empty())
+    what.supervisor.examples = what.supervisor.bank ? "digest " + what.supervisor.bank_digest : "unread";
   return what;
 }
 }  // namespace

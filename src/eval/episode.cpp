@@ -198,6 +198,17 @@ class TraceStream {
 
 /// Keeps what the judge is shown: each decision call's window as the montage a VLM reads, a JPEG beside the trace
 /// (TRACE.judge-N.jpg, N counting the calls: the trace's N-th judge_call), for the report.
+/// The 1-shot example of an episode whose context asks for one: the bank's best approved exemplar for its policy
+/// and task (spotter/lessons/exemplar.hpp says the order); none otherwise.
+std::shared_ptr<const lessons::Exemplar> one_shot_example(const EvalConfig& c, const EpisodeConfig& config,
+                                                          const sim::TaskSpec& spec) {
+  if (!config.context.one_shot_example || !c.supervisor.bank) return nullptr;
+  const lessons::Exemplar* e =
+      lessons::select_exemplar(*c.supervisor.bank, to_string(c.policy.kind), spec.id, spec.instruction);
+  // (aliasing the bank, which outlives the run)
+  return e == nullptr ? nullptr : std::shared_ptr<const lessons::Exemplar>(c.supervisor.bank, e);
+}
+
 class KeepsMontages final : public AnyJudge {
  public:
   /// `prefix`: where the JPEGs go (empty: none); `view`: the video's strip (null: no video).
@@ -346,7 +357,8 @@ task<result<EpisodeRecord>> episode_on(Clock& clock, const EvalConfig& c, const 
                                          .trace = record.trace,
                                          .instruction = spec.instruction,
                                          .lessons = arm == Arm::spotter_no_lessons ? nullptr : c.supervisor.library,
-                                         .choices = c.supervisor.choices};
+                                         .choices = c.supervisor.choices,
+                                         .exemplar = one_shot_example(c, config, spec)};
     if (c.supervisor.kind == SupervisorKind::vlm) supervisor_request.layout = world.vlm_layout();
     auto supervisor = make_supervisor(c.supervisor, clock, supervisor_request, services);
     if (supervisor) {

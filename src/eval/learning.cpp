@@ -195,7 +195,8 @@ result<LearnReport> learn(const EvalConfig& config, const LearnOptions& options)
   std::map<std::string, std::map<std::string, bool>> success;  // trial -> episode -> success
   for (const auto& trial : names) {
     EvalConfig c = config;
-    c.run.arms = {Arm::spotter};
+    // The defaults' trial runs the policy alone too: its results are what `spotter examples build` mines.
+    c.run.arms = trial == "default" ? std::vector<Arm>{Arm::alone, Arm::spotter} : std::vector<Arm>{Arm::spotter};
     c.run.set = options.set;
     c.supervisor.lessons.clear();  // each choice against the bare defaults
     c.supervisor.library.reset();
@@ -215,7 +216,8 @@ result<LearnReport> learn(const EvalConfig& config, const LearnOptions& options)
     }
     auto lines = read_results(ran->results_path);
     if (!lines) return unexpected{lines.error()};
-    for (const auto& line : lines->lines) success[trial][line.id().name()] = line.success;
+    for (const auto& line : lines->lines)
+      if (line.arm == Arm::spotter) success[trial][line.id().name()] = line.success;
   }
   std::map<std::string, std::string> instructions;
   for (const auto& task : sim::builtin_tasks()) instructions[task.id] = task.instruction;

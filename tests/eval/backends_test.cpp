@@ -140,7 +140,8 @@ TEST_CASE("a policy or supervisor that needs a server is refused on the virtual 
                                              .trace = trace,
                                              .instruction = {},
                                              .lessons = nullptr,
-                                             .choices = {}};
+                                             .choices = {},
+                                             .exemplar = nullptr};
   auto supervisor = make_supervisor(v, clock, supervisor_request, none);
   REQUIRE_FALSE(supervisor.has_value());
   CHECK_THAT(supervisor.error().message, Catch::Contains("real time"));

@@ -6,6 +6,7 @@
 #include <fstream>
 
 #include "spotter/eval/config.hpp"
+#include "spotter/eval/examples.hpp"
 #include "spotter/eval/learning.hpp"
 #include "spotter/eval/results.hpp"
 #include "spotter/eval/run.hpp"
@@ -423,5 +424,123 @@ TEST_CASE("lessons: a config names its library and choices, refuses bad ones, an
   auto edited = eval::load_config((dir / "c.toml").string());
   REQUIRE(edited);
   CHECK(eval::config_hash(*edited) != before);  // an edited library is another experiment
+  fs::remove_all(dir);
+}
+
+TEST_CASE("examples: the selection order, approval, and the images dropped in a fixed order", "[lessons]") {
+  const auto exemplar = [](std::string id, std::string task, std::string policy, lessons::TaskFamily family,
+                           lessons::ExemplarKind kind, double score, bool approved) {
+    lessons::Exemplar e;
+    e.id = std::move(id);
+    e.task = std::move(task);
+    e.policy = std::move(policy);
+    e.family = family;
+    e.kind = kind;
+    e.score = score;
+    e.approved = approved;
+    return e;
+  };
+  using lessons::ExemplarKind;
+  using lessons::TaskFamily;
+  std::vector<lessons::Exemplar> bank = {
+      exemplar("a-any", "OpenDrawer", "scripted", TaskFamily::drawer, ExemplarKind::repair, 0.9, true),
+      exemplar("b-family-pass", "PickLimeToPlate", "scripted", TaskFamily::pick_and_place, ExemplarKind::pass, 0.9,
+               true),
+      exemplar("c-family-repair", "PickCubeToPlate", "scripted", TaskFamily::pick_and_place, ExemplarKind::repair, 0.1,
+               true),
+      exemplar("d-task-other-policy", "PickCanToPlate", "openpi", TaskFamily::pick_and_place, ExemplarKind::pass, 0.5,
+               true),
+      exemplar("e-same-unapproved", "PickCanToPlate", "scripted", TaskFamily::pick_and_place, ExemplarKind::repair, 1.0,
+               false),
+  };
+  const std::string can = "pick up the blue can and place it on the white plate";
+  const auto pick = [&](std::string_view policy, std::string_view task, std::string_view instruction) {
+    const lessons::Exemplar* e = lessons::select_exemplar(bank, policy, task, instruction);
+    return e == nullptr ? std::string("none") : e->id;
+  };
+  CHECK(pick("scripted", "PickCanToPlate", can) == "d-task-other-policy");  // the same task; never an unapproved one
+  bank[4].approved = true;
+  CHECK(pick("scripted", "PickCanToPlate", can) == "e-same-unapproved");  // the same policy and task
+  bank[4].approved = false;
+  CHECK(pick("scripted", "PickLimeFromBowlToPlate", "pick the green lime from the bowl") ==
+        "c-family-repair");  // the family, a repair before a better-scored pass
+  CHECK(pick("scripted", "TurnOnStove", "turn on the stove") == "a-any");  // nothing closer: the best of the rest
+  CHECK(lessons::family_of("open the drawer by its yellow handle") == TaskFamily::drawer);
+  CHECK(lessons::family_of("close the cabinet door") == TaskFamily::door);
+  CHECK(lessons::family_of("turn on the sink faucet") == TaskFamily::control);
+  for (auto& e : bank) e.approved = false;
+  CHECK(pick("scripted", "PickCanToPlate", can) == "none");
+
+  lessons::Exemplar many;
+  for (int i = 0; i < 14; ++i) many.images.push_back({fmt::format("{:02}.jpg", i), "", {}});
+  const auto kept = lessons::exemplar_images(many, 3);
+  REQUIRE(kept.size() == 3);
+  CHECK(kept.back()->file == "02.jpg");
+  CHECK(lessons::exemplar_images(many, 100).size() == 12);
+}
+
+TEST_CASE("examples: built from a learning run, validated, approved; evaluation scenes refused", "[lessons][eval]") {
+  const fs::path dir = test::fresh_temp_dir("lessons", "examples");
+  write(dir / "set.txt", "# purpose: learning\nOpenDrawer:195:0\n");
+  eval::EvalConfig config;
+  config.run.arms = {eval::Arm::alone, eval::Arm::spotter};
+  config.run.out = (dir / "run").string();
+  auto set = eval::load_set(config, (dir / "set.txt").string());
+  REQUIRE(set);
+  eval::RunOptions run;
+  auto report = eval::run_evaluation(config, *set, run);
+  REQUIRE(report);
+  REQUIRE_FALSE(report->failure);
+  const fs::path bank = dir / "bank";
+  auto built = eval::build_examples(config, (dir / "run").string(), bank.string());
+  REQUIRE(built);
+  CHECK(built->candidates == 1);  // the policy alone fails it, one repair fixes it
+  REQUIRE(built->written.size() == 1);
+  const fs::path folder = built->written[0];
+  CHECK(folder.filename() == "opendrawer-195-0-spotter");
+  auto e = eval::read_exemplar(folder);
+  REQUIRE(e);
+  CHECK_FALSE(e->approved);
+  CHECK(e->family == lessons::TaskFamily::drawer);
+  REQUIRE_FALSE(e->images.empty());
+  CHECK(e->images[0].bytes.size() > 100);  // the montage the judge was shown, a JPEG
+  CHECK(e->images[0].bytes[0] == 0xff);
+  CHECK_THAT(e->narrative, Catch::Contains("missed handle: the fingers closed on nothing"));
+  CHECK_THAT(e->telemetry, Catch::Contains("verdict"));
+  CHECK_FALSE(eval::approve_example(bank.string(), e->id, ""));
+  REQUIRE(eval::approve_example(bank.string(), e->id, "A. Reviewer"));
+  auto approved = eval::read_bank(bank);
+  REQUIRE(approved);
+  REQUIRE(approved->exemplars.size() == 1);
+  CHECK(approved->exemplars[0].approved_by == "A. Reviewer");
+  CHECK(approved->digest.size() == 16);
+
+  // Broken folders are named with the file, line and field.
+  const std::string text = *io::read_text((folder / "exemplar.md").string(), 1 << 20);
+  write(folder / "exemplar.md", replaced(text, "approved_by = \"A. Reviewer\"", "approved_by = \"\""));
+  auto unsigned_approval = eval::read_exemplar(folder);
+  REQUIRE_FALSE(unsigned_approval);
+  CHECK_THAT(unsigned_approval.error().message,
+             Catch::Contains("exemplar.md:10: approved_by: an approved exemplar names the person who approved it"));
+  write(folder / "exemplar.md", replaced(text, "01-judge-1.jpg\"", "99.jpg\""));
+  auto missing = eval::read_exemplar(folder);
+  REQUIRE_FALSE(missing);
+  CHECK_THAT(missing.error().message, Catch::Contains("exemplar.md:13: images: 99.jpg is missing"));
+  write(folder / "exemplar.md", replaced(text, "id = \"opendrawer-195-0-spotter\"", "id = \"other\""));
+  CHECK_FALSE(eval::read_exemplar(folder));
+
+  // A results directory of evaluation episodes is refused.
+  eval::ResultLine alone, spotter;
+  alone.task = spotter.task = "PickCubeToPlate";
+  alone.seed = spotter.seed = 500;
+  alone.arm = eval::Arm::alone;
+  spotter.success = true;
+  spotter.interventions = 1;
+  spotter.trace = "traces/x.jsonl";
+  write(dir / "evaluation" / "results.jsonl", eval::to_json(alone) + "\n" + eval::to_json(spotter) + "\n");
+  auto refused = eval::build_examples(config, (dir / "evaluation").string(), bank.string());
+  REQUIRE_FALSE(refused);
+  CHECK_THAT(refused.error().message,
+             Catch::Contains("PickCubeToPlate:500:0 has the scene of the evaluation episode PickCubeToPlate:500:0"));
   fs::remove_all(dir);
 }

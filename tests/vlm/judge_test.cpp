@@ -229,6 +229,41 @@ TEST_CASE("lessons: titles in the briefing, the retrieved ones in each prompt, c
   CHECK(plain.server.received().at(0).body.find("Lessons") == std::string::npos);
 }
 
+TEST_CASE("1-shot: the example episode opens the first window's turn, its images within the per-prompt limit",
+          "[vlm][judge]") {
+  auto exemplar = std::make_shared<lessons::Exemplar>();
+  exemplar->id = "pickcubetoplate-195-10-spotter";
+  exemplar->episode = "PickCubeToPlate:195:10";
+  exemplar->narrative = "Task: pick up the red cube. The judge regrasped it.";
+  exemplar->telemetry = "  3.20 s  verdict  chunks 1-4  intervene: missed grasp\n";
+  for (int i = 1; i <= 3; ++i)
+    exemplar->images.push_back({fmt::format("0{}.jpg", i), fmt::format("caption {}", i), {0xff, 0xd8, 0xff}});
+  JudgeOptions options;
+  options.exemplar = exemplar;
+  options.exemplar_images = 2;  // a server that takes 3 per prompt, less the window's montage
+  const std::string ok = R"({"verdict":"ok","diagnosis":"fine"})";
+  ScriptedChatServer chat({ok, ok}, 2500);
+  JudgeRig rig(chat.server.url(), options);
+  const Decision first = rig.run(rig.judge.decide(decision_input()));
+  CHECK(first.usage.input_tokens == 2500);  // the server's count, the example included
+  rig.run(rig.judge.decide(decision_input()));
+  const std::string sent = chat.server.received().at(0).body;
+  const auto count = [](const std::string& body, std::string_view what) {
+    int n = 0;
+    for (auto at = body.find(what); at != std::string::npos; at = body.find(what, at + 1)) ++n;
+    return n;
+  };
+  CHECK_THAT(sent, Catch::Contains("AN EXAMPLE EPISODE from the learning runs (PickCubeToPlate:195:10, repair)"));
+  CHECK_THAT(sent, Catch::Contains("intervene: missed grasp"));  // its telemetry
+  CHECK(count(sent, "data:image/jpeg;base64,") == 3);            // two of the example's and the window's montage
+  CHECK_THAT(sent, Catch::Contains("Example image: caption 2"));
+  CHECK(sent.find("caption 3") == std::string::npos);  // the last ones are dropped first
+  CHECK(sent.find("END OF THE EXAMPLE") < sent.find("DECISION."));
+  // Once per conversation: the second call carries the first turn (kept in full) but sends no second copy.
+  const std::string second = chat.server.received().at(1).body;
+  CHECK(count(second, "AN EXAMPLE EPISODE") == 1);
+}
+
 TEST_CASE("the same judge over the Responses API continues the conversation server-side", "[vlm][judge]") {
   auto served = std::make_shared<std::atomic<int>>(0);
   LoopbackServer server([served](const ServerRequest&) {

@@ -137,6 +137,7 @@ struct SupervisorRequest {
   std::string instruction;                          // the episode's (a VLM judge's briefing lists its lessons' titles)
   std::shared_ptr<const lessons::Library> lessons;  // the judge's general lessons (none: no lessons)
   std::vector<std::string> choices;                 // supervisor.choices
+  std::shared_ptr<const lessons::Exemplar> exemplar;  // the 1-shot example for this episode (none: zero-shot)
 };
 
 /// supervisor.kind: heuristic (the no-network screener and judge, any clock); vlm with supervisor.api chat or

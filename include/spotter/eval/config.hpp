@@ -14,6 +14,7 @@
 #include "spotter/core/error.hpp"
 #include "spotter/eval/arms.hpp"
 #include "spotter/eval/kinds.hpp"
+#include "spotter/lessons/exemplar.hpp"
 #include "spotter/lessons/lesson.hpp"
 #include "spotter/runtime/episode_config.hpp"
 
@@ -90,6 +91,9 @@ struct SupervisorSettings {
   // The no-network judge's choices set whatever the lessons say (JudgeChoices' names, "!NAME" off): the
   // learning mode's trials, or an experiment.
   std::vector<std::string> choices;
+  std::string examples;  // the example bank for the 1-shot arm and preset ("" none); read once, frozen
+  std::shared_ptr<const std::vector<lessons::Exemplar>> bank;  // read by load_config; its digest is hashed
+  std::string bank_digest;
 };
 
 struct EpisodeSettings {

@@ -88,6 +88,8 @@ class VlmParts {
     o.rules.workspace = r.workspace;
     o.lessons = r.lessons;
     o.instruction = r.instruction;
+    o.exemplar = r.exemplar;
+    o.exemplar_images = std::min(lessons::max_exemplar_images, v.max_images - 1);  // the window's montage too
     return o;
   }
   vlm::ChatClient<Clock> judge_chat_, screener_chat_;

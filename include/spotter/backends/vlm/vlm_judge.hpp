@@ -15,8 +15,10 @@
 #include "spotter/backends/vlm/image_encoding.hpp"
 #include "spotter/backends/vlm/responses.hpp"
 #include "spotter/backends/vlm/vlm_screener.hpp"
+#include "spotter/codec/base64.hpp"
 #include "spotter/concepts.hpp"
 #include "spotter/core/montage.hpp"
+#include "spotter/lessons/exemplar.hpp"
 #include "spotter/lessons/retrieval.hpp"
 #include "spotter/primitives/plan_parse.hpp"
 #include "spotter/primitives/plan_schema.hpp"
@@ -38,7 +40,11 @@ struct JudgeOptions {
   // lessons retrieved for each call into its prompt (at most 5 deciding, 8 reviewing a repair).
   std::shared_ptr<const lessons::Library> lessons;
   std::string instruction;  // the episode's, for the briefing's index of lesson titles
-  std::string session;      // routes the conversation to one replica (e.g. TASK:SEED:EPISODE)
+  // The 1-shot example episode (ContextLimits::one_shot_example): its narrative, telemetry and at most
+  // exemplar_images images open the first window's turn, and the first after a restart.
+  std::shared_ptr<const lessons::Exemplar> exemplar;
+  int exemplar_images = lessons::max_exemplar_images;  // the server's images per prompt less the window's montage
+  std::string session;  // routes the conversation to one replica (e.g. TASK:SEED:EPISODE)
   duration decision_deadline = std::chrono::seconds(300);  // one decision or review, retries and re-asks included
 };
 
@@ -256,11 +262,13 @@ class VlmJudge {
     std::vector<ContentPart> parts;
     parts.push_back(ContentPart::of_text(std::move(text)));
     if (!image_url.empty()) parts.push_back(ContentPart::of_image(std::move(image_url)));
+    const bool with_example = window && add_exemplar(parts);
     Usage usage;
     std::string last_error;
     for (int attempt = 0; attempt < 2; ++attempt) {
       auto reply = co_await conversation_.turn(std::move(parts), schema, recap_, turn_options);
       if (!reply) co_return unexpected{reply.error()};
+      if (with_example && attempt == 0) exemplar_sent_at_restart_ = conversation_.restarts();  // (after its restart)
       usage += reply->usage;
       auto parsed = parse(reply->text);
       if (parsed) {
@@ -274,6 +282,24 @@ class VlmJudge {
                                            "\nReply again with the corrected JSON object only."));
     }
     co_return fail(errc::invalid_reply, "the judge's reply was invalid twice; last: " + last_error);
+  }
+
+  // The example episode in front of a window's parts, once per conversation (again after a restart).
+  bool add_exemplar(std::vector<ContentPart>& parts) const {
+    if (!options_.exemplar || exemplar_sent_at_restart_ == conversation_.restarts()) return false;
+    const lessons::Exemplar& e = *options_.exemplar;
+    std::vector<ContentPart> example;
+    example.push_back(ContentPart::of_text(fmt::format(
+        "AN EXAMPLE EPISODE from the learning runs ({}, {}), for how a repair looks; the episode you supervise comes "
+        "after it.\n{}\nTelemetry of the example:\n{}",
+        e.episode, to_string(e.kind), e.narrative, e.telemetry)));
+    for (const lessons::ExemplarImage* image : lessons::exemplar_images(e, options_.exemplar_images)) {
+      example.push_back(ContentPart::of_text("Example image: " + image->caption));
+      example.push_back(ContentPart::of_image("data:image/jpeg;base64," + base64(image->bytes)));
+    }
+    example.push_back(ContentPart::of_text("END OF THE EXAMPLE. Now the episode you supervise:"));
+    parts.insert(parts.begin(), std::make_move_iterator(example.begin()), std::make_move_iterator(example.end()));
+    return true;
   }
 
   // The call in words, for retrieving its lessons.
@@ -313,7 +339,8 @@ class VlmJudge {
   Clock& clock_;
   asio::thread_pool& pool_;
   JudgeOptions options_;
-  std::string recap_;  // one line per call, for restarts
+  std::string recap_;                  // one line per call, for restarts
+  int exemplar_sent_at_restart_ = -1;  // the conversation's restart count when the example was last sent
 };
 
 static_assert(Judge<VlmJudge<RealClock, ChatConversation<RealClock>>> &&

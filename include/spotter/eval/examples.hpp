@@ -1,0 +1,43 @@
+#pragma once
+// The example bank on disk: reading and validating exemplar folders, building them from a learning run's results
+// (`spotter examples build`), and a person's approval (`spotter examples approve`). The format and the selection
+// are in spotter/lessons/exemplar.hpp.
+#include <filesystem>
+#include <string>
+#include <vector>
+
+#include "spotter/core/error.hpp"
+#include "spotter/eval/config.hpp"
+#include "spotter/lessons/exemplar.hpp"
+
+namespace spotter::eval {
+
+/// One exemplar folder; errors read "FOLDER/exemplar.md:LINE: FIELD: what is wrong" (an image file named by the
+/// front matter that is missing, or more than 12 of them, are errors too).
+result<lessons::Exemplar> read_exemplar(const std::filesystem::path& folder);
+/// The text of exemplar.md; read_exemplar of a folder holding it and its images gives the exemplar back.
+std::string format_exemplar(const lessons::Exemplar& exemplar);
+
+struct BankReport {
+  std::vector<lessons::Exemplar> exemplars;  // by id
+  std::vector<std::string> problems;
+  std::string digest;  // of every file's bytes ("" for an empty bank)
+};
+/// Every subfolder of `dir` holding an exemplar.md.
+BankReport load_bank(const std::filesystem::path& dir);
+/// load_bank, failing with every problem listed.
+result<BankReport> read_bank(const std::filesystem::path& dir);
+
+struct BuildReport {
+  std::size_t candidates = 0;        // episodes the policy alone failed and one repair fixed
+  std::vector<std::string> written;  // exemplar folders (unapproved)
+};
+/// Builds exemplars from a results directory of the policy alone and a Spotter arm on learning episodes: those the
+/// policy alone failed and exactly one repair fixed, scored for being short and clear, the best `per_task` of each
+/// task. Refuses a line whose scene is an evaluation episode's (the built-in evaluation set and `config.run.set`).
+result<BuildReport> build_examples(const EvalConfig& config, const std::string& results_dir, const std::string& bank,
+                                   int per_task = 1);
+/// Marks an exemplar approved by `by` (a person's name).
+result<void> approve_example(const std::string& bank, const std::string& id, const std::string& by);
+
+}  // namespace spotter::eval
