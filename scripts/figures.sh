@@ -18,7 +18,7 @@
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 figures="$root/docs/figures"
-all=(tabletop tabletop-per-task tabletop-tables tabletop-detector report-open correction correction-8cm ranking tabletop-paper-time tabletop-overlap tabletop-32 tabletop-32-per-task perception repairs eval-lanes
+all=(tabletop tabletop-per-task tabletop-tables tabletop-detector report-open correction correction-8cm ranking learn tabletop-lessons tabletop-lessons-paired tabletop-paper-time tabletop-overlap tabletop-32 tabletop-32-per-task perception repairs eval-lanes
   schedule bench-handoffs bench-episode-overhead bench-dispatch policy-codec policy-server-episode simservice-bench
   serve-world-hostile serve-world-rss remote-quick)
 
@@ -121,6 +121,17 @@ figure() {  # $1: name
     ranking)
       echo '$ spotter experiment ranking --config configs/tabletop.toml --out out/ranking'
       "$spotter" experiment ranking --config "$root/configs/tabletop.toml" --out out/ranking ;;
+    learn)
+      echo '$ spotter learn --config configs/tabletop.toml --out out/learn --quiet'
+      "$spotter" learn --config "$root/configs/tabletop.toml" --out out/learn --quiet ;;
+    tabletop-lessons)
+      [[ -e lessons ]] || ln -s "$root/lessons" lessons  # the config names lessons/tabletop, from the checkout's root
+      echo '$ spotter run --config configs/tabletop-lessons.toml'
+      "$spotter" run --config "$root/configs/tabletop-lessons.toml" 2>/dev/null ;;
+    tabletop-lessons-paired)
+      [[ -f out/tabletop-lessons/results.jsonl ]] || figure tabletop-lessons >/dev/null
+      echo '$ spotter tables out/tabletop-lessons --reference spotter-no-lessons   # the paired table'
+      "$spotter" tables out/tabletop-lessons --reference spotter-no-lessons | sed -n '/^Against spotter-no-lessons/,/^$/p' ;;
     report-open)
       [[ -f out/tabletop/results.jsonl ]] || figure tabletop >/dev/null
       echo '$ bench/report_open.py --spotter build/tools/spotter --run out/tabletop --episodes 1200'

@@ -331,6 +331,7 @@ int lessons_validate(const LessonsFlags& flags) {
 
 struct ExamplesFlags {
   std::string dir, bank, config, id, by;
+  std::vector<std::string> evaluation_sets;
   int per_task = 1;
 };
 
@@ -352,9 +353,10 @@ int examples_build(const ExamplesFlags& flags) {
     if (!loaded) return complain(loaded.error().message, exit_usage);
     config = std::move(*loaded);
   }
-  auto built = eval::build_examples(config, flags.dir, flags.bank, flags.per_task);
+  auto built = eval::build_examples(config, flags.dir, flags.bank, flags.per_task, flags.evaluation_sets);
   if (!built) return complain(built.error().message, exit_failed);
   for (const auto& w : built->written) std::printf("written (not approved): %s\n", w.c_str());
+  for (const auto& k : built->kept) std::printf("kept (already approved): %s\n", k.c_str());
   std::printf(
       "%zu candidates (the policy alone failed, one repair fixed it), %zu exemplars written; a person reads "
       "each and runs: spotter examples approve %s ID --by NAME\n",
@@ -822,6 +824,8 @@ int main(int argc, char** argv) {
       ->required();
   examples_build_cmd->add_option("--bank", examples.bank, "the bank's directory")->required();
   examples_build_cmd->add_option("--config", examples.config, "the config whose run.set learning must not touch");
+  examples_build_cmd->add_option("--evaluation-set", examples.evaluation_sets,
+                                 "another set whose scenes an exemplar must not come from (repeatable)");
   examples_build_cmd->add_option("--per-task", examples.per_task, "exemplars per task (default 1)")
       ->check(CLI::Range(1, 100));
   auto* examples_list_cmd = examples_cmd->add_subcommand("list", "The bank's exemplars, approved or not");

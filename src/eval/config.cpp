@@ -14,6 +14,7 @@
 #include "spotter/io/read_file.hpp"
 #include "spotter/transport/url.hpp"
 #include "spotter/transport/websocket.hpp"
+#include "toml_text.hpp"
 
 namespace spotter::eval {
 namespace {
@@ -200,21 +201,7 @@ std::string join(const std::vector<std::string>& lines) {
   return out;
 }
 
-/// A TOML basic string: control characters (a terminal's escape sequences among them) as \uXXXX, so that printing
-/// a config never writes them raw and the text reads back as the same value.
-std::string toml_quoted(std::string_view s) {
-  std::string out = "\"";
-  for (char c : s) {
-    const auto b = static_cast<unsigned char>(c);
-    if (c == '"' || c == '\\')
-      out += fmt::format("\\{}", c);
-    else if (b < 0x20 || b == 0x7f)
-      out += fmt::format("\\u{:04X}", b);
-    else
-      out += c;
-  }
-  return out + "\"";
-}
+using detail::toml_quoted;
 
 }  // namespace
 

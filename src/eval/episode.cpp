@@ -196,8 +196,6 @@ class TraceStream {
   std::vector<std::size_t> open_;  // spans still running
 };
 
-/// Keeps what the judge is shown: each decision call's window as the montage a VLM reads, a JPEG beside the trace
-/// (TRACE.judge-N.jpg, N counting the calls: the trace's N-th judge_call), for the report.
 /// The 1-shot example of an episode whose context asks for one: the bank's best approved exemplar for its policy
 /// and task (spotter/lessons/exemplar.hpp says the order); none otherwise.
 std::shared_ptr<const lessons::Exemplar> one_shot_example(const EvalConfig& c, const EpisodeConfig& config,
@@ -209,6 +207,8 @@ std::shared_ptr<const lessons::Exemplar> one_shot_example(const EvalConfig& c, c
   return e == nullptr ? nullptr : std::shared_ptr<const lessons::Exemplar>(c.supervisor.bank, e);
 }
 
+/// Keeps what the judge is shown: each decision call's window as the montage a VLM reads, a JPEG beside the trace
+/// (TRACE.judge-N.jpg, N counting the calls: the trace's N-th judge_call), for the report.
 class KeepsMontages final : public AnyJudge {
  public:
   /// `prefix`: where the JPEGs go (empty: none); `view`: the video's strip (null: no video).

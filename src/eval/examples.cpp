@@ -13,42 +13,21 @@
 
 #include "spotter/backends/sim/tabletop_world.hpp"
 #include "spotter/codec/fnv1a.hpp"
+#include "spotter/codec/utf8.hpp"
 #include "spotter/eval/episode_set.hpp"
+#include "spotter/eval/learning.hpp"
 #include "spotter/eval/results.hpp"
 #include "spotter/eval/run.hpp"
 #include "spotter/eval/trace_file.hpp"
 #include "spotter/io/read_file.hpp"
+#include "toml_text.hpp"
 
 namespace spotter::eval {
 namespace fs = std::filesystem;
+using detail::toml_quoted;
 using lessons::Exemplar;
 
-namespace {
-
-std::string toml_quoted(std::string_view s) {
-  std::string out = "\"";
-  for (const char c : s) {
-    if (c == '"' || c == '\\') {
-      out += '\\';
-      out += c;
-    } else if (static_cast<unsigned char>(c) < 0x20) {
-      out += fmt::format("\\u{:04X}", static_cast<unsigned>(c));
-    } else {
-      out += c;
-    }
-  }
-  return out + "\"";
-}
-
-result<std::string> read_bytes(const fs::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  std::stringstream bytes;
-  bytes << in.rdbuf();
-  if (!in) return fail(errc::invalid_input, fmt::format("{}: cannot read it", path.string()));
-  return bytes.str();
-}
-
-}  // namespace
+namespace {}  // namespace
 
 std::string format_exemplar(const Exemplar& e) {
   std::string out = "+++\n";
@@ -66,8 +45,9 @@ std::string format_exemplar(const Exemplar& e) {
 
 result<Exemplar> read_exemplar(const fs::path& folder) {
   const fs::path file = folder / "exemplar.md";
-  auto text = read_bytes(file);
+  auto text = io::read_text(file.string(), 1u << 20);
   if (!text) return unexpected{text.error()};
+  for (auto at = text->find("\r\n"); at != std::string::npos; at = text->find("\r\n", at)) text->erase(at, 1);
   std::vector<std::string> problems;
   const auto add = [&](std::size_t line, std::string_view field, const std::string& what) {
     problems.push_back(fmt::format("{}:{}: {}: {}", file.string(), line, field, what));
@@ -119,8 +99,8 @@ result<Exemplar> read_exemplar(const fs::path& folder) {
   if (!kind && t.get("kind"))
     add(line_of(*t.get("kind")), "kind", "must be one of " + choices_text<lessons::ExemplarKind>());
   e.kind = kind.value_or(lessons::ExemplarKind::repair);
-  if (const toml::node* n = t.get("score");
-      n == nullptr || !n->is_number() || n->value<double>().value_or(-1) < 0 || n->value<double>().value_or(2) > 1)
+  if (const toml::node* n = t.get("score");  // (a NaN is no number from 0 to 1)
+      n == nullptr || !n->is_number() || !(n->value<double>().value_or(-1) >= 0 && *n->value<double>() <= 1))
     add(n ? line_of(*n) : 1, "score", "must be a number from 0 to 1");
   else
     e.score = *n->value<double>();
@@ -142,16 +122,26 @@ result<Exemplar> read_exemplar(const fs::path& folder) {
       const toml::table* image = item.as_table();
       const auto* name = image ? image->get_as<std::string>("file") : nullptr;
       const auto* caption = image ? image->get_as<std::string>("caption") : nullptr;
-      if (name == nullptr || caption == nullptr || name->get().find('/') != std::string::npos) {
+      const std::string file_name = name ? name->get() : "";
+      if (name == nullptr || caption == nullptr || file_name.empty() || file_name == "." || file_name == ".." ||
+          file_name.find('/') != std::string::npos) {
         add(line_of(item), "images", "each entry is {file = \"NAME.jpg\", caption = \"...\"} (a file of the folder)");
         continue;
       }
-      auto bytes = read_bytes(folder / name->get());
-      if (!bytes) {
-        add(line_of(item), "images", fmt::format("{} is missing", name->get()));
+      // A regular file of the folder (a symbolic link could point anywhere, and would be sent to a server).
+      std::error_code ec;
+      if (!fs::is_regular_file(fs::symlink_status(folder / file_name, ec))) {
+        add(line_of(item), "images", fmt::format("{} is missing (or not a regular file)", file_name));
         continue;
       }
-      e.images.push_back({name->get(), caption->get(), std::vector<std::uint8_t>(bytes->begin(), bytes->end())});
+      auto bytes = io::read_text((folder / file_name).string(), 4u << 20);
+      if (!bytes || bytes->size() < 3 || static_cast<unsigned char>((*bytes)[0]) != 0xff ||
+          static_cast<unsigned char>((*bytes)[1]) != 0xd8) {
+        add(line_of(item), "images",
+            fmt::format("{} is not a JPEG of at most 4 MiB{}", file_name, bytes ? "" : ": " + bytes.error().message));
+        continue;
+      }
+      e.images.push_back({file_name, caption->get(), std::vector<std::uint8_t>(bytes->begin(), bytes->end())});
     }
   }
   std::string narrative(all.substr(close + 5));
@@ -160,8 +150,13 @@ result<Exemplar> read_exemplar(const fs::path& folder) {
   e.narrative = std::move(narrative);
   if (e.narrative.empty())
     add(static_cast<std::size_t>(std::count(all.begin(), all.end(), '\n')), "narrative", "missing");
-  if (fs::exists(folder / "telemetry.txt"))
-    if (auto telemetry = read_bytes(folder / "telemetry.txt")) e.telemetry = std::move(*telemetry);
+  if (std::error_code ec; fs::is_regular_file(fs::symlink_status(folder / "telemetry.txt", ec))) {
+    auto telemetry = io::read_text((folder / "telemetry.txt").string(), 64u << 10);
+    if (!telemetry)
+      add(1, "telemetry.txt", telemetry.error().message);
+    else
+      e.telemetry = std::move(*telemetry);
+  }
   if (!problems.empty()) {
     std::string message = problems.front();
     for (std::size_t i = 1; i < problems.size(); ++i) message += "\n" + problems[i];
@@ -177,25 +172,30 @@ BankReport load_bank(const fs::path& dir) {
     report.problems.push_back(dir.string() + ": not a directory of exemplars");
     return report;
   }
+  // Folders holding an exemplar.md, each read once: the digest is of the bytes that are served.
   std::vector<fs::path> folders;
-  for (const auto& entry : fs::directory_iterator(dir, ec))
-    if (entry.is_directory() && fs::exists(entry.path() / "exemplar.md")) folders.push_back(entry.path());
+  for (fs::directory_iterator it(dir, ec), end; !ec && it != end; it.increment(ec)) {
+    std::error_code status_ec;
+    if (fs::is_directory(it->symlink_status(status_ec)) &&
+        fs::is_regular_file(fs::symlink_status(it->path() / "exemplar.md", status_ec)))
+      folders.push_back(it->path());
+  }
+  if (ec) report.problems.push_back(fmt::format("{}: cannot list it: {}", dir.string(), ec.message()));
   std::sort(folders.begin(), folders.end());
   std::uint64_t digest = fnv1a("");
   for (const auto& folder : folders) {
-    std::vector<fs::path> files;
-    for (const auto& entry : fs::directory_iterator(folder, ec))
-      if (entry.is_regular_file()) files.push_back(entry.path());
-    std::sort(files.begin(), files.end());
-    for (const auto& f : files)
-      if (auto bytes = read_bytes(f))
-        digest =
-            fnv1a(fmt::format("{:016x}{}/{}\n{}", digest, folder.filename().string(), f.filename().string(), *bytes));
     auto e = read_exemplar(folder);
-    if (!e)
+    if (!e) {
       report.problems.push_back(e.error().message);
-    else
-      report.exemplars.push_back(std::move(*e));
+      continue;
+    }
+    digest =
+        fnv1a(fmt::format("{:016x}{}\n{}\n{}\n{}", digest, e->id, format_exemplar(*e), e->telemetry, e->images.size()));
+    for (const auto& image : e->images)
+      digest =
+          fnv1a(fmt::format("{:016x}{}", digest,
+                            std::string_view(reinterpret_cast<const char*>(image.bytes.data()), image.bytes.size())));
+    report.exemplars.push_back(std::move(*e));
   }
   if (!folders.empty()) report.digest = fmt::format("{:016x}", digest);
   return report;
@@ -250,19 +250,26 @@ std::string narrative_of(const Candidate& c, const std::string& instruction) {
 }  // namespace
 
 result<BuildReport> build_examples(const EvalConfig& config, const std::string& results_dir, const std::string& bank,
-                                   int per_task) {
+                                   int per_task, const std::vector<std::string>& evaluation_sets) {
+  // A learning run's results only: its manifest names a learning set, and no line is an evaluation scene.
+  auto manifest_text = io::read_text((fs::path(results_dir) / "manifest.json").string(), 1u << 20);
+  if (!manifest_text) return unexpected{manifest_text.error()};
+  auto manifest = parse_manifest(*manifest_text, (fs::path(results_dir) / "manifest.json").string());
+  if (!manifest) return unexpected{manifest.error()};
+  if (auto purpose = set_purpose(manifest->set); !purpose || *purpose != SetPurpose::learning)
+    return fail(errc::invalid_input,
+                fmt::format("{} ran the set {}, which is not a learning set: exemplars come from learning runs only",
+                            results_dir, manifest->set));
   auto file = read_results((fs::path(results_dir) / "results.jsonl").string());
   if (!file) return unexpected{file.error()};
   if (file->lines.empty())
     return fail(errc::invalid_input, fmt::format("{}/results.jsonl holds no result lines", results_dir));
-  // The scenes learning must not touch.
-  std::map<std::pair<std::string, std::uint64_t>, std::string> evaluation;
-  for (const std::string& name : {std::string("builtin:tabletop-full"), config.run.set}) {
-    if (name == "builtin:tabletop-learning") continue;
-    auto set = load_set(config, name);
-    if (!set) return unexpected{set.error()};
-    for (const auto& e : *set) evaluation.emplace(std::pair{e.task, 256 * (e.seed + e.episode)}, e.name());
-  }
+  // Every line's scene, against the evaluation sets (the learning mode's own check).
+  std::vector<EpisodeId> episodes;
+  for (const auto& l : file->lines)
+    if (std::find(episodes.begin(), episodes.end(), l.id()) == episodes.end()) episodes.push_back(l.id());
+  if (auto guarded = check_learning_set(config, manifest->set, episodes, evaluation_sets); !guarded)
+    return unexpected{guarded.error()};
   std::map<std::string, const ResultLine*> alone;
   for (const auto& l : file->lines)
     if (l.arm == Arm::alone) alone[l.id().name()] = &l;
@@ -274,10 +281,6 @@ result<BuildReport> build_examples(const EvalConfig& config, const std::string& 
     if (!supervised(l.arm) || !l.success || l.interventions != 1 || l.trace.empty()) continue;
     const auto a = alone.find(l.id().name());
     if (a == alone.end() || a->second->success) continue;
-    if (const auto clash = evaluation.find({l.task, 256 * (l.seed + l.episode)}); clash != evaluation.end())
-      return fail(errc::invalid_input,
-                  fmt::format("{} has the scene of the evaluation episode {}: exemplars come from learning runs only",
-                              l.id().name(), clash->second));
     Candidate c{l, 0, {}};
     auto events = read_trace((fs::path(results_dir) / l.trace).string());
     if (!events) return unexpected{events.error()};
@@ -297,7 +300,8 @@ result<BuildReport> build_examples(const EvalConfig& config, const std::string& 
       const Candidate& c = candidates[static_cast<std::size_t>(k)];
       Exemplar e;
       e.episode = c.line.id().name();
-      e.id = fmt::format("{}-{}-{}-{}", c.line.task, c.line.seed, c.line.episode, to_string(c.line.arm));
+      e.id = fmt::format("{}-{}-{}-{}-{}", c.line.task, c.line.seed, c.line.episode, to_string(config.policy.kind),
+                         to_string(c.line.arm));
       std::transform(e.id.begin(), e.id.end(), e.id.begin(), [](unsigned char ch) { return std::tolower(ch); });
       e.task = c.line.task;
       e.instruction = instructions[c.line.task];
@@ -308,6 +312,10 @@ result<BuildReport> build_examples(const EvalConfig& config, const std::string& 
       e.narrative = narrative_of(c, e.instruction);
       const fs::path folder = fs::path(bank) / e.id;
       std::error_code ec;
+      if (auto existing = read_exemplar(folder); existing && existing->approved) {  // a person's approval stands
+        report.kept.push_back(folder.string());
+        continue;
+      }
       fs::create_directories(folder, ec);
       if (ec) return fail(errc::adapter_failure, fmt::format("cannot make {}: {}", folder.string(), ec.message()));
       // The montages the judge was shown, in call order (the fault's window first), at most 12.
@@ -344,7 +352,10 @@ result<BuildReport> build_examples(const EvalConfig& config, const std::string& 
 }
 
 result<void> approve_example(const std::string& bank, const std::string& id, const std::string& by) {
-  if (by.empty()) return fail(errc::invalid_input, "an approval names the person who read the exemplar (--by NAME)");
+  if (by.empty() || !valid_utf8(by) ||
+      std::any_of(by.begin(), by.end(), [](char c) { return static_cast<unsigned char>(c) < 0x20 || c == 0x7f; }))
+    return fail(errc::invalid_input,
+                "an approval names the person who read the exemplar (--by NAME, printable UTF-8 text)");
   const fs::path folder = fs::path(bank) / id;
   auto e = read_exemplar(folder);
   if (!e) return unexpected{e.error()};

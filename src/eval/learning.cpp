@@ -50,7 +50,10 @@ result<void> check_learning_set(const EvalConfig& config, const std::string& nam
                             name));
   std::vector<std::string> guarded = {"builtin:tabletop-full"};  // (the quick set is its first two per task)
   for (const auto& s : evaluation_sets) guarded.push_back(s);
-  if (config.run.set != name && std::find(guarded.begin(), guarded.end(), config.run.set) == guarded.end())
+  // The config's own set, unless it is a learning set itself.
+  if (auto own = set_purpose(config.run.set);
+      config.run.set != name && (!own || *own != SetPurpose::learning) &&
+      std::find(guarded.begin(), guarded.end(), config.run.set) == guarded.end())
     guarded.push_back(config.run.set);
   for (const auto& evaluation : guarded) {
     auto episodes = load_set(config, evaluation);
@@ -185,6 +188,10 @@ result<LearnReport> learn(const EvalConfig& config, const LearnOptions& options)
                 "learning (its own drafts) is not built");
   if (!config.supervisor.choices.empty())
     return fail(errc::invalid_input, "spotter learn sets supervisor.choices itself; remove them from the config");
+  for (const auto& trial : trials())
+    if (std::none_of(choice_texts().begin(), choice_texts().end(),
+                     [&](const ChoiceText& t) { return t.trial == trial; }))
+      return fail(errc::adapter_failure, "no lesson text for the judge's trial " + trial + " (learning.cpp)");
   auto set = load_set(config, options.set);
   if (!set) return unexpected{set.error()};
   if (auto guarded = check_learning_set(config, options.set, *set, options.evaluation_sets); !guarded)
@@ -234,7 +241,12 @@ result<LearnReport> learn(const EvalConfig& config, const LearnOptions& options)
       ChoiceTally& t = by_task[e.task];
       t.choice = std::string(text.trial);
       t.task = e.task;
-      const bool before = success["default"][e.name()], after = success[t.choice][e.name()];
+      // An episode without a line in both trials (none is expected: every trial ran the whole set) counts for nothing.
+      const auto& defaults = success["default"];
+      const auto& tried = success[t.choice];
+      const auto b = defaults.find(e.name()), a = tried.find(e.name());
+      if (b == defaults.end() || a == tried.end()) continue;
+      const bool before = b->second, after = a->second;
       if (!before && after) t.rescued.push_back(e.name());
       if (before && !after) t.lost.push_back(e.name());
     }
@@ -281,11 +293,10 @@ result<void> move_into(const fs::path& file, const fs::path& dir) {
 result<MergeReport> merge_lessons(const std::string& inbox, const std::string& library) {
   MergeReport report;
   lessons::LoadReport drafts = lessons::load_library(inbox);
-  // A related id may name a published lesson: only the files' own problems count here.
-  for (const auto& p : drafts.problems)
-    if (p.find(": related: ") == std::string::npos) report.problems.push_back(p);
+  // (A related id may name a published lesson: only the files' own problems count here.)
+  report.problems = drafts.problems;
   lessons::Library published;
-  if (fs::is_directory(library)) {
+  if (std::error_code ec; fs::is_directory(library, ec)) {
     auto read = lessons::read_library(library);
     if (!read) return unexpected{read.error()};
     published = std::move(*read);
@@ -327,8 +338,16 @@ result<MergeReport> merge_lessons(const std::string& inbox, const std::string& l
       report.conflicts.push_back(fmt::format("{}: {}", id, why[id]));
       continue;
     }
-    // The published lesson (if any) with every draft's evidence, keywords and related ids joined.
+    // The lesson already in review (an earlier merge not yet published), else the published one, else the draft;
+    // with every draft's evidence, keywords and related ids joined.
+    const fs::path out = in / "review" / (id + ".md");
     Lesson merged = published.find(id) ? *published.find(id) : group.front();
+    if (std::error_code ec; fs::exists(out, ec)) {
+      auto text = io::read_text(out.string(), 1u << 20);
+      auto earlier = text ? lessons::parse_lesson(*text, out) : unexpected{text.error()};
+      if (!earlier) return unexpected{earlier.error()};
+      merged = std::move(*earlier);
+    }
     for (const auto& d : group) {
       for (const auto& e : d.evidence)
         if (std::find(merged.evidence.begin(), merged.evidence.end(), e) == merged.evidence.end())
@@ -342,7 +361,6 @@ result<MergeReport> merge_lessons(const std::string& inbox, const std::string& l
           merged.related.push_back(r);
     }
     merged.confidence = std::max(merged.confidence, lessons::confidence_from(merged.evidence));
-    const fs::path out = in / "review" / (id + ".md");
     std::error_code ec;
     fs::create_directories(out.parent_path(), ec);
     if (auto written = write_file_atomically(out.string(), lessons::format_lesson(merged)); !written)
@@ -355,11 +373,21 @@ result<MergeReport> merge_lessons(const std::string& inbox, const std::string& l
 
 result<std::vector<std::string>> publish_lessons(const std::string& review, const std::string& library) {
   auto read = lessons::load_library(review);
-  if (!read.problems.empty()) {
-    std::string message = fmt::format("the lessons in {} are invalid; nothing was published:", review);
-    for (const auto& p : read.problems)
-      if (p.find(": related: ") == std::string::npos) message += "\n  " + p;
-    if (message.find('\n') != std::string::npos) return fail(errc::invalid_input, message);
+  // The library it would make, checked whole before a file is written: every file valid, every related id known.
+  std::vector<std::string> problems = read.problems;
+  std::vector<Lesson> after;
+  if (std::error_code ec; fs::is_directory(library, ec)) {
+    auto current = lessons::load_library(library);
+    problems.insert(problems.end(), current.problems.begin(), current.problems.end());
+    for (auto& l : current.library.lessons)
+      if (read.library.find(l.id) == nullptr) after.push_back(std::move(l));
+  }
+  after.insert(after.end(), read.library.lessons.begin(), read.library.lessons.end());
+  for (const auto& p : lessons::unresolved_related(after, library)) problems.push_back(p);
+  if (!problems.empty()) {
+    std::string message = fmt::format("nothing was published from {}:", review);
+    for (const auto& p : problems) message += "\n  " + p;
+    return fail(errc::invalid_input, message);
   }
   std::error_code ec;
   fs::create_directories(library, ec);

@@ -12,9 +12,13 @@
 
 #include "spotter/codec/fnv1a.hpp"
 #include "spotter/eval/episode_set.hpp"
+#include "spotter/io/read_file.hpp"
 #include "spotter/lessons/lesson.hpp"
+#include "toml_text.hpp"
 
 namespace spotter::lessons {
+
+using eval::detail::toml_quoted;
 
 const Lesson* Library::find(std::string_view id) const {
   for (const auto& lesson : lessons)
@@ -69,8 +73,7 @@ bool imperative(std::string_view title) {
                                                                "This", "On", "In",  "For",  "Why", "How"};
   const auto space = title.find(' ');
   const std::string_view first = title.substr(0, space);
-  return !first.empty() && std::isupper(static_cast<unsigned char>(first.front())) && !not_verbs.contains(first) &&
-         !first.ends_with("ing");
+  return !first.empty() && std::isupper(static_cast<unsigned char>(first.front())) && !not_verbs.contains(first);
 }
 
 class Parser {
@@ -203,6 +206,13 @@ class Parser {
     }
     evidence(t);
     l.confidence = enum_field<Confidence>(t, "confidence", std::nullopt);
+    // The ladder holds for every lesson: a confidence its evidence does not reach is refused.
+    if (const toml::node* n = t.get("confidence");
+        n != nullptr && !lesson.evidence.empty() && l.confidence > confidence_from(lesson.evidence))
+      add(line_of(*n), "confidence",
+          fmt::format("\"{}\" claims more than the evidence shows (\"{}\"; verified needs 3 episodes over 2 tasks, "
+                      "probable 2 episodes)",
+                      to_string(l.confidence), to_string(confidence_from(lesson.evidence))));
     l.related = list_field(t, "related");
     for (const auto& r : l.related)
       if (!is_slug(r)) add(line_of(*t.get("related")), "related", fmt::format("\"{}\" is not a lesson id", r));
@@ -256,7 +266,8 @@ class Parser {
     for (std::size_t i = first; i < lines.size(); ++i) {
       const std::string_view line = lines[i];
       if (line.starts_with("#")) {
-        const std::string heading = trim(line.substr(line.find_first_not_of('#')));
+        const auto text_at = line.find_first_not_of('#');  // (a line of '#' only has none)
+        const std::string heading = trim(text_at == std::string_view::npos ? std::string_view() : line.substr(text_at));
         if (!line.starts_with("## ") || next_section >= sections.size() || heading != sections[next_section]) {
           add(i + 1, "body",
               next_section < sections.size()
@@ -293,20 +304,6 @@ class Parser {
   std::string file_;
 };
 
-std::string toml_quoted(std::string_view s) {
-  std::string out = "\"";
-  for (const char c : s) {
-    if (c == '"' || c == '\\') {
-      out += '\\';
-      out += c;
-    } else if (static_cast<unsigned char>(c) < 0x20) {
-      out += fmt::format("\\u{:04X}", static_cast<unsigned>(c));
-    } else {
-      out += c;
-    }
-  }
-  return out + "\"";
-}
 std::string quoted_list(const std::vector<std::string>& items) {
   std::string out = "[";
   for (std::size_t i = 0; i < items.size(); ++i) out += (i == 0 ? "" : ", ") + toml_quoted(items[i]);
@@ -348,60 +345,72 @@ std::string format_lesson(const Lesson& l) {
   return out;
 }
 
+std::vector<std::string> unresolved_related(const std::vector<Lesson>& lessons, const std::filesystem::path& dir) {
+  std::set<std::string> ids;
+  for (const auto& l : lessons) ids.insert(l.id);
+  std::vector<std::string> problems;
+  for (const auto& l : lessons)
+    for (const auto& r : l.related)
+      if (!ids.contains(r))
+        problems.push_back(
+            fmt::format("{}: related: \"{}\" names no lesson of the library", (dir / (l.id + ".md")).string(), r));
+  return problems;
+}
+
 LoadReport load_library(const std::filesystem::path& dir) {
+  namespace fs = std::filesystem;
   LoadReport report;
   std::error_code ec;
-  if (!std::filesystem::is_directory(dir, ec)) {
+  if (!fs::is_directory(dir, ec)) {
     report.problems.push_back(fmt::format("{}: not a directory of lessons", dir.string()));
     return report;
   }
-  std::vector<std::filesystem::path> files;
-  for (const auto& entry : std::filesystem::directory_iterator(dir, ec))
-    if (entry.is_regular_file() && entry.path().extension() == ".md") files.push_back(entry.path());
+  std::vector<fs::path> files;
+  for (fs::directory_iterator it(dir, ec), end; !ec && it != end; it.increment(ec)) {
+    // Regular files only, a symbolic link not followed (a lesson is a file of the library, not a pointer out).
+    std::error_code status_ec;
+    const auto status = it->symlink_status(status_ec);
+    if (!status_ec && fs::is_regular_file(status) && it->path().extension() == ".md") files.push_back(it->path());
+  }
+  if (ec) report.problems.push_back(fmt::format("{}: cannot list it: {}", dir.string(), ec.message()));
   std::sort(files.begin(), files.end());
   std::uint64_t digest = fnv1a("");
   for (const auto& file : files) {
-    std::ifstream in(file, std::ios::binary);
-    std::stringstream bytes;
-    bytes << in.rdbuf();
-    if (!in) {
-      report.problems.push_back(fmt::format("{}: cannot read it", file.string()));
+    auto text = io::read_text(file.string(), 1u << 20);  // a lesson is a page, not a megabyte
+    if (!text) {
+      report.problems.push_back(text.error().message);
       continue;
     }
-    const std::string text = bytes.str();
-    digest = fnv1a(fmt::format("{:016x}{}\n{}", digest, file.filename().string(), text));
-    auto problems = validate_lesson(text, file);
-    if (!problems.empty()) {
-      report.problems.insert(report.problems.end(), problems.begin(), problems.end());
+    digest = fnv1a(fmt::format("{:016x}{}\n{}", digest, file.filename().string(), *text));
+    Parser p(*text, file);
+    p.run(file.stem().string());
+    if (!p.problems.empty()) {
+      report.problems.insert(report.problems.end(), p.problems.begin(), p.problems.end());
       continue;
     }
-    report.library.lessons.push_back(*parse_lesson(text, file));
+    report.library.lessons.push_back(std::move(p.lesson));
   }
-  std::set<std::string> ids;
-  for (const auto& l : report.library.lessons) ids.insert(l.id);
-  for (const auto& l : report.library.lessons)
-    for (const auto& r : l.related)
-      if (!ids.contains(r))
-        report.problems.push_back(
-            fmt::format("{}: related: \"{}\" names no lesson of the library", (dir / (l.id + ".md")).string(), r));
+  report.related_problems = unresolved_related(report.library.lessons, dir);
   if (!files.empty()) report.library.digest = fmt::format("{:016x}", digest);
   return report;
 }
 
 result<Library> read_library(const std::filesystem::path& dir) {
   LoadReport report = load_library(dir);
-  if (report.problems.empty()) return std::move(report.library);
+  if (report.problems.empty() && report.related_problems.empty()) return std::move(report.library);
   std::string message = fmt::format("the lessons in {} are invalid:", dir.string());
   for (const auto& p : report.problems) message += "\n  " + p;
+  for (const auto& p : report.related_problems) message += "\n  " + p;
   return fail(errc::invalid_input, std::move(message));
 }
 
 Confidence confidence_from(const std::vector<Evidence>& evidence) {
   std::set<std::string> episodes, tasks;
-  for (const auto& e : evidence) {
-    episodes.insert(e.episode);
-    tasks.insert(e.episode.substr(0, e.episode.find(':')));
-  }
+  for (const auto& e : evidence)  // by the episode's canonical name: "T:01:0" and "T:1:0" are one episode
+    if (auto id = eval::parse_episode_set(e.episode, "evidence"); id && id->size() == 1) {
+      episodes.insert(id->front().name());
+      tasks.insert(id->front().task);
+    }
   if (episodes.size() >= 3 && tasks.size() >= 2) return Confidence::verified;
   if (episodes.size() >= 2) return Confidence::probable;
   return Confidence::single_shot;

@@ -172,6 +172,13 @@ result<void> policy_preflight(const EvalConfig& c) {
 }
 
 result<void> preflight(const EvalConfig& c, std::vector<std::string>* warnings) {
+  // A VLM judge asked for one example episode without a bank would run zero-shot without a word.
+  const bool one_shot = c.episode.context == ContextPreset::one_shot ||
+                        std::find(c.run.arms.begin(), c.run.arms.end(), Arm::spotter_one_shot) != c.run.arms.end();
+  if (c.supervisor.kind == SupervisorKind::vlm && one_shot && c.supervisor.examples.empty())
+    return fail(errc::invalid_input,
+                "the 1-shot context (arm spotter-1shot or episode.context = \"1-shot\") needs supervisor.examples, "
+                "an example bank (docs/lessons.md)");
   if (auto ok = policy_preflight(c); !ok) return ok;
   if (auto ok = world_preflight(c); !ok) return ok;
   if (c.supervisor.kind != SupervisorKind::vlm) return ok();

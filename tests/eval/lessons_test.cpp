@@ -140,6 +140,13 @@ TEST_CASE("lessons: each broken file is named with its line and field", "[lesson
                          "")) == path + ":17: body: the section \"## Why\" is empty");
   CHECK_THAT(problem(replaced(good, "keywords = [", "keywords = [[")),
              Catch::StartsWith(path + ":7: front matter: Error while parsing array"));  // where toml++ saw it
+  CHECK(problem(replaced(good, "## Why", "##")) == path + ":17: body: expected the heading \"## Why\", got \"##\"");
+  CHECK(problem(replaced(good, "confidence = \"probable\"", "confidence = \"verified\"")) ==
+        path +
+            ":7: confidence: \"verified\" claims more than the evidence shows (\"probable\"; verified needs 3 "
+            "episodes over 2 tasks, probable 2 episodes)");
+  CHECK(problem(replaced(good, "PickCanToPlate:195:9", "PickCanToPlate:0195:3")).find("claims more") !=
+        std::string::npos);  // one episode written two ways is one episode
   // Every problem of a file, not just the first.
   CHECK(validate_lesson(replaced(replaced(good, "kind = \"strategy\"", "kind = 3"), "confidence = \"probable\"", ""),
                         path)
@@ -156,11 +163,15 @@ TEST_CASE("lessons: a library reads every file, names related ids it lacks, and 
   CHECK(one->digest.size() == 16);
   write(dir / "grasp-long-objects-in-the-middle.md", replaced(good, "related = []", "related = [\"no-such-lesson\"]"));
   const auto report = load_library(dir);
-  REQUIRE(report.problems.size() == 1);
-  CHECK(report.problems[0] == (dir / "grasp-long-objects-in-the-middle.md").string() +
-                                  ": related: \"no-such-lesson\" names no lesson of "
-                                  "the library");
+  CHECK(report.problems.empty());
+  REQUIRE(report.related_problems.size() == 1);
+  CHECK(report.related_problems[0] == (dir / "grasp-long-objects-in-the-middle.md").string() +
+                                          ": related: \"no-such-lesson\" names no lesson of "
+                                          "the library");
   CHECK(report.library.digest != one->digest);
+  fs::create_symlink(dir / "loop.md", dir / "loop.md");                              // a loop: not followed
+  fs::create_symlink(dir / "grasp-long-objects-in-the-middle.md", dir / "link.md");  // a link: not a lesson
+  CHECK(load_library(dir).library.lessons.size() == 1);
   write(dir / "broken.md", "+++\n");
   auto broken = read_library(dir);
   REQUIRE_FALSE(broken);
@@ -208,7 +219,7 @@ TEST_CASE("lessons: retrieval fills the task, primitive and situation slots, wit
   CHECK(judging[0].task_score == 1);
   CHECK(judging[0].situation_score == 1);
   CHECK(judging[2].task_score == 0);
-  CHECK(retrieve(library, s, CallKind::judging).size() == judging.size());  // the same again
+  CHECK(ids(retrieve(library, s, CallKind::judging)) == ids(judging));  // the same again
 
   // Repairing: the primitive lessons come unmatched too; never a mechanism lesson on a pick-and-place task.
   s.after_intervention = true;
@@ -218,7 +229,6 @@ TEST_CASE("lessons: retrieval fills the task, primitive and situation slots, wit
                                                    "aim-with-the-wrist-camera", "infra-retry-timeouts",
                                                    "empty-after-repair", "cube-from-the-right", "drop-means-regrasp"});
   for (const auto& r : repairing) CHECK(r.lesson->id != "drawer-pull-straight");
-  CHECK(repairing.size() <= 8);
 
   // The limit holds: 5 when judging.
   Library many;
@@ -292,6 +302,19 @@ TEST_CASE("lessons: corroborating drafts merge up the ladder, conflicting ones g
   CHECK(lib->lessons.front().confidence == Confidence::verified);
   CHECK_FALSE(fs::exists(inbox / "review" / (draft.id + ".md")));
 
+  // A reviewed lesson whose related id names nothing publishes nothing at all.
+  Lesson dangling = *reviewed;
+  dangling.id = "grip-it-low";
+  dangling.title = "Grip it low";
+  dangling.related = {"no-such-lesson"};
+  write(inbox / "review" / "grip-it-low.md", format_lesson(dangling));
+  auto refused = eval::publish_lessons((inbox / "review").string(), library.string());
+  REQUIRE_FALSE(refused);
+  CHECK_THAT(refused.error().message, Catch::Contains("nothing was published"));
+  CHECK_THAT(refused.error().message, Catch::Contains("\"no-such-lesson\" names no lesson"));
+  CHECK_FALSE(fs::exists(library / "grip-it-low.md"));
+  CHECK(read_library(library));
+  fs::remove(inbox / "review" / "grip-it-low.md");
   // A second draft of the same id that makes another choice conflicts with the published lesson.
   Lesson other = *reviewed;
   other.choice = "look.right-camera-first";
@@ -424,6 +447,11 @@ TEST_CASE("lessons: a config names its library and choices, refuses bad ones, an
   auto edited = eval::load_config((dir / "c.toml").string());
   REQUIRE(edited);
   CHECK(eval::config_hash(*edited) != before);  // an edited library is another experiment
+  fs::rename(dir / "library", dir / "moved");
+  write(dir / "c2.toml", "[supervisor]\nlessons = \"" + (dir / "moved").string() + "\"\n");
+  auto moved = eval::load_config((dir / "c2.toml").string());
+  REQUIRE(moved);
+  CHECK(eval::config_hash(*moved) == eval::config_hash(*edited));  // where it lies is not what it says
   fs::remove_all(dir);
 }
 
@@ -488,6 +516,7 @@ TEST_CASE("examples: built from a learning run, validated, approved; evaluation 
   auto set = eval::load_set(config, (dir / "set.txt").string());
   REQUIRE(set);
   eval::RunOptions run;
+  run.set_name = (dir / "set.txt").string();
   auto report = eval::run_evaluation(config, *set, run);
   REQUIRE(report);
   REQUIRE_FALSE(report->failure);
@@ -497,7 +526,7 @@ TEST_CASE("examples: built from a learning run, validated, approved; evaluation 
   CHECK(built->candidates == 1);  // the policy alone fails it, one repair fixes it
   REQUIRE(built->written.size() == 1);
   const fs::path folder = built->written[0];
-  CHECK(folder.filename() == "opendrawer-195-0-spotter");
+  CHECK(folder.filename() == "opendrawer-195-0-scripted-spotter");
   auto e = eval::read_exemplar(folder);
   REQUIRE(e);
   CHECK_FALSE(e->approved);
@@ -526,10 +555,32 @@ TEST_CASE("examples: built from a learning run, validated, approved; evaluation 
   auto missing = eval::read_exemplar(folder);
   REQUIRE_FALSE(missing);
   CHECK_THAT(missing.error().message, Catch::Contains("exemplar.md:13: images: 99.jpg is missing"));
-  write(folder / "exemplar.md", replaced(text, "id = \"opendrawer-195-0-spotter\"", "id = \"other\""));
+  write(folder / "exemplar.md", replaced(text, "id = \"opendrawer-195-0-scripted-spotter\"", "id = \"other\""));
   CHECK_FALSE(eval::read_exemplar(folder));
+  write(folder / "exemplar.md", replaced(text, "score = ", "score = nan\nold_score = "));
+  CHECK_FALSE(eval::read_exemplar(folder));
+  write(folder / "exemplar.md", replaced(text, "01-judge-1.jpg\"", "..\""));
+  CHECK_FALSE(eval::read_exemplar(folder));
+  fs::create_symlink("/etc/passwd", folder / "02.jpg");  // would be sent to a server
+  write(folder / "exemplar.md", replaced(text, "01-judge-1.jpg\"", "02.jpg\""));
+  auto linked = eval::read_exemplar(folder);
+  REQUIRE_FALSE(linked);
+  CHECK_THAT(linked.error().message, Catch::Contains("02.jpg is missing (or not a regular file)"));
+  std::string crlf;
+  for (const char ch : text) crlf += ch == '\n' ? std::string("\r\n") : std::string(1, ch);
+  write(folder / "exemplar.md", crlf);
+  CHECK(eval::read_exemplar(folder));
+  CHECK_FALSE(eval::approve_example(bank.string(), e->id, "A\x7f"));
+  CHECK_FALSE(eval::approve_example(bank.string(), e->id, "\xff\xfe"));
+  // Built again, an approved exemplar is kept as the person left it.
+  write(folder / "exemplar.md", text);
+  auto again = eval::build_examples(config, (dir / "run").string(), bank.string());
+  REQUIRE(again);
+  CHECK(again->written.empty());
+  CHECK(again->kept.size() == 1);
 
-  // A results directory of evaluation episodes is refused.
+  // A results directory of evaluation episodes is refused: by its set, and by its lines' scenes.
+  write(dir / "evaluation" / "manifest.json", *io::read_text((dir / "run" / "manifest.json").string(), 1 << 20));
   eval::ResultLine alone, spotter;
   alone.task = spotter.task = "PickCubeToPlate";
   alone.seed = spotter.seed = 500;
@@ -540,7 +591,17 @@ TEST_CASE("examples: built from a learning run, validated, approved; evaluation 
   write(dir / "evaluation" / "results.jsonl", eval::to_json(alone) + "\n" + eval::to_json(spotter) + "\n");
   auto refused = eval::build_examples(config, (dir / "evaluation").string(), bank.string());
   REQUIRE_FALSE(refused);
-  CHECK_THAT(refused.error().message,
-             Catch::Contains("PickCubeToPlate:500:0 has the scene of the evaluation episode PickCubeToPlate:500:0"));
+  CHECK_THAT(refused.error().message, Catch::Contains("PickCubeToPlate:500:0 has the scene (environment seed 128000) "
+                                                      "of the evaluation episode PickCubeToPlate:500:0"));
+  eval::RunOptions evaluation_run;
+  config.run.out = (dir / "quick").string();
+  auto quick = eval::load_set(config, "builtin:tabletop-quick");
+  REQUIRE(quick);
+  quick->resize(1);
+  evaluation_run.set_name = "builtin:tabletop-quick";
+  REQUIRE(eval::run_evaluation(config, *quick, evaluation_run));
+  auto not_learning = eval::build_examples(config, (dir / "quick").string(), bank.string());
+  REQUIRE_FALSE(not_learning);
+  CHECK_THAT(not_learning.error().message, Catch::Contains("which is not a learning set"));
   fs::remove_all(dir);
 }

@@ -31,12 +31,14 @@ result<BankReport> read_bank(const std::filesystem::path& dir);
 struct BuildReport {
   std::size_t candidates = 0;        // episodes the policy alone failed and one repair fixed
   std::vector<std::string> written;  // exemplar folders (unapproved)
+  std::vector<std::string> kept;     // folders already approved by a person: left as they are
 };
 /// Builds exemplars from a results directory of the policy alone and a Spotter arm on learning episodes: those the
 /// policy alone failed and exactly one repair fixed, scored for being short and clear, the best `per_task` of each
-/// task. Refuses a line whose scene is an evaluation episode's (the built-in evaluation set and `config.run.set`).
+/// task. Refuses a directory whose manifest names no learning set, and any line whose scene is an evaluation
+/// episode's (check_learning_set: the built-in evaluation set, `config.run.set`, `evaluation_sets`).
 result<BuildReport> build_examples(const EvalConfig& config, const std::string& results_dir, const std::string& bank,
-                                   int per_task = 1);
+                                   int per_task = 1, const std::vector<std::string>& evaluation_sets = {});
 /// Marks an exemplar approved by `by` (a person's name).
 result<void> approve_example(const std::string& bank, const std::string& id, const std::string& by);
 

@@ -66,8 +66,8 @@ struct Lesson {
   friend bool operator==(const Lesson&, const Lesson&) = default;
 };
 
-/// A library: lessons sorted by id, and a digest of their files' bytes (a run records it; a changed library is a
-/// different configuration).
+/// A library: lessons sorted by id, and a digest of their files' bytes (part of the config's hash, which every
+/// result line records: a changed library is a different configuration).
 struct Library {
   std::vector<Lesson> lessons;
   std::string digest;  // 16 hex digits, "" for an empty library
@@ -81,15 +81,18 @@ std::vector<std::string> validate_lesson(std::string_view text, const std::files
 /// The file text of a lesson; parse_lesson(format_lesson(l), l.id + ".md") == l.
 std::string format_lesson(const Lesson& lesson);
 
-/// Loads every `*.md` of a directory (not its subdirectories). Problems: each file's, duplicate ids, related ids
-/// that name no lesson of the library.
+/// Loads every `*.md` of a directory (regular files, not its subdirectories nor symbolic links, at most 1 MiB
+/// each). `problems`: each file's own; `related_problems`: related ids that name no lesson of the directory.
 struct LoadReport {
   Library library;
   std::vector<std::string> problems;
+  std::vector<std::string> related_problems;
 };
 LoadReport load_library(const std::filesystem::path& dir);
 /// load_library, failing with every problem listed when there is one.
 result<Library> read_library(const std::filesystem::path& dir);
+/// The related ids of `lessons` that name none of them ("DIR/ID.md: related: ...").
+std::vector<std::string> unresolved_related(const std::vector<Lesson>& lessons, const std::filesystem::path& dir);
 
 /// The confidence ladder: at least 3 episodes over at least 2 tasks is verified, at least 2 episodes probable.
 Confidence confidence_from(const std::vector<Evidence>& evidence);

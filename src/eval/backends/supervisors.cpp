@@ -89,7 +89,10 @@ class VlmParts {
     o.lessons = r.lessons;
     o.instruction = r.instruction;
     o.exemplar = r.exemplar;
-    o.exemplar_images = std::min(lessons::max_exemplar_images, v.max_images - 1);  // the window's montage too
+    // The example's images within the server's per prompt, less the window's montage; a stored Responses
+    // conversation counts every turn's images, so there it takes at most half of them.
+    const bool chained = v.api == JudgeApi::responses && !v.stateless;
+    o.exemplar_images = std::clamp(chained ? v.max_images / 2 - 1 : v.max_images - 1, 0, lessons::max_exemplar_images);
     return o;
   }
   vlm::ChatClient<Clock> judge_chat_, screener_chat_;

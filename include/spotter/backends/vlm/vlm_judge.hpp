@@ -43,8 +43,8 @@ struct JudgeOptions {
   // The 1-shot example episode (ContextLimits::one_shot_example): its narrative, telemetry and at most
   // exemplar_images images open the first window's turn, and the first after a restart.
   std::shared_ptr<const lessons::Exemplar> exemplar;
-  int exemplar_images = lessons::max_exemplar_images;  // the server's images per prompt less the window's montage
-  std::string session;  // routes the conversation to one replica (e.g. TASK:SEED:EPISODE)
+  int exemplar_images = 3;  // the server's images per prompt (vLLM's default config here: 4) less the window's montage
+  std::string session;      // routes the conversation to one replica (e.g. TASK:SEED:EPISODE)
   duration decision_deadline = std::chrono::seconds(300);  // one decision or review, retries and re-asks included
 };
 
