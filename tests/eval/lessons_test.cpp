@@ -507,7 +507,8 @@ TEST_CASE("examples: the selection order, approval, and the images dropped in a 
   CHECK(lessons::exemplar_images(many, 100).size() == 12);
 }
 
-TEST_CASE("examples: built from a learning run, validated, approved; evaluation scenes refused", "[lessons][eval]") {
+TEST_CASE("examples: built from a learning run, validated, approved, and evaluation scenes refused",
+          "[lessons][eval]") {
   const fs::path dir = test::fresh_temp_dir("lessons", "examples");
   write(dir / "set.txt", "# purpose: learning\nOpenDrawer:195:0\n");
   eval::EvalConfig config;
