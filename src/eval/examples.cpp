@@ -6,10 +6,8 @@
 
 #include <toml++/toml.h>
 #include <algorithm>
-#include <fstream>
 #include <map>
 #include <set>
-#include <sstream>
 
 #include "spotter/backends/sim/tabletop_world.hpp"
 #include "spotter/codec/fnv1a.hpp"

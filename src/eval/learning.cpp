@@ -59,13 +59,14 @@ result<void> check_learning_set(const EvalConfig& config, const std::string& nam
     auto episodes = load_set(config, evaluation);
     if (!episodes) return unexpected{episodes.error()};
     std::map<std::pair<std::string, std::uint64_t>, std::string> seeds;  // (task, environment seed) -> episode
-    for (const auto& e : *episodes) seeds.emplace(std::pair{e.task, 256 * (e.seed + e.episode)}, e.name());
+    for (const auto& e : *episodes)
+      seeds.emplace(std::pair{e.task, sim::environment_seed(e.seed, e.episode)}, e.name());
     for (const auto& e : set)
-      if (const auto clash = seeds.find({e.task, 256 * (e.seed + e.episode)}); clash != seeds.end())
+      if (const auto clash = seeds.find({e.task, sim::environment_seed(e.seed, e.episode)}); clash != seeds.end())
         return fail(errc::invalid_input,
                     fmt::format("{}: {} has the scene (environment seed {}) of the evaluation episode {} of {}; "
                                 "learning must never touch an evaluation seed",
-                                name, e.name(), 256 * (e.seed + e.episode), clash->second, evaluation));
+                                name, e.name(), clash->first.second, clash->second, evaluation));
   }
   return ok();
 }

@@ -5,10 +5,7 @@
 #include <toml++/toml.h>
 #include <algorithm>
 #include <cctype>
-#include <fstream>
-#include <map>
 #include <set>
-#include <sstream>
 
 #include "spotter/codec/fnv1a.hpp"
 #include "spotter/eval/episode_set.hpp"
