@@ -102,7 +102,8 @@ int main(int argc, char** argv) {
                                   .instruction = task->instruction,
                                   .lessons = nullptr,  // or a library: lessons::read_library("lessons/tabletop")
                                   .choices = {},
-                                  .exemplar = nullptr};
+                                  .exemplar = nullptr,
+                                  .earlier_attempt = {}};
   for (const char* camera : sim::TabletopWorld::cameras) request.cameras.push_back(CameraInfo{camera, 128, 128});
   auto supervisor =
       eval::make_supervisor(settings, clock, request, eval::Services{&http, &*replicas, &encoder, *key, ""});

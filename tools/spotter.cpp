@@ -302,10 +302,19 @@ int learn_command(LearnFlags& flags) {
   auto report = eval::learn(*loaded, flags.options);
   if (!report) return complain(report.error().message, exit_usage);
   if (report->interrupted) return complain("stopped; the same command resumes the trials", exit_failed);
-  std::printf("%-42s %-26s %8s %5s\n", "choice", "task", "rescued", "lost");
-  for (const auto& t : report->tallies)
-    if (!t.rescued.empty() || !t.lost.empty())
-      std::printf("%-42s %-26s %8zu %5zu\n", t.choice.c_str(), t.task.c_str(), t.rescued.size(), t.lost.size());
+  if (loaded->supervisor.kind == eval::SupervisorKind::vlm) {
+    std::printf("the judge failed %zu episodes; a retry told of the first attempt rescued %zu\n",
+                report->retried.size(), report->rescued_by_retry.size());
+    for (const auto& r : report->rejected) std::printf("refused draft: %s\n", r.c_str());
+    std::printf("drafting: %lld input and %lld output tokens\n",
+                static_cast<long long>(report->draft_tokens.input_tokens),
+                static_cast<long long>(report->draft_tokens.output_tokens));
+  } else {
+    std::printf("%-42s %-26s %8s %5s\n", "choice", "task", "rescued", "lost");
+    for (const auto& t : report->tallies)
+      if (!t.rescued.empty() || !t.lost.empty())
+        std::printf("%-42s %-26s %8zu %5zu\n", t.choice.c_str(), t.task.c_str(), t.rescued.size(), t.lost.size());
+  }
   std::printf("\n%zu drafts in %s/inbox; next: spotter lessons merge %s/inbox --library DIR\n", report->drafts.size(),
               flags.options.out.c_str(), flags.options.out.c_str());
   return exit_ok;
@@ -792,7 +801,8 @@ int main(int argc, char** argv) {
   auto* learn_cmd = app.add_subcommand(
       "learn",
       "The learning mode: on a learning set, each episode with the no-network judge's defaults and with each of its "
-      "choices, from the same reset; drafts lessons into OUT/inbox (refuses evaluation seeds)");
+      "choices, from the same reset (a VLM judge: each failed episode again, told of the first attempt, and the "
+      "judge's own draft); drafts lessons into OUT/inbox (refuses evaluation seeds)");
   learn_cmd->add_option("--config", learn.config, "the evaluation config (TOML)")->required();
   learn_cmd->add_option("--set", learn.options.set,
                         "a learning set: builtin:tabletop-learning (default) or a file with \"# purpose: learning\"");
@@ -936,6 +946,8 @@ int main(int argc, char** argv) {
     auto published = eval::publish_lessons(lessons_flags.dirs.front(), lessons_flags.library);
     if (!published) return complain(published.error().message, exit_failed);
     for (const auto& p : *published) std::printf("published: %s\n", p.c_str());
+    if (published->empty())
+      std::printf("nothing to publish: %s holds no lessons\n", lessons_flags.dirs.front().c_str());
     return exit_ok;
   }
   if (*ranking_cmd) return ranking_command(experiment);

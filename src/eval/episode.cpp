@@ -207,6 +207,13 @@ std::shared_ptr<const lessons::Exemplar> one_shot_example(const EvalConfig& c, c
   return e == nullptr ? nullptr : std::shared_ptr<const lessons::Exemplar>(c.supervisor.bank, e);
 }
 
+/// Learning only: what an earlier attempt at this episode did ("" in an evaluation).
+std::string earlier_attempt(const EvalConfig& c, const EpisodeId& id) {
+  if (!c.supervisor.earlier_attempts) return "";
+  const auto found = c.supervisor.earlier_attempts->find(id.name());
+  return found == c.supervisor.earlier_attempts->end() ? "" : found->second;
+}
+
 /// Keeps what the judge is shown: each decision call's window as the montage a VLM reads, a JPEG beside the trace
 /// (TRACE.judge-N.jpg, N counting the calls: the trace's N-th judge_call), for the report.
 class KeepsMontages final : public AnyJudge {
@@ -358,7 +365,8 @@ task<result<EpisodeRecord>> episode_on(Clock& clock, const EvalConfig& c, const 
                                          .instruction = spec.instruction,
                                          .lessons = arm == Arm::spotter_no_lessons ? nullptr : c.supervisor.library,
                                          .choices = c.supervisor.choices,
-                                         .exemplar = one_shot_example(c, config, spec)};
+                                         .exemplar = one_shot_example(c, config, spec),
+                                         .earlier_attempt = earlier_attempt(c, id)};
     if (c.supervisor.kind == SupervisorKind::vlm) supervisor_request.layout = world.vlm_layout();
     auto supervisor = make_supervisor(c.supervisor, clock, supervisor_request, services);
     if (supervisor) {

@@ -181,11 +181,21 @@ BankReport load_bank(const fs::path& dir) {
   if (ec) report.problems.push_back(fmt::format("{}: cannot list it: {}", dir.string(), ec.message()));
   std::sort(folders.begin(), folders.end());
   std::uint64_t digest = fnv1a("");
+  std::size_t image_bytes = 0;
   for (const auto& folder : folders) {
     auto e = read_exemplar(folder);
     if (!e) {
       report.problems.push_back(e.error().message);
       continue;
+    }
+    for (const auto& image : e->images) image_bytes += image.bytes.size();
+    if (image_bytes > max_bank_image_bytes) {  // (at most one exemplar, 48 MiB, beyond the limit is ever held)
+      report.problems.push_back(fmt::format("{}: its images total more than {} MiB, the most a bank may hold (it is "
+                                            "read whole when the config loads); {} and the folders after it were not "
+                                            "read",
+                                            dir.string(), max_bank_image_bytes >> 20, folder.filename().string()));
+      report.exemplars.clear();
+      return report;
     }
     digest =
         fnv1a(fmt::format("{:016x}{}\n{}\n{}\n{}", digest, e->id, format_exemplar(*e), e->telemetry, e->images.size()));
@@ -271,8 +281,6 @@ result<BuildReport> build_examples(const EvalConfig& config, const std::string& 
   std::map<std::string, const ResultLine*> alone;
   for (const auto& l : file->lines)
     if (l.arm == Arm::alone) alone[l.id().name()] = &l;
-  std::map<std::string, std::string> instructions;
-  for (const auto& task : sim::builtin_tasks()) instructions[task.id] = task.instruction;
   std::map<std::string, std::vector<Candidate>> by_task;
   BuildReport report;
   for (const auto& l : file->lines) {
@@ -302,7 +310,7 @@ result<BuildReport> build_examples(const EvalConfig& config, const std::string& 
                          to_string(c.line.arm));
       std::transform(e.id.begin(), e.id.end(), e.id.begin(), [](unsigned char ch) { return std::tolower(ch); });
       e.task = c.line.task;
-      e.instruction = instructions[c.line.task];
+      e.instruction = builtin_instruction(c.line.task);
       e.policy = std::string(to_string(config.policy.kind));
       e.family = lessons::family_of(e.instruction);
       e.kind = lessons::ExemplarKind::repair;

@@ -14,10 +14,16 @@
 #include "spotter/io/read_file.hpp"
 #include "spotter/lessons/lesson.hpp"
 #include "spotter/lessons/retrieval.hpp"
+#include "vlm_learning.hpp"
 
 namespace spotter::eval {
 namespace fs = std::filesystem;
 using lessons::Lesson;
+
+std::string builtin_instruction(const std::string& task) {
+  auto spec = sim::find_task(task);
+  return spec ? spec->instruction : std::string();
+}
 
 result<SetPurpose> set_purpose(const std::string& name) {
   if (name == "builtin:tabletop-full" || name == "builtin:tabletop-quick") return SetPurpose::evaluation;
@@ -81,18 +87,6 @@ std::vector<std::string> trials() {
   return out;
 }
 
-std::string slug(std::string_view text) {
-  std::string out;
-  for (const char c : text) {
-    if (std::isalnum(static_cast<unsigned char>(c)))
-      out += static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-    else if (!out.empty() && out.back() != '-')
-      out += '-';
-  }
-  while (!out.empty() && out.back() == '-') out.pop_back();
-  return out;
-}
-
 // The instruction's object: the word after its first colour word ("the blue can" -> "can").
 std::string object_of(std::string_view instruction) {
   static const std::set<std::string> colours = {"red",   "green",  "blue",   "yellow", "white",
@@ -145,7 +139,7 @@ Lesson draft(const ChoiceText& text, const ChoiceTally& tally, bool prefer, cons
   l.kind = text.kind;
   l.title = fmt::format(fmt::runtime(prefer ? text.prefer : text.avoid), object);
   l.choice = prefer ? tally.choice : (tally.choice.starts_with('!') ? tally.choice.substr(1) : "!" + tally.choice);
-  l.id = slug(l.title);
+  l.id = lessons::id_from_title(l.title);
   l.applies_when = fmt::format("A repair of the {} after a missed grasp, a drop or the wrong object taken.", object);
   l.keywords = {object, "closed on nothing", "missed grasp", "let go", "in the air", "wrong object"};
   if (object == "handle") l.keywords = {"handle", "closed on nothing", "missed handle", "let go", "pull"};
@@ -155,10 +149,7 @@ Lesson draft(const ChoiceText& text, const ChoiceTally& tally, bool prefer, cons
         {episode, fmt::format("{}: {} with the judge's defaults, {} with {}", set_name, prefer ? "failed" : "succeeded",
                               prefer ? "succeeded" : "failed", tally.choice)});
   l.confidence = lessons::confidence_from(l.evidence);
-  const auto families = lessons::families_of(instruction);
-  l.scope = families.pick_and_place && !families.mechanism   ? lessons::Scope::pick_and_place
-            : families.mechanism && !families.pick_and_place ? lessons::Scope::mechanism
-                                                             : lessons::Scope::any;
+  l.scope = lessons::scope_for(instruction);
   l.conclusion = fmt::format("On the {}, {} rescued {} learning episodes and lost {} against the judge's defaults.",
                              object, tally.choice, tally.rescued.size(), tally.lost.size());
   if (!prefer)
@@ -183,10 +174,6 @@ Lesson draft(const ChoiceText& text, const ChoiceTally& tally, bool prefer, cons
 }  // namespace
 
 result<LearnReport> learn(const EvalConfig& config, const LearnOptions& options) {
-  if (config.supervisor.kind != SupervisorKind::heuristic)
-    return fail(errc::invalid_input,
-                "spotter learn runs the no-network judge's trials (supervisor.kind = \"heuristic\"); a VLM judge's "
-                "learning (its own drafts) is not built");
   if (!config.supervisor.choices.empty())
     return fail(errc::invalid_input, "spotter learn sets supervisor.choices itself; remove them from the config");
   for (const auto& trial : trials())
@@ -197,6 +184,7 @@ result<LearnReport> learn(const EvalConfig& config, const LearnOptions& options)
   if (!set) return unexpected{set.error()};
   if (auto guarded = check_learning_set(config, options.set, *set, options.evaluation_sets); !guarded)
     return unexpected{guarded.error()};
+  if (config.supervisor.kind == SupervisorKind::vlm) return learn_with_vlm_judge(config, options, *set);
   LearnReport report;
   std::vector<std::string> names = {"default"};
   for (const auto& t : trials()) names.push_back(t);
@@ -209,7 +197,8 @@ result<LearnReport> learn(const EvalConfig& config, const LearnOptions& options)
     c.supervisor.lessons.clear();  // each choice against the bare defaults
     c.supervisor.library.reset();
     if (trial != "default") c.supervisor.choices = {trial};
-    const std::string dir = (trial.starts_with('!') ? "not-" : "") + slug(trial);  // "!a.b" -> not-a-b
+    const std::string dir =
+        (trial.starts_with('!') ? "not-" : "") + lessons::id_from_title(trial);  // "!a.b" -> not-a-b
     c.run.out = (fs::path(options.out) / "trials" / dir).string();
     RunOptions run;
     run.set_name = options.set;
@@ -227,8 +216,6 @@ result<LearnReport> learn(const EvalConfig& config, const LearnOptions& options)
     for (const auto& line : lines->lines)
       if (line.arm == Arm::spotter) success[trial][line.id().name()] = line.success;
   }
-  std::map<std::string, std::string> instructions;
-  for (const auto& task : sim::builtin_tasks()) instructions[task.id] = task.instruction;
   const fs::path inbox = fs::path(options.out) / "inbox";
   std::error_code ec;
   fs::create_directories(inbox, ec);
@@ -253,8 +240,8 @@ result<LearnReport> learn(const EvalConfig& config, const LearnOptions& options)
     }
     for (auto& [task, tally] : by_task) {
       report.tallies.push_back(tally);
-      const auto families = lessons::families_of(instructions[task]);
-      const std::string object = object_of(instructions[task]);
+      const auto families = lessons::families_of(builtin_instruction(task));
+      const std::string object = object_of(builtin_instruction(task));
       if (object.empty() || (families.pick_and_place && families.mechanism)) continue;
       ChoiceTally& o = by_object[object];
       o.choice = tally.choice;
@@ -265,7 +252,7 @@ result<LearnReport> learn(const EvalConfig& config, const LearnOptions& options)
     for (auto& [object, tally] : by_object) {
       if (tally.rescued.size() == tally.lost.size()) continue;
       const Lesson l =
-          draft(text, tally, tally.rescued.size() > tally.lost.size(), instructions[tally.task], options.set);
+          draft(text, tally, tally.rescued.size() > tally.lost.size(), builtin_instruction(tally.task), options.set);
       const fs::path path = inbox / (l.id + ".md");
       if (auto written = write_file_atomically(path.string(), lessons::format_lesson(l)); !written)
         return unexpected{written.error()};

@@ -17,6 +17,18 @@ namespace spotter::lessons {
 
 using eval::detail::toml_quoted;
 
+std::string id_from_title(std::string_view title) {
+  std::string out;
+  for (const char c : title) {
+    if (std::isalnum(static_cast<unsigned char>(c)) && static_cast<unsigned char>(c) < 0x80)
+      out += static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+    else if (!out.empty() && out.back() != '-')
+      out += '-';
+  }
+  while (!out.empty() && out.back() == '-') out.pop_back();
+  return out;
+}
+
 const Lesson* Library::find(std::string_view id) const {
   for (const auto& lesson : lessons)
     if (lesson.id == id) return &lesson;

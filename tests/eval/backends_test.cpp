@@ -141,7 +141,8 @@ TEST_CASE("a policy or supervisor that needs a server is refused on the virtual 
                                              .instruction = {},
                                              .lessons = nullptr,
                                              .choices = {},
-                                             .exemplar = nullptr};
+                                             .exemplar = nullptr,
+                                             .earlier_attempt = {}};
   auto supervisor = make_supervisor(v, clock, supervisor_request, none);
   REQUIRE_FALSE(supervisor.has_value());
   CHECK_THAT(supervisor.error().message, Catch::Contains("real time"));

@@ -1,6 +1,8 @@
 // General lessons: the file format and its validator (good and broken files, each problem named by file, line and
 // field), retrieval on a fixed library, the confidence ladder, the merge of drafts and its conflicts, publication,
 // the learning mode's guard of evaluation seeds, and a learned lesson changing what the no-network judge does.
+#include <fmt/format.h>
+
 #include <catch2/catch.hpp>
 #include <filesystem>
 #include <fstream>
@@ -360,6 +362,57 @@ TEST_CASE("lessons: learning refuses evaluation seeds and sets not marked for it
   fs::remove_all(dir);
 }
 
+TEST_CASE("lessons: a VLM judge's draft becomes a lesson with the harness's evidence, or is refused with why",
+          "[lessons]") {
+  const Evidence evidence{"PickCanToPlate:195:3", "builtin:tabletop-learning: failed; a retry told of it succeeded"};
+  const std::string instruction = "pick up the blue can and put it on the plate";
+  const auto reply = [](std::string title, std::string keywords, std::string kind = "strategy",
+                        std::string how = "Close the fingers around the middle of the object.") {
+    return fmt::format(
+        R"({{"nothing_general":false,"kind":"{}","title":"{}","applies_when":"A grasp of a tall object.",)"
+        R"("keywords":[{}],"conclusion":"A tall object slips when held at its top.","why":"The first grasp held )"
+        R"(the top and slipped; the second held the middle and lifted.","how_to_apply":"{}",)"
+        R"("falsify":"A tall object held at its top that lifts without slipping."}})",
+        kind, title, keywords, how);
+  };
+  const std::string five = R"("slipped", "let go", "tall object", "top of the object", "in the air")";
+  const auto good = eval::read_lesson_draft(reply("Grasp a tall object in its middle", five), instruction, evidence);
+  REQUIRE(good.lesson);
+  CHECK(good.problems.empty());
+  CHECK(good.lesson->id == "grasp-a-tall-object-in-its-middle");
+  CHECK(good.lesson->evidence == std::vector<Evidence>{evidence});  // the harness's, not the model's
+  CHECK(good.lesson->confidence == Confidence::single_shot);
+  CHECK(good.lesson->scope == Scope::pick_and_place);
+  CHECK(good.lesson->choice.empty());  // the no-network judge cannot act on it
+  CHECK(validate_lesson(format_lesson(*good.lesson), good.lesson->id + ".md").empty());
+
+  const auto nothing = eval::read_lesson_draft(R"({"nothing_general":true,"kind":"","title":"","applies_when":"",)"
+                                               R"("keywords":[],"conclusion":"","why":"","how_to_apply":"",)"
+                                               R"("falsify":""})",
+                                               instruction, evidence);
+  CHECK_FALSE(nothing.lesson);
+  CHECK(nothing.problems.empty());
+
+  const auto refused = [&](const std::string& text) {
+    const auto d = eval::read_lesson_draft(text, instruction, evidence);
+    CHECK_FALSE(d.lesson);
+    std::string all;
+    for (const auto& p : d.problems) all += p + "\n";
+    return all;
+  };
+  CHECK_THAT(refused("I think the grasp slipped."), Catch::Contains("the reply is not JSON"));
+  CHECK_THAT(refused(R"({"nothing_general":false,"title":"Grasp it"})"), Catch::Contains("kind: missing"));
+  CHECK_THAT(refused(reply("Grasp a tall object in its middle", five, "hunch")),
+             Catch::Contains("kind: \"hunch\" is not a kind"));
+  CHECK_THAT(refused(reply("Grasp a tall object in its middle", R"("slipped", "let go")")),
+             Catch::Contains("keywords: needs 5 to 12 symptom keywords, has 2"));
+  CHECK_THAT(refused(reply("The middle of a tall object", five)), Catch::Contains("title: must be imperative"));
+  CHECK_THAT(
+      refused(reply("Grasp a tall object in its middle", five, "strategy", "On PickCanToPlate move 3 cm lower.")),
+      Catch::Contains("names the scene (\"PickCanToPlate\")"));
+  CHECK_THAT(refused(reply("Grasp the can of seed 195 in its middle", five)), Catch::Contains("names the scene"));
+}
+
 TEST_CASE("lessons: a learning run drafts a lesson that changes what the no-network judge does", "[lessons][eval]") {
   const fs::path dir = test::fresh_temp_dir("lessons", "learn");
   // A learning episode of the can in which the judge's default view (the left camera) fails the regrasp.
@@ -604,5 +657,33 @@ TEST_CASE("examples: built from a learning run, validated, approved, and evaluat
   auto not_learning = eval::build_examples(config, (dir / "quick").string(), bank.string());
   REQUIRE_FALSE(not_learning);
   CHECK_THAT(not_learning.error().message, Catch::Contains("which is not a learning set"));
+  fs::remove_all(dir);
+}
+
+TEST_CASE("examples: a bank whose images exceed the limit is refused, not held", "[lessons]") {
+  const fs::path dir = test::fresh_temp_dir("lessons", "bank_limit");
+  // Two exemplars of 12 and 5 images of 4 MiB each: 68 MiB, more than the 64 MiB a bank may hold.
+  const std::string image = "\xff\xd8\xff" + std::string((4u << 20) - 3, '\0');
+  for (const int count : {12, 5}) {
+    lessons::Exemplar e;
+    e.id = fmt::format("ex-{}", count);
+    e.episode = "PickCubeToPlate:195:0";
+    e.task = "PickCubeToPlate";
+    e.instruction = "pick up the red cube and place it on the white plate";
+    e.policy = "scripted";
+    e.narrative = "Task: the cube.";
+    for (int i = 0; i < count; ++i) {
+      e.images.push_back({fmt::format("{:02}.jpg", i), "a window", {}});
+      write(dir / e.id / e.images.back().file, image);
+    }
+    write(dir / e.id / "exemplar.md", eval::format_exemplar(e));
+  }
+  REQUIRE(eval::read_exemplar(dir / "ex-5"));  // each one is valid alone
+  const auto report = eval::load_bank(dir);
+  CHECK(report.exemplars.empty());
+  REQUIRE(report.problems.size() == 1);
+  CHECK_THAT(report.problems[0], Catch::Contains("its images total more than 64 MiB"));
+  fs::remove(dir / "ex-12" / "exemplar.md");  // 20 MiB: within it
+  CHECK(eval::read_bank(dir));
   fs::remove_all(dir);
 }

@@ -3,14 +3,20 @@
 // coroutine lanes on one io_context, sharing one HTTP client.
 #include <unistd.h>
 
+#include <algorithm>
 #include <atomic>
 #include <catch2/catch.hpp>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <mutex>
 
 #include "spotter/codec/json_escape.hpp"
+#include "spotter/eval/learning.hpp"
 #include "spotter/eval/run.hpp"
+#include "spotter/io/read_file.hpp"
+#include "spotter/lessons/lesson.hpp"
+#include "temp_dir.hpp"
 #include "vlm/loopback_server.hpp"
 
 using namespace spotter;
@@ -196,4 +202,94 @@ TEST_CASE("an API key over plain http to another machine is refused before any r
   REQUIRE(warnings.size() == 1);
   CHECK_THAT(warnings[0], Catch::Contains("the API key goes over plain http to " + elsewhere));
   ::unsetenv("SPOTTER_TEST_VLM_KEY");
+}
+
+TEST_CASE("learning with a VLM judge: failed episodes again, told of the first attempt, and the judge's own drafts",
+          "[eval][vlm][lessons]") {
+  std::mutex m;
+  std::vector<bool> judge_told;  // per judge call in order: whether its briefing told of an earlier attempt
+  std::vector<std::string> drafting;
+  std::string told_body;
+  LoopbackServer server([&](const ServerRequest& r) {
+    if (r.body.find(R"("name":"lesson")") != std::string::npos) {
+      const std::scoped_lock lock(m);
+      drafting.push_back(r.body);
+      return reply(200, chat_reply(R"({"nothing_general":false,"kind":"strategy",)"
+                                   R"("title":"Look at the fingers before you trust a closed gripper",)"
+                                   R"("applies_when":"A window after the gripper closed near the object.",)"
+                                   R"("keywords":["closed on nothing","missed grasp","empty gripper","fingers",)"
+                                   R"("no object between"],"conclusion":"A closed gripper can hold nothing.",)"
+                                   R"("why":"Both attempts said ok while the fingers held nothing.",)"
+                                   R"("how_to_apply":"Check the wrist camera for the object between the fingers.",)"
+                                   R"("falsify":"An episode where the fingers closed on nothing and it succeeded."})"));
+    }
+    if (r.body.find(R"("model":"judge-double")") != std::string::npos && r.body.find("RISK") == std::string::npos &&
+        r.body.find("Reply with OK.") == std::string::npos) {
+      const std::scoped_lock lock(m);
+      judge_told.push_back(r.body.find("A learning run: this episode was attempted before") != std::string::npos);
+      if (judge_told.back() && told_body.empty()) told_body = r.body;
+    }
+    std::atomic<int> screener{0}, judge{0};
+    return vlm_double(r, screener, judge);
+  });
+  const std::filesystem::path dir = test::fresh_temp_dir("vlm_run", "learn");
+  std::filesystem::create_directories(dir);
+  {
+    std::ofstream set(dir / "learning.txt");
+    set << "# purpose: learning\nPickLimeToPlate:195:0\nPickLimeToPlate:195:1\n";
+  }
+  EvalConfig c = vlm_config(server.url(), (dir / "unused").string());
+  c.policy.missed_grasp = 1;  // every grasp misses; the judge says ok: both attempts fail
+  c.policy.retry_by_chance = 0;
+  c.episode.context = ContextPreset::short_context;  // one flag calls the judge
+  c.episode.budget_factor = 0.3;
+  LearnOptions options;
+  options.set = (dir / "learning.txt").string();
+  options.out = (dir / "out").string();
+  auto report = learn(c, options);
+  if (!report) FAIL(report.error().message);
+  CHECK_FALSE(report->interrupted);
+  CHECK(report->retried == std::vector<std::string>{"PickLimeToPlate:195:0", "PickLimeToPlate:195:1"});
+  CHECK(report->rescued_by_retry.empty());
+  CHECK(report->rejected.empty());
+  {
+    const std::scoped_lock lock(m);
+    REQUIRE(drafting.size() == 2);  // exactly one drafting call per retried episode
+    CHECK_THAT(drafting[0], Catch::Contains("pick up the green lime and place it on the white plate"));
+    CHECK_THAT(drafting[0], Catch::Contains("The first attempt failed"));
+    // The judge was called in both trials; only the retry's briefing told of the first attempt.
+    const auto first_told = std::find(judge_told.begin(), judge_told.end(), true);
+    CHECK(first_told != judge_told.begin());
+    CHECK(first_told != judge_told.end());
+    CHECK(std::find(first_told, judge_told.end(), false) == judge_told.end());
+    // What it was told: the first attempt's flags, the judge's answers and the end, from its trace.
+    CHECK_THAT(told_body, Catch::Contains("the screener flagged a window: "));
+    CHECK_THAT(told_body, Catch::Contains("the judge answered: ok"));
+    CHECK_THAT(told_body, Catch::Contains("the task failed"));
+  }
+  CHECK(report->draft_tokens.input_tokens == 2 * 120);  // the scripted server's count, summed
+  // Both episodes drafted the same lesson: one file, its evidence both episodes, up the ladder to probable.
+  REQUIRE(report->drafts.size() == 1);
+  const std::string lesson_path = (dir / "out/inbox/look-at-the-fingers-before-you-trust-a-closed-gripper.md").string();
+  CHECK(report->drafts[0] == lesson_path);
+  const auto read_lesson = [&] {
+    auto text = io::read_text(lesson_path, 1u << 20);
+    REQUIRE(text);
+    auto lesson = lessons::parse_lesson(*text, lesson_path);
+    REQUIRE(lesson);
+    return *lesson;
+  };
+  auto lesson = read_lesson();
+  CHECK(lesson.evidence.size() == 2);
+  CHECK(lesson.confidence == lessons::Confidence::probable);
+  CHECK(lessons::load_library((dir / "out/inbox").string()).problems.empty());
+  // Run again: the trials resume (nothing runs twice), the drafts are asked again and change nothing.
+  auto again = learn(c, options);
+  REQUIRE(again);
+  CHECK(again->retried.size() == 2);
+  CHECK(read_lesson().evidence.size() == 2);
+  auto lines = read_results((dir / "out/trials/retry/results.jsonl").string());
+  REQUIRE(lines);
+  CHECK(lines->lines.size() == 2);
+  std::filesystem::remove_all(dir);
 }

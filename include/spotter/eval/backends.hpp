@@ -138,6 +138,7 @@ struct SupervisorRequest {
   std::shared_ptr<const lessons::Library> lessons;  // the judge's general lessons (none: no lessons)
   std::vector<std::string> choices;                 // supervisor.choices
   std::shared_ptr<const lessons::Exemplar> exemplar;  // the 1-shot example for this episode (none: zero-shot)
+  std::string earlier_attempt;  // learning only: what an earlier attempt at this episode did (a VLM judge's briefing)
 };
 
 /// supervisor.kind: heuristic (the no-network screener and judge, any clock); vlm with supervisor.api chat or

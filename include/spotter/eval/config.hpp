@@ -5,6 +5,7 @@
 // and the key ("configs/x.toml:12: supervisor.api must be "chat" or "responses""). Flags of `spotter run`
 // override the file. Compiled in spotter::eval (toml++ stays out of users' headers).
 #include <cstdint>
+#include <map>
 #include <memory>
 #include <optional>
 #include <string>
@@ -94,6 +95,9 @@ struct SupervisorSettings {
   std::string examples;  // the example bank for the 1-shot arm and preset ("" none); read once, frozen
   std::shared_ptr<const std::vector<lessons::Exemplar>> bank;  // read by load_config; its digest is hashed
   std::string bank_digest;
+  // Learning only (`spotter learn`'s retries with a VLM judge): per TASK:SEED:EPISODE, what an earlier attempt from
+  // the same reset did and how it ended. Never read from a file; an evaluation has none.
+  std::shared_ptr<const std::map<std::string, std::string>> earlier_attempts;
 };
 
 struct EpisodeSettings {

@@ -23,7 +23,9 @@ struct BankReport {
   std::vector<std::string> problems;
   std::string digest;  // of every file's bytes ("" for an empty bank)
 };
-/// Every subfolder of `dir` holding an exemplar.md.
+/// A bank is read whole when the config loads: its images may total at most this much (the shipped one: 1.9 MB).
+inline constexpr std::size_t max_bank_image_bytes = 64u << 20;
+/// Every subfolder of `dir` holding an exemplar.md; refused whole when the images exceed max_bank_image_bytes.
 BankReport load_bank(const std::filesystem::path& dir);
 /// load_bank, failing with every problem listed.
 result<BankReport> read_bank(const std::filesystem::path& dir);

@@ -8,13 +8,17 @@
 // folder and moves conflicting ones aside; a person reads the review folder and `spotter lessons publish` copies it
 // into the library, which evaluations read frozen.
 #include <atomic>
+#include <optional>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "spotter/core/error.hpp"
+#include "spotter/core/usage.hpp"
 #include "spotter/eval/config.hpp"
 #include "spotter/eval/episode_set.hpp"
 #include "spotter/eval/run.hpp"
+#include "spotter/lessons/lesson.hpp"
 
 namespace spotter::eval {
 
@@ -28,6 +32,9 @@ result<SetPurpose> set_purpose(const std::string& name);
 /// are those of an episode of an evaluation set: the built-in ones, and each of `evaluation_sets`.
 result<void> check_learning_set(const EvalConfig& config, const std::string& name, const std::vector<EpisodeId>& set,
                                 const std::vector<std::string>& evaluation_sets);
+
+/// A built-in task's instruction ("" for another world's task: its lessons and exemplars get no instruction).
+std::string builtin_instruction(const std::string& task);
 
 struct LearnOptions {
   std::string set = "builtin:tabletop-learning";
@@ -45,13 +52,32 @@ struct ChoiceTally {
 };
 
 struct LearnReport {
-  std::vector<ChoiceTally> tallies;
-  std::vector<std::string> drafts;  // the files written into the inbox
+  std::vector<ChoiceTally> tallies;  // the no-network judge's trials
+  std::vector<std::string> drafts;   // the files written into the inbox
+  // A VLM judge's learning: the episodes its supervision failed, run again told of the first attempt; of which
+  // the retry succeeded; its drafts refused by the validator (INBOX/rejected, each with why); the drafting calls'
+  // tokens.
+  std::vector<std::string> retried, rescued_by_retry, rejected;
+  Usage draft_tokens;
   bool interrupted = false;
 };
 
-/// Runs the trials (resuming those already written) and drafts the lessons.
+/// Runs the trials (resuming those already written) and drafts the lessons. With supervisor.kind = "vlm" it is the
+/// paper's reset-and-retry: the VLM judge supervises each episode; each one it failed runs again from the same
+/// reset with the judge's briefing saying what happened the first time; then the judge is asked, for each retried
+/// episode, for one general lesson from the two attempts (or none). The harness writes the lesson's evidence and
+/// confidence, refuses a draft that names the scene, and validates it like a file.
 result<LearnReport> learn(const EvalConfig& config, const LearnOptions& options);
+
+/// A VLM judge's reply to a drafting call, as a lesson: its fields (JSON), with the harness's evidence and
+/// confidence and the instruction's scope; refused, with every reason, when the validator refuses the file it
+/// makes or it names the scene (a built-in task, the episode, a seed). Neither: the judge found nothing general.
+struct LessonDraft {
+  std::optional<lessons::Lesson> lesson;
+  std::vector<std::string> problems;
+};
+LessonDraft read_lesson_draft(std::string_view reply, const std::string& instruction,
+                              const lessons::Evidence& evidence);
 
 struct MergeReport {
   std::vector<std::string> merged;     // lessons written into INBOX/review

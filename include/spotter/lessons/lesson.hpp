@@ -94,6 +94,10 @@ result<Library> read_library(const std::filesystem::path& dir);
 /// The related ids of `lessons` that name none of them ("DIR/ID.md: related: ...").
 std::vector<std::string> unresolved_related(const std::vector<Lesson>& lessons, const std::filesystem::path& dir);
 
+/// A lesson's id from its title: lower-case letters and digits, every other run of characters one '-'
+/// ("Look for the can's top" -> "look-for-the-can-s-top").
+std::string id_from_title(std::string_view title);
+
 /// The confidence ladder: at least 3 episodes over at least 2 tasks is verified, at least 2 episodes probable.
 Confidence confidence_from(const std::vector<Evidence>& evidence);
 

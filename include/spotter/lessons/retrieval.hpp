@@ -50,6 +50,14 @@ inline TaskFamilies families_of(std::string_view instruction) {
   return f;
 }
 
+/// The scope of a lesson learned on a task with this instruction: its family, or any for a task of both.
+inline Scope scope_for(std::string_view instruction) {
+  const TaskFamilies f = families_of(instruction);
+  return f.pick_and_place && !f.mechanism   ? Scope::pick_and_place
+         : f.mechanism && !f.pick_and_place ? Scope::mechanism
+                                            : Scope::any;
+}
+
 inline bool visible(const Lesson& lesson, TaskFamilies f) {
   switch (lesson.scope) {
     case Scope::pick_and_place:

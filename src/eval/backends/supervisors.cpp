@@ -89,6 +89,7 @@ class VlmParts {
     o.lessons = r.lessons;
     o.instruction = r.instruction;
     o.exemplar = r.exemplar;
+    o.earlier_attempt = r.earlier_attempt;
     // The example's images within the server's per prompt, less the window's montage; a stored Responses
     // conversation counts every turn's images, so there it takes at most half of them.
     const bool chained = v.api == JudgeApi::responses && !v.stateless;

@@ -43,6 +43,9 @@ struct JudgeOptions {
   // The 1-shot example episode (ContextLimits::one_shot_example): its narrative, telemetry and at most
   // exemplar_images images open the first window's turn, and the first after a restart.
   std::shared_ptr<const lessons::Exemplar> exemplar;
+  // Learning only: what an earlier attempt at this episode, from the same reset, did and how it ended (the
+  // briefing says so, so that the retry tries something else).
+  std::string earlier_attempt;
   int exemplar_images = 3;  // the server's images per prompt (vLLM's default config here: 4) less the window's montage
   std::string session;      // routes the conversation to one replica (e.g. TASK:SEED:EPISODE)
   duration decision_deadline = std::chrono::seconds(300);  // one decision or review, retries and re-asks included
@@ -72,12 +75,17 @@ inline std::string judge_briefing(const JudgeOptions& o) {
       "\"fixed\" | \"giveup\", \"note\": text, \"plan\": the next segment (with continue)}}. After a repair the "
       "next window is a verification: reply with \"expectation_held\": \"held\" | \"failed\" | \"cannot_tell\" "
       "as well; after a failed expectation try a different KIND of repair, not a new offset. Budgets: at most {} "
-      "primitives per segment and per intervention.\n\n{}{}",
+      "primitives per segment and per intervention.\n\n{}{}{}",
       o.rules.max_steps, primitive_interface_text(o.rules),
       o.lessons && !o.lessons->lessons.empty()
           ? "\n\nGeneral lessons learned on other episodes (titles; the relevant ones come with each call):\n" +
                 lessons::title_index(*o.lessons, o.instruction)
-          : std::string());
+          : std::string(),
+      o.earlier_attempt.empty()
+          ? std::string()
+          : "\n\nA learning run: this episode was attempted before, from the same reset, and failed. What happened "
+            "then:\n" +
+                o.earlier_attempt + "\nWhere that went wrong, try something different this time.");
 }
 
 /// A judge conversation over chat completions: the briefing as the system message, the first turn and the last
