@@ -18,7 +18,7 @@
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 figures="$root/docs/figures"
-all=(tabletop tabletop-per-task tabletop-tables tabletop-detector report-open correction correction-8cm ranking learn tabletop-lessons tabletop-lessons-paired tabletop-paper-time tabletop-overlap tabletop-32 tabletop-32-per-task perception repairs eval-lanes
+all=(tabletop tabletop-per-task tabletop-tables tabletop-detector report-open correction correction-8cm ranking learn tabletop-lessons tabletop-lessons-paired prompt-cost tabletop-paper-time tabletop-overlap tabletop-32 tabletop-32-per-task perception repairs eval-lanes
   schedule bench-handoffs bench-episode-overhead bench-dispatch policy-codec policy-server-episode simservice-bench
   serve-world-hostile serve-world-rss remote-quick)
 
@@ -132,6 +132,24 @@ figure() {  # $1: name
       [[ -f out/tabletop-lessons/results.jsonl ]] || figure tabletop-lessons >/dev/null
       echo '$ spotter tables out/tabletop-lessons --reference spotter-no-lessons   # the paired table'
       "$spotter" tables out/tabletop-lessons --reference spotter-no-lessons | sed -n '/^Against spotter-no-lessons/,/^$/p' ;;
+    prompt-cost)  # the judge's prompt per context, counted from the request (scripts/vlm_prompt_counter.py)
+      local port counter
+      port=$(free_port)
+      [[ -e lessons ]] || ln -s "$root/lessons" lessons
+      sed -e "s|^urls = .*|urls = [\"http://127.0.0.1:$port\"]|" "$root/configs/vlm-chat.toml" >vlm-chat.toml
+      /usr/bin/python3 "$root/scripts/vlm_prompt_counter.py" --port "$port" 2>/dev/null &
+      counter=$!
+      /usr/bin/python3 -c 'import socket, sys, time
+for _ in range(100):
+    try: socket.create_connection(("127.0.0.1", int(sys.argv[1])), 1).close(); break
+    except OSError: time.sleep(0.1)' "$port"
+      echo '$ scripts/vlm_prompt_counter.py --port 8000 &   # a TEST DOUBLE: flags every window, says ok, counts tokens'
+      echo '$ spotter run --config configs/vlm-chat.toml --arms spotter-no-lessons,spotter,spotter-1shot --out out/prompt-cost'
+      "$spotter" run --config vlm-chat.toml --arms spotter-no-lessons,spotter,spotter-1shot --out out/prompt-cost \
+        >/dev/null 2>&1
+      kill "$counter"
+      echo '$ scripts/prompt_cost.py out/prompt-cost --reference spotter-no-lessons'
+      /usr/bin/python3 "$root/scripts/prompt_cost.py" out/prompt-cost --reference spotter-no-lessons ;;
     report-open)
       [[ -f out/tabletop/results.jsonl ]] || figure tabletop >/dev/null
       echo '$ bench/report_open.py --spotter build/tools/spotter --run out/tabletop --episodes 1200'
