@@ -179,9 +179,11 @@ struct LineFile {
   }
 };
 
-/// The policy's seed for attempt k (1-based) of an episode: new, and the same on every run.
-std::uint64_t attempt_seed(std::uint64_t env_seed, int k) {
-  return static_cast<std::uint64_t>(policy::keyed_draw(env_seed, 0x5eed, static_cast<std::uint64_t>(k)) * 0x1.0p53);
+/// The policy's seed for attempt k (1-based) of an episode: new, the same on every run, and keyed by the task too
+/// (the same episode index of two tasks draws independent attempts, as the bootstrap over failures assumes).
+std::uint64_t attempt_seed(const std::string& task, std::uint64_t env_seed, int k) {
+  return static_cast<std::uint64_t>(policy::keyed_draw(fnv1a(task) ^ env_seed, 0x5eed, static_cast<std::uint64_t>(k)) *
+                                    0x1.0p53);
 }
 
 /// Runs the policy from where the world is to the end of the budget: whether it lifted the object once the failed
@@ -254,7 +256,7 @@ result<CorrectionRun> run_correction(const EvalConfig& c, const std::vector<Epis
     for (int k = 1; k <= options.attempts; ++k) {
       e.world->restore(attempt.world);
       policy::ScriptedTabletopPolicy resampled = *attempt.policy;
-      const std::uint64_t seed = attempt_seed(env_seed, k);
+      const std::uint64_t seed = attempt_seed(id.task, env_seed, k);
       resampled.reseed(seed);
       CorrectionAttempt tried = roll_out(e, resampled, seen_at);
       tried.seed = seed;

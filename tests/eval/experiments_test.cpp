@@ -211,6 +211,7 @@ TEST_CASE("experiments: correction by resampling on the embedded world's episode
   CHECK(run->lines[0].failure == "missed_grasp");  // the draw of the approach that failed
   CHECK_FALSE(run->lines[0].corrected());
   CHECK(run->lines[3].id.task == "PutCubeInDrawer");
+  std::set<std::uint64_t> every_seed;  // three tasks' episode 7: their attempts are keyed by the task too
   for (const auto& l : run->lines) {
     CAPTURE(l.id.name(), l.failure, l.failed_chunk);
     CHECK((l.failure == "missed_grasp" || l.failure == "wrong_object" || l.failure == "premature_release" ||
@@ -220,12 +221,14 @@ TEST_CASE("experiments: correction by resampling on the embedded world's episode
     std::set<std::uint64_t> seeds;
     for (const auto& a : l.attempts) {
       seeds.insert(a.seed);
+      every_seed.insert(a.seed);
       CHECK(a.steps > l.failed_at_step);
       CHECK(a.steps <= l.budget_steps);  // the original budget, never more
       if (!a.succeeded) CHECK(a.steps == l.budget_steps);
     }
     CHECK(seeds.size() == 3);
   }
+  CHECK(every_seed.size() == 3 * run->lines.size());
   // The file holds the lines, and the same episode run again gives the same line.
   auto read = read_correction(run->path);
   REQUIRE(read);
