@@ -68,7 +68,8 @@ case "${1:-}" in
     # each its own world, GL context and io_context, and as coroutines against a loopback VLM server; the spotter
     # program killed and interrupted at random points, instrumented too).
     # Not, being one thread or repeating what other cases run (the default run has them under ASan+UBSan): the
-    # randomized schedules (40 s under TSan), the experiments (the world stepped on the calling thread), and the
+    # randomized schedules (40 s under TSan), the experiments (the world stepped on the calling thread; their
+    # served case is one client of a served world, as the remote cases are), and the
     # comparison of the served world's lines with the in-process world's over four scenes (130 s; the other remote
     # cases serve the same world to the same client).
     selected=$(IFS='|' && echo "${targets[*]}")

@@ -1,5 +1,6 @@
-// Correction by resampling on the embedded world: the policy alone until the oracle's first failed grasp, then the
-// world and the policy restored to that chunk's start and the policy asked again with new seeds.
+// Correction by resampling and the ranking of candidates, on the embedded world or on `spotter serve-world`: the
+// policy alone until the oracle's first failed grasp (or a state the ranking saves), then the world and the policy
+// restored to that state and the policy asked again with new seeds.
 #include "spotter/eval/experiments.hpp"
 
 #include <fmt/format.h>
@@ -19,12 +20,16 @@
 #include "spotter/backends/heuristic/evidence.hpp"
 #include "spotter/backends/policy/scripted_tabletop_policy.hpp"
 #include "spotter/backends/sim/tabletop_world.hpp"
+#include "spotter/backends/simservice/remote_env.hpp"
 #include "spotter/codec/fnv1a.hpp"
 #include "spotter/codec/json.hpp"
 #include "spotter/codec/json_escape.hpp"
 #include "spotter/eval/results.hpp"
 #include "spotter/io/read_file.hpp"
 #include "spotter/primitives/back_projection.hpp"
+#include "spotter/runtime/clock.hpp"
+#include "spotter/runtime/run.hpp"
+#include "spotter/transport/url.hpp"
 #include "spotter/version.hpp"
 
 namespace spotter::eval {
@@ -60,9 +65,177 @@ namespace {
 
 constexpr double lift_m = 0.05;  // "lifted": held and this much above where it rested
 
+/// The left camera at a state, for the scorers that look.
+struct LeftView {
+  Image rgb;
+  DepthImage depth;
+  CameraModel camera;
+};
+
+/// What the experiments do to a world and read of it, a control step at a time: the embedded world in-process, or
+/// a session of a simulator service through its protocol, with its oracle port for the privileged reads (which
+/// only the harness and the scripted stand-in make).
+class ExperimentWorld {
+ public:
+  virtual ~ExperimentWorld() = default;
+  virtual result<void> step(const Eigen::VectorXd& row) = 0;  // every arm's 7 columns
+  virtual result<std::string> snapshot() = 0;
+  virtual result<void> restore(const std::string& snapshot) = 0;
+  virtual const policy::TabletopTruth& truth() const = 0;  // as of the last step or restore
+  virtual bool task_succeeded() const = 0;                 // likewise
+  virtual std::int64_t steps() const = 0;
+  virtual int arm_count() const = 0;
+  virtual result<LeftView> left_view() = 0;
+};
+
+class EmbeddedWorld final : public ExperimentWorld {
+ public:
+  explicit EmbeddedWorld(std::unique_ptr<sim::TabletopWorld> world)
+      : world_(std::move(world)), truth_(policy::truth_of(*world_)) {}
+  result<void> step(const Eigen::VectorXd& row) override {
+    world_->step_arms(row);
+    truth_ = policy::truth_of(*world_);
+    return ok();
+  }
+  result<std::string> snapshot() override {
+    states_.push_back(world_->snapshot());
+    return std::to_string(states_.size() - 1);
+  }
+  result<void> restore(const std::string& snapshot) override {
+    world_->restore(states_.at(std::stoul(snapshot)));
+    truth_ = policy::truth_of(*world_);
+    return ok();
+  }
+  const policy::TabletopTruth& truth() const override { return truth_; }
+  bool task_succeeded() const override { return world_->task_succeeded(); }
+  std::int64_t steps() const override { return world_->steps(); }
+  int arm_count() const override { return world_->arm_count(); }
+  result<LeftView> left_view() override {
+    auto rendered = world_->render("left");
+    if (!rendered) return unexpected{rendered.error()};
+    auto model = world_->camera_model("left");
+    if (!model) return unexpected{model.error()};
+    return LeftView{std::move(rendered->rgb), std::move(rendered->depth), *model};
+  }
+
+ private:
+  std::unique_ptr<sim::TabletopWorld> world_;
+  std::vector<std::vector<double>> states_;  // the episode's snapshots
+  policy::TabletopTruth truth_;
+};
+
+/// A session of `spotter serve-world` (the embedded world served, whose oracle port also serves the stand-in's
+/// state): each control step is one request, then the oracle's state and success predicate.
+class ServiceWorld final : public ExperimentWorld {
+ public:
+  static result<std::unique_ptr<ExperimentWorld>> open(const WorldSettings& w, const EpisodeId& id, bool render) {
+    auto made = std::unique_ptr<ServiceWorld>(new ServiceWorld(w));
+    ServiceWorld& s = *made;
+    auto info = s.run(simservice::fetch_info(s.http_, s.clock_, w.url, from_seconds(w.timeout_s)));
+    if (!info) return unexpected{info.error()};
+    if (!info->truth)
+      return fail(errc::invalid_input,
+                  fmt::format("the simulator service at {} does not serve the scripted stand-in's state on its oracle "
+                              "port (only `spotter serve-world` does); a policy server in the experiments is not "
+                              "supported yet",
+                              transport::redact_url(w.url)));
+    s.env_.emplace(s.http_, s.clock_, s.options_, *info);
+    s.oracle_.emplace(s.http_, s.clock_, w.oracle_url, s.env_->session(), s.options_.timeout);
+    if (auto opened = s.run(s.env_->open(id.task, id.seed, id.episode, render)); !opened)
+      return unexpected{opened.error()};
+    if (auto read = s.refresh(); !read) return unexpected{read.error()};
+    return std::unique_ptr<ExperimentWorld>(std::move(made));
+  }
+  ~ServiceWorld() override {
+    if (env_) (void)run(env_->close());  // best effort: the service frees the session's world
+  }
+  result<void> step(const Eigen::VectorXd& row) override {
+    ActionChunk one;
+    one.actions = row.transpose();
+    one.execute_steps = 1;
+    auto record = run(env_->execute(one));
+    if (!record) return unexpected{record.error()};
+    steps_ = record->end_step;
+    return refresh();
+  }
+  result<std::string> snapshot() override {
+    auto id = run(env_->snapshot());
+    if (!id) return unexpected{id.error()};
+    snapshot_steps_[*id] = steps_;
+    return *id;
+  }
+  result<void> restore(const std::string& snapshot) override {
+    if (auto restored = run(env_->restore(snapshot)); !restored) return unexpected{restored.error()};
+    steps_ = snapshot_steps_.at(snapshot);
+    return refresh();
+  }
+  const policy::TabletopTruth& truth() const override { return truth_; }
+  bool task_succeeded() const override { return succeeded_; }
+  std::int64_t steps() const override { return steps_; }
+  int arm_count() const override { return 1; }  // the protocol drives one arm
+  result<LeftView> left_view() override {
+    env_->set_record_frames(true);
+    auto seen = run(env_->observe());
+    env_->set_record_frames(false);
+    if (!seen) return unexpected{seen.error()};
+    const Image* image = seen->image("left");
+    if (image == nullptr) return fail(errc::invalid_reply, "simulator service, observe: no image of camera \"left\"");
+    auto depth = run(env_->depth("left"));
+    if (!depth) return unexpected{depth.error()};
+    auto model = env_->camera_model("left");
+    if (!model) return unexpected{model.error()};
+    return LeftView{*image, std::move(*depth), *model};
+  }
+
+ private:
+  explicit ServiceWorld(const WorldSettings& w) : clock_(context_), http_(context_.get_executor()) {
+    options_.url = w.url;
+    options_.timeout = from_seconds(w.timeout_s);
+    options_.record_frames = false;    // images only where a scorer looks (left_view)
+    options_.pace_robot_time = false;  // an experiment runs as fast as the service does
+  }
+  template <class T>
+  result<T> run(task<result<T>> work) {
+    auto done = run_to_completion(clock_, std::move(work));
+    if (!done) return unexpected{done.error()};
+    return std::move(*done);
+  }
+  result<void> refresh() {
+    auto truth = run(oracle_->truth());
+    if (!truth) return unexpected{truth.error()};
+    truth_ = std::move(*truth);
+    auto success = run(oracle_->refresh());
+    if (!success) return unexpected{success.error()};
+    succeeded_ = *success;
+    return ok();
+  }
+
+  asio::io_context context_;
+  RealClock clock_;
+  transport::HttpClient http_;
+  simservice::RemoteOptions options_;
+  std::optional<simservice::RemoteEnv<RealClock>> env_;
+  std::optional<simservice::RemoteOracle<RealClock>> oracle_;
+  policy::TabletopTruth truth_;
+  bool succeeded_ = false;
+  std::int64_t steps_ = 0;
+  std::map<std::string, std::int64_t> snapshot_steps_;
+};
+
+const ArmState& arm_of(const policy::TabletopTruth& t, int arm) {
+  return arm == 0 ? t.arm : t.other_arms.at(static_cast<std::size_t>(arm - 1));
+}
+double gripper_command_of(const policy::TabletopTruth& t, int arm) {
+  return arm == 0 ? t.gripper_command : t.other_gripper_commands.at(static_cast<std::size_t>(arm - 1));
+}
+bool holds(const policy::TabletopTruth& t, int arm, std::string_view object) {
+  const std::size_t i = policy::TabletopTruth::index(object);
+  return arm == 0 ? t.held[i] : t.other_held.at(static_cast<std::size_t>(arm - 1))[i];
+}
+
 /// The world and the stand-in of one episode, and what the oracle watches: the carrying arm and the object.
 struct Episode {
-  std::unique_ptr<sim::TabletopWorld> world;
+  std::unique_ptr<ExperimentWorld> world;
   std::unique_ptr<policy::ScriptedTabletopPolicy> policy;
   std::int64_t budget = 0;
   int carrier = 0;  // the arm that carries the object (the right one, 1, on the bimanual task)
@@ -71,25 +244,29 @@ struct Episode {
   std::uint64_t env_seed = 0;
   double rest_z = 0;  // the object's height at the start [m]
 
-  bool held() const { return world->object_held(object, carrier); }
-  bool lifted() const { return held() && world->object_position(object).z() >= rest_z + lift_m; }
+  bool held() const { return holds(world->truth(), carrier, object); }
+  bool lifted() const { return held() && world->truth().object(object).z() >= rest_z + lift_m; }
   double distance() const {
-    return (world->arm(carrier).ee_pose.translation() - world->object_position(object)).norm();
+    return (arm_of(world->truth(), carrier).ee_pose.translation() - world->truth().object(object)).norm();
   }
+  double aperture_mm() const { return arm_of(world->truth(), carrier).aperture_mm; }
+  ActionChunk next_chunk(policy::ScriptedTabletopPolicy& p) const { return p.next_chunk(world->truth()); }
 
   /// Executes up to `steps` rows of `chunk`: what the oracle saw; `lifted_any` is set when the object is lifted at
   /// a step from `lift_counts_from` on.
-  ChunkGrasp execute(const ActionChunk& chunk, std::int64_t steps, bool& lifted_any, std::int64_t lift_counts_from) {
+  result<ChunkGrasp> execute(const ActionChunk& chunk, std::int64_t steps, bool& lifted_any,
+                             std::int64_t lift_counts_from) {
     ChunkGrasp g;
     const Eigen::Index columns = 7 * world->arm_count();
-    double smallest = world->arm(carrier).aperture_mm, largest = smallest;
+    double smallest = aperture_mm(), largest = smallest;
     g.closest_m = distance();
     const std::int64_t rows = std::min<std::int64_t>(steps, chunk.actions.rows());
     double last_aperture = smallest;
     for (std::int64_t i = 0; i < rows; ++i) {
-      last_aperture = world->arm(carrier).aperture_mm;
-      world->step_arms(chunk.actions.row(static_cast<Eigen::Index>(i)).head(columns).transpose());
-      const double aperture = world->arm(carrier).aperture_mm;
+      last_aperture = aperture_mm();
+      const Eigen::VectorXd row = chunk.actions.row(static_cast<Eigen::Index>(i)).head(columns).transpose();
+      if (auto stepped = world->step(row); !stepped) return unexpected{stepped.error()};
+      const double aperture = aperture_mm();
       smallest = std::min(smallest, aperture);
       largest = std::max(largest, aperture);
       g.closest_m = std::min(g.closest_m, distance());
@@ -98,7 +275,7 @@ struct Episode {
       if (world->task_succeeded()) break;  // the episode ends between steps when the task is done
     }
     g.aperture_change_mm = largest - smallest;
-    g.fingers_moving = last_aperture - world->arm(carrier).aperture_mm > 0.5;  // still closing
+    g.fingers_moving = last_aperture - aperture_mm() > 0.5;  // still closing
     g.held_at_end = held();
     g.task_done = world->task_succeeded();
     return g;
@@ -106,19 +283,25 @@ struct Episode {
 };
 
 /// The config's stand-in for an episode, its world (rendering when `render`) and what the oracle watches; null for
-/// a task without an object to grasp.
+/// a task without an object to grasp, and for a two-arm task on a simulator service (its protocol drives one arm).
 result<std::unique_ptr<Episode>> make_episode(const EvalConfig& c, const EpisodeId& id, bool render) {
   auto spec = sim::find_task(id.task);
   if (!spec) return unexpected{spec.error()};
-  if (spec->object.empty()) return std::unique_ptr<Episode>{};
+  if (spec->object.empty() || (c.world.kind == WorldKind::remote && spec->arms != 1)) return std::unique_ptr<Episode>{};
   const std::uint64_t env_seed = sim::environment_seed(id.seed, id.episode);
-  sim::WorldOptions world_options;
-  world_options.image_px = c.world.image_px;
-  world_options.render = render;  // the stand-in and the oracle read the state; only an image scorer looks
-  auto world = sim::TabletopWorld::create(*spec, env_seed, world_options);
-  if (!world) return unexpected{world.error()};
   auto e = std::make_unique<Episode>();
-  e->world = std::move(*world);
+  if (c.world.kind == WorldKind::remote) {
+    auto served = ServiceWorld::open(c.world, id, render);
+    if (!served) return unexpected{served.error()};
+    e->world = std::move(*served);
+  } else {
+    sim::WorldOptions world_options;
+    world_options.image_px = c.world.image_px;
+    world_options.render = render;  // the stand-in and the oracle read the state; only an image scorer looks
+    auto world = sim::TabletopWorld::create(*spec, env_seed, world_options);
+    if (!world) return unexpected{world.error()};
+    e->world = std::make_unique<EmbeddedWorld>(std::move(*world));
+  }
   e->env_seed = env_seed;
   const PolicyPreset preset = preset_of(c.episode.policy);
   policy::FailureRates rates;
@@ -128,24 +311,31 @@ result<std::unique_ptr<Episode>> make_episode(const EvalConfig& c, const Episode
   rates.stops_early = c.policy.stops_early;
   rates.retry_by_chance = c.policy.retry_by_chance;
   // The evaluation's stand-in for this episode: its seed and rates, so that its failures are the policy alone's.
-  e->policy = std::make_unique<policy::ScriptedTabletopPolicy>(*e->world, env_seed + 7, preset.horizon_steps,
-                                                               preset.chunk_steps, rates);
+  // (The harness hands it the world's state each chunk; its own truth source is never asked.)
+  ExperimentWorld* world = e->world.get();
+  policy::ScriptedTabletopPolicy::TruthSource truth = [world]() -> task<result<policy::TabletopTruth>> {
+    co_return world->truth();
+  };
+  e->policy = std::make_unique<policy::ScriptedTabletopPolicy>(*spec, std::move(truth), env_seed + 7,
+                                                               preset.horizon_steps, preset.chunk_steps, rates);
   e->budget = static_cast<std::int64_t>(c.episode.budget_factor * spec->official_steps + 0.5);
   e->carrier = spec->arms == 2 ? 1 : 0;
   e->object = spec->object;
   e->instruction = spec->instruction;
-  e->rest_z = e->world->object_position(e->object).z();
+  e->rest_z = e->world->truth().object(e->object).z();
   return e;
 }
 
-/// The embedded world and the scripted policy, or an error saying that nothing else is supported yet.
-result<void> embedded_only(const EvalConfig& c, std::string_view experiment) {
-  if (c.world.kind == WorldKind::tabletop && c.policy.kind == PolicyKind::scripted) return ok();
-  return fail(errc::invalid_input,
-              fmt::format("spotter experiment {} runs the scripted policy on the embedded world (world.kind = "
-                          "\"tabletop\", policy.kind = \"scripted\"); a policy server or a simulator service is not "
-                          "supported yet",
-                          experiment));
+/// The scripted policy on the embedded world or on `spotter serve-world`, or an error saying that nothing else is
+/// supported yet.
+result<void> supported(const EvalConfig& c, std::string_view experiment) {
+  if (c.policy.kind == PolicyKind::scripted) return ok();
+  return fail(
+      errc::invalid_input,
+      fmt::format("spotter experiment {} runs the scripted policy (policy.kind = \"scripted\"), on the embedded "
+                  "world or a simulator service that serves its state (`spotter serve-world`); a policy "
+                  "server is not supported yet",
+                  experiment));
 }
 
 /// correction.jsonl or ranking.jsonl, written a line at a time as NAME.partial and named when complete.
@@ -188,13 +378,13 @@ std::uint64_t attempt_seed(const std::string& task, std::uint64_t env_seed, int 
 
 /// Runs the policy from where the world is to the end of the budget: whether it lifted the object once the failed
 /// chunk would have ended (after a drop the object is still up when the chunk begins), and the task's end.
-CorrectionAttempt roll_out(Episode& e, policy::ScriptedTabletopPolicy& p, std::int64_t lift_counts_from) {
+result<CorrectionAttempt> roll_out(Episode& e, policy::ScriptedTabletopPolicy& p, std::int64_t lift_counts_from) {
   CorrectionAttempt a;
   while (e.world->steps() < e.budget && !e.world->task_succeeded()) {
-    const ActionChunk chunk = p.next_chunk(policy::truth_of(*e.world));
+    const ActionChunk chunk = e.next_chunk(p);
     const std::int64_t steps = std::min<std::int64_t>(chunk.execute_steps, e.budget - e.world->steps());
     if (steps <= 0) break;
-    e.execute(chunk, steps, a.lifted, lift_counts_from);
+    if (auto ran = e.execute(chunk, steps, a.lifted, lift_counts_from); !ran) return unexpected{ran.error()};
   }
   a.succeeded = e.world->task_succeeded();
   a.lifted = a.lifted || a.succeeded;  // a placement lifted it, however soon after the restore it was done
@@ -206,7 +396,7 @@ CorrectionAttempt roll_out(Episode& e, policy::ScriptedTabletopPolicy& p, std::i
 
 result<CorrectionRun> run_correction(const EvalConfig& c, const std::vector<EpisodeId>& episodes,
                                      const CorrectionOptions& options) {
-  if (auto supported = embedded_only(c, "correction"); !supported) return unexpected{supported.error()};
+  if (auto ok = supported(c, "correction"); !ok) return unexpected{ok.error()};
   if (options.attempts < 1 || options.attempts > 16)
     return fail(errc::invalid_input, fmt::format("--attempts {}: 1 to 16", options.attempts));
   if (!(options.near_m > 0 && options.near_m <= 0.5))
@@ -218,8 +408,8 @@ result<CorrectionRun> run_correction(const EvalConfig& c, const std::vector<Epis
   for (const auto& id : episodes) {
     auto made = make_episode(c, id, false);
     if (!made) return unexpected{made.error()};
-    if (!*made) {  // the drawer tasks grasp no object
-      ++run.skipped_tasks;
+    if (!*made) {  // the drawer tasks grasp no object; a service drives one arm
+      ++(sim::find_task(id.task)->object.empty() ? run.skipped_tasks : run.skipped_two_arm);
       continue;
     }
     Episode& e = **made;
@@ -229,7 +419,7 @@ result<CorrectionRun> run_correction(const EvalConfig& c, const std::vector<Epis
     // The policy alone, a chunk at a time, until the oracle sees a failed grasp; the world and the policy as they
     // were when the chunk of that attempt began.
     struct Start {
-      std::vector<double> world;
+      std::string world;
       std::optional<policy::ScriptedTabletopPolicy> policy;
       std::int64_t step = 0;
       int chunk = 0;
@@ -241,11 +431,15 @@ result<CorrectionRun> run_correction(const EvalConfig& c, const std::vector<Epis
     bool failed = false, lifted = false;
     std::int64_t seen_at = 0;  // the step at which the oracle saw it
     for (int chunk_no = 1; !failed && e.world->steps() < e.budget && !e.world->task_succeeded(); ++chunk_no) {
-      now = {e.world->snapshot(), *e.policy, e.world->steps(), chunk_no};
+      auto snapshot = e.world->snapshot();
+      if (!snapshot) return unexpected{snapshot.error()};
+      now = {std::move(*snapshot), *e.policy, e.world->steps(), chunk_no};
       if (!oracle.pending) attempt = now;  // a pending attempt began a chunk earlier
-      const ActionChunk chunk = e.policy->next_chunk(policy::truth_of(*e.world));
+      const ActionChunk chunk = e.next_chunk(*e.policy);
       const std::int64_t steps = std::min<std::int64_t>(chunk.execute_steps, e.budget - e.world->steps());
-      failed = oracle.failed_after(e.execute(chunk, steps, lifted, 0));
+      auto grasp = e.execute(chunk, steps, lifted, 0);
+      if (!grasp) return unexpected{grasp.error()};
+      failed = oracle.failed_after(*grasp);
     }
     if (!failed) continue;
     seen_at = e.world->steps();
@@ -254,13 +448,14 @@ result<CorrectionRun> run_correction(const EvalConfig& c, const std::vector<Epis
     // The draw of the phase in progress (the approach or the carry that failed).
     line.failure = std::string(to_string(e.policy->failures(e.carrier == 1 ? 1 : 0).back()));
     for (int k = 1; k <= options.attempts; ++k) {
-      e.world->restore(attempt.world);
+      if (auto restored = e.world->restore(attempt.world); !restored) return unexpected{restored.error()};
       policy::ScriptedTabletopPolicy resampled = *attempt.policy;
       const std::uint64_t seed = attempt_seed(id.task, env_seed, k);
       resampled.reseed(seed);
-      CorrectionAttempt tried = roll_out(e, resampled, seen_at);
-      tried.seed = seed;
-      line.attempts.push_back(tried);
+      auto tried = roll_out(e, resampled, seen_at);
+      if (!tried) return unexpected{tried.error()};
+      tried->seed = seed;
+      line.attempts.push_back(*tried);
     }
     if (auto written = out->write(to_json(line)); !written) return unexpected{written.error()};
     run.lines.push_back(std::move(line));
@@ -519,7 +714,7 @@ namespace {
 
 /// A saved state of the policy-alone rollout: the world, the policy, and why it was saved.
 struct SavedState {
-  std::vector<double> world;
+  std::string world;
   std::optional<policy::ScriptedTabletopPolicy> policy;
   Regime regime = Regime::normal;
   std::int64_t step = 0;
@@ -543,7 +738,7 @@ std::uint64_t candidate_seed(std::uint64_t state, int k) {
 result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>& episodes,
                                const RankingOptions& given) {
   RankingOptions options = given;  // (the scorers are shared, not copied)
-  if (auto supported = embedded_only(c, "ranking"); !supported) return unexpected{supported.error()};
+  if (auto ok = supported(c, "ranking"); !ok) return unexpected{ok.error()};
   if (options.candidates < 2 || options.candidates > 64)
     return fail(errc::invalid_input, fmt::format("--candidates {}: 2 to 64", options.candidates));
   if (options.horizon_steps < 1 || options.horizon_steps > 1000)
@@ -570,17 +765,24 @@ result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>
     bool grasped_once = false, ignored = false;
     GraspOracle oracle;
     while (e.world->steps() < e.budget && !e.world->task_succeeded()) {
-      SavedState start{e.world->snapshot(), *e.policy, Regime::normal, e.world->steps()};
+      auto snapshot = e.world->snapshot();
+      if (!snapshot) return unexpected{snapshot.error()};
+      SavedState start{std::move(*snapshot), *e.policy, Regime::normal, e.world->steps()};
       const bool held_before = e.held();
-      const ActionChunk chunk = e.policy->next_chunk(policy::truth_of(*e.world));
+      const ActionChunk chunk = e.next_chunk(*e.policy);
       const std::int64_t steps = std::min<std::int64_t>(chunk.execute_steps, e.budget - e.world->steps());
-      const ChunkGrasp g = e.execute(chunk, steps, ignored, 0);
+      auto executed = e.execute(chunk, steps, ignored, 0);
+      if (!executed) return unexpected{executed.error()};
+      const ChunkGrasp& g = *executed;
       if (!grasped_once && !held_before && g.held_at_end) {  // just before its first grasp
         grasped_once = true;
         saved.push_back(std::move(start));
       }
-      if (oracle.failed_after(g))
-        saved.push_back({e.world->snapshot(), *e.policy, Regime::post_failure, e.world->steps()});
+      if (oracle.failed_after(g)) {
+        auto after = e.world->snapshot();
+        if (!after) return unexpected{after.error()};
+        saved.push_back({std::move(*after), *e.policy, Regime::post_failure, e.world->steps()});
+      }
     }
     for (auto& state : saved) {
       RankingState ranked;
@@ -593,26 +795,24 @@ result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>
       view.instruction = e.instruction;
       view.carrier = e.carrier;
       view.translation_scale_m = sim::TabletopWorld::translation_scale_m;
-      e.world->restore(state.world);
+      if (auto restored = e.world->restore(state.world); !restored) return unexpected{restored.error()};
       for (int a = 0; a < e.world->arm_count(); ++a) {
-        view.arms.push_back(e.world->arm(a));
-        view.gripper_commands.push_back(e.world->gripper_command(a));
+        view.arms.push_back(arm_of(e.world->truth(), a));
+        view.gripper_commands.push_back(gripper_command_of(e.world->truth(), a));
       }
       if (images) {
-        auto rendered = e.world->render("left");
-        auto model = e.world->camera_model("left");
-        if (!rendered) return unexpected{rendered.error()};
-        if (!model) return unexpected{model.error()};
-        view.left = rendered->rgb;
-        view.left_depth = rendered->depth;
-        view.left_camera = *model;
+        auto seen = e.world->left_view();
+        if (!seen) return unexpected{seen.error()};
+        view.left = std::move(seen->rgb);
+        view.left_depth = std::move(seen->depth);
+        view.left_camera = seen->camera;
       }
       std::vector<policy::ScriptedTabletopPolicy> policies;
       for (int k = 0; k < options.candidates; ++k) {
         policies.push_back(*state.policy);
         const std::uint64_t seed = candidate_seed(view.key, k);
         policies.back().reseed(seed);
-        view.candidates.push_back(policies.back().next_chunk(policy::truth_of(*e.world)));
+        view.candidates.push_back(e.next_chunk(policies.back()));
         ranked.candidates.push_back({seed, false, {}});
       }
       for (auto& scorer : options.scorers) {
@@ -631,15 +831,17 @@ result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>
       // Each candidate runs its whole chunk (the executed part and the plan's continuation), then the policy's next
       // chunks up to the horizon; the grasp predicate at any step labels it.
       for (int k = 0; k < options.candidates; ++k) {
-        e.world->restore(state.world);
+        if (auto restored = e.world->restore(state.world); !restored) return unexpected{restored.error()};
         ActionChunk chunk = view.candidates[static_cast<std::size_t>(k)];
         std::int64_t left = options.horizon_steps;
         bool grasped = false;
         while (left > 0 && !e.world->task_succeeded()) {
           const std::int64_t rows = std::min<std::int64_t>(left, chunk.actions.rows());
-          grasped = e.execute(chunk, rows, ignored, 0).held_any || grasped;
+          auto ran = e.execute(chunk, rows, ignored, 0);
+          if (!ran) return unexpected{ran.error()};
+          grasped = ran->held_any || grasped;
           left -= rows;
-          if (left > 0) chunk = policies[static_cast<std::size_t>(k)].next_chunk(policy::truth_of(*e.world));
+          if (left > 0) chunk = e.next_chunk(policies[static_cast<std::size_t>(k)]);
         }
         ranked.candidates[static_cast<std::size_t>(k)].grasped = grasped || e.world->task_succeeded();
       }

@@ -10,6 +10,7 @@
 
 #include "spotter/backends/policy/scripted_tabletop_policy.hpp"
 #include "spotter/backends/sim/tabletop_world.hpp"
+#include "spotter/backends/simservice/world_server.hpp"
 #include "spotter/eval/experiments.hpp"
 #include "spotter/eval/report.hpp"
 #include "spotter/eval/results.hpp"
@@ -247,19 +248,67 @@ TEST_CASE("experiments: correction by resampling on the embedded world's episode
   std::filesystem::remove_all(c.run.out);
 }
 
-TEST_CASE("experiments: correction on a policy server or a simulator service is refused, saying so",
-          "[eval][experiments]") {
+TEST_CASE("experiments: correction on a policy server is refused, saying so", "[eval][experiments]") {
   EvalConfig c;
   c.policy.kind = PolicyKind::http_npz;
   auto run = run_correction(c, {{"PickCubeToPlate", 500, 0}});
   REQUIRE_FALSE(run);
-  CHECK_THAT(run.error().message, Catch::Contains("runs the scripted policy on the embedded world"));
+  CHECK_THAT(run.error().message, Catch::Contains("runs the scripted policy"));
+  CHECK_THAT(run.error().message, Catch::Contains("a policy server is not supported yet"));
   EvalConfig d;
   CorrectionOptions options;
   options.attempts = 0;
   auto none = run_correction(d, {{"PickCubeToPlate", 500, 0}}, options);
   REQUIRE_FALSE(none);
   CHECK_THAT(none.error().message, Catch::Contains("--attempts 0"));
+}
+
+TEST_CASE("experiments: over spotter serve-world's protocol, the same lines as in-process",
+          "[eval][experiments][remote]") {
+  simservice::WorldServerOptions served;
+  served.max_sessions = 2;
+  auto server = simservice::WorldServer::start(served);
+  REQUIRE(server.has_value());
+  EvalConfig local;
+  local.run.out = test::fresh_temp_dir("experiments", "local");
+  EvalConfig remote = local;
+  remote.run.out = test::fresh_temp_dir("experiments", "remote");
+  remote.world.kind = WorldKind::remote;
+  remote.world.url = (*server)->url();
+  remote.world.oracle_url = (*server)->oracle_url();
+  // Two one-arm failures (a miss no seed repairs, a drop), a miss from the bowl; the bimanual task is left out on
+  // the service (its protocol drives one arm), the drawer task everywhere.
+  const std::vector<EpisodeId> set{{"PickLimeToPlate", 500, 7},
+                                   {"PickLimeToPlate", 500, 8},
+                                   {"PickLimeFromBowlToPlate", 500, 7},
+                                   {"PutCubeInDrawer", 500, 7},
+                                   {"OpenDrawer", 500, 0}};
+  auto in_process = run_correction(local, set);
+  auto over_protocol = run_correction(remote, set);
+  REQUIRE(in_process);
+  if (!over_protocol) FAIL(over_protocol.error().message);
+  CHECK(over_protocol->skipped_two_arm == 1);
+  CHECK(over_protocol->skipped_tasks == 1);
+  std::vector<std::string> expected;
+  for (const auto& l : in_process->lines)
+    if (l.id.task != "PutCubeInDrawer") expected.push_back(to_json(l));
+  REQUIRE(expected.size() == 3);
+  std::vector<std::string> got;
+  for (const auto& l : over_protocol->lines) got.push_back(to_json(l));
+  CHECK(got == expected);
+  // The ranking too, with the scorer that looks at the left camera (its image and depth through the protocol).
+  const std::vector<EpisodeId> one{{"PickLimeToPlate", 500, 7}};
+  auto ranked_here = run_ranking(local, one);
+  auto ranked_there = run_ranking(remote, one);
+  REQUIRE(ranked_here);
+  if (!ranked_there) FAIL(ranked_there.error().message);
+  REQUIRE(ranked_here->states.size() == ranked_there->states.size());
+  CHECK_FALSE(ranked_here->states.empty());
+  for (std::size_t i = 0; i < ranked_here->states.size(); ++i)
+    CHECK(to_json(ranked_there->states[i], ranked_there->scorers) ==
+          to_json(ranked_here->states[i], ranked_here->scorers));
+  std::filesystem::remove_all(local.run.out);
+  std::filesystem::remove_all(remote.run.out);
 }
 
 // ---- judging a correction ---------------------------------------------------------------------------------------

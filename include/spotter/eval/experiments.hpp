@@ -82,13 +82,15 @@ struct CorrectionRun {
   std::vector<CorrectionLine> lines;  // one per failure, in the set's order
   int episodes = 0;                   // episodes run (tasks with an object to grasp)
   int skipped_tasks = 0;              // episodes of the drawer tasks, which have no object to grasp
+  int skipped_two_arm = 0;            // on a simulator service: episodes of a two-arm task (it drives one arm)
   std::string path;                   // correction.jsonl
 };
 
 /// Runs every episode of the set with the policy alone (the config's stand-in, its seed and rates, the config's
 /// budget) until the oracle's first failed grasp; restores the world and the policy as they were when that chunk
-/// began, reseeds the policy and runs to the end of the budget, `attempts` times. Only the scripted policy on the
-/// embedded world: anything else is refused, saying so.
+/// began, reseeds the policy and runs to the end of the budget, `attempts` times. The scripted policy only, on the
+/// embedded world or on `spotter serve-world` (world.kind = "remote": each control step a request, the oracle port
+/// for the state; one-arm tasks); a policy server is refused, saying so.
 result<CorrectionRun> run_correction(const EvalConfig& config, const std::vector<EpisodeId>& episodes,
                                      const CorrectionOptions& options = {});
 
@@ -225,8 +227,8 @@ struct RankingRun {
 
 /// Runs each episode with the policy alone, saves the states the two triggers pick, and from each restores the
 /// world, reseeds a copy of the policy `candidates` times and runs every candidate for `horizon_steps`, labelled by
-/// the grasp predicate; each scorer scores the candidates before any runs. The scripted policy on the embedded world
-/// only, for now.
+/// the grasp predicate; each scorer scores the candidates before any runs. The scripted policy, on the embedded world
+/// or on `spotter serve-world` (one-arm tasks), as run_correction.
 result<RankingRun> run_ranking(const EvalConfig& config, const std::vector<EpisodeId>& episodes,
                                const RankingOptions& options = {});
 

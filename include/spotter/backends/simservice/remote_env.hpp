@@ -289,6 +289,8 @@ class RemoteEnv {
   }
 
   const std::string& session() const noexcept { return session_; }
+  /// Whether observe() brings images and execute() frames (an experiment looks only at some states).
+  void set_record_frames(bool on) noexcept { options_.record_frames = on; }
   const WorldInfo& info() const noexcept { return info_; }
   const ProtocolStats& stats() const noexcept { return stats_; }
 
