@@ -133,12 +133,12 @@ figure() {  # $1: name
       echo '$ spotter tables out/tabletop-lessons --reference spotter-no-lessons   # the paired table'
       "$spotter" tables out/tabletop-lessons --reference spotter-no-lessons | sed -n '/^Against spotter-no-lessons/,/^$/p' ;;
     prompt-cost)  # the judge's prompt per context, counted from the request (scripts/vlm_prompt_counter.py)
-      local port counter
+      local port
       port=$(free_port)
       [[ -e lessons ]] || ln -s "$root/lessons" lessons
       sed -e "s|^urls = .*|urls = [\"http://127.0.0.1:$port\"]|" "$root/configs/vlm-chat.toml" >vlm-chat.toml
       /usr/bin/python3 "$root/scripts/vlm_prompt_counter.py" --port "$port" 2>/dev/null &
-      counter=$!
+      server=$!  # (killed on exit too)
       /usr/bin/python3 -c 'import socket, sys, time
 for _ in range(100):
     try: socket.create_connection(("127.0.0.1", int(sys.argv[1])), 1).close(); break
@@ -146,8 +146,9 @@ for _ in range(100):
       echo '$ scripts/vlm_prompt_counter.py --port 8000 &   # a TEST DOUBLE: flags every window, says ok, counts tokens'
       echo '$ spotter run --config configs/vlm-chat.toml --arms spotter-no-lessons,spotter,spotter-1shot --out out/prompt-cost'
       "$spotter" run --config vlm-chat.toml --arms spotter-no-lessons,spotter,spotter-1shot --out out/prompt-cost \
-        >/dev/null 2>&1
-      kill "$counter"
+        >/dev/null
+      kill "$server"
+      server=""
       echo '$ scripts/prompt_cost.py out/prompt-cost --reference spotter-no-lessons'
       /usr/bin/python3 "$root/scripts/prompt_cost.py" out/prompt-cost --reference spotter-no-lessons ;;
     report-open)
@@ -290,7 +291,7 @@ for name in "${names[@]}"; do
   [[ " ${all[*]} " == *" $name "* ]] || { echo "unknown figure: $name (scripts/figures.sh --list)" >&2; exit 2; }
 done
 work=$(mktemp -d)
-server=""  # a serve-world this script started
+server=""  # a server this script started (serve-world, the prompt counter)
 trap '[[ -z "$server" ]] || kill "$server" 2>/dev/null; rm -rf "$work"' EXIT
 mkdir -p "$figures"
 cd "$work"  # every run writes under out/ here: each figure's output names the paths a user's run would

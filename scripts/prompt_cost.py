@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
-"""What each arm's judge prompts cost, from a run's traces: judge calls, prompt tokens per judge call (every HTTP
-attempt as the server counted it), and the ratio to a reference arm; the screener's prompts apart.
+"""What each arm's judge prompts cost, from a run's traces: judge requests (HTTP attempts, retries included) and
+prompt tokens per request (as the server counted them), and the ratio to a reference arm; the screener's prompts apart.
 
   scripts/prompt_cost.py RESULTS_DIR [--reference ARM]
 """
@@ -38,11 +38,13 @@ def main():
     if args.reference not in per_arm:
         sys.exit(f"{root}: no episode of the reference arm {args.reference}")
     per_call = {arm: c["judge tokens"] / max(1, c["judge attempts"]) for arm, c in per_arm.items()}
-    print(f"{'arm':<20} {'episodes':>8} {'judge calls':>11} {'tokens/judge call':>17} {'x ' + args.reference:>22} "
+    if per_call[args.reference] == 0:
+        sys.exit(f"{root}: the reference arm {args.reference} made no judge request")
+    print(f"{'arm':<20} {'episodes':>8} {'judge requests':>14} {'tokens/request':>14} {'x ' + args.reference:>22} "
           f"{'tokens/screening':>16}")
     for arm in sorted(per_arm):
         c = per_arm[arm]
-        print(f"{arm:<20} {c['episodes']:>8} {c['judge attempts']:>11} {per_call[arm]:>17.0f} "
+        print(f"{arm:<20} {c['episodes']:>8} {c['judge attempts']:>14} {per_call[arm]:>14.0f} "
               f"{per_call[arm] / per_call[args.reference]:>22.2f} "
               f"{c['screener tokens'] / max(1, c['screener attempts']):>16.0f}")
 

@@ -74,7 +74,7 @@ if(SPOTTER_BUILD_TESTS)
                      run --config ${data}/config_world_no_url.toml --print-config)
   # An empty review folder publishes nothing, and says so.
   add_test(NAME cli_lessons_publish_empty COMMAND ${CMAKE_COMMAND}
-           "-DCOMMAND=/bin/sh;-c;d=$(mktemp -d) && \"$0\" lessons publish \"$d\" --library \"$d/lib\" && rm -rf \"$d\";$<TARGET_FILE:spotter_cli>"
+           "-DCOMMAND=/bin/sh;-c;d=$(mktemp -d) && trap 'rm -rf \"$d\"' EXIT && \"$0\" lessons publish \"$d\" --library \"$d/lib\";$<TARGET_FILE:spotter_cli>"
            -DEXIT=0 "-DREGEX=nothing to publish: .* holds no lessons" -P ${CMAKE_CURRENT_SOURCE_DIR}/expect.cmake)
   spotter_cli_expect(cli_serve_world_image_px 2 "--image-px: 64 not in \\{128,256\\}" serve-world --image-px 64)
   add_test(NAME cli_serve_world COMMAND ${CMAKE_COMMAND}

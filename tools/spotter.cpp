@@ -298,25 +298,37 @@ int learn_command(LearnFlags& flags) {
   ProgressDisplay progress(isatty(STDERR_FILENO) == 1);
   if (!flags.quiet) flags.options.progress = &progress;
   flags.options.stop = &stop_requested;
+  flags.options.cancel = &cancel_requested;
   install_stop_handlers();
   auto report = eval::learn(*loaded, flags.options);
   if (!report) return complain(report.error().message, exit_usage);
   if (report->interrupted) return complain("stopped; the same command resumes the trials", exit_failed);
+  if (report->infra_failures > 0)
+    return complain(fmt::format("{} episodes were cut short by a server (their lines say why); the same command runs "
+                                "them again, then goes on",
+                                report->infra_failures),
+                    exit_failed);
   if (loaded->supervisor.kind == eval::SupervisorKind::vlm) {
     std::printf("the judge failed %zu episodes; a retry told of the first attempt rescued %zu\n",
                 report->retried.size(), report->rescued_by_retry.size());
     for (const auto& r : report->rejected) std::printf("refused draft: %s\n", r.c_str());
-    std::printf("drafting: %lld input and %lld output tokens\n",
-                static_cast<long long>(report->draft_tokens.input_tokens),
+    std::printf("nothing general in %zu episodes; drafting: %lld input and %lld output tokens\n",
+                report->nothing_general.size(), static_cast<long long>(report->draft_tokens.input_tokens),
                 static_cast<long long>(report->draft_tokens.output_tokens));
+    for (const auto& f : report->draft_failures) std::fprintf(stderr, "drafting failed: %s\n", f.c_str());
   } else {
     std::printf("%-42s %-26s %8s %5s\n", "choice", "task", "rescued", "lost");
     for (const auto& t : report->tallies)
       if (!t.rescued.empty() || !t.lost.empty())
         std::printf("%-42s %-26s %8zu %5zu\n", t.choice.c_str(), t.task.c_str(), t.rescued.size(), t.lost.size());
   }
-  std::printf("\n%zu drafts in %s/inbox; next: spotter lessons merge %s/inbox --library DIR\n", report->drafts.size(),
-              flags.options.out.c_str(), flags.options.out.c_str());
+  if (report->drafts.empty())
+    std::printf("\nno drafts in %s/inbox\n", flags.options.out.c_str());
+  else
+    std::printf("\n%zu drafts in %s/inbox; next: spotter lessons merge %s/inbox --library DIR\n", report->drafts.size(),
+                flags.options.out.c_str(), flags.options.out.c_str());
+  if (!report->draft_failures.empty())
+    return complain("some drafting calls failed (above); the same command asks them again", exit_failed);
   return exit_ok;
 }
 
@@ -543,8 +555,12 @@ int correction_command(const ExperimentFlags& flags) {
   auto run = eval::run_correction(inputs->first, inputs->second, options);
   if (!run) return complain(run.error().message, exit_usage);
   std::fputs(eval::render_correction(run->lines).c_str(), stdout);
-  std::printf("\ncorrection: %s (%zu failures in %d episodes; %d drawer episodes have no object to grasp)\n",
-              run->path.c_str(), run->lines.size(), run->episodes, run->skipped_tasks);
+  std::printf(
+      "\ncorrection: %s (%zu failures in %d episodes; %d drawer episodes have no object to grasp%s)\n",
+      run->path.c_str(), run->lines.size(), run->episodes, run->skipped_tasks,
+      run->skipped_two_arm == 0
+          ? ""
+          : fmt::format("; {} two-arm episodes left out: the service drives one arm", run->skipped_two_arm).c_str());
   return exit_ok;
 }
 

@@ -203,6 +203,7 @@ result<LearnReport> learn(const EvalConfig& config, const LearnOptions& options)
     RunOptions run;
     run.set_name = options.set;
     run.stop = options.stop;
+    run.cancel = options.cancel;
     run.progress = options.progress;
     auto ran = run_evaluation(c, *set, run);
     if (!ran) return unexpected{ran.error()};

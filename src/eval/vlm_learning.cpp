@@ -4,6 +4,7 @@
 #include "vlm_learning.hpp"
 
 #include <fmt/format.h>
+#include <fmt/ranges.h>
 
 #include <algorithm>
 #include <filesystem>
@@ -12,6 +13,9 @@
 #include "episode.hpp"
 #include "spotter/backends/sim/tabletop_world.hpp"
 #include "spotter/backends/vlm/chat.hpp"
+#include "spotter/backends/vlm/responses.hpp"
+#include "spotter/backends/vlm/vlm_judge.hpp"
+#include "spotter/codec/fnv1a.hpp"
 #include "spotter/codec/json.hpp"
 #include "spotter/codec/utf8.hpp"
 #include "spotter/eval/results.hpp"
@@ -90,19 +94,23 @@ std::string draft_schema() {
          R"("conclusion","why","how_to_apply","falsify"],"additionalProperties":false})";
 }
 
+/// The drafting call's instructions (a chat conversation's system message, the Responses API's instructions).
+constexpr std::string_view draft_instructions =
+    "You supervised a robot arm that runs a learned policy, on a learning episode, twice from the same reset. If "
+    "the two attempts teach one GENERAL lesson, physical or perceptual knowledge that holds on other tasks and "
+    "scenes (for example: grasp a long object in its middle, where it does not slip), write it; otherwise reply "
+    "with nothing_general true. Never name this scene's positions, offsets or angles, a task's name or a seed: a "
+    "lesson must hold elsewhere.\n"
+    "Reply with JSON only: {\"nothing_general\": bool, \"kind\": \"primitive\" | \"perception\" | \"strategy\" "
+    "| \"failure\" | \"infra\", \"title\": an imperative title opening with a verb, no full stop, at most 90 "
+    "characters, \"applies_when\": one sentence, \"keywords\": 5 to 12 lower-case symptom phrases (words a "
+    "screener or judge would use when it applies), \"conclusion\": one sentence, \"why\": what the attempts "
+    "showed, \"how_to_apply\": what to do, \"falsify\": what would show the lesson wrong}.";
+
 std::string draft_prompt(const std::string& instruction, const std::string& first, const std::string& second) {
   return fmt::format(
-      "You supervised a robot arm on a learning episode (task: {}) twice, from the same reset. The first attempt "
-      "failed:\n{}\nThe second attempt, when you knew how the first went:\n{}\n"
-      "If the two attempts teach one GENERAL lesson, physical or perceptual knowledge that holds on other tasks and "
-      "scenes (for example: grasp a long object in its middle, where it does not slip), write it; otherwise reply "
-      "with nothing_general true. Never name this scene's positions, offsets or angles, a task's name or a seed: a "
-      "lesson must hold elsewhere.\n"
-      "Reply with JSON only: {{\"nothing_general\": bool, \"kind\": \"primitive\" | \"perception\" | \"strategy\" "
-      "| \"failure\" | \"infra\", \"title\": an imperative title opening with a verb, no full stop, at most 90 "
-      "characters, \"applies_when\": one sentence, \"keywords\": 5 to 12 lower-case symptom phrases (words a "
-      "screener or judge would use when it applies), \"conclusion\": one sentence, \"why\": what the attempts "
-      "showed, \"how_to_apply\": what to do, \"falsify\": what would show the lesson wrong}}.",
+      "A GENERAL lesson from a learning episode (task: {}). The first attempt failed:\n{}\nThe second attempt, "
+      "when you knew how the first went:\n{}",
       instruction.empty() ? "(no instruction)" : instruction, first, second);
 }
 
@@ -112,7 +120,7 @@ std::string names_the_scene(const Lesson& l, const std::string& episode) {
       l.title + "\n" + l.applies_when + "\n" + l.conclusion + "\n" + l.why + "\n" + l.how_to_apply + "\n" + l.falsify;
   for (const auto& k : l.keywords) text += "\n" + k;
   std::transform(text.begin(), text.end(), text.begin(), [](unsigned char c) { return std::tolower(c); });
-  std::vector<std::string> names = {episode, "seed"};
+  std::vector<std::string> names = {episode, episode.substr(0, episode.find(':')), "seed"};  // (its task)
   for (const auto& task : sim::builtin_tasks()) names.push_back(task.id);
   for (const auto& name : names) {
     std::string lower = name;
@@ -127,7 +135,8 @@ std::string names_the_scene(const Lesson& l, const std::string& episode) {
 LessonDraft read_lesson_draft(std::string_view reply, const std::string& instruction,
                               const lessons::Evidence& evidence) {
   LessonDraft d;
-  auto parsed = json::parse(reply);
+  auto object = json::extract_object(reply);  // (a model may fence its JSON, as the judge's replies may)
+  auto parsed = object ? json::parse(*object) : result<json::Value>(unexpected{object.error()});
   if (!parsed || !parsed->is_object()) {
     d.problems.push_back(parsed ? "the reply is not a JSON object"
                                 : "the reply is not JSON: " + parsed.error().message);
@@ -156,15 +165,21 @@ LessonDraft read_lesson_draft(std::string_view reply, const std::string& instruc
   l.how_to_apply = text("how_to_apply");
   l.falsify = text("falsify");
   if (const json::Value* k = parsed->find("keywords"); k != nullptr && k->is_array()) {
-    for (const auto& item : k->array())
-      if (item.is_string())
-        l.keywords.push_back(item.string());
-      else
+    for (const auto& item : k->array()) {
+      if (!item.is_string()) {
         d.problems.push_back("keywords: an item is not a string");
+        continue;
+      }
+      std::string keyword = item.string();  // lower case, as the format asks (an easy slip to forgive)
+      std::transform(keyword.begin(), keyword.end(), keyword.begin(),
+                     [](unsigned char c) { return static_cast<char>(std::tolower(c)); });
+      l.keywords.push_back(std::move(keyword));
+    }
   } else {
     d.problems.push_back("keywords: missing or not an array");
   }
   if (!d.problems.empty()) return d;
+  while (!l.title.empty() && (l.title.back() == '.' || l.title.back() == ' ')) l.title.pop_back();
   l.id = lessons::id_from_title(l.title);
   l.evidence = {evidence};
   l.confidence = lessons::confidence_from(l.evidence);
@@ -179,19 +194,28 @@ LessonDraft read_lesson_draft(std::string_view reply, const std::string& instruc
 
 namespace {
 
-/// A draft of an id already in the inbox corroborates it: the evidence is joined and the ladder climbed.
-result<std::string> write_draft(const fs::path& inbox, Lesson l) {
+/// A draft of an id already in the inbox corroborates it (the same kind): the evidence is joined, the ladder
+/// climbed, and the scope widened to any when the two drafts' families differ. Another kind under that id, or a
+/// file that does not read, is a conflict: the path is empty and `conflict` says why.
+result<std::string> write_draft(const fs::path& inbox, Lesson l, std::string& conflict) {
   const fs::path path = inbox / (l.id + ".md");
   if (std::error_code ec; fs::exists(path, ec)) {
     auto text = io::read_text(path.string(), 1u << 20);
     auto earlier = text ? lessons::parse_lesson(*text, path) : unexpected{text.error()};
-    if (earlier && earlier->kind == l.kind) {
-      for (const auto& e : l.evidence)
-        if (std::find(earlier->evidence.begin(), earlier->evidence.end(), e) == earlier->evidence.end())
-          earlier->evidence.push_back(e);
-      earlier->confidence = lessons::confidence_from(earlier->evidence);
-      l = std::move(*earlier);
+    if (!earlier) {
+      conflict = fmt::format("{} holds this id and does not read: {}", path.string(), earlier.error().message);
+      return std::string();
     }
+    if (earlier->kind != l.kind) {
+      conflict = fmt::format("{} holds this id as a lesson of kind {}", path.string(), to_string(earlier->kind));
+      return std::string();
+    }
+    for (const auto& e : l.evidence)
+      if (std::find(earlier->evidence.begin(), earlier->evidence.end(), e) == earlier->evidence.end())
+        earlier->evidence.push_back(e);
+    earlier->confidence = lessons::confidence_from(earlier->evidence);
+    if (earlier->scope != l.scope) earlier->scope = lessons::Scope::any;
+    l = std::move(*earlier);
   }
   if (auto written = write_file_atomically(path.string(), lessons::format_lesson(l)); !written)
     return unexpected{written.error()};
@@ -203,23 +227,32 @@ std::string file_name_of(std::string episode) {
   return episode;
 }
 
-/// Runs one trial of the learning set into OUT/trials/NAME and reads its supervised lines.
-result<std::optional<ResultsFile>> trial(const EvalConfig& c, const std::vector<EpisodeId>& set,
-                                         const LearnOptions& options, const std::string& name,
-                                         std::string* results_dir) {
+/// One trial of the learning set in OUT/trials/NAME: its lines, or none when it was interrupted; `infra` counts the
+/// episodes a server cut short (the same command runs them again).
+struct Trial {
+  std::optional<ResultsFile> file;
+  std::size_t infra = 0;
+  std::string dir;
+};
+result<Trial> trial(const EvalConfig& c, const std::vector<EpisodeId>& set, const LearnOptions& options,
+                    const std::string& name) {
   RunOptions run;
   run.set_name = options.set;
   run.stop = options.stop;
+  run.cancel = options.cancel;
   run.progress = options.progress;
   EvalConfig trial_config = c;
-  trial_config.run.out = *results_dir = (fs::path(options.out) / "trials" / name).string();
+  Trial t;
+  trial_config.run.out = t.dir = (fs::path(options.out) / "trials" / name).string();
   auto ran = run_evaluation(trial_config, set, run);
   if (!ran) return unexpected{ran.error()};
   if (ran->failure) return unexpected{*ran->failure};
-  if (ran->interrupted) return std::optional<ResultsFile>();
+  t.infra = ran->infra_failures;
+  if (ran->interrupted) return t;
   auto lines = read_results(ran->results_path);
   if (!lines) return unexpected{lines.error()};
-  return std::optional<ResultsFile>(std::move(*lines));
+  t.file = std::move(*lines);
+  return t;
 }
 
 const ResultLine* supervised_line(const ResultsFile& file, const EpisodeId& id) {
@@ -229,103 +262,179 @@ const ResultLine* supervised_line(const ResultsFile& file, const EpisodeId& id) 
   return found;
 }
 
+/// The drafting call, on the judge's API: a fresh conversation whose instructions are the drafting rules.
+class Drafter {
+ public:
+  Drafter(const VlmSettings& v, std::string key)
+      : v_(v), clock_(context_), http_(context_.get_executor(), http_options(v)), key_(std::move(key)) {
+    if (v.api == JudgeApi::chat) {
+      auto pool = vlm::ReplicaPool::parse(fmt::format("{}", fmt::join(v.urls, ",")));
+      if (pool) replicas_.emplace(std::move(*pool));  // (the config's URLs were checked when it loaded)
+      chat_.emplace(http_, clock_, vlm::ChatEndpoint{"", v.model, key_, v.thinking, from_seconds(v.timeout_s), 0},
+                    transport::RetryOptions{}, 1, replicas_ ? &*replicas_ : nullptr);
+    }
+  }
+  result<vlm::TurnReply> ask(const std::string& text, const std::string& session) {
+    const vlm::TurnOptions turn{false, clock_.now() + from_seconds(v_.decision_deadline_s)};
+    result<result<vlm::TurnReply>> reply = fail(errc::adapter_failure, "no drafting API");
+    if (chat_) {
+      vlm::JudgeOptions o;
+      o.max_tokens = 1200;
+      o.session = session;
+      vlm::ChatConversation<RealClock> conversation(*chat_, std::string(draft_instructions), o);
+      reply = run_to_completion(clock_, conversation.turn({vlm::ContentPart::of_text(text)}, draft_schema(), "", turn));
+    } else {
+      vlm::ResponsesConversation<RealClock> conversation(
+          http_, clock_,
+          vlm::ResponsesEndpoint{v_.urls.front(), v_.model, key_, v_.reasoning_effort, from_seconds(v_.timeout_s), 0,
+                                 true},
+          std::string(draft_instructions), transport::RetryOptions{}, 1, 110'000, 1200);
+      reply = run_to_completion(clock_, conversation.turn({vlm::ContentPart::of_text(text)}, draft_schema(), "", turn));
+    }
+    if (!reply) return unexpected{reply.error()};
+    if (*reply) usage_ += (*reply)->usage;
+    return std::move(*reply);
+  }
+  const Usage& usage() const noexcept { return usage_; }
+
+ private:
+  static transport::HttpOptions http_options(const VlmSettings& v) {
+    transport::HttpOptions o;
+    o.stall_after = from_seconds(v.stall_s);
+    return o;
+  }
+  const VlmSettings& v_;
+  asio::io_context context_;
+  RealClock clock_;
+  transport::HttpClient http_;
+  std::string key_;
+  std::optional<vlm::ReplicaPool> replicas_;
+  std::optional<vlm::ChatClient<RealClock>> chat_;
+  Usage usage_;
+};
+
+/// OUT/drafting.txt: one line per episode whose draft is done ("EPISODE OUTCOME"), so that a second run asks again
+/// only for those whose call failed or never came.
+std::set<std::string> drafted_episodes(const fs::path& ledger) {
+  std::set<std::string> done;
+  auto text = io::read_text(ledger.string(), 16u << 20);
+  if (!text) return done;
+  std::string_view rest = *text;
+  while (!rest.empty()) {
+    const auto newline = rest.find('\n');
+    const std::string_view line = rest.substr(0, newline);
+    rest = newline == std::string_view::npos ? std::string_view() : rest.substr(newline + 1);
+    if (const auto space = line.find(' '); space != std::string_view::npos) done.emplace(line.substr(0, space));
+  }
+  return done;
+}
+
 }  // namespace
 
 result<LearnReport> learn_with_vlm_judge(const EvalConfig& config, const LearnOptions& options,
                                          const std::vector<EpisodeId>& set) {
-  if (config.supervisor.vlm.urls.empty()) return fail(errc::invalid_input, "supervisor.vlm.urls is empty");
-  LearnReport report;
-  // 1. The judge supervises every episode (with the policy alone beside it, for `spotter examples build`).
-  EvalConfig c = config;
-  c.run.arms = {Arm::alone, Arm::spotter};
-  c.run.set = options.set;
-  std::string first_dir, retry_dir;
-  auto first = trial(c, set, options, "default", &first_dir);
-  if (!first) return unexpected{first.error()};
-  if (!*first) {
-    report.interrupted = true;
-    return report;
-  }
-  // 2. Each episode it failed (not cut short by a server), again from the same reset, told of the first attempt.
-  auto told = std::make_shared<std::map<std::string, std::string>>();
-  std::vector<EpisodeId> failed;
-  for (const auto& id : set) {
-    const ResultLine* line = supervised_line(**first, id);
-    if (line == nullptr || line->success || line->infra_failure) continue;
-    auto words = attempt_of(first_dir, *line);
-    if (!words) return unexpected{words.error()};
-    (*told)[id.name()] = std::move(*words);
-    failed.push_back(id);
-    report.retried.push_back(id.name());
-  }
-  if (failed.empty()) return report;
-  c.run.arms = {Arm::spotter};
-  c.supervisor.earlier_attempts = told;
-  auto retry = trial(c, failed, options, "retry", &retry_dir);
-  if (!retry) return unexpected{retry.error()};
-  if (!*retry) {
-    report.interrupted = true;
-    return report;
-  }
-  // 3. One drafting call per retried episode, over chat completions to the judge's model (first URL).
   const VlmSettings& v = config.supervisor.vlm;
+  if (v.urls.empty()) return fail(errc::invalid_input, "supervisor.vlm.urls is empty");
   auto key = detail::api_key(v);
   if (!key) return unexpected{key.error()};
+  LearnReport report;
   const fs::path inbox = fs::path(options.out) / "inbox";
   std::error_code ec;
   fs::create_directories(inbox / "rejected", ec);
   if (ec) return fail(errc::adapter_failure, fmt::format("cannot make {}: {}", inbox.string(), ec.message()));
-  asio::io_context context;
-  RealClock clock(context);
-  transport::HttpOptions http_options;
-  http_options.stall_after = from_seconds(v.stall_s);
-  transport::HttpClient http(context.get_executor(), http_options);
-  vlm::ChatClient<RealClock> chat(
-      http, clock,
-      vlm::ChatEndpoint{v.urls.front(), v.model, *key, v.thinking, from_seconds(v.timeout_s), v.max_images});
+  // 1. The judge supervises every episode (with the policy alone beside it, for `spotter examples build`), with
+  //    the config's lessons: it learns on top of what it was given.
+  EvalConfig c = config;
+  c.run.arms = {Arm::alone, Arm::spotter};
+  c.run.set = options.set;
+  auto first = trial(c, set, options, "default");
+  if (!first) return unexpected{first.error()};
+  report.infra_failures = first->infra;
+  if (!first->file || first->infra > 0) {  // what a server cut short is run again before anything is retried
+    report.interrupted = !first->file;
+    return report;
+  }
+  // 2. Each episode it failed, again from the same reset, told of the first attempt. The retries' directory is
+  //    named by the episodes it holds (a rerun that fails other episodes retries them in another one).
+  auto told = std::make_shared<std::map<std::string, std::string>>();
+  std::vector<EpisodeId> failed;
+  std::string names;
+  for (const auto& id : set) {
+    const ResultLine* line = supervised_line(*first->file, id);
+    if (line == nullptr || line->success || line->infra_failure) continue;
+    auto words = attempt_of(first->dir, *line);
+    if (!words) return unexpected{words.error()};
+    (*told)[id.name()] = std::move(*words);
+    failed.push_back(id);
+    report.retried.push_back(id.name());
+    names += id.name() + "\n";
+  }
+  if (failed.empty()) return report;
+  c.run.arms = {Arm::spotter};
+  c.supervisor.earlier_attempts = told;
+  auto retry = trial(c, failed, options, fmt::format("retry-{:08x}", fnv1a(names) & 0xffffffffu));
+  if (!retry) return unexpected{retry.error()};
+  report.infra_failures = retry->infra;
+  if (!retry->file || retry->infra > 0) {
+    report.interrupted = !retry->file;
+    return report;
+  }
+  // 3. One drafting call per retried episode not drafted before; a failed call is reported and asked again by the
+  //    next run.
+  const fs::path ledger = fs::path(options.out) / "drafting.txt";
+  const std::set<std::string> done = drafted_episodes(ledger);
+  Drafter drafter(v, *key);
   for (const auto& id : failed) {
-    if (options.stop != nullptr && options.stop->load()) {
+    if ((options.stop != nullptr && options.stop->load()) || (options.cancel != nullptr && options.cancel->load())) {
       report.interrupted = true;
       break;
     }
-    const ResultLine* second = supervised_line(**retry, id);
-    if (second == nullptr || second->infra_failure) continue;
+    const ResultLine* second = supervised_line(*retry->file, id);
+    if (second == nullptr) continue;
     if (second->success) report.rescued_by_retry.push_back(id.name());
-    auto second_words = attempt_of(retry_dir, *second);
+    if (done.contains(id.name())) continue;
+    auto second_words = attempt_of(retry->dir, *second);
     if (!second_words) return unexpected{second_words.error()};
     const std::string instruction = builtin_instruction(id.task);
-    vlm::ChatRequest request;
-    request.messages.push_back(
-        {"user", {vlm::ContentPart::of_text(draft_prompt(instruction, (*told)[id.name()], *second_words))}});
-    request.temperature = 0.2;
-    request.max_tokens = 1200;
-    request.schema_name = "lesson";
-    request.schema_json = draft_schema();
-    auto reply =
-        run_to_completion(clock, chat.complete(request, {}, clock.now() + from_seconds(v.decision_deadline_s)));
-    if (!reply) return unexpected{reply.error()};
-    if (!*reply)
-      return fail(reply->error().code,
-                  fmt::format("the judge's lesson draft for {}: {}", id.name(), reply->error().message));
+    auto reply = drafter.ask(draft_prompt(instruction, (*told)[id.name()], *second_words), id.name());
+    if (!reply) {
+      report.draft_failures.push_back(fmt::format("{}: {}", id.name(), reply.error().message));
+      continue;
+    }
     const lessons::Evidence evidence{
         id.name(), fmt::format("{}: the VLM judge's supervision failed; a retry told of it {}", options.set,
                                second->success ? "succeeded" : "failed too")};
-    LessonDraft d = read_lesson_draft((*reply)->content, instruction, evidence);
+    LessonDraft d = read_lesson_draft(reply->text, instruction, evidence);
+    std::string outcome = "nothing-general";
     if (d.lesson) {
-      auto written = write_draft(inbox, std::move(*d.lesson));
+      std::string conflict;
+      auto written = write_draft(inbox, std::move(*d.lesson), conflict);
       if (!written) return unexpected{written.error()};
-      if (std::find(report.drafts.begin(), report.drafts.end(), *written) == report.drafts.end())
-        report.drafts.push_back(*written);
-    } else if (!d.problems.empty()) {
+      if (written->empty())
+        d.problems.push_back(conflict);
+      else {
+        outcome = "drafted " + *written;
+        if (std::find(report.drafts.begin(), report.drafts.end(), *written) == report.drafts.end())
+          report.drafts.push_back(*written);
+      }
+    }
+    if (!d.problems.empty()) {
       std::string text = fmt::format("# {}: the judge's draft was refused\n", id.name());
       for (const auto& p : d.problems) text += "# " + p + "\n";
-      text += (*reply)->content + "\n";
+      text += reply->text + "\n";
       const fs::path path = inbox / "rejected" / (file_name_of(id.name()) + ".txt");
       if (auto written = write_file_atomically(path.string(), text); !written) return unexpected{written.error()};
       report.rejected.push_back(fmt::format("{}: {}", path.string(), d.problems.front()));
+      outcome = "rejected " + path.string();
+    } else if (!d.lesson && outcome == "nothing-general") {
+      report.nothing_general.push_back(id.name());
     }
+    auto previous = io::read_text(ledger.string(), 16u << 20);
+    const std::string before = previous ? *previous : std::string();
+    if (auto written = write_file_atomically(ledger.string(), before + id.name() + " " + outcome + "\n"); !written)
+      return unexpected{written.error()};
   }
-  report.draft_tokens = chat.counters().usage;
+  report.draft_tokens = drafter.usage();
   return report;
 }
 

@@ -384,7 +384,16 @@ TEST_CASE("lessons: a VLM judge's draft becomes a lesson with the harness's evid
   CHECK(good.lesson->confidence == Confidence::single_shot);
   CHECK(good.lesson->scope == Scope::pick_and_place);
   CHECK(good.lesson->choice.empty());  // the no-network judge cannot act on it
-  CHECK(validate_lesson(format_lesson(*good.lesson), good.lesson->id + ".md").empty());
+  // Fenced, with upper-case keywords and a full stop after the title: forgiven, as the judge's replies are.
+  const auto fenced =
+      eval::read_lesson_draft("Here it is:\n```json\n" +
+                                  reply("Grasp a tall object in its middle.", R"("Slipped", "let go", "tall object", )"
+                                                                              R"("top of the object", "in the air")") +
+                                  "\n```",
+                              instruction, evidence);
+  REQUIRE(fenced.lesson);
+  CHECK(fenced.lesson->id == good.lesson->id);
+  CHECK(fenced.lesson->keywords.front() == "slipped");
 
   const auto nothing = eval::read_lesson_draft(R"({"nothing_general":true,"kind":"","title":"","applies_when":"",)"
                                                R"("keywords":[],"conclusion":"","why":"","how_to_apply":"",)"
@@ -411,6 +420,13 @@ TEST_CASE("lessons: a VLM judge's draft becomes a lesson with the harness's evid
       refused(reply("Grasp a tall object in its middle", five, "strategy", "On PickCanToPlate move 3 cm lower.")),
       Catch::Contains("names the scene (\"PickCanToPlate\")"));
   CHECK_THAT(refused(reply("Grasp the can of seed 195 in its middle", five)), Catch::Contains("names the scene"));
+  // Another world's task, named by the episode.
+  const auto other = eval::read_lesson_draft(
+      reply("Grasp a tall object in its middle", five, "strategy", "On OpenMicrowave pull harder."),
+      "open the microwave", {"OpenMicrowave:3:0", "a learning set"});
+  CHECK_FALSE(other.lesson);
+  REQUIRE_FALSE(other.problems.empty());
+  CHECK_THAT(other.problems.front(), Catch::Contains("names the scene (\"OpenMicrowave\")"));
 }
 
 TEST_CASE("lessons: a learning run drafts a lesson that changes what the no-network judge does", "[lessons][eval]") {

@@ -210,10 +210,12 @@ TEST_CASE("learning with a VLM judge: failed episodes again, told of the first a
   std::vector<bool> judge_told;  // per judge call in order: whether its briefing told of an earlier attempt
   std::vector<std::string> drafting;
   std::string told_body;
+  std::atomic<bool> drafting_broken{true};
   LoopbackServer server([&](const ServerRequest& r) {
-    if (r.body.find(R"("name":"lesson")") != std::string::npos) {
+    if (r.body.find("teach one GENERAL lesson") != std::string::npos) {
       const std::scoped_lock lock(m);
       drafting.push_back(r.body);
+      if (drafting_broken) return reply(400, R"({"error":{"message":"the drafting model is not loaded"}})");
       return reply(200, chat_reply(R"({"nothing_general":false,"kind":"strategy",)"
                                    R"("title":"Look at the fingers before you trust a closed gripper",)"
                                    R"("applies_when":"A window after the gripper closed near the object.",)"
@@ -246,17 +248,27 @@ TEST_CASE("learning with a VLM judge: failed episodes again, told of the first a
   LearnOptions options;
   options.set = (dir / "learning.txt").string();
   options.out = (dir / "out").string();
+  // First with a drafting model that refuses: each failed call is reported, nothing is drafted, and the next run
+  // asks again.
+  auto broken = learn(c, options);
+  if (!broken) FAIL(broken.error().message);
+  REQUIRE(broken->draft_failures.size() == 2);
+  CHECK_THAT(broken->draft_failures[0], Catch::Contains("PickLimeToPlate:195:0: HTTP 400"));
+  CHECK(broken->drafts.empty());
+  drafting_broken = false;
   auto report = learn(c, options);
   if (!report) FAIL(report.error().message);
+  CHECK(report->draft_failures.empty());
   CHECK_FALSE(report->interrupted);
   CHECK(report->retried == std::vector<std::string>{"PickLimeToPlate:195:0", "PickLimeToPlate:195:1"});
   CHECK(report->rescued_by_retry.empty());
   CHECK(report->rejected.empty());
   {
     const std::scoped_lock lock(m);
-    REQUIRE(drafting.size() == 2);  // exactly one drafting call per retried episode
-    CHECK_THAT(drafting[0], Catch::Contains("pick up the green lime and place it on the white plate"));
-    CHECK_THAT(drafting[0], Catch::Contains("The first attempt failed"));
+    REQUIRE(drafting.size() == 4);  // exactly one per retried episode and run (the refused ones asked again)
+    CHECK_THAT(drafting[2], Catch::Contains("pick up the green lime and place it on the white plate"));
+    CHECK_THAT(drafting[2], Catch::Contains("The first attempt failed"));
+    CHECK_THAT(drafting[2], Catch::Contains("the task failed"));  // both attempts' ends
     // The judge was called in both trials; only the retry's briefing told of the first attempt.
     const auto first_told = std::find(judge_told.begin(), judge_told.end(), true);
     CHECK(first_told != judge_told.begin());
@@ -283,12 +295,20 @@ TEST_CASE("learning with a VLM judge: failed episodes again, told of the first a
   CHECK(lesson.evidence.size() == 2);
   CHECK(lesson.confidence == lessons::Confidence::probable);
   CHECK(lessons::load_library((dir / "out/inbox").string()).problems.empty());
-  // Run again: the trials resume (nothing runs twice), the drafts are asked again and change nothing.
+  // Run again: the trials resume (nothing runs twice), and no drafting call is made again (drafting.txt).
   auto again = learn(c, options);
   REQUIRE(again);
   CHECK(again->retried.size() == 2);
   CHECK(read_lesson().evidence.size() == 2);
-  auto lines = read_results((dir / "out/trials/retry/results.jsonl").string());
+  {
+    const std::scoped_lock lock(m);
+    CHECK(drafting.size() == 4);
+  }
+  std::vector<std::filesystem::path> retries;
+  for (const auto& entry : std::filesystem::directory_iterator(dir / "out/trials"))
+    if (entry.path().filename().string().starts_with("retry-")) retries.push_back(entry.path());
+  REQUIRE(retries.size() == 1);  // named by the episodes it holds
+  auto lines = read_results((retries[0] / "results.jsonl").string());
   REQUIRE(lines);
   CHECK(lines->lines.size() == 2);
   std::filesystem::remove_all(dir);

@@ -38,9 +38,10 @@ std::string builtin_instruction(const std::string& task);
 
 struct LearnOptions {
   std::string set = "builtin:tabletop-learning";
-  std::string out = "out/learn";             // trials/<choice>/ (results, resumable) and inbox/ (the drafts)
-  std::vector<std::string> evaluation_sets;  // more sets whose episodes learning must not touch
-  const std::atomic<bool>* stop = nullptr;
+  std::string out = "out/learn";              // trials/<choice>/ (results, resumable) and inbox/ (the drafts)
+  std::vector<std::string> evaluation_sets;   // more sets whose episodes learning must not touch
+  const std::atomic<bool>* stop = nullptr;    // set: no new episode (or drafting call) starts
+  const std::atomic<bool>* cancel = nullptr;  // set: the episodes in flight are cancelled too
   Progress* progress = nullptr;
 };
 
@@ -55,10 +56,11 @@ struct LearnReport {
   std::vector<ChoiceTally> tallies;  // the no-network judge's trials
   std::vector<std::string> drafts;   // the files written into the inbox
   // A VLM judge's learning: the episodes its supervision failed, run again told of the first attempt; of which
-  // the retry succeeded; its drafts refused by the validator (INBOX/rejected, each with why); the drafting calls'
-  // tokens.
-  std::vector<std::string> retried, rescued_by_retry, rejected;
+  // the retry succeeded; drafts refused (INBOX/rejected, each with why); episodes the judge found nothing general
+  // in; drafting calls that failed (asked again by the next run); the drafting calls' tokens.
+  std::vector<std::string> retried, rescued_by_retry, rejected, nothing_general, draft_failures;
   Usage draft_tokens;
+  std::size_t infra_failures = 0;  // episodes a server cut short: the same command runs them again, then goes on
   bool interrupted = false;
 };
 
