@@ -573,8 +573,12 @@ int ranking_command(const ExperimentFlags& flags) {
   auto run = eval::run_ranking(inputs->first, inputs->second, options);
   if (!run) return complain(run.error().message, exit_usage);
   std::fputs(eval::render_ranking(*run).c_str(), stdout);
-  std::printf("\nranking: %s (%zu states in %d episodes with an object to grasp)\n", run->path.c_str(),
-              run->states.size(), run->episodes);
+  std::printf(
+      "\nranking: %s (%zu states in %d episodes with an object to grasp%s)\n", run->path.c_str(), run->states.size(),
+      run->episodes,
+      run->skipped_two_arm == 0
+          ? ""
+          : fmt::format("; {} two-arm episodes left out: the service drives one arm", run->skipped_two_arm).c_str());
   return exit_ok;
 }
 

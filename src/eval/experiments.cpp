@@ -63,7 +63,8 @@ bool CorrectionLine::corrected() const noexcept {
 
 namespace {
 
-constexpr double lift_m = 0.05;  // "lifted": held and this much above where it rested
+constexpr double lift_m = 0.05;                     // "lifted": held and this much above where it rested
+constexpr std::int64_t max_service_snapshots = 64;  // what spotter serve-world keeps per session
 
 /// The left camera at a state, for the scorers that look.
 struct LeftView {
@@ -139,6 +140,12 @@ class ServiceWorld final : public ExperimentWorld {
                               "port (only `spotter serve-world` does); a policy server in the experiments is not "
                               "supported yet",
                               transport::redact_url(w.url)));
+    if (render)  // an image scorer reads the cameras: at the config's size, as on the embedded world
+      for (const auto& camera : info->cameras)
+        if (camera.width != w.image_px || camera.height != w.image_px)
+          return fail(errc::invalid_input,
+                      fmt::format("the simulator service's camera {} is {} x {} px, not world.image_px = {}",
+                                  camera.name, camera.width, camera.height, w.image_px));
     s.env_.emplace(s.http_, s.clock_, s.options_, *info);
     s.oracle_.emplace(s.http_, s.clock_, w.oracle_url, s.env_->session(), s.options_.timeout);
     if (auto opened = s.run(s.env_->open(id.task, id.seed, id.episode, render)); !opened)
@@ -147,7 +154,10 @@ class ServiceWorld final : public ExperimentWorld {
     return std::unique_ptr<ExperimentWorld>(std::move(made));
   }
   ~ServiceWorld() override {
-    if (env_) (void)run(env_->close());  // best effort: the service frees the session's world
+    try {
+      if (env_) (void)run(env_->close());  // best effort: the service frees the session's world
+    } catch (...) {                        // (a destructor must not throw; the session then times out on the service)
+    }
   }
   result<void> step(const Eigen::VectorXd& row) override {
     ActionChunk one;
@@ -290,7 +300,16 @@ result<std::unique_ptr<Episode>> make_episode(const EvalConfig& c, const Episode
   if (spec->object.empty() || (c.world.kind == WorldKind::remote && spec->arms != 1)) return std::unique_ptr<Episode>{};
   const std::uint64_t env_seed = sim::environment_seed(id.seed, id.episode);
   auto e = std::make_unique<Episode>();
+  const PolicyPreset preset = preset_of(c.episode.policy);
+  const std::int64_t budget = static_cast<std::int64_t>(c.episode.budget_factor * spec->official_steps + 0.5);
   if (c.world.kind == WorldKind::remote) {
+    // A snapshot per chunk boundary (until the first failure or grasp), and a few after failures.
+    const std::int64_t snapshots = (budget + preset.chunk_steps - 1) / preset.chunk_steps + 8;
+    if (snapshots > max_service_snapshots)
+      return fail(errc::invalid_input,
+                  fmt::format("{}: its budget of {} steps in chunks of {} may take {} snapshots, more than the {} a "
+                              "simulator service keeps per session; lower episode.budget_factor",
+                              id.name(), budget, preset.chunk_steps, snapshots, max_service_snapshots));
     auto served = ServiceWorld::open(c.world, id, render);
     if (!served) return unexpected{served.error()};
     e->world = std::move(*served);
@@ -303,7 +322,6 @@ result<std::unique_ptr<Episode>> make_episode(const EvalConfig& c, const Episode
     e->world = std::make_unique<EmbeddedWorld>(std::move(*world));
   }
   e->env_seed = env_seed;
-  const PolicyPreset preset = preset_of(c.episode.policy);
   policy::FailureRates rates;
   rates.missed_grasp = c.policy.missed_grasp;
   rates.premature_release = c.policy.premature_release;
@@ -318,7 +336,7 @@ result<std::unique_ptr<Episode>> make_episode(const EvalConfig& c, const Episode
   };
   e->policy = std::make_unique<policy::ScriptedTabletopPolicy>(*spec, std::move(truth), env_seed + 7,
                                                                preset.horizon_steps, preset.chunk_steps, rates);
-  e->budget = static_cast<std::int64_t>(c.episode.budget_factor * spec->official_steps + 0.5);
+  e->budget = budget;
   e->carrier = spec->arms == 2 ? 1 : 0;
   e->object = spec->object;
   e->instruction = spec->instruction;
@@ -651,6 +669,54 @@ std::vector<double> ReachScorer::score(const StateView& v) const {
   return out;
 }
 
+result<std::vector<double>> PolicyValueScorer::score(const StateView& v) const {
+  if (v.values.empty())
+    return fail(errc::invalid_input,
+                "the policy returned no values (the scripted stand-in has no value head; a Cosmos "
+                "Policy server does)");
+  if (v.values.size() != v.candidates.size())
+    return fail(errc::invalid_reply, fmt::format("{} values for {} candidates", v.values.size(), v.candidates.size()));
+  return v.values;
+}
+
+result<std::vector<double>> ConsistencyConsensusScorer::score(const StateView& v) const {
+  if (v.futures.empty())
+    return fail(errc::invalid_input,
+                "the policy imagined no futures (a Cosmos Policy server does, with "
+                "return_future_images)");
+  if (v.futures.size() != v.candidates.size())
+    return fail(errc::invalid_reply,
+                fmt::format("futures for {} of {} candidates", v.futures.size(), v.candidates.size()));
+  const std::vector<Image>& first = v.futures.front();
+  for (const auto& frames : v.futures) {
+    if (frames.size() != first.size() || frames.empty())
+      return fail(errc::invalid_reply, "the candidates imagined different numbers of frames (or none)");
+    for (std::size_t f = 0; f < frames.size(); ++f)
+      if (frames[f].empty() || frames[f].width != first[f].width || frames[f].height != first[f].height)
+        return fail(errc::invalid_reply, fmt::format("imagined frame {} differs in size between candidates", f));
+  }
+  // The mean imagined future, per frame and byte; then each candidate's mean squared distance from it.
+  std::vector<std::vector<double>> mean(first.size());
+  const double n = static_cast<double>(v.futures.size());
+  for (std::size_t f = 0; f < first.size(); ++f) {
+    mean[f].assign(first[f].size_bytes(), 0.0);
+    for (const auto& frames : v.futures)
+      for (std::size_t i = 0; i < frames[f].size_bytes(); ++i) mean[f][i] += frames[f].rgb[i] / 255.0 / n;
+  }
+  std::vector<double> out;
+  for (const auto& frames : v.futures) {
+    double squared = 0;
+    std::size_t count = 0;
+    for (std::size_t f = 0; f < frames.size(); ++f)
+      for (std::size_t i = 0; i < frames[f].size_bytes(); ++i, ++count) {
+        const double d = frames[f].rgb[i] / 255.0 - mean[f][i];
+        squared += d * d;
+      }
+    out.push_back(-squared / static_cast<double>(count));
+  }
+  return out;
+}
+
 bool usable(const RankingState& state) {
   bool success = false, failure = false;
   for (const auto& c : state.candidates) (c.grasped ? success : failure) = true;
@@ -757,7 +823,10 @@ result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>
   for (const auto& id : episodes) {
     auto made = make_episode(c, id, images);
     if (!made) return unexpected{made.error()};
-    if (!*made) continue;  // the drawer tasks grasp no object
+    if (!*made) {  // the drawer tasks grasp no object; a service drives one arm
+      if (!sim::find_task(id.task)->object.empty()) ++run.skipped_two_arm;
+      continue;
+    }
     Episode& e = **made;
     ++run.episodes;
     // The policy alone to the end of its budget; the triggers pick the states.
@@ -765,9 +834,12 @@ result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>
     bool grasped_once = false, ignored = false;
     GraspOracle oracle;
     while (e.world->steps() < e.budget && !e.world->task_succeeded()) {
-      auto snapshot = e.world->snapshot();
-      if (!snapshot) return unexpected{snapshot.error()};
-      SavedState start{std::move(*snapshot), *e.policy, Regime::normal, e.world->steps()};
+      std::optional<SavedState> start;  // (until the first grasp: a service keeps at most 64 snapshots a session)
+      if (!grasped_once) {
+        auto snapshot = e.world->snapshot();
+        if (!snapshot) return unexpected{snapshot.error()};
+        start = SavedState{std::move(*snapshot), *e.policy, Regime::normal, e.world->steps()};
+      }
       const bool held_before = e.held();
       const ActionChunk chunk = e.next_chunk(*e.policy);
       const std::int64_t steps = std::min<std::int64_t>(chunk.execute_steps, e.budget - e.world->steps());
@@ -776,7 +848,7 @@ result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>
       const ChunkGrasp& g = *executed;
       if (!grasped_once && !held_before && g.held_at_end) {  // just before its first grasp
         grasped_once = true;
-        saved.push_back(std::move(start));
+        saved.push_back(std::move(*start));
       }
       if (oracle.failed_after(g)) {
         auto after = e.world->snapshot();

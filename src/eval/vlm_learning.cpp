@@ -279,7 +279,7 @@ class Drafter {
     result<result<vlm::TurnReply>> reply = fail(errc::adapter_failure, "no drafting API");
     if (chat_) {
       vlm::JudgeOptions o;
-      o.max_tokens = 1200;
+      o.max_tokens = 3000;  // the judge's: a thinking model's reasoning counts in it
       o.session = session;
       vlm::ChatConversation<RealClock> conversation(*chat_, std::string(draft_instructions), o);
       reply = run_to_completion(clock_, conversation.turn({vlm::ContentPart::of_text(text)}, draft_schema(), "", turn));
@@ -288,7 +288,7 @@ class Drafter {
           http_, clock_,
           vlm::ResponsesEndpoint{v_.urls.front(), v_.model, key_, v_.reasoning_effort, from_seconds(v_.timeout_s), 0,
                                  true},
-          std::string(draft_instructions), transport::RetryOptions{}, 1, 110'000, 1200);
+          std::string(draft_instructions), transport::RetryOptions{}, 1, 110'000, 3000);
       reply = run_to_completion(clock_, conversation.turn({vlm::ContentPart::of_text(text)}, draft_schema(), "", turn));
     }
     if (!reply) return unexpected{reply.error()};
@@ -313,21 +313,39 @@ class Drafter {
   Usage usage_;
 };
 
-/// OUT/drafting.txt: one line per episode whose draft is done ("EPISODE OUTCOME"), so that a second run asks again
-/// only for those whose call failed or never came.
-std::set<std::string> drafted_episodes(const fs::path& ledger) {
-  std::set<std::string> done;
-  auto text = io::read_text(ledger.string(), 16u << 20);
-  if (!text) return done;
-  std::string_view rest = *text;
-  while (!rest.empty()) {
-    const auto newline = rest.find('\n');
-    const std::string_view line = rest.substr(0, newline);
-    rest = newline == std::string_view::npos ? std::string_view() : rest.substr(newline + 1);
-    if (const auto space = line.find(' '); space != std::string_view::npos) done.emplace(line.substr(0, space));
+/// OUT/drafting.txt: one line per episode whose draft is done, "EPISODE OUTCOME [PATH]" (drafted, rejected,
+/// nothing-general), so that a second run asks no model again for it and still reports it.
+struct Ledger {
+  std::string path, text;
+  std::map<std::string, std::pair<std::string, std::string>> done;  // episode -> (outcome, path)
+
+  static result<Ledger> read(const fs::path& path) {
+    Ledger l;
+    l.path = path.string();
+    if (std::error_code ec; !fs::exists(path, ec)) return l;
+    auto text = io::read_text(l.path, 16u << 20);
+    if (!text) return unexpected{text.error()};  // never a silent restart (every episode would be asked again)
+    l.text = std::move(*text);
+    std::string_view rest = l.text;
+    while (!rest.empty()) {
+      const auto newline = rest.find('\n');
+      const std::string_view line = rest.substr(0, newline);
+      rest = newline == std::string_view::npos ? std::string_view() : rest.substr(newline + 1);
+      const auto first = line.find(' ');
+      if (first == std::string_view::npos) continue;
+      const auto second = line.find(' ', first + 1);
+      l.done[std::string(line.substr(0, first))] = {
+          std::string(line.substr(first + 1, second == std::string_view::npos ? second : second - first - 1)),
+          second == std::string_view::npos ? std::string() : std::string(line.substr(second + 1))};
+    }
+    return l;
   }
-  return done;
-}
+  result<void> add(const std::string& episode, const std::string& outcome, const std::string& file) {
+    text += episode + " " + outcome + (file.empty() ? "" : " " + file) + "\n";
+    done[episode] = {outcome, file};
+    return write_file_atomically(path, text);
+  }
+};
 
 }  // namespace
 
@@ -381,9 +399,14 @@ result<LearnReport> learn_with_vlm_judge(const EvalConfig& config, const LearnOp
   }
   // 3. One drafting call per retried episode not drafted before; a failed call is reported and asked again by the
   //    next run.
-  const fs::path ledger = fs::path(options.out) / "drafting.txt";
-  const std::set<std::string> done = drafted_episodes(ledger);
+  auto ledger = Ledger::read(fs::path(options.out) / "drafting.txt");
+  if (!ledger) return unexpected{ledger.error()};
   Drafter drafter(v, *key);
+  const auto note = [&report](const std::string& episode, const std::string& outcome, const std::string& file) {
+    if (outcome == "drafted" && std::find(report.drafts.begin(), report.drafts.end(), file) == report.drafts.end())
+      report.drafts.push_back(file);
+    if (outcome == "nothing-general") report.nothing_general.push_back(episode);
+  };
   for (const auto& id : failed) {
     if ((options.stop != nullptr && options.stop->load()) || (options.cancel != nullptr && options.cancel->load())) {
       report.interrupted = true;
@@ -392,7 +415,11 @@ result<LearnReport> learn_with_vlm_judge(const EvalConfig& config, const LearnOp
     const ResultLine* second = supervised_line(*retry->file, id);
     if (second == nullptr) continue;
     if (second->success) report.rescued_by_retry.push_back(id.name());
-    if (done.contains(id.name())) continue;
+    if (const auto earlier = ledger->done.find(id.name()); earlier != ledger->done.end()) {  // an earlier run's
+      note(id.name(), earlier->second.first, earlier->second.second);
+      if (earlier->second.first == "rejected") report.rejected.push_back(earlier->second.second + ": (an earlier run)");
+      continue;
+    }
     auto second_words = attempt_of(retry->dir, *second);
     if (!second_words) return unexpected{second_words.error()};
     const std::string instruction = builtin_instruction(id.task);
@@ -405,17 +432,16 @@ result<LearnReport> learn_with_vlm_judge(const EvalConfig& config, const LearnOp
         id.name(), fmt::format("{}: the VLM judge's supervision failed; a retry told of it {}", options.set,
                                second->success ? "succeeded" : "failed too")};
     LessonDraft d = read_lesson_draft(reply->text, instruction, evidence);
-    std::string outcome = "nothing-general";
+    std::string outcome = "nothing-general", file;
     if (d.lesson) {
       std::string conflict;
       auto written = write_draft(inbox, std::move(*d.lesson), conflict);
       if (!written) return unexpected{written.error()};
-      if (written->empty())
+      if (written->empty()) {
         d.problems.push_back(conflict);
-      else {
-        outcome = "drafted " + *written;
-        if (std::find(report.drafts.begin(), report.drafts.end(), *written) == report.drafts.end())
-          report.drafts.push_back(*written);
+      } else {
+        outcome = "drafted";
+        file = *written;
       }
     }
     if (!d.problems.empty()) {
@@ -425,14 +451,11 @@ result<LearnReport> learn_with_vlm_judge(const EvalConfig& config, const LearnOp
       const fs::path path = inbox / "rejected" / (file_name_of(id.name()) + ".txt");
       if (auto written = write_file_atomically(path.string(), text); !written) return unexpected{written.error()};
       report.rejected.push_back(fmt::format("{}: {}", path.string(), d.problems.front()));
-      outcome = "rejected " + path.string();
-    } else if (!d.lesson && outcome == "nothing-general") {
-      report.nothing_general.push_back(id.name());
+      outcome = "rejected";
+      file = path.string();
     }
-    auto previous = io::read_text(ledger.string(), 16u << 20);
-    const std::string before = previous ? *previous : std::string();
-    if (auto written = write_file_atomically(ledger.string(), before + id.name() + " " + outcome + "\n"); !written)
-      return unexpected{written.error()};
+    note(id.name(), outcome, file);
+    if (auto recorded = ledger->add(id.name(), outcome, file); !recorded) return unexpected{recorded.error()};
   }
   report.draft_tokens = drafter.usage();
   return report;

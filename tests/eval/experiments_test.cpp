@@ -297,16 +297,22 @@ TEST_CASE("experiments: over spotter serve-world's protocol, the same lines as i
   for (const auto& l : over_protocol->lines) got.push_back(to_json(l));
   CHECK(got == expected);
   // The ranking too, with the scorer that looks at the left camera (its image and depth through the protocol).
-  const std::vector<EpisodeId> one{{"PickLimeToPlate", 500, 7}};
-  auto ranked_here = run_ranking(local, one);
+  const std::vector<EpisodeId> one{{"PickLimeToPlate", 500, 7}, {"PutCubeInDrawer", 500, 0}};
+  auto ranked_here = run_ranking(local, {one[0]});
   auto ranked_there = run_ranking(remote, one);
   REQUIRE(ranked_here);
   if (!ranked_there) FAIL(ranked_there.error().message);
+  CHECK(ranked_there->skipped_two_arm == 1);
   REQUIRE(ranked_here->states.size() == ranked_there->states.size());
   CHECK_FALSE(ranked_here->states.empty());
   for (std::size_t i = 0; i < ranked_here->states.size(); ++i)
     CHECK(to_json(ranked_there->states[i], ranked_there->scorers) ==
           to_json(ranked_here->states[i], ranked_here->scorers));
+  // A budget whose snapshots a session could not hold is refused before the episode, naming the limit.
+  remote.episode.budget_factor = 10;
+  auto too_long = run_correction(remote, {set[0]});
+  REQUIRE_FALSE(too_long);
+  CHECK_THAT(too_long.error().message, Catch::Contains("more than the 64 a simulator service keeps per session"));
   std::filesystem::remove_all(local.run.out);
   std::filesystem::remove_all(remote.run.out);
 }
@@ -346,6 +352,53 @@ TEST_CASE("experiments: pairwise accuracy counts every (successful, failed) pair
   CHECK(after.pairs == 1);
   CHECK(after.accuracy == 0.0);
   CHECK(pairwise_accuracy({all_good}, 0, Regime::normal).pairs == 0);
+}
+
+namespace {
+Image grey_image(int width, int height, std::uint8_t level) {
+  auto bytes = std::make_shared<std::uint8_t[]>(static_cast<std::size_t>(width * height * 3));
+  std::fill(bytes.get(), bytes.get() + width * height * 3, level);
+  return Image{width, height, bytes};
+}
+}  // namespace
+
+TEST_CASE("experiments: the value-head and Consistency-Consensus scorers, by hand, and without a server",
+          "[eval][experiments]") {
+  StateView v;
+  v.candidates.resize(3);
+  // Without a server's values and futures (the scripted stand-in has neither), both refuse, saying why.
+  auto no_values = PolicyValueScorer{}.score(v);
+  REQUIRE_FALSE(no_values);
+  CHECK_THAT(no_values.error().message, Catch::Contains("the policy returned no values"));
+  auto no_futures = ConsistencyConsensusScorer{}.score(v);
+  REQUIRE_FALSE(no_futures);
+  CHECK_THAT(no_futures.error().message, Catch::Contains("the policy imagined no futures"));
+  v.values = {0.2, -1.5, 0.7};
+  auto values = PolicyValueScorer{}.score(v);
+  REQUIRE(values);
+  CHECK(*values == std::vector<double>{0.2, -1.5, 0.7});
+  // Two candidates imagine black, one white (one frame of 2 x 1 pixels each): the mean is 1/3 in every byte, so
+  // the black ones are (1/3)^2 away and the white one (2/3)^2.
+  v.futures = {{grey_image(2, 1, 0)}, {grey_image(2, 1, 0)}, {grey_image(2, 1, 255)}};
+  auto agreement = ConsistencyConsensusScorer{}.score(v);
+  REQUIRE(agreement);
+  REQUIRE(agreement->size() == 3);
+  CHECK((*agreement)[0] == Approx(-1.0 / 9.0));
+  CHECK((*agreement)[1] == Approx(-1.0 / 9.0));
+  CHECK((*agreement)[2] == Approx(-4.0 / 9.0));
+  // Frames of different sizes, or a candidate without a future, are the server's error, named.
+  v.futures[1] = {grey_image(1, 1, 0)};
+  auto mismatched = ConsistencyConsensusScorer{}.score(v);
+  REQUIRE_FALSE(mismatched);
+  CHECK_THAT(mismatched.error().message, Catch::Contains("imagined frame 0 differs in size"));
+  v.futures.pop_back();
+  CHECK_FALSE(ConsistencyConsensusScorer{}.score(v));
+  v.values.pop_back();
+  CHECK_FALSE(PolicyValueScorer{}.score(v));
+  // Both plug into the ranking as any scorer does.
+  const AnyCandidateScorer any = any_scorer(ConsistencyConsensusScorer{});
+  CHECK(any.name == "consistency-consensus");
+  CHECK_FALSE(any.needs_images);
 }
 
 TEST_CASE("experiments: the random scorer lands at 0.5 within its interval", "[eval][experiments]") {

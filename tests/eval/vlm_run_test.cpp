@@ -299,6 +299,7 @@ TEST_CASE("learning with a VLM judge: failed episodes again, told of the first a
   auto again = learn(c, options);
   REQUIRE(again);
   CHECK(again->retried.size() == 2);
+  CHECK(again->drafts == report->drafts);  // reported from the ledger
   CHECK(read_lesson().evidence.size() == 2);
   {
     const std::scoped_lock lock(m);

@@ -133,6 +133,10 @@ struct StateView {
   int carrier = 0;                      // the arm the task's object is for
   double translation_scale_m = 0.05;    // per unit action per step
   std::vector<ActionChunk> candidates;  // the policy's chunks, one per seed
+  // What a policy server returns beside its candidates, when it does (Cosmos Policy: `values`, and `future_*`
+  // images with return_future_images): one value, and the imagined frames, per candidate. Empty: none.
+  std::vector<double> values;
+  std::vector<std::vector<Image>> futures;
 };
 
 /// A scorer ranks a state's candidates: one finite number each (higher: more likely to grasp), or an error saying
@@ -176,6 +180,23 @@ struct ReachScorer {
   std::string name() const { return "no-network reach"; }
   bool needs_images() const { return true; }
   std::vector<double> score(const StateView& v) const;
+};
+
+/// The policy's own value head: the value the server returned for each candidate. An error when it returned none
+/// (the scripted stand-in has no value head; a Cosmos Policy server does).
+struct PolicyValueScorer {
+  std::string name() const { return "policy value"; }
+  bool needs_images() const { return false; }
+  result<std::vector<double>> score(const StateView& v) const;
+};
+
+/// Consistency-Consensus: how much each candidate's imagined future agrees with the mean imagined future of all
+/// candidates, minus the mean squared difference of their frames' pixels (each channel in [0, 1]). An error when
+/// the policy imagined no futures, or frames that do not match in number or size.
+struct ConsistencyConsensusScorer {
+  std::string name() const { return "consistency-consensus"; }
+  bool needs_images() const { return false; }
+  result<std::vector<double>> score(const StateView& v) const;
 };
 
 struct RankedCandidate {
@@ -222,7 +243,8 @@ struct RankingRun {
   std::vector<std::string> scorers;
   std::vector<RankingState> states;
   int episodes = 0;
-  std::string path;  // ranking.jsonl
+  int skipped_two_arm = 0;  // on a simulator service: episodes of a two-arm task (it drives one arm)
+  std::string path;         // ranking.jsonl
 };
 
 /// Runs each episode with the policy alone, saves the states the two triggers pick, and from each restores the
