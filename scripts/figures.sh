@@ -92,6 +92,12 @@ bench_medians() {  # $1: scenario; medians of 5 repetitions
 }
 machine() { echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(uname -sr)"; }
 free_port() { /usr/bin/python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
+wait_for_port() {  # $1: a port on 127.0.0.1 that a server just started is to listen on (10 s at most)
+  /usr/bin/python3 -c 'import socket, sys, time
+for _ in range(100):
+    try: socket.create_connection(("127.0.0.1", int(sys.argv[1])), 1).close(); break
+    except OSError: time.sleep(0.1)' "$1"
+}
 seconds_since() { /usr/bin/python3 -c "import time, sys; print(f'{time.time() - float(sys.argv[1]):.1f}')" "$1"; }
 
 # Each figure: its command line as the reader would type it (the first line of its file), then the command.
@@ -139,10 +145,7 @@ figure() {  # $1: name
       sed -e "s|^urls = .*|urls = [\"http://127.0.0.1:$port\"]|" "$root/configs/vlm-chat.toml" >vlm-chat.toml
       /usr/bin/python3 "$root/scripts/vlm_prompt_counter.py" --port "$port" 2>/dev/null &
       server=$!  # (killed on exit too)
-      /usr/bin/python3 -c 'import socket, sys, time
-for _ in range(100):
-    try: socket.create_connection(("127.0.0.1", int(sys.argv[1])), 1).close(); break
-    except OSError: time.sleep(0.1)' "$port"
+      wait_for_port "$port"
       echo '$ scripts/vlm_prompt_counter.py --port 8000 &   # a TEST DOUBLE: flags every window, says ok, counts tokens'
       echo '$ spotter run --config configs/vlm-chat.toml --arms spotter-no-lessons,spotter,spotter-1shot --out out/prompt-cost'
       "$spotter" run --config vlm-chat.toml --arms spotter-no-lessons,spotter,spotter-1shot --out out/prompt-cost \
@@ -228,10 +231,7 @@ print(f"whole inference (the mean inference span of the trace): {1e3 * sum(spans
         "$root/configs/remote.toml" >remote.toml
       "$spotter" serve-world --port "$port" --oracle-port "$oracle_port" >/dev/null 2>&1 &
       server=$!
-      /usr/bin/python3 -c 'import socket, sys, time
-for _ in range(100):
-    try: socket.create_connection(("127.0.0.1", int(sys.argv[1])), 1).close(); break
-    except OSError: time.sleep(0.1)' "$port"
+      wait_for_port "$port"
       echo '$ spotter serve-world --port 8100 --oracle-port 8101 &'
       echo '$ spotter run --config configs/remote.toml --set builtin:tabletop-quick --arms alone,spotter,oracle-retry'
       start=$(date +%s.%N)
