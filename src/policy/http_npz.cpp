@@ -1,7 +1,9 @@
 #include <fmt/format.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <memory>
 
 #include "spotter/backends/policy/http_npz_policy.hpp"
 #include "spotter/codec/json.hpp"
@@ -99,9 +101,10 @@ result<NpzInferReply> decode_infer_reply(std::string_view body, const NpzReplyCh
   const auto bad = [&](std::string what) {
     return fail(errc::invalid_reply, fmt::format("{}: {}; not executed", check.server, what));
   };
-  // The arrays the client uses are inflated; the rest (the servers' future images) only counted in the limits.
+  // The arrays the client uses are inflated; the rest (the servers' future images, unless asked for) only counted
+  // in the limits.
   static const std::vector<std::string_view> used{"__metadata__", "actions", "values", "seeds"};
-  auto arrays = npz::read_npz(body, {}, &used);
+  auto arrays = npz::read_npz(body, {}, check.keep_futures ? nullptr : &used);
   if (!arrays) return bad("the reply is not a valid NPZ archive: " + arrays.error().message);
   // Metadata, as the reference's validator reads it: every field present and of its type.
   const npz::Array* m = find(*arrays, "__metadata__");
@@ -173,10 +176,35 @@ result<NpzInferReply> decode_infer_reply(std::string_view body, const NpzReplyCh
     std::memcpy(&seed, seeds->bytes.data() + i * 8, 8);  // exact: a double holds 53 bits
     reply.seeds.push_back(seed);
   }
-  reply.actions.resize(horizon, dims);
-  const std::int64_t base = index * horizon * dims;
-  for (std::int64_t r = 0; r < horizon; ++r)
-    for (std::int64_t c = 0; c < dims; ++c) reply.actions(r, c) = actions->number(base + r * dims + c);
+  for (std::int64_t k = 0; k < n; ++k) {
+    Eigen::MatrixXd candidate(horizon, dims);
+    const std::int64_t base = k * horizon * dims;
+    for (std::int64_t r = 0; r < horizon; ++r)
+      for (std::int64_t c = 0; c < dims; ++c) candidate(r, c) = actions->number(base + r * dims + c);
+    reply.candidates.push_back(std::move(candidate));
+  }
+  reply.actions = reply.candidates[static_cast<std::size_t>(index)];
+  if (!check.keep_futures) return reply;
+  std::vector<const npz::NamedArray*> futures;
+  for (const auto& a : *arrays)
+    if (a.name.rfind("future_", 0) == 0) futures.push_back(&a);
+  std::sort(futures.begin(), futures.end(), [](auto* x, auto* y) { return x->name < y->name; });
+  reply.futures.resize(static_cast<std::size_t>(n));
+  for (const auto* f : futures) {
+    const npz::Array& a = f->array;
+    if (a.dtype != npz::DType::u1 || a.shape.size() != 4 || a.shape[0] != n || a.shape[3] != 3 || a.shape[1] < 1 ||
+        a.shape[2] < 1)
+      return bad(fmt::format("'{}' is not uint8 [{}, H, W, 3] (one imagined image per candidate)", f->name, n));
+    const std::size_t frame = static_cast<std::size_t>(a.shape[1] * a.shape[2] * 3);
+    if (a.bytes.size() != frame * static_cast<std::size_t>(n)) return bad(fmt::format("'{}' is truncated", f->name));
+    for (std::int64_t k = 0; k < n; ++k) {
+      auto rgb = std::make_shared<std::uint8_t[]>(frame);
+      std::memcpy(rgb.get(), a.bytes.data() + static_cast<std::size_t>(k) * frame, frame);
+      reply.futures[static_cast<std::size_t>(k)].push_back(
+          Image{static_cast<int>(a.shape[2]), static_cast<int>(a.shape[1]), std::move(rgb)});
+    }
+    reply.future_names.push_back(f->name);
+  }
   return reply;
 }
 

@@ -353,3 +353,47 @@ TEST_CASE("npz: /health declares rtc_prefix only as a JSON true", "[policy][npz]
   CHECK_FALSE(declares_rtc_prefix("OK\n"));
   CHECK_FALSE(declares_rtc_prefix(R"([true])"));
 }
+
+TEST_CASE("npz: every candidate's actions, and the imagined futures only when asked for", "[policy][npz]") {
+  // A reply of 3 candidates of 2 steps x 7, candidate k's entries all k + step / 10; the server selected 1; and
+  // one imagined image per candidate (2 x 1 px, candidate k's bytes all 10 k).
+  std::vector<double> actions;
+  for (int k = 0; k < 3; ++k)
+    for (int step = 0; step < 2; ++step)
+      for (int d = 0; d < 7; ++d) actions.push_back(k + step / 10.0);
+  std::string future;
+  for (int k = 0; k < 3; ++k) future += std::string(2 * 1 * 3, static_cast<char>(10 * k));
+  std::string seeds;
+  for (std::int64_t seed : {7, 8, 9}) seeds.append(reinterpret_cast<const char*>(&seed), 8);
+  const auto body = [&](std::vector<std::int64_t> future_shape) {
+    auto packed = npz::write_npz(
+        {{"__metadata__", npz::Array::from_text(R"({"kind":"inference_response","protocol_version":2,)"
+                                                R"("request_id":"r1","selected_index":1,"elapsed_seconds":0.5})")},
+         {"actions", npz::Array::from_doubles(actions, {3, 2, 7})},
+         {"values", npz::Array::from_doubles({0.1, 0.9, 0.4}, {3})},
+         {"seeds", npz::Array::from_bytes(npz::DType::i8, {3}, seeds)},
+         {"future_primary_image", npz::Array::from_bytes(npz::DType::u1, std::move(future_shape), future)}});
+    REQUIRE(packed);
+    return *packed;
+  };
+  NpzReplyCheck check{"r1", 3, 7, "the test's server"};
+  auto plain = decode_infer_reply(body({3, 1, 2, 3}), check);
+  REQUIRE(plain);
+  REQUIRE(plain->candidates.size() == 3);
+  CHECK(plain->candidates[2](1, 6) == Approx(2.1));
+  CHECK(plain->actions == plain->candidates[1]);  // the selection, as before
+  CHECK(plain->futures.empty());                  // counted, never inflated
+  check.keep_futures = true;
+  auto with_futures = decode_infer_reply(body({3, 1, 2, 3}), check);
+  REQUIRE(with_futures);
+  REQUIRE(with_futures->futures.size() == 3);
+  CHECK(with_futures->future_names == std::vector<std::string>{"future_primary_image"});
+  const Image& image = with_futures->futures[2].at(0);
+  CHECK(image.width == 2);
+  CHECK(image.height == 1);
+  CHECK(image.rgb[5] == 20);
+  // A future that is not one image per candidate is the server's error, named.
+  auto wrong = decode_infer_reply(body({1, 3, 2, 3}), check);
+  REQUIRE_FALSE(wrong);
+  CHECK_THAT(wrong.error().message, Catch::Contains("'future_primary_image' is not uint8 [3, H, W, 3]"));
+}

@@ -71,19 +71,26 @@ result<std::string> encode_infer_request(const NpzInferRequest& request, bool de
 /// Whether a /health body is a JSON object with `"rtc_prefix": true`.
 bool declares_rtc_prefix(std::string_view health_body);
 
-/// A decoded, checked reply: the selected candidate's H x D actions.
+/// A decoded, checked reply: the selected candidate's H x D actions, and every candidate's (the experiments rank
+/// them by their values and imagined futures).
 struct NpzInferReply {
   Eigen::MatrixXd actions;
   int selected_index = 0;
   std::vector<double> values;
   std::vector<std::int64_t> seeds;
   std::optional<double> elapsed_s;
+  std::vector<Eigen::MatrixXd> candidates;  // every candidate's H x D actions, in the server's order
+  // With NpzReplyCheck::keep_futures: per candidate, one image per `future_*` array (uint8 [N, H, W, 3]), in the
+  // arrays' name order. Empty otherwise: the images are then only counted in the reply's limits, never inflated.
+  std::vector<std::vector<Image>> futures;
+  std::vector<std::string> future_names;
 };
 struct NpzReplyCheck {
   std::string request_id;  // the reply's metadata must carry this one
   int num_queries = 1;
   int action_dims = 7;
-  std::string server;  // for messages (a redacted URL)
+  std::string server;         // for messages (a redacted URL)
+  bool keep_futures = false;  // decode the imagined future images (return_future_images)
 };
 result<NpzInferReply> decode_infer_reply(std::string_view body, const NpzReplyCheck& check);
 
