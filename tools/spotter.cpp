@@ -546,6 +546,11 @@ result<std::pair<eval::EvalConfig, std::vector<eval::EpisodeId>>> experiment_inp
   return std::pair{std::move(config), std::move(*set)};
 }
 
+/// The experiments' note of the two-arm episodes a simulator service left out ("" when none).
+std::string two_arm_left_out(int episodes) {
+  return episodes == 0 ? "" : fmt::format("; {} two-arm episodes left out: the service drives one arm", episodes);
+}
+
 int correction_command(const ExperimentFlags& flags) {
   auto inputs = experiment_inputs(flags);
   if (!inputs) return complain(inputs.error().message, exit_usage);
@@ -555,12 +560,9 @@ int correction_command(const ExperimentFlags& flags) {
   auto run = eval::run_correction(inputs->first, inputs->second, options);
   if (!run) return complain(run.error().message, exit_usage);
   std::fputs(eval::render_correction(run->lines).c_str(), stdout);
-  std::printf(
-      "\ncorrection: %s (%zu failures in %d episodes; %d drawer episodes have no object to grasp%s)\n",
-      run->path.c_str(), run->lines.size(), run->episodes, run->skipped_tasks,
-      run->skipped_two_arm == 0
-          ? ""
-          : fmt::format("; {} two-arm episodes left out: the service drives one arm", run->skipped_two_arm).c_str());
+  std::printf("\ncorrection: %s (%zu failures in %d episodes; %d drawer episodes have no object to grasp%s)\n",
+              run->path.c_str(), run->lines.size(), run->episodes, run->skipped_tasks,
+              two_arm_left_out(run->skipped_two_arm).c_str());
   return exit_ok;
 }
 
@@ -573,12 +575,8 @@ int ranking_command(const ExperimentFlags& flags) {
   auto run = eval::run_ranking(inputs->first, inputs->second, options);
   if (!run) return complain(run.error().message, exit_usage);
   std::fputs(eval::render_ranking(*run).c_str(), stdout);
-  std::printf(
-      "\nranking: %s (%zu states in %d episodes with an object to grasp%s)\n", run->path.c_str(), run->states.size(),
-      run->episodes,
-      run->skipped_two_arm == 0
-          ? ""
-          : fmt::format("; {} two-arm episodes left out: the service drives one arm", run->skipped_two_arm).c_str());
+  std::printf("\nranking: %s (%zu states in %d episodes with an object to grasp%s)\n", run->path.c_str(),
+              run->states.size(), run->episodes, two_arm_left_out(run->skipped_two_arm).c_str());
   return exit_ok;
 }
 

@@ -34,9 +34,7 @@ result<SetPurpose> set_purpose(const std::string& name) {
   if (!text) return unexpected{text.error()};
   std::string_view rest = *text;
   while (!rest.empty()) {
-    const auto newline = rest.find('\n');
-    std::string_view line = rest.substr(0, newline);
-    rest = newline == std::string_view::npos ? std::string_view() : rest.substr(newline + 1);
+    std::string_view line = detail::take_line(rest);
     while (!line.empty() && (line.back() == '\r' || line.back() == ' ')) line.remove_suffix(1);
     if (line == "# purpose: learning") return SetPurpose::learning;
     if (line == "# purpose: evaluation") return SetPurpose::evaluation;
@@ -173,6 +171,27 @@ Lesson draft(const ChoiceText& text, const ChoiceTally& tally, bool prefer, cons
 
 }  // namespace
 
+result<Trial> run_trial(const EvalConfig& c, const std::vector<EpisodeId>& set, const LearnOptions& options,
+                        const std::string& name) {
+  RunOptions run;
+  run.set_name = options.set;
+  run.stop = options.stop;
+  run.cancel = options.cancel;
+  run.progress = options.progress;
+  EvalConfig trial_config = c;
+  Trial t;
+  trial_config.run.out = t.dir = (fs::path(options.out) / "trials" / name).string();
+  auto ran = run_evaluation(trial_config, set, run);
+  if (!ran) return unexpected{ran.error()};
+  if (ran->failure) return unexpected{*ran->failure};
+  t.infra = ran->infra_failures;
+  if (ran->interrupted) return t;
+  auto lines = read_results(ran->results_path);
+  if (!lines) return unexpected{lines.error()};
+  t.file = std::move(*lines);
+  return t;
+}
+
 result<LearnReport> learn(const EvalConfig& config, const LearnOptions& options) {
   if (!config.supervisor.choices.empty())
     return fail(errc::invalid_input, "spotter learn sets supervisor.choices itself; remove them from the config");
@@ -199,22 +218,13 @@ result<LearnReport> learn(const EvalConfig& config, const LearnOptions& options)
     if (trial != "default") c.supervisor.choices = {trial};
     const std::string dir =
         (trial.starts_with('!') ? "not-" : "") + lessons::id_from_title(trial);  // "!a.b" -> not-a-b
-    c.run.out = (fs::path(options.out) / "trials" / dir).string();
-    RunOptions run;
-    run.set_name = options.set;
-    run.stop = options.stop;
-    run.cancel = options.cancel;
-    run.progress = options.progress;
-    auto ran = run_evaluation(c, *set, run);
+    auto ran = run_trial(c, *set, options, dir);
     if (!ran) return unexpected{ran.error()};
-    if (ran->failure) return unexpected{*ran->failure};
-    if (ran->interrupted) {
+    if (!ran->file) {
       report.interrupted = true;
       return report;
     }
-    auto lines = read_results(ran->results_path);
-    if (!lines) return unexpected{lines.error()};
-    for (const auto& line : lines->lines)
+    for (const auto& line : ran->file->lines)
       if (line.arm == Arm::spotter) success[trial][line.id().name()] = line.success;
   }
   const fs::path inbox = fs::path(options.out) / "inbox";

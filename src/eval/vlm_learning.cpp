@@ -22,6 +22,7 @@
 #include "spotter/eval/trace_file.hpp"
 #include "spotter/io/read_file.hpp"
 #include "spotter/lessons/retrieval.hpp"
+#include "spotter/rules/screening_rules.hpp"
 #include "spotter/runtime/clock.hpp"
 #include "spotter/runtime/run.hpp"
 
@@ -119,14 +120,10 @@ std::string names_the_scene(const Lesson& l, const std::string& episode) {
   std::string text =
       l.title + "\n" + l.applies_when + "\n" + l.conclusion + "\n" + l.why + "\n" + l.how_to_apply + "\n" + l.falsify;
   for (const auto& k : l.keywords) text += "\n" + k;
-  std::transform(text.begin(), text.end(), text.begin(), [](unsigned char c) { return std::tolower(c); });
   std::vector<std::string> names = {episode, episode.substr(0, episode.find(':')), "seed"};  // (its task)
   for (const auto& task : sim::builtin_tasks()) names.push_back(task.id);
-  for (const auto& name : names) {
-    std::string lower = name;
-    std::transform(lower.begin(), lower.end(), lower.begin(), [](unsigned char c) { return std::tolower(c); });
-    if (text.find(lower) != std::string::npos) return name;
-  }
+  for (const auto& name : names)
+    if (rules::contains_case_insensitive(text, name)) return name;
   return "";
 }
 
@@ -227,34 +224,6 @@ std::string file_name_of(std::string episode) {
   return episode;
 }
 
-/// One trial of the learning set in OUT/trials/NAME: its lines, or none when it was interrupted; `infra` counts the
-/// episodes a server cut short (the same command runs them again).
-struct Trial {
-  std::optional<ResultsFile> file;
-  std::size_t infra = 0;
-  std::string dir;
-};
-result<Trial> trial(const EvalConfig& c, const std::vector<EpisodeId>& set, const LearnOptions& options,
-                    const std::string& name) {
-  RunOptions run;
-  run.set_name = options.set;
-  run.stop = options.stop;
-  run.cancel = options.cancel;
-  run.progress = options.progress;
-  EvalConfig trial_config = c;
-  Trial t;
-  trial_config.run.out = t.dir = (fs::path(options.out) / "trials" / name).string();
-  auto ran = run_evaluation(trial_config, set, run);
-  if (!ran) return unexpected{ran.error()};
-  if (ran->failure) return unexpected{*ran->failure};
-  t.infra = ran->infra_failures;
-  if (ran->interrupted) return t;
-  auto lines = read_results(ran->results_path);
-  if (!lines) return unexpected{lines.error()};
-  t.file = std::move(*lines);
-  return t;
-}
-
 const ResultLine* supervised_line(const ResultsFile& file, const EpisodeId& id) {
   const ResultLine* found = nullptr;
   for (const auto& l : file.lines)
@@ -328,9 +297,7 @@ struct Ledger {
     l.text = std::move(*text);
     std::string_view rest = l.text;
     while (!rest.empty()) {
-      const auto newline = rest.find('\n');
-      const std::string_view line = rest.substr(0, newline);
-      rest = newline == std::string_view::npos ? std::string_view() : rest.substr(newline + 1);
+      const std::string_view line = detail::take_line(rest);
       const auto first = line.find(' ');
       if (first == std::string_view::npos) continue;
       const auto second = line.find(' ', first + 1);
@@ -365,7 +332,7 @@ result<LearnReport> learn_with_vlm_judge(const EvalConfig& config, const LearnOp
   EvalConfig c = config;
   c.run.arms = {Arm::alone, Arm::spotter};
   c.run.set = options.set;
-  auto first = trial(c, set, options, "default");
+  auto first = run_trial(c, set, options, "default");
   if (!first) return unexpected{first.error()};
   report.infra_failures = first->infra;
   if (!first->file || first->infra > 0) {  // what a server cut short is run again before anything is retried
@@ -390,7 +357,7 @@ result<LearnReport> learn_with_vlm_judge(const EvalConfig& config, const LearnOp
   if (failed.empty()) return report;
   c.run.arms = {Arm::spotter};
   c.supervisor.earlier_attempts = told;
-  auto retry = trial(c, failed, options, fmt::format("retry-{:08x}", fnv1a(names) & 0xffffffffu));
+  auto retry = run_trial(c, failed, options, fmt::format("retry-{:08x}", fnv1a(names) & 0xffffffffu));
   if (!retry) return unexpected{retry.error()};
   report.infra_failures = retry->infra;
   if (!retry->file || retry->infra > 0) {
