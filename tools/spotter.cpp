@@ -6,8 +6,9 @@
 //   spotter tables [--format text|markdown|json] PATH...   the paper's tables with intervals, the detector, ...
 //   spotter report PATH... -o FILE.html [--lenient] [--title T] [--no-images] [--video]   one HTML file
 //   spotter experiment correction --config FILE.toml [--set FILE] [--out DIR] [--only SEL] [--attempts N]
+//                                 [--feedback resample|language] [--near-m M]
 //   spotter experiment ranking --config FILE.toml [--set FILE] [--out DIR] [--only SEL] [--candidates N]
-//                              [--horizon STEPS]
+//                              [--horizon STEPS] [--near-m M]
 //   spotter plan check [--as decision|verification|review|plan] [--cameras ...] [--robot-arms N]
 //                      [--workspace ...] FILE|-
 //   spotter plan interface | plan schema
@@ -526,6 +527,7 @@ struct ExperimentFlags {
   std::string config, set, out, only;
   int attempts = 3;
   double near_m = 0.05;
+  std::string feedback = "resample";
   int candidates = 8, horizon = 32;
 };
 
@@ -557,6 +559,7 @@ int correction_command(const ExperimentFlags& flags) {
   eval::CorrectionOptions options;
   options.attempts = flags.attempts;
   options.near_m = flags.near_m;
+  options.language_feedback = flags.feedback == "language";
   auto run = eval::run_correction(inputs->first, inputs->second, options);
   if (!run) return complain(run.error().message, exit_usage);
   std::fputs(eval::render_correction(run->lines).c_str(), stdout);
@@ -572,6 +575,7 @@ int ranking_command(const ExperimentFlags& flags) {
   eval::RankingOptions options;
   options.candidates = flags.candidates;
   options.horizon_steps = flags.horizon;
+  options.near_m = flags.near_m;
   auto run = eval::run_ranking(inputs->first, inputs->second, options);
   if (!run) return complain(run.error().message, exit_usage);
   std::fputs(eval::render_ranking(*run).c_str(), stdout);
@@ -790,13 +794,18 @@ int main(int argc, char** argv) {
   auto* correction_cmd = experiment_cmd->add_subcommand(
       "correction",
       "Correction by resampling: at each episode's first failed grasp, restore and ask the policy again with new "
-      "seeds; writes OUT/correction.jsonl");
+      "seeds (and, with --feedback language, what went wrong in words); writes OUT/correction.jsonl");
   correction_cmd->add_option("--config", experiment.config, "the evaluation config (TOML)")->required();
   correction_cmd->add_option("--set", experiment.set, "episode set (overrides run.set)");
   correction_cmd->add_option("--out", experiment.out, "directory for correction.jsonl (overrides run.out)");
   correction_cmd->add_option("--only", experiment.only, "only TASK or TASK:SEED:EPISODE of the set");
   correction_cmd->add_option("--attempts", experiment.attempts, "new seeds per failure, each executed (default 3)")
       ->check(CLI::Range(1, 16));
+  correction_cmd
+      ->add_option("--feedback", experiment.feedback,
+                   "resample (new seeds) or language (new seeds, and the instruction extended by the failure in "
+                   "words: a policy server)")
+      ->check(CLI::IsMember({"resample", "language"}));
   auto* ranking_cmd = experiment_cmd->add_subcommand(
       "ranking",
       "Pairwise ranking: from states before a first grasp and right after a failed one, 8 candidates each, scored "
@@ -811,9 +820,10 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(2, 64));
   ranking_cmd->add_option("--horizon", experiment.horizon, "steps each candidate runs (default 32)")
       ->check(CLI::Range(1, 1000));
-  correction_cmd->add_option("--near-m", experiment.near_m,
-                             "a grasp counts as attempted when the fingers come this close to the object [m] "
-                             "(default 0.05, the paper's)");
+  for (auto* cmd : {correction_cmd, ranking_cmd})
+    cmd->add_option("--near-m", experiment.near_m,
+                    "a grasp counts as attempted when the fingers come this close to the object [m] (default 0.05, "
+                    "the paper's)");
 
   LearnFlags learn;
   auto* learn_cmd = app.add_subcommand(

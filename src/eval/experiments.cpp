@@ -15,7 +15,9 @@
 #include <random>
 #include <set>
 
+#include "episode.hpp"
 #include "json_fields.hpp"
+#include "sampling_policy.hpp"
 #include "spotter/backends/heuristic/colour_perception.hpp"
 #include "spotter/backends/heuristic/evidence.hpp"
 #include "spotter/backends/policy/scripted_tabletop_policy.hpp"
@@ -87,6 +89,7 @@ class ExperimentWorld {
   virtual std::int64_t steps() const = 0;
   virtual int arm_count() const = 0;
   virtual result<LeftView> left_view() = 0;
+  virtual result<Observation> observe() = 0;  // every camera and arm, as a policy server is sent them
 };
 
 class EmbeddedWorld final : public ExperimentWorld {
@@ -117,6 +120,17 @@ class EmbeddedWorld final : public ExperimentWorld {
     auto model = world_->camera_model("left");
     if (!model) return unexpected{model.error()};
     return LeftView{std::move(rendered->rgb), std::move(rendered->depth), *model};
+  }
+  result<Observation> observe() override {
+    Observation o;
+    o.step = world_->steps();
+    for (int a = 0; a < world_->arm_count(); ++a) o.arms.push_back(world_->arm(a));
+    for (const std::string& camera : world_->camera_names()) {
+      auto view = world_->render(camera);
+      if (!view) return unexpected{view.error()};
+      o.images.push_back(NamedImage{camera, std::move(view->rgb)});
+    }
+    return o;
   }
 
  private:
@@ -196,6 +210,12 @@ class ServiceWorld final : public ExperimentWorld {
     if (!model) return unexpected{model.error()};
     return LeftView{*image, std::move(*depth), *model};
   }
+  result<Observation> observe() override {
+    env_->set_record_frames(true);
+    auto seen = run(env_->observe());
+    env_->set_record_frames(false);
+    return seen;
+  }
 
  private:
   explicit ServiceWorld(const WorldSettings& w) : clock_(context_), http_(context_.get_executor()) {
@@ -232,6 +252,165 @@ class ServiceWorld final : public ExperimentWorld {
   std::map<std::string, std::int64_t> snapshot_steps_;
 };
 
+/// The key of a saved state: its task, episode, regime and step, mixed (never the same for two states of a run).
+std::uint64_t state_key(const EpisodeId& id, Regime regime, std::int64_t step) {
+  const std::uint64_t episode = sim::environment_seed(id.seed, id.episode);
+  const auto bits = [](double draw) { return static_cast<std::uint64_t>(draw * 0x1.0p53); };
+  return bits(policy::keyed_draw(fnv1a(id.task) ^ episode, static_cast<std::uint64_t>(regime),
+                                 static_cast<std::uint64_t>(step)));
+}
+
+/// Candidate k's seed at a state.
+std::uint64_t candidate_seed(std::uint64_t state, int k) {
+  return static_cast<std::uint64_t>(policy::keyed_draw(state, 0xca4d, static_cast<std::uint64_t>(k)) * 0x1.0p53);
+}
+
+class ExperimentPolicy;
+
+/// A state's candidates, each with the policy that continues it.
+struct Candidates {
+  std::vector<ActionChunk> chunks;
+  std::vector<std::uint64_t> seeds;
+  std::vector<double> values;               // per candidate, where the policy returns them (empty: none)
+  std::vector<std::vector<Image>> futures;  // per candidate, where it imagines them (empty: none)
+  std::vector<std::unique_ptr<ExperimentPolicy>> continuations;
+};
+
+/// The policy an experiment drives from its world's state now: the scripted stand-in (its state copied at a saved
+/// state, then reseeded), or a policy server (stateless: its seeds are the harness's).
+class ExperimentPolicy {
+ public:
+  virtual ~ExperimentPolicy() = default;
+  virtual std::unique_ptr<ExperimentPolicy> copy() const = 0;
+  virtual void reseed(std::uint64_t seed) = 0;
+  virtual bool takes_text() const = 0;  // whether its instruction is free text (language feedback)
+  virtual void extend_instruction(const std::string& words) = 0;
+  virtual result<ActionChunk> next_chunk() = 0;
+  /// `k` candidates from the state now, seeded from `key`; `futures`: ask for the imagined frames.
+  virtual result<Candidates> candidates(std::uint64_t key, int k, bool futures) = 0;
+  /// What the stand-in had drawn for `arm`'s phase in progress ("missed_grasp", ...); empty for a server.
+  virtual std::string drawn_failure(int arm) const = 0;
+};
+
+/// The config's stand-in, handed the world's state each chunk.
+class StandInPolicy final : public ExperimentPolicy {
+ public:
+  StandInPolicy(policy::ScriptedTabletopPolicy policy, const ExperimentWorld& world)
+      : policy_(std::move(policy)), world_(&world) {}
+  std::unique_ptr<ExperimentPolicy> copy() const override { return std::make_unique<StandInPolicy>(*this); }
+  void reseed(std::uint64_t seed) override { policy_.reseed(seed); }
+  bool takes_text() const override { return false; }
+  void extend_instruction(const std::string&) override {}
+  result<ActionChunk> next_chunk() override { return policy_.next_chunk(world_->truth()); }
+  result<Candidates> candidates(std::uint64_t key, int k, bool) override {
+    Candidates out;
+    for (int i = 0; i < k; ++i) {
+      auto next = std::make_unique<StandInPolicy>(*this);
+      const std::uint64_t seed = candidate_seed(key, i);
+      next->reseed(seed);
+      out.chunks.push_back(next->policy_.next_chunk(world_->truth()));
+      out.seeds.push_back(seed);
+      out.continuations.push_back(std::move(next));
+    }
+    return out;
+  }
+  std::string drawn_failure(int arm) const override {
+    const auto& drawn = policy_.failures(arm);
+    return drawn.empty() ? std::string() : std::string(to_string(drawn.back()));
+  }
+
+ private:
+  policy::ScriptedTabletopPolicy policy_;
+  const ExperimentWorld* world_;
+};
+
+/// A policy server's client for one episode, on its own io_context, driven a call at a time.
+struct ServerSession {
+  asio::io_context context;
+  RealClock clock{context};
+  transport::HttpClient http{context.get_executor()};
+  Trace trace;  // the client's attempts (the experiments' lines are their record)
+  std::unique_ptr<SamplingPolicy> sampler;
+  ServerSession() = default;
+  ServerSession(const ServerSession&) = delete;
+  ServerSession& operator=(const ServerSession&) = delete;
+  ~ServerSession() {
+    try {
+      if (sampler) (void)run_to_completion(clock, sampler->close());  // openpi: the connection closed with 1000
+    } catch (...) {                                                   // (a destructor must not throw)
+    }
+  }
+};
+
+/// A policy server, sent the world's cameras and arms: request n of a rollout seeded s draws the seeds
+/// s + n*K .. s + n*K + K - 1 and executes the candidate the server selects, as the evaluation's client does from
+/// the episode's seed (K = policy.num_queries). A state's candidates are one request of K = the candidates.
+class ServerPolicy final : public ExperimentPolicy {
+ public:
+  ServerPolicy(std::shared_ptr<ServerSession> session, ExperimentWorld& world, std::string instruction,
+               std::uint64_t seed, int num_queries)
+      : session_(std::move(session)),
+        world_(&world),
+        instruction_(std::move(instruction)),
+        seed_(seed),
+        num_queries_(num_queries) {}
+  std::unique_ptr<ExperimentPolicy> copy() const override { return std::make_unique<ServerPolicy>(*this); }
+  void reseed(std::uint64_t seed) override {
+    seed_ = seed;
+    requests_ = 0;
+  }
+  bool takes_text() const override { return true; }
+  void extend_instruction(const std::string& words) override { instruction_ += " " + words; }
+  result<ActionChunk> next_chunk() override {
+    const std::uint64_t seed = seed_ + requests_ * static_cast<std::uint64_t>(num_queries_);
+    ++requests_;
+    auto drawn = draw(seed, num_queries_, false);
+    if (!drawn) return unexpected{drawn.error()};
+    return std::move(drawn->chunks[static_cast<std::size_t>(drawn->selected)]);
+  }
+  result<Candidates> candidates(std::uint64_t key, int k, bool futures) override {
+    auto drawn = draw(candidate_seed(key, 0), k, futures);
+    if (!drawn) return unexpected{drawn.error()};
+    Candidates out;
+    out.chunks = std::move(drawn->chunks);
+    out.seeds = drawn->seeds;
+    out.values = std::move(drawn->values);
+    out.futures = std::move(drawn->futures);
+    for (const std::uint64_t seed : drawn->seeds) {
+      auto next = std::make_unique<ServerPolicy>(*this);
+      next->reseed(seed);
+      out.continuations.push_back(std::move(next));
+    }
+    return out;
+  }
+  std::string drawn_failure(int) const override { return {}; }
+
+ private:
+  result<Samples> draw(std::uint64_t seed, int k, bool futures) {
+    auto seen = world_->observe();
+    if (!seen) return unexpected{seen.error()};
+    auto drawn = run_to_completion(session_->clock, session_->sampler->sample(*seen, instruction_, seed, k, futures));
+    if (!drawn) return unexpected{drawn.error()};
+    if (!*drawn) return unexpected{drawn->error()};
+    Samples& s = **drawn;
+    const auto n = static_cast<std::size_t>(k);
+    if (s.chunks.size() != n || s.seeds.size() != n || (!s.values.empty() && s.values.size() != n) ||
+        (!s.futures.empty() && s.futures.size() != n) || s.selected < 0 || s.selected >= k)
+      return fail(errc::invalid_reply,
+                  fmt::format("the policy server returned {} candidates, {} seeds, {} values and {} futures for {} "
+                              "asked (selected {})",
+                              s.chunks.size(), s.seeds.size(), s.values.size(), s.futures.size(), k, s.selected));
+    return std::move(s);
+  }
+
+  std::shared_ptr<ServerSession> session_;  // shared by the copies: one client, one connection
+  ExperimentWorld* world_;
+  std::string instruction_;
+  std::uint64_t seed_ = 0;
+  std::uint64_t requests_ = 0;
+  int num_queries_ = 1;
+};
+
 const ArmState& arm_of(const policy::TabletopTruth& t, int arm) {
   return arm == 0 ? t.arm : t.other_arms.at(static_cast<std::size_t>(arm - 1));
 }
@@ -243,10 +422,10 @@ bool holds(const policy::TabletopTruth& t, int arm, std::string_view object) {
   return arm == 0 ? t.held[i] : t.other_held.at(static_cast<std::size_t>(arm - 1))[i];
 }
 
-/// The world and the stand-in of one episode, and what the oracle watches: the carrying arm and the object.
+/// The world and the policy of one episode, and what the oracle watches: the carrying arm and the object.
 struct Episode {
   std::unique_ptr<ExperimentWorld> world;
-  std::unique_ptr<policy::ScriptedTabletopPolicy> policy;
+  std::unique_ptr<ExperimentPolicy> policy;  // (destroyed before the world it reads)
   std::int64_t budget = 0;
   int carrier = 0;  // the arm that carries the object (the right one, 1, on the bimanual task)
   std::string object;
@@ -260,7 +439,6 @@ struct Episode {
     return (arm_of(world->truth(), carrier).ee_pose.translation() - world->truth().object(object)).norm();
   }
   double aperture_mm() const { return arm_of(world->truth(), carrier).aperture_mm; }
-  ActionChunk next_chunk(policy::ScriptedTabletopPolicy& p) const { return p.next_chunk(world->truth()); }
 
   /// Executes up to `steps` rows of `chunk`: what the oracle saw; `lifted_any` is set when the object is lifted at
   /// a step from `lift_counts_from` on.
@@ -292,9 +470,12 @@ struct Episode {
   }
 };
 
-/// The config's stand-in for an episode, its world (rendering when `render`) and what the oracle watches; null for
-/// a task without an object to grasp, and for a two-arm task on a simulator service (its protocol drives one arm).
+/// The config's policy for an episode (the stand-in with its seed and rates, or a policy server's client), its
+/// world (rendering when `render` or for a server) and what the oracle watches; null for a task without an object
+/// to grasp, and for a two-arm task on a simulator service (its protocol drives one arm).
 result<std::unique_ptr<Episode>> make_episode(const EvalConfig& c, const EpisodeId& id, bool render) {
+  const bool server = c.policy.kind != PolicyKind::scripted;
+  render = render || server;
   auto spec = sim::find_task(id.task);
   if (!spec) return unexpected{spec.error()};
   if (spec->object.empty() || (c.world.kind == WorldKind::remote && spec->arms != 1)) return std::unique_ptr<Episode>{};
@@ -322,38 +503,51 @@ result<std::unique_ptr<Episode>> make_episode(const EvalConfig& c, const Episode
     e->world = std::make_unique<EmbeddedWorld>(std::move(*world));
   }
   e->env_seed = env_seed;
-  policy::FailureRates rates;
-  rates.missed_grasp = c.policy.missed_grasp;
-  rates.premature_release = c.policy.premature_release;
-  rates.wrong_object = c.policy.wrong_object;
-  rates.stops_early = c.policy.stops_early;
-  rates.retry_by_chance = c.policy.retry_by_chance;
-  // The evaluation's stand-in for this episode: its seed and rates, so that its failures are the policy alone's.
-  // (The harness hands it the world's state each chunk; its own truth source is never asked.)
-  ExperimentWorld* world = e->world.get();
-  policy::ScriptedTabletopPolicy::TruthSource truth = [world]() -> task<result<policy::TabletopTruth>> {
-    co_return world->truth();
-  };
-  e->policy = std::make_unique<policy::ScriptedTabletopPolicy>(*spec, std::move(truth), env_seed + 7,
-                                                               preset.horizon_steps, preset.chunk_steps, rates);
+  if (server) {
+    auto key = detail::policy_api_key(c.policy);
+    if (!key) return unexpected{key.error()};
+    auto session = std::make_shared<ServerSession>();
+    const PolicyRequest request{.task = *spec,
+                                .env_seed = env_seed,
+                                .session = "experiment-" + id.name(),
+                                .preset = preset,
+                                .chunk_steps = preset.chunk_steps,
+                                .truth = {},
+                                .trace = session->trace,
+                                .overlap = false};
+    Services services;
+    services.http = &session->http;
+    services.policy_key = *key;
+    auto sampler = make_sampling_policy(c.policy, session->clock, request, services);
+    if (!sampler) return unexpected{sampler.error()};
+    session->sampler = std::move(*sampler);
+    // The evaluation's seeds: the episode's scene seed, K per request.
+    e->policy = std::make_unique<ServerPolicy>(std::move(session), *e->world, spec->instruction, env_seed,
+                                               c.policy.num_queries);
+  } else {
+    policy::FailureRates rates;
+    rates.missed_grasp = c.policy.missed_grasp;
+    rates.premature_release = c.policy.premature_release;
+    rates.wrong_object = c.policy.wrong_object;
+    rates.stops_early = c.policy.stops_early;
+    rates.retry_by_chance = c.policy.retry_by_chance;
+    // The evaluation's stand-in for this episode: its seed and rates, so that its failures are the policy alone's.
+    // (The harness hands it the world's state each chunk; its own truth source is never asked.)
+    ExperimentWorld* world = e->world.get();
+    policy::ScriptedTabletopPolicy::TruthSource truth = [world]() -> task<result<policy::TabletopTruth>> {
+      co_return world->truth();
+    };
+    e->policy =
+        std::make_unique<StandInPolicy>(policy::ScriptedTabletopPolicy(*spec, std::move(truth), env_seed + 7,
+                                                                       preset.horizon_steps, preset.chunk_steps, rates),
+                                        *e->world);
+  }
   e->budget = budget;
   e->carrier = spec->arms == 2 ? 1 : 0;
   e->object = spec->object;
   e->instruction = spec->instruction;
   e->rest_z = e->world->truth().object(e->object).z();
   return e;
-}
-
-/// The scripted policy on the embedded world or on `spotter serve-world`, or an error saying that nothing else is
-/// supported yet.
-result<void> supported(const EvalConfig& c, std::string_view experiment) {
-  if (c.policy.kind == PolicyKind::scripted) return ok();
-  return fail(
-      errc::invalid_input,
-      fmt::format("spotter experiment {} runs the scripted policy (policy.kind = \"scripted\"), on the embedded "
-                  "world or a simulator service that serves its state (`spotter serve-world`); a policy "
-                  "server is not supported yet",
-                  experiment));
 }
 
 /// correction.jsonl or ranking.jsonl, written a line at a time as NAME.partial and named when complete.
@@ -394,12 +588,27 @@ std::uint64_t attempt_seed(const std::string& task, std::uint64_t env_seed, int 
                                     0x1.0p53);
 }
 
+/// What went wrong, in words a policy that reads its instruction can take (language feedback): the oracle's
+/// failure kind, never where the object is.
+std::string feedback_words(bool dropped, const std::string& object) {
+  return dropped ? fmt::format(
+                       "The {0} slipped out of the gripper after it was grasped: grasp the {0} again, "
+                       "firmly, and lift it.",
+                       object)
+                 : fmt::format(
+                       "The last grasp closed the gripper without the {0} in it: move the open gripper over "
+                       "the {0}, lower it around the {0}, then close it.",
+                       object);
+}
+
 /// Runs the policy from where the world is to the end of the budget: whether it lifted the object once the failed
 /// chunk would have ended (after a drop the object is still up when the chunk begins), and the task's end.
-result<CorrectionAttempt> roll_out(Episode& e, policy::ScriptedTabletopPolicy& p, std::int64_t lift_counts_from) {
+result<CorrectionAttempt> roll_out(Episode& e, ExperimentPolicy& p, std::int64_t lift_counts_from) {
   CorrectionAttempt a;
   while (e.world->steps() < e.budget && !e.world->task_succeeded()) {
-    const ActionChunk chunk = e.next_chunk(p);
+    auto next = p.next_chunk();
+    if (!next) return unexpected{next.error()};
+    const ActionChunk& chunk = *next;
     const std::int64_t steps = std::min<std::int64_t>(chunk.execute_steps, e.budget - e.world->steps());
     if (steps <= 0) break;
     if (auto ran = e.execute(chunk, steps, a.lifted, lift_counts_from); !ran) return unexpected{ran.error()};
@@ -414,7 +623,10 @@ result<CorrectionAttempt> roll_out(Episode& e, policy::ScriptedTabletopPolicy& p
 
 result<CorrectionRun> run_correction(const EvalConfig& c, const std::vector<EpisodeId>& episodes,
                                      const CorrectionOptions& options) {
-  if (auto ok = supported(c, "correction"); !ok) return unexpected{ok.error()};
+  if (options.language_feedback && c.policy.kind == PolicyKind::scripted)
+    return fail(errc::invalid_input,
+                "--feedback language needs a policy that takes free text (policy.kind = \"http-npz\" or "
+                "\"openpi\"): the scripted stand-in reads no instruction");
   if (options.attempts < 1 || options.attempts > 16)
     return fail(errc::invalid_input, fmt::format("--attempts {}: 1 to 16", options.attempts));
   if (!(options.near_m > 0 && options.near_m <= 0.5))
@@ -438,39 +650,46 @@ result<CorrectionRun> run_correction(const EvalConfig& c, const std::vector<Epis
     // were when the chunk of that attempt began.
     struct Start {
       std::string world;
-      std::optional<policy::ScriptedTabletopPolicy> policy;
+      std::unique_ptr<ExperimentPolicy> policy;
       std::int64_t step = 0;
       int chunk = 0;
-    } now, attempt;
+    } attempt;
     CorrectionLine line;
     line.id = id;
     line.budget_steps = e.budget;
     GraspOracle oracle{options.near_m};
-    bool failed = false, lifted = false;
-    std::int64_t seen_at = 0;  // the step at which the oracle saw it
+    bool failed = false, lifted = false, held = false;  // held: at some step of the attempt's chunks
+    std::int64_t seen_at = 0;                           // the step at which the oracle saw it
     for (int chunk_no = 1; !failed && e.world->steps() < e.budget && !e.world->task_succeeded(); ++chunk_no) {
       auto snapshot = e.world->snapshot();
       if (!snapshot) return unexpected{snapshot.error()};
-      now = {std::move(*snapshot), *e.policy, e.world->steps(), chunk_no};
-      if (!oracle.pending) attempt = now;  // a pending attempt began a chunk earlier
-      const ActionChunk chunk = e.next_chunk(*e.policy);
-      const std::int64_t steps = std::min<std::int64_t>(chunk.execute_steps, e.budget - e.world->steps());
-      auto grasp = e.execute(chunk, steps, lifted, 0);
+      if (!oracle.pending) {  // a pending attempt began a chunk earlier
+        attempt = {std::move(*snapshot), e.policy->copy(), e.world->steps(), chunk_no};
+        held = false;
+      }
+      auto chunk = e.policy->next_chunk();
+      if (!chunk) return unexpected{chunk.error()};
+      const std::int64_t steps = std::min<std::int64_t>(chunk->execute_steps, e.budget - e.world->steps());
+      auto grasp = e.execute(*chunk, steps, lifted, 0);
       if (!grasp) return unexpected{grasp.error()};
+      held = held || grasp->held_any;
       failed = oracle.failed_after(*grasp);
     }
     if (!failed) continue;
     seen_at = e.world->steps();
     line.failed_chunk = attempt.chunk;
     line.failed_at_step = attempt.step;
-    // The draw of the phase in progress (the approach or the carry that failed).
-    line.failure = std::string(to_string(e.policy->failures(e.carrier == 1 ? 1 : 0).back()));
+    line.seen = held ? "dropped" : "missed";
+    // The draw of the phase in progress (the approach or the carry that failed); a server draws in secret.
+    line.failure = e.policy->drawn_failure(e.carrier);
+    if (options.language_feedback) line.feedback = feedback_words(held, e.object);
     for (int k = 1; k <= options.attempts; ++k) {
       if (auto restored = e.world->restore(attempt.world); !restored) return unexpected{restored.error()};
-      policy::ScriptedTabletopPolicy resampled = *attempt.policy;
+      std::unique_ptr<ExperimentPolicy> resampled = attempt.policy->copy();
       const std::uint64_t seed = attempt_seed(id.task, env_seed, k);
-      resampled.reseed(seed);
-      auto tried = roll_out(e, resampled, seen_at);
+      resampled->reseed(seed);
+      if (!line.feedback.empty()) resampled->extend_instruction(line.feedback);
+      auto tried = roll_out(e, *resampled, seen_at);
       if (!tried) return unexpected{tried.error()};
       tried->seed = seed;
       line.attempts.push_back(*tried);
@@ -494,6 +713,10 @@ std::string to_json(const CorrectionLine& l) {
   out += fmt::format(R"(,"seed":{},"episode":{},"failed_chunk":{},"failed_at_step":{},"budget_steps":{},"failure":)",
                      l.id.seed, l.id.episode, l.failed_chunk, l.failed_at_step, l.budget_steps);
   append_json_string(out, l.failure);
+  out += ",\"seen\":";
+  append_json_string(out, l.seen);
+  out += ",\"feedback\":";
+  append_json_string(out, l.feedback);
   out += ",\"attempts\":[";
   for (std::size_t k = 0; k < l.attempts.size(); ++k) {
     const auto& a = l.attempts[k];
@@ -518,6 +741,9 @@ result<CorrectionLine> parse_correction_line(std::string_view text) {
   l.failed_at_step = static_cast<std::int64_t>(f.whole("failed_at_step"));
   l.budget_steps = static_cast<std::int64_t>(f.whole("budget_steps"));
   l.failure = f.text("failure");
+  // (lines written before these two fields: the oracle's kind unknown, resampling)
+  if (value->find("seen") != nullptr) l.seen = f.text("seen");
+  if (value->find("feedback") != nullptr) l.feedback = f.text("feedback");
   const bool corrected = f.boolean("corrected");
   const json::Value* attempts = f.get("attempts");
   if (f.problem.empty() && !attempts->is_array()) f.problem = "\"attempts\" must be an array";
@@ -581,13 +807,15 @@ result<std::vector<CorrectionLine>> read_correction(const std::string& path) {
 }
 
 std::string render_correction(const std::vector<CorrectionLine>& lines) {
-  if (lines.empty()) return "Correction by resampling: no oracle-detected failure\n";
+  const bool language = !lines.empty() && !lines.front().feedback.empty();
+  const char* how = language ? "Correction by language feedback" : "Correction by resampling";
+  if (lines.empty()) return fmt::format("{}: no oracle-detected failure\n", how);
   const Bootstrap cr = correction_rate(lines);
   const std::size_t attempts = lines.front().attempts.size();
   std::string out = fmt::format(
-      "Correction by resampling (the paper's Section 3.1): {} oracle-detected failures, {} new seeds each, every "
-      "attempt run to the end of the budget\n",
-      lines.size(), attempts);
+      "{} (the paper's Section 3.1): {} oracle-detected failures, {} new seeds each{}, every attempt run to the end "
+      "of the budget\n",
+      how, lines.size(), attempts, language ? " and the failure in words" : "");
   out += fmt::format("  CR = {:.1f}% [{:.1f}, {:.1f}] (95% bootstrap over failures, 1,000 resamples)\n", 100 * cr.mean,
                      100 * cr.interval.low, 100 * cr.interval.high);
   // Per attempt: whether the first seed alone, or any of the first k, would have done (the curve of k).
@@ -608,18 +836,21 @@ std::string render_correction(const std::vector<CorrectionLine>& lines) {
     done += std::any_of(l.attempts.begin(), l.attempts.end(), [](const CorrectionAttempt& a) { return a.succeeded; });
   out += fmt::format("  the task done in some attempt: {:.1f}% of failures\n",
                      100.0 * done / static_cast<double>(lines.size()));
-  std::map<std::string, std::pair<int, int>> by_task, by_failure;
+  std::map<std::string, std::pair<int, int>> by_task, by_failure, by_seen;
   for (const auto& l : lines) {
-    auto& t = by_task[l.id.task];
-    auto& f = by_failure[l.failure];
-    t.first += l.corrected() ? 1 : 0, t.second += 1;
-    f.first += l.corrected() ? 1 : 0, f.second += 1;
+    for (auto* n : {&by_task[l.id.task], &by_failure[l.failure], &by_seen[l.seen]})
+      n->first += l.corrected() ? 1 : 0, n->second += 1;
   }
-  out += "  per task:";
-  for (const auto& [task, n] : by_task) out += fmt::format(" {} {}/{}", task, n.first, n.second);
-  out += "\n  per drawn failure:";
-  for (const auto& [failure, n] : by_failure) out += fmt::format(" {} {}/{}", failure, n.first, n.second);
-  return out + "\n";
+  const auto counts = [](const std::map<std::string, std::pair<int, int>>& by) {
+    std::string text;
+    for (const auto& [name, n] : by) text += fmt::format(" {} {}/{}", name.empty() ? "-" : name, n.first, n.second);
+    return text;
+  };
+  out += "  per task:" + counts(by_task) + "\n";
+  out += "  per failure the oracle saw:" + counts(by_seen) + "\n";
+  if (!(by_failure.size() == 1 && by_failure.begin()->first.empty()))  // a server's draws are its own
+    out += "  per drawn failure:" + counts(by_failure) + "\n";
+  return out;
 }
 
 // ---- judging a correction -------------------------------------------------------------------------------------
@@ -781,37 +1012,33 @@ namespace {
 /// A saved state of the policy-alone rollout: the world, the policy, and why it was saved.
 struct SavedState {
   std::string world;
-  std::optional<policy::ScriptedTabletopPolicy> policy;
+  std::unique_ptr<ExperimentPolicy> policy;
   Regime regime = Regime::normal;
   std::int64_t step = 0;
 };
-
-/// The key of a saved state: its task, episode, regime and step, mixed (never the same for two states of a run).
-std::uint64_t state_key(const EpisodeId& id, Regime regime, std::int64_t step) {
-  const std::uint64_t episode = sim::environment_seed(id.seed, id.episode);
-  const auto bits = [](double draw) { return static_cast<std::uint64_t>(draw * 0x1.0p53); };
-  return bits(policy::keyed_draw(fnv1a(id.task) ^ episode, static_cast<std::uint64_t>(regime),
-                                 static_cast<std::uint64_t>(step)));
-}
-
-/// Candidate k's seed at a state.
-std::uint64_t candidate_seed(std::uint64_t state, int k) {
-  return static_cast<std::uint64_t>(policy::keyed_draw(state, 0xca4d, static_cast<std::uint64_t>(k)) * 0x1.0p53);
-}
 
 }  // namespace
 
 result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>& episodes,
                                const RankingOptions& given) {
   RankingOptions options = given;  // (the scorers are shared, not copied)
-  if (auto ok = supported(c, "ranking"); !ok) return unexpected{ok.error()};
   if (options.candidates < 2 || options.candidates > 64)
     return fail(errc::invalid_input, fmt::format("--candidates {}: 2 to 64", options.candidates));
   if (options.horizon_steps < 1 || options.horizon_steps > 1000)
     return fail(errc::invalid_input, fmt::format("--horizon {}: 1 to 1000 steps", options.horizon_steps));
+  if (!(options.near_m > 0 && options.near_m <= 0.5))
+    return fail(errc::invalid_input, fmt::format("--near-m {}: more than 0 and at most 0.5 m", options.near_m));
+  const bool npz = c.policy.kind == PolicyKind::http_npz;
+  if (npz && options.candidates > 32)
+    return fail(errc::invalid_input,
+                fmt::format("--candidates {}: an HTTP + NPZ server draws at most 32 per request", options.candidates));
   if (options.scorers.empty()) {
     options.scorers.push_back(any_scorer(RandomScorer{}));
     options.scorers.push_back(any_scorer(ReachScorer{}));
+    if (npz) {  // what an HTTP + NPZ server returns beside its candidates
+      options.scorers.push_back(any_scorer(PolicyValueScorer{}));
+      options.scorers.push_back(any_scorer(ConsistencyConsensusScorer{}));
+    }
   }
   const bool images = std::any_of(options.scorers.begin(), options.scorers.end(),
                                   [](const AnyCandidateScorer& s) { return s.needs_images; });
@@ -832,18 +1059,19 @@ result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>
     // The policy alone to the end of its budget; the triggers pick the states.
     std::vector<SavedState> saved;
     bool grasped_once = false, ignored = false;
-    GraspOracle oracle;
+    GraspOracle oracle{options.near_m};
     while (e.world->steps() < e.budget && !e.world->task_succeeded()) {
       std::optional<SavedState> start;  // (until the first grasp: a service keeps at most 64 snapshots a session)
       if (!grasped_once) {
         auto snapshot = e.world->snapshot();
         if (!snapshot) return unexpected{snapshot.error()};
-        start = SavedState{std::move(*snapshot), *e.policy, Regime::normal, e.world->steps()};
+        start = SavedState{std::move(*snapshot), e.policy->copy(), Regime::normal, e.world->steps()};
       }
       const bool held_before = e.held();
-      const ActionChunk chunk = e.next_chunk(*e.policy);
-      const std::int64_t steps = std::min<std::int64_t>(chunk.execute_steps, e.budget - e.world->steps());
-      auto executed = e.execute(chunk, steps, ignored, 0);
+      auto chunk = e.policy->next_chunk();
+      if (!chunk) return unexpected{chunk.error()};
+      const std::int64_t steps = std::min<std::int64_t>(chunk->execute_steps, e.budget - e.world->steps());
+      auto executed = e.execute(*chunk, steps, ignored, 0);
       if (!executed) return unexpected{executed.error()};
       const ChunkGrasp& g = *executed;
       if (!grasped_once && !held_before && g.held_at_end) {  // just before its first grasp
@@ -853,7 +1081,7 @@ result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>
       if (oracle.failed_after(g)) {
         auto after = e.world->snapshot();
         if (!after) return unexpected{after.error()};
-        saved.push_back({std::move(*after), *e.policy, Regime::post_failure, e.world->steps()});
+        saved.push_back({std::move(*after), e.policy->copy(), Regime::post_failure, e.world->steps()});
       }
     }
     for (auto& state : saved) {
@@ -879,14 +1107,13 @@ result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>
         view.left_depth = std::move(seen->depth);
         view.left_camera = seen->camera;
       }
-      std::vector<policy::ScriptedTabletopPolicy> policies;
-      for (int k = 0; k < options.candidates; ++k) {
-        policies.push_back(*state.policy);
-        const std::uint64_t seed = candidate_seed(view.key, k);
-        policies.back().reseed(seed);
-        view.candidates.push_back(e.next_chunk(policies.back()));
-        ranked.candidates.push_back({seed, false, {}});
-      }
+      // One draw of every candidate from the state: the stand-in copied and reseeded, a server asked once.
+      auto drawn = state.policy->candidates(view.key, options.candidates, npz);
+      if (!drawn) return unexpected{drawn.error()};
+      view.candidates = std::move(drawn->chunks);
+      view.values = std::move(drawn->values);
+      view.futures = std::move(drawn->futures);
+      for (const std::uint64_t seed : drawn->seeds) ranked.candidates.push_back({seed, false, {}});
       for (auto& scorer : options.scorers) {
         auto scored = scorer.score(view);
         if (!scored)
@@ -913,7 +1140,11 @@ result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>
           if (!ran) return unexpected{ran.error()};
           grasped = ran->held_any || grasped;
           left -= rows;
-          if (left > 0) chunk = e.next_chunk(policies[static_cast<std::size_t>(k)]);
+          if (left > 0) {
+            auto next = drawn->continuations[static_cast<std::size_t>(k)]->next_chunk();
+            if (!next) return unexpected{next.error()};
+            chunk = std::move(*next);
+          }
         }
         ranked.candidates[static_cast<std::size_t>(k)].grasped = grasped || e.world->task_succeeded();
       }

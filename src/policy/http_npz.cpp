@@ -62,8 +62,8 @@ result<std::string> encode_infer_request(const NpzInferRequest& r, bool deflate)
   metadata += ",\"task_description\":";
   append_json_string(metadata, r.task_description);
   metadata +=
-      fmt::format(",\"seed\":{},\"num_queries\":{},\"num_denoising_steps_action\":{},\"return_future_images\":false",
-                  r.seed, r.num_queries, r.denoising_steps);
+      fmt::format(",\"seed\":{},\"num_queries\":{},\"num_denoising_steps_action\":{},\"return_future_images\":{}",
+                  r.seed, r.num_queries, r.denoising_steps, r.return_future_images);
   if (r.prefix) {
     const auto& p = *r.prefix;
     if (p.inference_delay < 0 || p.inference_delay > p.left_over.rows() || p.left_over.rows() < 1)

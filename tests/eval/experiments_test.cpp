@@ -8,14 +8,19 @@
 #include <optional>
 #include <set>
 
+#include "policy/python_server.hpp"
 #include "spotter/backends/policy/scripted_tabletop_policy.hpp"
 #include "spotter/backends/sim/tabletop_world.hpp"
 #include "spotter/backends/simservice/world_server.hpp"
+#include "spotter/codec/json.hpp"
 #include "spotter/eval/experiments.hpp"
 #include "spotter/eval/report.hpp"
 #include "spotter/eval/results.hpp"
 #include "spotter/eval/run.hpp"
 #include "spotter/io/read_file.hpp"
+#include "spotter/runtime/clock.hpp"
+#include "spotter/runtime/run.hpp"
+#include "spotter/transport/http.hpp"
 #include "temp_dir.hpp"
 
 using namespace spotter;
@@ -248,19 +253,160 @@ TEST_CASE("experiments: correction by resampling on the embedded world's episode
   std::filesystem::remove_all(c.run.out);
 }
 
-TEST_CASE("experiments: correction on a policy server is refused, saying so", "[eval][experiments]") {
+namespace {
+
+/// The metadata of every request the NPZ fixture's mode accepted, in arrival order (its inspection port).
+std::vector<json::Value> requests_seen(const test::PythonServer& server, const std::string& mode) {
+  asio::io_context context;
+  RealClock clock(context);
+  transport::HttpClient http(context.get_executor());
+  transport::HttpRequest request;
+  request.method = "GET";
+  request.url = server.http("/" + mode + "/requests");
+  request.timeout = std::chrono::seconds(10);
+  auto response = run_to_completion(clock, http.send(std::move(request)));
+  REQUIRE(response);
+  REQUIRE(*response);
+  REQUIRE((*response)->status == 200);
+  auto list = json::parse((*response)->body);
+  REQUIRE(list);
+  REQUIRE(list->is_array());
+  return list->array();
+}
+
+EvalConfig npz_experiment(const test::PythonServer& server, const std::string& mode, const std::string& name) {
   EvalConfig c;
+  c.run.out = test::fresh_temp_dir("experiments", name);
   c.policy.kind = PolicyKind::http_npz;
-  auto run = run_correction(c, {{"PickCubeToPlate", 500, 0}});
-  REQUIRE_FALSE(run);
-  CHECK_THAT(run.error().message, Catch::Contains("runs the scripted policy"));
-  CHECK_THAT(run.error().message, Catch::Contains("a policy server is not supported yet"));
-  EvalConfig d;
+  c.policy.url = server.http("/" + mode);
+  c.policy.num_queries = 2;
+  c.episode.budget_factor = 0.2;  // 60 steps: four chunks of 16
+  return c;
+}
+
+}  // namespace
+
+TEST_CASE("experiments: correction over an HTTP + NPZ server, with language feedback in its instruction",
+          "[eval][experiments][policy]") {
+  // The fixture's actions close the gripper and barely move: with a reach of 0.5 m the oracle sees its first
+  // chunk's grasp fail, and no attempt lifts anything (only the plumbing can be checked: seeds, text, budget).
+  test::PythonServer server("npz_policy_server.py");
+  EvalConfig c = npz_experiment(server, "ok", "npz-correction");
   CorrectionOptions options;
-  options.attempts = 0;
-  auto none = run_correction(d, {{"PickCubeToPlate", 500, 0}}, options);
-  REQUIRE_FALSE(none);
-  CHECK_THAT(none.error().message, Catch::Contains("--attempts 0"));
+  options.attempts = 2;
+  options.near_m = 0.5;
+  options.language_feedback = true;
+  const EpisodeId id{"PickLimeToPlate", 500, 1};
+  auto run = run_correction(c, {id, {"OpenDrawer", 500, 0}}, options);
+  if (!run) FAIL(run.error().message);
+  CHECK(run->skipped_tasks == 1);
+  REQUIRE(run->lines.size() == 1);
+  const CorrectionLine& line = run->lines[0];
+  CHECK(line.failed_chunk == 1);
+  CHECK(line.failure.empty());  // a server's draws are its own
+  CHECK(line.seen == "missed");
+  CHECK_THAT(line.feedback, Catch::StartsWith("The last grasp closed the gripper without the lime in it"));
+  REQUIRE(line.attempts.size() == 2);
+  for (const auto& a : line.attempts) {
+    CHECK_FALSE(a.lifted);
+    CHECK(a.steps == line.budget_steps);
+  }
+  const auto seen = requests_seen(server, "ok");
+  // The policy alone: the evaluation's seeds (the scene's seed, K = 2 per request) and the task's instruction.
+  // Then each attempt from the restored state: its own seed, K per request, and the instruction with the words.
+  const std::string instruction = sim::find_task(id.task)->instruction;
+  const std::uint64_t scene = sim::environment_seed(id.seed, id.episode);
+  const std::int64_t chunks_per_attempt = (line.budget_steps - line.failed_at_step + 15) / 16;
+  REQUIRE(seen.size() == static_cast<std::size_t>(1 + 2 * chunks_per_attempt));
+  for (const auto& request : seen) {
+    CHECK(request.find("num_queries")->number() == 2);
+    CHECK_FALSE(request.find("return_future_images")->boolean());
+  }
+  CHECK(seen[0].find("seed")->number() == static_cast<double>(scene));
+  CHECK(seen[0].find("task_description")->string() == instruction);
+  for (int k = 0; k < 2; ++k)
+    for (std::int64_t n = 0; n < chunks_per_attempt; ++n) {
+      const json::Value& request = seen[static_cast<std::size_t>(1 + k * chunks_per_attempt + n)];
+      CAPTURE(k, n);
+      CHECK(request.find("seed")->number() ==
+            static_cast<double>(line.attempts[static_cast<std::size_t>(k)].seed + 2 * static_cast<std::uint64_t>(n)));
+      CHECK(request.find("task_description")->string() == instruction + " " + line.feedback);
+    }
+  // Read back with its two new fields; resampling alone writes no words.
+  auto read = read_correction(run->path);
+  REQUIRE(read);
+  REQUIRE(read->size() == 1);
+  CHECK(to_json(read->front()) == to_json(line));
+  CHECK_THAT(render_correction(*read), Catch::Contains("Correction by language feedback"));
+  CHECK_THAT(render_correction(*read), Catch::Contains("per failure the oracle saw: missed 0/1"));
+  options.language_feedback = false;
+  auto resampled = run_correction(c, {id}, options);
+  REQUIRE(resampled);
+  REQUIRE(resampled->lines.size() == 1);
+  CHECK(resampled->lines[0].feedback.empty());
+  CHECK(requests_seen(server, "ok").back().find("task_description")->string() == instruction);
+  // The stand-in reads no instruction: language feedback on it is refused, and so are bad attempts.
+  EvalConfig scripted;
+  auto refused = run_correction(
+      scripted, {id}, options.language_feedback ? options : [&] {
+        CorrectionOptions o = options;
+        o.language_feedback = true;
+        return o;
+      }());
+  REQUIRE_FALSE(refused);
+  CHECK_THAT(refused.error().message, Catch::Contains("the scripted stand-in reads no instruction"));
+  CorrectionOptions none;
+  none.attempts = 0;
+  auto zero = run_correction(scripted, {id}, none);
+  REQUIRE_FALSE(zero);
+  CHECK_THAT(zero.error().message, Catch::Contains("--attempts 0"));
+  std::filesystem::remove_all(c.run.out);
+}
+
+TEST_CASE("experiments: a ranking over an HTTP + NPZ server scores its candidates by its values and futures",
+          "[eval][experiments][policy]") {
+  test::PythonServer server("npz_policy_server.py");
+  EvalConfig c = npz_experiment(server, "meta", "npz-ranking");
+  RankingOptions options;
+  options.candidates = 4;
+  options.near_m = 0.5;
+  auto run = run_ranking(c, {{"PickLimeToPlate", 500, 1}}, options);
+  if (!run) FAIL(run.error().message);
+  REQUIRE(run->scorers ==
+          std::vector<std::string>{"random", "no-network reach", "policy value", "consistency-consensus"});
+  REQUIRE(run->states.size() == 1);  // the first chunk's failed grasp; the fixture never grasps
+  const RankingState& state = run->states[0];
+  CHECK(state.regime == Regime::post_failure);
+  REQUIRE(state.candidates.size() == 4);
+  // The fixture's values are -|k - 1.5|; candidate k imagines a frame of bytes 20 k, whose mean is 30: minus the
+  // mean squared distance from it, in [0, 1] units.
+  const double far = -(30.0 / 255) * (30.0 / 255), near = -(10.0 / 255) * (10.0 / 255);
+  const std::vector<double> values{-1.5, -0.5, -0.5, -1.5}, consensus{far, near, near, far};
+  for (std::size_t k = 0; k < 4; ++k) {
+    CAPTURE(k);
+    CHECK_FALSE(state.candidates[k].grasped);
+    CHECK(state.candidates[k].seed == state.candidates[0].seed + k);  // the server's seeds, one request
+    CHECK(state.candidates[k].scores[2] == values[k]);
+    CHECK(state.candidates[k].scores[3] == Approx(consensus[k]).epsilon(1e-12));
+  }
+  // One request of K = 4 with the futures asked, at the state, between the rollout's K = 2 requests.
+  const auto seen = requests_seen(server, "meta");
+  int asked = 0;
+  for (const auto& request : seen)
+    if (request.find("num_queries")->number() == 4) {
+      ++asked;
+      CHECK(request.find("return_future_images")->boolean());
+      CHECK(request.find("seed")->number() == static_cast<double>(state.candidates[0].seed));
+    } else {
+      CHECK(request.find("num_queries")->number() == 2);
+    }
+  CHECK(asked == 1);
+  // More candidates than one request draws are refused before any episode.
+  options.candidates = 33;
+  auto refused = run_ranking(c, {{"PickLimeToPlate", 500, 1}}, options);
+  REQUIRE_FALSE(refused);
+  CHECK_THAT(refused.error().message, Catch::Contains("at most 32 per request"));
+  std::filesystem::remove_all(c.run.out);
 }
 
 TEST_CASE("experiments: over spotter serve-world's protocol, the same lines as in-process",

@@ -1,10 +1,11 @@
 #pragma once
-// The paper's Section 3.1 on the embedded world. Stopped at a failed grasp and asked again with fresh seeds, does the
-// policy repair its own error (correction by resampling)? Can a scorer tell which of its candidates will grasp, at
-// normal states and right after a failure (pairwise ranking)? The harness drives the scripted stand-in and the
-// MuJoCo world in turn, synchronously (no supervisor, no clock), saving the world and a copy of the policy at chunk
-// boundaries. The grasp-failure oracle is the paper's (its appendix, "Failure detection"): privileged, read by the
-// harness only. Compiled in spotter::eval.
+// The paper's Section 3.1. Stopped at a failed grasp and asked again with fresh seeds (or told what went wrong), does
+// the policy repair its own error (correction by resampling, by language feedback)? Can a scorer tell which of its
+// candidates will grasp, at normal states and right after a failure (pairwise ranking)? The harness drives the
+// policy (the scripted stand-in, or a policy server's client) and the world (the embedded MuJoCo world, or
+// `spotter serve-world`) in turn, synchronously (no supervisor), saving the world, and a copy of the stand-in, at
+// chunk boundaries; a server is stateless, its seeds the harness's. The grasp-failure oracle is the paper's (its
+// appendix, "Failure detection"): privileged, read by the harness only. Compiled in spotter::eval.
 #include <array>
 #include <concepts>
 #include <cstdint>
@@ -67,7 +68,11 @@ struct CorrectionLine {
   int failed_chunk = 0;             // 1-based: the chunk in which the oracle saw the failed grasp
   std::int64_t failed_at_step = 0;  // steps run when that chunk began (where every attempt restarts)
   std::int64_t budget_steps = 0;    // the episode's step budget (T), which every attempt keeps
-  std::string failure;              // what the stand-in had drawn for that grasp ("missed_grasp", ...)
+  std::string failure;              // what the stand-in had drawn for that grasp ("missed_grasp", ...); empty for
+                                    // a server
+  std::string seen;                 // what the oracle saw: "missed" (never held) or "dropped" (held, then not)
+  std::string feedback;             // language feedback: the words every attempt's instruction was extended by
+                                    // (empty: resampling alone)
   std::vector<CorrectionAttempt> attempts;
   bool corrected() const noexcept;  // max_k s_k
 };
@@ -75,7 +80,9 @@ struct CorrectionLine {
 struct CorrectionOptions {
   int attempts = 3;      // seeds per failure, every one executed
   double near_m = 0.05;  // how close the fingers must come for a grasp to count as attempted (the paper's 5 cm)
-  std::string out;       // the directory for correction.jsonl (empty: the config's run.out)
+  bool language_feedback = false;  // each attempt's instruction extended by the oracle's failure in words (a policy
+                                   // server: the stand-in reads no instruction)
+  std::string out;                 // the directory for correction.jsonl (empty: the config's run.out)
 };
 
 struct CorrectionRun {
@@ -86,11 +93,12 @@ struct CorrectionRun {
   std::string path;                   // correction.jsonl
 };
 
-/// Runs every episode of the set with the policy alone (the config's stand-in, its seed and rates, the config's
-/// budget) until the oracle's first failed grasp; restores the world and the policy as they were when that chunk
-/// began, reseeds the policy and runs to the end of the budget, `attempts` times. The scripted policy only, on the
-/// embedded world or on `spotter serve-world` (world.kind = "remote": each control step a request, the oracle port
-/// for the state; one-arm tasks); a policy server is refused, saying so.
+/// Runs every episode of the set with the policy alone (the config's policy and budget: the stand-in with its seed
+/// and rates, or a policy server with the evaluation's seeds) until the oracle's first failed grasp; restores the
+/// world and the policy as they were when that chunk began, reseeds the policy (and, with language feedback,
+/// extends its instruction) and runs to the end of the budget, `attempts` times. On the embedded world or on
+/// `spotter serve-world` (world.kind = "remote": each control step a request, the oracle port for the state;
+/// one-arm tasks).
 result<CorrectionRun> run_correction(const EvalConfig& config, const std::vector<EpisodeId>& episodes,
                                      const CorrectionOptions& options = {});
 
@@ -235,7 +243,9 @@ struct RankingOptions {
   int candidates = 8;      // seeds per state
   int horizon_steps = 32;  // steps each candidate runs: with Cosmos's chunks (32 planned, 16 executed) its whole
                            // chunk, the executed part and the plan's continuation
-  std::vector<AnyCandidateScorer> scorers;  // empty: random and the no-network reach scorer
+  double near_m = 0.05;    // the oracle's reach for an attempted grasp (the post-failure states)
+  std::vector<AnyCandidateScorer> scorers;  // empty: random and the no-network reach scorer, and with an HTTP +
+                                            // NPZ server its value head and Consistency-Consensus
   std::string out;                          // the directory for ranking.jsonl (empty: run.out)
 };
 
@@ -248,9 +258,9 @@ struct RankingRun {
 };
 
 /// Runs each episode with the policy alone, saves the states the two triggers pick, and from each restores the
-/// world, reseeds a copy of the policy `candidates` times and runs every candidate for `horizon_steps`, labelled by
-/// the grasp predicate; each scorer scores the candidates before any runs. The scripted policy, on the embedded world
-/// or on `spotter serve-world` (one-arm tasks), as run_correction.
+/// world, draws `candidates` candidates (the stand-in copied and reseeded; a server asked once for that many, with
+/// its values and imagined futures) and runs every candidate for `horizon_steps`, labelled by the grasp predicate;
+/// each scorer scores the candidates before any runs. On the worlds of run_correction.
 result<RankingRun> run_ranking(const EvalConfig& config, const std::vector<EpisodeId>& episodes,
                                const RankingOptions& options = {});
 

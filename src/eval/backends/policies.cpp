@@ -3,6 +3,7 @@
 
 #include <type_traits>
 
+#include "../sampling_policy.hpp"
 #include "spotter/backends/policy/http_npz_policy.hpp"
 #include "spotter/backends/policy/openpi_policy.hpp"
 #include "spotter/backends/policy/policy_calls.hpp"
@@ -64,8 +65,8 @@ std::unique_ptr<PolicyBackend> scripted_policy(const PolicySettings& p, const Po
 // ---- http-npz: the Cosmos Policy and π0.5 servers of the paper -------------------------------------------------
 
 template <class Clock>
-std::unique_ptr<PolicyBackend> http_npz_policy(const PolicySettings& p, Clock& clock, const PolicyRequest& r,
-                                               const Services& s) {
+std::unique_ptr<OwnedPolicy<policy::HttpNpzPolicy<Clock>>> http_npz_policy(const PolicySettings& p, Clock& clock,
+                                                                           const PolicyRequest& r, const Services& s) {
   const std::vector<std::string> cameras = policy_cameras(p);
   policy::HttpNpzOptions o;
   o.base_url = p.url;
@@ -89,8 +90,8 @@ std::unique_ptr<PolicyBackend> http_npz_policy(const PolicySettings& p, Clock& c
 
 // ---- openpi: openpi's serve_policy.py over WebSocket + msgpack --------------------------------------------------
 
-result<std::unique_ptr<PolicyBackend>> openpi_policy(const PolicySettings& p, RealClock& clock, const PolicyRequest& r,
-                                                     const Services& s) {
+result<std::unique_ptr<OwnedPolicy<policy::OpenpiPolicy>>> openpi_policy(const PolicySettings& p, RealClock& clock,
+                                                                         const PolicyRequest& r, const Services& s) {
   auto layout = policy::parse_openpi_layout(p.layout);
   if (!layout) return fail(errc::invalid_input, "policy.layout: " + layout.error().message);
   policy::OpenpiOptions o;
@@ -106,8 +107,57 @@ result<std::unique_ptr<PolicyBackend>> openpi_policy(const PolicySettings& p, Re
   o.condition_on_prefix = r.overlap && p.condition_on_prefix;
   auto owned = std::make_unique<OwnedPolicy<policy::OpenpiPolicy>>(clock, std::move(o), s.encoder);
   owned->get().observe_attempts(policy::policy_attempts_into(r.trace, clock));
-  return std::unique_ptr<PolicyBackend>(std::move(owned));
+  return owned;
 }
+
+// ---- the experiments' sampler -----------------------------------------------------------------------------------
+
+class NpzSampler final : public SamplingPolicy {
+ public:
+  explicit NpzSampler(std::unique_ptr<OwnedPolicy<policy::HttpNpzPolicy<RealClock>>> owned)
+      : owned_(std::move(owned)) {}
+  task<result<Samples>> sample(const Observation& observation, std::string_view instruction, std::uint64_t seed, int k,
+                               bool futures) override {
+    const policy::NpzSampling sampling{seed, k, futures};
+    auto drawn = co_await owned_->get().sample(observation, instruction, sampling);
+    if (!drawn) co_return unexpected{drawn.error()};
+    Samples out;
+    out.chunks = std::move(drawn->chunks);
+    for (const std::int64_t s : drawn->seeds) out.seeds.push_back(static_cast<std::uint64_t>(s));
+    out.values = std::move(drawn->values);
+    out.futures = std::move(drawn->futures);
+    out.selected = drawn->selected_index;
+    co_return out;
+  }
+  bool takes_seeds() const override { return true; }
+  task<void> close() override { co_await owned_->close(); }
+
+ private:
+  std::unique_ptr<OwnedPolicy<policy::HttpNpzPolicy<RealClock>>> owned_;
+};
+
+/// openpi's protocol has no seeds and one chunk per observation: k calls, each drawing its own noise.
+class RepeatedSampler final : public SamplingPolicy {
+ public:
+  explicit RepeatedSampler(std::unique_ptr<PolicyBackend> owned) : owned_(std::move(owned)) {}
+  task<result<Samples>> sample(const Observation& observation, std::string_view instruction, std::uint64_t seed, int k,
+                               bool futures) override {
+    (void)futures;
+    Samples out;
+    for (int i = 0; i < k; ++i) {
+      auto chunk = co_await owned_->infer(observation, instruction);
+      if (!chunk) co_return unexpected{chunk.error()};
+      out.chunks.push_back(std::move(*chunk));
+      out.seeds.push_back(seed + static_cast<std::uint64_t>(i));
+    }
+    co_return out;
+  }
+  bool takes_seeds() const override { return false; }
+  task<void> close() override { co_await owned_->close(); }
+
+ private:
+  std::unique_ptr<PolicyBackend> owned_;
+};
 
 }  // namespace
 
@@ -124,14 +174,32 @@ result<std::unique_ptr<PolicyBackend>> make_policy(const PolicySettings& setting
         if (settings.url.empty())
           return fail(errc::invalid_input,
                       fmt::format("policy.kind = \"{}\" needs policy.url", to_string(settings.kind)));
-        if (settings.kind == PolicyKind::http_npz) return http_npz_policy(settings, clock, request, services);
-        return openpi_policy(settings, clock, request, services);
+        if (settings.kind == PolicyKind::http_npz)
+          return std::unique_ptr<PolicyBackend>(http_npz_policy(settings, clock, request, services));
+        auto openpi = openpi_policy(settings, clock, request, services);
+        if (!openpi) return unexpected{openpi.error()};
+        return std::unique_ptr<PolicyBackend>(std::move(*openpi));
       } else {
         return fail(errc::invalid_input, fmt::format("policy.kind = \"{}\" runs in real time, not on the virtual clock",
                                                      to_string(settings.kind)));
       }
   }
   return fail(errc::invalid_input, "unknown policy.kind");
+}
+
+result<std::unique_ptr<SamplingPolicy>> make_sampling_policy(const PolicySettings& settings, RealClock& clock,
+                                                             const PolicyRequest& request, const Services& services) {
+  if (settings.kind == PolicyKind::scripted)
+    return fail(errc::invalid_input, "the scripted stand-in is copied and reseeded, not sampled");
+  if (services.http == nullptr) return fail(errc::invalid_input, "a policy server needs an HTTP client");
+  if (settings.url.empty())
+    return fail(errc::invalid_input, fmt::format("policy.kind = \"{}\" needs policy.url", to_string(settings.kind)));
+  if (settings.kind == PolicyKind::http_npz)
+    return std::unique_ptr<SamplingPolicy>(
+        std::make_unique<NpzSampler>(http_npz_policy(settings, clock, request, services)));
+  auto openpi = openpi_policy(settings, clock, request, services);
+  if (!openpi) return unexpected{openpi.error()};
+  return std::unique_ptr<SamplingPolicy>(std::make_unique<RepeatedSampler>(std::move(*openpi)));
 }
 
 template result<std::unique_ptr<PolicyBackend>> make_policy(const PolicySettings&, VirtualClock&, const PolicyRequest&,

@@ -63,6 +63,7 @@ struct NpzInferRequest {
   std::uint64_t seed = 0;
   int num_queries = 1;
   int denoising_steps = 5;
+  bool return_future_images = false;  // the server imagines each candidate's future frames (Cosmos Policy)
   Image primary, secondary, wrist;
   std::vector<double> proprio;  // robosuite order, 9 values
   std::optional<PrefixOnWire> prefix;
@@ -94,6 +95,29 @@ struct NpzReplyCheck {
 };
 result<NpzInferReply> decode_infer_reply(std::string_view body, const NpzReplyCheck& check);
 
+/// What one request asks of the server's sampler: seeds seed .. seed + num_queries - 1, and the imagined futures.
+struct NpzSampling {
+  std::uint64_t seed = 0;
+  int num_queries = 1;
+  bool futures = false;  // return_future_images, and the reply's future_* images kept
+};
+
+/// Every candidate of one reply, as chunks the environment takes, with what the server said of each.
+struct NpzSamples {
+  std::vector<ActionChunk> chunks;  // in the server's order
+  std::vector<std::int64_t> seeds;
+  std::vector<double> values;
+  std::vector<std::vector<Image>> futures;  // per candidate (empty unless asked for)
+  int selected_index = 0;
+};
+
+// g++ 12 reports a false -Wmismatched-new-delete for the coroutine frames of this class (their operator delete
+// against their operator new), as in tests/co_test.hpp: a compiler bug, not a mismatch.
+#if defined(__GNUC__) && !defined(__clang__) && __GNUC__ < 13
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wmismatched-new-delete"
+#endif
+
 template <class Clock>
 class HttpNpzPolicy {
  public:
@@ -109,6 +133,37 @@ class HttpNpzPolicy {
 
   task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction) {
     co_return co_await counted(observation, instruction, nullptr);
+  }
+  /// Every candidate of one request with the caller's seeds (the experiments' resampling and ranking), under the
+  /// same deadline, retry and checks as infer(); a candidate the environment could not take refuses the reply.
+  task<result<NpzSamples>> sample(const Observation& observation, std::string_view instruction, NpzSampling sampling) {
+    const duration deadline = clock_.now() + options_.timeout;
+    ++counters_.calls;
+    std::string request_id;
+    PolicyAttempt record;
+    auto reply = co_await exchange(observation, instruction, nullptr, sampling, deadline, record, request_id);
+    if (!reply) {
+      ++counters_.failures;
+      co_return unexpected{reply.error()};
+    }
+    NpzSamples out;
+    for (const auto& actions : reply->candidates) {
+      auto chunk = checked_chunk(actions, options_.action_dims, options_.execute_steps, options_.keep_dims, server());
+      if (!chunk) {
+        ++counters_.refused;
+        ++counters_.failures;
+        record.error = chunk.error().message;
+        report(record);
+        co_return unexpected{chunk.error()};
+      }
+      out.chunks.push_back(std::move(*chunk));
+    }
+    report(record);
+    out.seeds = std::move(reply->seeds);
+    out.values = std::move(reply->values);
+    out.futures = std::move(reply->futures);
+    out.selected_index = reply->selected_index;
+    co_return out;
   }
   /// Policy's optional InfersAfterPrefix: the prefix goes with the request where the server declared it.
   task<result<ActionChunk>> infer(const Observation& observation, std::string_view instruction,
@@ -150,22 +205,40 @@ class HttpNpzPolicy {
       if (auto answered = co_await ask_health(options_.timeout); !answered) declares_prefix_ = false;
     }
     ++counters_.calls;
-    auto chunk = co_await call(observation, instruction, prefix, deadline);
+    const NpzSampling sampling{options_.seed + inferences_ * static_cast<std::uint64_t>(options_.num_queries),
+                               options_.num_queries, false};
+    ++inferences_;
+    std::string request_id;
+    PolicyAttempt record;
+    auto reply = co_await exchange(observation, instruction, prefix, sampling, deadline, record, request_id);
+    result<ActionChunk> chunk = reply ? checked_chunk(reply->actions, options_.action_dims, options_.execute_steps,
+                                                      options_.keep_dims, server())
+                                      : result<ActionChunk>(unexpected{reply.error()});
+    if (reply && !chunk) {
+      ++counters_.refused;
+      record.error = chunk.error().message;
+    }
+    // A server time beyond the round trip is the server's clock or report at fault: reported, never taken as the
+    // inference's own time (it would make the client's share negative).
+    if (reply && chunk && record.server_time && *record.server_time <= record.round_trip)
+      chunk->server_time = record.server_time;
+    if (reply) report(record);
     if (!chunk) ++counters_.failures;
     co_return chunk;
   }
 
   result<std::string> request_body(const Observation& observation, std::string_view instruction,
-                                   const ActionPrefix* prefix, std::string& request_id) {
+                                   const ActionPrefix* prefix, const NpzSampling& sampling, std::string& request_id) {
     NpzInferRequest r;
     // Unique across clients and runs (the server answers 409 to an id it saw with another payload); the seeds, not
     // the id, make a call reproducible.
     request_id = fmt::format("{}-{}-{:016x}", options_.session, calls_made_, ids_());
+    ++calls_made_;
     r.request_id = request_id;
     r.task_description = std::string(instruction);
-    r.seed = options_.seed + calls_made_ * static_cast<std::uint64_t>(options_.num_queries);
-    ++calls_made_;
-    r.num_queries = options_.num_queries;
+    r.seed = sampling.seed;
+    r.num_queries = sampling.num_queries;
+    r.return_future_images = sampling.futures;
     r.denoising_steps = options_.denoising_steps;
     auto primary = camera_image(observation, options_.primary_camera, options_.image_px);
     auto secondary = camera_image(observation, options_.secondary_camera, options_.image_px);
@@ -200,15 +273,17 @@ class HttpNpzPolicy {
     if (observer_) observer_(attempt);
   }
 
-  task<result<ActionChunk>> call(const Observation& observation, std::string_view instruction,
-                                 const ActionPrefix* prefix, duration deadline) {
-    std::string request_id;
+  /// One request and its attempts: the decoded, checked reply (its last attempt in `record`, for the caller to
+  /// complete and report), or why there is none (every attempt reported).
+  task<result<NpzInferReply>> exchange(const Observation& observation, std::string_view instruction,
+                                       const ActionPrefix* prefix, const NpzSampling& sampling, duration deadline,
+                                       PolicyAttempt& record, std::string& request_id) {
     result<std::string> body = fail(errc::adapter_failure, "not encoded");
     if (encoder_ != nullptr)
       body = co_await offload(*encoder_, clock_,
-                              [&] { return request_body(observation, instruction, prefix, request_id); });
+                              [&] { return request_body(observation, instruction, prefix, sampling, request_id); });
     else
-      body = request_body(observation, instruction, prefix, request_id);
+      body = request_body(observation, instruction, prefix, sampling, request_id);
     if (!body) co_return unexpected{body.error()};
     for (int attempt = 0;; ++attempt) {
       const bool last = attempt >= 1;
@@ -224,7 +299,7 @@ class HttpNpzPolicy {
       request.timeout = left;
       const duration sent = clock_.now();
       auto response = co_await http_.send(std::move(request));
-      PolicyAttempt record;
+      record = PolicyAttempt{};
       record.url = server() + "/v1/infer";
       record.round_trip = clock_.now() - sent;
       if (!response) {
@@ -255,25 +330,16 @@ class HttpNpzPolicy {
         report(record);
         co_return fail(errc::timeout, fmt::format("{}: {}", server(), record.error));
       }
-      NpzReplyCheck check{request_id, options_.num_queries, options_.action_dims, server()};
+      NpzReplyCheck check{request_id, sampling.num_queries, options_.action_dims, server(), sampling.futures};
       auto reply = decode_infer_reply(response->body, check);
-      result<ActionChunk> chunk = reply ? checked_chunk(reply->actions, options_.action_dims, options_.execute_steps,
-                                                        options_.keep_dims, server())
-                                        : result<ActionChunk>(unexpected{reply.error()});
-      if (!chunk) {
+      if (!reply) {
         ++counters_.refused;
-        record.error = chunk.error().message;
+        record.error = reply.error().message;
         report(record);
-        co_return chunk;
+        co_return reply;
       }
-      if (reply->elapsed_s) {
-        record.server_time = from_seconds(*reply->elapsed_s);
-        // A server time beyond the round trip is the server's clock or report at fault: reported, never taken
-        // as the inference's own time (it would make the client's share negative).
-        if (*record.server_time <= record.round_trip) chunk->server_time = record.server_time;
-      }
-      report(record);
-      co_return chunk;
+      if (reply->elapsed_s) record.server_time = from_seconds(*reply->elapsed_s);
+      co_return reply;
     }
   }
 
@@ -282,10 +348,15 @@ class HttpNpzPolicy {
   HttpNpzOptions options_;
   asio::thread_pool* encoder_;
   std::mt19937_64 ids_;
-  std::uint64_t calls_made_ = 0;
+  std::uint64_t calls_made_ = 0;         // requests made (request ids)
+  std::uint64_t inferences_ = 0;         // infer() calls (their seeds)
   std::optional<bool> declares_prefix_;  // unknown until /health answered
   PolicyCounters counters_;
   PolicyAttemptObserver observer_;
 };
+
+#if defined(__GNUC__) && !defined(__clang__) && __GNUC__ < 13
+#pragma GCC diagnostic pop
+#endif
 
 }  // namespace spotter::policy
