@@ -177,7 +177,7 @@ if(SPOTTER_BUILD_EVAL AND TARGET spotter_world_service AND TARGET spotter_vlm AN
   pkg_check_modules(SPOTTER_FFMPEG REQUIRED IMPORTED_TARGET libavcodec libavformat libavutil)
   add_library(spotter_eval STATIC src/eval/config.cpp src/eval/results.cpp src/eval/run.cpp src/eval/summary.cpp
     src/eval/eval_info.cpp src/eval/report.cpp src/eval/stats.cpp src/eval/tables.cpp src/eval/trace_file.cpp
-    src/eval/video.cpp src/eval/experiments.cpp src/eval/lessons.cpp src/eval/learning.cpp src/eval/vlm_learning.cpp
+    src/eval/video.cpp src/eval/experiments.cpp src/eval/grasp_scorer.cpp src/eval/lessons.cpp src/eval/learning.cpp src/eval/vlm_learning.cpp
     src/eval/examples.cpp
     src/eval/episode.cpp src/eval/preflight.cpp src/eval/backends/policies.cpp src/eval/backends/supervisors.cpp
     src/eval/backends/worlds.cpp)

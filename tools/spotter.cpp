@@ -8,7 +8,7 @@
 //   spotter experiment correction --config FILE.toml [--set FILE] [--out DIR] [--only SEL] [--attempts N]
 //                                 [--feedback resample|language] [--near-m M]
 //   spotter experiment ranking --config FILE.toml [--set FILE] [--out DIR] [--only SEL] [--candidates N]
-//                              [--horizon STEPS] [--near-m M]
+//                              [--horizon STEPS] [--near-m M] [--scorers random,reach,value,consensus,vlm]
 //   spotter plan check [--as decision|verification|review|plan] [--cameras ...] [--robot-arms N]
 //                      [--workspace ...] FILE|-
 //   spotter plan interface | plan schema
@@ -529,6 +529,7 @@ struct ExperimentFlags {
   double near_m = 0.05;
   std::string feedback = "resample";
   int candidates = 8, horizon = 32;
+  std::vector<std::string> scorers;  // empty: the defaults
 };
 
 /// The config and the set an experiment runs, with the flags applied.
@@ -576,6 +577,17 @@ int ranking_command(const ExperimentFlags& flags) {
   options.candidates = flags.candidates;
   options.horizon_steps = flags.horizon;
   options.near_m = flags.near_m;
+  for (const auto& name : flags.scorers) {
+    if (name == "random") options.scorers.push_back(eval::any_scorer(eval::RandomScorer{}));
+    if (name == "reach") options.scorers.push_back(eval::any_scorer(eval::ReachScorer{}));
+    if (name == "value") options.scorers.push_back(eval::any_scorer(eval::PolicyValueScorer{}));
+    if (name == "consensus") options.scorers.push_back(eval::any_scorer(eval::ConsistencyConsensusScorer{}));
+    if (name == "vlm") {
+      auto vlm = eval::vlm_grasp_scorer(inputs->first.supervisor.vlm);
+      if (!vlm) return complain(vlm.error().message, exit_usage);
+      options.scorers.push_back(std::move(*vlm));
+    }
+  }
   auto run = eval::run_ranking(inputs->first, inputs->second, options);
   if (!run) return complain(run.error().message, exit_usage);
   std::fputs(eval::render_ranking(*run).c_str(), stdout);
@@ -820,6 +832,13 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(2, 64));
   ranking_cmd->add_option("--horizon", experiment.horizon, "steps each candidate runs (default 32)")
       ->check(CLI::Range(1, 1000));
+  ranking_cmd
+      ->add_option("--scorers", experiment.scorers,
+                   "random, reach (the no-network supervisor's), value (a server's value head), consensus "
+                   "(Consistency-Consensus of its imagined futures), vlm (supervisor.urls' model asked per candidate); "
+                   "default: random,reach, and value,consensus with an HTTP + NPZ server")
+      ->delimiter(',')
+      ->check(CLI::IsMember({"random", "reach", "value", "consensus", "vlm"}));
   for (auto* cmd : {correction_cmd, ranking_cmd})
     cmd->add_option("--near-m", experiment.near_m,
                     "a grasp counts as attempted when the fingers come this close to the object [m] (default 0.05, "

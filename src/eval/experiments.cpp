@@ -14,6 +14,7 @@
 #include <optional>
 #include <random>
 #include <set>
+#include <utility>
 
 #include "episode.hpp"
 #include "json_fields.hpp"
@@ -89,6 +90,7 @@ class ExperimentWorld {
   virtual std::int64_t steps() const = 0;
   virtual int arm_count() const = 0;
   virtual result<LeftView> left_view() = 0;
+  virtual result<Image> left_image() = 0;     // the left camera's image alone
   virtual result<Observation> observe() = 0;  // every camera and arm, as a policy server is sent them
 };
 
@@ -120,6 +122,11 @@ class EmbeddedWorld final : public ExperimentWorld {
     auto model = world_->camera_model("left");
     if (!model) return unexpected{model.error()};
     return LeftView{std::move(rendered->rgb), std::move(rendered->depth), *model};
+  }
+  result<Image> left_image() override {
+    auto rendered = world_->render("left");
+    if (!rendered) return unexpected{rendered.error()};
+    return std::move(rendered->rgb);
   }
   result<Observation> observe() override {
     Observation o;
@@ -209,6 +216,13 @@ class ServiceWorld final : public ExperimentWorld {
     auto model = env_->camera_model("left");
     if (!model) return unexpected{model.error()};
     return LeftView{*image, std::move(*depth), *model};
+  }
+  result<Image> left_image() override {
+    auto seen = observe();
+    if (!seen) return unexpected{seen.error()};
+    const Image* image = seen->image("left");
+    if (image == nullptr) return fail(errc::invalid_reply, "simulator service, observe: no image of camera \"left\"");
+    return *image;
   }
   result<Observation> observe() override {
     env_->set_record_frames(true);
@@ -1015,6 +1029,7 @@ struct SavedState {
   std::unique_ptr<ExperimentPolicy> policy;
   Regime regime = Regime::normal;
   std::int64_t step = 0;
+  Image before;  // the left camera at the start of the chunk before the state (none at an episode's start)
 };
 
 }  // namespace
@@ -1041,7 +1056,9 @@ result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>
     }
   }
   const bool images = std::any_of(options.scorers.begin(), options.scorers.end(),
-                                  [](const AnyCandidateScorer& s) { return s.needs_images; });
+                                  [](const AnyCandidateScorer& s) { return s.needs_images || s.needs_before; });
+  const bool history = std::any_of(options.scorers.begin(), options.scorers.end(),
+                                   [](const AnyCandidateScorer& s) { return s.needs_before; });
   RankingRun run;
   for (const auto& s : options.scorers) run.scorers.push_back(s.name);
   auto out = LineFile::open(options.out.empty() ? c.run.out : options.out, "ranking.jsonl");
@@ -1060,12 +1077,18 @@ result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>
     std::vector<SavedState> saved;
     bool grasped_once = false, ignored = false;
     GraspOracle oracle{options.near_m};
+    Image chunk_start, previous_start;  // the left camera at the chunk boundaries, for the scorers that look
     while (e.world->steps() < e.budget && !e.world->task_succeeded()) {
+      if (history) {
+        auto seen = e.world->left_image();
+        if (!seen) return unexpected{seen.error()};
+        previous_start = std::exchange(chunk_start, std::move(*seen));
+      }
       std::optional<SavedState> start;  // (until the first grasp: a service keeps at most 64 snapshots a session)
       if (!grasped_once) {
         auto snapshot = e.world->snapshot();
         if (!snapshot) return unexpected{snapshot.error()};
-        start = SavedState{std::move(*snapshot), e.policy->copy(), Regime::normal, e.world->steps()};
+        start = SavedState{std::move(*snapshot), e.policy->copy(), Regime::normal, e.world->steps(), previous_start};
       }
       const bool held_before = e.held();
       auto chunk = e.policy->next_chunk();
@@ -1081,7 +1104,7 @@ result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>
       if (oracle.failed_after(g)) {
         auto after = e.world->snapshot();
         if (!after) return unexpected{after.error()};
-        saved.push_back({std::move(*after), e.policy->copy(), Regime::post_failure, e.world->steps()});
+        saved.push_back({std::move(*after), e.policy->copy(), Regime::post_failure, e.world->steps(), chunk_start});
       }
     }
     for (auto& state : saved) {
@@ -1106,6 +1129,8 @@ result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>
         view.left = std::move(seen->rgb);
         view.left_depth = std::move(seen->depth);
         view.left_camera = seen->camera;
+        if (history && !state.before.empty()) view.before.push_back(std::move(state.before));
+        if (history) view.before.push_back(view.left);
       }
       // One draw of every candidate from the state: the stand-in copied and reseeded, a server asked once.
       auto drawn = state.policy->candidates(view.key, options.candidates, npz);

@@ -22,6 +22,7 @@
 #include "spotter/runtime/run.hpp"
 #include "spotter/transport/http.hpp"
 #include "temp_dir.hpp"
+#include "vlm/loopback_server.hpp"
 
 using namespace spotter;
 using namespace spotter::eval;
@@ -286,6 +287,36 @@ EvalConfig npz_experiment(const test::PythonServer& server, const std::string& m
 
 }  // namespace
 
+namespace {
+int images_in(const std::string& body) {
+  int n = 0;
+  constexpr std::string_view part = R"("type":"image_url")";
+  for (auto at = body.find(part); at != std::string::npos; at = body.find(part, at + part.size())) ++n;
+  return n;
+}
+
+/// TEST DOUBLE of a chat-completions server judging grasps: candidate k (named in the prompt) gets p = k / 10,
+/// and a prompt naming `odd` gets `odd_reply` instead.
+testing::ServerReply grasp_double(const testing::ServerRequest& r, std::vector<std::string>& bodies,
+                                  const std::string& odd, const std::string& odd_reply) {
+  testing::ServerReply reply;
+  if (r.target != "/v1/chat/completions") {
+    reply.status = 404;
+    return reply;
+  }
+  bodies.push_back(r.body);
+  std::string content = "{\"p_grasp\": 0.0}";
+  for (int k = 1; k <= 9; ++k)
+    if (r.body.find(fmt::format("candidate motion {} of", k)) != std::string::npos)
+      content = fmt::format("```json\n{{\"p_grasp\": {}}}\n```", k / 10.0);
+  if (!odd.empty() && r.body.find(odd) != std::string::npos) content = odd_reply;
+  reply.body = R"({"choices":[{"index":0,"message":{"role":"assistant","content":)";
+  append_json_string(reply.body, content);
+  reply.body += R"(},"finish_reason":"stop"}],"usage":{"prompt_tokens":900,"completion_tokens":9}})";
+  return reply;
+}
+}  // namespace
+
 TEST_CASE("experiments: correction over an HTTP + NPZ server, with language feedback in its instruction",
           "[eval][experiments][policy]") {
   // The fixture's actions close the gripper and barely move: with a reach of 0.5 m the oracle sees its first
@@ -401,6 +432,24 @@ TEST_CASE("experiments: a ranking over an HTTP + NPZ server scores its candidate
       CHECK(request.find("num_queries")->number() == 2);
     }
   CHECK(asked == 1);
+  // The VLM judge asked per candidate: the camera at the failed chunk's start and at the state, and the one frame
+  // the server imagines for that candidate.
+  std::vector<std::string> bodies;
+  const std::string none;
+  testing::LoopbackServer vlm_server(
+      [&](const testing::ServerRequest& r) { return grasp_double(r, bodies, none, none); });
+  c.supervisor.vlm.urls = {vlm_server.url()};
+  c.supervisor.vlm.model = "judge-double";
+  auto vlm = vlm_grasp_scorer(c.supervisor.vlm);
+  REQUIRE(vlm);
+  options.scorers = {any_scorer(PolicyValueScorer{}), *vlm};
+  auto judged = run_ranking(c, {{"PickLimeToPlate", 500, 1}}, options);
+  if (!judged) FAIL(judged.error().message);
+  REQUIRE(judged->scorers == std::vector<std::string>{"policy value", "vlm grasp"});
+  REQUIRE(judged->states.size() == 1);
+  for (std::size_t k = 0; k < 4; ++k) CHECK(judged->states[0].candidates[k].scores[1] == (k + 1) / 10.0);
+  REQUIRE(bodies.size() == 4);
+  for (const auto& body : bodies) CHECK(images_in(body) == 3);
   // More candidates than one request draws are refused before any episode.
   options.candidates = 33;
   auto refused = run_ranking(c, {{"PickLimeToPlate", 500, 1}}, options);
@@ -545,6 +594,60 @@ TEST_CASE("experiments: the value-head and Consistency-Consensus scorers, by han
   const AnyCandidateScorer any = any_scorer(ConsistencyConsensusScorer{});
   CHECK(any.name == "consistency-consensus");
   CHECK_FALSE(any.needs_images);
+}
+
+TEST_CASE("experiments: the VLM grasp scorer asks once per candidate, from images only", "[eval][experiments][vlm]") {
+  std::vector<std::string> bodies;
+  std::string odd, odd_reply;
+  testing::LoopbackServer server(
+      [&](const testing::ServerRequest& r) { return grasp_double(r, bodies, odd, odd_reply); });
+  VlmSettings v;
+  v.urls = {server.url()};
+  v.model = "judge-double";
+  v.max_images = 4;
+  auto scorer = vlm_grasp_scorer(v);
+  REQUIRE(scorer);
+  CHECK(scorer->name == "vlm grasp");
+  CHECK(scorer->needs_images);
+  CHECK(scorer->needs_before);
+  StateView view;
+  view.instruction = "pick up the green lime and place it on the white plate";
+  view.candidates.resize(3);
+  view.arms.resize(1);
+  view.arms[0].aperture_mm = 61.5;  // telemetry a deployment has, which this scorer must not be shown
+  // Without imagined futures there is nothing to judge: refused, and no request is sent.
+  auto none = scorer->score(view);
+  REQUIRE_FALSE(none);
+  CHECK_THAT(none.error().message, Catch::Contains("the policy imagined no futures"));
+  CHECK(bodies.empty());
+  view.before = {grey_image(4, 4, 10), grey_image(4, 4, 20)};
+  for (int k = 0; k < 3; ++k)
+    view.futures.push_back({grey_image(4, 4, 100), grey_image(4, 4, 110), grey_image(4, 4, 120)});
+  auto scores = scorer->score(view);
+  if (!scores) FAIL(scores.error().message);
+  CHECK(*scores == std::vector<double>{0.1, 0.2, 0.3});
+  REQUIRE(bodies.size() == 3);  // exactly one request per candidate
+  for (const auto& body : bodies) {
+    CHECK(images_in(body) == 4);  // the two before, then the last two of three imagined frames: the server's 4
+    CHECK_THAT(body, Catch::Contains(view.instruction));
+    CHECK_THAT(body, Catch::Contains(R"("model":"judge-double")"));
+    CHECK_THAT(body, Catch::Contains("grasp_likelihood"));
+    CHECK_THAT(body, !Catch::Contains("61.5") && !Catch::Contains("aperture") && !Catch::Contains("lesson"));
+  }
+  // A reply that is not the object, or a p outside [0, 1], is an error naming the candidate.
+  odd = "candidate motion 2 of";
+  for (const std::string reply : {"I think it will grasp", "{\"p_grasp\": 1.5}", "{\"p\": 0.5}"}) {
+    CAPTURE(reply);
+    odd_reply = reply;
+    auto wrong = scorer->score(view);
+    REQUIRE_FALSE(wrong);
+    CHECK_THAT(wrong.error().message, Catch::Contains("candidate 1: the VLM's reply is not {\"p_grasp\""));
+  }
+  // Settings without a server are refused before any episode.
+  VlmSettings empty;
+  auto no_server = vlm_grasp_scorer(empty);
+  REQUIRE_FALSE(no_server);
+  CHECK_THAT(no_server.error().message, Catch::Contains("needs supervisor.urls"));
 }
 
 TEST_CASE("experiments: the random scorer lands at 0.5 within its interval", "[eval][experiments]") {

@@ -138,6 +138,8 @@ struct StateView {
   Image left;                            // the left camera, row 0 at the top (empty when no scorer asks for it)
   DepthImage left_depth;
   CameraModel left_camera;
+  std::vector<Image> before;            // the left camera at the start of the chunk before the state, then at the
+                                        // state (one image at an episode's start; empty unless a scorer needs it)
   int carrier = 0;                      // the arm the task's object is for
   double translation_scale_m = 0.05;    // per unit action per step
   std::vector<ActionChunk> candidates;  // the policy's chunks, one per seed
@@ -159,6 +161,7 @@ concept CandidateScorer = requires(S& s, const StateView& v) {
 struct AnyCandidateScorer {
   std::string name;
   bool needs_images = false;
+  bool needs_before = false;  // StateView::before (a scorer's optional needs_before(): the camera before the state)
   std::function<result<std::vector<double>>(const StateView&)> score;
 };
 /// The scorer, held once (copies of the result share it).
@@ -167,6 +170,7 @@ AnyCandidateScorer any_scorer(S scorer) {
   AnyCandidateScorer any;
   any.name = scorer.name();
   any.needs_images = scorer.needs_images();
+  if constexpr (requires { scorer.needs_before(); }) any.needs_before = scorer.needs_before();
   auto held = std::make_shared<S>(std::move(scorer));
   any.score = [held](const StateView& v) -> result<std::vector<double>> { return held->score(v); };
   return any;
@@ -206,6 +210,14 @@ struct ConsistencyConsensusScorer {
   bool needs_images() const { return false; }
   result<std::vector<double>> score(const StateView& v) const;
 };
+
+/// The VLM judge asked per candidate how likely it is to grasp, from images only: StateView::before, then the
+/// candidate's imagined frames (as many as supervisor.max_images allows, the last ones), with the instruction; no
+/// history, telemetry or lessons. One chat-completions request per candidate to supervisor.urls with
+/// supervisor.model, answered {"p_grasp": p} with p in [0, 1]. An error for settings without a server or model, an
+/// API key that would go over plain http to another machine, and (when scoring) a state without imagined futures
+/// (a Cosmos Policy server's) or a reply that is not that object.
+result<AnyCandidateScorer> vlm_grasp_scorer(const VlmSettings& vlm);
 
 struct RankedCandidate {
   std::uint64_t seed = 0;
