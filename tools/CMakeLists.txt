@@ -81,6 +81,16 @@ if(SPOTTER_BUILD_TESTS)
            "-DCOMMAND=${CMAKE_CURRENT_SOURCE_DIR}/serve_world_test.sh;$<TARGET_FILE:spotter_cli>" -DEXIT=0
            "-DREGEX=info ok: 6 tasks.*stopping \\([0-9]+ requests served, 0 sessions open\\)"
            -P ${CMAKE_CURRENT_SOURCE_DIR}/expect.cmake)
+  # spotter experiment: language feedback needs a policy that reads its instruction; scorers are named.
+  set(tiny_set --config ${config} --set ${data}/set_tiny.txt)
+  spotter_cli_expect(cli_experiment_feedback_scripted 2 "--feedback language needs a policy that takes free text"
+                     experiment correction ${tiny_set} --feedback language)
+  spotter_cli_expect(cli_experiment_feedback_unknown 2 "--feedback: spoken not in \\{resample,language\\}"
+                     experiment correction ${tiny_set} --feedback spoken)
+  spotter_cli_expect(cli_experiment_scorer_unknown 2 "--scorers: oracle not in"
+                     experiment ranking ${tiny_set} --scorers random,oracle)
+  spotter_cli_expect(cli_experiment_vlm_scorer_no_server 2 "the VLM grasp scorer needs supervisor.urls"
+                     experiment ranking ${tiny_set} --scorers random,vlm)
   spotter_cli_expect(cli_policy_absent 2 "the policy server does not answer:.*http://127.0.0.1:1"
                      run --config ${data}/config_policy_absent.toml --set ${data}/set_tiny.txt --no-traces)
   add_test(NAME cli_slurm_out_of_range COMMAND ${CMAKE_COMMAND} -E env SLURM_ARRAY_TASK_ID=3 SLURM_ARRAY_TASK_COUNT=2
