@@ -363,6 +363,19 @@ TEST_CASE("experiments: correction over an HTTP + NPZ server, with language feed
             static_cast<double>(line.attempts[static_cast<std::size_t>(k)].seed + 2 * static_cast<std::uint64_t>(n)));
       CHECK(request.find("task_description")->string() == instruction + " " + line.feedback);
     }
+  // The same over `spotter serve-world`'s protocol, the observations from the service: the same line.
+  simservice::WorldServerOptions served;
+  auto world_server = simservice::WorldServer::start(served);
+  REQUIRE(world_server.has_value());
+  EvalConfig remote = c;
+  remote.world.kind = WorldKind::remote;
+  remote.world.url = (*world_server)->url();
+  remote.world.oracle_url = (*world_server)->oracle_url();
+  remote.world.image_px = c.world.image_px;
+  auto over_protocol = run_correction(remote, {id}, options);
+  if (!over_protocol) FAIL(over_protocol.error().message);
+  REQUIRE(over_protocol->lines.size() == 1);
+  CHECK(to_json(over_protocol->lines[0]) == to_json(line));
   // Read back with its two new fields; resampling alone writes no words.
   auto read = read_correction(run->path);
   REQUIRE(read);
@@ -455,6 +468,41 @@ TEST_CASE("experiments: a ranking over an HTTP + NPZ server scores its candidate
   auto refused = run_ranking(c, {{"PickLimeToPlate", 500, 1}}, options);
   REQUIRE_FALSE(refused);
   CHECK_THAT(refused.error().message, Catch::Contains("at most 32 per request"));
+  std::filesystem::remove_all(c.run.out);
+}
+
+TEST_CASE("experiments: an openpi server is asked once per candidate, with no seeds to send",
+          "[eval][experiments][policy]") {
+  test::PythonServer server("openpi_server.py");
+  EvalConfig c;
+  c.run.out = test::fresh_temp_dir("experiments", "openpi");
+  c.policy.kind = PolicyKind::openpi;
+  c.policy.url = server.ws("/libero/ok");
+  c.policy.layout = "libero";
+  c.policy.cameras = {"left", "wrist"};
+  c.policy.execute_steps = 5;
+  c.episode.budget_factor = 0.2;
+  RankingOptions options;
+  options.candidates = 3;
+  options.near_m = 0.5;
+  auto run = run_ranking(c, {{"PickLimeToPlate", 500, 1}}, options);
+  if (!run) FAIL(run.error().message);
+  // Random and reach: an openpi server returns neither values nor imagined futures.
+  REQUIRE(run->scorers == std::vector<std::string>{"random", "no-network reach"});
+  REQUIRE_FALSE(run->states.empty());
+  for (const auto& state : run->states) {
+    REQUIRE(state.candidates.size() == 3);
+    CHECK(state.candidates[1].seed == state.candidates[0].seed + 1);  // the harness's labels, one call each
+  }
+  CorrectionOptions correction;
+  correction.attempts = 2;
+  correction.near_m = 0.5;
+  correction.language_feedback = true;  // openpi's prompt is free text
+  auto corrected = run_correction(c, {{"PickLimeToPlate", 500, 1}}, correction);
+  if (!corrected) FAIL(corrected.error().message);
+  REQUIRE(corrected->lines.size() == 1);
+  CHECK_FALSE(corrected->lines[0].feedback.empty());
+  CHECK(corrected->lines[0].attempts.size() == 2);
   std::filesystem::remove_all(c.run.out);
 }
 
