@@ -58,7 +58,7 @@ class SimEnv:
     rotation_scale_rad = 0.5    # OSC_POSE: delta axis-angle x 0.5 rad per unit action
     gripper_settle_steps = 8
     workspace = [[-1.0, -1.0, 0.0], [1.0, 1.0, 1.0]]
-    tasks = []  # [(id, instruction, official_steps)]
+    tasks = []  # [(id, instruction, official_steps, object)]: object, what the task grasps ("" for nothing)
 
     def reset(self, task, seed, episode): raise NotImplementedError
     def step(self, action): raise NotImplementedError  # one control step of a 7-D action per arm
@@ -69,6 +69,12 @@ class SimEnv:
     def snapshot(self): raise NotImplementedError
     def restore(self, state): raise NotImplementedError
     def success(self): raise NotImplementedError
+    # The task's object for the experiments' oracle: (name, position[3] in m, held by arm 0); a task without one
+    # raises Refusal(409, "no_object", ...). An environment that does not override it serves no grasp.
+    def grasp(self): raise NotImplementedError
+
+    def serves_grasp(self):
+        return type(self).grasp is not SimEnv.grasp
 
     def servo_action(self, commands):
         """One Cartesian control step per arm as the controller's action: {arm: (dpos[3], drot[3], gripper)}."""
@@ -86,7 +92,7 @@ class FakeEnv(SimEnv):
     fail_after (a step raises after so many steps: HTTP 500) and exit_after (the process exits mid-step)."""
 
     cameras = [("front", 64, 48), ("wrist", 32, 32)]
-    tasks = [("FakeLift", "lift the cube", 120), ("FakeReach", "reach the corner", 80)]
+    tasks = [("FakeLift", "lift the cube", 120, "cube"), ("FakeReach", "reach the corner", 80, "")]
     workspace = [[-0.5, -0.5, 0.0], [0.5, 0.5, 0.6]]
 
     def __init__(self, fail_after=None, exit_after=None):
@@ -161,6 +167,11 @@ class FakeEnv(SimEnv):
     def success(self):
         return bool(self.cube[2] > 0.1) if self.task == "FakeLift" else bool(self.ee[0] > 0.4 and self.ee[1] > 0.4)
 
+    def grasp(self):
+        if self.task != "FakeLift":
+            raise Refusal(409, "no_object", f"task {self.task} has no object to grasp")
+        return "cube", self.cube.copy(), bool(self.command > 0 and self.held_near())
+
 
 class RobosuiteEnv(SimEnv):
     """A robosuite (or RoboCasa) environment with a Panda and the OSC_POSE controller, per robosuite's conventions:
@@ -180,7 +191,7 @@ class RobosuiteEnv(SimEnv):
             controller = load_composite_controller_config(controller="BASIC")
         self.env_name, self.robots, self.controller = env_name, robots, controller
         self.cameras = [(c, image_px, image_px) for c in cameras]
-        self.tasks = [(env_name, env_name, steps)]
+        self.tasks = [(env_name, env_name, steps, "")]  # the object is named once a scene exists (see info())
         self.env = None
         self.count = 0
         self.command = -1.0
@@ -250,6 +261,35 @@ class RobosuiteEnv(SimEnv):
     def success(self):
         return bool(self.env._check_success())
 
+    def grasp_target(self):
+        """The object the task grasps: robosuite's Lift (cube) and single-object PickPlace, RoboCasa's "obj"."""
+        e = self.env
+        if hasattr(e, "cube"):
+            return e.cube
+        objects = getattr(e, "objects", None)
+        if isinstance(objects, dict) and "obj" in objects:
+            return objects["obj"]
+        if isinstance(objects, list) and getattr(e, "single_object_mode", 0) == 2:
+            return objects[e.object_id]
+        return None
+
+    def grasp(self):
+        target = self.grasp_target()
+        if target is None:
+            raise Refusal(409, "no_object", f"{self.env_name}: no single object to grasp is known for this task")
+        position = self.env.sim.data.body_xpos[self.env.sim.model.body_name2id(target.root_body)]
+        gripper = self.env.robots[0].gripper
+        if isinstance(gripper, dict):  # robosuite >= 1.5: one gripper per arm
+            gripper = next(iter(gripper.values()))
+        held = bool(self.env._check_grasp(gripper=gripper, object_geoms=target))
+        return target.name, np.array(position, float), held
+
+    def task_object(self):
+        if self.env is None:
+            self.reset(self.env_name, 0, 0)
+        target = self.grasp_target()
+        return "" if target is None else target.name
+
 
 # ---- messages -------------------------------------------------------------------------------------------------
 
@@ -318,6 +358,7 @@ class Service:
         self.make_env, self.max_sessions, self.idle_timeout_s = make_env, max_sessions, idle_timeout_s
         self.sessions, self.lock, self.next_id = {}, threading.Lock(), 1
         self.info_env = make_env()
+        self.task_object = None
 
     def info(self):
         e = self.info_env
@@ -326,8 +367,16 @@ class Service:
                 "action_dims": 7 * e.arms, "control_rate_hz": e.control_rate_hz,
                 "translation_scale_m": e.translation_scale_m, "rotation_scale_rad": e.rotation_scale_rad,
                 "gripper_settle_steps": e.gripper_settle_steps, "workspace": e.workspace,
-                "max_sessions": self.max_sessions, "truth": False,
-                "tasks": [{"id": t, "instruction": i, "official_steps": s} for t, i, s in e.tasks]}
+                "max_sessions": self.max_sessions, "truth": False, "grasp": e.serves_grasp(),
+                "tasks": [{"id": t, "instruction": i, "official_steps": s, "object": self.object_of(e, o)}
+                          for t, i, s, o in e.tasks]}
+
+    def object_of(self, env, declared):
+        if declared or not env.serves_grasp() or not hasattr(env, "task_object"):
+            return declared
+        if self.task_object is None:  # a robosuite scene names its object once it exists: asked once
+            self.task_object = env.task_object()
+        return self.task_object
 
     def observation(self, s, meta):
         out = {}
@@ -495,7 +544,19 @@ def handler(service, oracle):
                             ok = s.env.success()
                         return self.reply(200, json.dumps({"protocol": PROTOCOL, "version": VERSION,
                                                            "success": ok}).encode(), "application/json")
-                    raise Refusal(404, "unknown_method", f"{verb} {self.path}: the oracle port serves only success")
+                    if (verb == "GET" and len(parts) == 4 and parts[:2] == ["v1", "sessions"] and parts[3] == "grasp"
+                            and service.info_env.serves_grasp()):
+                        s = service.session(parts[2])
+                        with s.lock:
+                            name, position, held = s.env.grasp()
+                            out = {}
+                            put_state(s.env, out)
+                            step = s.env.steps()
+                        out["grasp/position"] = np.asarray(position, np.float64).reshape(3)
+                        out["grasp/held"] = np.float64(1.0 if held else 0.0)
+                        return self.reply(200, encode({"step": step, "object": name}, out), NPZ_TYPE)
+                    raise Refusal(404, "unknown_method",
+                                  f"{verb} {self.path}: the oracle port serves success and, where declared, grasp")
                 if verb == "GET" and parts == ["v1", "info"]:
                     return self.reply(200, json.dumps(service.info()).encode(), "application/json")
                 if verb == "POST" and parts == ["v1", "sessions"]:

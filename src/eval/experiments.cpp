@@ -76,6 +76,28 @@ struct LeftView {
   CameraModel camera;
 };
 
+/// What the harness reads of a world after each step: every arm, and the task's object and whether the arm it is
+/// for holds it (privileged: the oracle's).
+struct Seen {
+  std::vector<ArmState> arms;
+  std::vector<double> gripper_commands;  // per arm, -1 open ... +1 closed
+  Eigen::Vector3d object = Eigen::Vector3d::Zero();
+  bool held = false;
+};
+
+Seen seen_in(const policy::TabletopTruth& t, int arms, int carrier, const std::string& object) {
+  Seen seen;
+  for (int a = 0; a < arms; ++a) {
+    seen.arms.push_back(a == 0 ? t.arm : t.other_arms.at(static_cast<std::size_t>(a - 1)));
+    seen.gripper_commands.push_back(a == 0 ? t.gripper_command
+                                           : t.other_gripper_commands.at(static_cast<std::size_t>(a - 1)));
+  }
+  const std::size_t i = policy::TabletopTruth::index(object);
+  seen.object = t.object(object);
+  seen.held = carrier == 0 ? t.held[i] : t.other_held.at(static_cast<std::size_t>(carrier - 1))[i];
+  return seen;
+}
+
 /// What the experiments do to a world and read of it, a control step at a time: the embedded world in-process, or
 /// a session of a simulator service through its protocol, with its oracle port for the privileged reads (which
 /// only the harness and the scripted stand-in make).
@@ -85,7 +107,8 @@ class ExperimentWorld {
   virtual result<void> step(const Eigen::VectorXd& row) = 0;  // every arm's 7 columns
   virtual result<std::string> snapshot() = 0;
   virtual result<void> restore(const std::string& snapshot) = 0;
-  virtual const policy::TabletopTruth& truth() const = 0;  // as of the last step or restore
+  virtual const Seen& seen() const = 0;                    // as of the last step or restore
+  virtual const policy::TabletopTruth& truth() const = 0;  // likewise: the stand-in's (a world that serves it)
   virtual bool task_succeeded() const = 0;                 // likewise
   virtual std::int64_t steps() const = 0;
   virtual int arm_count() const = 0;
@@ -96,11 +119,13 @@ class ExperimentWorld {
 
 class EmbeddedWorld final : public ExperimentWorld {
  public:
-  explicit EmbeddedWorld(std::unique_ptr<sim::TabletopWorld> world)
-      : world_(std::move(world)), truth_(policy::truth_of(*world_)) {}
+  EmbeddedWorld(std::unique_ptr<sim::TabletopWorld> world, int carrier, std::string object)
+      : world_(std::move(world)), carrier_(carrier), object_(std::move(object)) {
+    read();
+  }
   result<void> step(const Eigen::VectorXd& row) override {
     world_->step_arms(row);
-    truth_ = policy::truth_of(*world_);
+    read();
     return ok();
   }
   result<std::string> snapshot() override {
@@ -109,9 +134,10 @@ class EmbeddedWorld final : public ExperimentWorld {
   }
   result<void> restore(const std::string& snapshot) override {
     world_->restore(states_.at(std::stoul(snapshot)));
-    truth_ = policy::truth_of(*world_);
+    read();
     return ok();
   }
+  const Seen& seen() const override { return seen_; }
   const policy::TabletopTruth& truth() const override { return truth_; }
   bool task_succeeded() const override { return world_->task_succeeded(); }
   std::int64_t steps() const override { return world_->steps(); }
@@ -141,38 +167,75 @@ class EmbeddedWorld final : public ExperimentWorld {
   }
 
  private:
+  void read() {
+    truth_ = policy::truth_of(*world_);
+    seen_ = seen_in(truth_, world_->arm_count(), carrier_, object_);
+  }
+
   std::unique_ptr<sim::TabletopWorld> world_;
+  int carrier_;
+  std::string object_;
   std::vector<std::vector<double>> states_;  // the episode's snapshots
   policy::TabletopTruth truth_;
+  Seen seen_;
 };
 
-/// A session of `spotter serve-world` (the embedded world served, whose oracle port also serves the stand-in's
-/// state): each control step is one request, then the oracle's state and success predicate.
+/// A session of a simulator service, each control step one request, then the oracle port's reads: the stand-in's
+/// state (`spotter serve-world`'s truth), or the task object's grasp (any service that serves it), and success.
 class ServiceWorld final : public ExperimentWorld {
  public:
-  static result<std::unique_ptr<ExperimentWorld>> open(const WorldSettings& w, const EpisodeId& id, bool render) {
+  /// The service's info: what it simulates, and whether its oracle port serves what the experiments read.
+  static result<std::unique_ptr<ServiceWorld>> connect(const WorldSettings& w, bool stand_in) {
     auto made = std::unique_ptr<ServiceWorld>(new ServiceWorld(w));
-    ServiceWorld& s = *made;
-    auto info = s.run(simservice::fetch_info(s.http_, s.clock_, w.url, from_seconds(w.timeout_s)));
+    auto info = made->run(simservice::fetch_info(made->http_, made->clock_, w.url, from_seconds(w.timeout_s)));
     if (!info) return unexpected{info.error()};
-    if (!info->truth)
+    const std::string service = transport::redact_url(w.url);
+    if (stand_in && !info->truth)
       return fail(errc::invalid_input,
                   fmt::format("the simulator service at {} does not serve the scripted stand-in's state on its oracle "
-                              "port (only `spotter serve-world` does); a policy server in the experiments is not "
-                              "supported yet",
-                              transport::redact_url(w.url)));
-    if (render)  // an image scorer reads the cameras: at the config's size, as on the embedded world
-      for (const auto& camera : info->cameras)
+                              "port (only `spotter serve-world` does): run the stand-in on serve-world, or a policy "
+                              "server on this service",
+                              service));
+    if (!info->truth && !info->grasp)
+      return fail(errc::invalid_input,
+                  fmt::format("the simulator service at {} serves neither the task object's grasp nor the stand-in's "
+                              "state on its oracle port, and the experiments' oracle reads one "
+                              "(docs/simulator-protocol.md, `grasp`)",
+                              service));
+    made->info_ = std::move(*info);
+    made->use_truth_ = stand_in || !made->info_.grasp;
+    return made;
+  }
+  /// The task as the service runs it: a built-in one (the embedded world served), or what the service lists.
+  result<sim::TaskSpec> task_spec(const std::string& id) const {
+    if (auto spec = sim::find_task(id); spec && info_.truth) return spec;
+    for (const auto& t : info_.tasks)
+      if (t.id == id) {
+        sim::TaskSpec spec;
+        spec.id = t.id;
+        spec.instruction = t.instruction;
+        spec.official_steps = t.official_steps;
+        spec.object = t.object;
+        return spec;
+      }
+    return fail(errc::invalid_input,
+                fmt::format("the simulator service at {} has no task \"{}\"", transport::redact_url(options_.url), id));
+  }
+  /// Opens the episode's session (rendering when `render`); the oracle watches `object` in arm 0's hand.
+  /// `scorer_images`: a scorer reads the left camera, which must then be the config's size, as embedded (a policy
+  /// server's client resizes what it sends).
+  result<void> open(const WorldSettings& w, const EpisodeId& id, bool render, bool scorer_images, std::string object) {
+    if (scorer_images)
+      for (const auto& camera : info_.cameras)
         if (camera.width != w.image_px || camera.height != w.image_px)
           return fail(errc::invalid_input,
                       fmt::format("the simulator service's camera {} is {} x {} px, not world.image_px = {}",
                                   camera.name, camera.width, camera.height, w.image_px));
-    s.env_.emplace(s.http_, s.clock_, s.options_, *info);
-    s.oracle_.emplace(s.http_, s.clock_, w.oracle_url, s.env_->session(), s.options_.timeout);
-    if (auto opened = s.run(s.env_->open(id.task, id.seed, id.episode, render)); !opened)
-      return unexpected{opened.error()};
-    if (auto read = s.refresh(); !read) return unexpected{read.error()};
-    return std::unique_ptr<ExperimentWorld>(std::move(made));
+    object_ = std::move(object);
+    env_.emplace(http_, clock_, options_, info_);
+    oracle_.emplace(http_, clock_, w.oracle_url, env_->session(), options_.timeout);
+    if (auto opened = run(env_->open(id.task, id.seed, id.episode, render)); !opened) return opened;
+    return refresh();
   }
   ~ServiceWorld() override {
     try {
@@ -200,6 +263,7 @@ class ServiceWorld final : public ExperimentWorld {
     steps_ = snapshot_steps_.at(snapshot);
     return refresh();
   }
+  const Seen& seen() const override { return seen_; }
   const policy::TabletopTruth& truth() const override { return truth_; }
   bool task_succeeded() const override { return succeeded_; }
   std::int64_t steps() const override { return steps_; }
@@ -245,9 +309,26 @@ class ServiceWorld final : public ExperimentWorld {
     return std::move(*done);
   }
   result<void> refresh() {
-    auto truth = run(oracle_->truth());
-    if (!truth) return unexpected{truth.error()};
-    truth_ = std::move(*truth);
+    if (use_truth_) {
+      auto truth = run(oracle_->truth());
+      if (!truth) return unexpected{truth.error()};
+      truth_ = std::move(*truth);
+      seen_ = seen_in(truth_, 1, 0, object_);
+    } else {
+      auto grasp = run(oracle_->grasp(1));
+      if (!grasp) return unexpected{grasp.error()};
+      if (grasp->object != object_)
+        return fail(errc::invalid_reply, fmt::format("simulator service, grasp: the reply is about \"{}\", the task's "
+                                                     "object is \"{}\"",
+                                                     printable_excerpt(grasp->object, 60), object_));
+      seen_ = Seen{};
+      for (const auto& arm : grasp->arms) {
+        seen_.arms.push_back(arm.state);
+        seen_.gripper_commands.push_back(arm.gripper_command);
+      }
+      seen_.object = grasp->position;
+      seen_.held = grasp->held;
+    }
     auto success = run(oracle_->refresh());
     if (!success) return unexpected{success.error()};
     succeeded_ = *success;
@@ -260,7 +341,11 @@ class ServiceWorld final : public ExperimentWorld {
   simservice::RemoteOptions options_;
   std::optional<simservice::RemoteEnv<RealClock>> env_;
   std::optional<simservice::RemoteOracle<RealClock>> oracle_;
+  simservice::WorldInfo info_;
+  bool use_truth_ = true;  // read the stand-in's state (else the grasp method)
+  std::string object_;
   policy::TabletopTruth truth_;
+  Seen seen_;
   bool succeeded_ = false;
   std::int64_t steps_ = 0;
   std::map<std::string, std::int64_t> snapshot_steps_;
@@ -425,17 +510,6 @@ class ServerPolicy final : public ExperimentPolicy {
   int num_queries_ = 1;
 };
 
-const ArmState& arm_of(const policy::TabletopTruth& t, int arm) {
-  return arm == 0 ? t.arm : t.other_arms.at(static_cast<std::size_t>(arm - 1));
-}
-double gripper_command_of(const policy::TabletopTruth& t, int arm) {
-  return arm == 0 ? t.gripper_command : t.other_gripper_commands.at(static_cast<std::size_t>(arm - 1));
-}
-bool holds(const policy::TabletopTruth& t, int arm, std::string_view object) {
-  const std::size_t i = policy::TabletopTruth::index(object);
-  return arm == 0 ? t.held[i] : t.other_held.at(static_cast<std::size_t>(arm - 1))[i];
-}
-
 /// The world and the policy of one episode, and what the oracle watches: the carrying arm and the object.
 struct Episode {
   std::unique_ptr<ExperimentWorld> world;
@@ -447,12 +521,11 @@ struct Episode {
   std::uint64_t env_seed = 0;
   double rest_z = 0;  // the object's height at the start [m]
 
-  bool held() const { return holds(world->truth(), carrier, object); }
-  bool lifted() const { return held() && world->truth().object(object).z() >= rest_z + lift_m; }
-  double distance() const {
-    return (arm_of(world->truth(), carrier).ee_pose.translation() - world->truth().object(object)).norm();
-  }
-  double aperture_mm() const { return arm_of(world->truth(), carrier).aperture_mm; }
+  const ArmState& arm() const { return world->seen().arms.at(static_cast<std::size_t>(carrier)); }
+  bool held() const { return world->seen().held; }
+  bool lifted() const { return held() && world->seen().object.z() >= rest_z + lift_m; }
+  double distance() const { return (arm().ee_pose.translation() - world->seen().object).norm(); }
+  double aperture_mm() const { return arm().aperture_mm; }
 
   /// Executes up to `steps` rows of `chunk`: what the oracle saw; `lifted_any` is set when the object is lifted at
   /// a step from `lift_counts_from` on.
@@ -484,20 +557,42 @@ struct Episode {
   }
 };
 
+/// An episode made, or why it is left out.
+struct Made {
+  std::unique_ptr<Episode> episode;
+  bool no_object = false;  // the task grasps nothing (the drawer tasks)
+  bool two_arm = false;    // a two-arm task on a simulator service (its protocol drives one arm)
+};
+
 /// The config's policy for an episode (the stand-in with its seed and rates, or a policy server's client), its
-/// world (rendering when `render` or for a server) and what the oracle watches; null for a task without an object
-/// to grasp, and for a two-arm task on a simulator service (its protocol drives one arm).
-result<std::unique_ptr<Episode>> make_episode(const EvalConfig& c, const EpisodeId& id, bool render) {
+/// world (rendering when `render` or for a server) and what the oracle watches.
+result<Made> make_episode(const EvalConfig& c, const EpisodeId& id, bool scorer_images) {
   const bool server = c.policy.kind != PolicyKind::scripted;
-  render = render || server;
-  auto spec = sim::find_task(id.task);
+  const bool remote = c.world.kind == WorldKind::remote;
+  const bool render = scorer_images || server;
+  std::unique_ptr<ServiceWorld> served;
+  result<sim::TaskSpec> spec = fail(errc::invalid_input, "no task");
+  if (remote) {
+    auto connected = ServiceWorld::connect(c.world, !server);
+    if (!connected) return unexpected{connected.error()};
+    served = std::move(*connected);
+    spec = served->task_spec(id.task);
+  } else {
+    spec = sim::find_task(id.task);
+  }
   if (!spec) return unexpected{spec.error()};
-  if (spec->object.empty() || (c.world.kind == WorldKind::remote && spec->arms != 1)) return std::unique_ptr<Episode>{};
+  Made made;
+  made.no_object = spec->object.empty();
+  made.two_arm = remote && spec->arms != 1;
+  if (made.no_object || made.two_arm) return made;
   const std::uint64_t env_seed = sim::environment_seed(id.seed, id.episode);
   auto e = std::make_unique<Episode>();
+  e->carrier = spec->arms == 2 ? 1 : 0;
+  e->object = spec->object;
+  e->instruction = spec->instruction;
   const PolicyPreset preset = preset_of(c.episode.policy);
   const std::int64_t budget = static_cast<std::int64_t>(c.episode.budget_factor * spec->official_steps + 0.5);
-  if (c.world.kind == WorldKind::remote) {
+  if (remote) {
     // A snapshot per chunk boundary (until the first failure or grasp), and a few after failures.
     const std::int64_t snapshots = (budget + preset.chunk_steps - 1) / preset.chunk_steps + 8;
     if (snapshots > max_service_snapshots)
@@ -505,16 +600,16 @@ result<std::unique_ptr<Episode>> make_episode(const EvalConfig& c, const Episode
                   fmt::format("{}: its budget of {} steps in chunks of {} may take {} snapshots, more than the {} a "
                               "simulator service keeps per session; lower episode.budget_factor",
                               id.name(), budget, preset.chunk_steps, snapshots, max_service_snapshots));
-    auto served = ServiceWorld::open(c.world, id, render);
-    if (!served) return unexpected{served.error()};
-    e->world = std::move(*served);
+    if (auto opened = served->open(c.world, id, render, scorer_images, e->object); !opened)
+      return unexpected{opened.error()};
+    e->world = std::move(served);
   } else {
     sim::WorldOptions world_options;
     world_options.image_px = c.world.image_px;
     world_options.render = render;  // the stand-in and the oracle read the state; only an image scorer looks
     auto world = sim::TabletopWorld::create(*spec, env_seed, world_options);
     if (!world) return unexpected{world.error()};
-    e->world = std::make_unique<EmbeddedWorld>(std::move(*world));
+    e->world = std::make_unique<EmbeddedWorld>(std::move(*world), e->carrier, e->object);
   }
   e->env_seed = env_seed;
   if (server) {
@@ -557,11 +652,9 @@ result<std::unique_ptr<Episode>> make_episode(const EvalConfig& c, const Episode
                                         *e->world);
   }
   e->budget = budget;
-  e->carrier = spec->arms == 2 ? 1 : 0;
-  e->object = spec->object;
-  e->instruction = spec->instruction;
-  e->rest_z = e->world->truth().object(e->object).z();
-  return e;
+  e->rest_z = e->world->seen().object.z();
+  made.episode = std::move(e);
+  return made;
 }
 
 /// correction.jsonl or ranking.jsonl, written a line at a time as NAME.partial and named when complete.
@@ -652,11 +745,11 @@ result<CorrectionRun> run_correction(const EvalConfig& c, const std::vector<Epis
   for (const auto& id : episodes) {
     auto made = make_episode(c, id, false);
     if (!made) return unexpected{made.error()};
-    if (!*made) {  // the drawer tasks grasp no object; a service drives one arm
-      ++(sim::find_task(id.task)->object.empty() ? run.skipped_tasks : run.skipped_two_arm);
+    if (!made->episode) {  // the drawer tasks grasp no object; a service drives one arm
+      ++(made->no_object ? run.skipped_tasks : run.skipped_two_arm);
       continue;
     }
-    Episode& e = **made;
+    Episode& e = *made->episode;
     const std::uint64_t env_seed = e.env_seed;
     ++run.episodes;
 
@@ -1067,11 +1160,11 @@ result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>
   for (const auto& id : episodes) {
     auto made = make_episode(c, id, images);
     if (!made) return unexpected{made.error()};
-    if (!*made) {  // the drawer tasks grasp no object; a service drives one arm
-      if (!sim::find_task(id.task)->object.empty()) ++run.skipped_two_arm;
+    if (!made->episode) {  // the drawer tasks grasp no object; a service drives one arm
+      if (made->two_arm) ++run.skipped_two_arm;
       continue;
     }
-    Episode& e = **made;
+    Episode& e = *made->episode;
     ++run.episodes;
     // The policy alone to the end of its budget; the triggers pick the states.
     std::vector<SavedState> saved;
@@ -1120,8 +1213,8 @@ result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>
       view.translation_scale_m = sim::TabletopWorld::translation_scale_m;
       if (auto restored = e.world->restore(state.world); !restored) return unexpected{restored.error()};
       for (int a = 0; a < e.world->arm_count(); ++a) {
-        view.arms.push_back(arm_of(e.world->truth(), a));
-        view.gripper_commands.push_back(gripper_command_of(e.world->truth(), a));
+        view.arms.push_back(e.world->seen().arms.at(static_cast<std::size_t>(a)));
+        view.gripper_commands.push_back(e.world->seen().gripper_commands.at(static_cast<std::size_t>(a)));
       }
       if (images) {
         auto seen = e.world->left_view();

@@ -81,13 +81,15 @@ std::string info_json(const WorldInfo& info) {
   const auto& hi = info.workspace.max();
   out += fmt::format(
       "],\"arms\":{},\"action_dims\":{},\"control_rate_hz\":{},\"translation_scale_m\":{},\"rotation_scale_rad\":{},"
-      "\"gripper_settle_steps\":{},\"workspace\":[[{},{},{}],[{},{},{}]],\"max_sessions\":{},\"truth\":{},\"tasks\":[",
+      "\"gripper_settle_steps\":{},\"workspace\":[[{},{},{}],[{},{},{}]],\"max_sessions\":{},\"truth\":{},\"grasp\":{},"
+      "\"tasks\":[",
       info.arms, info.action_dims, info.control_rate_hz, info.scales.translation_m, info.scales.rotation_rad,
       info.scales.gripper_settle_steps, lo.x(), lo.y(), lo.z(), hi.x(), hi.y(), hi.z(), info.max_sessions,
-      info.truth ? "true" : "false");
+      info.truth ? "true" : "false", info.grasp ? "true" : "false");
   for (std::size_t i = 0; i < info.tasks.size(); ++i)
-    out += fmt::format("{}{{\"id\":{},\"instruction\":{},\"official_steps\":{}}}", i == 0 ? "" : ",",
-                       quoted(info.tasks[i].id), quoted(info.tasks[i].instruction), info.tasks[i].official_steps);
+    out += fmt::format("{}{{\"id\":{},\"instruction\":{},\"official_steps\":{},\"object\":{}}}", i == 0 ? "" : ",",
+                       quoted(info.tasks[i].id), quoted(info.tasks[i].instruction), info.tasks[i].official_steps,
+                       quoted(info.tasks[i].object));
   return out + "]}";
 }
 
@@ -154,6 +156,7 @@ result<WorldInfo> parse_info(std::string_view body) {
   if (!lo || !hi) return unexpected{!lo ? lo.error() : hi.error()};
   info.workspace = Eigen::AlignedBox3d(*lo, *hi);
   if (const json::Value* t = v.find("truth"); t != nullptr && t->is_bool()) info.truth = t->boolean();
+  if (const json::Value* g = v.find("grasp"); g != nullptr && g->is_bool()) info.grasp = g->boolean();
   const json::Value* tasks = v.find("tasks");
   if (tasks == nullptr || !tasks->is_array()) return fail(errc::invalid_reply, "simulator service, info: no 'tasks'");
   for (const auto& t : tasks->array()) {
@@ -162,7 +165,9 @@ result<WorldInfo> parse_info(std::string_view body) {
     auto steps = number_field(t, "official_steps", "a task");
     if (!id || !instruction || !steps)
       return unexpected{!id ? id.error() : !instruction ? instruction.error() : steps.error()};
-    info.tasks.push_back(TaskInfo{*id, *instruction, static_cast<int>(*steps)});
+    std::string object;  // (optional: a service without the grasp method need not say)
+    if (const json::Value* o = t.find("object"); o != nullptr && o->is_string()) object = o->string();
+    info.tasks.push_back(TaskInfo{*id, *instruction, static_cast<int>(*steps), std::move(object)});
   }
   return info;
 }
@@ -399,6 +404,33 @@ result<policy::TabletopTruth> get_truth(const Message& m) {
     t.held[static_cast<std::size_t>(i)] = (*held)->number(i) != 0;
   }
   return t;
+}
+
+void put_grasp(std::vector<NamedArray>& out, const Eigen::Vector3d& position, bool held) {
+  out.push_back({"grasp/position", Array::from_doubles({position.x(), position.y(), position.z()}, {3})});
+  out.push_back({"grasp/held", Array::from_doubles({held ? 1.0 : 0.0}, {})});
+}
+
+result<GraspReading> get_grasp(const Message& m, int arms) {
+  constexpr std::string_view method = "grasp";
+  GraspReading g;
+  const json::Value* object = m.field("object");
+  if (object == nullptr || !object->is_string() || object->string().empty())
+    return unexpected{bad(method, "the reply names no 'object'")};
+  g.object = object->string();
+  auto position = doubles(m, "grasp/position", 3, method);
+  auto held = doubles(m, "grasp/held", 1, method);
+  if (!position || !held) return unexpected{!position ? position.error() : held.error()};
+  g.position = Eigen::Vector3d((*position)->number(0), (*position)->number(1), (*position)->number(2));
+  const double h = (*held)->number(0);
+  if (h != 0 && h != 1) return unexpected{bad(method, "'grasp/held' is neither 0 nor 1")};
+  g.held = h == 1;
+  for (int a = 0; a < arms; ++a) {
+    auto arm = get_arm(m, a, method);
+    if (!arm) return unexpected{arm.error()};
+    g.arms.push_back(*arm);
+  }
+  return g;
 }
 
 }  // namespace spotter::simservice

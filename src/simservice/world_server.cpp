@@ -21,6 +21,7 @@
 #include "spotter/backends/policy/scripted_tabletop_policy.hpp"
 #include "spotter/backends/sim/tabletop_env.hpp"
 #include "spotter/backends/simservice/protocol.hpp"
+#include "spotter/codec/json_escape.hpp"
 #include "spotter/codec/utf8.hpp"
 
 namespace spotter::simservice {
@@ -210,10 +211,11 @@ struct WorldServer::Impl {
     info.control_rate_hz = sim::TabletopWorld::control_rate_hz;
     info.scales = sim::action_scales();
     for (const auto& t : sim::builtin_tasks())  // one-arm tasks: the protocol's per-step rows carry arm 0
-      if (t.arms == 1) info.tasks.push_back(TaskInfo{t.id, t.instruction, t.official_steps});
+      if (t.arms == 1) info.tasks.push_back(TaskInfo{t.id, t.instruction, t.official_steps, t.object});
     if (!sim::builtin_tasks().empty()) info.workspace = sim::executor_limits(sim::builtin_tasks().front()).workspace;
     info.max_sessions = options.max_sessions;
     info.truth = true;
+    info.grasp = true;
     set_content(res, info_json(info), "application/json");
   }
 
@@ -496,6 +498,20 @@ struct WorldServer::Impl {
     });
   }
 
+  void grasp(const std::string& id, http::Response& res) {
+    with_session(id, res, "grasp", [&](Session& s) -> std::optional<Refusal> {
+      const sim::TaskSpec& task = s.world->task();
+      if (task.object.empty()) return Refusal{409, "no_object", fmt::format("task {} has no object to grasp", task.id)};
+      std::vector<NamedArray> out;
+      put_grasp(out, s.world->object_position(task.object), s.world->object_held(task.object, 0));
+      put_arm(out, 0, s.world->arm(), s.world->gripper_command());
+      std::string meta = fmt::format("\"step\":{},\"object\":", s.world->steps());
+      append_json_string(meta, task.object);
+      reply_npz(res, meta, std::move(out));
+      return std::nullopt;
+    });
+  }
+
   // An unknown path or method: the reply cpp-httplib's error handler gave before.
   http::Response not_found(const http::Request& req) {
     ++requests;
@@ -540,6 +556,8 @@ struct WorldServer::Impl {
       success(p->id, res);
     } else if (p && get && p->verb == "truth") {
       truth(p->id, res);
+    } else if (p && get && p->verb == "grasp") {
+      grasp(p->id, res);
     } else {
       return not_found(req);
     }

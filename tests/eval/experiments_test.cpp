@@ -9,6 +9,7 @@
 #include <set>
 
 #include "policy/python_server.hpp"
+#include "simservice/fake_service.hpp"
 #include "spotter/backends/policy/scripted_tabletop_policy.hpp"
 #include "spotter/backends/sim/tabletop_world.hpp"
 #include "spotter/backends/simservice/world_server.hpp"
@@ -468,6 +469,38 @@ TEST_CASE("experiments: a ranking over an HTTP + NPZ server scores its candidate
   auto refused = run_ranking(c, {{"PickLimeToPlate", 500, 1}}, options);
   REQUIRE_FALSE(refused);
   CHECK_THAT(refused.error().message, Catch::Contains("at most 32 per request"));
+  std::filesystem::remove_all(c.run.out);
+}
+
+TEST_CASE("experiments: a policy server on a service that is not spotter's, through its oracle's grasp method",
+          "[eval][experiments][policy][remote]") {
+  // python/spotter_sim_server.py with its FakeEnv (a point gripper and a cube, the robosuite server's protocol
+  // layer): its oracle port serves the task object's grasp, not the stand-in's state.
+  test::FakeService service;
+  test::PythonServer policy("npz_policy_server.py");
+  EvalConfig c = npz_experiment(policy, "ok", "fake-service");
+  c.world.kind = WorldKind::remote;
+  c.world.url = service.url;
+  c.world.oracle_url = service.oracle_url;
+  c.policy.cameras = {"front", "front", "wrist"};
+  CorrectionOptions options;
+  options.attempts = 2;
+  options.near_m = 0.5;
+  auto run = run_correction(c, {{"FakeLift", 500, 1}, {"FakeReach", 500, 1}}, options);
+  if (!run) FAIL(run.error().message);
+  CHECK(run->skipped_tasks == 1);  // FakeReach lists no object
+  REQUIRE(run->lines.size() == 1);
+  CHECK(run->lines[0].id.task == "FakeLift");
+  CHECK(run->lines[0].seen == "missed");
+  CHECK(run->lines[0].attempts.size() == 2);
+  // The fixture's first chunk moved the hand by the cameras' means: the service's images reached the server.
+  CHECK(requests_seen(policy, "ok").size() > 1);
+  // The scripted stand-in cannot run there: it reads a state only serve-world serves.
+  EvalConfig scripted = c;
+  scripted.policy = PolicySettings{};
+  auto refused = run_correction(scripted, {{"FakeLift", 500, 1}}, options);
+  REQUIRE_FALSE(refused);
+  CHECK_THAT(refused.error().message, Catch::Contains("does not serve the scripted stand-in's state"));
   std::filesystem::remove_all(c.run.out);
 }
 

@@ -51,8 +51,11 @@ CO_TEST_CASE("the Python server's protocol layer: info, observations, chunks, se
   CHECK(info->cameras[0].width == 64);
   CHECK(info->cameras[0].height == 48);
   CHECK_FALSE(info->truth);
+  CHECK(info->grasp);
   REQUIRE(info->tasks.size() == 2);
   CHECK(info->tasks[0].id == "FakeLift");
+  CHECK(info->tasks[0].object == "cube");
+  CHECK(info->tasks[1].object.empty());
 
   RemoteOptions with_depth = options(service);
   with_depth.depth_cameras = {"front"};
@@ -126,10 +129,17 @@ CO_TEST_CASE("the Python server's protocol layer: info, observations, chunks, se
   auto success = co_await oracle.refresh();
   REQUIRE(success.has_value());
   CHECK_FALSE(*success);
-  // The oracle port serves only the success predicate: no truth for a stand-in there.
+  // The oracle port serves the success predicate and the task object's grasp: no truth for a stand-in there.
   auto truth = co_await oracle.truth();
   REQUIRE_FALSE(truth.has_value());
-  CHECK_THAT(truth.error().message, Catch::Contains("serves only success"));
+  CHECK_THAT(truth.error().message, Catch::Contains("serves success and, where declared, grasp"));
+  auto grasp = co_await oracle.grasp(1);
+  REQUIRE(grasp.has_value());
+  CHECK(grasp->object == "cube");
+  CHECK(grasp->position.z() == Approx(0.02));
+  CHECK_FALSE(grasp->held);
+  REQUIRE(grasp->arms.size() == 1);
+  CHECK(grasp->arms[0].state.ee_pose.translation().z() == Approx(0.29));
   auto done4 = co_await env.close();
   REQUIRE(done4.has_value());
 }

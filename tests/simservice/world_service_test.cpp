@@ -315,15 +315,44 @@ TEST_CASE("the protocol's codec: info round trip, poses checked, errors quoted",
   info.arms = 2;
   info.action_dims = 14;
   info.workspace = Eigen::AlignedBox3d(Eigen::Vector3d(-0.25, -0.5, 0.8), Eigen::Vector3d(0.3, 0.5, 1.4));
-  info.tasks = {{"PnPCounterToCab", "pick the \"apple\" from the counter", 500}};
+  info.tasks = {{"PnPCounterToCab", "pick the \"apple\" from the counter", 500, "apple"}};
+  info.grasp = true;
   auto back = parse_info(info_json(info));
   REQUIRE(back.has_value());
+  CHECK(back->grasp);
+  CHECK_FALSE(back->truth);
+  CHECK(back->tasks.at(0).object == "apple");
   CHECK(back->simulator == "robosuite");
   REQUIRE(back->cameras.size() == 2);
   CHECK(back->cameras[1].height == 96);
   CHECK(back->arms == 2);
   CHECK(back->workspace.min() == info.workspace.min());
   CHECK(back->tasks.at(0).instruction == "pick the \"apple\" from the counter");
+
+  // The oracle's grasp reply: the object, its position, held, and the arms' state; a held that is not 0 or 1 and a
+  // reply without the object's name are refused, naming the method.
+  std::vector<npz::NamedArray> grasp;
+  put_grasp(grasp, Eigen::Vector3d(0.1, -0.2, 0.83), true);
+  ArmState arm;
+  arm.aperture_mm = 12.5;
+  put_arm(grasp, 0, arm, 1.0);
+  auto read = decode_message("grasp", encode_message(R"("step":7,"object":"apple")", grasp));
+  REQUIRE(read.has_value());
+  auto reading = get_grasp(*read, 1);
+  REQUIRE(reading.has_value());
+  CHECK(reading->object == "apple");
+  CHECK(reading->position.isApprox(Eigen::Vector3d(0.1, -0.2, 0.83)));
+  CHECK(reading->held);
+  REQUIRE(reading->arms.size() == 1);
+  CHECK(reading->arms[0].state.aperture_mm == 12.5);
+  CHECK(reading->arms[0].gripper_command == 1.0);
+  auto nameless = decode_message("grasp", encode_message(R"("step":7)", grasp));
+  REQUIRE(nameless.has_value());
+  CHECK_THAT(get_grasp(*nameless, 1).error().message, Catch::Contains("names no 'object'"));
+  grasp[1] = {"grasp/held", npz::Array::from_doubles({0.5}, {})};
+  auto halfway = decode_message("grasp", encode_message(R"("object":"apple")", grasp));
+  REQUIRE(halfway.has_value());
+  CHECK_THAT(get_grasp(*halfway, 1).error().message, Catch::Contains("'grasp/held' is neither 0 nor 1"));
 
   CHECK_FALSE(parse_info("not json").has_value());
   CHECK_THAT(parse_info(R"({"protocol":"other","version":1})").error().message,

@@ -36,6 +36,7 @@ struct TaskInfo {
   std::string id;
   std::string instruction;
   int official_steps = 300;  // the task's step limit at 1.0x
+  std::string object;        // what the task grasps, as the oracle's grasp names it (empty: nothing, or not said)
 };
 
 /// GET /v1/info: what the service simulates and its conventions.
@@ -50,6 +51,7 @@ struct WorldInfo {
   std::vector<TaskInfo> tasks;
   int max_sessions = 1;
   bool truth = false;  // the oracle port serves the scripted stand-in's privileged state
+  bool grasp = false;  // the oracle port serves the task's object and whether it is held (any policy's experiments)
 };
 std::string info_json(const WorldInfo& info);
 result<WorldInfo> parse_info(std::string_view body);
@@ -99,5 +101,17 @@ result<std::int64_t> integer_field(const Message& m, std::string_view name, std:
 /// The scripted stand-in's privileged state ("truth/..."), for the oracle port of `spotter serve-world`.
 void put_truth(std::vector<npz::NamedArray>& out, const policy::TabletopTruth& truth);
 result<policy::TabletopTruth> get_truth(const Message& m);
+
+/// The oracle port's grasp reply, for the experiments on any service: the task's object (meta "object"), its
+/// position "grasp/position" f8[3] [m] and "grasp/held" f8[] (1: the arm the object is for holds it), beside every
+/// arm's state.
+struct GraspReading {
+  std::string object;
+  Eigen::Vector3d position = Eigen::Vector3d::Zero();
+  bool held = false;
+  std::vector<ArmReading> arms;
+};
+void put_grasp(std::vector<npz::NamedArray>& out, const Eigen::Vector3d& position, bool held);
+result<GraspReading> get_grasp(const Message& m, int arms);
 
 }  // namespace spotter::simservice

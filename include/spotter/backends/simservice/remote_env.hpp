@@ -392,7 +392,7 @@ class RemoteEnv {
 
 /// The success predicate of a remote session, for the evaluation harness only (the oracle port): refresh() after
 /// every chunk and servo step, task_succeeded() reads the last answer. Also the scripted stand-in's privileged
-/// state (`spotter serve-world` only).
+/// state (`spotter serve-world` only), and the task object's grasp (a service whose info says "grasp").
 template <class Clock>
 class RemoteOracle {
  public:
@@ -415,6 +415,13 @@ class RemoteOracle {
     auto m = co_await get("truth", false);
     if (!m) co_return unexpected{m.error()};
     co_return get_truth(*m);
+  }
+
+  /// The task's object and whether it is held, with the `arms` arms' state (a service whose info says "grasp").
+  task<result<GraspReading>> grasp(int arms) {
+    auto m = co_await get("grasp", false);
+    if (!m) co_return unexpected{m.error()};
+    co_return get_grasp(*m, arms);
   }
 
  private:
