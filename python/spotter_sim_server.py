@@ -358,7 +358,7 @@ class Service:
         self.make_env, self.max_sessions, self.idle_timeout_s = make_env, max_sessions, idle_timeout_s
         self.sessions, self.lock, self.next_id = {}, threading.Lock(), 1
         self.info_env = make_env()
-        self.task_object = None
+        self.task_object, self.info_lock = None, threading.Lock()
 
     def info(self):
         e = self.info_env
@@ -374,9 +374,10 @@ class Service:
     def object_of(self, env, declared):
         if declared or not env.serves_grasp() or not hasattr(env, "task_object"):
             return declared
-        if self.task_object is None:  # a robosuite scene names its object once it exists: asked once
-            self.task_object = env.task_object()
-        return self.task_object
+        with self.info_lock:  # a robosuite scene names its object once it exists: asked once
+            if self.task_object is None:
+                self.task_object = env.task_object()
+            return self.task_object
 
     def observation(self, s, meta):
         out = {}

@@ -20,6 +20,10 @@
 #include "spotter/eval/results.hpp"
 #include "spotter/runtime/clock.hpp"
 
+namespace spotter::simservice {
+struct WorldInfo;
+}
+
 namespace spotter::eval::detail {
 
 /// Whether a config's parts talk to servers (then the run is in real time, lanes as coroutines).
@@ -33,6 +37,9 @@ result<std::string> configured_key(std::string_view section, const std::string& 
 result<std::string> api_key(const VlmSettings& v);
 /// openpi's API key (a variable only: openpi's clients take it from the environment).
 result<std::string> policy_api_key(const PolicySettings& p);
+
+/// The task of a remote world: a built-in one (the embedded world served), or what the service lists.
+result<sim::TaskSpec> remote_task(const simservice::WorldInfo& info, const std::string& id);
 
 struct EpisodeRecord {
   ResultLine line;

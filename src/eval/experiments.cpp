@@ -202,24 +202,20 @@ class ServiceWorld final : public ExperimentWorld {
                               "state on its oracle port, and the experiments' oracle reads one "
                               "(docs/simulator-protocol.md, `grasp`)",
                               service));
+    if (info->arms != 1)
+      return fail(errc::invalid_input, fmt::format("the simulator service at {} has {} arms; the experiments drive one",
+                                                   service, info->arms));
     made->info_ = std::move(*info);
     made->use_truth_ = stand_in || !made->info_.grasp;
     return made;
   }
-  /// The task as the service runs it: a built-in one (the embedded world served), or what the service lists.
+  /// The task as the service runs it (the evaluation's rule), and the object it lists for it.
   result<sim::TaskSpec> task_spec(const std::string& id) const {
-    if (auto spec = sim::find_task(id); spec && info_.truth) return spec;
-    for (const auto& t : info_.tasks)
-      if (t.id == id) {
-        sim::TaskSpec spec;
-        spec.id = t.id;
-        spec.instruction = t.instruction;
-        spec.official_steps = t.official_steps;
-        spec.object = t.object;
-        return spec;
-      }
-    return fail(errc::invalid_input,
-                fmt::format("the simulator service at {} has no task \"{}\"", transport::redact_url(options_.url), id));
+    auto spec = detail::remote_task(info_, id);
+    if (spec && spec->object.empty())
+      for (const auto& t : info_.tasks)
+        if (t.id == id) spec->object = t.object;
+    return spec;
   }
   /// Opens the episode's session (rendering when `render`); the oracle watches `object` in arm 0's hand.
   /// `scorer_images`: a scorer reads the left camera, which must then be the config's size, as embedded (a policy
@@ -474,10 +470,13 @@ class ServerPolicy final : public ExperimentPolicy {
     out.chunks = std::move(drawn->chunks);
     out.seeds = drawn->seeds;
     out.values = std::move(drawn->values);
-    out.futures = std::move(drawn->futures);
+    // A server that imagines nothing (the authors' π0.5 server) returns no frames for any candidate: none.
+    if (std::any_of(drawn->futures.begin(), drawn->futures.end(), [](const auto& f) { return !f.empty(); }))
+      out.futures = std::move(drawn->futures);
     for (const std::uint64_t seed : drawn->seeds) {
+      // The candidate's own next requests: a seed of its own (seed + n*K would reuse its neighbours').
       auto next = std::make_unique<ServerPolicy>(*this);
-      next->reseed(seed);
+      next->reseed(candidate_seed(seed, 1));
       out.continuations.push_back(std::move(next));
     }
     return out;
@@ -499,6 +498,11 @@ class ServerPolicy final : public ExperimentPolicy {
                   fmt::format("the policy server returned {} candidates, {} seeds, {} values and {} futures for {} "
                               "asked (selected {})",
                               s.chunks.size(), s.seeds.size(), s.values.size(), s.futures.size(), k, s.selected));
+    for (std::size_t i = 0; i < n; ++i)  // the protocol's rule: seeds seed .. seed + K - 1, in order
+      if (s.seeds[i] != seed + i)
+        return fail(errc::invalid_reply, fmt::format("the policy server's candidate {} has seed {}, not {} (it was "
+                                                     "sent seeds {} .. {})",
+                                                     i, s.seeds[i], seed + i, seed, seed + n - 1));
     return std::move(s);
   }
 
@@ -533,6 +537,9 @@ struct Episode {
                              std::int64_t lift_counts_from) {
     ChunkGrasp g;
     const Eigen::Index columns = 7 * world->arm_count();
+    if (chunk.actions.cols() < columns)
+      return fail(errc::invalid_input, fmt::format("the policy's actions are {}-D, this task's {}-D (7 per arm)",
+                                                   chunk.actions.cols(), columns));
     double smallest = aperture_mm(), largest = smallest;
     g.closest_m = distance();
     const std::int64_t rows = std::min<std::int64_t>(steps, chunk.actions.rows());
@@ -561,7 +568,7 @@ struct Episode {
 struct Made {
   std::unique_ptr<Episode> episode;
   bool no_object = false;  // the task grasps nothing (the drawer tasks)
-  bool two_arm = false;    // a two-arm task on a simulator service (its protocol drives one arm)
+  bool two_arm = false;    // a two-arm task on a simulator service or with a policy server (either drives one arm)
 };
 
 /// The config's policy for an episode (the stand-in with its seed and rates, or a policy server's client), its
@@ -583,7 +590,7 @@ result<Made> make_episode(const EvalConfig& c, const EpisodeId& id, bool scorer_
   if (!spec) return unexpected{spec.error()};
   Made made;
   made.no_object = spec->object.empty();
-  made.two_arm = remote && spec->arms != 1;
+  made.two_arm = (remote || server) && spec->arms != 1;  // a server's chunks drive one arm, as a service's protocol
   if (made.no_object || made.two_arm) return made;
   const std::uint64_t env_seed = sim::environment_seed(id.seed, id.episode);
   auto e = std::make_unique<Episode>();
@@ -594,12 +601,14 @@ result<Made> make_episode(const EvalConfig& c, const EpisodeId& id, bool scorer_
   const std::int64_t budget = static_cast<std::int64_t>(c.episode.budget_factor * spec->official_steps + 0.5);
   if (remote) {
     // A snapshot per chunk boundary (until the first failure or grasp), and a few after failures.
-    const std::int64_t snapshots = (budget + preset.chunk_steps - 1) / preset.chunk_steps + 8;
+    const std::int64_t executed =
+        std::max(1, server ? c.policy.execute_steps.value_or(preset.chunk_steps) : preset.chunk_steps);
+    const std::int64_t snapshots = (budget + executed - 1) / executed + 8;
     if (snapshots > max_service_snapshots)
       return fail(errc::invalid_input,
                   fmt::format("{}: its budget of {} steps in chunks of {} may take {} snapshots, more than the {} a "
                               "simulator service keeps per session; lower episode.budget_factor",
-                              id.name(), budget, preset.chunk_steps, snapshots, max_service_snapshots));
+                              id.name(), budget, executed, snapshots, max_service_snapshots));
     if (auto opened = served->open(c.world, id, render, scorer_images, e->object); !opened)
       return unexpected{opened.error()};
     e->world = std::move(served);
@@ -630,9 +639,9 @@ result<Made> make_episode(const EvalConfig& c, const EpisodeId& id, bool scorer_
     auto sampler = make_sampling_policy(c.policy, session->clock, request, services);
     if (!sampler) return unexpected{sampler.error()};
     session->sampler = std::move(*sampler);
-    // The evaluation's seeds: the episode's scene seed, K per request.
-    e->policy = std::make_unique<ServerPolicy>(std::move(session), *e->world, spec->instruction, env_seed,
-                                               c.policy.num_queries);
+    // The evaluation's seeds: the episode's scene seed, K per request (openpi: one call, its own noise).
+    const int k = session->sampler->takes_seeds() ? c.policy.num_queries : 1;
+    e->policy = std::make_unique<ServerPolicy>(std::move(session), *e->world, spec->instruction, env_seed, k);
   } else {
     policy::FailureRates rates;
     rates.missed_grasp = c.policy.missed_grasp;
@@ -1143,15 +1152,14 @@ result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>
   if (options.scorers.empty()) {
     options.scorers.push_back(any_scorer(RandomScorer{}));
     options.scorers.push_back(any_scorer(ReachScorer{}));
-    if (npz) {  // what an HTTP + NPZ server returns beside its candidates
-      options.scorers.push_back(any_scorer(PolicyValueScorer{}));
-      options.scorers.push_back(any_scorer(ConsistencyConsensusScorer{}));
-    }
+    if (npz) options.scorers.push_back(any_scorer(PolicyValueScorer{}));  // every HTTP + NPZ reply has values
   }
   const bool images = std::any_of(options.scorers.begin(), options.scorers.end(),
                                   [](const AnyCandidateScorer& s) { return s.needs_images || s.needs_before; });
   const bool history = std::any_of(options.scorers.begin(), options.scorers.end(),
                                    [](const AnyCandidateScorer& s) { return s.needs_before; });
+  const bool futures = std::any_of(options.scorers.begin(), options.scorers.end(),
+                                   [](const AnyCandidateScorer& s) { return s.needs_futures; });
   RankingRun run;
   for (const auto& s : options.scorers) run.scorers.push_back(s.name);
   auto out = LineFile::open(options.out.empty() ? c.run.out : options.out, "ranking.jsonl");
@@ -1226,7 +1234,7 @@ result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>
         if (history) view.before.push_back(view.left);
       }
       // One draw of every candidate from the state: the stand-in copied and reseeded, a server asked once.
-      auto drawn = state.policy->candidates(view.key, options.candidates, npz);
+      auto drawn = state.policy->candidates(view.key, options.candidates, futures);
       if (!drawn) return unexpected{drawn.error()};
       view.candidates = std::move(drawn->chunks);
       view.values = std::move(drawn->values);

@@ -79,6 +79,7 @@ class VlmGraspScorer {
   std::string name() const { return "vlm grasp"; }
   bool needs_images() const { return true; }
   bool needs_before() const { return true; }
+  bool needs_futures() const { return true; }
   result<std::vector<double>> score(const StateView& v) {
     if (v.futures.empty())
       return fail(errc::invalid_input,

@@ -329,9 +329,10 @@ TEST_CASE("experiments: correction over an HTTP + NPZ server, with language feed
   options.near_m = 0.5;
   options.language_feedback = true;
   const EpisodeId id{"PickLimeToPlate", 500, 1};
-  auto run = run_correction(c, {id, {"OpenDrawer", 500, 0}}, options);
+  auto run = run_correction(c, {id, {"OpenDrawer", 500, 0}, {"PutCubeInDrawer", 500, 0}}, options);
   if (!run) FAIL(run.error().message);
   CHECK(run->skipped_tasks == 1);
+  CHECK(run->skipped_two_arm == 1);  // a server's 7-D chunks drive one arm
   REQUIRE(run->lines.size() == 1);
   const CorrectionLine& line = run->lines[0];
   CHECK(line.failed_chunk == 1);
@@ -415,39 +416,19 @@ TEST_CASE("experiments: a ranking over an HTTP + NPZ server scores its candidate
   RankingOptions options;
   options.candidates = 4;
   options.near_m = 0.5;
+  // The defaults with an HTTP + NPZ server: random, reach and the server's values; no scorer asks for futures.
   auto run = run_ranking(c, {{"PickLimeToPlate", 500, 1}}, options);
   if (!run) FAIL(run.error().message);
-  REQUIRE(run->scorers ==
-          std::vector<std::string>{"random", "no-network reach", "policy value", "consistency-consensus"});
+  REQUIRE(run->scorers == std::vector<std::string>{"random", "no-network reach", "policy value"});
   REQUIRE(run->states.size() == 1);  // the first chunk's failed grasp; the fixture never grasps
-  const RankingState& state = run->states[0];
-  CHECK(state.regime == Regime::post_failure);
-  REQUIRE(state.candidates.size() == 4);
-  // The fixture's values are -|k - 1.5|; candidate k imagines a frame of bytes 20 k, whose mean is 30: minus the
-  // mean squared distance from it, in [0, 1] units.
-  const double far = -(30.0 / 255) * (30.0 / 255), near = -(10.0 / 255) * (10.0 / 255);
-  const std::vector<double> values{-1.5, -0.5, -0.5, -1.5}, consensus{far, near, near, far};
-  for (std::size_t k = 0; k < 4; ++k) {
-    CAPTURE(k);
-    CHECK_FALSE(state.candidates[k].grasped);
-    CHECK(state.candidates[k].seed == state.candidates[0].seed + k);  // the server's seeds, one request
-    CHECK(state.candidates[k].scores[2] == values[k]);
-    CHECK(state.candidates[k].scores[3] == Approx(consensus[k]).epsilon(1e-12));
-  }
-  // One request of K = 4 with the futures asked, at the state, between the rollout's K = 2 requests.
-  const auto seen = requests_seen(server, "meta");
-  int asked = 0;
-  for (const auto& request : seen)
-    if (request.find("num_queries")->number() == 4) {
-      ++asked;
-      CHECK(request.find("return_future_images")->boolean());
-      CHECK(request.find("seed")->number() == static_cast<double>(state.candidates[0].seed));
-    } else {
-      CHECK(request.find("num_queries")->number() == 2);
-    }
-  CHECK(asked == 1);
-  // The VLM judge asked per candidate: the camera at the failed chunk's start and at the state, and the one frame
-  // the server imagines for that candidate.
+  CHECK(run->states[0].regime == Regime::post_failure);
+  const std::vector<double> values{-1.5, -0.5, -0.5, -1.5};  // the fixture's: -|k - 1.5|
+  for (std::size_t k = 0; k < 4; ++k) CHECK(run->states[0].candidates[k].scores[2] == values[k]);
+  for (const auto& request : requests_seen(server, "meta"))
+    CHECK_FALSE(request.find("return_future_images")->boolean());
+  // Consistency-Consensus and the VLM judge ask for the imagined frames. Candidate k imagines a frame of bytes 20 k,
+  // whose mean is 30: minus the mean squared distance from it, in [0, 1] units. The VLM judge is shown the camera
+  // at the failed chunk's start and at the state, and that one frame.
   std::vector<std::string> bodies;
   const std::string none;
   testing::LoopbackServer vlm_server(
@@ -456,14 +437,39 @@ TEST_CASE("experiments: a ranking over an HTTP + NPZ server scores its candidate
   c.supervisor.vlm.model = "judge-double";
   auto vlm = vlm_grasp_scorer(c.supervisor.vlm);
   REQUIRE(vlm);
-  options.scorers = {any_scorer(PolicyValueScorer{}), *vlm};
+  options.scorers = {any_scorer(PolicyValueScorer{}), any_scorer(ConsistencyConsensusScorer{}), *vlm};
+  const std::size_t before = requests_seen(server, "meta").size();
   auto judged = run_ranking(c, {{"PickLimeToPlate", 500, 1}}, options);
   if (!judged) FAIL(judged.error().message);
-  REQUIRE(judged->scorers == std::vector<std::string>{"policy value", "vlm grasp"});
+  REQUIRE(judged->scorers == std::vector<std::string>{"policy value", "consistency-consensus", "vlm grasp"});
   REQUIRE(judged->states.size() == 1);
-  for (std::size_t k = 0; k < 4; ++k) CHECK(judged->states[0].candidates[k].scores[1] == (k + 1) / 10.0);
-  REQUIRE(bodies.size() == 4);
+  const RankingState& state = judged->states[0];
+  REQUIRE(state.candidates.size() == 4);
+  const double far = -(30.0 / 255) * (30.0 / 255), near = -(10.0 / 255) * (10.0 / 255);
+  const std::vector<double> consensus{far, near, near, far};
+  for (std::size_t k = 0; k < 4; ++k) {
+    CAPTURE(k);
+    CHECK_FALSE(state.candidates[k].grasped);
+    CHECK(state.candidates[k].seed == state.candidates[0].seed + k);  // the server's seeds, one request
+    CHECK(state.candidates[k].scores[0] == values[k]);
+    CHECK(state.candidates[k].scores[1] == Approx(consensus[k]).epsilon(1e-12));
+    CHECK(state.candidates[k].scores[2] == (k + 1) / 10.0);
+  }
+  REQUIRE(bodies.size() == 4);  // one VLM request per candidate
   for (const auto& body : bodies) CHECK(images_in(body) == 3);
+  // One request of K = 4 with the futures asked, at the state, among the rollout's K = 2 requests.
+  const auto seen = requests_seen(server, "meta");
+  int asked = 0;
+  for (std::size_t i = before; i < seen.size(); ++i)
+    if (seen[i].find("num_queries")->number() == 4) {
+      ++asked;
+      CHECK(seen[i].find("return_future_images")->boolean());
+      CHECK(seen[i].find("seed")->number() == static_cast<double>(state.candidates[0].seed));
+    } else {
+      CHECK(seen[i].find("num_queries")->number() == 2);
+      CHECK_FALSE(seen[i].find("return_future_images")->boolean());
+    }
+  CHECK(asked == 1);
   // More candidates than one request draws are refused before any episode.
   options.candidates = 33;
   auto refused = run_ranking(c, {{"PickLimeToPlate", 500, 1}}, options);
@@ -492,9 +498,11 @@ TEST_CASE("experiments: a policy server on a service that is not spotter's, thro
   REQUIRE(run->lines.size() == 1);
   CHECK(run->lines[0].id.task == "FakeLift");
   CHECK(run->lines[0].seen == "missed");
-  CHECK(run->lines[0].attempts.size() == 2);
-  // The fixture's first chunk moved the hand by the cameras' means: the service's images reached the server.
-  CHECK(requests_seen(policy, "ok").size() > 1);
+  const CorrectionLine& line = run->lines[0];
+  CHECK(line.attempts.size() == 2);
+  // One request for the failed chunk, then one per chunk of each attempt to the budget.
+  const std::int64_t chunks_per_attempt = (line.budget_steps - line.failed_at_step + 15) / 16;
+  CHECK(requests_seen(policy, "ok").size() == static_cast<std::size_t>(line.failed_chunk + 2 * chunks_per_attempt));
   // The scripted stand-in cannot run there: it reads a state only serve-world serves.
   EvalConfig scripted = c;
   scripted.policy = PolicySettings{};

@@ -142,6 +142,51 @@ CO_TEST_CASE(
   CHECK(bad.counters().attempts == 1);  // a 400 is not retried
 }
 
+CO_TEST_CASE("npz: sample() returns every candidate with the caller's seeds, its values and, asked, its futures",
+             "[policy][npz]") {
+  transport::HttpClient http(co.context.get_executor());
+  HttpNpzPolicy<RealClock> policy(http, co.clock, options("ok"));
+  const Observation o = observation();
+  const NpzSampling with_futures{5000, 4, true};
+  auto drawn = co_await policy.sample(o, "pick the lime", with_futures);
+  REQUIRE(drawn.has_value());
+  REQUIRE(drawn->chunks.size() == 4);
+  CHECK(drawn->seeds == std::vector<std::int64_t>{5000, 5001, 5002, 5003});
+  CHECK(drawn->values == std::vector<double>{-1.5, -0.5, -0.5, -1.5});
+  CHECK(drawn->selected_index == 1);
+  REQUIRE(drawn->futures.size() == 4);
+  for (std::size_t k = 0; k < 4; ++k) {
+    CAPTURE(k);
+    CHECK(drawn->chunks[k].actions(0, 6) == 5000.0 + static_cast<double>(k));  // candidate k's own seed
+    CHECK(drawn->chunks[k].execute_steps == 16);
+    REQUIRE(drawn->futures[k].size() == 1);  // the fixture's one future_image per candidate
+    CHECK(drawn->futures[k][0].width == 16);
+    CHECK(drawn->futures[k][0].rgb[0] == 20 * k);
+  }
+  const NpzSampling without{7000, 2, false};
+  auto plain = co_await policy.sample(o, "pick the lime", without);
+  REQUIRE(plain.has_value());
+  CHECK(plain->futures.empty());
+  // infer()'s own seeds are not moved by sample(): its first call still draws from options.seed.
+  auto chunk = co_await policy.infer(o, "pick the lime");
+  REQUIRE(chunk.has_value());
+  CHECK(chunk->actions(0, 6) == 1001);
+  CHECK(policy.counters().calls == 3);
+  // The same retry and checks as infer(): a 429 is retried once, a reply of the wrong width refused.
+  HttpNpzPolicy<RealClock> busy(http, co.clock, options("busy"));
+  std::vector<long> statuses;
+  busy.observe_attempts([&](const PolicyAttempt& a) { statuses.push_back(a.status); });
+  auto retried = co_await busy.sample(o, "pick the lime", without);
+  REQUIRE(retried.has_value());
+  CHECK(statuses == std::vector<long>{429, 200});
+  HttpNpzPolicy<RealClock> narrow(http, co.clock, options("wrong_dims"));
+  auto refused = co_await narrow.sample(o, "pick the lime", without);
+  REQUIRE_FALSE(refused.has_value());
+  CHECK(refused.error().code == errc::invalid_reply);
+  CHECK(narrow.counters().refused == 1);
+  CHECK(narrow.counters().failures == 1);
+}
+
 CO_TEST_CASE("a reply slower than the call's deadline is never executed", "[policy][npz]") {
   transport::HttpClient http(co.context.get_executor());
   HttpNpzOptions o = options("slow");

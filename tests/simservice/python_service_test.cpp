@@ -140,6 +140,16 @@ CO_TEST_CASE("the Python server's protocol layer: info, observations, chunks, se
   CHECK_FALSE(grasp->held);
   REQUIRE(grasp->arms.size() == 1);
   CHECK(grasp->arms[0].state.ee_pose.translation().z() == Approx(0.29));
+  // A task without an object: the grasp method refuses it (409 no_object), naming the method.
+  RemoteEnv<RealClock> reach(http, co.clock, options(service), *info);
+  auto opened = co_await reach.open("FakeReach", 7, 2);
+  REQUIRE(opened.has_value());
+  RemoteOracle<RealClock> reach_oracle(http, co.clock, service.oracle_url, reach.session());
+  auto nothing = co_await reach_oracle.grasp(1);
+  REQUIRE_FALSE(nothing.has_value());
+  CHECK_THAT(nothing.error().message, Catch::Contains("grasp") && Catch::Contains("no_object"));
+  auto closed = co_await reach.close();
+  REQUIRE(closed.has_value());
   auto done4 = co_await env.close();
   REQUIRE(done4.has_value());
 }

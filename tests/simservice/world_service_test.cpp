@@ -100,6 +100,7 @@ CO_TEST_CASE(
                                      [](const sim::TaskSpec& t) { return t.arms == 1; });
   CHECK(static_cast<std::ptrdiff_t>(info->tasks.size()) == one_arm);  // the bimanual task is served in-process only
   CHECK(info->truth);
+  for (const auto& t : info->tasks) CHECK(t.object == sim::find_task(t.id)->object);  // empty for the drawer tasks
 
   // The same scene in-process.
   auto spec = sim::find_task("PickCubeToPlate");
@@ -179,6 +180,15 @@ CO_TEST_CASE(
   CHECK(truth->objects[1] == expected.objects[1]);
   CHECK(truth->held == expected.held);
   CHECK(truth->plate == expected.plate);
+  // The grasp method: the task's object where the world has it, and the arm's state.
+  CHECK(info->grasp);
+  auto grasp = co_await oracle.grasp(1);
+  REQUIRE(grasp.has_value());
+  CHECK(grasp->object == "cube");
+  CHECK(grasp->position == (*world)->object_position("cube"));
+  CHECK(grasp->held == (*world)->object_held("cube"));
+  REQUIRE(grasp->arms.size() == 1);
+  CHECK(grasp->arms[0].state.ee_pose.matrix() == (*world)->arm().ee_pose.matrix());
   auto success = co_await oracle.refresh();
   REQUIRE(success.has_value());
   CHECK(*success == (*world)->task_succeeded());

@@ -161,7 +161,8 @@ concept CandidateScorer = requires(S& s, const StateView& v) {
 struct AnyCandidateScorer {
   std::string name;
   bool needs_images = false;
-  bool needs_before = false;  // StateView::before (a scorer's optional needs_before(): the camera before the state)
+  bool needs_before = false;   // StateView::before (a scorer's optional needs_before(): the camera before the state)
+  bool needs_futures = false;  // StateView::futures (optional needs_futures(): the server is asked to imagine them)
   std::function<result<std::vector<double>>(const StateView&)> score;
 };
 /// The scorer, held once (copies of the result share it).
@@ -171,6 +172,7 @@ AnyCandidateScorer any_scorer(S scorer) {
   any.name = scorer.name();
   any.needs_images = scorer.needs_images();
   if constexpr (requires { scorer.needs_before(); }) any.needs_before = scorer.needs_before();
+  if constexpr (requires { scorer.needs_futures(); }) any.needs_futures = scorer.needs_futures();
   auto held = std::make_shared<S>(std::move(scorer));
   any.score = [held](const StateView& v) -> result<std::vector<double>> { return held->score(v); };
   return any;
@@ -208,6 +210,7 @@ struct PolicyValueScorer {
 struct ConsistencyConsensusScorer {
   std::string name() const { return "consistency-consensus"; }
   bool needs_images() const { return false; }
+  bool needs_futures() const { return true; }
   result<std::vector<double>> score(const StateView& v) const;
 };
 
@@ -257,7 +260,7 @@ struct RankingOptions {
                            // chunk, the executed part and the plan's continuation
   double near_m = 0.05;    // the oracle's reach for an attempted grasp (the post-failure states)
   std::vector<AnyCandidateScorer> scorers;  // empty: random and the no-network reach scorer, and with an HTTP +
-                                            // NPZ server its value head and Consistency-Consensus
+                                            // NPZ server its value head
   std::string out;                          // the directory for ranking.jsonl (empty: run.out)
 };
 

@@ -3,6 +3,7 @@
 
 #include <memory>
 
+#include "../episode.hpp"
 #include "spotter/backends/sim/tabletop_env.hpp"
 #include "spotter/backends/sim/tabletop_world.hpp"
 #include "spotter/backends/simservice/remote_env.hpp"
@@ -147,20 +148,6 @@ class ServedWorld final : public WorldBackend {
   CartesianEnvironmentRef<OracleRefreshingEnv<Clock>> ref_;
 };
 
-/// The task of a remote world: a built-in one (the embedded world served), or what the service lists.
-result<sim::TaskSpec> remote_task(const simservice::WorldInfo& info, const std::string& id) {
-  if (auto spec = sim::find_task(id); spec && info.truth) return spec;
-  for (const auto& t : info.tasks)
-    if (t.id == id) {
-      sim::TaskSpec spec;
-      spec.id = t.id;
-      spec.instruction = t.instruction;
-      spec.official_steps = t.official_steps;
-      return spec;
-    }
-  return fail(errc::invalid_input, fmt::format("the simulator service at {} has no task \"{}\"", info.simulator, id));
-}
-
 template <class Clock>
 task<result<std::unique_ptr<WorldBackend>>> served_world(const WorldSettings& w, Clock& clock, WorldRequest r,
                                                          const Services& services) {
@@ -176,7 +163,7 @@ task<result<std::unique_ptr<WorldBackend>>> served_world(const WorldSettings& w,
   transport::HttpClient& http = services.http != nullptr ? *services.http : *own_http;
   auto info = co_await simservice::fetch_info(http, clock, w.url, timeout);
   if (!info) co_return unexpected{info.error()};
-  auto spec = remote_task(*info, r.task);
+  auto spec = detail::remote_task(*info, r.task);
   if (!spec) co_return unexpected{spec.error()};
   auto made = std::make_unique<ServedWorld<Clock>>(std::move(own_http), http, clock, options, *info, w.oracle_url);
   ServedWorld<Clock>& world = *made;
@@ -224,5 +211,22 @@ template task<result<std::unique_ptr<WorldBackend>>> make_world(const WorldSetti
                                                                 const Services&);
 template task<result<std::unique_ptr<WorldBackend>>> make_world(const WorldSettings&, RealClock&, WorldRequest,
                                                                 const Services&);
+
+namespace detail {
+
+result<sim::TaskSpec> remote_task(const simservice::WorldInfo& info, const std::string& id) {
+  if (auto spec = sim::find_task(id); spec && info.truth) return spec;
+  for (const auto& t : info.tasks)
+    if (t.id == id) {
+      sim::TaskSpec spec;
+      spec.id = t.id;
+      spec.instruction = t.instruction;
+      spec.official_steps = t.official_steps;
+      return spec;
+    }
+  return fail(errc::invalid_input, fmt::format("the simulator service at {} has no task \"{}\"", info.simulator, id));
+}
+
+}  // namespace detail
 
 }  // namespace spotter::eval

@@ -153,6 +153,7 @@ class HttpNpzPolicy {
         ++counters_.refused;
         ++counters_.failures;
         record.error = chunk.error().message;
+        record.server_time.reset();
         report(record);
         co_return unexpected{chunk.error()};
       }
@@ -217,6 +218,7 @@ class HttpNpzPolicy {
     if (reply && !chunk) {
       ++counters_.refused;
       record.error = chunk.error().message;
+      record.server_time.reset();  // a refused reply's time is not reported
     }
     // A server time beyond the round trip is the server's clock or report at fault: reported, never taken as the
     // inference's own time (it would make the client's share negative).
