@@ -378,8 +378,7 @@ class ExperimentPolicy {
   virtual ~ExperimentPolicy() = default;
   virtual std::unique_ptr<ExperimentPolicy> copy() const = 0;
   virtual void reseed(std::uint64_t seed) = 0;
-  virtual bool takes_text() const = 0;  // whether its instruction is free text (language feedback)
-  virtual void extend_instruction(const std::string& words) = 0;
+  virtual void extend_instruction(const std::string& words) = 0;  // language feedback (a server only)
   virtual result<ActionChunk> next_chunk() = 0;
   /// `k` candidates from the state now, seeded from `key`; `futures`: ask for the imagined frames.
   virtual result<Candidates> candidates(std::uint64_t key, int k, bool futures) = 0;
@@ -394,7 +393,6 @@ class StandInPolicy final : public ExperimentPolicy {
       : policy_(std::move(policy)), world_(&world) {}
   std::unique_ptr<ExperimentPolicy> copy() const override { return std::make_unique<StandInPolicy>(*this); }
   void reseed(std::uint64_t seed) override { policy_.reseed(seed); }
-  bool takes_text() const override { return false; }
   void extend_instruction(const std::string&) override {}
   result<ActionChunk> next_chunk() override { return policy_.next_chunk(world_->truth()); }
   result<Candidates> candidates(std::uint64_t key, int k, bool) override {
@@ -454,7 +452,6 @@ class ServerPolicy final : public ExperimentPolicy {
     seed_ = seed;
     requests_ = 0;
   }
-  bool takes_text() const override { return true; }
   void extend_instruction(const std::string& words) override { instruction_ += " " + words; }
   result<ActionChunk> next_chunk() override {
     const std::uint64_t seed = seed_ + requests_ * static_cast<std::uint64_t>(num_queries_);
