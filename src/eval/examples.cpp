@@ -190,10 +190,11 @@ BankReport load_bank(const fs::path& dir) {
     }
     for (const auto& image : e->images) image_bytes += image.bytes.size();
     if (image_bytes > max_bank_image_bytes) {  // (at most one exemplar, 48 MiB, beyond the limit is ever held)
-      report.problems.push_back(fmt::format("{}: its images total more than {} MiB, the most a bank may hold (it is "
-                                            "read whole when the config loads); {} and the folders after it were not "
-                                            "read",
-                                            dir.string(), max_bank_image_bytes >> 20, folder.filename().string()));
+      report.problems.push_back(
+          fmt::format("{}: its images total more than {} MiB, the most a bank may hold (it is "
+                      "read whole when the config loads); {} and the folders after it were not "
+                      "read",
+                      dir.string(), max_bank_image_bytes >> 20, folder.filename().string()));
       report.exemplars.clear();
       return report;
     }
