@@ -37,6 +37,7 @@
 #include "spotter/runtime/clock.hpp"
 #include "spotter/runtime/run.hpp"
 #include "spotter/runtime/run_episode.hpp"
+#include "spotter/transport/url.hpp"
 #include "spotter/version.hpp"
 namespace spotter::eval::detail {
 
@@ -50,6 +51,24 @@ result<std::string> configured_key(std::string_view section, const std::string& 
 }
 result<std::string> api_key(const VlmSettings& v) { return configured_key("supervisor", v.key_env, v.key_file); }
 result<std::string> policy_api_key(const PolicySettings& p) { return configured_key("policy", p.key_env, ""); }
+
+result<void> refuse_plain_http_key(const VlmSettings& v, bool has_key, std::vector<std::string>* warnings) {
+  for (const auto& url : v.urls)
+    if (auto w = transport::plain_http_key_warning(url, has_key)) {
+      if (!v.allow_plain_http_key)
+        return fail(errc::invalid_input, fmt::format("the API key would go over plain http to {}: use https, a server "
+                                                     "on this machine, or set supervisor.allow_plain_http_key = true",
+                                                     transport::redact_url(url)));
+      if (warnings != nullptr) warnings->push_back(std::move(*w));
+    }
+  return ok();
+}
+
+transport::HttpOptions vlm_http_options(const VlmSettings& v) {
+  transport::HttpOptions o;
+  o.stall_after = from_seconds(v.stall_s);
+  return o;
+}
 
 // ---- the baselines' stand-ins ---------------------------------------------------------------------------------
 

@@ -37,6 +37,11 @@ result<std::string> configured_key(std::string_view section, const std::string& 
 result<std::string> api_key(const VlmSettings& v);
 /// openpi's API key (a variable only: openpi's clients take it from the environment).
 result<std::string> policy_api_key(const PolicySettings& p);
+/// Refuses an API key that would go over plain http to another machine, unless supervisor.allow_plain_http_key;
+/// where allowed, each such URL's warning goes to `warnings` (if given).
+result<void> refuse_plain_http_key(const VlmSettings& v, bool has_key, std::vector<std::string>* warnings);
+/// The HTTP client options of the VLM servers: a request with no byte for supervisor.stall_s fails.
+transport::HttpOptions vlm_http_options(const VlmSettings& v);
 
 /// The task of a remote world: a built-in one (the embedded world served), or what the service lists.
 result<sim::TaskSpec> remote_task(const simservice::WorldInfo& info, const std::string& id);

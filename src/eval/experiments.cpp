@@ -265,17 +265,13 @@ class ServiceWorld final : public ExperimentWorld {
   std::int64_t steps() const override { return steps_; }
   int arm_count() const override { return 1; }  // the protocol drives one arm
   result<LeftView> left_view() override {
-    env_->set_record_frames(true);
-    auto seen = run(env_->observe());
-    env_->set_record_frames(false);
-    if (!seen) return unexpected{seen.error()};
-    const Image* image = seen->image("left");
-    if (image == nullptr) return fail(errc::invalid_reply, "simulator service, observe: no image of camera \"left\"");
+    auto image = left_image();
+    if (!image) return unexpected{image.error()};
     auto depth = run(env_->depth("left"));
     if (!depth) return unexpected{depth.error()};
     auto model = env_->camera_model("left");
     if (!model) return unexpected{model.error()};
-    return LeftView{*image, std::move(*depth), *model};
+    return LeftView{std::move(*image), std::move(*depth), *model};
   }
   result<Image> left_image() override {
     auto seen = observe();
@@ -467,9 +463,7 @@ class ServerPolicy final : public ExperimentPolicy {
     out.chunks = std::move(drawn->chunks);
     out.seeds = drawn->seeds;
     out.values = std::move(drawn->values);
-    // A server that imagines nothing (the authors' π0.5 server) returns no frames for any candidate: none.
-    if (std::any_of(drawn->futures.begin(), drawn->futures.end(), [](const auto& f) { return !f.empty(); }))
-      out.futures = std::move(drawn->futures);
+    out.futures = std::move(drawn->futures);  // (none from a server that imagines nothing: the π0.5 server's)
     for (const std::uint64_t seed : drawn->seeds) {
       // The candidate's own next requests: a seed of its own (seed + n*K would reuse its neighbours').
       auto next = std::make_unique<ServerPolicy>(*this);
@@ -751,7 +745,7 @@ result<CorrectionRun> run_correction(const EvalConfig& c, const std::vector<Epis
   for (const auto& id : episodes) {
     auto made = make_episode(c, id, false);
     if (!made) return unexpected{made.error()};
-    if (!made->episode) {  // the drawer tasks grasp no object; a service drives one arm
+    if (!made->episode) {  // the drawer tasks grasp no object; a service or a server drives one arm
       ++(made->no_object ? run.skipped_tasks : run.skipped_two_arm);
       continue;
     }
@@ -774,9 +768,9 @@ result<CorrectionRun> run_correction(const EvalConfig& c, const std::vector<Epis
     bool failed = false, lifted = false, held = false;  // held: at some step of the attempt's chunks
     std::int64_t seen_at = 0;                           // the step at which the oracle saw it
     for (int chunk_no = 1; !failed && e.world->steps() < e.budget && !e.world->task_succeeded(); ++chunk_no) {
-      auto snapshot = e.world->snapshot();
-      if (!snapshot) return unexpected{snapshot.error()};
-      if (!oracle.pending) {  // a pending attempt began a chunk earlier
+      if (!oracle.pending) {  // a pending attempt began a chunk earlier: its start is kept
+        auto snapshot = e.world->snapshot();
+        if (!snapshot) return unexpected{snapshot.error()};
         attempt = {std::move(*snapshot), e.policy->copy(), e.world->steps(), chunk_no};
         held = false;
       }
@@ -1165,7 +1159,7 @@ result<RankingRun> run_ranking(const EvalConfig& c, const std::vector<EpisodeId>
   for (const auto& id : episodes) {
     auto made = make_episode(c, id, images);
     if (!made) return unexpected{made.error()};
-    if (!made->episode) {  // the drawer tasks grasp no object; a service drives one arm
+    if (!made->episode) {  // the drawer tasks grasp no object; a service or a server drives one arm
       if (made->two_arm) ++run.skipped_two_arm;
       continue;
     }

@@ -59,18 +59,13 @@ struct GraspClient {
   double deadline_s;
   int max_images;
   GraspClient(const VlmSettings& v, std::string key, vlm::ReplicaPool pool)
-      : http(context.get_executor(), http_options(v)),
+      : http(context.get_executor(), detail::vlm_http_options(v)),
         replicas(std::move(pool)),
         chat(http, clock,
              vlm::ChatEndpoint{"", v.model, std::move(key), v.thinking, from_seconds(v.timeout_s), v.max_images},
              transport::RetryOptions{}, 1, &replicas),
         deadline_s(v.decision_deadline_s),
         max_images(v.max_images) {}
-  static transport::HttpOptions http_options(const VlmSettings& v) {
-    transport::HttpOptions o;
-    o.stall_after = from_seconds(v.stall_s);
-    return o;
-  }
 };
 
 class VlmGraspScorer {
@@ -143,11 +138,8 @@ result<AnyCandidateScorer> vlm_grasp_scorer(const VlmSettings& v) {
   if (v.model.empty()) return fail(errc::invalid_input, "the VLM grasp scorer needs supervisor.model");
   auto key = detail::api_key(v);
   if (!key) return unexpected{key.error()};
-  for (const auto& url : v.urls)
-    if (transport::plain_http_key_warning(url, !key->empty()) && !v.allow_plain_http_key)
-      return fail(errc::invalid_input, fmt::format("the API key would go over plain http to {}: use https, a server "
-                                                   "on this machine, or set supervisor.allow_plain_http_key = true",
-                                                   transport::redact_url(url)));
+  if (auto allowed = detail::refuse_plain_http_key(v, !key->empty(), nullptr); !allowed)
+    return unexpected{allowed.error()};
   auto pool = vlm::ReplicaPool::parse(fmt::format("{}", fmt::join(v.urls, ",")));
   if (!pool) return fail(errc::invalid_input, "supervisor.urls: " + pool.error().message);
   return any_scorer(VlmGraspScorer(std::make_unique<GraspClient>(v, std::move(*key), std::move(*pool))));

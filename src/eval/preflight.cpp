@@ -186,19 +186,10 @@ result<void> preflight(const EvalConfig& c, std::vector<std::string>* warnings) 
   auto key = api_key(v);
   if (!key) return unexpected{key.error()};
   // Before any request: the preflight below would already send the key.
-  for (const auto& url : v.urls)
-    if (auto w = transport::plain_http_key_warning(url, !key->empty())) {
-      if (!v.allow_plain_http_key)
-        return fail(errc::invalid_input, fmt::format("the API key would go over plain http to {}: use https, a server "
-                                                     "on this machine, or set supervisor.allow_plain_http_key = true",
-                                                     transport::redact_url(url)));
-      if (warnings != nullptr) warnings->push_back(std::move(*w));
-    }
+  if (auto allowed = refuse_plain_http_key(v, !key->empty(), warnings); !allowed) return allowed;
   asio::io_context context;
   RealClock clock(context);
-  transport::HttpOptions http_options;
-  http_options.stall_after = from_seconds(c.supervisor.vlm.stall_s);
-  transport::HttpClient http(context.get_executor(), http_options);
+  transport::HttpClient http(context.get_executor(), vlm_http_options(v));
   // The judge through its API; the screener (the judge's model if none is named) through chat completions.
   const std::string screener_model = v.screener_model.empty() ? v.model : v.screener_model;
   std::vector<std::pair<std::string, bool>> models{{v.model, v.api == JudgeApi::responses}};

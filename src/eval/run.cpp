@@ -207,9 +207,7 @@ result<void> run_real(const EvalConfig& c, const std::string& hash, const std::v
   if (!policy_key) return unexpected{policy_key.error()};
   asio::io_context context;
   RealClock clock(context);
-  transport::HttpOptions http_options;
-  http_options.stall_after = from_seconds(c.supervisor.vlm.stall_s);
-  transport::HttpClient http(context.get_executor(), http_options);
+  transport::HttpClient http(context.get_executor(), vlm_http_options(c.supervisor.vlm));
   asio::thread_pool encoder(2);
   const Services shared{&http, replicas ? &*replicas : nullptr, &encoder, key, *policy_key};
   std::size_t next = 0;

@@ -235,7 +235,7 @@ const ResultLine* supervised_line(const ResultsFile& file, const EpisodeId& id) 
 class Drafter {
  public:
   Drafter(const VlmSettings& v, std::string key)
-      : v_(v), clock_(context_), http_(context_.get_executor(), http_options(v)), key_(std::move(key)) {
+      : v_(v), clock_(context_), http_(context_.get_executor(), detail::vlm_http_options(v)), key_(std::move(key)) {
     if (v.api == JudgeApi::chat) {
       auto pool = vlm::ReplicaPool::parse(fmt::format("{}", fmt::join(v.urls, ",")));
       if (pool) replicas_.emplace(std::move(*pool));  // (the config's URLs were checked when it loaded)
@@ -267,11 +267,6 @@ class Drafter {
   const Usage& usage() const noexcept { return usage_; }
 
  private:
-  static transport::HttpOptions http_options(const VlmSettings& v) {
-    transport::HttpOptions o;
-    o.stall_after = from_seconds(v.stall_s);
-    return o;
-  }
   const VlmSettings& v_;
   asio::io_context context_;
   RealClock clock_;

@@ -188,6 +188,7 @@ result<NpzInferReply> decode_infer_reply(std::string_view body, const NpzReplyCh
   std::vector<const npz::NamedArray*> futures;
   for (const auto& a : *arrays)
     if (a.name.rfind("future_", 0) == 0) futures.push_back(&a);
+  if (futures.empty()) return reply;  // a server that imagines nothing: no futures, not n empty ones
   std::sort(futures.begin(), futures.end(), [](auto* x, auto* y) { return x->name < y->name; });
   reply.futures.resize(static_cast<std::size_t>(n));
   for (const auto* f : futures) {

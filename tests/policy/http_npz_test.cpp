@@ -410,14 +410,18 @@ TEST_CASE("npz: every candidate's actions, and the imagined futures only when as
   for (int k = 0; k < 3; ++k) future += std::string(2 * 1 * 3, static_cast<char>(10 * k));
   std::string seeds;
   for (std::int64_t seed : {7, 8, 9}) seeds.append(reinterpret_cast<const char*>(&seed), 8);
+  // `future_shape` empty: a reply without the future array.
   const auto body = [&](std::vector<std::int64_t> future_shape) {
-    auto packed = npz::write_npz(
-        {{"__metadata__", npz::Array::from_text(R"({"kind":"inference_response","protocol_version":2,)"
-                                                R"("request_id":"r1","selected_index":1,"elapsed_seconds":0.5})")},
-         {"actions", npz::Array::from_doubles(actions, {3, 2, 7})},
-         {"values", npz::Array::from_doubles({0.1, 0.9, 0.4}, {3})},
-         {"seeds", npz::Array::from_bytes(npz::DType::i8, {3}, seeds)},
-         {"future_primary_image", npz::Array::from_bytes(npz::DType::u1, std::move(future_shape), future)}});
+    std::vector<npz::NamedArray> arrays{
+        {"__metadata__", npz::Array::from_text(R"({"kind":"inference_response","protocol_version":2,)"
+                                               R"("request_id":"r1","selected_index":1,"elapsed_seconds":0.5})")},
+        {"actions", npz::Array::from_doubles(actions, {3, 2, 7})},
+        {"values", npz::Array::from_doubles({0.1, 0.9, 0.4}, {3})},
+        {"seeds", npz::Array::from_bytes(npz::DType::i8, {3}, seeds)}};
+    if (!future_shape.empty())
+      arrays.push_back(
+          {"future_primary_image", npz::Array::from_bytes(npz::DType::u1, std::move(future_shape), future)});
+    auto packed = npz::write_npz(arrays);
     REQUIRE(packed);
     return *packed;
   };
@@ -437,6 +441,11 @@ TEST_CASE("npz: every candidate's actions, and the imagined futures only when as
   CHECK(image.width == 2);
   CHECK(image.height == 1);
   CHECK(image.rgb[5] == 20);
+  // Asked of a server that imagines nothing: no futures at all, not one empty list per candidate.
+  auto none = decode_infer_reply(body({}), check);
+  REQUIRE(none);
+  CHECK(none->futures.empty());
+  CHECK(none->future_names.empty());
   // A future that is not one image per candidate is the server's error, named.
   auto wrong = decode_infer_reply(body({1, 3, 2, 3}), check);
   REQUIRE_FALSE(wrong);

@@ -82,7 +82,8 @@ struct NpzInferReply {
   std::optional<double> elapsed_s;
   std::vector<Eigen::MatrixXd> candidates;  // every candidate's H x D actions, in the server's order
   // With NpzReplyCheck::keep_futures: per candidate, one image per `future_*` array (uint8 [N, H, W, 3]), in the
-  // arrays' name order. Empty otherwise: the images are then only counted in the reply's limits, never inflated.
+  // arrays' name order; empty when the reply has none. Empty otherwise: the images are then only counted in the
+  // reply's limits, never inflated.
   std::vector<std::vector<Image>> futures;
   std::vector<std::string> future_names;
 };
